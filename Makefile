@@ -1,0 +1,36 @@
+# ett: every target creates its own virtual environment (.venv) on first use.
+PY      ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.ett-installed
+RESULTS ?= results
+
+.PHONY: install test test-all demo bench clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## test: the fast suite (what CI runs)
+test: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
+
+## test-all: everything, including the heavy end-to-end runs marked slow
+test-all: $(STAMP)
+	$(BIN)/python -m pytest
+
+## demo: the main job on a shipped case
+demo: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" bash scripts/demo.sh $(RESULTS)
+
+## bench: speed benchmarks (ratios against a baseline in the same process)
+bench: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[bench]'
+	$(BIN)/python bench/expand.py
+
+clean:
+	rm -rf $(VENV) $(RESULTS) .pytest_cache

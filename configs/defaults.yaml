@@ -1,0 +1,26 @@
+# Defaults for every case. A case overrides any of these under its `settings:` key, e.g.
+#   settings: {integrator: {tolerance: 1.0e-14}, validate: {samples: 2000}}
+# Environment variables override the cache directory (ETT_CACHE_DIR); CLI flags override all.
+
+seed: 20240917            # seed of every random draw (propagate sampling, validate Monte Carlo)
+
+integrator:
+  tolerance: 2.220446049250313e-16   # heyoka's default: machine epsilon (double precision)
+  compact_mode: true                 # keeps the JIT build of large variational systems tractable
+  high_accuracy: false
+
+cache:
+  enabled: true          # cache built integrators on disk, keyed on the system's structure
+  directory: null        # null: $ETT_CACHE_DIR, else $XDG_CACHE_HOME/ett, else ~/.cache/ett
+
+propagate:
+  samples: 1000000       # samples of the polynomial for probabilities and quantiles
+  max_moment: 4          # raw/central moments up to this order
+  trust_warn: 0.01       # warn when the trust estimate exceeds this fraction of an output's std
+
+validate:
+  samples: 10000         # Monte Carlo samples of the full nonlinear system
+  batch_size: 8          # heyoka batch integrator width
+  threads: null          # null: all cores
+
+training: {}
