@@ -1,0 +1,203 @@
+"""Truncated multivariate polynomials on a fixed monomial basis.
+
+A polynomial in ``n`` variables truncated at total degree ``k`` is a coefficient vector over
+:class:`Basis` ``(n, k)``: every multi-index ``a`` with ``|a| <= k`` in *graded* order (the
+zero index first, then degree 1 in variable order, then degree 2, ...). Coefficients are
+Taylor coefficients, ``P(d) = sum_a c[a] * prod(d ** a)``. Arrays of polynomials carry the
+term axis last: ``(..., n_terms)``.
+
+Three operations are all the ETT engine needs:
+
+* :meth:`Basis.mul`, the product truncated at degree ``k``;
+* :meth:`Basis.compose`, ``P(Q_1(e), ..., Q_n(e))`` for inner polynomials ``Q_i`` *without a
+  constant term* (so that truncating the result at degree ``k`` is exact);
+* :meth:`Basis.evaluate`, fast evaluation at many points (chunked monomial recurrence and a
+  matrix product).
+
+Everything is vectorised numpy over precomputed index tables, which are built once per
+``(n, k)`` and cached.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+
+import numpy as np
+
+__all__ = ["Basis", "basis"]
+
+
+class Basis:
+    """The monomials of total degree ``<= order`` in ``nvars`` variables, graded order."""
+
+    def __init__(self, nvars: int, order: int):
+        if nvars < 0 or order < 0:
+            raise ValueError(f"Basis needs nvars >= 0 and order >= 0, got {nvars}, {order}")
+        self.nvars = nvars
+        self.order = order
+        rows = [np.zeros(nvars, dtype=np.int64)]
+        for deg in range(1, order + 1):
+            for combo in itertools.combinations_with_replacement(range(nvars), deg):
+                row = np.zeros(nvars, dtype=np.int64)
+                for i in combo:
+                    row[i] += 1
+                rows.append(row)
+        self.exponents = np.array(rows, dtype=np.int64).reshape(-1, nvars)
+        self.n_terms = len(self.exponents)
+        self.degrees = self.exponents.sum(axis=1)
+        # index lookup by a mixed-radix key
+        self._radix = order + 1
+        self._weights = self._radix ** np.arange(nvars, dtype=np.int64)
+        keys = self.exponents @ self._weights
+        self._key_order = np.argsort(keys)
+        self._sorted_keys = keys[self._key_order]
+        # for every term of degree >= 1: a parent term and a variable, exps[t] = exps[p] + e_v
+        self.parent = np.full(self.n_terms, -1, dtype=np.int64)
+        self.parent_var = np.full(self.n_terms, -1, dtype=np.int64)
+        for t in range(1, self.n_terms):
+            v = int(np.flatnonzero(self.exponents[t])[0])
+            e = self.exponents[t].copy()
+            e[v] -= 1
+            self.parent[t] = self.index(e)
+            self.parent_var[t] = v
+        self.degree_slices = [
+            slice(int(np.searchsorted(self.degrees, d, "left")), int(np.searchsorted(self.degrees, d, "right")))
+            for d in range(order + 1)
+        ]
+        self.factorials = np.array(
+            [math.prod(math.factorial(int(a)) for a in row) for row in self.exponents], dtype=np.float64
+        )
+        self._mul_tables = None
+
+    def __repr__(self) -> str:
+        return f"Basis(nvars={self.nvars}, order={self.order}, n_terms={self.n_terms})"
+
+    # ------------------------------------------------------------------ indexing
+    def keys(self, exps: np.ndarray) -> np.ndarray:
+        return np.asarray(exps, dtype=np.int64) @ self._weights
+
+    def index(self, exps) -> int | np.ndarray:
+        """Index (or indices) of multi-index rows ``exps``; raises KeyError when absent."""
+        exps = np.asarray(exps, dtype=np.int64)
+        scalar = exps.ndim == 1
+        exps2 = exps.reshape(-1, self.nvars)
+        if (exps2 < 0).any() or (exps2.sum(axis=1) > self.order).any():
+            raise KeyError(f"multi-index out of basis {self}: {exps2.tolist()}")
+        k = self.keys(exps2)
+        pos = np.searchsorted(self._sorted_keys, k)
+        idx = self._key_order[pos]
+        return int(idx[0]) if scalar else idx
+
+    def unit(self, var: int) -> np.ndarray:
+        """The polynomial ``d_var``."""
+        c = np.zeros(self.n_terms)
+        c[1 + var] = 1.0
+        return c
+
+    def constant(self, value: float = 1.0) -> np.ndarray:
+        c = np.zeros(self.n_terms)
+        c[0] = value
+        return c
+
+    def identity(self) -> np.ndarray:
+        """The identity map, ``(nvars, n_terms)``."""
+        out = np.zeros((self.nvars, self.n_terms))
+        out[np.arange(self.nvars), 1 + np.arange(self.nvars)] = 1.0
+        return out
+
+    # ------------------------------------------------------------------ algebra
+    def _tables(self):
+        if self._mul_tables is None:
+            deg = self.degrees
+            ii, jj = np.nonzero(deg[:, None] + deg[None, :] <= self.order)
+            tgt = self.index(self.exponents[ii] + self.exponents[jj])
+            order = np.argsort(tgt, kind="stable")
+            ii, jj, tgt = ii[order], jj[order], tgt[order]
+            starts = np.flatnonzero(np.r_[True, tgt[1:] != tgt[:-1]])
+            # every term t is reached at least by the pair (0, t)
+            assert len(starts) == self.n_terms
+            self._mul_tables = (ii, jj, starts)
+        return self._mul_tables
+
+    def mul(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Product of ``a`` and ``b`` (broadcast over leading axes), truncated at ``order``."""
+        ii, jj, starts = self._tables()
+        a = np.asarray(a, dtype=np.float64)
+        b = np.asarray(b, dtype=np.float64)
+        prod = a[..., ii] * b[..., jj]
+        return np.add.reduceat(prod, starts, axis=-1)
+
+    def pow(self, a: np.ndarray, n: int) -> np.ndarray:
+        out = np.broadcast_to(self.constant(), np.shape(a)).copy()
+        for _ in range(n):
+            out = self.mul(out, a)
+        return out
+
+    def monomials_of(self, subs: np.ndarray, target: "Basis") -> np.ndarray:
+        """All monomials ``prod(Q ** a)`` over this basis, as polynomials of ``target``.
+
+        ``subs`` is ``(nvars, target.n_terms)``: ``Q_i`` for each variable of this basis.
+        Returns ``(n_terms, target.n_terms)``.
+        """
+        subs = np.asarray(subs, dtype=np.float64)
+        if subs.shape != (self.nvars, target.n_terms):
+            raise ValueError(f"compose: inner map has shape {subs.shape}, expected {(self.nvars, target.n_terms)}")
+        mono = np.zeros((self.n_terms, target.n_terms))
+        mono[0, 0] = 1.0
+        for d in range(1, self.order + 1):
+            sl = self.degree_slices[d]
+            mono[sl] = target.mul(mono[self.parent[sl]], subs[self.parent_var[sl]])
+        return mono
+
+    def compose(self, coeffs: np.ndarray, subs: np.ndarray, target: "Basis") -> np.ndarray:
+        """``P(Q(e))`` with ``P`` over this basis and ``Q`` (no constant terms) over ``target``.
+
+        Truncation is exact because every ``Q_i`` vanishes at ``e = 0``; a constant term in
+        ``Q`` is an error (it would mix orders and make truncation wrong).
+        """
+        subs = np.asarray(subs, dtype=np.float64)
+        if np.any(subs[..., 0] != 0.0):
+            raise ValueError("compose: the inner polynomials must have no constant term")
+        mono = self.monomials_of(subs, target)
+        return np.asarray(coeffs, dtype=np.float64) @ mono
+
+    def truncate_to(self, coeffs: np.ndarray, target: "Basis") -> np.ndarray:
+        """Re-express ``coeffs`` on ``target`` (same nvars), dropping degrees above its order."""
+        if target.nvars != self.nvars:
+            raise ValueError("truncate_to needs the same number of variables")
+        keep = self.degrees <= target.order
+        out = np.zeros(np.shape(coeffs)[:-1] + (target.n_terms,))
+        out[..., target.index(self.exponents[keep])] = np.asarray(coeffs)[..., keep]
+        return out
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, coeffs: np.ndarray, points: np.ndarray, chunk: int = 32768) -> np.ndarray:
+        """Evaluate ``coeffs`` ``(n_out, n_terms)`` at ``points`` ``(N, nvars)`` -> ``(N, n_out)``."""
+        coeffs = np.atleast_2d(np.asarray(coeffs, dtype=np.float64))
+        points = np.asarray(points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != self.nvars:
+            raise ValueError(f"evaluate: points must be (N, {self.nvars}), got {points.shape}")
+        n = len(points)
+        out = np.empty((n, coeffs.shape[0]))
+        ct = np.ascontiguousarray(coeffs.T)
+        mono = np.empty((self.n_terms, min(chunk, max(n, 1))))
+        parent, pvar = self.parent, self.parent_var
+        for start in range(0, n, chunk):
+            stop = min(start + chunk, n)
+            m = stop - start
+            pts = points[start:stop].T
+            mm = mono[:, :m]
+            mm[0] = 1.0
+            for d in range(1, self.order + 1):
+                sl = self.degree_slices[d]
+                np.multiply(mm[parent[sl]], pts[pvar[sl]], out=mm[sl])
+            out[start:stop] = mm.T @ ct
+        return out
+
+
+@functools.lru_cache(maxsize=64)
+def basis(nvars: int, order: int) -> Basis:
+    """The cached :class:`Basis` ``(nvars, order)``."""
+    return Basis(nvars, order)
