@@ -1,0 +1,192 @@
+"""Loading a case file: YAML -> validated :class:`~ettcli._config.Case` + merged settings.
+
+Settings come from ``configs/defaults.yaml`` (shipped inside the package as
+``ettcli.configs``), overridden key by key by the case's ``settings:`` block.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import keyword
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ._config import Case, Settings, validate_model
+from ._errors import InputError, fmt_value
+from ._expr import CONSTANTS, FUNCTIONS, parse
+
+__all__ = ["LoadedCase", "load_case", "load_defaults", "merge_settings"]
+
+RESERVED = {"t", *CONSTANTS, *FUNCTIONS}
+
+
+def _read_yaml(path: Path, where: str) -> tuple[str, Any]:
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(where, f"file not found; check the path {str(path)!r}") from None
+    except IsADirectoryError:
+        raise InputError(where, "is a directory; give the case YAML file (e.g. cases/kepler_sphere/case.yaml)") from None
+    try:
+        text = raw.decode("utf-8")
+        data = yaml.safe_load(text)
+    except (UnicodeDecodeError, yaml.YAMLError) as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        at = f" at line {line + 1}" if line is not None else ""
+        raise InputError(where, f"not valid YAML{at}: {getattr(exc, 'problem', exc)}; fix the syntax") from None
+    return text, data
+
+
+def load_defaults() -> dict:
+    text = resources.files("ettcli.configs").joinpath("defaults.yaml").read_text()
+    data = yaml.safe_load(text) or {}
+    validate_model(Settings, data, "configs/defaults.yaml:")
+    return data
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def merge_settings(overrides: dict, where: str) -> Settings:
+    return validate_model(Settings, _deep_merge(load_defaults(), overrides or {}), where)
+
+
+@dataclass
+class LoadedCase:
+    """A validated case and where it came from."""
+
+    path: Path
+    text: str
+    sha256: str
+    model: Case
+    settings: Settings
+    where: str = field(default="")
+
+    @property
+    def name(self) -> str:
+        return self.model.name
+
+    @property
+    def directory(self) -> Path:
+        return self.path.parent
+
+    def resolve(self, rel: str) -> Path:
+        p = Path(rel).expanduser()
+        return p if p.is_absolute() else self.directory / p
+
+    def at(self, key: str) -> str:
+        """The error location of a YAML path in this file."""
+        return f"{self.where} {key}"
+
+    @property
+    def outputs(self) -> list[str]:
+        c = self.model
+        if c.outputs is not None:
+            return list(c.outputs)
+        return list(c.state) + (["t"] if c.is_event else [])
+
+
+def load_case(path: str | Path) -> LoadedCase:
+    """Read, validate and cross-check the case file at ``path``."""
+    path = Path(path)
+    where = f"{path}:"
+    text, data = _read_yaml(path, where.rstrip(":"))
+    if not isinstance(data, dict):
+        raise InputError(str(path), f"expected a mapping at the top level, got {fmt_value(data)}; "
+                                    "see docs/case-format.md")
+    model = validate_model(Case, data, where, context={"where": where})
+    settings = merge_settings(model.settings, f"{where} settings")
+    case = LoadedCase(path=path, text=text, sha256=hashlib.sha256(text.encode()).hexdigest(), model=model,
+                      settings=settings, where=where)
+    _cross_check(case)
+    return case
+
+
+def _check_name(case: LoadedCase, key: str, name: str, taken: dict[str, str], kind: str):
+    if not name.isidentifier() or keyword.iskeyword(name):
+        raise InputError(case.at(key), f"{name!r} is not a valid name; use letters, digits and '_', "
+                                       "not starting with a digit")
+    if name in RESERVED:
+        raise InputError(case.at(key), f"{name!r} is reserved (time 't', constants and function names); rename it")
+    if name in taken:
+        raise InputError(case.at(key), f"{name!r} is already used as a {taken[name]}; names must be unique")
+    taken[name] = kind
+
+
+def _cross_check(case: LoadedCase) -> None:
+    c = case.model
+    taken: dict[str, str] = {}
+    for i, s in enumerate(c.state):
+        _check_name(case, f"state[{i}]", s, taken, "state")
+    for group, kind in (("parameters", "parameter"), ("definitions", "definition"), ("networks", "network")):
+        for name in getattr(c, group):
+            _check_name(case, f"{group}.{name}", name, taken, kind)
+    states = list(c.state)
+    for s in states:
+        if s not in c.dynamics:
+            raise InputError(case.at("dynamics"), f"no right-hand side for state {s!r}; add '{s}: <expression>'")
+        if s not in c.initial_state:
+            raise InputError(case.at("initial_state"), f"no initial value for state {s!r}; add '{s}: <number>'")
+    for k in c.dynamics:
+        if k not in states:
+            raise InputError(case.at(f"dynamics.{k}"), f"{k!r} is not a state; states are {', '.join(states)}")
+    for k in c.initial_state:
+        if k not in states:
+            raise InputError(case.at(f"initial_state.{k}"), f"{k!r} is not a state; states are {', '.join(states)}")
+    # every expression must at least parse; names are resolved when the system is built
+    for k, v in c.definitions.items():
+        parse(v, case.at(f"definitions.{k}"))
+    for k, v in c.dynamics.items():
+        parse(v, case.at(f"dynamics.{k}"))
+    for n, spec in c.networks.items():
+        for i, e in enumerate(spec.inputs):
+            parse(e, case.at(f"networks.{n}.inputs[{i}]"))
+    if c.is_event:
+        parse(c.event.expression, case.at("event.expression"))
+        if not c.event.t_max > c.t0:
+            raise InputError(case.at("event.t_max"), f"must be later than t0 = {c.t0}, got {c.event.t_max}")
+    elif c.event.time == c.t0:
+        raise InputError(case.at("event.time"), f"equals t0 = {c.t0}; the map would be the identity")
+    expandable = states + list(c.parameters)
+    seen = set()
+    for i, v in enumerate(c.expansion.variables):
+        if v not in expandable:
+            raise InputError(case.at(f"expansion.variables[{i}]"),
+                             f"{v!r} is neither a state nor a parameter; choose from {', '.join(expandable)}")
+        if v in seen:
+            raise InputError(case.at(f"expansion.variables[{i}]"), f"{v!r} is listed twice")
+        seen.add(v)
+    allowed_out = states + ["t"]
+    for i, o in enumerate(c.outputs or []):
+        if o not in allowed_out:
+            raise InputError(case.at(f"outputs[{i}]"), f"{o!r} is not an output; choose states or 't' "
+                                                       f"({', '.join(allowed_out)})")
+    if c.outputs is not None and len(set(c.outputs)) != len(c.outputs):
+        raise InputError(case.at("outputs"), f"lists a name twice: {c.outputs}")
+    if c.uncertainty is not None:
+        check_uncertainty_names(c.uncertainty, list(c.expansion.variables), case.at("uncertainty"))
+
+
+def check_uncertainty_names(unc: dict, variables: list[str], where: str) -> None:
+    """Every uncertain variable must be an expansion variable, and appear once."""
+    covered: dict[str, str] = {}
+    for key, dist in unc.items():
+        names = list(dist.variables) if dist.distribution == "mvnormal" else [key]
+        for n in names:
+            if n not in variables:
+                raise InputError(f"{where}.{key}", f"{n!r} is not an expansion variable; the map's variables are "
+                                                   f"{', '.join(variables)}")
+            if n in covered:
+                raise InputError(f"{where}.{key}", f"{n!r} already has a distribution (in {covered[n]!r})")
+            covered[n] = key

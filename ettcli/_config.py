@@ -1,0 +1,316 @@
+"""The case file and the settings, as strict pydantic models.
+
+Every model forbids unknown keys. Validation errors become one :class:`InputError` line
+naming the file, the dotted YAML path, the value received and what is expected; see
+:func:`validate_model`. Cross-field rules (every state has a right-hand side, expansion
+variables exist, ...) are checked in :mod:`ettcli._case`, which knows the file name.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Optional
+
+import pydantic
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, model_validator
+
+from ._errors import InputError, fmt_value
+
+EPS = 2.220446049250313e-16
+
+
+def _expr_text(v):
+    if isinstance(v, bool):
+        return v  # let pydantic reject it
+    if isinstance(v, (int, float)):
+        return repr(float(v))
+    return v
+
+
+Expr = Annotated[str, BeforeValidator(_expr_text)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=False)
+
+
+# --------------------------------------------------------------------------- settings
+class IntegratorSettings(Strict):
+    tolerance: float = Field(EPS, gt=0, lt=1)
+    compact_mode: bool = True
+    high_accuracy: bool = False
+
+
+class CacheSettings(Strict):
+    enabled: bool = True
+    directory: Optional[str] = None
+
+
+class PropagateSettings(Strict):
+    samples: int = Field(1_000_000, ge=1)
+    max_moment: int = Field(4, ge=1, le=8)
+    trust_warn: float = Field(1e-2, gt=0)
+
+
+class ValidateSettings(Strict):
+    samples: int = Field(10_000, ge=1)
+    batch_size: int = Field(8, ge=1, le=64)
+    threads: Optional[int] = Field(None, ge=1)
+
+
+class Settings(Strict):
+    seed: int = 20240917
+    integrator: IntegratorSettings = IntegratorSettings()
+    cache: CacheSettings = CacheSettings()
+    propagate: PropagateSettings = PropagateSettings()
+    validate_: ValidateSettings = Field(ValidateSettings(), alias="validate")
+    training: dict[str, Any] = {}
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+
+# --------------------------------------------------------------------------- networks
+ACTIVATIONS = ("sin", "tanh", "sigmoid", "softplus", "linear")
+
+
+class NetworkSpec(Strict):
+    inputs: list[Expr] = Field(min_length=1)
+    hidden: list[Annotated[int, Field(ge=1)]] = Field(min_length=1)
+    outputs: int = Field(ge=1)
+    activation: Literal["sin", "tanh", "sigmoid", "softplus", "linear"] = "tanh"
+    omega0: Optional[float] = Field(None, gt=0)
+    input_bounds: Optional[list[tuple[float, float]]] = None
+    weights: Optional[str] = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.omega0 is not None and self.activation != "sin":
+            raise ValueError(f"omega0 is only used by activation 'sin' (SIREN), got activation {self.activation!r}; "
+                             "remove omega0 or set activation: sin")
+        if self.activation == "sin" and self.omega0 is None:
+            self.omega0 = 30.0
+        if self.input_bounds is not None:
+            if len(self.input_bounds) != len(self.inputs):
+                raise ValueError(f"input_bounds has {len(self.input_bounds)} pairs for {len(self.inputs)} inputs; "
+                                 "give one [min, max] per input")
+            for i, (lo, hi) in enumerate(self.input_bounds):
+                if not hi > lo:
+                    raise ValueError(f"input_bounds[{i}] = [{lo}, {hi}] needs min < max")
+        return self
+
+    @property
+    def n_parameters(self) -> int:
+        sizes = [len(self.inputs), *self.hidden, self.outputs]
+        return sum(sizes[i] * sizes[i + 1] + sizes[i + 1] for i in range(len(sizes) - 1))
+
+
+# --------------------------------------------------------------------------- events
+class EventSpec(Strict):
+    expression: Expr
+    direction: Literal["increasing", "decreasing", "any"] = "any"
+    t_max: float
+
+
+class FixedTimeSpec(Strict):
+    time: float
+
+
+class ExpansionSpec(Strict):
+    variables: list[str] = Field(min_length=1)
+    order: int = Field(ge=1, le=12)
+
+
+# --------------------------------------------------------------------------- uncertainty
+class NormalDist(Strict):
+    distribution: Literal["normal"]
+    std: float = Field(gt=0)
+    mean: float = 0.0
+
+
+class UniformDist(Strict):
+    """Uniform on ``[low, high]`` (or ``[-half_width, half_width]``)."""
+
+    distribution: Literal["uniform"]
+    half_width: Optional[float] = Field(None, gt=0)
+    low: Optional[float] = None
+    high: Optional[float] = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.half_width is not None:
+            if self.low is not None or self.high is not None:
+                raise ValueError("give either half_width or low/high, not both")
+        else:
+            if self.low is None or self.high is None:
+                raise ValueError("uniform needs half_width, or both low and high")
+            if not self.high > self.low:
+                raise ValueError(f"uniform needs low < high, got low={self.low}, high={self.high}")
+        return self
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        if self.half_width is not None:
+            return -self.half_width, self.half_width
+        return self.low, self.high
+
+
+class MomentsDist(Strict):
+    distribution: Literal["moments"]
+    raw: list[float] = Field(min_length=1, description="E[d], E[d^2], E[d^3], ...")
+
+
+class MvNormalDist(Strict):
+    distribution: Literal["mvnormal"]
+    variables: list[str] = Field(min_length=2)
+    covariance: list[list[float]]
+    mean: Optional[list[float]] = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        n = len(self.variables)
+        if len(set(self.variables)) != n:
+            raise ValueError(f"variables repeat a name: {self.variables}")
+        if len(self.covariance) != n or any(len(r) != n for r in self.covariance):
+            raise ValueError(f"covariance must be {n}x{n} for variables {self.variables}")
+        if self.mean is not None and len(self.mean) != n:
+            raise ValueError(f"mean must have {n} entries")
+        return self
+
+
+DISTRIBUTIONS = {"normal": NormalDist, "uniform": UniformDist, "moments": MomentsDist, "mvnormal": MvNormalDist}
+Distribution = NormalDist | UniformDist | MomentsDist | MvNormalDist
+
+
+def validate_uncertainty(data: Any, where: str) -> dict[str, Distribution]:
+    """Validate an uncertainty mapping (a case's ``uncertainty:`` or a ``--uncertainty`` file).
+
+    Keys are variable names, except for ``mvnormal`` entries whose key is a label and whose
+    ``variables`` list names the variables.
+    """
+    if not isinstance(data, dict) or not data:
+        raise InputError(where, f"expected a mapping from variable names to distributions, got {fmt_value(data)}; "
+                                "e.g. {x: {distribution: normal, std: 0.01}}")
+    out = {}
+    for key, spec in data.items():
+        path = f"{where}.{key}"
+        if not isinstance(spec, dict) or "distribution" not in spec:
+            raise InputError(path, f"expected a mapping with a 'distribution' key ({'|'.join(DISTRIBUTIONS)}), "
+                                   f"got {fmt_value(spec)}")
+        kind = spec["distribution"]
+        if kind not in DISTRIBUTIONS:
+            raise InputError(f"{path}.distribution", f"unknown distribution {kind!r}; use one of "
+                                                     f"{', '.join(DISTRIBUTIONS)}")
+        out[str(key)] = validate_model(DISTRIBUTIONS[kind], spec, path)
+    return out
+
+
+# --------------------------------------------------------------------------- case
+class Case(Strict):
+    """A case file. See ``docs/case-format.md`` for the meaning of every key."""
+
+    name: str = Field(min_length=1)
+    description: str = ""
+    state: list[str] = Field(min_length=1)
+    parameters: dict[str, float] = {}
+    definitions: dict[str, Expr] = {}
+    dynamics: dict[str, Expr]
+    initial_state: dict[str, float]
+    t0: float = 0.0
+    networks: dict[str, NetworkSpec] = {}
+    event: Any
+    expansion: ExpansionSpec
+    outputs: Optional[list[str]] = None
+    uncertainty: Optional[Any] = None
+    settings: dict[str, Any] = {}
+
+    @model_validator(mode="before")
+    @classmethod
+    def _choose_event(cls, data, info: ValidationInfo):
+        where = (info.context or {}).get("where", "")
+        if isinstance(data, dict) and "event" in data:
+            ev = data["event"]
+            if isinstance(ev, dict) and "time" in ev:
+                data = {**data, "event": validate_model(FixedTimeSpec, ev, _join(where, "event"))}
+            elif isinstance(ev, dict):
+                data = {**data, "event": validate_model(EventSpec, ev, _join(where, "event"))}
+            else:
+                raise InputError(_join(where, "event"), f"expected a mapping {{expression, direction, t_max}} or "
+                                                        f"{{time}}, got {fmt_value(ev)}")
+        if isinstance(data, dict) and data.get("uncertainty") is not None:
+            data = {**data, "uncertainty": validate_uncertainty(data["uncertainty"], _join(where, "uncertainty"))}
+        return data
+
+    @property
+    def is_event(self) -> bool:
+        return isinstance(self.event, EventSpec)
+
+
+# --------------------------------------------------------------------------- errors
+def _join(where: str, key: str) -> str:
+    """``'file.yaml: a.b'`` + ``'c'`` -> ``'file.yaml: a.b.c'``."""
+    if not where:
+        return key
+    if where.endswith(":"):
+        return f"{where} {key}"
+    return f"{where}.{key}"
+
+
+def _loc_text(loc) -> str:
+    out = ""
+    for p in loc:
+        if isinstance(p, int):
+            out += f"[{p}]"
+        else:
+            out += ("." if out else "") + str(p)
+    return out
+
+
+def _allowed_keys(model: type[BaseModel], loc) -> list[str] | None:
+    """The keys allowed at ``loc`` (the parent of an unknown key) inside ``model``."""
+    cur: Any = model
+    for p in loc:
+        if isinstance(p, int) or cur is None:
+            continue
+        if isinstance(cur, type) and issubclass(cur, BaseModel):
+            field = cur.model_fields.get(p) or next((f for f in cur.model_fields.values() if f.alias == p), None)
+            if field is None:
+                return None
+            cur = _model_in(field.annotation)
+        else:
+            cur = None
+    if isinstance(cur, type) and issubclass(cur, BaseModel):
+        return [f.alias or n for n, f in cur.model_fields.items()]
+    return None
+
+
+def _model_in(annotation):
+    import typing
+
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        m = _model_in(arg)
+        if m is not None:
+            return m
+    return None
+
+
+def validate_model(model: type[BaseModel], data: Any, where: str, context: dict | None = None):
+    """``model.model_validate(data)`` with errors turned into one-line :class:`InputError` s."""
+    try:
+        return model.model_validate(data, context=context)
+    except pydantic.ValidationError as exc:
+        err = exc.errors(include_url=False)[0]
+        loc = err["loc"]
+        path = _join(where, _loc_text(loc)) if loc else where
+        typ = err["type"]
+        if typ == "missing":
+            raise InputError(path, "missing required key; add it (see docs/case-format.md)") from None
+        if typ == "extra_forbidden":
+            allowed = _allowed_keys(model, loc[:-1])
+            hint = f"; allowed keys here: {', '.join(allowed)}" if allowed else ""
+            raise InputError(path, f"unknown key{hint}") from None
+        msg = err["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+            raise InputError(path, msg) from None
+        raise InputError(path, f"{msg[0].lower() + msg[1:]}; got {fmt_value(err.get('input'))}") from None
