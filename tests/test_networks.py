@@ -1,0 +1,95 @@
+"""Networks: heyoka expression == torch (the paper's SIREN formula written out) to ~1e-13."""
+
+import heyoka as hy
+import numpy as np
+import pytest
+import torch
+
+from ettcli._config import NetworkSpec
+from ettcli._errors import InputError
+from ettcli._networks import heyoka_parameters, load_weights, network_expression, numpy_forward, save_weights, \
+    siren_init
+from ettcli._torchnet import TorchNetwork
+
+
+def spec(**kw):
+    base = dict(inputs=["a", "b", "c"], hidden=[8, 8], outputs=2, activation="sin", omega0=30.0,
+                input_bounds=[[-1, 2], [0, 5], [-3, -1]])
+    base.update(kw)
+    return NetworkSpec.model_validate(base)
+
+
+def reference_torch(sp, layers, x):
+    """The paper's eq. (SIREN) with torch.nn.Linear, written out independently of ettcli."""
+    lo = torch.tensor([b[0] for b in sp.input_bounds], dtype=torch.float64)
+    hi = torch.tensor([b[1] for b in sp.input_bounds], dtype=torch.float64)
+    z = 2 * (x - lo) / (hi - lo) - 1
+    lins = [torch.nn.Linear(W.shape[1], W.shape[0], dtype=torch.float64) for W, _ in layers]
+    for lin, (W, b) in zip(lins, layers):
+        lin.weight.data = torch.tensor(W)
+        lin.bias.data = torch.tensor(b)
+    act = {"sin": lambda v: torch.sin(sp.omega0 * v), "tanh": torch.tanh}[sp.activation]
+    for lin in lins[:-1]:
+        if sp.activation == "sin":  # sin(omega0 W x + b): omega0 scales the weights, not the bias
+            z = torch.sin(sp.omega0 * (z @ lin.weight.T) + lin.bias)
+        else:
+            z = act(lin(z))
+    return lins[-1](z)
+
+
+@pytest.mark.parametrize("activation", ["sin", "tanh"])
+def test_heyoka_matches_torch(activation):
+    sp = spec(activation=activation, omega0=30.0 if activation == "sin" else None)
+    layers = siren_init(sp, np.random.default_rng(7))
+    a, b, c = hy.make_vars("a", "b", "c")
+    out = network_expression(sp, [a, b, c], par_offset=0)
+    cf = hy.cfunc(out, [a, b, c])
+    x = np.random.default_rng(8).uniform([-1, 0, -3], [2, 5, -1], size=(200, 3))
+    got = cf(np.ascontiguousarray(x.T), pars=np.repeat(heyoka_parameters(sp, layers)[:, None], 200, axis=1)).T
+    ref = reference_torch(sp, layers, torch.tensor(x)).detach().numpy()
+    # double precision through 3 layers of ~8-term sums: agreement to ~10 ulp of O(1) values
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(numpy_forward(sp, layers, x), ref, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(TorchNetwork(sp, layers)(torch.tensor(x)).detach().numpy(), ref, rtol=0, atol=1e-13)
+
+
+def test_weights_roundtrip_h5_and_state_dict(tmp_path):
+    sp = spec()
+    layers = siren_init(sp, np.random.default_rng(1))
+    save_weights(tmp_path / "w.h5", layers)
+    for (W, b), (W2, b2) in zip(layers, load_weights(sp, tmp_path / "w.h5", "w")):
+        assert (W == W2).all() and (b == b2).all()
+    net = TorchNetwork(sp, layers)
+    torch.save(net.state_dict(), tmp_path / "w.pt")
+    for (W, b), (W2, b2) in zip(layers, load_weights(sp, tmp_path / "w.pt", "w")):
+        assert (W == W2).all() and (b == b2).all()
+
+
+def test_wrong_shape_names_the_layer(tmp_path):
+    sp = spec()
+    layers = siren_init(sp, np.random.default_rng(1))
+    layers[1] = (np.zeros((8, 7)), layers[1][1])
+    save_weights(tmp_path / "w.h5", layers)
+    with pytest.raises(InputError, match=r"layer 1: W1 has shape \(8, 7\), expected \(8, 8\)"):
+        load_weights(sp, tmp_path / "w.h5", "case.yaml: networks.u.weights")
+
+
+def test_wrong_layer_count_and_missing_file(tmp_path):
+    sp = spec()
+    layers = siren_init(sp, np.random.default_rng(1))[:2]
+    save_weights(tmp_path / "w.h5", layers)
+    with pytest.raises(InputError, match="has 2 layers"):
+        load_weights(sp, tmp_path / "w.h5", "w")
+    with pytest.raises(InputError, match="not found"):
+        load_weights(sp, tmp_path / "missing.h5", "w")
+    (tmp_path / "w.txt").write_text("x")
+    with pytest.raises(InputError, match="suffix"):
+        load_weights(sp, tmp_path / "w.txt", "w")
+
+
+def test_siren_init_bounds():
+    sp = spec(hidden=[64, 64])
+    layers = siren_init(sp, np.random.default_rng(0))
+    assert np.abs(layers[0][0]).max() <= 1 / 3  # U(-1/n, 1/n), n = 3 inputs
+    assert np.abs(layers[1][0]).max() <= np.sqrt(6 / 64) / 30
+    assert np.abs(layers[1][0]).max() > 0.9 * np.sqrt(6 / 64) / 30  # drawn over the whole range
