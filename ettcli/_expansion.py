@@ -1,0 +1,252 @@
+"""The ETT engine: event and fixed-time maps from Taylor coefficients in time.
+
+Formulation (the lean one; the paper's rescaled-time formulation is in
+:mod:`ettcli._expansion_rescaled` and gives the same map):
+
+1. integrate the nominal trajectory with the case's terminal event: event time ``T``;
+2. integrate the order-``k`` variational equations w.r.t. the expansion variables ``d``
+   (chosen initial states and parameters) in physical time up to ``T``;
+3. at ``T`` ask heyoka for the Taylor coefficients in time of every component of the
+   variational state (``step(max_delta_t=0, write_tc=True)``). Component
+   ``d^a x_c`` has coefficients ``(1/j!) d^j/dt^j d^a x_c (T)``, so
+   ``x_c(T + dt; d) = sum_{a,j} tc[(c, a), j] / a! d^a dt^j``: the state as a polynomial in
+   ``(d, dt)``;
+4. compose the event function's Taylor expansion with it: ``G(d, dt) = g(x(T+dt; d), p+dp, T+dt)``;
+5. solve ``G(d, dt) = 0`` for ``dt(d)`` (:func:`~ettcli._map_inversion.solve_implicit`) and
+   substitute it into the state polynomials.
+
+A fixed final time (``event: {time: T}``) is step 2 alone: the State Transition Tensors.
+"""
+
+from __future__ import annotations
+
+import logging
+from datetime import datetime, timezone
+
+import numpy as np
+
+from ._cache import IntegratorCache
+from ._errors import GrazingEvent, NonFiniteValues, NumericalError
+from ._ettmap import EttMap
+from ._event_function import event_taylor, substitution_rows
+from ._integrators import VarIntegrator, find_event, reset, variational_integrator
+from ._map_inversion import SingularJacobian, solve_implicit
+from ._polynomial import basis
+from ._system import System
+
+__all__ = ["expand", "GRAZING_COSINE"]
+
+log = logging.getLogger("ett")
+
+#: Grazing: the cosine of the angle between the trajectory's velocity (f, 1) and the
+#: normal (grad_x g, dg/dt) of the event manifold, in (state, time) space. Near tangency the
+#: expansion of dt(d) converges only for |d| below ~cos^2 (in the units of the state), so
+#: below 1e-7 its region is under ~1e-14: smaller than rounding. That is an error.
+GRAZING_COSINE = 1e-7
+#: Between GRAZING_COSINE and this, expand warns that the map's validity region is small.
+NEAR_GRAZING_COSINE = 1e-3
+
+
+class _Stage:
+    """Optional progress reporting: ``stage(name)`` context managers."""
+
+    def __init__(self, progress=None):
+        self.progress = progress
+
+    def __call__(self, text: str):
+        if self.progress is None:
+            import contextlib
+
+            return contextlib.nullcontext()
+        return self.progress.stage(text)
+
+
+def _check_finite(arr, what: str, t: float, system: System):
+    if not np.all(np.isfinite(arr)):
+        raise NonFiniteValues(f"{system.case.at('dynamics')} {what} became non-finite at t = {t:.17g}; the "
+                              "dynamics or the network may be singular along the nominal trajectory")
+
+
+def integrate_variational(system: System, vi: VarIntegrator, t_final: float) -> None:
+    ta = vi.ta
+    reset(ta, system.t0, system.x0, system.par_values, ic=vi.ic)
+    res = ta.propagate_until(t_final)
+    _check_finite(ta.state, "the variational state", ta.time, system)
+    import heyoka as hy
+
+    if res[0] != hy.taylor_outcome.time_limit:
+        raise NumericalError(f"{system.case.at('dynamics')} the variational integration stopped at "
+                             f"t = {ta.time:.17g} ({res[0]}) before t = {t_final:.17g}")
+
+
+def state_polynomials_tc(vi: VarIntegrator, tc: np.ndarray, order: int) -> np.ndarray:
+    """All states as polynomials in ``(d, dt)`` over ``basis(m + 1, order)`` from Taylor coefficients."""
+    m = len(vi.vargs)
+    big = basis(m + 1, order)
+    small = basis(m, order)
+    deg = vi.mindex.sum(axis=1)
+    rows, cols, src_i, src_j, scale = [], [], [], [], []
+    fact = small.factorials[small.index(vi.mindex)]
+    for j in range(order + 1):
+        sel = np.flatnonzero(deg + j <= order)
+        ex = np.hstack([vi.mindex[sel], np.full((len(sel), 1), j)])
+        rows.append(vi.components[sel])
+        cols.append(big.index(ex))
+        src_i.append(sel)
+        src_j.append(np.full(len(sel), j))
+        scale.append(1.0 / fact[sel])
+    rows, cols, src_i, src_j, scale = map(np.concatenate, (rows, cols, src_i, src_j, scale))
+    if tc.shape[1] <= order:
+        raise NumericalError(f"the integrator's Taylor order {tc.shape[1] - 1} is below the expansion order {order}; "
+                             "tighten settings.integrator.tolerance")
+    X = np.zeros((vi.n_orig, big.n_terms))
+    X[rows, cols] = tc[src_i, src_j] * scale
+    return X
+
+
+def state_polynomials(vi: VarIntegrator, state: np.ndarray, order: int) -> np.ndarray:
+    """All states as polynomials in ``d`` over ``basis(m, order)`` from the variational state."""
+    m = len(vi.vargs)
+    small = basis(m, order)
+    idx = small.index(vi.mindex)
+    X = np.zeros((vi.n_orig, small.n_terms))
+    X[vi.components, idx] = state / small.factorials[idx]
+    return X
+
+
+def _provenance(system: System, formulation: str) -> dict:
+    import heyoka as hy
+
+    from . import __version__
+
+    case = system.case
+    return {
+        "case_name": case.name,
+        "case_sha256": case.sha256,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
+        "ettcli_version": __version__,
+        "heyoka_version": hy.__version__,
+        "numpy_version": np.__version__,
+        "formulation": formulation,
+        "t0": system.t0,
+        "integrator_tolerance": case.settings.integrator.tolerance,
+        "weights_sha256": dict(system.weights_sha256),
+    }
+
+
+def _outputs_from(system: System, outputs: list[str], state_coeffs: np.ndarray, t_coeffs: np.ndarray) -> np.ndarray:
+    rows = []
+    for o in outputs:
+        rows.append(t_coeffs if o == "t" else state_coeffs[system.state_names.index(o)])
+    return np.array(rows)
+
+
+def event_time_polynomial(system: System, G: np.ndarray, m: int, order: int, t_event: float) -> np.ndarray:
+    """Solve ``G(d, dt) = 0`` (``G`` over ``basis(m+1, order)``, constant already checked) for ``dt(d)``."""
+    G = G.copy()
+    G[0] = 0.0
+    try:
+        return solve_implicit(G[None, :], m, order)[0]
+    except SingularJacobian:
+        raise GrazingEvent(f"{system.case.at('event.expression')} the nominal trajectory is tangent to the event "
+                           f"manifold at t = {t_event:.17g} (dg/dt = 0): the event time has no expansion; move the "
+                           "nominal point or choose another event") from None
+
+
+def check_grazing(system: System, gpoly: np.ndarray, args: list[str], velocity: np.ndarray, t_event: float) -> float:
+    """Raise :class:`GrazingEvent` if the trajectory is tangent to the manifold; return the cosine.
+
+    ``gpoly[1:1+len(args)]`` is the gradient of ``g`` w.r.t. ``args``; ``velocity`` is
+    ``(f, 1)``: the time derivatives of all states, then 1 for time.
+    """
+    grad = np.zeros(len(velocity))
+    for i, a in enumerate(args):
+        j = len(velocity) - 1 if a == "t" else (system.state_names.index(a) if a in system.state_names else None)
+        if j is not None:
+            grad[j] = gpoly[1 + i]
+    if "t" not in args:
+        velocity = velocity[:-1]
+        grad = grad[:-1]
+    den = np.linalg.norm(grad) * np.linalg.norm(velocity)
+    cosine = abs(float(grad @ velocity)) / den if den > 0 else 0.0
+    if cosine < GRAZING_COSINE:
+        raise GrazingEvent(f"{system.case.at('event.expression')} the nominal trajectory grazes the event manifold "
+                           f"at t = {t_event:.17g} (cosine between trajectory and normal {cosine:.2e} < "
+                           f"{GRAZING_COSINE:g}): the event time is not a usable smooth function of the inputs; move "
+                           "the nominal point or choose another event")
+    if cosine < NEAR_GRAZING_COSINE:
+        log.warning("the nominal trajectory is nearly tangent to the event manifold (cosine %.2e): the ETT's "
+                    "region of validity will be small", cosine)
+    return cosine
+
+
+def expand(system: System, cache: IntegratorCache | None = None, progress=None) -> EttMap:
+    """Compute the ETTs (or STTs, for a fixed final time) of ``system``'s case."""
+    cache = cache or IntegratorCache(enabled=False)
+    stage = _Stage(progress)
+    case = system.case
+    c = case.model
+    k = c.expansion.order
+    names = list(c.expansion.variables)
+    m = len(names)
+    outputs = case.outputs
+    attrs = _provenance(system, "taylor-coefficients")
+    nominal_in = np.array([c.initial_state[v] if v in c.state else c.parameters[v] for v in names])
+
+    if c.is_event:
+        with stage("finding the nominal event"):
+            t_event, _ = find_event(system, cache)
+    else:
+        t_event = float(c.event.time)
+    with stage(f"building the order-{k} variational system in {m} variables"):
+        vi, source = variational_integrator(system, names, k, cache)
+    attrs["integrator_source"] = source
+    log.info("variational integrator: %s (%d equations)", source, len(vi.ic))
+    with stage(f"integrating the variational equations to t = {t_event:.6g}"):
+        integrate_variational(system, vi, t_event)
+    ta = vi.ta
+
+    if not c.is_event:
+        X = state_polynomials(vi, ta.state, k)
+        tpoly = basis(m, k).constant(t_event)
+        coeffs = _outputs_from(system, outputs, X, tpoly)
+        attrs["t_final"] = t_event
+        return EttMap("time", k, names, outputs, nominal_in, coeffs[:, 0].copy(), coeffs,
+                      c.uncertainty, attrs)
+
+    with stage("expanding the event"):
+        et = event_taylor(system, names, k, cache)
+        big = basis(m + 1, k)
+        small = basis(m, k)
+        # Newton-polish the nominal event time on the variational trajectory itself
+        for _ in range(4):
+            ta.step(max_delta_t=0.0, write_tc=True)
+            _check_finite(ta.tc, "the Taylor coefficients", ta.time, system)
+            X = state_polynomials_tc(vi, ta.tc, k)
+            gpoly = et.coefficients(X[:, 0], ta.time, system.par_values)
+            rows = substitution_rows(et, system, names, X, m + 1, m, k)
+            G = basis(len(et.args), k).compose(gpoly, rows, big)
+            g0, dg_dt = gpoly[0], G[1 + m]
+            if g0 == 0.0 or dg_dt == 0.0 or abs(g0 / dg_dt) <= 4 * np.finfo(float).eps * max(1.0, abs(ta.time)):
+                break
+            ta.propagate_until(ta.time - g0 / dg_dt)
+        t_event = float(ta.time)
+        velocity = np.r_[X[:, 1 + m], 1.0]  # d x / d dt at d = 0: the right-hand side
+        attrs["grazing_cosine"] = check_grazing(system, gpoly, et.args, velocity, t_event)
+        if dg_dt != 0 and abs(g0 / dg_dt) > 1e-9 * max(1.0, abs(t_event)):
+            raise NumericalError(f"{case.at('event.expression')} could not locate the event precisely "
+                                 f"(residual time {g0 / dg_dt:.3g}); tighten settings.integrator.tolerance")
+        attrs["event_residual"] = float(g0)
+    with stage("inverting the event map"):
+        dt = event_time_polynomial(system, G, m, k, t_event)
+        subs = np.vstack([small.identity(), dt[None, :]])
+        Xe = big.compose(X, subs, small)
+        tpoly = dt.copy()
+        tpoly[0] = t_event
+        coeffs = _outputs_from(system, outputs, Xe, tpoly)
+    if not np.all(np.isfinite(coeffs)):
+        raise NonFiniteValues(f"{case.at('expansion')} the ETT coefficients are not finite")
+    attrs["t_event"] = t_event
+    attrs["event_expression"] = c.event.expression
+    attrs["event_direction"] = c.event.direction
+    return EttMap("event", k, names, outputs, nominal_in, coeffs[:, 0].copy(), coeffs, c.uncertainty, attrs)

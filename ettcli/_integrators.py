@@ -1,0 +1,132 @@
+"""Building (and caching) the heyoka integrators a case needs.
+
+* :func:`event_integrator`: the plain system with the case's terminal event, to find the
+  nominal event time;
+* :func:`variational_integrator`: the order-``k`` variational system (``var_ode_sys``) with
+  respect to chosen states and parameters, with the index tables that map its state vector
+  to ``(component, multi-index)``.
+
+Both are cached by structure (:mod:`ettcli._cache`); before each use every runtime value
+(time, state, parameters, variational initial conditions) is reset here, so a cached
+integrator never leaks state from an earlier run.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._cache import IntegratorCache
+from ._errors import EventNotReached, NonFiniteValues
+from ._system import System
+
+__all__ = ["VarIntegrator", "variational_integrator", "event_integrator", "find_event", "reset", "integrator_kwargs"]
+
+DIRECTIONS = {"increasing": "positive", "decreasing": "negative", "any": "any"}
+
+
+def integrator_kwargs(system: System) -> dict:
+    s = system.case.settings.integrator
+    return {"tol": s.tolerance, "compact_mode": s.compact_mode, "high_accuracy": s.high_accuracy}
+
+
+def _options_key(system: System) -> tuple:
+    s = system.case.settings.integrator
+    return (s.tolerance, s.compact_mode, s.high_accuracy)
+
+
+@dataclass
+class VarIntegrator:
+    """A variational integrator plus what is needed to read its state."""
+
+    ta: object
+    n_orig: int
+    vargs: list[str]
+    order: int
+    ic: np.ndarray  # full initial state vector as built (variational part: identity/zeros)
+    components: np.ndarray  # (n_state,) original-state component of each entry
+    mindex: np.ndarray  # (n_state, n_vargs) differentiation multi-index of each entry
+    build_seconds: float = 0.0
+
+
+def variational_integrator(system: System, vargs: list[str], order: int, cache: IntegratorCache,
+                           ode=None, n_orig: int | None = None, tag: str = "var",
+                           extra_symbols: dict | None = None) -> tuple[VarIntegrator, str]:
+    """The order-``order`` variational integrator w.r.t. ``vargs`` (state or parameter names).
+
+    ``ode``/``n_orig``/``extra_symbols`` allow an augmented system (the
+    rescaled-time formulation); by default the case's own system.
+    """
+    import heyoka as hy
+
+    ode = system.ode if ode is None else ode
+    n_orig = system.n_states if n_orig is None else n_orig
+    symbols = dict(extra_symbols or {})
+    key = system.structure_key(tag, [str(l) + "=" + str(r) for l, r in ode], vargs, order, _options_key(system))
+
+    def build():
+        t = time.perf_counter()
+        args = [symbols[v] if v in symbols else system.symbol(v) for v in vargs]
+        vsys = hy.var_ode_sys(ode, args, order=order)
+        ta = hy.taylor_adaptive(vsys, [0.0] * n_orig, **integrator_kwargs(system))
+        n = len(ta.state)
+        mi = np.array([ta.get_mindex(i) for i in range(n)], dtype=np.int64)
+        return VarIntegrator(ta=ta, n_orig=n_orig, vargs=list(vargs), order=order, ic=ta.state.copy(),
+                             components=mi[:, 0].copy(), mindex=mi[:, 1:].copy(),
+                             build_seconds=time.perf_counter() - t)
+
+    return cache.get(key, build)
+
+
+def reset(ta, t0: float, x0: np.ndarray, pars: np.ndarray, ic: np.ndarray | None = None) -> None:
+    """Put every runtime value of ``ta`` back: time, state (and variational ICs), parameters."""
+    if ic is not None:
+        ta.state[:] = ic
+    ta.state[: len(x0)] = x0
+    # an integrator holds only the parameters its equations use (the lowest indices up to
+    # the highest used); the rest (e.g. a parameter used only by the event) is not there
+    npar = len(ta.pars)
+    ta.pars[:] = pars[:npar] if len(pars) >= npar else np.r_[pars, np.zeros(npar - len(pars))]
+    ta.time = t0
+    if ta.with_events:
+        ta.reset_cooldowns()
+
+
+def event_integrator(system: System, cache: IntegratorCache):
+    """The plain system with the case's event as a terminal event."""
+    import heyoka as hy
+
+    ev = system.case.model.event
+    direction = getattr(hy.event_direction, DIRECTIONS[ev.direction])
+    key = system.structure_key("event", str(system.event), ev.direction, _options_key(system))
+
+    def build():
+        return hy.taylor_adaptive(system.ode, system.x0,
+                                  t_events=[hy.t_event(system.event, direction=direction)],
+                                  **integrator_kwargs(system))
+
+    return cache.get(key, build)
+
+
+def find_event(system: System, cache: IntegratorCache) -> tuple[float, np.ndarray]:
+    """Integrate the nominal trajectory to the event; return ``(t_event, state)``."""
+    import heyoka as hy
+
+    c = system.case.model
+    ta, _ = event_integrator(system, cache)
+    reset(ta, system.t0, system.x0, system.par_values)
+    outcome = ta.propagate_until(c.event.t_max)[0]
+    if outcome == hy.taylor_outcome.err_nf_state or not np.all(np.isfinite(ta.state)):
+        raise NonFiniteValues(f"{system.case.at('dynamics')} the nominal trajectory became non-finite at "
+                              f"t = {ta.time:.17g} before the event; check the dynamics and initial_state")
+    if int(outcome) != -1:
+        cf = hy.cfunc([system.event], system.state_vars)
+        final = float(cf(ta.state, pars=system.par_values[: cf.nparams], time=ta.time)[0])
+        raise EventNotReached(
+            f"{system.case.at('event.expression')} {c.event.expression!r} does not cross zero "
+            f"({c.event.direction}) between t0 = {c.t0} and event.t_max = {c.event.t_max} "
+            f"(value at t_max: {final:.6g}; a trajectory that only touches the manifold is not a crossing); "
+            "increase event.t_max, or check direction and initial_state")
+    return float(ta.time), ta.state.copy()

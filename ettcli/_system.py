@@ -1,0 +1,184 @@
+"""The heyoka ODE system of a case: variables, runtime parameters, right-hand sides, event.
+
+Every number that a user may change without changing the *structure* of the system is a
+runtime parameter (``hy.par``): the physical parameters first (in the order of the case's
+``parameters:``), then each network's weights and biases (in the order of ``networks:``).
+New parameter values or new weights therefore reuse a cached integrator.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._case import LoadedCase
+from ._errors import InputError
+from ._expr import parse
+from ._networks import file_sha256, heyoka_parameters, load_weights, network_expression
+
+__all__ = ["System", "build_system"]
+
+
+@dataclass
+class System:
+    """A case turned into heyoka expressions. Numeric core: no I/O beyond loading weights."""
+
+    case: LoadedCase
+    state_names: list[str]
+    state_vars: list
+    rhs: list
+    par_names: list[str]
+    par_values: np.ndarray
+    event: object | None  # heyoka expression of the event function, or None (fixed time)
+    weights_sha256: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def ode(self) -> list[tuple]:
+        return list(zip(self.state_vars, self.rhs))
+
+    @property
+    def x0(self) -> np.ndarray:
+        c = self.case.model
+        return np.array([c.initial_state[s] for s in self.state_names], dtype=np.float64)
+
+    @property
+    def t0(self) -> float:
+        return float(self.case.model.t0)
+
+    def symbol(self, name: str):
+        """The heyoka symbol of a state (variable) or physical parameter (``hy.par``)."""
+        import heyoka as hy
+
+        if name in self.state_names:
+            return self.state_vars[self.state_names.index(name)]
+        return hy.par[self.par_names.index(name)]
+
+    def structure_key(self, *extra) -> str:
+        """Hash of everything that shapes a compiled integrator (not parameter values)."""
+        import heyoka as hy
+
+        h = hashlib.sha256()
+        for part in (hy.__version__, self.state_names, [str(r) for r in self.rhs], len(self.par_values), *extra):
+            h.update(repr(part).encode())
+            h.update(b"\0")
+        return h.hexdigest()[:32]
+
+
+class _Resolver:
+    """Name resolution for case expressions, with lazy definitions and networks."""
+
+    def __init__(self, case: LoadedCase, state_vars: dict, par_index: dict, net_offsets: dict):
+        import heyoka as hy
+
+        self.case = case
+        self.values = {**state_vars, **{n: hy.par[i] for n, i in par_index.items()}, "t": hy.time}
+        self.net_offsets = net_offsets
+        self.net_outputs: dict[str, list] = {}
+        self.in_progress: list[str] = []
+        c = case.model
+        self.known = sorted(list(state_vars) + list(par_index) + list(c.definitions) + ["t", "pi"]) + \
+            [f"{n}[0..{s.outputs - 1}]" for n, s in c.networks.items()]
+        self.networks = list(c.networks)
+
+    def __call__(self, name: str):
+        if name in self.values:
+            return self.values[name]
+        c = self.case.model
+        if name in c.definitions:
+            self._enter(name)
+            expr = parse(c.definitions[name], self.case.at(f"definitions.{name}"))
+            self.values[name] = self.expression(expr)
+            self.in_progress.pop()
+            return self.values[name]
+        if name in c.networks:
+            raise InputError(self.case.at("networks"), f"network {name!r} is used without an index; write "
+                                                      f"{name}[0] .. {name}[{c.networks[name].outputs - 1}]")
+        raise KeyError(name)
+
+    def _enter(self, name):
+        if name in self.in_progress:
+            cycle = " -> ".join(self.in_progress[self.in_progress.index(name):] + [name])
+            raise InputError(self.case.at("definitions"), f"circular definitions: {cycle}; break the cycle")
+        self.in_progress.append(name)
+
+    def network(self, name: str, index: int):
+        c = self.case.model
+        if name not in c.networks:
+            raise KeyError(name)
+        spec = c.networks[name]
+        if not 0 <= index < spec.outputs:
+            raise InputError(self.case.at(f"networks.{name}"), f"{name}[{index}] is out of range; the network has "
+                                                              f"{spec.outputs} outputs ({name}[0]..{name}[{spec.outputs - 1}])")
+        if name not in self.net_outputs:
+            self._enter(name)
+            ins = [self.expression(parse(e, self.case.at(f"networks.{name}.inputs[{i}]")))
+                   for i, e in enumerate(spec.inputs)]
+            self.net_outputs[name] = network_expression(spec, ins, self.net_offsets[name])
+            self.in_progress.pop()
+        return self.net_outputs[name][index]
+
+    def expression(self, expr):
+        import heyoka as hy
+
+        value = expr.evaluate(self, self.network, backend="heyoka")
+        return value if isinstance(value, hy.expression) else hy.expression(float(value))
+
+
+def depends_on_time(expr) -> bool:
+    import heyoka as hy
+
+    return str(hy.subs(expr, {hy.time: hy.make_vars("ett_time_")})) != str(expr)
+
+
+def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights: bool = True) -> System:
+    """Build the heyoka system of ``case``.
+
+    ``weights`` maps network names to layer lists and overrides the files named by the case
+    (used by ``ett train``); with ``need_weights=False`` a network without weights gets
+    zeros (only the structure is needed, e.g. to train it).
+    """
+    import heyoka as hy
+
+    c = case.model
+    svars = hy.make_vars(*c.state)
+    svars = list(svars) if isinstance(svars, list) else [svars]
+    par_names = list(c.parameters)
+    par_values = [float(v) for v in c.parameters.values()]
+    offsets = {}
+    wsha = {}
+    for name, spec in c.networks.items():
+        offsets[name] = len(par_names)
+        where = case.at(f"networks.{name}.weights")
+        if weights is not None and name in weights:
+            from ._networks import _check_layers
+
+            layers = _check_layers(spec, weights[name], where)
+        elif spec.weights is None:
+            if need_weights:
+                raise InputError(where, "missing: this network has no weights; train it with 'ett train' or set "
+                                        "'weights: path/to/file.h5'")
+            layers = None
+        else:
+            path = case.resolve(spec.weights)
+            layers = load_weights(spec, path, where)
+            wsha[name] = file_sha256(path)
+        vals = heyoka_parameters(spec, layers) if layers is not None else np.zeros(spec.n_parameters)
+        par_names += [f"{name}.{i}" for i in range(spec.n_parameters)]
+        par_values += list(vals)
+    par_index = {n: i for i, n in enumerate(c.parameters)}
+    res = _Resolver(case, dict(zip(c.state, svars)), par_index, offsets)
+    rhs = [res.expression(parse(c.dynamics[s], case.at(f"dynamics.{s}"))) for s in c.state]
+    event = None
+    if c.is_event:
+        event = res.expression(parse(c.event.expression, case.at("event.expression")))
+        if not (hy.get_variables(event) or depends_on_time(event)):
+            raise InputError(case.at("event.expression"), f"{c.event.expression!r} depends on no state and not on "
+                                                          "t; an event must change along the trajectory")
+    return System(case=case, state_names=list(c.state), state_vars=svars, rhs=rhs, par_names=par_names,
+                  par_values=np.array(par_values, dtype=np.float64), event=event, weights_sha256=wsha)
