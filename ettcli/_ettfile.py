@@ -1,0 +1,157 @@
+"""Reading and writing ETT files (HDF5, format version 1; spec: ``docs/ett-format.md``).
+
+``path`` may be ``"-"``: writing then goes to stdout, reading comes from stdin, so that
+``ett expand case.yaml -o - | ett propagate -`` works in a pipe.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ._atomic import atomic_path
+from ._config import validate_uncertainty
+from ._errors import FileFormatError
+from ._ettmap import EttMap
+from ._polynomial import basis
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "write_ett", "read_ett", "ett_bytes"]
+
+FORMAT = "ett"
+FORMAT_VERSION = 1
+
+_ROOT_ATTRS = ("case_name", "case_sha256", "created", "ettcli_version", "heyoka_version")
+
+
+def _str_array(values):
+    import h5py
+
+    return np.array([str(v) for v in values], dtype=h5py.string_dtype())
+
+
+def _write(f, m: EttMap, extra: dict | None = None) -> None:
+    import h5py
+
+    f.attrs["format"] = FORMAT
+    f.attrs["format_version"] = FORMAT_VERSION
+    f.attrs["kind"] = m.kind
+    f.attrs["order"] = int(m.order)
+    for k in _ROOT_ATTRS:
+        f.attrs[k] = str(m.attrs.get(k, ""))
+    f.create_dataset("variables", data=_str_array(m.variables))
+    f.create_dataset("outputs", data=_str_array(m.outputs))
+    g = f.create_group("nominal")
+    g.create_dataset("inputs", data=np.asarray(m.nominal_inputs, dtype=np.float64))
+    g.create_dataset("outputs", data=np.asarray(m.nominal_outputs, dtype=np.float64))
+    f.create_dataset("exponents", data=m.exponents.astype(np.int32))
+    f.create_dataset("coefficients", data=np.asarray(m.coefficients, dtype=np.float64))
+    if m.uncertainty:
+        doc = {k: v.model_dump(exclude_none=True) for k, v in m.uncertainty.items()}
+        f.create_dataset("uncertainty", data=json.dumps(doc), dtype=h5py.string_dtype())
+    meta = f.create_group("metadata")
+    for k, v in m.attrs.items():
+        if k in _ROOT_ATTRS:
+            continue
+        meta.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+    for k, v in (extra or {}).items():
+        f.create_dataset(k, data=v, dtype=h5py.string_dtype() if isinstance(v, str) else None)
+
+
+def ett_bytes(m: EttMap, extra: dict | None = None) -> bytes:
+    import h5py
+
+    bio = io.BytesIO()
+    with h5py.File(bio, "w") as f:
+        _write(f, m, extra)
+    return bio.getvalue()
+
+
+def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | None = None, flag: str = "--force") -> None:
+    """Write ``m`` to ``path`` atomically, or to stdout for ``"-"``.
+
+    ``extra`` adds string datasets (e.g. ``{"case/yaml": text}`` for provenance).
+    """
+    data = ett_bytes(m, extra)
+    if str(path) == "-":
+        sys.stdout.buffer.write(data)
+        sys.stdout.buffer.flush()
+        return
+    with atomic_path(Path(path), force=force, flag=flag) as tmp:
+        tmp.write_bytes(data)
+
+
+def read_ett(path: str | Path, where: str | None = None) -> EttMap:
+    """Read an ETT file (``"-"``: from stdin). Raises :class:`FileFormatError` if it is not one."""
+    import h5py
+
+    where = where or str(path)
+    if str(path) == "-":
+        data = sys.stdin.buffer.read()
+        if not data:
+            raise FileFormatError(f"{where}: stdin is empty; pipe an ETT file, e.g. 'ett expand case.yaml -o - | ...'")
+        src = io.BytesIO(data)
+    else:
+        p = Path(path)
+        if not p.is_file():
+            raise FileFormatError(f"{where}: file not found; give an ETT file written by 'ett expand'")
+        src = p
+    try:
+        f = h5py.File(src, "r")
+    except OSError:
+        raise FileFormatError(f"{where}: not an HDF5 file; give an ETT file written by 'ett expand'") from None
+    with f:
+        fmt = f.attrs.get("format")
+        if fmt != FORMAT:
+            raise FileFormatError(f"{where}: not an ETT file (root attribute format = {fmt!r}, expected 'ett'); "
+                                  "give a file written by 'ett expand'")
+        version = int(f.attrs.get("format_version", -1))
+        if version > FORMAT_VERSION:
+            raise FileFormatError(f"{where}: ETT format version {version} is newer than this ett reads "
+                                  f"({FORMAT_VERSION}); upgrade ettcli")
+        if version < 1:
+            raise FileFormatError(f"{where}: invalid format_version {version}")
+        try:
+            variables = [v.decode() if isinstance(v, bytes) else str(v) for v in f["variables"][()]]
+            outputs = [v.decode() if isinstance(v, bytes) else str(v) for v in f["outputs"][()]]
+            order = int(f.attrs["order"])
+            exps = f["exponents"][()].astype(np.int64)
+            coeffs = f["coefficients"][()].astype(np.float64)
+            nin = f["nominal/inputs"][()]
+            nout = f["nominal/outputs"][()]
+            kind = str(f.attrs["kind"])
+            unc = None
+            if "uncertainty" in f:
+                raw = f["uncertainty"][()]
+                unc = validate_uncertainty(json.loads(raw.decode() if isinstance(raw, bytes) else raw),
+                                           f"{where}: /uncertainty")
+            attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+            if "metadata" in f:
+                for k, v in f["metadata"].attrs.items():
+                    attrs[k] = v.decode() if isinstance(v, bytes) else v
+            extra = {}
+            for name in ("case",):
+                if name in f:
+                    for k in f[name]:
+                        raw = f[name][k][()]
+                        extra[f"{name}/{k}"] = raw.decode() if isinstance(raw, bytes) else raw
+            attrs["_extra"] = extra
+        except KeyError as exc:
+            raise FileFormatError(f"{where}: malformed ETT file (missing {exc}); rewrite it with 'ett expand'") from None
+    b = basis(len(variables), order)
+    if exps.shape != b.exponents.shape or not np.array_equal(exps, b.exponents):
+        # a writer may order terms differently: reorder to ett's graded order
+        if exps.shape[1] != len(variables) or exps.shape[0] != b.n_terms:
+            raise FileFormatError(f"{where}: /exponents has shape {exps.shape}, expected {b.exponents.shape}")
+        idx = b.index(exps)
+        reordered = np.zeros_like(coeffs)
+        reordered[:, idx] = coeffs
+        coeffs = reordered
+    if coeffs.shape != (len(outputs), b.n_terms):
+        raise FileFormatError(f"{where}: /coefficients has shape {coeffs.shape}, expected {(len(outputs), b.n_terms)}")
+    if kind not in ("event", "time"):
+        raise FileFormatError(f"{where}: kind {kind!r} is neither 'event' nor 'time'")
+    return EttMap(kind, order, variables, outputs, nin, nout, coeffs, unc, attrs)
