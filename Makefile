@@ -31,6 +31,7 @@ demo: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q -e '.[bench]'
 	$(BIN)/python bench/expand.py
+	$(BIN)/python bench/polynomial.py
 
 clean:
 	rm -rf $(VENV) $(RESULTS) .pytest_cache

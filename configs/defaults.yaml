@@ -9,6 +9,12 @@ integrator:
   compact_mode: true                 # keeps the JIT build of large variational systems tractable
   high_accuracy: false
 
+engine:
+  # how the flow's multivariate Taylor expansion is computed:
+  #   directional  - univariate jets along lattice directions, recovered exactly (fast to build)
+  #   multivariate - heyoka's variational equations in all expansion variables at once
+  jets: directional
+
 cache:
   enabled: true          # cache built integrators on disk, keyed on the system's structure
   directory: null        # null: $ETT_CACHE_DIR, else $XDG_CACHE_HOME/ett, else ~/.cache/ett

@@ -45,6 +45,10 @@ class CacheSettings(Strict):
     directory: Optional[str] = None
 
 
+class EngineSettings(Strict):
+    jets: Literal["directional", "multivariate"] = "directional"
+
+
 class PropagateSettings(Strict):
     samples: int = Field(1_000_000, ge=1)
     max_moment: int = Field(4, ge=1, le=8)
@@ -61,6 +65,7 @@ class Settings(Strict):
     seed: int = 20240917
     integrator: IntegratorSettings = IntegratorSettings()
     cache: CacheSettings = CacheSettings()
+    engine: EngineSettings = EngineSettings()
     propagate: PropagateSettings = PropagateSettings()
     validate_: ValidateSettings = Field(ValidateSettings(), alias="validate")
     training: dict[str, Any] = {}

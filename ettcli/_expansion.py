@@ -20,7 +20,9 @@ A fixed final time (``event: {time: T}``) is step 2 alone: the State Transition 
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import time
 from datetime import datetime, timezone
 
 import numpy as np
@@ -48,35 +50,27 @@ NEAR_GRAZING_COSINE = 1e-3
 
 
 class _Stage:
-    """Optional progress reporting: ``stage(name)`` context managers."""
+    """Named stages: timed always (``timings``), shown as progress when a reporter is given."""
 
     def __init__(self, progress=None):
         self.progress = progress
+        self.timings: dict[str, float] = {}
 
-    def __call__(self, text: str):
+    @contextlib.contextmanager
+    def __call__(self, key: str, text: str):
+        t = time.perf_counter()
         if self.progress is None:
-            import contextlib
-
-            return contextlib.nullcontext()
-        return self.progress.stage(text)
+            yield
+        else:
+            with self.progress.stage(text):
+                yield
+        self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - t
 
 
 def _check_finite(arr, what: str, t: float, system: System):
     if not np.all(np.isfinite(arr)):
         raise NonFiniteValues(f"{system.case.at('dynamics')} {what} became non-finite at t = {t:.17g}; the "
                               "dynamics or the network may be singular along the nominal trajectory")
-
-
-def integrate_variational(system: System, vi: VarIntegrator, t_final: float) -> None:
-    ta = vi.ta
-    reset(ta, system.t0, system.x0, system.par_values, ic=vi.ic)
-    res = ta.propagate_until(t_final)
-    _check_finite(ta.state, "the variational state", ta.time, system)
-    import heyoka as hy
-
-    if res[0] != hy.taylor_outcome.time_limit:
-        raise NumericalError(f"{system.case.at('dynamics')} the variational integration stopped at "
-                             f"t = {ta.time:.17g} ({res[0]}) before t = {t_final:.17g}")
 
 
 def state_polynomials_tc(vi: VarIntegrator, tc: np.ndarray, order: int) -> np.ndarray:
@@ -180,64 +174,143 @@ def check_grazing(system: System, gpoly: np.ndarray, args: list[str], velocity: 
     return cosine
 
 
-def expand(system: System, cache: IntegratorCache | None = None, progress=None) -> EttMap:
-    """Compute the ETTs (or STTs, for a fixed final time) of ``system``'s case."""
+class MultivariateFlow:
+    """The flow's expansion from the order-k variational equations in all ``m`` variables."""
+
+    def __init__(self, system: System, vi: VarIntegrator):
+        self.system, self.vi = system, vi
+        self.k = vi.order
+        reset(vi.ta, system.t0, system.x0, system.par_values, ic=vi.ic)
+
+    def propagate_to(self, t: float) -> None:
+        import heyoka as hy
+
+        ta = self.vi.ta
+        res = ta.propagate_until(t)
+        _check_finite(ta.state, "the variational state", ta.time, self.system)
+        if res[0] != hy.taylor_outcome.time_limit:
+            raise NumericalError(f"{self.system.case.at('dynamics')} the variational integration stopped at "
+                                 f"t = {ta.time:.17g} ({res[0]}) before t = {t:.17g}")
+        ta.step(max_delta_t=0.0, write_tc=True)
+        self.time = float(ta.time)
+
+    def finite(self) -> bool:
+        return bool(np.all(np.isfinite(self.vi.ta.tc)))
+
+    def state_polys(self) -> np.ndarray:
+        return state_polynomials(self.vi, self.vi.ta.state, self.k)
+
+    def state_time_polys(self) -> np.ndarray:
+        return state_polynomials_tc(self.vi, self.vi.ta.tc, self.k)
+
+
+def characteristic_scales(case, names: list[str]) -> np.ndarray:
+    """A deviation size per variable (from the case's uncertainty, else 1).
+
+    Only used to balance rounding in the directional recovery: the map itself does not
+    depend on it.
+    """
+    scales = np.ones(len(names))
+    unc = case.model.uncertainty or {}
+    for key, dist in unc.items():
+        kind = dist.distribution
+        if kind == "mvnormal":
+            for v, var in zip(dist.variables, np.diag(dist.covariance)):
+                scales[names.index(v)] = np.sqrt(var)
+            continue
+        if kind == "normal":
+            sc = dist.std
+        elif kind == "uniform":
+            lo, hi = dist.bounds
+            sc = max(abs(lo), abs(hi))
+        else:
+            sc = np.sqrt(abs(dist.raw[1])) if len(dist.raw) > 1 else abs(dist.raw[0])
+        if sc > 0 and np.isfinite(sc):
+            scales[names.index(key)] = sc
+    return scales
+
+
+def make_flow(system: System, names: list[str], k: int, cache: IntegratorCache, method: str):
+    from ._integrators import _options_key, integrator_kwargs
+
+    if method == "multivariate":
+        vi, source = variational_integrator(system, names, k, cache)
+        return MultivariateFlow(system, vi), vi, source
+    from ._jets import DirectionalFlow, directional_integrator
+
+    di, source = directional_integrator(system, names, k, cache, _options_key(system), integrator_kwargs(system))
+    return DirectionalFlow(system, di, characteristic_scales(system.case, names)), di, source
+
+
+def expand(system: System, cache: IntegratorCache | None = None, progress=None, method: str | None = None) -> EttMap:
+    """Compute the ETTs (or STTs, for a fixed final time) of ``system``'s case.
+
+    ``method`` chooses how the flow's multivariate expansion is obtained: ``directional``
+    (jets along lattice directions, :mod:`ettcli._jets`) or ``multivariate`` (the
+    variational equations in all expansion variables at once); default from the settings.
+    """
     cache = cache or IntegratorCache(enabled=False)
     stage = _Stage(progress)
     case = system.case
     c = case.model
+    method = method or case.settings.engine.jets
     k = c.expansion.order
     names = list(c.expansion.variables)
     m = len(names)
     outputs = case.outputs
     attrs = _provenance(system, "taylor-coefficients")
+    attrs["jets"] = method
     nominal_in = np.array([c.initial_state[v] if v in c.state else c.parameters[v] for v in names])
 
     if c.is_event:
-        with stage("finding the nominal event"):
+        with stage("event", "finding the nominal event"):
             t_event, _ = find_event(system, cache)
     else:
         t_event = float(c.event.time)
-    with stage(f"building the order-{k} variational system in {m} variables"):
-        vi, source = variational_integrator(system, names, k, cache)
+    with stage("build", f"building the order-{k} variational system in {m} variables ({method})"):
+        flow, integ, source = make_flow(system, names, k, cache, method)
     attrs["integrator_source"] = source
-    log.info("variational integrator: %s (%d equations)", source, len(vi.ic))
-    with stage(f"integrating the variational equations to t = {t_event:.6g}"):
-        integrate_variational(system, vi, t_event)
-    ta = vi.ta
+    if source == "built":
+        attrs["formulate_seconds"] = integ.formulate_seconds
+        attrs["compile_seconds"] = integ.compile_seconds
+    log.debug("variational integrator: %s", source)
+    with stage("integrate", f"integrating the variational equations to t = {t_event:.6g}"):
+        flow.propagate_to(t_event)
+    if not flow.finite():
+        raise NonFiniteValues(f"{case.at('dynamics')} the variational state became non-finite at t = {t_event:.17g}; "
+                              "the dynamics or the network may be singular along the nominal trajectory")
 
     if not c.is_event:
-        X = state_polynomials(vi, ta.state, k)
+        X = flow.state_polys()
         tpoly = basis(m, k).constant(t_event)
         coeffs = _outputs_from(system, outputs, X, tpoly)
         attrs["t_final"] = t_event
+        attrs["timings"] = stage.timings
         return EttMap("time", k, names, outputs, nominal_in, coeffs[:, 0].copy(), coeffs,
                       c.uncertainty, attrs)
 
-    with stage("expanding the event"):
+    with stage("expand_event", "expanding the event"):
         et = event_taylor(system, names, k, cache)
         big = basis(m + 1, k)
         small = basis(m, k)
         # Newton-polish the nominal event time on the variational trajectory itself
         for _ in range(4):
-            ta.step(max_delta_t=0.0, write_tc=True)
-            _check_finite(ta.tc, "the Taylor coefficients", ta.time, system)
-            X = state_polynomials_tc(vi, ta.tc, k)
-            gpoly = et.coefficients(X[:, 0], ta.time, system.par_values)
+            X = flow.state_time_polys()
+            gpoly = et.coefficients(X[:, 0], flow.time, system.par_values)
             rows = substitution_rows(et, system, names, X, m + 1, m, k)
             G = basis(len(et.args), k).compose(gpoly, rows, big)
             g0, dg_dt = gpoly[0], G[1 + m]
-            if g0 == 0.0 or dg_dt == 0.0 or abs(g0 / dg_dt) <= 4 * np.finfo(float).eps * max(1.0, abs(ta.time)):
+            if g0 == 0.0 or dg_dt == 0.0 or abs(g0 / dg_dt) <= 4 * np.finfo(float).eps * max(1.0, abs(flow.time)):
                 break
-            ta.propagate_until(ta.time - g0 / dg_dt)
-        t_event = float(ta.time)
+            flow.propagate_to(flow.time - g0 / dg_dt)
+        t_event = float(flow.time)
         velocity = np.r_[X[:, 1 + m], 1.0]  # d x / d dt at d = 0: the right-hand side
         attrs["grazing_cosine"] = check_grazing(system, gpoly, et.args, velocity, t_event)
         if dg_dt != 0 and abs(g0 / dg_dt) > 1e-9 * max(1.0, abs(t_event)):
             raise NumericalError(f"{case.at('event.expression')} could not locate the event precisely "
                                  f"(residual time {g0 / dg_dt:.3g}); tighten settings.integrator.tolerance")
         attrs["event_residual"] = float(g0)
-    with stage("inverting the event map"):
+    with stage("invert", "inverting the event map"):
         dt = event_time_polynomial(system, G, m, k, t_event)
         subs = np.vstack([small.identity(), dt[None, :]])
         Xe = big.compose(X, subs, small)
@@ -249,4 +322,5 @@ def expand(system: System, cache: IntegratorCache | None = None, progress=None) 
     attrs["t_event"] = t_event
     attrs["event_expression"] = c.event.expression
     attrs["event_direction"] = c.event.direction
+    attrs["timings"] = stage.timings
     return EttMap("event", k, names, outputs, nominal_in, coeffs[:, 0].copy(), coeffs, c.uncertainty, attrs)

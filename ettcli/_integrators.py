@@ -48,7 +48,8 @@ class VarIntegrator:
     ic: np.ndarray  # full initial state vector as built (variational part: identity/zeros)
     components: np.ndarray  # (n_state,) original-state component of each entry
     mindex: np.ndarray  # (n_state, n_vargs) differentiation multi-index of each entry
-    build_seconds: float = 0.0
+    formulate_seconds: float = 0.0  # var_ode_sys: the symbolic variational equations
+    compile_seconds: float = 0.0  # taylor_adaptive: decomposition and JIT compilation
 
 
 def variational_integrator(system: System, vargs: list[str], order: int, cache: IntegratorCache,
@@ -70,12 +71,13 @@ def variational_integrator(system: System, vargs: list[str], order: int, cache: 
         t = time.perf_counter()
         args = [symbols[v] if v in symbols else system.symbol(v) for v in vargs]
         vsys = hy.var_ode_sys(ode, args, order=order)
+        t1 = time.perf_counter()
         ta = hy.taylor_adaptive(vsys, [0.0] * n_orig, **integrator_kwargs(system))
         n = len(ta.state)
         mi = np.array([ta.get_mindex(i) for i in range(n)], dtype=np.int64)
         return VarIntegrator(ta=ta, n_orig=n_orig, vargs=list(vargs), order=order, ic=ta.state.copy(),
                              components=mi[:, 0].copy(), mindex=mi[:, 1:].copy(),
-                             build_seconds=time.perf_counter() - t)
+                             formulate_seconds=t1 - t, compile_seconds=time.perf_counter() - t1)
 
     return cache.get(key, build)
 

@@ -14,10 +14,13 @@ from ettcli import build_system, expand, load_case
 from ettcli._expansion_rescaled import expand_rescaled
 from ettcli._polynomial import basis
 
-# The maps are computed with tolerance eps; rounding accumulates through ~10^2 operations
-# per coefficient (integration steps, composition), so 1e-12 relative to the largest
-# coefficient of the same output is a tight but safe bound.
-RTOL = 1e-12
+# Tolerances, relative to the largest coefficient of the same output and degree:
+# * multivariate: every coefficient is integrated with tolerance eps and rounding accumulates
+#   through ~10^2 operations (steps, compositions): 1e-12 is tight but safe;
+# * directional: the degree-j recovery has condition number up to ~1e2 (j = 4), and the
+#   event inversion cancels terms ~50x larger than the result: 2e-11 at degree 4.
+RTOL = {"multivariate": 1e-12, "directional": 2e-11}
+METHODS = ["directional", "multivariate"]
 
 
 def taylor_of(exprs, args, point, order):
@@ -33,38 +36,51 @@ def taylor_of(exprs, args, point, order):
     return out
 
 
-def assert_coeffs_close(got, ref):
+def assert_coeffs_close(got, ref, rtol, order=4, nvars=None):
     assert got.shape == ref.shape
-    # an output that vanishes identically (v at a maximum of x) is all rounding noise: scale
-    # it by the map's largest coefficient instead of its own
-    scale = np.maximum(np.abs(ref).max(axis=1, keepdims=True), 1e-3 * np.abs(ref).max())
-    err = np.abs(got - ref) / scale
-    assert err.max() <= RTOL, f"max error {err.max():.3e} relative to each output's largest coefficient"
+    b = basis(nvars if nvars is not None else _nvars(ref.shape[1], order), order)
+    worst = 0.0
+    for sl in b.degree_slices:
+        # a block that vanishes identically (v at a maximum of x) is all rounding noise:
+        # scale it by the map's largest coefficient instead of its own
+        scale = np.maximum(np.abs(ref[:, sl]).max(axis=1, keepdims=True), 1e-3 * np.abs(ref).max())
+        worst = max(worst, (np.abs(got[:, sl] - ref[:, sl]) / scale).max())
+    assert worst <= rtol, f"max error {worst:.3e} relative to the largest coefficient of its output and degree"
 
 
-def test_harmonic_event_map_matches_closed_form(write_case):
+def _nvars(n_terms, order):
+    n = 1
+    while basis(n, order).n_terms < n_terms:
+        n += 1
+    assert basis(n, order).n_terms == n_terms
+    return n
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_harmonic_event_map_matches_closed_form(write_case, method):
     case = load_case(write_case(harmonic()))
-    m = expand(build_system(case))
+    m = expand(build_system(case), method=method)
     x, v, k = hy.make_vars("x", "v", "k")
     xf = hy.sqrt(x * x + v * v / k)
     tstar = hy.atan2(v / hy.sqrt(k), x) / hy.sqrt(k)
     ref = taylor_of([xf, hy.expression(0.0), tstar], [x, v, k], [0.3, 1.1, 2.5], 4)
     assert m.outputs == ["x", "v", "t"]
-    assert_coeffs_close(m.coefficients[[0, 2]], ref[[0, 2]])
+    assert_coeffs_close(m.coefficients[[0, 2]], ref[[0, 2]], RTOL[method])
     # v at the event is zero identically in d: every coefficient vanishes to rounding
-    assert np.abs(m.coefficients[1]).max() < 1e-13
+    assert np.abs(m.coefficients[1]).max() < 1e-12
 
 
-def test_harmonic_fixed_time_stts_match_closed_form(write_case):
+@pytest.mark.parametrize("method", METHODS)
+def test_harmonic_fixed_time_stts_match_closed_form(write_case, method):
     case = load_case(write_case(harmonic(event={"time": 1.7}, t0=0.2)))
-    m = expand(build_system(case))
+    m = expand(build_system(case), method=method)
     assert m.kind == "time"
     x, v, k = hy.make_vars("x", "v", "k")
     w, tt = hy.sqrt(k), 1.5
     xs = x * hy.cos(w * tt) + v / w * hy.sin(w * tt)
     vs = -x * w * hy.sin(w * tt) + v * hy.cos(w * tt)
     ref = taylor_of([xs, vs], [x, v, k], [0.3, 1.1, 2.5], 4)
-    assert_coeffs_close(m.coefficients, ref)
+    assert_coeffs_close(m.coefficients, ref, RTOL[method])
 
 
 def forced(**over):
@@ -81,26 +97,29 @@ def forced(**over):
     return case
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("make", [harmonic, forced])
-def test_formulations_agree(write_case, make):
+def test_formulations_agree(write_case, make, method):
     system = build_system(load_case(write_case(make())))
-    a = expand(system)
+    a = expand(system, method=method)
     b = expand_rescaled(system)
     assert a.attrs["formulation"] != b.attrs["formulation"]
-    assert_coeffs_close(a.coefficients, b.coefficients)
+    assert_coeffs_close(a.coefficients, b.coefficients, RTOL[method])
 
 
-def test_kepler_formulations_agree():
+@pytest.mark.parametrize("method", METHODS)
+def test_kepler_formulations_agree(method):
     from conftest import CASES
 
     system = build_system(load_case(CASES / "kepler_sphere" / "case.yaml"))
-    a, b = expand(system), expand_rescaled(system)
-    assert_coeffs_close(a.coefficients, b.coefficients)
+    a, b = expand(system, method=method), expand_rescaled(system)
+    assert_coeffs_close(a.coefficients, b.coefficients, RTOL[method])
     # heyoka.py's map-inversion tutorial: nominal impact at t = 5.494381002478122
     assert abs(a.nominal_outputs[-1] - 5.494381002478122) < 1e-12
 
 
-def test_event_only_parameter_expansion(write_case):
+@pytest.mark.parametrize("method", METHODS)
+def test_event_only_parameter_expansion(write_case, method):
     """A parameter used only by the event (the landing altitude) can be expanded too:
     for free fall x = x0 + v0 t - g t^2/2 to altitude h the impact time is closed form."""
     c = {
@@ -109,8 +128,18 @@ def test_event_only_parameter_expansion(write_case):
         "event": {"expression": "x - h", "direction": "decreasing", "t_max": 10.0},
         "expansion": {"variables": ["x", "v", "h", "g"], "order": 4}, "outputs": ["v", "t"],
     }
-    m = expand(build_system(load_case(write_case(c))))
+    m = expand(build_system(load_case(write_case(c))), method=method)
     x, v, h, g = hy.make_vars("x", "v", "h", "g")
     tstar = (v + hy.sqrt(v * v + 2 * g * (x - h))) / g
     ref = taylor_of([v - g * tstar, tstar], [x, v, h, g], [10.0, 2.0, 1.0, 9.81], 4)
-    assert_coeffs_close(m.coefficients, ref)
+    assert_coeffs_close(m.coefficients, ref, RTOL[method])
+
+
+def test_directional_and_multivariate_agree_on_the_neural_case():
+    from conftest import CASES
+
+    system = build_system(load_case(CASES / "siren_lander" / "case.yaml"))
+    a = expand(system, method="directional")
+    b = expand(system, method="multivariate")
+    assert a.attrs["jets"] == "directional" and b.attrs["jets"] == "multivariate"
+    assert_coeffs_close(a.coefficients, b.coefficients, RTOL["directional"])
