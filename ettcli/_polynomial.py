@@ -139,7 +139,9 @@ class Basis:
         """All monomials ``prod(Q ** a)`` over this basis, as polynomials of ``target``.
 
         ``subs`` is ``(nvars, target.n_terms)``: ``Q_i`` for each variable of this basis.
-        Returns ``(n_terms, target.n_terms)``.
+        Returns ``(n_terms, target.n_terms)``. Products are truncated at ``target.order``:
+        exact when the ``Q_i`` have no constant term, or when they are affine (degree <= 1)
+        and ``target.order >= self.order``.
         """
         subs = np.asarray(subs, dtype=np.float64)
         if subs.shape != (self.nvars, target.n_terms):

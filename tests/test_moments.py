@@ -1,0 +1,149 @@
+"""Exact moments of polynomial maps against tensor-product Gauss quadrature.
+
+Gauss-Hermite with q nodes integrates polynomials of degree <= 2q - 1 exactly against the
+normal density, Gauss-Legendre likewise against the uniform one. A map of order 4 raised to
+the 4th power has degree 16 per variable, so q = 12 nodes per variable is exact; the only
+differences are rounding (~1e-16 relative per node sum), hence the 1e-12 tolerances.
+"""
+
+import itertools
+
+import numpy as np
+import pytest
+from numpy.polynomial.hermite_e import hermegauss
+from numpy.polynomial.legendre import leggauss
+
+from ettcli._config import validate_uncertainty
+from ettcli._distributions import input_model, normal_raw_moments, uniform_raw_moments
+from ettcli._errors import InputError
+from ettcli._moments import moments
+from ettcli._polynomial import basis
+
+Q = 12
+
+
+def gauss_normal(mean, std):
+    x, w = hermegauss(Q)
+    return mean + std * x, w / w.sum()
+
+
+def gauss_uniform(lo, hi):
+    x, w = leggauss(Q)
+    return lo + (x + 1) * (hi - lo) / 2, w / 2
+
+
+def quadrature_moments(C, b, rules, max_moment=4):
+    grids = list(itertools.product(range(Q), repeat=len(rules)))
+    idx = np.array(grids)
+    pts = np.stack([rules[v][0][idx[:, v]] for v in range(len(rules))], axis=1)
+    w = np.prod(np.stack([rules[v][1][idx[:, v]] for v in range(len(rules))], axis=1), axis=1)
+    vals = b.evaluate(C, pts)
+    mean = w @ vals
+    cen = vals - mean
+    cov = (cen * w[:, None]).T @ cen
+    central = {r: w @ cen**r for r in range(2, max_moment + 1)}
+    return mean, cov, central
+
+
+def random_map(nvars, order=4, n_out=3, seed=0):
+    rng = np.random.default_rng(seed)
+    b = basis(nvars, order)
+    # coefficients decaying with degree, like a real Taylor map
+    C = rng.normal(size=(n_out, b.n_terms)) * 0.7 ** b.degrees[None, :]
+    return C, b
+
+
+def rel(a, b):
+    return np.abs(np.asarray(a) - np.asarray(b)).max() / np.abs(np.asarray(b)).max()
+
+
+def test_mixed_normal_uniform_matches_quadrature():
+    C, b = random_map(3)
+    unc = validate_uncertainty({"a": {"distribution": "normal", "std": 0.3, "mean": 0.1},
+                                "b": {"distribution": "uniform", "low": -0.2, "high": 0.5},
+                                "c": {"distribution": "uniform", "half_width": 0.4}}, "u")
+    r = moments(C, b, input_model(unc, ["a", "b", "c"], "u"), max_moment=4)
+    mean, cov, central = quadrature_moments(C, b, [gauss_normal(0.1, 0.3), gauss_uniform(-0.2, 0.5),
+                                                   gauss_uniform(-0.4, 0.4)])
+    assert rel(r["mean"], mean) < 1e-12
+    assert rel(r["covariance"], cov) < 1e-12
+    for k in (2, 3, 4):
+        assert rel(r["central"][:, k], central[k]) < 1e-12, k
+    np.testing.assert_allclose(r["skewness"], central[3] / np.diag(cov) ** 1.5, rtol=1e-11)
+    np.testing.assert_allclose(r["kurtosis"], central[4] / np.diag(cov) ** 2, rtol=1e-11)  # not excess
+
+
+def test_raw_moments_from_central_are_consistent():
+    C, b = random_map(2, seed=4)
+    unc = validate_uncertainty({"a": {"distribution": "normal", "std": 0.2}, "b": {"distribution": "normal",
+                                                                                  "std": 0.1, "mean": 0.05}}, "u")
+    r = moments(C, b, input_model(unc, ["a", "b"], "u"), max_moment=4)
+    x, w = gauss_normal(0.0, 0.2)
+    y, v = gauss_normal(0.05, 0.1)
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    W = np.outer(w, v).ravel()
+    vals = b.evaluate(C, np.c_[X.ravel(), Y.ravel()])
+    for k in (1, 2, 3, 4):
+        assert rel(r["raw"][:, k], W @ vals**k) < 1e-12
+
+
+def test_correlated_normal_matches_quadrature_after_cholesky():
+    C, b = random_map(3, seed=1)
+    cov = np.array([[0.04, 0.018, -0.01], [0.018, 0.09, 0.0], [-0.01, 0.0, 0.0225]])
+    mean = np.array([0.02, -0.01, 0.0])
+    unc = validate_uncertainty({"pos": {"distribution": "mvnormal", "variables": ["a", "b", "c"],
+                                        "covariance": cov.tolist(), "mean": mean.tolist()}}, "u")
+    r = moments(C, b, input_model(unc, ["a", "b", "c"], "u"), max_moment=4)
+    # reference: d = mean + L z with z ~ N(0, I), integrated over z on a Gauss-Hermite grid
+    L = np.linalg.cholesky(cov)
+    x, w = hermegauss(Q)
+    w = w / w.sum()
+    idx = np.array(list(itertools.product(range(Q), repeat=3)))
+    z = x[idx]
+    W = np.prod(w[idx], axis=1)
+    vals = b.evaluate(C, mean[None, :] + z @ L.T)
+    m = W @ vals
+    cen = vals - m
+    assert rel(r["mean"], m) < 1e-12
+    assert rel(r["covariance"], (cen * W[:, None]).T @ cen) < 1e-12
+    for k in (3, 4):
+        assert rel(r["central"][:, k], W @ cen**k) < 1e-12
+
+
+def test_moments_distribution_equals_the_distribution_it_describes():
+    C, b = random_map(2, seed=2)
+    raw = uniform_raw_moments(16, -0.3, 0.3)[1:].tolist()
+    u1 = validate_uncertainty({"a": {"distribution": "uniform", "half_width": 0.3},
+                               "b": {"distribution": "normal", "std": 0.1}}, "u")
+    u2 = validate_uncertainty({"a": {"distribution": "moments", "raw": raw},
+                               "b": {"distribution": "normal", "std": 0.1}}, "u")
+    r1 = moments(C, b, input_model(u1, ["a", "b"], "u"))
+    r2 = moments(C, b, input_model(u2, ["a", "b"], "u"))
+    for k in ("mean", "covariance", "central"):
+        assert rel(r1[k], r2[k]) < 1e-13
+
+
+def test_too_few_raw_moments_is_an_input_error():
+    C, b = random_map(1, seed=3)
+    unc = validate_uncertainty({"a": {"distribution": "moments", "raw": [0.0, 0.01, 0.0]}}, "u")
+    with pytest.raises(InputError, match="up to order 3.*up to order 16"):
+        moments(C, b, input_model(unc, ["a"], "u"), max_moment=4)
+
+
+def test_fixed_variables_and_closed_form_raw_moments():
+    np.testing.assert_allclose(normal_raw_moments(6, 0.0, 2.0), [1, 0, 4, 0, 48, 0, 960])
+    np.testing.assert_allclose(uniform_raw_moments(4, 0.0, 1.0), [1, 1 / 2, 1 / 3, 1 / 4, 1 / 5])
+    # a variable without a distribution is fixed at nominal: P(d) = d_b has zero variance
+    b = basis(2, 2)
+    C = np.zeros((1, b.n_terms))
+    C[0, 2] = 1.0
+    unc = validate_uncertainty({"a": {"distribution": "normal", "std": 1.0}}, "u")
+    r = moments(C, b, input_model(unc, ["a", "b"], "u"))
+    assert r["std"][0] == 0.0 and r["mean"][0] == 0.0
+
+
+def test_non_psd_covariance_is_rejected():
+    unc = validate_uncertainty({"g": {"distribution": "mvnormal", "variables": ["a", "b"],
+                                      "covariance": [[1.0, 2.0], [2.0, 1.0]]}}, "u")
+    with pytest.raises(InputError, match="positive semi-definite"):
+        input_model(unc, ["a", "b"], "u")
