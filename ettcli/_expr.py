@@ -100,6 +100,7 @@ class Expression:
     tree: ast.AST
     where: str
     logic: bool = False
+    dotted: bool = False
 
     @property
     def names(self) -> set[str]:
@@ -108,6 +109,8 @@ class Expression:
         for node in ast.walk(self.tree):
             if isinstance(node, ast.Name) and not getattr(node, "_ett_role", None):
                 out.add(node.id)
+            elif isinstance(node, ast.Attribute):
+                out.add(f"{node.value.id}.{node.attr}")
         return out
 
     @property
@@ -124,10 +127,12 @@ class Expression:
         return _Evaluator(self, resolve, network, backend).visit(self.tree.body)
 
 
-def parse(text, where: str, *, logic: bool = False) -> Expression:
+def parse(text, where: str, *, logic: bool = False, dotted: bool = False) -> Expression:
     """Parse ``text`` (a string or a number) into an :class:`Expression`.
 
-    ``where`` is the YAML path or flag the text came from; every error names it.
+    ``where`` is the YAML path or flag the text came from; every error names it. With
+    ``logic`` comparisons and ``and``/``or``/``not`` are allowed; with ``dotted`` names of
+    the form ``a.b`` (e.g. ``nominal.x``) are.
     """
     if isinstance(text, bool) or not isinstance(text, (str, int, float)):
         raise InputError(where, f"expected an expression (a string or a number), got {type(text).__name__} {text!r}")
@@ -138,11 +143,11 @@ def parse(text, where: str, *, logic: bool = False) -> Expression:
         tree = ast.parse(src, mode="eval")
     except SyntaxError as exc:
         raise InputError(where, f"cannot parse {src!r} ({exc.msg}); write an arithmetic expression such as '-k*x + sin(v)'") from None
-    _validate(tree.body, src, where, logic, top=True)
-    return Expression(src, tree, where, logic)
+    _validate(tree.body, src, where, logic, dotted)
+    return Expression(src, tree, where, logic, dotted)
 
 
-def _validate(node, src, where, logic, top=False):
+def _validate(node, src, where, logic, dotted=False):
     def bad(what):
         raise InputError(where, f"{what} is not allowed in {src!r}; use numbers, names, + - * / **, and functions "
                                 f"({', '.join(sorted(FUNCTIONS))})")
@@ -153,18 +158,21 @@ def _validate(node, src, where, logic, top=False):
         return
     if isinstance(node, ast.Name):
         return
+    if dotted and isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+        node.value._ett_role = "namespace"
+        return
     if isinstance(node, ast.BinOp):
         if type(node.op) not in _ARITH and not isinstance(node.op, ast.Pow):
             bad(f"the operator '{type(node.op).__name__}'")
-        _validate(node.left, src, where, logic)
-        _validate(node.right, src, where, logic)
+        _validate(node.left, src, where, logic, dotted)
+        _validate(node.right, src, where, logic, dotted)
         return
     if isinstance(node, ast.UnaryOp):
         if isinstance(node.op, (ast.USub, ast.UAdd)):
-            _validate(node.operand, src, where, logic)
+            _validate(node.operand, src, where, logic, dotted)
             return
         if isinstance(node.op, ast.Not) and logic:
-            _validate(node.operand, src, where, logic)
+            _validate(node.operand, src, where, logic, dotted)
             return
         bad(f"the unary operator '{type(node.op).__name__}'")
     if isinstance(node, ast.Call):
@@ -178,7 +186,7 @@ def _validate(node, src, where, logic, top=False):
             raise InputError(where, f"{node.func.id}() takes {arity} argument(s), got {len(node.args)} in {src!r}")
         node.func._ett_role = "function"
         for a in node.args:
-            _validate(a, src, where, logic)
+            _validate(a, src, where, logic, dotted)
         return
     if isinstance(node, ast.Subscript):
         idx = node.slice
@@ -190,13 +198,15 @@ def _validate(node, src, where, logic, top=False):
     if logic and isinstance(node, ast.Compare):
         if len(node.ops) != 1 or type(node.ops[0]) not in _CMP:
             bad("a comparison other than a single < <= > >=")
-        _validate(node.left, src, where, logic)
-        _validate(node.comparators[0], src, where, logic)
+        _validate(node.left, src, where, logic, dotted)
+        _validate(node.comparators[0], src, where, logic, dotted)
         return
     if logic and isinstance(node, ast.BoolOp):
         for v in node.values:
-            _validate(v, src, where, logic)
+            _validate(v, src, where, logic, dotted)
         return
+    if isinstance(node, (ast.Compare, ast.BoolOp)):
+        bad("a comparison (only a condition such as --prob takes one)")
     bad(f"'{ast.unparse(node)}'")
 
 
@@ -215,15 +225,16 @@ class _Evaluator:
     def visit(self, node):
         if isinstance(node, ast.Constant):
             return float(node.value)
-        if isinstance(node, ast.Name):
-            if node.id in CONSTANTS:
-                return CONSTANTS[node.id]
+        if isinstance(node, (ast.Name, ast.Attribute)):
+            name = node.id if isinstance(node, ast.Name) else f"{node.value.id}.{node.attr}"
+            if name in CONSTANTS:
+                return CONSTANTS[name]
             try:
-                return self.resolve(node.id)
+                return self.resolve(name)
             except KeyError:
                 known = getattr(self.resolve, "known", None)
                 hint = f"; known names: {', '.join(known)}" if known else "; check the spelling"
-                raise InputError(self.expr.where, f"unknown name {node.id!r} in {self.expr.text!r}{hint}") from None
+                raise InputError(self.expr.where, f"unknown name {name!r} in {self.expr.text!r}{hint}") from None
         if isinstance(node, ast.BinOp):
             a = self.visit(node.left)
             b = self.visit(node.right)

@@ -1,0 +1,76 @@
+"""Readable text tables of ``propagate`` and ``validate`` results (stdout)."""
+
+from __future__ import annotations
+
+import math
+
+
+def _g(x, w=12) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return f"{'-':>{w}s}"
+    return f"{x:>{w}.5g}"
+
+
+def _unc_text(unc: dict) -> str:
+    parts = []
+    for k, d in unc.items():
+        kind = d["distribution"]
+        if kind == "normal":
+            parts.append(f"{k} ~ N({d.get('mean', 0.0):g}, {d['std']:g}^2)")
+        elif kind == "uniform":
+            lo, hi = (-d["half_width"], d["half_width"]) if "half_width" in d else (d["low"], d["high"])
+            parts.append(f"{k} ~ U({lo:g}, {hi:g})")
+        elif kind == "mvnormal":
+            parts.append(f"({', '.join(d['variables'])}) ~ N(mean, covariance) [{k}]")
+        else:
+            parts.append(f"{k} ~ raw moments {d['raw'][:4]}...")
+    return "; ".join(parts)
+
+
+def propagate_table(r: dict, source: str) -> str:
+    lines = [f"ETT file {source}: {r['kind']} map of case {r['case_name']!r}, order {r['order']}, "
+             f"variables {', '.join(r['variables'])}",
+             f"uncertainty: {_unc_text(r['uncertainty'])}",
+             "exact moments of the order-%d map:" % r["order"],
+             f"  {'output':10s} {'nominal':>12s} {'mean':>12s} {'std':>12s} {'skewness':>12s} {'kurtosis':>12s}"
+             f" {'trust':>10s}"]
+    for i, o in enumerate(r["outputs"]):
+        rel = r["trust"]["relative_to_std"][i]
+        conv = r["trust"]["converging"][i]
+        trust = "diverging" if conv is False else ("-" if rel is None or not math.isfinite(rel) else f"{rel:.1e}")
+        lines.append(f"  {o:10s} {_g(r['nominal'][i])} {_g(r['mean'][i])} {_g(r['std'][i])} "
+                     f"{_g(r['skewness'][i])} {_g(r['kurtosis'][i])} {trust:>10s}")
+    lines.append("  trust: estimated RMS truncation error of the map / std (docs: ettcli/_trust.py)")
+    if r.get("probabilities"):
+        lines.append(f"probabilities ({r['samples']} samples of the map, seed {r['seed']}):")
+        for p in r["probabilities"]:
+            lo, hi = p["ci95"]
+            lines.append(f"  P[{p['expr']}] = {p['p']:.6g}   95% CI [{lo:.6g}, {hi:.6g}]")
+    for q in r.get("quantiles", []):
+        lines.append(f"quantiles of {q['expr']} ({q['samples']} samples):")
+        for lev, v, ci in zip(q["levels"], q["values"], q["ci95"]):
+            lines.append(f"  {100 * lev:7.3f}%  {v:.6g}   95% CI [{ci[0]:.6g}, {ci[1]:.6g}]")
+    return "\n".join(lines)
+
+
+def validate_table(r: dict) -> str:
+    lines = [f"Monte Carlo of the full system: {r['samples']} samples (seed {r['seed']}), {r['triggered']} reached the "
+             f"event, {r['missed']} missed it" + (" (excluded from the comparison)" if r["missed"] else ""),
+             f"  {'output':10s} {'max|err|':>12s} {'rms err':>12s} {'est. trunc':>12s} {'MC mean':>12s} "
+             f"{'+-se':>10s} {'ETT mean':>12s} {'z':>6s} {'MC std':>12s} {'ETT std':>12s}"]
+    for i, o in enumerate(r["outputs"]):
+        lines.append(
+            f"  {o:10s} {_g(r['max_abs_error'][i])} {_g(r['rms_error'][i])} "
+            f"{_g(r['trust']['estimated_truncation_rms'][i])} {_g(r['mc']['mean'][i])} {_g(r['mc']['mean_se'][i], 10)} "
+            f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['ett']['std'][i])}")
+    lines.append("  z = (ETT mean - MC mean) / MC standard error; est. trunc = trust estimate of the RMS error")
+    for p in r.get("probabilities", []):
+        lines.append(f"P[{p['expr']}]: MC {p['mc']['p']:.6g} [{p['mc']['ci95'][0]:.6g}, {p['mc']['ci95'][1]:.6g}]"
+                     f"   ETT {p['ett']['p']:.6g} [{p['ett']['ci95'][0]:.6g}, {p['ett']['ci95'][1]:.6g}]")
+    for q in r.get("quantiles", []):
+        lines.append(f"quantiles of {q['expr']}:")
+        for lev, a, b, ci in zip(q["levels"], q["mc"], q["ett"], q["mc_ci95"]):
+            lines.append(f"  {100 * lev:7.3f}%  MC {a:.6g} [{ci[0]:.6g}, {ci[1]:.6g}]   ETT {b:.6g}")
+    for p in r.get("plots", []):
+        lines.append(f"plot: {p}")
+    return "\n".join(lines)

@@ -1,0 +1,151 @@
+"""`ett propagate`: exact moments, sampled probabilities against exact distributions, errors."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import CASES, harmonic
+from ettcli import build_system, expand, load_case
+from ettcli._ettfile import write_ett
+from ettcli.cli import app
+
+runner = CliRunner()
+
+
+def run(*args, input=None):
+    return runner.invoke(app, [str(a) for a in args], input=input)
+
+
+def one_line_error(r, *fragments):
+    assert r.exit_code == 2, (r.exit_code, r.output)
+    errs = [l for l in r.stderr.splitlines() if l.startswith("ett: error")]
+    assert len(errs) == 1 and "Traceback" not in r.output, r.output
+    for f in fragments:
+        assert f in errs[0], (f, errs[0])
+
+
+@pytest.fixture(scope="module")
+def linear_file(tmp_path_factory):
+    """Harmonic STTs at a fixed time: a linear map, so Gaussian inputs give Gaussian outputs."""
+    d = tmp_path_factory.mktemp("lin")
+    case = harmonic(event={"time": 1.3}, expansion={"variables": ["x", "v"], "order": 4},
+                    uncertainty={"x": {"distribution": "normal", "std": 0.02},
+                                 "v": {"distribution": "normal", "std": 0.05, "mean": 0.01}})
+    import yaml
+
+    p = d / "case.yaml"
+    p.write_text(yaml.safe_dump(case))
+    m = expand(build_system(load_case(p)))
+    write_ett(m, d / "lin.h5")
+    return d / "lin.h5"
+
+
+def test_json_moments_of_a_linear_gaussian_map(linear_file):
+    w, t = math.sqrt(2.5), 1.3
+    a, b = math.cos(w * t), math.sin(w * t) / w  # x(t) = a x0 + b v0
+    r = run("propagate", linear_file, "--json", "-q")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    for key in ("outputs", "mean", "std", "covariance", "skewness", "kurtosis", "probabilities", "quantiles"):
+        assert key in out
+    i = out["outputs"].index("x")
+    x0 = a * 0.3 + b * 1.1
+    assert abs(out["mean"][i] - (x0 + b * 0.01)) < 1e-13
+    assert abs(out["std"][i] - math.hypot(a * 0.02, b * 0.05)) < 1e-13
+    assert abs(out["skewness"][i]) < 1e-9 and abs(out["kurtosis"][i] - 3.0) < 1e-9  # Gaussian
+
+
+def test_sampled_probability_and_quantiles_match_the_exact_gaussian(linear_file):
+    w, t = math.sqrt(2.5), 1.3
+    a, b = math.cos(w * t), math.sin(w * t) / w
+    mu = a * 0.3 + b * (1.1 + 0.01)
+    sd = math.hypot(a * 0.02, b * 0.05)
+    c = mu + 0.7 * sd
+    p_exact = 0.5 * (1 + math.erf(0.7 / math.sqrt(2)))
+    n = 200_000
+    r = run("propagate", linear_file, "--json", "-q", "--samples", n, "--prob", f"x < {c!r}",
+            "--quantiles", "x - nominal.x", "--levels", "0.1,0.5,0.975")
+    out = json.loads(r.stdout)
+    p = out["probabilities"][0]
+    se = math.sqrt(p_exact * (1 - p_exact) / n)
+    assert abs(p["p"] - p_exact) < 4 * se
+    assert p["ci95"][0] < p["p"] < p["ci95"][1] and p["samples"] == n
+    q = out["quantiles"][0]
+    # normal quantiles of x - x_nominal: N(b*0.01, sd^2)
+    z = {0.1: -1.2815515655446004, 0.5: 0.0, 0.975: 1.959963984540054}
+    for lev, val, ci in zip(q["levels"], q["values"], q["ci95"]):
+        exact = b * 0.01 + z[lev] * sd
+        assert ci[0] - 1e-12 <= exact <= ci[1] + 1e-12, (lev, val, exact, ci)
+    # reproducible: the same seed gives the same numbers
+    again = json.loads(run("propagate", linear_file, "--json", "-q", "--samples", n, "--prob", f"x < {c!r}").stdout)
+    assert again["probabilities"][0]["p"] == p["p"]
+
+
+def test_pipe_from_expand(tmp_path):
+    r1 = run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", "-", "-q")
+    assert r1.exit_code == 0
+    r2 = runner.invoke(app, ["propagate", "-", "--json", "-q"], input=r1.stdout_bytes)
+    assert r2.exit_code == 0, r2.output
+    out = json.loads(r2.stdout)
+    assert out["outputs"] == ["x", "y", "vx", "vy", "t"]
+    assert all(s > 0 for s in out["std"])
+    assert all(c is True for c in out["trust"]["converging"])
+
+
+def test_table_output(linear_file):
+    r = run("propagate", linear_file, "-q", "--prob", "x < 0", "--samples", 1000)
+    assert r.exit_code == 0
+    assert "exact moments" in r.stdout and "P[x < 0]" in r.stdout
+
+
+def test_uncertainty_file_overrides(linear_file, tmp_path):
+    u = tmp_path / "u.yaml"
+    u.write_text("x: {distribution: uniform, half_width: 0.01}\n")
+    out = json.loads(run("propagate", linear_file, "--json", "-q", "--uncertainty", u).stdout)
+    w, t = math.sqrt(2.5), 1.3
+    a = math.cos(w * t)
+    assert abs(out["std"][0] - abs(a) * 0.01 / math.sqrt(3)) < 1e-14  # v is now fixed
+
+
+@pytest.mark.parametrize("ufile,fragments", [
+    ("q: {distribution: normal, std: 0.1}\n", ["--uncertainty", "uncertainty", "'q' is not an expansion variable"]),
+    ("x: {distribution: normal}\n", ["x.std", "missing"]),
+    ("x: {distribution: normal, std: -1}\n", ["x.std", "greater than 0"]),
+    ("x: {distribution: uniform, half_width: 0}\n", ["x.half_width", "greater than 0"]),
+    ("x: {distribution: uniform}\n", ["x", "half_width, or both low and high"]),
+    ("x: [1, 2]\n", ["x", "'distribution' key"]),
+])
+def test_bad_uncertainty_is_one_line(linear_file, tmp_path, ufile, fragments):
+    u = tmp_path / "u.yaml"
+    u.write_text(ufile)
+    one_line_error(run("propagate", linear_file, "--uncertainty", u), *fragments)
+
+
+def test_bad_files_and_expressions(linear_file, tmp_path):
+    (tmp_path / "x.h5").write_text("nope")
+    one_line_error(run("propagate", tmp_path / "x.h5"), "not an HDF5 file")
+    one_line_error(run("propagate", tmp_path / "missing.h5"), "not found")
+    import h5py
+
+    newer = tmp_path / "newer.h5"
+    newer.write_bytes(linear_file.read_bytes())
+    with h5py.File(newer, "a") as f:
+        f.attrs["format_version"] = 99
+    one_line_error(run("propagate", newer), "newer than this ett reads")
+    one_line_error(run("propagate", linear_file, "--prob", "zz < 1"), "--prob", "unknown name 'zz'", "known names: x, v")
+    one_line_error(run("propagate", linear_file, "--prob", "x + 1"), "--prob", "not a condition")
+    one_line_error(run("propagate", linear_file, "--quantiles", "x < 1"), "--quantiles", "a comparison")
+    one_line_error(run("propagate", linear_file, "--quantiles", "x", "--levels", "0.5,1.5"), "--levels")
+    one_line_error(run("propagate", linear_file, "--prob", "nominal.q > 0"), "unknown name 'nominal.q'")
+
+
+def test_raw_moment_distributions_cannot_be_sampled(linear_file, tmp_path):
+    u = tmp_path / "u.yaml"
+    u.write_text("x: {distribution: moments, raw: [0, 1.0e-4, 0, 3.0e-8, 0, 1.5e-11, 0, 1.05e-14, 0, 9.45e-18, 0, "
+                 "1.0395e-20, 0, 1.35e-23, 0, 2.0e-26]}\n")
+    r = run("propagate", linear_file, "--json", "-q", "--uncertainty", u)
+    assert r.exit_code == 0, r.output  # exact moments need no samples
+    one_line_error(run("propagate", linear_file, "--uncertainty", u, "--prob", "x < 0"), "cannot be sampled")
