@@ -28,5 +28,6 @@ validate:
   samples: 10000         # Monte Carlo samples of the full nonlinear system
   batch_size: 8          # heyoka batch integrator width
   threads: null          # null: all cores
+  plot_axes: null        # outputs for the event-state figure (2 or 3); null: the first 3 states
 
 training: {}

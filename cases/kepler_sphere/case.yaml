@@ -24,3 +24,5 @@ uncertainty:
   y: {distribution: normal, std: 0.01}
   vx: {distribution: uniform, half_width: 0.01}
   vy: {distribution: uniform, half_width: 0.01}
+settings:
+  validate: {samples: 20000, plot_axes: [x, y]}

@@ -1,0 +1,135 @@
+"""``ett validate``: the ETT polynomial against Monte Carlo runs of the full nonlinear system."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ._cache import IntegratorCache
+from ._case import LoadedCase
+from ._distributions import input_model
+from ._errors import InputError
+from ._ettmap import EttMap
+from ._moments import moments
+from ._montecarlo import simulate
+from ._propagate import check_expressions, summarize_samples
+from ._statistics import mean_std_se
+from ._system import System
+from ._trust import trust_estimate
+
+__all__ = ["check_compatible", "validate"]
+
+log = logging.getLogger("ett")
+
+
+def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
+    """The ETT file must describe this case's system; a changed case file is only a warning."""
+    c = case.model
+    axes = case.settings.validate_.plot_axes
+    if axes is not None:
+        for i, a in enumerate(axes):
+            if a not in ett.outputs:
+                raise InputError(case.at(f"settings.validate.plot_axes[{i}]"),
+                                 f"{a!r} is not an output of {file_label} ({', '.join(ett.outputs)})")
+    kind = "event" if c.is_event else "time"
+    if ett.kind != kind:
+        raise InputError(file_label, f"is a {ett.kind} map but the case {case.path} defines a {kind} map; give the "
+                                     "ETT file expanded from this case")
+    expandable = list(c.state) + list(c.parameters)
+    for v in ett.variables:
+        if v not in expandable:
+            raise InputError(file_label, f"expansion variable {v!r} is not a state or parameter of case {case.path}")
+    for o in ett.outputs:
+        if o != "t" and o not in c.state:
+            raise InputError(file_label, f"output {o!r} is not a state of case {case.path}")
+    sha = ett.attrs.get("case_sha256")
+    if sha and sha != case.sha256:
+        log.warning("%s was expanded from a different version of %s (case_sha256 differs); comparing anyway",
+                    file_label, case.path)
+
+
+def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
+             probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache: IntegratorCache | None = None,
+             batch: int = 8, threads: int | None = None, progress=None, plots_dir: Path | None = None,
+             force: bool = False, plot_axes: list[str] | None = None) -> dict:
+    model = input_model(uncertainty, list(ett.variables), where)
+    check_expressions(ett, probs, quants)
+    if not model.can_sample:
+        bad = next(l for l in model.latents if not l.can_sample)
+        raise InputError(bad.where, "a distribution given only by its raw moments cannot be sampled for a Monte "
+                                    "Carlo; give it as normal or uniform")
+    rng = np.random.default_rng(seed)
+    z, d = model.sample(rng, samples)
+    ett_vals = ett.evaluate(d)
+    mc_vals, hit = simulate(system, list(ett.variables), list(ett.outputs), d, cache=cache, batch=batch,
+                            threads=threads, progress=progress)
+    n_hit = int(hit.sum())
+    if n_hit == 0:
+        raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
+                                      "uncertainty may be too large or t_max too small")
+    err = ett_vals[hit] - mc_vals[hit]
+    mom = moments(ett.coefficients, ett.basis, model, max_moment=2)
+    trust = trust_estimate(ett.coefficients, ett.basis, model, mom["std"])
+    mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(ett.outputs))]
+    ett_sampled = [mean_std_se(ett_vals[hit, i]) for i in range(len(ett.outputs))]
+    # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
+    # spread of rounding only: a z-score there would compare rounding with rounding
+    mean_z = [(float(mom["mean"][i]) - s["mean"]) / s["mean_se"]
+              if s["std"] > 1e-12 * max(abs(s["mean"]), 1e-300) else float("nan")
+              for i, s in enumerate(mc_stats)]
+    result = {
+        "samples": samples,
+        "triggered": n_hit,
+        "missed": samples - n_hit,
+        "seed": seed,
+        "outputs": list(ett.outputs),
+        "variables": list(ett.variables),
+        "max_abs_error": np.abs(err).max(axis=0).tolist(),
+        "rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist(),
+        "mc": {k: [s[k] for s in mc_stats] for k in ("mean", "std", "mean_se", "std_se")},
+        "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
+                "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled]},
+        "mean_z": mean_z,
+        "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist()},
+    }
+    if probs or quants:
+        p_mc, q_mc = summarize_samples(ett, mc_vals[hit], probs, quants, levels)
+        p_ett, q_ett = summarize_samples(ett, ett_vals[hit], probs, quants, levels)
+        result["probabilities"] = [{"expr": a["expr"], "mc": {"p": a["p"], "ci95": a["ci95"]},
+                                    "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n_hit}
+                                   for a, b in zip(p_mc, p_ett)]
+        result["quantiles"] = [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
+                                "mc_ci95": a["ci95"], "samples": n_hit} for a, b in zip(q_mc, q_ett)]
+    if plots_dir is not None:
+        result["plots"] = make_plots(system, ett, model, d[hit], mc_vals[hit], ett_vals[hit], Path(plots_dir), force,
+                                     plot_axes)
+    return result
+
+
+def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: bool,
+               plot_axes: list[str] | None = None) -> list[str]:
+    from . import _plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    name = ett.attrs.get("case_name", "case")
+    files = [_plots.histograms(ett.outputs, mc, ev, out / "histograms.png", force,
+                               f"{name}: outputs at the {'event' if ett.kind == 'event' else 'final time'}, "
+                               f"Monte Carlo vs ETT ({len(mc)} samples)")]
+    if plot_axes:
+        cols = [ett.outputs.index(a) for a in plot_axes]
+    else:
+        cols = [i for i, o in enumerate(ett.outputs) if o != "t"][:3]
+    if len(cols) >= 2:
+        files.append(_plots.manifold([ett.outputs[i] for i in cols], mc[:, cols], out / "event_states.png", force,
+                                     f"{name}: states at the event (Monte Carlo)"))
+    scale = model.scales()
+    scale = np.where(scale > 0, scale, 1.0)
+    dist = np.linalg.norm((d - model.c[None, :]) / scale[None, :], axis=1)
+    sd = np.nanstd(mc, axis=0)
+    sd = np.where(sd > 0, sd, 1.0)
+    err = np.nanmax(np.abs(ev - mc) / sd[None, :], axis=1)
+    files.append(_plots.error_vs_distance(dist, err, ett.order, out / "error_vs_distance.png", force,
+                                          f"{name}: ETT error against input distance (order {ett.order})"))
+    return files

@@ -1,0 +1,141 @@
+"""`ett validate`: Monte Carlo of the full system against the ETT polynomial."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import CASES, harmonic
+from ettcli import build_system, expand, load_case
+from ettcli._ettfile import write_ett
+from ettcli._integrators import event_integrator, reset
+from ettcli._cache import IntegratorCache
+from ettcli._montecarlo import simulate
+from ettcli.cli import app
+
+runner = CliRunner()
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("val")
+    out = {}
+    for name in ("kepler_sphere", "siren_lander"):
+        p = d / f"{name}.h5"
+        assert run("expand", CASES / name / "case.yaml", "-o", p, "-q").exit_code == 0
+        out[name] = p
+    return out
+
+
+def test_batch_monte_carlo_matches_scalar_runs_and_counts_misses(write_case):
+    # amplitude ~0.7576; the event x = 0.757 is missed by samples whose amplitude is lower
+    case = load_case(write_case(harmonic(event={"expression": "x - 0.757", "direction": "increasing",
+                                                "t_max": 3.0}, expansion={"variables": ["x", "v"], "order": 3})))
+    system = build_system(case)
+    dev = np.random.default_rng(3).normal(scale=0.01, size=(37, 2))  # 37: a partial last batch
+    out, hit = simulate(system, ["x", "v"], case.outputs, dev, batch=8, threads=2)
+    ta, _ = event_integrator(system, IntegratorCache(enabled=False))
+    n_ref = 0
+    for i, d in enumerate(dev):
+        reset(ta, system.t0, system.x0 + d, system.par_values)
+        oc = ta.propagate_until(3.0)[0]
+        fired = int(oc) == -1
+        n_ref += fired
+        assert hit[i] == fired
+        if fired:
+            np.testing.assert_allclose(out[i], np.r_[ta.state, ta.time], rtol=0, atol=1e-14)
+        else:
+            assert np.isnan(out[i]).all()
+    assert 0 < n_ref < len(dev)  # the test exercises both
+
+
+@pytest.mark.parametrize("name", ["kepler_sphere", "siren_lander"])
+def test_validate_shipped_cases_errors_shrink_with_the_order(files, tmp_path, name):
+    case = load_case(CASES / name / "case.yaml")
+    unc = case.model.uncertainty
+    results = []
+    for factor in (1.0, 0.5):
+        lines = []
+        for k, dist in unc.items():
+            dd = dist.model_dump(exclude_none=True)
+            for key in ("std", "half_width"):
+                if key in dd:
+                    dd[key] *= factor
+            lines.append(f"{k}: {json.dumps(dd)}")
+        u = tmp_path / f"u{factor}.yaml"
+        u.write_text("\n".join(lines) + "\n")
+        r = run("validate", CASES / name / "case.yaml", files[name], "-n", 3000, "--json", "-q", "--uncertainty", u)
+        assert r.exit_code == 0, r.output
+        results.append(json.loads(r.stdout))
+    full, half = results
+    assert full["triggered"] == full["samples"] == 3000 and full["missed"] == 0
+    # MC and ETT means agree within 4 MC standard errors (the map's bias is far smaller)
+    z = [v for v in full["mean_z"] if v is not None]  # None: an output constant on the event (z = h)
+    assert len(z) >= 4 and np.all(np.abs(z) < 4), full["mean_z"]
+    # the same latent draws at half the size: the order-4 error shrinks by ~2^5 = 32; the
+    # next neglected order bends the ratio by a few tens of percent
+    ratio = np.array(full["max_abs_error"]) / np.array(half["max_abs_error"])
+    informative = np.array(full["max_abs_error"]) > 1e-12  # outputs not identically exact
+    assert np.all((ratio[informative] > 20) & (ratio[informative] < 50)), ratio
+    # errors are small against the spread of each output
+    err, sd = np.array(full["max_abs_error"]), np.array(full["mc"]["std"])
+    assert np.all(err[informative] < 1e-2 * sd[informative])
+    # the trust estimate is of the right size: within a factor 10 of the measured RMS error
+    est = np.array(full["trust"]["estimated_truncation_rms"])
+    meas = np.array(full["trust"]["measured_rms_error"])
+    assert np.all((est[informative] / meas[informative] > 0.1) & (est[informative] / meas[informative] < 10))
+
+
+def test_validate_probabilities_quantiles_and_plots(files, tmp_path):
+    plots = tmp_path / "plots"
+    args = ["validate", CASES / "kepler_sphere" / "case.yaml", files["kepler_sphere"], "-n", 2000, "-q",
+            "--prob", "vx < -0.63", "--quantiles", "sqrt((x-nominal.x)**2 + (y-nominal.y)**2)", "--plots", plots]
+    r = run(*args, "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    for key in ("samples", "triggered", "outputs", "max_abs_error", "rms_error", "mc", "ett", "probabilities",
+                "quantiles", "plots"):
+        assert key in out
+    p = out["probabilities"][0]
+    assert abs(p["mc"]["p"] - p["ett"]["p"]) < 0.01
+    q = out["quantiles"][0]
+    for a, b, ci in zip(q["mc"], q["ett"], q["mc_ci95"]):
+        assert ci[0] <= b <= ci[1]
+    for f in ("histograms.png", "event_states.png", "error_vs_distance.png"):
+        assert (plots / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # plots are never overwritten silently, and the refusal comes before the Monte Carlo
+    r = run(*args)
+    assert r.exit_code == 2 and "exists" in r.stderr and "--force" in r.stderr
+    assert run(*args, "--force").exit_code == 0
+
+
+def test_interrupt_leaves_no_partial_output(files, tmp_path, monkeypatch):
+    import ettcli._validate as V
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(V, "simulate", boom)
+    plots = tmp_path / "p"
+    r = run("validate", CASES / "kepler_sphere" / "case.yaml", files["kepler_sphere"], "-n", 100, "--plots", plots)
+    assert r.exit_code == 130 and "interrupted" in r.stderr
+    assert not plots.exists() or not any(plots.iterdir())
+
+
+def test_validate_rejects_a_file_of_another_case(files, write_case):
+    r = run("validate", write_case(harmonic(event={"time": 1.0})), files["kepler_sphere"], "-n", 10)
+    assert r.exit_code == 2 and "is a event map" in r.stderr or "event map" in r.stderr
+
+
+def test_time_maps_validate_too(write_case, tmp_path):
+    c = write_case(harmonic(event={"time": 2.0}, uncertainty={"x": {"distribution": "normal", "std": 0.05}}))
+    assert run("expand", c, "-o", tmp_path / "t.h5", "-q").exit_code == 0
+    r = run("validate", c, tmp_path / "t.h5", "-n", 500, "--json", "-q")
+    out = json.loads(r.stdout)
+    # linear dynamics in x, v: the STT map is exact up to rounding
+    assert max(out["max_abs_error"][:2]) < 1e-13
