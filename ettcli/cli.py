@@ -133,16 +133,140 @@ def _not_built(name: str, issue: str):
     raise typer.Exit(4)
 
 
-@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-def propagate():
-    """[not built yet] Exact moments, probabilities and quantiles of an ETT file."""
-    _not_built("propagate", "see the issue '`ett propagate` and `ett validate`'")
+def _file_settings(ett):
+    """Settings for a command that reads an ETT file: defaults, then the embedded case's."""
+    import yaml
+
+    from ._case import merge_settings
+
+    over = {}
+    text = ett.attrs.get("_extra", {}).get("case/yaml")
+    if text:
+        try:
+            data = yaml.safe_load(text)
+            over = data.get("settings", {}) if isinstance(data, dict) else {}
+        except yaml.YAMLError:
+            over = {}
+    return merge_settings(over, "/case/yaml: settings")
 
 
-@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-def validate():
-    """[not built yet] Monte Carlo check of an ETT file against the full nonlinear system."""
-    _not_built("validate", "see the issue '`ett propagate` and `ett validate`'")
+def _emit_json(obj) -> None:
+    import json
+    import math
+
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        if hasattr(x, "tolist"):
+            return clean(x.tolist())
+        return x
+
+    typer.echo(json.dumps(clean(obj), indent=2, allow_nan=False))
+
+
+PROB = typer.Option(None, "--prob", help="Probability of a condition on the outputs, e.g. "
+                                         "'sqrt(vx**2+vy**2) < 0.23'; nominal values as nominal.<output>. Repeatable.")
+QUANT = typer.Option(None, "--quantiles", help="Quantiles of an expression of the outputs, e.g. "
+                                               "'sqrt((x-nominal.x)**2+(y-nominal.y)**2)'. Repeatable.")
+LEVELS = typer.Option(None, "--levels", help="Quantile levels, comma-separated (default 0.1,0.5,0.9).")
+UNC = typer.Option(None, "--uncertainty", "-u", help="YAML file mapping variables to distributions (default: the "
+                                                     "file's /uncertainty).")
+SEED = typer.Option(None, "--seed", help="Seed of the random draws (default: settings.seed).")
+JSON = typer.Option(False, "--json", help="Print the results as JSON.")
+
+
+@app.command()
+@_boundary
+def propagate(
+    file: str = typer.Argument(..., metavar="FILE", help="ETT file, or '-' for stdin."),
+    uncertainty: Optional[Path] = UNC,
+    max_moment: Optional[int] = typer.Option(None, "--max-moment", min=2, max=8,
+                                             help="Raw and central moments up to this order (default 4)."),
+    prob: Optional[list[str]] = PROB,
+    quantiles: Optional[list[str]] = QUANT,
+    levels: Optional[str] = LEVELS,
+    samples: Optional[int] = typer.Option(None, "--samples", min=1, help="Samples of the polynomial for "
+                                                                        "--prob/--quantiles (default 1e6)."),
+    seed: Optional[int] = SEED,
+    json_out: bool = JSON,
+    quiet: bool = QUIET,
+):
+    """Exact moments of the outputs of an ETT file, probabilities and quantiles, and a trust report."""
+    reporter = _setup(quiet)
+    from ._ettfile import read_ett
+    from ._propagate import load_uncertainty, parse_levels
+    from ._propagate import propagate as run
+    from ._report import propagate_table
+
+    ett = read_ett(file, where="stdin" if file == "-" else file)
+    settings = _file_settings(ett)
+    unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
+    result = run(ett, unc, where, max_moment=max_moment or settings.propagate.max_moment, probs=prob or [],
+                 quants=quantiles or [], levels=parse_levels(levels), samples=samples or settings.propagate.samples,
+                 seed=settings.seed if seed is None else seed, trust_warn=settings.propagate.trust_warn,
+                 progress=reporter)
+    result["file"] = file
+    if json_out:
+        _emit_json(result)
+    else:
+        typer.echo(propagate_table(result, file))
+
+
+@app.command()
+@_boundary
+def validate(
+    case_file: Path = typer.Argument(..., metavar="CASE", help="Case YAML file the ETT file was expanded from."),
+    file: str = typer.Argument(..., metavar="FILE", help="ETT file, or '-' for stdin."),
+    uncertainty: Optional[Path] = UNC,
+    samples: Optional[int] = typer.Option(None, "--samples", "-n", min=1,
+                                          help="Monte Carlo samples (default: settings.validate.samples)."),
+    seed: Optional[int] = SEED,
+    prob: Optional[list[str]] = PROB,
+    quantiles: Optional[list[str]] = QUANT,
+    levels: Optional[str] = LEVELS,
+    plots: Optional[Path] = typer.Option(None, "--plots", help="Directory for PNG figures."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Threads (default: all cores)."),
+    json_out: bool = JSON,
+    force: bool = typer.Option(False, "--force", "-f", help="Overwrite existing plot files."),
+    cache_dir: Optional[Path] = CACHE_DIR,
+    no_cache: bool = NO_CACHE,
+    quiet: bool = QUIET,
+):
+    """Check an ETT file against Monte Carlo runs of the full nonlinear system."""
+    reporter = _setup(quiet)
+    from ._atomic import check_writable
+    from ._case import load_case
+    from ._ettfile import read_ett
+    from ._propagate import load_uncertainty, parse_levels
+    from ._report import validate_table
+    from ._system import build_system
+    from ._validate import check_compatible
+    from ._validate import validate as run
+
+    case = load_case(case_file)
+    ett = read_ett(file, where="stdin" if file == "-" else file)
+    check_compatible(case, ett, "stdin" if file == "-" else file)
+    if plots is not None:
+        for name in ("histograms.png", "event_states.png", "error_vs_distance.png"):
+            check_writable(plots / name, force)
+    unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
+    s = case.settings
+    with reporter.stage("loading the case and building the system"):
+        system = build_system(case)
+    result = run(system, ett, unc, where, samples=samples or s.validate_.samples,
+                 seed=s.seed if seed is None else seed, probs=prob or [], quants=quantiles or [],
+                 levels=parse_levels(levels), cache=_cache(case, cache_dir, no_cache), batch=s.validate_.batch_size,
+                 threads=threads or s.validate_.threads, progress=reporter, plots_dir=plots, force=force,
+                 plot_axes=s.validate_.plot_axes)
+    result["file"] = file
+    if json_out:
+        _emit_json(result)
+    else:
+        typer.echo(validate_table(result))
 
 
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})

@@ -97,7 +97,7 @@ def test_missing_case_and_bad_flags(tmp_path):
     assert r.exit_code == 2 and "--order" in r.output
 
 
-@pytest.mark.parametrize("cmd", ["propagate", "validate", "train"])
+@pytest.mark.parametrize("cmd", ["train"])
 def test_commands_not_built_yet_say_so(cmd):
     r = run(cmd, "x")
     assert r.exit_code == 4 and "not built yet" in r.stderr
