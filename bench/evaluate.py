@@ -75,7 +75,10 @@ def main() -> None:
 
     n_mc = min(args.mc_samples, args.samples)
     t = time.perf_counter()
-    v_mc, hit = simulate(system, list(m.variables), list(m.outputs), d[:n_mc], cache=cache, threads=os.cpu_count())
+    from ettcli._problem import problem_from_case
+
+    problem = problem_from_case(system)
+    v_mc, hit = simulate(system, problem, d[:n_mc], cache=cache, threads=os.cpu_count())
     t_mc = (time.perf_counter() - t) * args.samples / n_mc
     err = np.abs(v_np[:n_mc][hit] - v_mc[hit]).max()
 

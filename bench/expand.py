@@ -102,7 +102,9 @@ def run_dace(case_path: str, out: str, tol: float = 1e-13) -> dict:
     if c.name != "siren_lander3d":
         raise SystemExit("the DA peer is written for cases/siren_lander3d only")
     system = build_system(case)
-    T0 = find_event(system, IntegratorCache(enabled=False))[0] - system.t0  # nominal duration
+    from ettcli._problem import problem_from_case
+
+    T0 = find_event(system, problem_from_case(system), IntegratorCache(enabled=False))[0] - system.t0  # duration
     spec = c.networks["u"]
     layers = load_weights(spec, case.resolve(spec.weights), "u")
     lo = np.array([b[0] for b in spec.input_bounds])

@@ -40,8 +40,11 @@ def main() -> None:
     names = list(case.model.expansion.variables)
     m, k = len(names), case.model.expansion.order
     cache = IntegratorCache()
-    t_event, _ = find_event(system, cache)
-    flow, _, _ = make_flow(system, names, k, cache, "directional")
+    from ettcli._problem import problem_from_case
+
+    problem = problem_from_case(system)
+    t_event, _ = find_event(system, problem, cache)
+    flow, _, _ = make_flow(system, problem, cache, "directional")
     flow.propagate_to(t_event)
     X = flow.state_time_polys()  # (n_states, basis(m+1, k))
     iz = system.state_names.index("z")  # the bench case's event is z - h

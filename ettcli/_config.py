@@ -120,6 +120,36 @@ class FixedTimeSpec(Strict):
     time: float
 
 
+class SwitchEventSpec(Strict):
+    """The event is the ``occurrence``-th switch of the bang-bang control ``switch``."""
+
+    switch: str
+    occurrence: int = Field(1, ge=1)
+
+
+class ControlSpec(Strict):
+    """A bang-bang control: ``when_positive`` where the switching function is > 0, else ``when_negative``."""
+
+    switching_function: Expr
+    when_positive: Expr
+    when_negative: Expr
+
+
+class FreeFinalTime(Strict):
+    guess: float
+
+
+class BoundarySpec(Strict):
+    """Initial values and a final time fixed by conditions at the final time (a TPBVP)."""
+
+    unknowns: list[str] = Field(min_length=0)
+    final_time: float | FreeFinalTime
+    conditions: list[Expr] = Field(min_length=1)
+    tolerance: float = Field(1e-12, gt=0)
+    max_iterations: int = Field(50, ge=1)
+    t_max: Optional[float] = None
+
+
 class ExpansionSpec(Strict):
     variables: list[str] = Field(min_length=1)
     order: int = Field(ge=1, le=12)
@@ -222,6 +252,8 @@ class Case(Strict):
     initial_state: dict[str, float]
     t0: float = 0.0
     networks: dict[str, NetworkSpec] = {}
+    controls: dict[str, ControlSpec] = {}
+    boundary_conditions: Optional[BoundarySpec] = None
     event: Any
     expansion: ExpansionSpec
     outputs: Optional[list[str]] = None
@@ -236,6 +268,8 @@ class Case(Strict):
             ev = data["event"]
             if isinstance(ev, dict) and "time" in ev:
                 data = {**data, "event": validate_model(FixedTimeSpec, ev, _join(where, "event"))}
+            elif isinstance(ev, dict) and "switch" in ev:
+                data = {**data, "event": validate_model(SwitchEventSpec, ev, _join(where, "event"))}
             elif isinstance(ev, dict):
                 data = {**data, "event": validate_model(EventSpec, ev, _join(where, "event"))}
             else:
@@ -247,7 +281,7 @@ class Case(Strict):
 
     @property
     def is_event(self) -> bool:
-        return isinstance(self.event, EventSpec)
+        return isinstance(self.event, (EventSpec, SwitchEventSpec))
 
 
 # --------------------------------------------------------------------------- errors

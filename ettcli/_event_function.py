@@ -36,10 +36,9 @@ class EventTaylor:
         return out
 
 
-def event_args(system: System, expanded: list[str]) -> list[str]:
+def event_args(system: System, g, expanded: list[str]) -> list[str]:
     import heyoka as hy
 
-    g = system.event
     used_vars = {str(v) for v in hy.get_variables(g)}
     used_pars = {str(p) for p in hy.get_params(g)}
     args = [s for s in system.state_names if s in used_vars]
@@ -49,15 +48,16 @@ def event_args(system: System, expanded: list[str]) -> list[str]:
     return args
 
 
-def event_taylor(system: System, expanded: list[str], order: int, cache: IntegratorCache) -> EventTaylor:
+def event_taylor(system: System, expression, expanded: list[str], order: int, cache: IntegratorCache) -> EventTaylor:
+    """The Taylor expansion (compiled) of the event function ``expression`` of ``system``."""
     import heyoka as hy
 
-    args = event_args(system, expanded)
-    key = system.structure_key("event-taylor", str(system.event), args, order)
+    args = event_args(system, expression, expanded)
+    key = system.structure_key("event-taylor", str(expression), args, order)
 
     def build():
         tv = hy.make_vars(_TIME_VAR)
-        g = hy.subs(system.event, {hy.time: tv})
+        g = hy.subs(expression, {hy.time: tv})
         diff_args = [tv if a == "t" else system.symbol(a) for a in args]
         dt = hy.diff_tensors([g], diff_args=diff_args, diff_order=order)
         b = basis(len(args), order)

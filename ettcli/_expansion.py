@@ -67,9 +67,9 @@ class _Stage:
         self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - t
 
 
-def _check_finite(arr, what: str, t: float, system: System):
+def _check_finite(arr, what: str, t: float, where: str):
     if not np.all(np.isfinite(arr)):
-        raise NonFiniteValues(f"{system.case.at('dynamics')} {what} became non-finite at t = {t:.17g}; the "
+        raise NonFiniteValues(f"{where} {what} became non-finite at t = {t:.17g}; the "
                               "dynamics or the network may be singular along the nominal trajectory")
 
 
@@ -122,7 +122,6 @@ def _provenance(system: System, formulation: str) -> dict:
         "heyoka_version": hy.__version__,
         "numpy_version": np.__version__,
         "formulation": formulation,
-        "t0": system.t0,
         "integrator_tolerance": case.settings.integrator.tolerance,
         "weights_sha256": dict(system.weights_sha256),
     }
@@ -135,19 +134,20 @@ def _outputs_from(system: System, outputs: list[str], state_coeffs: np.ndarray, 
     return np.array(rows)
 
 
-def event_time_polynomial(system: System, G: np.ndarray, m: int, order: int, t_event: float) -> np.ndarray:
+def event_time_polynomial(where: str, G: np.ndarray, m: int, order: int, t_event: float) -> np.ndarray:
     """Solve ``G(d, dt) = 0`` (``G`` over ``basis(m+1, order)``, constant already checked) for ``dt(d)``."""
     G = G.copy()
     G[0] = 0.0
     try:
         return solve_implicit(G[None, :], m, order)[0]
     except SingularJacobian:
-        raise GrazingEvent(f"{system.case.at('event.expression')} the nominal trajectory is tangent to the event "
+        raise GrazingEvent(f"{where} the nominal trajectory is tangent to the event "
                            f"manifold at t = {t_event:.17g} (dg/dt = 0): the event time has no expansion; move the "
                            "nominal point or choose another event") from None
 
 
-def check_grazing(system: System, gpoly: np.ndarray, args: list[str], velocity: np.ndarray, t_event: float) -> float:
+def check_grazing(system: System, where: str, gpoly: np.ndarray, args: list[str], velocity: np.ndarray,
+                  t_event: float) -> float:
     """Raise :class:`GrazingEvent` if the trajectory is tangent to the manifold; return the cosine.
 
     ``gpoly[1:1+len(args)]`` is the gradient of ``g`` w.r.t. ``args``; ``velocity`` is
@@ -164,7 +164,7 @@ def check_grazing(system: System, gpoly: np.ndarray, args: list[str], velocity: 
     den = np.linalg.norm(grad) * np.linalg.norm(velocity)
     cosine = abs(float(grad @ velocity)) / den if den > 0 else 0.0
     if cosine < GRAZING_COSINE:
-        raise GrazingEvent(f"{system.case.at('event.expression')} the nominal trajectory grazes the event manifold "
+        raise GrazingEvent(f"{where} the nominal trajectory grazes the event manifold "
                            f"at t = {t_event:.17g} (cosine between trajectory and normal {cosine:.2e} < "
                            f"{GRAZING_COSINE:g}): the event time is not a usable smooth function of the inputs; move "
                            "the nominal point or choose another event")
@@ -177,19 +177,19 @@ def check_grazing(system: System, gpoly: np.ndarray, args: list[str], velocity: 
 class MultivariateFlow:
     """The flow's expansion from the order-k variational equations in all ``m`` variables."""
 
-    def __init__(self, system: System, vi: VarIntegrator):
-        self.system, self.vi = system, vi
+    def __init__(self, system: System, vi: VarIntegrator, problem):
+        self.system, self.vi, self.problem = system, vi, problem
         self.k = vi.order
-        reset(vi.ta, system.t0, system.x0, system.par_values, ic=vi.ic)
+        reset(vi.ta, problem.t0, problem.x0, problem.pars, ic=vi.ic)
 
     def propagate_to(self, t: float) -> None:
         import heyoka as hy
 
         ta = self.vi.ta
         res = ta.propagate_until(t)
-        _check_finite(ta.state, "the variational state", ta.time, self.system)
+        _check_finite(ta.state, "the variational state", ta.time, self.problem.where_dynamics)
         if res[0] != hy.taylor_outcome.time_limit:
-            raise NumericalError(f"{self.system.case.at('dynamics')} the variational integration stopped at "
+            raise NumericalError(f"{self.problem.where_dynamics} the variational integration stopped at "
                                  f"t = {ta.time:.17g} ({res[0]}) before t = {t:.17g}")
         ta.step(max_delta_t=0.0, write_tc=True)
         self.time = float(ta.time)
@@ -230,16 +230,17 @@ def characteristic_scales(case, names: list[str]) -> np.ndarray:
     return scales
 
 
-def make_flow(system: System, names: list[str], k: int, cache: IntegratorCache, method: str):
+def make_flow(system: System, problem, cache: IntegratorCache, method: str):
     from ._integrators import _options_key, integrator_kwargs
 
+    names, k = problem.variables, problem.order
     if method == "multivariate":
         vi, source = variational_integrator(system, names, k, cache)
-        return MultivariateFlow(system, vi), vi, source
+        return MultivariateFlow(system, vi, problem), vi, source
     from ._jets import DirectionalFlow, directional_integrator
 
     di, source = directional_integrator(system, names, k, cache, _options_key(system), integrator_kwargs(system))
-    return DirectionalFlow(system, di, characteristic_scales(system.case, names)), di, source
+    return DirectionalFlow(system, di, problem), di, source
 
 
 def expand(system: System, cache: IntegratorCache | None = None, progress=None, method: str | None = None) -> EttMap:
@@ -249,26 +250,47 @@ def expand(system: System, cache: IntegratorCache | None = None, progress=None, 
     (jets along lattice directions, :mod:`ettcli._jets`) or ``multivariate`` (the
     variational equations in all expansion variables at once); default from the settings.
     """
-    cache = cache or IntegratorCache(enabled=False)
-    stage = _Stage(progress)
+    from ._problem import problem_from_case
+
     case = system.case
     c = case.model
-    method = method or case.settings.engine.jets
-    k = c.expansion.order
-    names = list(c.expansion.variables)
-    m = len(names)
-    outputs = case.outputs
-    attrs = _provenance(system, "taylor-coefficients")
-    attrs["jets"] = method
-    nominal_in = np.array([c.initial_state[v] if v in c.state else c.parameters[v] for v in names])
+    if c.controls or c.boundary_conditions is not None:
+        from ._segments import expand_segmented
 
+        return expand_segmented(system, cache, progress, method)
+    problem = problem_from_case(system)
+    method = method or case.settings.engine.jets
+    coeffs, attrs = expand_problem(system, problem, cache, progress, method)
+    attrs = {**_provenance(system, "taylor-coefficients"), "t0": problem.t0, **attrs}
     if c.is_event:
+        attrs["event_expression"] = c.event.expression
+        attrs["event_direction"] = c.event.direction
+    return EttMap("event" if c.is_event else "time", problem.order, list(problem.variables), list(problem.outputs),
+                  problem.nominal_inputs(system), coeffs[:, 0].copy(), coeffs, c.uncertainty, attrs)
+
+
+def expand_problem(system: System, problem, cache: IntegratorCache | None = None, progress=None,
+                   method: str = "directional", all_states: bool = False) -> tuple[np.ndarray, dict]:
+    """The map of one :class:`~ettcli._problem.Problem`: ``(coefficients, attrs)``.
+
+    ``coefficients`` is ``(n_out, n_terms)`` over ``basis(len(variables), order)`` for the
+    problem's outputs (or, with ``all_states``, for every state and then ``t``).
+    """
+    cache = cache or IntegratorCache(enabled=False)
+    stage = _Stage(progress)
+    k = problem.order
+    names = list(problem.variables)
+    m = len(names)
+    outputs = list(system.state_names) + ["t"] if all_states else list(problem.outputs)
+    attrs: dict = {"jets": method}
+
+    if problem.is_event:
         with stage("event", "finding the nominal event"):
-            t_event, _ = find_event(system, cache)
+            t_event, _ = find_event(system, problem, cache)
     else:
-        t_event = float(c.event.time)
+        t_event = float(problem.t_final)
     with stage("build", f"building the order-{k} variational system in {m} variables ({method})"):
-        flow, integ, source = make_flow(system, names, k, cache, method)
+        flow, integ, source = make_flow(system, problem, cache, method)
     attrs["integrator_source"] = source
     if source == "built":
         attrs["formulate_seconds"] = integ.formulate_seconds
@@ -277,26 +299,26 @@ def expand(system: System, cache: IntegratorCache | None = None, progress=None, 
     with stage("integrate", f"integrating the variational equations to t = {t_event:.6g}"):
         flow.propagate_to(t_event)
     if not flow.finite():
-        raise NonFiniteValues(f"{case.at('dynamics')} the variational state became non-finite at t = {t_event:.17g}; "
-                              "the dynamics or the network may be singular along the nominal trajectory")
+        raise NonFiniteValues(f"{problem.where_dynamics} the variational state became non-finite at "
+                              f"t = {t_event:.17g}; the dynamics or the network may be singular along the nominal "
+                              "trajectory")
 
-    if not c.is_event:
+    if not problem.is_event:
         X = flow.state_polys()
         tpoly = basis(m, k).constant(t_event)
-        coeffs = _outputs_from(system, outputs, X, tpoly)
         attrs["t_final"] = t_event
         attrs["timings"] = stage.timings
-        return EttMap("time", k, names, outputs, nominal_in, coeffs[:, 0].copy(), coeffs,
-                      c.uncertainty, attrs)
+        return _outputs_from(system, outputs, X, tpoly), attrs
 
+    ev = problem.event
     with stage("expand_event", "expanding the event"):
-        et = event_taylor(system, names, k, cache)
+        et = event_taylor(system, ev.expression, names, k, cache)
         big = basis(m + 1, k)
         small = basis(m, k)
         # Newton-polish the nominal event time on the variational trajectory itself
         for _ in range(4):
             X = flow.state_time_polys()
-            gpoly = et.coefficients(X[:, 0], flow.time, system.par_values)
+            gpoly = et.coefficients(X[:, 0], flow.time, problem.pars)
             rows = substitution_rows(et, system, names, X, m + 1, m, k)
             G = basis(len(et.args), k).compose(gpoly, rows, big)
             g0, dg_dt = gpoly[0], G[1 + m]
@@ -305,22 +327,20 @@ def expand(system: System, cache: IntegratorCache | None = None, progress=None, 
             flow.propagate_to(flow.time - g0 / dg_dt)
         t_event = float(flow.time)
         velocity = np.r_[X[:, 1 + m], 1.0]  # d x / d dt at d = 0: the right-hand side
-        attrs["grazing_cosine"] = check_grazing(system, gpoly, et.args, velocity, t_event)
+        attrs["grazing_cosine"] = check_grazing(system, ev.where, gpoly, et.args, velocity, t_event)
         if dg_dt != 0 and abs(g0 / dg_dt) > 1e-9 * max(1.0, abs(t_event)):
-            raise NumericalError(f"{case.at('event.expression')} could not locate the event precisely "
+            raise NumericalError(f"{ev.where} could not locate the event precisely "
                                  f"(residual time {g0 / dg_dt:.3g}); tighten settings.integrator.tolerance")
         attrs["event_residual"] = float(g0)
     with stage("invert", "inverting the event map"):
-        dt = event_time_polynomial(system, G, m, k, t_event)
+        dt = event_time_polynomial(ev.where, G, m, k, t_event)
         subs = np.vstack([small.identity(), dt[None, :]])
         Xe = big.compose(X, subs, small)
         tpoly = dt.copy()
         tpoly[0] = t_event
         coeffs = _outputs_from(system, outputs, Xe, tpoly)
     if not np.all(np.isfinite(coeffs)):
-        raise NonFiniteValues(f"{case.at('expansion')} the ETT coefficients are not finite")
+        raise NonFiniteValues(f"{problem.where_dynamics} the ETT coefficients are not finite")
     attrs["t_event"] = t_event
-    attrs["event_expression"] = c.event.expression
-    attrs["event_direction"] = c.event.direction
     attrs["timings"] = stage.timings
-    return EttMap("event", k, names, outputs, nominal_in, coeffs[:, 0].copy(), coeffs, c.uncertainty, attrs)
+    return coeffs, attrs

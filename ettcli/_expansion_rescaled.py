@@ -33,15 +33,15 @@ _E = "ett_event_state_"
 _T = "ett_event_duration_"
 
 
-def _augmented(system: System):
+def _augmented(system: System, problem):
     """Right-hand sides of the rescaled, augmented system; ``T`` is ``hy.par[n_pars]``."""
     import heyoka as hy
 
     npar = len(system.par_values)
     T = hy.par[npar]
-    tau_to_t = {hy.time: system.t0 + T * hy.time}
+    tau_to_t = {hy.time: problem.t0 + T * hy.time}
     e = hy.make_vars(_E)
-    g = system.event
+    g = problem.event.expression
     grad = hy.diff_tensors([g], diff_args=list(system.state_vars), diff_order=1).gradient
     tv = hy.make_vars("ett_time_")
     dg_dt = hy.subs(hy.diff(hy.subs(g, {hy.time: tv}), tv), {tv: hy.time})
@@ -53,26 +53,29 @@ def _augmented(system: System):
 
 def expand_rescaled(system: System, cache: IntegratorCache | None = None) -> EttMap:
     """The event ETTs of ``system`` by the rescaled-time formulation (event cases only)."""
+    from ._problem import problem_from_case
+
     cache = cache or IntegratorCache(enabled=False)
     case = system.case
     c = case.model
     if not c.is_event:
         raise ValueError("the rescaled formulation applies to event cases only")
-    k = c.expansion.order
-    names = list(c.expansion.variables)
+    pb = problem_from_case(system)
+    k = pb.order
+    names = list(pb.variables)
     m = len(names)
-    t_event, _ = find_event(system, cache)
-    T0 = t_event - system.t0
-    ode, e, T = _augmented(system)
+    t_event, _ = find_event(system, pb, cache)
+    T0 = t_event - pb.t0
+    ode, e, T = _augmented(system, pb)
     vargs = names + [_E, _T]
     vi, _ = variational_integrator(system, vargs, k, cache, ode=ode, n_orig=system.n_states + 1,
                                    tag="rescaled",
                                    extra_symbols={_E: e, _T: T})
-    et = event_taylor(system, names, k, cache)
-    g0_coeffs = et.coefficients(system.x0, system.t0, system.par_values)
+    et = event_taylor(system, pb.event.expression, names, k, cache)
+    g0_coeffs = et.coefficients(pb.x0, pb.t0, pb.pars)
     ta = vi.ta
-    x0 = np.r_[system.x0, g0_coeffs[0]]
-    reset(ta, 0.0, x0, np.r_[system.par_values, T0], ic=vi.ic)
+    x0 = np.r_[pb.x0, g0_coeffs[0]]
+    reset(ta, 0.0, x0, np.r_[pb.pars, T0], ic=vi.ic)
     ta.propagate_until(1.0)
     if not np.all(np.isfinite(ta.state)):
         raise NumericalError("the rescaled variational integration became non-finite")
@@ -96,13 +99,14 @@ def expand_rescaled(system: System, cache: IntegratorCache | None = None) -> Ett
     subs[m + 1] = mid.unit(m)
     Pm = full.compose(P, subs, mid)
     E = Pm[-1]
-    dT = event_time_polynomial(system, E, m, k, t_event)
+    dT = event_time_polynomial(pb.event.where, E, m, k, t_event)
     Xe = mid.compose(Pm[:-1], np.vstack([small.identity(), dT[None, :]]), small)
     tpoly = dT.copy()
     tpoly[0] = t_event
     coeffs = _outputs_from(system, case.outputs, Xe, tpoly)
-    nominal_in = np.array([c.initial_state[v] if v in c.state else c.parameters[v] for v in names])
+    nominal_in = pb.nominal_inputs(system)
     attrs = _provenance(system, "rescaled-time")
+    attrs["t0"] = pb.t0
     attrs["t_event"] = t_event
     return EttMap("event", k, names, list(case.outputs), nominal_in, coeffs[:, 0].copy(), coeffs,
                   c.uncertainty, attrs)

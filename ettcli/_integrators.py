@@ -96,39 +96,37 @@ def reset(ta, t0: float, x0: np.ndarray, pars: np.ndarray, ic: np.ndarray | None
         ta.reset_cooldowns()
 
 
-def event_integrator(system: System, cache: IntegratorCache):
-    """The plain system with the case's event as a terminal event."""
+def event_integrator(system: System, event, cache: IntegratorCache):
+    """The plain system with ``event`` (a :class:`~ettcli._problem.Event`) as a terminal event."""
     import heyoka as hy
 
-    ev = system.case.model.event
-    direction = getattr(hy.event_direction, DIRECTIONS[ev.direction])
-    key = system.structure_key("event", str(system.event), ev.direction, _options_key(system))
+    direction = getattr(hy.event_direction, DIRECTIONS[event.direction])
+    key = system.structure_key("event", str(event.expression), event.direction, _options_key(system))
 
     def build():
-        return hy.taylor_adaptive(system.ode, system.x0,
-                                  t_events=[hy.t_event(system.event, direction=direction)],
+        return hy.taylor_adaptive(system.ode, np.zeros(system.n_states),
+                                  t_events=[hy.t_event(event.expression, direction=direction)],
                                   **integrator_kwargs(system))
 
     return cache.get(key, build)
 
 
-def find_event(system: System, cache: IntegratorCache) -> tuple[float, np.ndarray]:
-    """Integrate the nominal trajectory to the event; return ``(t_event, state)``."""
+def find_event(system: System, problem, cache: IntegratorCache) -> tuple[float, np.ndarray]:
+    """Integrate the problem's nominal trajectory to its event; return ``(t_event, state)``."""
     import heyoka as hy
 
-    c = system.case.model
-    ta, _ = event_integrator(system, cache)
-    reset(ta, system.t0, system.x0, system.par_values)
-    outcome = ta.propagate_until(c.event.t_max)[0]
+    ev = problem.event
+    ta, _ = event_integrator(system, ev, cache)
+    reset(ta, problem.t0, problem.x0, problem.pars)
+    outcome = ta.propagate_until(ev.t_max)[0]
     if outcome == hy.taylor_outcome.err_nf_state or not np.all(np.isfinite(ta.state)):
-        raise NonFiniteValues(f"{system.case.at('dynamics')} the nominal trajectory became non-finite at "
+        raise NonFiniteValues(f"{problem.where_dynamics} the nominal trajectory became non-finite at "
                               f"t = {ta.time:.17g} before the event; check the dynamics and initial_state")
     if int(outcome) != -1:
-        cf = hy.cfunc([system.event], system.state_vars)
-        final = float(cf(ta.state, pars=system.par_values[: cf.nparams], time=ta.time)[0])
+        cf = hy.cfunc([ev.expression], system.state_vars)
+        final = float(cf(ta.state, pars=problem.pars[: cf.nparams], time=ta.time)[0])
         raise EventNotReached(
-            f"{system.case.at('event.expression')} {c.event.expression!r} does not cross zero "
-            f"({c.event.direction}) between t0 = {c.t0} and event.t_max = {c.event.t_max} "
-            f"(value at t_max: {final:.6g}; a trajectory that only touches the manifold is not a crossing); "
-            "increase event.t_max, or check direction and initial_state")
+            f"{ev.where} {ev.text!r} does not cross zero ({ev.direction}) between t0 = {problem.t0} and t_max = "
+            f"{ev.t_max} (value at t_max: {final:.6g}; a trajectory that only touches the manifold is not a "
+            "crossing); increase event.t_max, or check direction and initial_state")
     return float(ta.time), ta.state.copy()

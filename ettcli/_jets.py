@@ -112,33 +112,33 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
 class DirectionalFlow:
     """The flow's expansion at the current time, from lattice-direction jets."""
 
-    def __init__(self, system: System, di: DirectionalIntegrator, scales: np.ndarray):
+    def __init__(self, system: System, di: DirectionalIntegrator, problem):
         self.system = system
+        self.problem = problem
         self.di = di
         m, k = len(di.names), di.order
         self.m, self.k = m, k
-        self.scales = np.asarray(scales, dtype=np.float64)
+        self.scales = np.ones(m) if problem.scales is None else np.asarray(problem.scales, dtype=np.float64)
         self.dirs = lattice(m, k)  # in scaled variables d / scales
         self.pinv = recovery_matrices(m, k)
         n_dir = len(self.dirs)
         self.n_batches = -(-n_dir // di.batch)
-        self.states: list[np.ndarray] = []  # per batch, for restarting
-        self.time = system.t0
+        self.time = problem.t0
         self._init_batches()
 
     def _init_batches(self):
-        di, sysm = self.di, self.system
+        di, sysm, pb = self.di, self.system, self.problem
         n, B = di.n_orig, di.batch
         ta = di.ta
         n_par = ta.pars.shape[0]
         base = np.zeros(n_par)
-        base[: min(n_par, len(sysm.par_values))] = sysm.par_values[:n_par]
+        base[: min(n_par, len(pb.pars))] = pb.pars[:n_par]
         self.batches = []
         for b in range(self.n_batches):
             idx = np.arange(b * B, (b + 1) * B) % len(self.dirs)  # pad with repeats
             v = self.dirs[idx] * self.scales[None, :]  # (B, m) physical directions
             st = np.zeros(ta.state.shape)
-            st[:n] = sysm.x0[:, None]
+            st[:n] = pb.x0[:, None]
             first = np.zeros((n, B))
             pars = np.repeat(base[:, None], B, axis=1)
             for j, name in enumerate(di.names):
@@ -147,7 +147,7 @@ class DirectionalFlow:
                 elif di.w_index[name] < n_par:
                     pars[di.w_index[name]] = v[:, j]
             st[di.slices[1]] = first
-            self.batches.append([st, pars, np.full(B, sysm.t0)])
+            self.batches.append([st, pars, np.full(B, pb.t0)])
 
     def propagate_to(self, t: float) -> None:
         import heyoka as hy
@@ -164,7 +164,7 @@ class DirectionalFlow:
             if any(r[0] != hy.taylor_outcome.time_limit for r in res):
                 from ._errors import NumericalError
 
-                raise NumericalError(f"{self.system.case.at('dynamics')} the directional variational integration "
+                raise NumericalError(f"{self.problem.where_dynamics} the directional variational integration "
                                      f"stopped before t = {t:.17g}: {[r[0] for r in res]}")
             ta.step(max_delta_t=[0.0] * self.di.batch, write_tc=True)
             bstate[0] = ta.state.copy()

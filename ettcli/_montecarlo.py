@@ -30,18 +30,18 @@ __all__ = ["simulate", "batch_integrator"]
 log = logging.getLogger("ett")
 
 
-def batch_integrator(system: System, batch: int, cache: IntegratorCache):
+def batch_integrator(system: System, event, batch: int, cache: IntegratorCache):
+    """A batch integrator of ``system`` with ``event`` (or None) as a terminal event."""
     import heyoka as hy
 
-    c = system.case.model
-    key = system.structure_key("mc-batch", batch, str(system.event), getattr(c.event, "direction", None),
-                               _options_key(system))
+    key = system.structure_key("mc-batch", batch, str(getattr(event, "expression", None)),
+                               getattr(event, "direction", None), _options_key(system))
 
     def build():
         events = []
-        if c.is_event:
-            direction = getattr(hy.event_direction, DIRECTIONS[c.event.direction])
-            events = [hy.t_event_batch(system.event, direction=direction)]
+        if event is not None:
+            direction = getattr(hy.event_direction, DIRECTIONS[event.direction])
+            events = [hy.t_event_batch(event.expression, direction=direction)]
         return hy.taylor_adaptive_batch(system.ode, np.zeros((system.n_states, batch)), t_events=events,
                                         **integrator_kwargs(system))
 
@@ -57,24 +57,24 @@ class _Plan:
         self.out_idx = [-1 if o == "t" else system.state_names.index(o) for o in outputs]
 
 
-def _run_batch(ta, system: System, plan: _Plan, dev: np.ndarray, t_end: float, is_event: bool):
+def _run_batch(ta, system: System, problem, plan: _Plan, dev: np.ndarray, t_end: float, is_event: bool):
     """Integrate one batch of deviations ``dev`` (B, m). Returns (outputs (B, n_out), hit (B,))."""
     import heyoka as hy
 
     B = ta.batch_size
     n_par = ta.pars.shape[0]
-    st = np.repeat(system.x0[:, None], B, axis=1)
+    st = np.repeat(problem.x0[:, None], B, axis=1)
     for j, i in plan.state_idx:
         st[i] += dev[:, j]
     pars = np.zeros((n_par, B))
-    base = system.par_values[:n_par]
+    base = problem.pars[:n_par]
     pars[: len(base)] = base[:, None]
     for j, i in plan.par_idx:
         if i < n_par:
             pars[i] += dev[:, j]
     ta.state[:] = st
     ta.pars[:] = pars
-    ta.set_time(np.full(B, system.t0))
+    ta.set_time(np.full(B, problem.t0))
     if ta.with_events:
         ta.reset_cooldowns()
     t_final = np.full(B, t_end)
@@ -111,23 +111,23 @@ def _run_batch(ta, system: System, plan: _Plan, dev: np.ndarray, t_end: float, i
     return outs, hit
 
 
-def simulate(system: System, variables: list[str], outputs: list[str], deviations: np.ndarray,
-             cache: IntegratorCache | None = None, batch: int = 8, threads: int | None = None,
-             progress=None) -> tuple[np.ndarray, np.ndarray]:
-    """Integrate the full system for each row of ``deviations`` (N, m) of ``variables``.
+def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorCache | None = None,
+             batch: int = 8, threads: int | None = None, progress=None) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate the full system for each row of ``deviations`` (N, m) of ``problem.variables``.
 
-    Returns ``(outputs (N, n_out), triggered (N,))``; rows that missed the event are NaN.
+    Returns ``(outputs (N, n_out), triggered (N,))`` for ``problem.outputs``; rows that missed
+    the event are NaN.
     """
     cache = cache or IntegratorCache(enabled=False)
-    c = system.case.model
-    is_event = c.is_event
-    t_end = float(c.event.t_max if is_event else c.event.time)
+    is_event = problem.is_event
+    t_end = float(problem.event.t_max if is_event else problem.t_final)
+    variables, outputs = list(problem.variables), list(problem.outputs)
     plan = _Plan(system, variables, outputs)
     n = len(deviations)
     n_out = len(outputs)
     out = np.full((n, n_out), np.nan)
     hit = np.zeros(n, dtype=bool)
-    proto = batch_integrator(system, batch, cache)
+    proto = batch_integrator(system, problem.event, batch, cache)
     n_batches = math.ceil(n / batch)
     threads = max(1, min(threads or os.cpu_count() or 1, n_batches))
 
@@ -142,7 +142,7 @@ def simulate(system: System, variables: list[str], outputs: list[str], deviation
     # a pilot batch measures the rate and says how long the run will take
     t = time.perf_counter()
     s, e, dev = batch_slice(0)
-    o, h = _run_batch(proto, system, plan, dev, t_end, is_event)
+    o, h = _run_batch(proto, system, problem, plan, dev, t_end, is_event)
     out[s:e], hit[s:e] = o[: e - s], h[: e - s]
     per_batch = time.perf_counter() - t
     eta = per_batch * (n_batches - 1) / threads
@@ -163,7 +163,7 @@ def simulate(system: System, variables: list[str], outputs: list[str], deviation
                     if stop.is_set():
                         return
                     s_, e_, d_ = batch_slice(bi)
-                    o_, h_ = _run_batch(ta, system, plan, d_, t_end, is_event)
+                    o_, h_ = _run_batch(ta, system, problem, plan, d_, t_end, is_event)
                     out[s_:e_], hit[s_:e_] = o_[: e_ - s_], h_[: e_ - s_]
                     with lock:
                         advance(e_ - s_)

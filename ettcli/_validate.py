@@ -63,8 +63,11 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     rng = np.random.default_rng(seed)
     z, d = model.sample(rng, samples)
     ett_vals = ett.evaluate(d)
-    mc_vals, hit = simulate(system, list(ett.variables), list(ett.outputs), d, cache=cache, batch=batch,
-                            threads=threads, progress=progress)
+    from ._problem import problem_from_case
+
+    problem = problem_from_case(system)
+    problem.variables, problem.outputs = list(ett.variables), list(ett.outputs)
+    mc_vals, hit = simulate(system, problem, d, cache=cache, batch=batch, threads=threads, progress=progress)
     n_hit = int(hit.sum())
     if n_hit == 0:
         raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "

@@ -12,6 +12,7 @@ from ettcli._ettfile import write_ett
 from ettcli._integrators import event_integrator, reset
 from ettcli._cache import IntegratorCache
 from ettcli._montecarlo import simulate
+from ettcli._problem import problem_from_case
 from ettcli.cli import app
 
 runner = CliRunner()
@@ -38,8 +39,9 @@ def test_batch_monte_carlo_matches_scalar_runs_and_counts_misses(write_case):
                                                 "t_max": 3.0}, expansion={"variables": ["x", "v"], "order": 3})))
     system = build_system(case)
     dev = np.random.default_rng(3).normal(scale=0.01, size=(37, 2))  # 37: a partial last batch
-    out, hit = simulate(system, ["x", "v"], case.outputs, dev, batch=8, threads=2)
-    ta, _ = event_integrator(system, IntegratorCache(enabled=False))
+    problem = problem_from_case(system)
+    out, hit = simulate(system, problem, dev, batch=8, threads=2)
+    ta, _ = event_integrator(system, problem.event, IntegratorCache(enabled=False))
     n_ref = 0
     for i, d in enumerate(dev):
         reset(ta, system.t0, system.x0 + d, system.par_values)
