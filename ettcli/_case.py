@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-from ._config import Case, Settings, validate_model
+from ._config import Case, EventSpec, FixedTimeSpec, Settings, SwitchEventSpec, validate_model
 from ._errors import InputError, fmt_value
 from ._expr import CONSTANTS, FUNCTIONS, parse
 
@@ -132,13 +132,31 @@ def _cross_check(case: LoadedCase) -> None:
     for group, kind in (("parameters", "parameter"), ("definitions", "definition"), ("networks", "network")):
         for name in getattr(c, group):
             _check_name(case, f"{group}.{name}", name, taken, kind)
+    for n in c.controls:
+        _check_name(case, f"controls.{n}", n, taken, "control")
     states = list(c.state)
+    if (c.dynamics is None) == (c.hamiltonian is None):
+        raise InputError(case.at("dynamics"), "give either 'dynamics' (right-hand sides) or 'hamiltonian' "
+                                              "(coordinates, momenta, expression), exactly one of them")
+    if c.hamiltonian is not None:
+        h = c.hamiltonian
+        both = list(h.coordinates) + list(h.momenta)
+        for i, v in enumerate(both):
+            key = f"hamiltonian.{'coordinates' if i < len(h.coordinates) else 'momenta'}"
+            if v not in states:
+                raise InputError(case.at(key), f"{v!r} is not a state; states are {', '.join(states)}")
+        if sorted(both) != sorted(states):
+            missing = [s for s in states if s not in both]
+            twice = sorted({v for v in both if both.count(v) > 1})
+            raise InputError(case.at("hamiltonian"), f"coordinates and momenta must name every state once "
+                                                     f"(missing: {missing or 'none'}, repeated: {twice or 'none'})")
+        parse(h.expression, case.at("hamiltonian.expression"))
     for s in states:
-        if s not in c.dynamics:
+        if c.dynamics is not None and s not in c.dynamics:
             raise InputError(case.at("dynamics"), f"no right-hand side for state {s!r}; add '{s}: <expression>'")
         if s not in c.initial_state:
             raise InputError(case.at("initial_state"), f"no initial value for state {s!r}; add '{s}: <number>'")
-    for k in c.dynamics:
+    for k in c.dynamics or {}:
         if k not in states:
             raise InputError(case.at(f"dynamics.{k}"), f"{k!r} is not a state; states are {', '.join(states)}")
     for k in c.initial_state:
@@ -147,16 +165,40 @@ def _cross_check(case: LoadedCase) -> None:
     # every expression must at least parse; names are resolved when the system is built
     for k, v in c.definitions.items():
         parse(v, case.at(f"definitions.{k}"))
-    for k, v in c.dynamics.items():
+    for k, v in (c.dynamics or {}).items():
         parse(v, case.at(f"dynamics.{k}"))
+    for n, ctl in c.controls.items():
+        for key in ("switching_function", "when_positive", "when_negative"):
+            parse(getattr(ctl, key), case.at(f"controls.{n}.{key}"))
+    if c.boundary_conditions is not None:
+        bc = c.boundary_conditions
+        for i, u in enumerate(bc.unknowns):
+            if u not in states:
+                raise InputError(case.at(f"boundary_conditions.unknowns[{i}]"),
+                                 f"{u!r} is not a state; the unknowns are initial values of states")
+            if u in c.expansion.variables:
+                raise InputError(case.at(f"boundary_conditions.unknowns[{i}]"),
+                                 f"{u!r} is also an expansion variable; an initial value is either given "
+                                 "(and perturbed) or solved for, not both")
+        n_unknown = len(bc.unknowns) + (0 if isinstance(bc.final_time, float) else 1)
+        if len(bc.conditions) != n_unknown:
+            raise InputError(case.at("boundary_conditions.conditions"),
+                             f"{len(bc.conditions)} conditions for {n_unknown} unknowns (the listed initial values"
+                             f"{' and the free final time' if n_unknown > len(bc.unknowns) else ''}); give as many "
+                             "conditions as unknowns")
+        for i, e in enumerate(bc.conditions):
+            parse(e, case.at(f"boundary_conditions.conditions[{i}]"))
+    if isinstance(c.event, SwitchEventSpec) and c.event.switch not in c.controls:
+        raise InputError(case.at("event.switch"), f"{c.event.switch!r} is not a control; controls are "
+                                                  f"{', '.join(c.controls) or '(none)'}")
     for n, spec in c.networks.items():
         for i, e in enumerate(spec.inputs):
             parse(e, case.at(f"networks.{n}.inputs[{i}]"))
-    if c.is_event:
+    if isinstance(c.event, EventSpec):
         parse(c.event.expression, case.at("event.expression"))
         if not c.event.t_max > c.t0:
             raise InputError(case.at("event.t_max"), f"must be later than t0 = {c.t0}, got {c.event.t_max}")
-    elif c.event.time == c.t0:
+    elif isinstance(c.event, FixedTimeSpec) and c.event.time == c.t0:
         raise InputError(case.at("event.time"), f"equals t0 = {c.t0}; the map would be the identity")
     expandable = states + list(c.parameters)
     seen = set()

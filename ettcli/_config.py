@@ -120,11 +120,27 @@ class FixedTimeSpec(Strict):
     time: float
 
 
+class HamiltonianSpec(Strict):
+    """Dynamics from a Hamiltonian: dq/dt = dH/dp, dp/dt = -dH/dq."""
+
+    coordinates: list[str] = Field(min_length=1)
+    momenta: list[str] = Field(min_length=1)
+    expression: Expr
+
+    @model_validator(mode="after")
+    def _check(self):
+        if len(self.coordinates) != len(self.momenta):
+            raise ValueError(f"{len(self.coordinates)} coordinates but {len(self.momenta)} momenta; give one "
+                             "momentum per coordinate")
+        return self
+
+
 class SwitchEventSpec(Strict):
     """The event is the ``occurrence``-th switch of the bang-bang control ``switch``."""
 
     switch: str
     occurrence: int = Field(1, ge=1)
+    t_max: Optional[float] = None  # latest time to look for it (the final time, with boundary conditions)
 
 
 class ControlSpec(Strict):
@@ -248,7 +264,8 @@ class Case(Strict):
     state: list[str] = Field(min_length=1)
     parameters: dict[str, float] = {}
     definitions: dict[str, Expr] = {}
-    dynamics: dict[str, Expr]
+    dynamics: Optional[dict[str, Expr]] = None
+    hamiltonian: Optional[HamiltonianSpec] = None
     initial_state: dict[str, float]
     t0: float = 0.0
     networks: dict[str, NetworkSpec] = {}

@@ -52,9 +52,14 @@ def _write(f, m: EttMap, extra: dict | None = None) -> None:
     if m.uncertainty:
         doc = {k: v.model_dump(exclude_none=True) for k, v in m.uncertainty.items()}
         f.create_dataset("uncertainty", data=json.dumps(doc), dtype=h5py.string_dtype())
+    bs = m.attrs.get("boundary_solution")
+    if bs:
+        g = f.create_group("boundary")
+        g.create_dataset("outputs", data=_str_array(bs["outputs"]))
+        g.create_dataset("coefficients", data=np.asarray(bs["coefficients"], dtype=np.float64))
     meta = f.create_group("metadata")
     for k, v in m.attrs.items():
-        if k in _ROOT_ATTRS:
+        if k in _ROOT_ATTRS or k in ("boundary_solution", "_extra"):
             continue
         meta.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
     for k, v in (extra or {}).items():
@@ -139,6 +144,10 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
                         raw = f[name][k][()]
                         extra[f"{name}/{k}"] = raw.decode() if isinstance(raw, bytes) else raw
             attrs["_extra"] = extra
+            if "boundary" in f:
+                attrs["boundary_solution"] = {
+                    "outputs": [v.decode() if isinstance(v, bytes) else str(v) for v in f["boundary/outputs"][()]],
+                    "coefficients": f["boundary/coefficients"][()].astype(np.float64)}
         except KeyError as exc:
             raise FileFormatError(f"{where}: malformed ETT file (missing {exc}); rewrite it with 'ett expand'") from None
     b = basis(len(variables), order)

@@ -14,11 +14,23 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._case import LoadedCase
+from ._config import EventSpec
 from ._errors import InputError
 from ._expr import parse
 from ._networks import file_sha256, heyoka_parameters, load_weights, network_expression
 
 __all__ = ["System", "build_system"]
+
+
+@dataclass
+class Control:
+    """A bang-bang control: a runtime parameter switched at the zeros of its switching function."""
+
+    name: str
+    par_index: int
+    switching: object  # heyoka expression S
+    when_positive: object  # heyoka expressions of the values (parameters only)
+    when_negative: object
 
 
 @dataclass
@@ -33,6 +45,10 @@ class System:
     par_values: np.ndarray
     event: object | None  # heyoka expression of the event function, or None (fixed time)
     weights_sha256: dict[str, str] = field(default_factory=dict)
+    controls: dict[str, Control] = field(default_factory=dict)
+    conditions: list = field(default_factory=list)  # boundary-condition residuals at the final time
+    hamiltonian: object | None = None  # heyoka expression of H, when the dynamics derive from one
+    resolver: object | None = None  # turns further case expressions into heyoka ones
 
     @property
     def n_states(self) -> int:
@@ -172,13 +188,45 @@ def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights:
         par_names += [f"{name}.{i}" for i in range(spec.n_parameters)]
         par_values += list(vals)
     par_index = {n: i for i, n in enumerate(c.parameters)}
+    for n in c.controls:  # controls are runtime parameters, set per segment of a switched trajectory
+        par_index[n] = len(par_names)
+        par_names.append(n)
+        par_values.append(0.0)
     res = _Resolver(case, dict(zip(c.state, svars)), par_index, offsets)
-    rhs = [res.expression(parse(c.dynamics[s], case.at(f"dynamics.{s}"))) for s in c.state]
+    hamiltonian = None
+    if c.hamiltonian is not None:
+        h = c.hamiltonian
+        hamiltonian = res.expression(parse(h.expression, case.at("hamiltonian.expression")))
+        sym = dict(zip(c.state, svars))
+        rhs_map = {}
+        for q, p in zip(h.coordinates, h.momenta):
+            rhs_map[q] = hy.diff(hamiltonian, sym[p])
+            rhs_map[p] = -hy.diff(hamiltonian, sym[q])
+        rhs = [rhs_map[s] for s in c.state]
+    else:
+        rhs = [res.expression(parse(c.dynamics[s], case.at(f"dynamics.{s}"))) for s in c.state]
+    controls = {}
+    for n, ctl in c.controls.items():
+        vals = []
+        for key in ("when_positive", "when_negative"):
+            v = res.expression(parse(getattr(ctl, key), case.at(f"controls.{n}.{key}")))
+            if hy.get_variables(v) or depends_on_time(v):
+                raise InputError(case.at(f"controls.{n}.{key}"), f"{getattr(ctl, key)!r} depends on states or t; "
+                                                                "a bang-bang value must be a number or parameters")
+            vals.append(v)
+        controls[n] = Control(n, par_index[n], res.expression(parse(ctl.switching_function,
+                                                                    case.at(f"controls.{n}.switching_function"))),
+                              vals[0], vals[1])
+    conditions = []
+    if c.boundary_conditions is not None:
+        conditions = [res.expression(parse(e, case.at(f"boundary_conditions.conditions[{i}]")))
+                      for i, e in enumerate(c.boundary_conditions.conditions)]
     event = None
-    if c.is_event:
+    if isinstance(c.event, EventSpec):
         event = res.expression(parse(c.event.expression, case.at("event.expression")))
         if not (hy.get_variables(event) or depends_on_time(event)):
             raise InputError(case.at("event.expression"), f"{c.event.expression!r} depends on no state and not on "
                                                           "t; an event must change along the trajectory")
     return System(case=case, state_names=list(c.state), state_vars=svars, rhs=rhs, par_names=par_names,
-                  par_values=np.array(par_values, dtype=np.float64), event=event, weights_sha256=wsha)
+                  par_values=np.array(par_values, dtype=np.float64), event=event, weights_sha256=wsha,
+                  controls=controls, conditions=conditions, hamiltonian=hamiltonian, resolver=res)

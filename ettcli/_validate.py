@@ -63,11 +63,15 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     rng = np.random.default_rng(seed)
     z, d = model.sample(rng, samples)
     ett_vals = ett.evaluate(d)
-    from ._problem import problem_from_case
+    c = system.case.model
+    if c.controls or c.boundary_conditions is not None:
+        mc_vals, hit = simulate_segmented(system, ett, d, cache, progress)
+    else:
+        from ._problem import problem_from_case
 
-    problem = problem_from_case(system)
-    problem.variables, problem.outputs = list(ett.variables), list(ett.outputs)
-    mc_vals, hit = simulate(system, problem, d, cache=cache, batch=batch, threads=threads, progress=progress)
+        problem = problem_from_case(system)
+        problem.variables, problem.outputs = list(ett.variables), list(ett.outputs)
+        mc_vals, hit = simulate(system, problem, d, cache=cache, batch=batch, threads=threads, progress=progress)
     n_hit = int(hit.sum())
     if n_hit == 0:
         raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
@@ -109,6 +113,48 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         result["plots"] = make_plots(system, ett, model, d[hit], mc_vals[hit], ett_vals[hit], Path(plots_dir), force,
                                      plot_axes)
     return result
+
+
+def simulate_segmented(system: System, ett: EttMap, d: np.ndarray, cache, progress):
+    """Monte Carlo of a switched / boundary-value case: per sample, the boundary-value problem
+    is re-solved (warm-started from the ETT's prediction of the unknowns) and the switched
+    trajectory integrated to the event. Samples whose shooting fails count as missed."""
+    import time
+
+    from ._polynomial import basis
+    from ._segments import Resolver
+
+    res = Resolver(system, cache)
+    bs = ett.attrs.get("boundary_solution")
+    b = basis(len(ett.variables), ett.order)
+    out = np.full((len(d), len(ett.outputs)), np.nan)
+    hit = np.zeros(len(d), dtype=bool)
+    t = time.perf_counter()
+    with (progress.bar("Monte Carlo (re-solving the boundary-value problem per sample)", len(d))
+          if progress is not None else _NullBar()) as advance:
+        for i, di in enumerate(d):
+            guess = None if not bs else b.evaluate(np.asarray(bs["coefficients"]), di[None])[0]
+            y = res.solve(di, guess)
+            if y is not None:
+                try:
+                    out[i] = res.outputs(di, y)
+                    hit[i] = True
+                except Exception as exc:  # a structure change (a switch appears or vanishes): a miss
+                    log.debug("sample %d: %s", i, exc)
+            advance(1)
+            if i == 9:
+                eta = (time.perf_counter() - t) / 10 * (len(d) - 10)
+                if eta > 2:
+                    log.info("Monte Carlo: about %.0f s more for %d samples", eta, len(d))
+    return out, hit
+
+
+class _NullBar:
+    def __enter__(self):
+        return lambda n=1: None
+
+    def __exit__(self, *a):
+        return False
 
 
 def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: bool,
