@@ -30,4 +30,12 @@ validate:
   threads: null          # null: all cores
   plot_axes: null        # outputs for the event-state figure (2 or 3); null: the first 3 states
 
-training: {}
+training:                # defaults of a case's `training:` block (ett train)
+  epochs: 1000
+  batch_size: 16         # observation pairs (trajectory) or samples (cloning) per step
+  learning_rate: 0.01    # Adam
+  lr_decay: 1.0          # learning rate multiplier after every epoch
+  validation_fraction: 0.0
+  gradient: auto         # trajectory mode: forward sensitivities or the Taylor adjoint (auto: by size)
+  checkpoint_every: 50   # epochs between checkpoints (an interrupted run resumes with --resume)
+  init_scale: 1.0        # scale of the last layer's initial weights

@@ -37,7 +37,8 @@ def _read_yaml(path: Path, where: str) -> tuple[str, Any]:
     except (UnicodeDecodeError, yaml.YAMLError) as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         at = f" at line {line + 1}" if line is not None else ""
-        raise InputError(where, f"not valid YAML{at}: {getattr(exc, 'problem', exc)}; fix the syntax") from None
+        raise InputError(where, f"not valid YAML{at}: {getattr(exc, 'problem', exc)}; fix the syntax (quote "
+                                "expressions that contain ': ', ' #' or, inside [...] lists, brackets or commas)") from None
     return text, data
 
 
@@ -218,6 +219,49 @@ def _cross_check(case: LoadedCase) -> None:
         raise InputError(case.at("outputs"), f"lists a name twice: {c.outputs}")
     if c.uncertainty is not None:
         check_uncertainty_names(c.uncertainty, list(c.expansion.variables), case.at("uncertainty"))
+
+
+def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "--weights") -> None:
+    """Point networks at other weights files: ``NAME=PATH`` items (relative to the working
+    directory), as the CLI's ``--weights`` gives them. The case file is not touched."""
+    for item in items or []:
+        if "=" not in item:
+            raise InputError(flag, f"got {item!r}; write NAME=PATH, e.g. {flag} u=results/u.h5")
+        name, path = item.split("=", 1)
+        name = name.strip()
+        if name not in case.model.networks:
+            raise InputError(flag, f"{name!r} is not a network of {case.path}; networks are "
+                                   f"{', '.join(case.model.networks) or '(none)'}")
+        case.model.networks[name].weights = str(Path(path).expanduser().resolve())
+
+
+def training_spec(case: LoadedCase):
+    """The case's ``training:`` block over the defaults, validated; InputError if absent."""
+    from ._config import TrainingSpec
+
+    c = case.model
+    if c.training is None:
+        raise InputError(case.at("training"), "missing: 'ett train' needs a training block (mode, data, ...); "
+                                              "see docs/case-format.md")
+    spec = validate_model(TrainingSpec, _deep_merge(dict(case.settings.training), c.training), case.at("training"))
+    nets = list(c.networks)
+    if spec.network is None:
+        if len(nets) != 1 and spec.mode == "cloning" or not nets and not spec.parameters:
+            raise InputError(case.at("training.network"), f"missing: name the network to train ({', '.join(nets)})")
+        spec.network = nets[0] if len(nets) == 1 else None
+    elif spec.network not in nets:
+        raise InputError(case.at("training.network"), f"{spec.network!r} is not a network; networks are "
+                                                      f"{', '.join(nets) or '(none)'}")
+    for i, p in enumerate(spec.parameters):
+        if p not in c.parameters:
+            raise InputError(case.at(f"training.parameters[{i}]"), f"{p!r} is not a physical parameter; parameters "
+                                                                   f"are {', '.join(c.parameters)}")
+    if spec.mode == "cloning" and spec.parameters:
+        raise InputError(case.at("training.parameters"), "cloning trains a network alone; remove 'parameters'")
+    for k in spec.loss_scale or {}:
+        if k not in c.state:
+            raise InputError(case.at(f"training.loss_scale.{k}"), f"{k!r} is not a state")
+    return spec
 
 
 def check_uncertainty_names(unc: dict, variables: list[str], where: str) -> None:

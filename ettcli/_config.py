@@ -255,12 +255,57 @@ def validate_uncertainty(data: Any, where: str) -> dict[str, Distribution]:
     return out
 
 
+# --------------------------------------------------------------------------- training
+class TrajectoryData(Strict):
+    """Observed time series: a CSV table (one trajectory) or an HDF5 file of arcs."""
+
+    file: str
+    time: str = "t"  # CSV column of the time
+    states: Optional[dict[str, str]] = None  # state -> CSV column (default: the state's own name)
+    time_offset: float = 0.0  # subtracted from the time column
+    held_out: list[int] = []  # HDF5 arcs kept out of training (for testing)
+
+
+class CloningData(Strict):
+    """(input -> output) pairs in an HDF5 file."""
+
+    file: str
+    inputs: str = "inputs"  # dataset (N, n_inputs)
+    outputs: str = "outputs"  # dataset (N, n_outputs)
+
+
+class TrainingSpec(Strict):
+    """A case's ``training:`` block merged over ``configs/defaults.yaml``'s ``training:``
+    (which holds every default: the numbers live in one place)."""
+
+    mode: Literal["trajectory", "cloning"]
+    network: Optional[str] = None  # default: the case's only network
+    parameters: list[str] = []  # physical parameters fitted too (trajectory mode)
+    data: dict[str, Any]
+    epochs: int = Field(ge=1)
+    batch_size: int = Field(ge=1)
+    learning_rate: float = Field(gt=0)
+    lr_decay: float = Field(gt=0, le=1)  # multiplies the learning rate after every epoch
+    validation_fraction: float = Field(ge=0, lt=1)
+    seed: Optional[int] = None  # default: settings.seed
+    gradient: Literal["auto", "forward", "adjoint"]
+    tolerance: Optional[float] = Field(None, gt=0, lt=1)  # default: settings.integrator.tolerance
+    checkpoint_every: int = Field(ge=1)
+    loss_scale: Optional[dict[str, float]] = None  # per-state divisor of the residuals
+    init_scale: float = Field(gt=0)  # multiplies the initial weights of the last layer
+
+    def data_model(self, where: str):
+        model = TrajectoryData if self.mode == "trajectory" else CloningData
+        return validate_model(model, self.data, f"{where}.data")
+
+
 # --------------------------------------------------------------------------- case
 class Case(Strict):
     """A case file. See ``docs/case-format.md`` for the meaning of every key."""
 
     name: str = Field(min_length=1)
     description: str = ""
+    units: dict[str, str] = {}  # documentation: the unit of each state, parameter and t
     state: list[str] = Field(min_length=1)
     parameters: dict[str, float] = {}
     definitions: dict[str, Expr] = {}
@@ -275,6 +320,7 @@ class Case(Strict):
     expansion: ExpansionSpec
     outputs: Optional[list[str]] = None
     uncertainty: Optional[Any] = None
+    training: Optional[dict[str, Any]] = None  # validated by ettcli._case.training_spec
     settings: dict[str, Any] = {}
 
     @model_validator(mode="before")

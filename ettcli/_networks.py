@@ -29,7 +29,7 @@ from ._config import NetworkSpec
 from ._errors import InputError
 
 __all__ = ["layer_shapes", "load_weights", "save_weights", "heyoka_parameters", "network_expression",
-           "numpy_forward", "siren_init"]
+           "numpy_forward", "siren_init", "parameter_scales", "layers_from_heyoka"]
 
 
 def layer_shapes(spec: NetworkSpec) -> list[tuple[int, int]]:
@@ -210,4 +210,29 @@ def siren_init(spec: NetworkSpec, rng: np.random.Generator):
         W = rng.uniform(-bound, bound, size=(o, n))
         b = rng.uniform(-1.0 / np.sqrt(n), 1.0 / np.sqrt(n), size=o)
         layers.append((W, b))
+    return layers
+
+
+def parameter_scales(spec: NetworkSpec) -> np.ndarray:
+    """Per entry of the heyoka parameter block: the factor between the file's weight and heyoka's
+    (``omega0`` for SIREN hidden-layer weights, else 1)."""
+    shapes = layer_shapes(spec)
+    scales = _scales(spec, len(shapes))
+    ws = [np.full(o * n, s) for s, (o, n) in zip(scales, shapes)]
+    bs = [np.ones(o) for o, _ in shapes]
+    return np.concatenate(ws + bs)
+
+
+def layers_from_heyoka(spec: NetworkSpec, block: np.ndarray):
+    """Inverse of :func:`heyoka_parameters`: the layers ``[(W, b), ...]`` of a parameter block."""
+    shapes = layer_shapes(spec)
+    vals = np.asarray(block, dtype=np.float64) / parameter_scales(spec)
+    layers, pos = [], 0
+    Ws = []
+    for o, n in shapes:
+        Ws.append(vals[pos : pos + o * n].reshape(o, n))
+        pos += o * n
+    for (o, _), W in zip(shapes, Ws):
+        layers.append((W, vals[pos : pos + o].copy()))
+        pos += o
     return layers

@@ -99,3 +99,126 @@ def error_vs_distance(distance, error, order: int, path: Path, force: bool, titl
     ax.legend()
     ax.set_title(title)
     return _save(fig, path, force)
+
+
+def trajectory_fit(system, pars, arcs, held, history, path: Path, name: str) -> str:
+    """Observed arcs (dots) against the trained model integrated from each arc's first
+    observation (lines), and the loss curve."""
+    import heyoka as hy
+
+    plt = _mpl()
+    n = system.n_states
+    show = arcs[:4]
+    fig, axes = plt.subplots(1, n + 1, figsize=(4.2 * (n + 1), 3.4), squeeze=False)
+    ta = hy.taylor_adaptive(system.ode, np.zeros(n), compact_mode=True)
+    npar = len(ta.pars)
+    for k, arc in enumerate(show):
+        ta.state[:] = arc.x[0]
+        ta.time = float(arc.t[0])
+        ta.pars[:] = pars[:npar]
+        grid = np.linspace(arc.t[0], arc.t[-1], 400)
+        sol = ta.propagate_grid(grid)[-1]
+        tag = " (held out)" if arcs.index(arc) in held else ""
+        for i in range(n):
+            ax = axes[0][i]
+            line = ax.plot(grid, sol[:, i], lw=1.2, label=f"model, arc {arc.name}{tag}")[0]
+            ax.plot(arc.t, arc.x[:, i], "o", ms=3, color=line.get_color(), label=f"data, arc {arc.name}{tag}")
+    for i in range(n):
+        axes[0][i].set_title(system.state_names[i])
+        axes[0][i].set_xlabel("t")
+    axes[0][0].legend(fontsize=6)
+    ax = axes[0][n]
+    if history:
+        h = np.asarray(history, dtype=float)
+        ax.semilogy(h[:, 0], h[:, 1], label="training loss")
+        if np.isfinite(h[:, 2]).any():
+            ax.semilogy(h[:, 0], h[:, 2], label="validation loss")
+        ax.set_xlabel("epoch")
+        ax.legend(fontsize=8)
+    ax.set_title("loss")
+    fig.suptitle(f"{name}: trained model against the data")
+    return _save(fig, path, True)
+
+
+def cloning_fit(Y_true, Y_pred, history, path: Path, name: str) -> str:
+    plt = _mpl()
+    n = Y_true.shape[1]
+    fig, axes = plt.subplots(1, n + 1, figsize=(3.8 * (n + 1), 3.4), squeeze=False)
+    for i in range(n):
+        ax = axes[0][i]
+        ax.plot(Y_true[:, i], Y_pred[:, i], ".", ms=1, alpha=0.4)
+        lo, hi = np.min(Y_true[:, i]), np.max(Y_true[:, i])
+        ax.plot([lo, hi], [lo, hi], "k--", lw=1)
+        ax.set_xlabel(f"output {i}: data")
+        ax.set_ylabel("network")
+    h = np.asarray(history, dtype=float)
+    ax = axes[0][n]
+    if len(h):
+        ax.semilogy(h[:, 0], h[:, 1], label="training")
+        if np.isfinite(h[:, 2]).any():
+            ax.semilogy(h[:, 0], h[:, 2], label="validation")
+        ax.legend(fontsize=8)
+        ax.set_xlabel("epoch")
+    ax.set_title("loss (MSE)")
+    fig.suptitle(f"{name}: behavioural cloning (validation samples)")
+    return _save(fig, path, True)
+
+
+def switched_trajectory(sw, segments, names, path: Path, force: bool, title: str, units: dict | None = None) -> str:
+    """The nominal switched trajectory: chosen states against time with the intervals where
+    each control takes its ``when_positive`` value shaded, and the phase plane of the first two."""
+    import heyoka as hy
+
+    plt = _mpl()
+    units = units or {}
+    aug = sw.aug
+    idx = [aug.state_names.index(n) for n in names]
+    ta = hy.taylor_adaptive(aug.ode, np.zeros(aug.n_states), compact_mode=True)
+    npar = len(ta.pars)
+    fig, axes = plt.subplots(1, len(idx) + 1, figsize=(4.4 * (len(idx) + 1), 3.6), squeeze=False)
+    ax_phase = axes[0][-1]
+    for seg in segments:
+        grid = np.linspace(seg.t_start, seg.t_end, 200)
+        ta.state[:] = seg.x_start
+        ta.time = seg.t_start
+        ta.pars[:] = seg.pars[:npar]
+        sol = ta.propagate_grid(grid)[-1]
+        on = any(m == "positive" for m in seg.modes.values())
+        color = "tab:red" if on else "tab:blue"
+        for k, i in enumerate(idx):
+            axes[0][k].plot(grid, sol[:, i], color=color, lw=1.5)
+            if on:
+                axes[0][k].axvspan(seg.t_start, seg.t_end, color="tab:red", alpha=0.08)
+        if len(idx) >= 2:
+            ax_phase.plot(sol[:, idx[0]], sol[:, idx[1]], color=color, lw=1.5)
+    for k, n in enumerate(names):
+        axes[0][k].set_title(n + (f" [{units[n]}]" if n in units else ""))
+        axes[0][k].set_xlabel("t" + (f" [{units['t']}]" if "t" in units else ""))
+    if len(idx) >= 2:
+        ax_phase.plot(*segments[0].x_start[idx[:2]], "ko", label="start")
+        ax_phase.plot(*segments[-1].x_end[idx[:2]], "ks", label="end")
+        ax_phase.set_xlabel(names[0])
+        ax_phase.set_ylabel(names[1])
+        ax_phase.plot([], [], color="tab:red", label="control on (when_positive)")
+        ax_phase.plot([], [], color="tab:blue", label="control off")
+        ax_phase.legend(fontsize=7)
+    fig.suptitle(title)
+    return _save(fig, path, force)
+
+
+def event_time(mc_t, ett_t, moments: dict, path: Path, force: bool, title: str, unit: str = "") -> str:
+    """The distribution of the event time: Monte Carlo and ETT samples, with the ETT's exact
+    mean, standard deviation and skewness."""
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    lo, hi = np.nanmin(np.r_[mc_t, ett_t]), np.nanmax(np.r_[mc_t, ett_t])
+    bins = np.linspace(lo, hi, 50) if hi > lo else 10
+    ax.hist(mc_t, bins=bins, density=True, alpha=0.35, color="tab:blue", label="Monte Carlo (full system)")
+    ax.hist(ett_t, bins=bins, density=True, histtype="step", lw=1.5, color="tab:red", label="ETT polynomial")
+    m, s, g = moments["mean"], moments["std"], moments["skewness"]
+    ax.axvline(m, color="k", lw=1, ls="--", label=f"exact mean {m:.6g}")
+    ax.set_xlabel("event time t" + (f" [{unit}]" if unit else ""))
+    ax.set_ylabel("density")
+    ax.set_title(f"{title}\nstd {s:.3g}, skewness {g:.3g} (exact, from the ETTs)", fontsize=10)
+    ax.legend(fontsize=8)
+    return _save(fig, path, force)

@@ -155,9 +155,9 @@ def depends_on_time(expr) -> bool:
 def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights: bool = True) -> System:
     """Build the heyoka system of ``case``.
 
-    ``weights`` maps network names to layer lists and overrides the files named by the case
-    (used by ``ett train``); with ``need_weights=False`` a network without weights gets
-    zeros (only the structure is needed, e.g. to train it).
+    ``weights`` maps network names to layer lists and overrides the files named by the case;
+    with ``need_weights=False`` no weights are read and networks get zeros (only the
+    structure is needed, e.g. to train it).
     """
     import heyoka as hy
 
@@ -175,11 +175,11 @@ def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights:
             from ._networks import _check_layers
 
             layers = _check_layers(spec, weights[name], where)
-        elif spec.weights is None:
-            if need_weights:
-                raise InputError(where, "missing: this network has no weights; train it with 'ett train' or set "
-                                        "'weights: path/to/file.h5'")
+        elif not need_weights:
             layers = None
+        elif spec.weights is None:
+            raise InputError(where, "missing: this network has no weights; train it with 'ett train' or set "
+                                    "'weights: path/to/file.h5'")
         else:
             path = case.resolve(spec.weights)
             layers = load_weights(spec, path, where)

@@ -1,0 +1,179 @@
+"""`ett train`: gradients, parameter recovery, cloning, checkpoints, and the real LV run."""
+
+import json
+
+import heyoka as hy
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from conftest import CASES
+from ettcli import build_system, load_case
+from ettcli._cache import IntegratorCache
+from ettcli._networks import load_weights
+from ettcli._sensitivities import AdjointSensitivity, ForwardSensitivity
+from ettcli._train import train
+from ettcli.cli import app
+
+runner = CliRunner()
+
+
+def lv_data(path, t_end=15.0, n=31):
+    x, y = hy.make_vars("x", "y")
+    ta = hy.taylor_adaptive([(x, 1.1 * x - 0.2 * x * y), (y, 0.1 * x * y - 0.4 * y)], [10.0, 10.0])
+    t = np.linspace(0, t_end, n)
+    sol = ta.propagate_grid(t)[-1]
+    np.savetxt(path, np.c_[t, sol], delimiter=",", header="t,x,y", comments="")
+
+
+def fit_case(tmp_path, **training):
+    lv_data(tmp_path / "lv.csv")
+    case = {"name": "fit", "state": ["x", "y"], "parameters": {"a": 1.0, "b": 0.25, "c": 0.08, "d": 0.5},
+            "dynamics": {"x": "a*x - b*x*y", "y": "c*x*y - d*y"}, "initial_state": {"x": 10.0, "y": 10.0},
+            "event": {"time": 1.0}, "expansion": {"variables": ["x"], "order": 1},
+            "training": {"mode": "trajectory", "parameters": ["a", "b", "c", "d"], "data": {"file": "lv.csv"},
+                         "epochs": 300, "batch_size": 10, "learning_rate": 0.01, **training}}
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(case))
+    return p
+
+
+@pytest.mark.parametrize("gradient", ["forward", "adjoint"])
+def test_trajectory_training_recovers_known_parameters(tmp_path, gradient):
+    r = train(load_case(fit_case(tmp_path, gradient=gradient)), force=True)
+    assert r["gradient"] == gradient
+    # noise-free data from a = 1.1, b = 0.2, c = 0.1, d = 0.4, fitted from 10-25% off
+    for k, v in {"a": 1.1, "b": 0.2, "c": 0.1, "d": 0.4}.items():
+        assert abs(r["parameters"][k] - v) < 1e-8, (k, r["parameters"][k])
+    assert r["final_loss"] < 1e-16
+
+
+def test_forward_and_adjoint_gradients_match_finite_differences(write_case):
+    case = load_case(write_case({
+        "name": "g", "state": ["x", "y"], "parameters": {"a": 1.1, "b": 0.4},
+        "networks": {"u": {"inputs": ["x", "y"], "hidden": [3], "outputs": 2, "activation": "sin", "omega0": 3.0,
+                           "input_bounds": [[0, 3], [0, 3]]}},
+        "dynamics": {"x": "a*x - 0.2*x*y + 0.1*u[0]", "y": "0.1*x*y - b*y + 0.1*u[1]"},
+        "initial_state": {"x": 1.0, "y": 1.0}, "event": {"time": 1.0}, "expansion": {"variables": ["x"], "order": 1}}))
+    system = build_system(case, need_weights=False)
+    rng = np.random.default_rng(0)
+    pars = system.par_values.copy()
+    pars[2:] = rng.normal(scale=0.5, size=len(pars) - 2)
+    trainable = list(range(len(pars)))
+    n = 11
+    t0 = rng.uniform(0, 1, n)
+    t1 = t0 + rng.uniform(0.2, 1.0, n)
+    x0 = rng.uniform(0.5, 2, (n, 2))
+    x1 = x0 + rng.normal(scale=0.1, size=(n, 2))
+    scale = np.array([1.0, 2.0])
+    grads = []
+    for cls in (ForwardSensitivity, AdjointSensitivity):
+        eng = cls(system, trainable, scale, 1e-15, IntegratorCache(enabled=False))
+        loss, g = eng.value_and_grad(pars, t0, x0, t1, x1)
+        fd = np.zeros(len(trainable))
+        h = 1e-6
+        for k, j in enumerate(trainable):
+            p = pars.copy()
+            p[j] += h
+            lp = eng.loss(p, t0, x0, t1, x1)
+            p[j] -= 2 * h
+            fd[k] = (lp - eng.loss(p, t0, x0, t1, x1)) / (2 * h)
+        # central differences err by ~h^2 f''' + eps f / h ~ 1e-9 of the gradient's scale
+        assert np.abs(g - fd).max() < 1e-7 * np.abs(fd).max()
+        grads.append(g)
+    np.testing.assert_allclose(grads[0], grads[1], rtol=1e-9, atol=1e-12)
+
+
+def test_cloning_reproduces_a_known_feedback_law(tmp_path):
+    import h5py
+    import torch
+
+    from ettcli._networks import network_expression, heyoka_parameters
+    from ettcli._torchnet import TorchNetwork
+
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, size=(4000, 2))
+    Y = np.tanh(-1.5 * X[:, :1] - 0.8 * X[:, 1:])  # the law to clone
+    with h5py.File(tmp_path / "bc.h5", "w") as f:
+        f["inputs"], f["outputs"] = X, Y
+    case = {"name": "clone", "state": ["x", "v"], "parameters": {},
+            "networks": {"u": {"inputs": ["x", "v"], "hidden": [16, 16], "outputs": 1, "activation": "sin",
+                               "omega0": 3.0, "input_bounds": [[-1, 1], [-1, 1]], "weights": "u.h5"}},
+            "dynamics": {"x": "v", "v": "u[0]"}, "initial_state": {"x": 0.5, "v": 0.0}, "event": {"time": 1.0},
+            "expansion": {"variables": ["x"], "order": 1},
+            "training": {"mode": "cloning", "data": {"file": "bc.h5"}, "epochs": 60, "batch_size": 64,
+                         "learning_rate": 3e-3, "validation_fraction": 0.2}}
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(case))
+    r = train(load_case(p))
+    assert r["final_validation_loss"] < 2e-4, r["final_validation_loss"]
+    c = load_case(p)
+    spec = c.model.networks["u"]
+    layers = load_weights(spec, tmp_path / "u.h5", "u")
+    Xt = rng.uniform(-1, 1, size=(500, 2))
+    net = TorchNetwork(spec, layers)
+    pred = net(torch.tensor(Xt)).detach().numpy()
+    assert np.abs(pred - np.tanh(-1.5 * Xt[:, :1] - 0.8 * Xt[:, 1:])).max() < 0.05
+    # the weights load back into heyoka unchanged: the same network to ~1e-13
+    x, v = hy.make_vars("x", "v")
+    cf = hy.cfunc(network_expression(spec, [x, v], 0), [x, v])
+    got = cf(np.ascontiguousarray(Xt.T), pars=np.repeat(heyoka_parameters(spec, layers)[:, None], 500, 1)).T
+    np.testing.assert_allclose(got, pred, rtol=0, atol=1e-13)
+
+
+def test_interrupted_training_resumes_to_the_same_result(tmp_path, monkeypatch):
+    import ettcli._sensitivities as S
+
+    p = fit_case(tmp_path, epochs=20, checkpoint_every=5, batch_size=7)
+    ref = train(load_case(p), force=True)
+    calls = {"n": 0}
+    orig = S.ForwardSensitivity.value_and_grad
+
+    def flaky(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 5 * 12 + 2:  # during epoch 13 (5 steps per epoch)
+            raise KeyboardInterrupt
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(S.ForwardSensitivity, "value_and_grad", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        train(load_case(p), force=True)
+    monkeypatch.setattr(S.ForwardSensitivity, "value_and_grad", orig)
+    assert (tmp_path / "fit.parameters.ckpt.h5").is_file()
+    res = train(load_case(p), force=True, resume=True)
+    assert res["parameters"] == ref["parameters"]  # bit for bit
+    assert not (tmp_path / "fit.parameters.ckpt.h5").exists()
+
+
+def test_the_real_lotka_volterra_training_reproduces_the_shipped_weights(tmp_path):
+    """CI's real training run: 3000 epochs on the 1900-1920 records (a few seconds)."""
+    out = tmp_path / "lv_net.h5"
+    r = runner.invoke(app, ["train", str(CASES / "lotka_volterra" / "learn.yaml"), "-o", str(out), "-q", "--json"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    assert res["final_loss"] < 0.2 and res["epochs"] == 3000
+    case = load_case(CASES / "lotka_volterra" / "learn.yaml")
+    spec = case.model.networks["N"]
+    new = load_weights(spec, out, "new")
+    shipped = load_weights(spec, CASES / "lotka_volterra" / "weights" / "lv_net.h5", "shipped")
+    for (a, b), (c, d) in zip(new, shipped):
+        np.testing.assert_array_equal(a, c)
+        np.testing.assert_array_equal(b, d)
+    assert (tmp_path / "lv_net.h5.fit.png").is_file() and (tmp_path / "lv_net.h5.log.csv").is_file()
+
+
+def test_train_cli_refuses_to_overwrite_and_reports_bad_blocks(tmp_path):
+    p = fit_case(tmp_path, epochs=2)
+    assert runner.invoke(app, ["train", str(p), "-q"]).exit_code == 0
+    r = runner.invoke(app, ["train", str(p), "-q"])
+    assert r.exit_code == 2 and "exists" in r.stderr and "--force" in r.stderr
+    data = yaml.safe_load(p.read_text())
+    data["training"]["parameters"] = ["zz"]
+    p.write_text(yaml.safe_dump(data))
+    r = runner.invoke(app, ["train", str(p), "--force"])
+    assert r.exit_code == 2 and "training.parameters[0]" in r.stderr and "'zz'" in r.stderr
+    data["training"] = {"mode": "trajectory", "data": {"file": "lv.csv"}, "epochs": "many", "parameters": ["a"]}
+    p.write_text(yaml.safe_dump(data))
+    r = runner.invoke(app, ["train", str(p), "--force"])
+    assert r.exit_code == 2 and "training.epochs" in r.stderr
