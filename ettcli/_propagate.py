@@ -78,6 +78,36 @@ def check_expressions(ett: EttMap, probs, quants) -> None:
             resolver.evaluate(q, "--quantiles", False)
 
 
+def parse_at(items, variables: list[str]) -> list[np.ndarray]:
+    """``--at "x=0.05,y=0.08"`` items -> deviation vectors (unnamed variables stay at 0)."""
+    out = []
+    for item in items or []:
+        d = np.zeros(len(variables))
+        for part in item.split(","):
+            if not part.strip():
+                continue
+            if "=" not in part:
+                raise InputError("--at", f"got {item!r}; write NAME=DEVIATION pairs, e.g. --at x=0.05,y=0.08")
+            name, val = (p.strip() for p in part.split("=", 1))
+            if name not in variables:
+                raise InputError("--at", f"{name!r} is not a variable of the map ({', '.join(variables)})")
+            try:
+                d[variables.index(name)] = float(val)
+            except ValueError:
+                raise InputError("--at", f"{name}={val!r}: not a number") from None
+        out.append(d)
+    return out
+
+
+def point_results(ett: EttMap, points: list[np.ndarray]) -> list[dict]:
+    res = []
+    for d in points:
+        v = ett.evaluate(d[None])[0]
+        res.append({"deviation": dict(zip(ett.variables, d.tolist())), "outputs": v.tolist(),
+                    "change": (v - ett.nominal_outputs).tolist()})
+    return res
+
+
 def parse_levels(text: str | None) -> list[float]:
     if text is None:
         return [0.1, 0.5, 0.9]
@@ -119,7 +149,7 @@ def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels) ->
 
 def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(), quants=(),
               levels=(0.1, 0.5, 0.9), samples: int = 1_000_000, seed: int = 0, trust_warn: float = 1e-2,
-              progress=None) -> dict:
+              progress=None, at=()) -> dict:
     """Everything ``ett propagate`` reports, as a JSON-able dict."""
     import contextlib
 
@@ -154,6 +184,7 @@ def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4
         "trust": trust,
         "probabilities": [],
         "quantiles": [],
+        "at": point_results(ett, list(at)),
     }
     if probs or quants:
         with stage(f"sampling the map ({samples} samples)"):

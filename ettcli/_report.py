@@ -46,6 +46,10 @@ def propagate_table(r: dict, source: str) -> str:
         for p in r["probabilities"]:
             lo, hi = p["ci95"]
             lines.append(f"  P[{p['expr']}] = {p['p']:.6g}   95% CI [{lo:.6g}, {hi:.6g}]")
+    for a in r.get("at", []):
+        dev = ", ".join(f"{k}{v:+g}" for k, v in a["deviation"].items())
+        lines.append(f"at {dev}: " + ", ".join(f"{o} = {v:.10g} ({c:+.6g})" for o, v, c in
+                                               zip(r["outputs"], a["outputs"], a["change"])))
     for q in r.get("quantiles", []):
         lines.append(f"quantiles of {q['expr']} ({q['samples']} samples):")
         for lev, v, ci in zip(q["levels"], q["values"], q["ci95"]):
@@ -71,6 +75,10 @@ def validate_table(r: dict) -> str:
         lines.append(f"quantiles of {q['expr']}:")
         for lev, a, b, ci in zip(q["levels"], q["mc"], q["ett"], q["mc_ci95"]):
             lines.append(f"  {100 * lev:7.3f}%  MC {a:.6g} [{ci[0]:.6g}, {ci[1]:.6g}]   ETT {b:.6g}")
+    for a in r.get("at", []):
+        dev = ", ".join(f"{k}{v:+g}" for k, v in a["deviation"].items())
+        lines.append(f"at {dev}: " + ", ".join(f"{o}: ETT {e:.10g}, full system {f:.10g}" for o, e, f in
+                                               zip(r["outputs"], a["ett"], a["reference"])))
     for p in r.get("plots", []):
         lines.append(f"plot: {p}")
     return "\n".join(lines)

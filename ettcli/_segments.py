@@ -335,8 +335,14 @@ def solve_tpbvp(sw: SwitchedSystem, x0: np.ndarray, pars: np.ndarray, t0: float,
 
 
 def _jacobian(sw, segs, names, cache, method) -> np.ndarray:
-    Xs = compose(sw, segs, list(names), 1, cache, method)
-    R = residual_polynomials(sw, Xs[-1], segs[-1], list(names), 1, cache)
+    # intermediate iterates may pass near-tangent switches: their warnings are not the user's
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        Xs = compose(sw, segs, list(names), 1, cache, method)
+        R = residual_polynomials(sw, Xs[-1], segs[-1], list(names), 1, cache)
+    finally:
+        log.setLevel(level)
     return R[:, 1 : 1 + len(names)]
 
 

@@ -53,7 +53,7 @@ def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
 def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
              probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache: IntegratorCache | None = None,
              batch: int = 8, threads: int | None = None, progress=None, plots_dir: Path | None = None,
-             force: bool = False, plot_axes: list[str] | None = None) -> dict:
+             force: bool = False, plot_axes: list[str] | None = None, at=()) -> dict:
     model = input_model(uncertainty, list(ett.variables), where)
     check_expressions(ett, probs, quants)
     if not model.can_sample:
@@ -64,14 +64,18 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     z, d = model.sample(rng, samples)
     ett_vals = ett.evaluate(d)
     c = system.case.model
-    if c.controls or c.boundary_conditions is not None:
-        mc_vals, hit = simulate_segmented(system, ett, d, cache, progress)
-    else:
+    segmented = bool(c.controls) or c.boundary_conditions is not None
+
+    def reference(dev, prog):
+        if segmented:
+            return simulate_segmented(system, ett, dev, cache, prog)
         from ._problem import problem_from_case
 
         problem = problem_from_case(system)
         problem.variables, problem.outputs = list(ett.variables), list(ett.outputs)
-        mc_vals, hit = simulate(system, problem, d, cache=cache, batch=batch, threads=threads, progress=progress)
+        return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog)
+
+    mc_vals, hit = reference(d, progress)
     n_hit = int(hit.sum())
     if n_hit == 0:
         raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
@@ -84,7 +88,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
     # spread of rounding only: a z-score there would compare rounding with rounding
     mean_z = [(float(mom["mean"][i]) - s["mean"]) / s["mean_se"]
-              if s["std"] > 1e-12 * max(abs(s["mean"]), 1e-300) else float("nan")
+              if s["std"] > 1e-14 * (1.0 + abs(s["mean"])) else float("nan")
               for i, s in enumerate(mc_stats)]
     result = {
         "samples": samples,
@@ -109,9 +113,23 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
                                    for a, b in zip(p_mc, p_ett)]
         result["quantiles"] = [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
                                 "mc_ci95": a["ci95"], "samples": n_hit} for a, b in zip(q_mc, q_ett)]
+    if at:
+        pts = np.array(at)
+        ref, ok = reference(pts, None)
+        result["at"] = [{"deviation": dict(zip(ett.variables, p.tolist())), "ett": ett.evaluate(p[None])[0].tolist(),
+                         "reference": r.tolist(), "reached": bool(k)} for p, r, k in zip(pts, ref, ok)]
     if plots_dir is not None:
         result["plots"] = make_plots(system, ett, model, d[hit], mc_vals[hit], ett_vals[hit], Path(plots_dir), force,
                                      plot_axes)
+        if "t" in ett.outputs and ett.kind == "event":
+            from . import _plots
+
+            i = ett.outputs.index("t")
+            m3 = moments(ett.coefficients[i : i + 1], ett.basis, model, max_moment=3)
+            result["plots"].append(_plots.event_time(
+                mc_vals[hit, i], ett_vals[hit, i], {k: float(m3[k][0]) for k in ("mean", "std", "skewness")},
+                Path(plots_dir) / "event_time.png", force, f"{ett.attrs.get('case_name', '')}: time of the event",
+                c.units.get("t", "")))
     return result
 
 
@@ -173,6 +191,20 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
     if len(cols) >= 2:
         files.append(_plots.manifold([ett.outputs[i] for i in cols], mc[:, cols], out / "event_states.png", force,
                                      f"{name}: states at the event (Monte Carlo)"))
+    c = system.case.model
+    if c.controls:
+        from ._segments import Resolver, trajectory
+
+        res = Resolver(system)
+        names = list(c.hamiltonian.coordinates) if c.hamiltonian is not None else list(c.state)
+        if res.nominal is not None:
+            segs = res.nominal.segments
+        else:
+            x, p = res.displaced(np.zeros(len(ett.variables)))
+            t_stop = float(p[res.sw.tf_index]) if c.event.__class__.__name__ == "FixedTimeSpec" else float(c.event.t_max)
+            segs = trajectory(res.sw, x, p, system.t0, t_stop, res.cache)
+        files.append(_plots.switched_trajectory(res.sw, segs, names, out / "trajectory.png", force,
+                                                f"{name}: nominal trajectory (shaded: control on)", c.units))
     scale = model.scales()
     scale = np.where(scale > 0, scale, 1.0)
     dist = np.linalg.norm((d - model.c[None, :]) / scale[None, :], axis=1)

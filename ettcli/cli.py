@@ -79,6 +79,8 @@ FORCE = typer.Option(False, "--force", "-f", help="Overwrite an existing output 
 CACHE_DIR = typer.Option(None, "--cache-dir", help="Integrator cache directory (default: settings.cache.directory, "
                                                    "$ETT_CACHE_DIR, ~/.cache/ett).")
 NO_CACHE = typer.Option(False, "--no-cache", help="Build integrators afresh and do not store them.")
+WEIGHTS = typer.Option(None, "--weights", help="NAME=PATH: read network NAME's weights from PATH instead of the "
+                                               "case's file. Repeatable.")
 
 
 @app.command()
@@ -88,6 +90,7 @@ def expand(
     output: str = typer.Option(..., "--output", "-o", help="ETT file to write (HDF5), or '-' for stdout."),
     order: Optional[int] = typer.Option(None, "--order", min=1, max=12, help="Override expansion.order."),
     force: bool = FORCE,
+    weights: Optional[list[str]] = WEIGHTS,
     cache_dir: Optional[Path] = CACHE_DIR,
     no_cache: bool = NO_CACHE,
     quiet: bool = QUIET,
@@ -98,7 +101,7 @@ def expand(
     """Compute the ETTs (or STTs, for a fixed final time) of CASE and write an ETT file."""
     reporter = _setup(quiet)
     from ._atomic import check_writable
-    from ._case import load_case
+    from ._case import load_case, override_weights
     from ._errors import InputError
     from ._ettfile import write_ett
     from ._system import build_system
@@ -108,6 +111,7 @@ def expand(
     if output != "-":
         check_writable(Path(output), force)
     case = load_case(case_file)
+    override_weights(case, weights)
     if order is not None:
         case.model.expansion.order = order
     with reporter.stage("loading the case and building the system"):
@@ -128,11 +132,6 @@ def expand(
                  len(ett.variables), len(ett.outputs), ett.coefficients.shape[1])
 
 
-def _not_built(name: str, issue: str):
-    typer.echo(f"ett: error: 'ett {name}' is not built yet ({issue}); nothing was done", err=True)
-    raise typer.Exit(4)
-
-
 def _file_settings(ett):
     """Settings for a command that reads an ETT file: defaults, then the embedded case's."""
     import yaml
@@ -150,7 +149,7 @@ def _file_settings(ett):
     return merge_settings(over, "/case/yaml: settings")
 
 
-def _emit_json(obj) -> None:
+def _emit_json(obj, path: Optional[Path] = None, force: bool = True) -> None:
     import json
     import math
 
@@ -165,7 +164,13 @@ def _emit_json(obj) -> None:
             return clean(x.tolist())
         return x
 
-    typer.echo(json.dumps(clean(obj), indent=2, allow_nan=False))
+    text = json.dumps(clean(obj), indent=2, allow_nan=False)
+    if path is None:
+        typer.echo(text)
+        return
+    from ._atomic import write_bytes_atomic
+
+    write_bytes_atomic(Path(path), (text + "\n").encode(), force=True)
 
 
 PROB = typer.Option(None, "--prob", help="Probability of a condition on the outputs, e.g. "
@@ -177,6 +182,9 @@ UNC = typer.Option(None, "--uncertainty", "-u", help="YAML file mapping variable
                                                      "file's /uncertainty).")
 SEED = typer.Option(None, "--seed", help="Seed of the random draws (default: settings.seed).")
 JSON = typer.Option(False, "--json", help="Print the results as JSON.")
+JSON_FILE = typer.Option(None, "--json-file", help="Also write the JSON results to this file (the table still "
+                                                   "goes to stdout).")
+AT = typer.Option(None, "--at", help="Evaluate at a deviation of the inputs, e.g. 'x=0.05,y=0.08'. Repeatable.")
 
 
 @app.command()
@@ -192,13 +200,15 @@ def propagate(
     samples: Optional[int] = typer.Option(None, "--samples", min=1, help="Samples of the polynomial for "
                                                                         "--prob/--quantiles (default 1e6)."),
     seed: Optional[int] = SEED,
+    at: Optional[list[str]] = AT,
     json_out: bool = JSON,
+    json_file: Optional[Path] = JSON_FILE,
     quiet: bool = QUIET,
 ):
     """Exact moments of the outputs of an ETT file, probabilities and quantiles, and a trust report."""
     reporter = _setup(quiet)
     from ._ettfile import read_ett
-    from ._propagate import load_uncertainty, parse_levels
+    from ._propagate import load_uncertainty, parse_at, parse_levels
     from ._propagate import propagate as run
     from ._report import propagate_table
 
@@ -208,8 +218,10 @@ def propagate(
     result = run(ett, unc, where, max_moment=max_moment or settings.propagate.max_moment, probs=prob or [],
                  quants=quantiles or [], levels=parse_levels(levels), samples=samples or settings.propagate.samples,
                  seed=settings.seed if seed is None else seed, trust_warn=settings.propagate.trust_warn,
-                 progress=reporter)
+                 progress=reporter, at=parse_at(at, list(ett.variables)))
     result["file"] = file
+    if json_file is not None:
+        _emit_json(result, json_file)
     if json_out:
         _emit_json(result)
     else:
@@ -230,8 +242,11 @@ def validate(
     levels: Optional[str] = LEVELS,
     plots: Optional[Path] = typer.Option(None, "--plots", help="Directory for PNG figures."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Threads (default: all cores)."),
+    at: Optional[list[str]] = AT,
     json_out: bool = JSON,
+    json_file: Optional[Path] = JSON_FILE,
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite existing plot files."),
+    weights: Optional[list[str]] = WEIGHTS,
     cache_dir: Optional[Path] = CACHE_DIR,
     no_cache: bool = NO_CACHE,
     quiet: bool = QUIET,
@@ -239,19 +254,21 @@ def validate(
     """Check an ETT file against Monte Carlo runs of the full nonlinear system."""
     reporter = _setup(quiet)
     from ._atomic import check_writable
-    from ._case import load_case
+    from ._case import load_case, override_weights
     from ._ettfile import read_ett
-    from ._propagate import load_uncertainty, parse_levels
+    from ._propagate import load_uncertainty, parse_at, parse_levels
     from ._report import validate_table
     from ._system import build_system
     from ._validate import check_compatible
     from ._validate import validate as run
 
     case = load_case(case_file)
+    override_weights(case, weights)
     ett = read_ett(file, where="stdin" if file == "-" else file)
     check_compatible(case, ett, "stdin" if file == "-" else file)
     if plots is not None:
-        for name in ("histograms.png", "event_states.png", "error_vs_distance.png"):
+        for name in ("histograms.png", "event_states.png", "error_vs_distance.png", "trajectory.png",
+                     "event_time.png"):
             check_writable(plots / name, force)
     unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
     s = case.settings
@@ -261,18 +278,59 @@ def validate(
                  seed=s.seed if seed is None else seed, probs=prob or [], quants=quantiles or [],
                  levels=parse_levels(levels), cache=_cache(case, cache_dir, no_cache), batch=s.validate_.batch_size,
                  threads=threads or s.validate_.threads, progress=reporter, plots_dir=plots, force=force,
-                 plot_axes=s.validate_.plot_axes)
+                 plot_axes=s.validate_.plot_axes, at=parse_at(at, list(ett.variables)))
     result["file"] = file
+    if json_file is not None:
+        _emit_json(result, json_file)
     if json_out:
         _emit_json(result)
     else:
         typer.echo(validate_table(result))
 
 
-@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-def train():
-    """[not built yet] Train the networks of a case (trajectory fitting or behavioural cloning)."""
-    _not_built("train", "see the issue '`ett train`, and the Lotka-Volterra case end to end'")
+@app.command()
+@_boundary
+def train(
+    case_file: Path = typer.Argument(..., metavar="CASE", help="Case YAML file with a training: block."),
+    force: bool = typer.Option(False, "--force", "-f", help="Overwrite the weights, log and figure."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its checkpoint."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", min=1, help="Override training.epochs."),
+    output: Optional[Path] = typer.Option(None, "--output", "-o", help="Write the weights (and log, figure) here "
+                                                                       "instead of the case's weights file."),
+    json_out: bool = JSON,
+    cache_dir: Optional[Path] = CACHE_DIR,
+    no_cache: bool = NO_CACHE,
+    quiet: bool = QUIET,
+):
+    """Train the case's network (trajectory fitting or behavioural cloning) and write its weights."""
+    reporter = _setup(quiet)
+    from ._case import load_case, override_weights, training_spec
+    from ._train import train as run
+
+    case = load_case(case_file)
+    if output is not None:
+        net = training_spec(case).network
+        if net is None:
+            from ._errors import InputError
+
+            raise InputError("--output", "this training fits physical parameters only; there are no weights to write")
+        override_weights(case, [f"{net}={output}"], flag="--output")
+    result = run(case, force=force, resume=resume, progress=reporter, cache=_cache(case, cache_dir, no_cache),
+                 epochs=epochs)
+    if json_out:
+        _emit_json(result)
+        return
+    lines = [f"trained ({result['mode']}{', ' + result['gradient'] + ' gradients' if 'gradient' in result else ''}) "
+             f"for {result['epochs']} epochs in {result['seconds']:.2f} s, seed {result['seed']}",
+             f"final loss {result['final_loss']:.6g}" + (f", validation {result['final_validation_loss']:.6g}"
+                                                          if result.get("validation_pairs") or
+                                                          result.get("validation_samples") else "")]
+    for k, v in result.get("parameters", {}).items():
+        lines.append(f"fitted parameter {k} = {v:.17g}")
+    for k in ("weights", "log", "figure", "summary"):
+        if result.get(k):
+            lines.append(f"{k}: {result[k]}")
+    typer.echo("\n".join(lines))
 
 
 @app.callback()

@@ -1,16 +1,19 @@
 #!/usr/bin/env bash
-# The main job on the shipped Kepler-sphere case: expand -> propagate -> validate.
+# The main job: the Lotka-Volterra case end to end (train -> expand -> propagate -> validate).
 set -euo pipefail
-out="${1:-results}/kepler_sphere"
+out="${1:-results}/lotka_volterra"
 mkdir -p "$out"
-case=cases/kepler_sphere/case.yaml
-ett expand "$case" -o "$out/ett.h5" --force
-ett propagate "$out/ett.h5" --json \
-  --quantiles "sqrt((x-nominal.x)**2 + (y-nominal.y)**2)" --levels 0.1,0.75,0.9,0.999 \
-  --prob "sqrt(vx**2 + vy**2) < 1.15" > "$out/propagate.json"
-ett propagate "$out/ett.h5" --quantiles "sqrt((x-nominal.x)**2 + (y-nominal.y)**2)" --levels 0.1,0.75,0.9,0.999 \
-  --prob "sqrt(vx**2 + vy**2) < 1.15" | tee "$out/propagate.txt"
-ett validate "$case" "$out/ett.h5" --plots "$out/plots" --force \
-  --quantiles "sqrt((x-nominal.x)**2 + (y-nominal.y)**2)" --levels 0.1,0.75,0.9,0.999 \
-  --prob "sqrt(vx**2 + vy**2) < 1.15" | tee "$out/validate.txt"
-echo "results in $out: ett.h5, propagate.json/.txt, validate.txt, plots/*.png" >&2
+lv=cases/lotka_volterra
+# 1. learn the hare/lynx dynamics from the 1900-1920 records (a neural ODE, 18 parameters)
+ett train "$lv/learn.yaml" -o "$out/lv_net.h5" --force
+# 2. ETTs of the optimal start of the hunting season (time-optimal control on the learned model)
+ett expand "$lv/hunt.yaml" --weights "N=$out/lv_net.h5" -o "$out/ett.h5" --force
+# 3. exact moments of the start date under N(0, 30^2) hares, N(0, 20^2) lynx; +50 hares, +80 lynx
+ett propagate "$out/ett.h5" --at x=0.05,y=0.08 --json-file "$out/propagate.json" | tee "$out/propagate.txt"
+# 4. Monte Carlo: the boundary-value problem re-solved for every sampled census
+ett validate "$lv/hunt.yaml" "$out/ett.h5" --weights "N=$out/lv_net.h5" --at x=0.05,y=0.08 \
+  --plots "$out/plots" --force --json-file "$out/validate.json" | tee "$out/validate.txt"
+cp "$out/lv_net.h5.fit.png" "$out/plots/fit_to_data.png"
+echo "results in $out: lv_net.h5 (the trained network), ett.h5 (the ETTs), propagate.{txt,json}," >&2
+echo "  validate.{txt,json}, plots/: fit_to_data.png, trajectory.png (the hunting season)," >&2
+echo "  event_time.png (the start-date distribution), histograms.png, event_states.png, error_vs_distance.png" >&2

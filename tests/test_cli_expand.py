@@ -95,9 +95,3 @@ def test_missing_case_and_bad_flags(tmp_path):
     assert_one_line_error(r, 2, "--formulation", "'dace'")
     r = run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", tmp_path / "o.h5", "--order", "0")
     assert r.exit_code == 2 and "--order" in r.output
-
-
-@pytest.mark.parametrize("cmd", ["train"])
-def test_commands_not_built_yet_say_so(cmd):
-    r = run(cmd, "x")
-    assert r.exit_code == 4 and "not built yet" in r.stderr
