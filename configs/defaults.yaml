@@ -29,6 +29,9 @@ validate:
   batch_size: 8          # heyoka batch integrator width
   threads: null          # null: all cores
   plot_axes: null        # outputs for the event-state figure (2 or 3); null: the first 3 states
+  plot_color: density    # colour event states by local density, or by their deviation from nominal
+  plot_scale: 1.0        # multiplies deviations in the 'deviation' colouring (e.g. to metres)
+  plot_unit: ""          # the unit of the scaled deviations
 
 training:                # defaults of a case's `training:` block (ett train)
   epochs: 1000

@@ -60,6 +60,9 @@ class ValidateSettings(Strict):
     batch_size: int = Field(8, ge=1, le=64)
     threads: Optional[int] = Field(None, ge=1)
     plot_axes: Optional[list[str]] = Field(None, min_length=2, max_length=3)
+    plot_color: Literal["density", "deviation"] = "density"
+    plot_scale: float = Field(1.0, gt=0)  # multiplies distances in the 'deviation' colouring (unit change)
+    plot_unit: str = ""
 
 
 class Settings(Strict):

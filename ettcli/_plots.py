@@ -58,10 +58,17 @@ def histograms(outputs, mc, ett, path: Path, force: bool, title: str) -> str:
     return _save(fig, path, force)
 
 
-def manifold(names, points, path: Path, force: bool, title: str) -> str:
-    """Event states (2 or 3 coordinates) coloured by local density (red high, blue low)."""
+def manifold(names, points, path: Path, force: bool, title: str, color: str = "density",
+             nominal=None, scale: float = 1.0, unit: str = "") -> str:
+    """Event states (2 or 3 coordinates) coloured by local density (red high, blue low) or by
+    their distance from the nominal event state (``color="deviation"``, times ``scale``)."""
     plt = _mpl()
-    dens = local_density(points, bins=30 if points.shape[1] == 3 else 50)
+    if color == "deviation":
+        dens = scale * np.linalg.norm(points - np.asarray(nominal)[None, :], axis=1)
+        label = "distance from the nominal point" + (f" [{unit}]" if unit else "")
+    else:
+        dens = local_density(points, bins=30 if points.shape[1] == 3 else 50)
+        label = "local density (samples per cell)"
     order = np.argsort(dens)
     fig = plt.figure(figsize=(6, 5))
     if points.shape[1] == 3:
@@ -73,7 +80,7 @@ def manifold(names, points, path: Path, force: bool, title: str) -> str:
         sc = ax.scatter(*points[order].T, c=dens[order], cmap="jet", s=3)
     ax.set_xlabel(names[0])
     ax.set_ylabel(names[1])
-    fig.colorbar(sc, ax=ax, label="local density (samples per cell)", shrink=0.8)
+    fig.colorbar(sc, ax=ax, label=label, shrink=0.8)
     ax.set_title(title)
     return _save(fig, path, force)
 
@@ -162,6 +169,43 @@ def cloning_fit(Y_true, Y_pred, history, path: Path, name: str) -> str:
     ax.set_title("loss (MSE)")
     fig.suptitle(f"{name}: behavioural cloning (validation samples)")
     return _save(fig, path, True)
+
+
+def nominal_trajectory(system, problem, t_end: float, names, path: Path, force: bool, title: str,
+                       units: dict | None = None) -> str:
+    """The nominal trajectory of an unswitched case: the chosen states (3: a 3D path)."""
+    import heyoka as hy
+
+    plt = _mpl()
+    units = units or {}
+    idx = [system.state_names.index(n) for n in names]
+    ta = hy.taylor_adaptive(system.ode, problem.x0, compact_mode=True)
+    ta.pars[:] = problem.pars[: len(ta.pars)]
+    ta.time = problem.t0
+    grid = np.linspace(problem.t0, t_end, 600)
+    sol = ta.propagate_grid(grid)[-1]
+    fig = plt.figure(figsize=(11, 4.5))
+    if len(idx) >= 3:
+        ax = fig.add_subplot(121, projection="3d")
+        ax.plot(*sol[:, idx[:3]].T, lw=1.5)
+        ax.plot(*sol[0, idx[:3]], "ko", label="start")
+        ax.plot(*sol[-1, idx[:3]], "rs", label="event")
+        ax.set_zlabel(names[2])
+    else:
+        ax = fig.add_subplot(121)
+        ax.plot(*sol[:, idx[:2]].T, lw=1.5)
+        ax.plot(*sol[0, idx[:2]], "ko", label="start")
+        ax.plot(*sol[-1, idx[:2]], "rs", label="event")
+    ax.set_xlabel(names[0])
+    ax.set_ylabel(names[1])
+    ax.legend(fontsize=8)
+    ax2 = fig.add_subplot(122)
+    for i, n in zip(idx, names):
+        ax2.plot(grid, sol[:, i], label=n + (f" [{units[n]}]" if n in units else ""))
+    ax2.set_xlabel("t" + (f" [{units['t']}]" if "t" in units else ""))
+    ax2.legend(fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path, force)
 
 
 def switched_trajectory(sw, segments, names, path: Path, force: bool, title: str, units: dict | None = None) -> str:

@@ -188,9 +188,11 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
         cols = [ett.outputs.index(a) for a in plot_axes]
     else:
         cols = [i for i, o in enumerate(ett.outputs) if o != "t"][:3]
+    vs = system.case.settings.validate_
     if len(cols) >= 2:
         files.append(_plots.manifold([ett.outputs[i] for i in cols], mc[:, cols], out / "event_states.png", force,
-                                     f"{name}: states at the event (Monte Carlo)"))
+                                     f"{name}: states at the event (Monte Carlo)", color=vs.plot_color,
+                                     nominal=ett.nominal_outputs[cols], scale=vs.plot_scale, unit=vs.plot_unit))
     c = system.case.model
     if c.controls:
         from ._segments import Resolver, trajectory
@@ -205,6 +207,14 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
             segs = trajectory(res.sw, x, p, system.t0, t_stop, res.cache)
         files.append(_plots.switched_trajectory(res.sw, segs, names, out / "trajectory.png", force,
                                                 f"{name}: nominal trajectory (shaded: control on)", c.units))
+    else:
+        from ._problem import problem_from_case
+
+        pb = problem_from_case(system)
+        t_end = float(ett.attrs.get("t_event", ett.attrs.get("t_final", pb.t_final or 0.0)))
+        names = [ett.outputs[i] for i in cols] if len(cols) >= 2 else list(system.state_names[:3])
+        files.append(_plots.nominal_trajectory(system, pb, t_end, names, out / "trajectory.png", force,
+                                               f"{name}: nominal trajectory", c.units))
     scale = model.scales()
     scale = np.where(scale > 0, scale, 1.0)
     dist = np.linalg.norm((d - model.c[None, :]) / scale[None, :], axis=1)
