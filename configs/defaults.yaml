@@ -40,5 +40,7 @@ training:                # defaults of a case's `training:` block (ett train)
   lr_decay: 1.0          # learning rate multiplier after every epoch
   validation_fraction: 0.0
   gradient: auto         # trajectory mode: forward sensitivities or the Taylor adjoint (auto: by size)
+  # tolerance: unset: settings.integrator.tolerance (eps). bench/train.py: 1e-8 halves the cost
+  # of an iteration on small steps at no accuracy loss; set it per case when speed matters
   checkpoint_every: 50   # epochs between checkpoints (an interrupted run resumes with --resume)
   init_scale: 1.0        # scale of the last layer's initial weights

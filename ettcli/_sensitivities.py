@@ -16,7 +16,7 @@ lane to its own final time):
   (the sign: integrating ``-a^T df/dtheta`` backward accumulates ``+int a^T df/dtheta dt``).
 
 Forward sensitivities cost grows like ``n P``, the adjoint like ``2n + P``: the adjoint wins
-for large networks (``bench/train.py`` measures where).
+beyond a few dozen parameters (``bench/train.py`` measures where).
 """
 
 from __future__ import annotations
@@ -177,9 +177,12 @@ class AdjointSensitivity(_Base):
 
 
 def TrajectoryLoss(system, trainable, scale, tol, cache, method: str):
-    """The gradient engine: ``forward``, ``adjoint`` or ``auto`` (forward below 200 parameters:
-    measured in bench/train.py, forward sensitivities lead for small networks)."""
+    """The gradient engine: ``forward``, ``adjoint`` or ``auto``.
+
+    ``auto`` takes forward sensitivities while ``P n < 100`` (P parameters, n states) and the
+    adjoint beyond: bench/train.py measured them equal near P = 50 for n = 2, the adjoint 1.6x
+    ahead at 252 parameters and 2x at 1,002."""
     if method == "auto":
-        method = "forward" if len(trainable) * system.n_states < 200 * 4 else "adjoint"
+        method = "forward" if len(trainable) * system.n_states < 100 else "adjoint"
     cls = ForwardSensitivity if method == "forward" else AdjointSensitivity
     return cls(system, trainable, scale, tol, cache), method
