@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.ett-installed
 RESULTS ?= results
 
-.PHONY: install test test-all demo bench clean
+.PHONY: install test test-all demo binary-asteroid bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -27,11 +27,17 @@ test-all: $(STAMP)
 demo: $(STAMP)
 	PATH="$(abspath $(BIN)):$$PATH" bash scripts/demo.sh $(RESULTS)
 
+## binary-asteroid: the binary-asteroid case end to end (about 3 minutes)
+binary-asteroid: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" bash scripts/binary_asteroid.sh $(RESULTS)
+
 ## bench: speed benchmarks (ratios against a baseline in the same process)
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q -e '.[bench]'
 	$(BIN)/python bench/expand.py
 	$(BIN)/python bench/polynomial.py
+	$(BIN)/python bench/evaluate.py
+	$(BIN)/python bench/train.py
 
 clean:
 	rm -rf $(VENV) $(RESULTS) .pytest_cache

@@ -53,7 +53,7 @@ def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
 def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
              probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache: IntegratorCache | None = None,
              batch: int = 8, threads: int | None = None, progress=None, plots_dir: Path | None = None,
-             force: bool = False, plot_axes: list[str] | None = None, at=()) -> dict:
+             force: bool = False, plot_axes: list[str] | None = None, at=(), samples_out: Path | None = None) -> dict:
     model = input_model(uncertainty, list(ett.variables), where)
     check_expressions(ett, probs, quants)
     if not model.can_sample:
@@ -113,6 +113,9 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
                                    for a, b in zip(p_mc, p_ett)]
         result["quantiles"] = [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
                                 "mc_ci95": a["ci95"], "samples": n_hit} for a, b in zip(q_mc, q_ett)]
+    if samples_out is not None:
+        save_samples(Path(samples_out), ett, d, mc_vals, ett_vals, hit, seed)
+        result["samples_file"] = str(samples_out)
     if at:
         pts = np.array(at)
         ref, ok = reference(pts, None)
@@ -131,6 +134,25 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
                 Path(plots_dir) / "event_time.png", force, f"{ett.attrs.get('case_name', '')}: time of the event",
                 c.units.get("t", "")))
     return result
+
+
+def save_samples(path: Path, ett: EttMap, d, mc, ev, hit, seed: int) -> None:
+    """The Monte Carlo's samples, for figures and further analysis (HDF5, atomic):
+    ``deviations`` (N, n_vars), ``monte_carlo`` and ``ett`` (N, n_out; NaN where missed),
+    ``reached`` (N,), with the variable and output names and the nominal values."""
+    import h5py
+
+    from ._atomic import atomic_path
+
+    with atomic_path(path, force=True) as tmp:
+        with h5py.File(tmp, "w") as f:
+            str_t = h5py.string_dtype()
+            f.create_dataset("variables", data=np.array(ett.variables, dtype=str_t))
+            f.create_dataset("outputs", data=np.array(ett.outputs, dtype=str_t))
+            f["deviations"], f["monte_carlo"], f["ett"], f["reached"] = d, mc, ev, hit
+            f["nominal_inputs"], f["nominal_outputs"] = ett.nominal_inputs, ett.nominal_outputs
+            f.attrs["seed"] = seed
+            f.attrs["case_name"] = str(ett.attrs.get("case_name", ""))
 
 
 def simulate_segmented(system: System, ett: EttMap, d: np.ndarray, cache, progress):

@@ -241,6 +241,8 @@ def validate(
     quantiles: Optional[list[str]] = QUANT,
     levels: Optional[str] = LEVELS,
     plots: Optional[Path] = typer.Option(None, "--plots", help="Directory for PNG figures."),
+    save_samples: Optional[Path] = typer.Option(None, "--save-samples", help="Write the samples (inputs, Monte Carlo "
+                                                                             "and ETT outputs) to this HDF5 file."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Threads (default: all cores)."),
     at: Optional[list[str]] = AT,
     json_out: bool = JSON,
@@ -266,6 +268,8 @@ def validate(
     override_weights(case, weights)
     ett = read_ett(file, where="stdin" if file == "-" else file)
     check_compatible(case, ett, "stdin" if file == "-" else file)
+    if save_samples is not None:
+        check_writable(save_samples, force)
     if plots is not None:
         for name in ("histograms.png", "event_states.png", "error_vs_distance.png", "trajectory.png",
                      "event_time.png"):
@@ -278,7 +282,7 @@ def validate(
                  seed=s.seed if seed is None else seed, probs=prob or [], quants=quantiles or [],
                  levels=parse_levels(levels), cache=_cache(case, cache_dir, no_cache), batch=s.validate_.batch_size,
                  threads=threads or s.validate_.threads, progress=reporter, plots_dir=plots, force=force,
-                 plot_axes=s.validate_.plot_axes, at=parse_at(at, list(ett.variables)))
+                 plot_axes=s.validate_.plot_axes, at=parse_at(at, list(ett.variables)), samples_out=save_samples)
     result["file"] = file
     if json_file is not None:
         _emit_json(result, json_file)

@@ -1,0 +1,150 @@
+"""The binary-asteroid case on its shipped, trained network (the fast tests; the full
+training run is marked slow)."""
+
+import importlib.util
+import json
+import sys
+
+import h5py
+import heyoka as hy
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import CASES
+from ettcli import build_system, expand, load_case
+from ettcli._cache import IntegratorCache
+from ettcli._networks import load_weights
+from ettcli.cli import app
+
+BA = CASES / "binary_asteroid"
+runner = CliRunner()
+DIST = "1190*sqrt((x-nominal.x)**2 + (y-nominal.y)**2 + (z-nominal.z)**2)"
+
+
+def _truth():
+    spec = importlib.util.spec_from_file_location("ba_truth_t", BA / "truth.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["ba_truth_t"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def land():
+    system = build_system(load_case(BA / "land.yaml"))
+    return system, expand(system)
+
+
+def test_the_shipped_arcs_are_what_truth_py_generates(tmp_path):
+    import subprocess
+
+    out = tmp_path / "arcs.h5"
+    subprocess.run([sys.executable, str(BA / "truth.py"), "--out", str(out), "--arcs", "400", "--held-out", "40"],
+                   check=True, capture_output=True)
+    with h5py.File(out) as a, h5py.File(BA / "data" / "arcs.h5") as b:
+        assert sorted(a["arcs"]) == sorted(b["arcs"])
+        for name in a["arcs"]:
+            for k in a["arcs"][name]:
+                np.testing.assert_array_equal(a["arcs"][name][k][()], b["arcs"][name][k][()])
+        assert list(a.attrs["held_out"]) == list(b.attrs["held_out"])
+
+
+def test_the_learned_model_conserves_its_hamiltonian(land):
+    system, _ = land
+    ta = hy.taylor_adaptive(system.ode, system.x0, compact_mode=True)
+    ta.pars[:] = system.par_values[: len(ta.pars)]
+    H = hy.cfunc([system.hamiltonian], vars=system.state_vars)
+    pars = system.par_values[: H.nparams]
+    h0 = H(ta.state, pars=pars)[0]
+    ta.propagate_until(2.0)
+    # tolerance eps: the Hamiltonian drifts by rounding only (measured ~1e-15 relative)
+    assert abs(H(ta.state, pars=pars)[0] - h0) < 1e-13 * abs(h0)
+
+
+def test_the_learned_model_reproduces_held_out_truth_arcs():
+    from ettcli._case import training_spec
+    from ettcli._sensitivities import _Base
+    from ettcli._train_data import load_arcs
+
+    case = load_case(BA / "learn.yaml")
+    system = build_system(case)
+    spec = training_spec(case)
+    data = spec.data_model("training")
+    arcs = load_arcs(case.resolve(data.file), data, list(case.model.state), "d")
+    held = [a for i, a in enumerate(arcs) if i in set(data.held_out)]
+    eng = _Base(system, [], np.ones(6), 1e-12, IntegratorCache(enabled=False))
+    plain = system.par_values.copy()
+    plain[system.par_names.index("s")] = 0.0  # the CR3BP without the network
+    errs = {}
+    for label, pars in (("learned", system.par_values), ("cr3bp", plain)):
+        e = []
+        for a in held:
+            n = len(a.t) - 1
+            xf = eng.predict(pars, np.full(n, a.t[0]), np.repeat(a.x[:1], n, 0), a.t[1:])
+            e.append(1190 * np.abs(xf[:, :3] - a.x[1:, :3]).max())  # metres over the 57-minute arc
+        errs[label] = np.array(e)
+    # stated in learn.yaml: a median of 4 cm and at most 16 cm (the plain CR3BP: 85 cm, 8.8 m)
+    assert np.median(errs["learned"]) < 0.06 and errs["learned"].max() < 0.25
+    assert np.median(errs["cr3bp"]) > 10 * np.median(errs["learned"])
+
+
+def test_ett_quantiles_agree_with_monte_carlo_quantiles(tmp_path):
+    r = runner.invoke(app, ["expand", str(BA / "land.yaml"), "-o", str(tmp_path / "ba.h5"), "-q"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["validate", str(BA / "land.yaml"), str(tmp_path / "ba.h5"), "-n", "2000", "--json", "-q",
+                            "--quantiles", DIST, "--levels", "0.1,0.75,0.9,0.999"])
+    assert r.exit_code == 0, r.output
+    q = json.loads(r.stdout)["quantiles"][0]
+    for lev, ett, ci in zip(q["levels"], q["ett"], q["mc_ci95"]):
+        assert ci[0] <= ett <= ci[1], (lev, ett, ci)
+    # the kind of result the paper reports: metres of dispersion from +-3.5 m
+    assert 0.3 < q["ett"][0] < 2.0 and 3.0 < q["ett"][-1] < 8.0
+
+
+def test_the_landing_map_converges_with_order_5(land):
+    system, m = land
+    c = system.case.model
+    ev = hy.t_event(system.event, direction=hy.event_direction.negative)
+    ta = hy.taylor_adaptive(system.ode, system.x0, t_events=[ev], compact_mode=True)
+    rng = np.random.default_rng(4)
+    dirs = rng.normal(size=(4, 2))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    scales = np.array([0.016, 0.008, 0.004, 0.002])  # 19 m down to 2.4 m (beyond ~30 m descents miss)
+    errs = []
+    for sc in scales:
+        e = 0.0
+        for dv in dirs * sc:
+            x0 = system.x0.copy()
+            x0[:2] += dv
+            ta.state[:] = x0
+            ta.time = 0.0
+            ta.pars[:] = system.par_values[: len(ta.pars)]
+            ta.reset_cooldowns()
+            assert int(ta.propagate_until(c.event.t_max)[0]) == -1
+            e = max(e, np.abs(m.evaluate(dv[None])[0] - np.r_[ta.state, ta.time]).max())
+        errs.append(e)
+    slope = np.polyfit(np.log(scales), np.log(errs), 1)[0]
+    assert 4.6 < slope < 5.7, (slope, errs)
+
+
+def test_one_adjoint_epoch_on_the_real_data_lowers_the_loss(tmp_path):
+    """CI's fast check of the 941-parameter training path (the full run is slow)."""
+    r = runner.invoke(app, ["train", str(BA / "learn.yaml"), "-o", str(tmp_path / "n.h5"), "--epochs", "3", "-q",
+                            "--json"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    assert res["gradient"] == "adjoint" and res["pairs"] == 360 * 19
+    log = np.loadtxt(tmp_path / "n.h5.log.csv", delimiter=",", skiprows=1)
+    assert log[-1, 1] < log[0, 1]
+
+
+@pytest.mark.slow
+def test_the_full_training_reproduces_the_shipped_weights(tmp_path):
+    out = tmp_path / "n_theta.h5"
+    r = runner.invoke(app, ["train", str(BA / "learn.yaml"), "-o", str(out), "-q"])
+    assert r.exit_code == 0, r.output
+    spec = load_case(BA / "learn.yaml").model.networks["N"]
+    for (a, b), (c, d) in zip(load_weights(spec, out, "new"), load_weights(spec, BA / "weights" / "n_theta.h5", "old")):
+        np.testing.assert_array_equal(a, c)
+        np.testing.assert_array_equal(b, d)
