@@ -18,6 +18,7 @@ import numpy as np
 from ._atomic import atomic_path
 from ._errors import InputError
 from ._networks import siren_init
+from ._progress import bar
 
 log = logging.getLogger("ett")
 
@@ -92,7 +93,7 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
     bs = min(spec.batch_size, len(tr))
     last = snapshot(start)
     try:
-        with (progress.bar("cloning", spec.epochs) if progress is not None else _null()) as advance:
+        with bar(progress, "cloning", spec.epochs) as advance:
             advance(start)
             for epoch in range(start + 1, spec.epochs + 1):
                 order = torch.as_tensor(rng.permutation(tr))
@@ -106,7 +107,7 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
                 history.append([epoch, mse(tr), mse(val), time.perf_counter() - t0])
                 if not np.isfinite(history[-1][1]):
                     raise InputError("training.learning_rate", f"the training diverged at epoch {epoch}; lower it")
-                advance(1)
+                advance(1, f"mse {history[-1][1]:.4g}")
                 last = snapshot(epoch)
                 if epoch % spec.checkpoint_every == 0:
                     checkpoint(last)
@@ -132,11 +133,3 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
     if ckpt.is_file():
         ckpt.unlink()
     return result
-
-
-class _null:
-    def __enter__(self):
-        return lambda n=1: None
-
-    def __exit__(self, *a):
-        return False

@@ -110,6 +110,13 @@ class InputModel:
     def can_sample(self) -> bool:
         return all(l.can_sample for l in self.latents)
 
+    def require_sampling(self, what: str) -> None:
+        """InputError naming the first distribution that cannot be sampled (``what`` needs samples)."""
+        for l in self.latents:
+            if not l.can_sample:
+                raise InputError(l.where, f"a distribution given only by its raw moments cannot be sampled for "
+                                          f"{what}; give it as normal or uniform")
+
     def scales(self) -> np.ndarray:
         """A deviation size per variable: the standard deviation (0 for fixed variables)."""
         var = np.zeros(len(self.variables))

@@ -23,6 +23,7 @@ import numpy as np
 from ._cache import IntegratorCache
 from ._errors import NumericalError
 from ._integrators import DIRECTIONS, _options_key, integrator_kwargs
+from ._progress import bar
 from ._system import System
 
 __all__ = ["simulate", "batch_integrator"]
@@ -152,7 +153,7 @@ def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorC
     errors: list[BaseException] = []
     stop = threading.Event()
 
-    with (progress.bar("Monte Carlo", n) if progress is not None else _null_bar()) as advance:
+    with bar(progress, "Monte Carlo", n) as advance:
         advance(e - s)
         todo = list(range(1, n_batches))
         shards = [todo[i::threads] for i in range(threads)]
@@ -185,11 +186,3 @@ def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorC
     if errors:
         raise errors[0]
     return out, hit
-
-
-class _null_bar:
-    def __enter__(self):
-        return lambda n=1: None
-
-    def __exit__(self, *a):
-        return False

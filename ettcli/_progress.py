@@ -54,11 +54,29 @@ class Reporter:
 
     @contextlib.contextmanager
     def bar(self, text: str, total: int):
-        """Yields ``advance(n)``."""
+        """Yields ``advance(n=1, info=None)``; ``info`` (e.g. the current loss) follows the text."""
         if not self.enabled or not _console.is_terminal:
-            yield lambda n=1: None
+            yield _no_advance
             return
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       TimeRemainingColumn(), console=_console, transient=True) as p:
             task = p.add_task(text, total=total)
-            yield lambda n=1: p.advance(task, n)
+
+            def advance(n=1, info=None):
+                p.update(task, advance=n, description=f"{text} {info}" if info else text)
+
+            yield advance
+
+
+def _no_advance(n=1, info=None):
+    return None
+
+
+@contextlib.contextmanager
+def bar(progress: "Reporter | None", text: str, total: int):
+    """``progress.bar(text, total)``, or a no-op without a reporter."""
+    if progress is None:
+        yield _no_advance
+        return
+    with progress.bar(text, total) as advance:
+        yield advance

@@ -122,10 +122,7 @@ def parse_levels(text: str | None) -> list[float]:
 
 def sample_outputs(ett: EttMap, model: InputModel, n: int, seed: int, where: str = "--samples"):
     """Draw ``n`` inputs (seeded) and evaluate the map: ``(z, d, outputs)``."""
-    if not model.can_sample:
-        bad = next(l for l in model.latents if not l.can_sample)
-        raise InputError(bad.where, "a distribution given only by its raw moments cannot be sampled; give it as "
-                                    "normal or uniform, or drop --prob/--quantiles")
+    model.require_sampling("--prob/--quantiles (exact moments need no samples: drop them)")
     rng = np.random.default_rng(seed)
     z, d = model.sample(rng, n)
     return z, d, ett.evaluate(d)

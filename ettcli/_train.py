@@ -26,6 +26,7 @@ from ._cache import IntegratorCache
 from ._case import LoadedCase, training_spec
 from ._errors import InputError
 from ._networks import heyoka_parameters, layers_from_heyoka, parameter_scales, save_weights, siren_init
+from ._progress import bar
 
 __all__ = ["train", "output_paths"]
 
@@ -181,7 +182,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     bs = min(spec.batch_size, len(tr))
     last = snapshot(start_epoch)
     try:
-        with (progress.bar("training", spec.epochs) if progress is not None else _null()) as advance:
+        with bar(progress, "training", spec.epochs) as advance:
             advance(start_epoch)
             for epoch in range(start_epoch + 1, spec.epochs + 1):
                 order = rng.permutation(tr)
@@ -194,7 +195,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
                                                                    "(non-finite parameters); lower learning_rate")
                 opt.lr *= spec.lr_decay
                 history.append([epoch, mean_loss(theta, tr), mean_loss(theta, val), time.perf_counter() - t_start])
-                advance(1)
+                advance(1, f"loss {history[-1][1]:.4g}")
                 last = snapshot(epoch)
                 if epoch % spec.checkpoint_every == 0:
                     _save_checkpoint(paths["checkpoint"], last)
@@ -249,25 +250,8 @@ def _write_outputs(case, spec, paths, net_spec, block_hy, history, result) -> No
 
 
 def _write_summary(paths, result) -> None:
-    def clean(v):
-        if isinstance(v, float) and not np.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        if isinstance(v, np.generic):
-            return clean(v.item())
-        return v
+    from ._json import dumps
 
     with atomic_path(paths["summary"], force=True) as tmp:
-        tmp.write_text(json.dumps(clean(result), indent=2))
+        tmp.write_text(dumps(result))
     result["summary"] = str(paths["summary"])
-
-
-class _null:
-    def __enter__(self):
-        return lambda n=1: None
-
-    def __exit__(self, *a):
-        return False

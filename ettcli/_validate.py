@@ -9,11 +9,13 @@ import numpy as np
 
 from ._cache import IntegratorCache
 from ._case import LoadedCase
+from ._config import FixedTimeSpec
 from ._distributions import input_model
 from ._errors import InputError
 from ._ettmap import EttMap
 from ._moments import moments
 from ._montecarlo import simulate
+from ._progress import bar
 from ._propagate import check_expressions, summarize_samples
 from ._statistics import mean_std_se
 from ._system import System
@@ -56,10 +58,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
              force: bool = False, plot_axes: list[str] | None = None, at=(), samples_out: Path | None = None) -> dict:
     model = input_model(uncertainty, list(ett.variables), where)
     check_expressions(ett, probs, quants)
-    if not model.can_sample:
-        bad = next(l for l in model.latents if not l.can_sample)
-        raise InputError(bad.where, "a distribution given only by its raw moments cannot be sampled for a Monte "
-                                    "Carlo; give it as normal or uniform")
+    model.require_sampling("a Monte Carlo")
     rng = np.random.default_rng(seed)
     z, d = model.sample(rng, samples)
     ett_vals = ett.evaluate(d)
@@ -170,8 +169,7 @@ def simulate_segmented(system: System, ett: EttMap, d: np.ndarray, cache, progre
     out = np.full((len(d), len(ett.outputs)), np.nan)
     hit = np.zeros(len(d), dtype=bool)
     t = time.perf_counter()
-    with (progress.bar("Monte Carlo (re-solving the boundary-value problem per sample)", len(d))
-          if progress is not None else _NullBar()) as advance:
+    with bar(progress, "Monte Carlo (re-solving the boundary-value problem per sample)", len(d)) as advance:
         for i, di in enumerate(d):
             guess = None if not bs else b.evaluate(np.asarray(bs["coefficients"]), di[None])[0]
             y = res.solve(di, guess)
@@ -188,13 +186,6 @@ def simulate_segmented(system: System, ett: EttMap, d: np.ndarray, cache, progre
                     log.info("Monte Carlo: about %.0f s more for %d samples", eta, len(d))
     return out, hit
 
-
-class _NullBar:
-    def __enter__(self):
-        return lambda n=1: None
-
-    def __exit__(self, *a):
-        return False
 
 
 def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: bool,
@@ -225,7 +216,7 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
             segs = res.nominal.segments
         else:
             x, p = res.displaced(np.zeros(len(ett.variables)))
-            t_stop = float(p[res.sw.tf_index]) if c.event.__class__.__name__ == "FixedTimeSpec" else float(c.event.t_max)
+            t_stop = float(p[res.sw.tf_index]) if isinstance(c.event, FixedTimeSpec) else float(c.event.t_max)
             segs = trajectory(res.sw, x, p, system.t0, t_stop, res.cache)
         files.append(_plots.switched_trajectory(res.sw, segs, names, out / "trajectory.png", force,
                                                 f"{name}: nominal trajectory (shaded: control on)", c.units))

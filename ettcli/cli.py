@@ -149,28 +149,15 @@ def _file_settings(ett):
     return merge_settings(over, "/case/yaml: settings")
 
 
-def _emit_json(obj, path: Optional[Path] = None, force: bool = True) -> None:
-    import json
-    import math
+def _emit(result: dict, json_out: bool, json_file: Optional[Path], table) -> None:
+    """Results to stdout (a table, or JSON with --json) and, with --json-file, to a file."""
+    from ._json import dumps
 
-    def clean(x):
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v) for v in x]
-        if hasattr(x, "tolist"):
-            return clean(x.tolist())
-        return x
+    if json_file is not None:
+        from ._atomic import write_bytes_atomic
 
-    text = json.dumps(clean(obj), indent=2, allow_nan=False)
-    if path is None:
-        typer.echo(text)
-        return
-    from ._atomic import write_bytes_atomic
-
-    write_bytes_atomic(Path(path), (text + "\n").encode(), force=True)
+        write_bytes_atomic(Path(json_file), (dumps(result) + "\n").encode(), force=True)
+    typer.echo(dumps(result) if json_out else table(result))
 
 
 PROB = typer.Option(None, "--prob", help="Probability of a condition on the outputs, e.g. "
@@ -220,12 +207,7 @@ def propagate(
                  seed=settings.seed if seed is None else seed, trust_warn=settings.propagate.trust_warn,
                  progress=reporter, at=parse_at(at, list(ett.variables)))
     result["file"] = file
-    if json_file is not None:
-        _emit_json(result, json_file)
-    if json_out:
-        _emit_json(result)
-    else:
-        typer.echo(propagate_table(result, file))
+    _emit(result, json_out, json_file, lambda r: propagate_table(r, file))
 
 
 @app.command()
@@ -284,12 +266,7 @@ def validate(
                  threads=threads or s.validate_.threads, progress=reporter, plots_dir=plots, force=force,
                  plot_axes=s.validate_.plot_axes, at=parse_at(at, list(ett.variables)), samples_out=save_samples)
     result["file"] = file
-    if json_file is not None:
-        _emit_json(result, json_file)
-    if json_out:
-        _emit_json(result)
-    else:
-        typer.echo(validate_table(result))
+    _emit(result, json_out, json_file, validate_table)
 
 
 @app.command()
@@ -321,9 +298,10 @@ def train(
         override_weights(case, [f"{net}={output}"], flag="--output")
     result = run(case, force=force, resume=resume, progress=reporter, cache=_cache(case, cache_dir, no_cache),
                  epochs=epochs)
-    if json_out:
-        _emit_json(result)
-        return
+    _emit(result, json_out, None, _train_table)
+
+
+def _train_table(result: dict) -> str:
     lines = [f"trained ({result['mode']}{', ' + result['gradient'] + ' gradients' if 'gradient' in result else ''}) "
              f"for {result['epochs']} epochs in {result['seconds']:.2f} s, seed {result['seed']}",
              f"final loss {result['final_loss']:.6g}" + (f", validation {result['final_validation_loss']:.6g}"
@@ -334,7 +312,7 @@ def train(
     for k in ("weights", "log", "figure", "summary"):
         if result.get(k):
             lines.append(f"{k}: {result[k]}")
-    typer.echo("\n".join(lines))
+    return "\n".join(lines)
 
 
 @app.callback()

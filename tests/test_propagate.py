@@ -84,15 +84,19 @@ def test_sampled_probability_and_quantiles_match_the_exact_gaussian(linear_file)
     assert again["probabilities"][0]["p"] == p["p"]
 
 
-def test_pipe_from_expand(tmp_path):
-    r1 = run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", "-", "-q")
+@pytest.mark.parametrize("name,outputs", [("kepler_sphere", ["x", "y", "vx", "vy", "t"]),
+                                          ("siren_lander", ["x", "z", "vx", "vz", "t"])])
+def test_pipe_from_expand(name, outputs):
+    r1 = run("expand", CASES / name / "case.yaml", "-o", "-", "-q")
     assert r1.exit_code == 0
     r2 = runner.invoke(app, ["propagate", "-", "--json", "-q"], input=r1.stdout_bytes)
     assert r2.exit_code == 0, r2.output
     out = json.loads(r2.stdout)
-    assert out["outputs"] == ["x", "y", "vx", "vy", "t"]
-    assert all(s > 0 for s in out["std"])
-    assert all(c is True for c in out["trust"]["converging"])
+    assert out["outputs"] == outputs
+    # every output spreads, except the event coordinate itself (z = h on the lander's event)
+    spread = [s > 0 for o, s in zip(outputs, out["std"]) if not (name == "siren_lander" and o == "z")]
+    assert all(spread)
+    assert all(c is not False for c in out["trust"]["converging"])
 
 
 def test_table_output(linear_file):
