@@ -46,7 +46,12 @@ def test_the_shipped_arcs_are_what_truth_py_generates(tmp_path):
         assert sorted(a["arcs"]) == sorted(b["arcs"])
         for name in a["arcs"]:
             for k in a["arcs"][name]:
-                np.testing.assert_array_equal(a["arcs"][name][k][()], b["arcs"][name][k][()])
+                # Bit for bit on the machine that generated them; another CPU's JIT code (AVX-512 vs
+                # AVX2 vector widths, FMA contraction) rounds differently at the ulp level (5.6e-17
+                # measured), which the 20-observation arcs do not amplify beyond ~1e-15. 1e-13 is
+                # nine orders below the 1e-4 loss scale the trainer sees, and far below any change
+                # of the truth model, seed or sampling (>= 1e-6).
+                np.testing.assert_allclose(a["arcs"][name][k][()], b["arcs"][name][k][()], rtol=0, atol=1e-13)
         assert list(a.attrs["held_out"]) == list(b.attrs["held_out"])
 
 
@@ -145,6 +150,8 @@ def test_the_full_training_reproduces_the_shipped_weights(tmp_path):
     r = runner.invoke(app, ["train", str(BA / "learn.yaml"), "-o", str(out), "-q"])
     assert r.exit_code == 0, r.output
     spec = load_case(BA / "learn.yaml").model.networks["N"]
+    # bit for bit on the training machine; on another CPU the JIT's ulp-level rounding differences
+    # grow through ~15,000 Adam steps (see the LV training test); 1e-8 still catches any real change
     for (a, b), (c, d) in zip(load_weights(spec, out, "new"), load_weights(spec, BA / "weights" / "n_theta.h5", "old")):
-        np.testing.assert_array_equal(a, c)
-        np.testing.assert_array_equal(b, d)
+        np.testing.assert_allclose(a, c, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(b, d, rtol=1e-8, atol=1e-10)

@@ -60,8 +60,17 @@ def test_rescaled_formulation_from_the_cli_agrees(tmp_path):
     a, b = tmp_path / "a.h5", tmp_path / "b.h5"
     assert run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", a, "-q").exit_code == 0
     assert run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", b, "-q", "--formulation", "rescaled").exit_code == 0
-    ca, cb = read_ett(a).coefficients, read_ett(b).coefficients
-    assert np.abs(ca - cb).max() <= 1e-12 * np.abs(ca).max()
+    fa, fb = read_ett(a), read_ett(b)
+    ca, cb = fa.coefficients, fb.coefficients
+    # Order by order, relative to that order's largest coefficient. The default directional-jet
+    # engine recovers order-k coefficients from jets along lattice directions, which amplifies
+    # rounding with k: measured 2e-16, 6e-16, 3e-15, 6e-14, 1.0e-12 for orders 0..4 on an AVX-512
+    # machine (below 1e-12 on the AVX2 machine this test was written on). 5e-12 leaves 5x room at
+    # the top order; a wrong formula in either formulation shows at >= 1e-8.
+    deg = fa.exponents.sum(axis=1)
+    for k in range(fa.order + 1):
+        m = deg == k
+        assert np.abs(ca[:, m] - cb[:, m]).max() <= 5e-12 * np.abs(ca[:, m]).max(), k
 
 
 @pytest.mark.parametrize("over,code,fragments", [

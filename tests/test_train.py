@@ -157,9 +157,14 @@ def test_the_real_lotka_volterra_training_reproduces_the_shipped_weights(tmp_pat
     spec = case.model.networks["N"]
     new = load_weights(spec, out, "new")
     shipped = load_weights(spec, CASES / "lotka_volterra" / "weights" / "lv_net.h5", "shipped")
+    # Bit for bit on the machine that trained them. Another CPU's JIT code (AVX-512 vs AVX2 vector
+    # widths, FMA contraction) rounds at the ulp level differently, which 3000 Adam steps grew to
+    # 1.1e-14 relative (1.6e-15 absolute) on a second machine. rtol 1e-10 leaves four orders of room
+    # and still fails on any real change: a different seed, loss, data or optimiser step moves the
+    # weights by > 1e-3.
     for (a, b), (c, d) in zip(new, shipped):
-        np.testing.assert_array_equal(a, c)
-        np.testing.assert_array_equal(b, d)
+        np.testing.assert_allclose(a, c, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(b, d, rtol=1e-10, atol=1e-12)
     assert (tmp_path / "lv_net.h5.fit.png").is_file() and (tmp_path / "lv_net.h5.log.csv").is_file()
 
 
