@@ -59,7 +59,9 @@ from ettcli import build_system, load_case
 from ettcli._cache import IntegratorCache
 from ettcli._networks import heyoka_parameters, layers_from_heyoka, siren_init
 from ettcli._optim import Adam
-from ettcli._sensitivities import AdjointSensitivity, ForwardSensitivity
+from ettcli._sensitivities import ForwardSensitivity
+
+from _gradients import GradientProblem, build_engines, rel  # bench/, beside this script
 
 A_TRUE = np.array([[-0.1, 2.0], [-2.0, -0.1]])
 X0_TRUE = (2.0, 0.0)
@@ -123,7 +125,7 @@ class VectorField(nn.Module):
         return [(get(lin.weight), get(lin.bias)) for lin in (self.hidden, self.out)]
 
 
-class Problem:
+class Problem(GradientProblem):
     """One network size: the ett system and engines, the torch twin, the initial weights.
 
     Weights travel as heyoka's parameter block ``theta`` (all weights, then all biases)."""
@@ -139,11 +141,7 @@ class Problem:
         self.idx = list(range(off, off + self.P))
         cache = IntegratorCache(enabled=False)
         scale = np.ones(self.system.n_states)
-        self.engines, self.build_s = {}, {}
-        for name, cls in (("ett-forward", ForwardSensitivity), ("ett-adjoint", AdjointSensitivity)):
-            t = time.perf_counter()
-            self.engines[name] = cls(self.system, self.idx, scale, args.tol, cache)
-            self.build_s[name] = time.perf_counter() - t
+        self.engines, self.build_s = build_engines(self.system, self.idx, scale, args.tol, cache)
         # the reference: forward sensitivities (and the plain integrator) at tol 1e-15
         self.ref = ForwardSensitivity(self.system, self.idx, scale, REF_TOL, cache) if reference else None
         # torch's default nn.Linear initialisation, U(-1/sqrt(fan_in), 1/sqrt(fan_in)), drawn from rng
@@ -151,56 +149,25 @@ class Problem:
         self.field = VectorField(hidden)
         self.rtol, self.atol = args.rtol, args.atol
 
-    def full_pars(self, theta: np.ndarray) -> np.ndarray:
-        p = self.system.par_values.copy()
-        p[self.idx] = theta
-        return p
-
     def set_torch(self, theta: np.ndarray) -> None:
         self.field.set_layers(layers_from_heyoka(self.spec, theta))
 
     def torch_theta(self, grad: bool = False) -> np.ndarray:
         return heyoka_parameters(self.spec, self.field.layers(grad))
 
-    def solve(self, method: str, batch):
+    def torch_gradient(self) -> np.ndarray:
+        return self.torch_theta(grad=True)
+
+    def solve(self, method: str, batch, rtol=None, atol=None):
         """torch's ``Phi(t_{i+1}; x_i)`` of a mini-batch, all pairs as one ``(B, 2)`` state."""
         t0, x0, t1, _ = batch
         odeint = torchdiffeq.odeint if method == "dopri5" else torchdiffeq.odeint_adjoint
         span = torch.tensor([0.0, float(t1[0] - t0[0])], dtype=torch.float64)
-        return odeint(self.field, torch.as_tensor(x0), span, method="dopri5", rtol=self.rtol, atol=self.atol)[-1]
+        return odeint(self.field, torch.as_tensor(x0), span, method="dopri5",
+                      rtol=self.rtol if rtol is None else rtol, atol=self.atol if atol is None else atol)[-1]
 
-    def torch_loss(self, method: str, batch):
-        return ((self.solve(method, batch) - torch.as_tensor(batch[3])) ** 2).sum(dim=1).mean()
-
-    def value_and_grad(self, method: str, theta: np.ndarray, batch) -> tuple[float, np.ndarray]:
-        """Mean loss of a mini-batch and its gradient (heyoka's layout)."""
-        t0, x0, t1, x1 = batch
-        if method in self.engines:
-            loss, grad = self.engines[method].value_and_grad(self.full_pars(theta), t0, x0, t1, x1)
-            return loss / len(t0), grad / len(t0)
-        self.set_torch(theta)
-        self.field.zero_grad()
-        loss = self.torch_loss(method, batch)
-        loss.backward()
-        return loss.item(), self.torch_theta(grad=True)
-
-    def predict(self, method: str, theta: np.ndarray, batch) -> np.ndarray:
-        t0, x0, t1, _ = batch
-        if method == "reference":
-            return self.ref.predict(self.full_pars(theta), t0, x0, t1)
-        if method in self.engines:
-            return self.engines[method].predict(self.full_pars(theta), t0, x0, t1)
-        self.set_torch(theta)
-        with torch.no_grad():
-            return self.solve(method, batch).numpy()
-
-    def ref_loss(self, theta: np.ndarray, batch) -> float:
-        t0, x0, t1, x1 = batch
-        return self.ref.loss(self.full_pars(theta), t0, x0, t1, x1) / len(t0)
-
-    def ref_grad(self, theta: np.ndarray, batch) -> np.ndarray:
-        t0, x0, t1, x1 = batch
-        return self.ref.value_and_grad(self.full_pars(theta), t0, x0, t1, x1)[1] / len(t0)
+    def torch_loss(self, method: str, batch, **tols):
+        return ((self.solve(method, batch, **tols) - torch.as_tensor(batch[3])) ** 2).sum(dim=1).mean()
 
 
 # --------------------------------------------------------------------------- measurements
@@ -243,10 +210,6 @@ def warm_torch_optim() -> None:
     p = torch.nn.Parameter(torch.zeros(1, dtype=torch.float64))
     p.grad = torch.ones(1, dtype=torch.float64)
     torch.optim.Adam([p]).step()
-
-
-def rel(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.abs(a - b).max() / np.abs(b).max())
 
 
 def report_gradients(prob: Problem, theta: np.ndarray, b, args) -> dict:

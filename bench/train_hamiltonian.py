@@ -74,10 +74,12 @@ from ettcli import build_system, load_case
 from ettcli._cache import IntegratorCache
 from ettcli._case import training_spec
 from ettcli._networks import layers_from_heyoka, load_weights, parameter_scales
-from ettcli._sensitivities import AdjointSensitivity, ForwardSensitivity
+from ettcli._sensitivities import ForwardSensitivity
 from ettcli._system import depends_on_time
 from ettcli._torchnet import TorchNetwork
 from ettcli._train_data import load_arcs, pairs
+
+from _gradients import GradientProblem, build_engines, rel  # bench/, beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "cases" / "binary_asteroid" / "learn.yaml"
@@ -118,7 +120,7 @@ class HamiltonianField(nn.Module):
 
 
 # --------------------------------------------------------------------------- the problem
-class Problem:
+class Problem(GradientProblem):
     """The case's system and engines, the torch twin, the data. Weights travel as heyoka's
     parameter block ``theta`` of the network."""
 
@@ -159,11 +161,7 @@ class Problem:
 
         # ett engines; memory=False: each engine builds (and is timed with) its own plain integrator
         cache = IntegratorCache(enabled=False, memory=False)
-        self.engines, self.build_s = {}, {}
-        for name, cls in (("ett-forward", ForwardSensitivity), ("ett-adjoint", AdjointSensitivity)):
-            t = time.perf_counter()
-            self.engines[name] = cls(self.system, self.idx, self.loss_scale, self.tol, cache)
-            self.build_s[name] = time.perf_counter() - t
+        self.engines, self.build_s = build_engines(self.system, self.idx, self.loss_scale, self.tol, cache)
         t = time.perf_counter()
         self.ref = ForwardSensitivity(self.system, self.idx, self.loss_scale, REF_TOL, cache)
         self.build_s["reference"] = time.perf_counter() - t
@@ -176,16 +174,11 @@ class Problem:
         sel = np.sort(sel)
         return self.t0[sel], self.x0[sel], self.t1[sel], self.x1[sel]
 
-    # ---- parameters
-    def full_pars(self, theta: np.ndarray) -> np.ndarray:
-        p = self.system.par_values.copy()
-        p[self.idx] = theta
-        return p
-
+    # ---- the torch side (GradientProblem has the rest)
     def set_torch(self, theta: np.ndarray) -> None:
         self.field.net.set_layers(layers_from_heyoka(self.spec, theta))
 
-    def torch_grad(self) -> np.ndarray:
+    def torch_gradient(self) -> np.ndarray:
         """The gradient w.r.t. heyoka's block: d/dW of the file weights, / omega0 for SIREN hidden
         weights (heyoka holds omega0 W); a parameter autograd never reached (the output bias, which
         no derivative of H sees) has gradient 0."""
@@ -196,7 +189,6 @@ class Problem:
 
         return np.concatenate([g(lin.weight) for lin in lins] + [g(lin.bias) for lin in lins]) / self.pscale
 
-    # ---- torch
     def solve(self, method: str, batch, rtol=None, atol=None):
         """torch's ``Phi(t_{i+1}; x_i)`` of a mini-batch, all pairs as one ``(B, 6)`` state."""
         _, x0, _, _ = batch
@@ -210,43 +202,8 @@ class Problem:
         r = (self.solve(method, batch, **tols) - torch.as_tensor(batch[3])) / s
         return (r * r).sum(dim=1).mean()
 
-    # ---- both
-    def value_and_grad(self, method: str, theta: np.ndarray, batch, **tols) -> tuple[float, np.ndarray]:
-        """Mean loss of a mini-batch and its gradient (heyoka's layout)."""
-        t0, x0, t1, x1 = batch
-        if method in self.engines:
-            loss, grad = self.engines[method].value_and_grad(self.full_pars(theta), t0, x0, t1, x1)
-            return loss / len(t0), grad / len(t0)
-        self.set_torch(theta)
-        self.field.zero_grad(set_to_none=True)
-        loss = self.torch_loss(method, batch, **tols)
-        loss.backward()
-        return loss.item(), self.torch_grad()
-
-    def predict(self, method: str, theta: np.ndarray, batch, **tols) -> np.ndarray:
-        t0, x0, t1, _ = batch
-        if method == "reference":
-            return self.ref.predict(self.full_pars(theta), t0, x0, t1)
-        if method in self.engines:
-            return self.engines[method].predict(self.full_pars(theta), t0, x0, t1)
-        self.set_torch(theta)
-        with torch.no_grad():
-            return self.solve(method, batch, **tols).numpy()
-
-    def ref_loss(self, theta: np.ndarray, batch) -> float:
-        t0, x0, t1, x1 = batch
-        return self.ref.loss(self.full_pars(theta), t0, x0, t1, x1) / len(t0)
-
-    def ref_grad(self, theta: np.ndarray, batch) -> np.ndarray:
-        t0, x0, t1, x1 = batch
-        return self.ref.value_and_grad(self.full_pars(theta), t0, x0, t1, x1)[1] / len(t0)
-
 
 # --------------------------------------------------------------------------- measurements
-def rel(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.abs(a - b).max() / np.abs(b).max())
-
-
 def check_twin(prob: Problem, rng: np.random.Generator, n: int = 256) -> None:
     """Section 0: torch's and heyoka's f (and H) at ``n`` observed states."""
     sysm = prob.system
@@ -263,7 +220,7 @@ def check_twin(prob: Problem, rng: np.random.Generator, n: int = 256) -> None:
     print(f"\n0. the torch twin at {n} observed states (random training x_i): max |f_torch - f_heyoka| = "
           f"{df.max():.1e} (max |f| = {np.abs(out[:, :6]).max():.3g}), max |H_torch - H_heyoka| = {dH.max():.1e} "
           f"(max |H| = {np.abs(out[:, 6]).max():.3g})")
-    print(f"   per state, max |diff|: " + ", ".join(f"{s} {d:.1e}" for s, d in zip(sysm.state_names, df.max(axis=0))))
+    print("   per state, max |diff|: " + ", ".join(f"{s} {d:.1e}" for s, d in zip(sysm.state_names, df.max(axis=0))))
     if df.max() > 1e-10 * max(1.0, np.abs(out[:, :6]).max()):
         print("   WARNING: the right-hand sides disagree; the torch twin is not the case's system")
 
@@ -349,7 +306,7 @@ def report_gradients(prob: Problem, b, args) -> None:
 
     print(f"\n2. gradients at the trained weights, one mini-batch of {len(b[0])} pairs (reference loss "
           f"{L_ref:.9e}; max |g_ref| = {np.abs(g_ref).max():.3e})")
-    print(f"   loss, relative to the reference: " + ", ".join(f"{m} {abs(vg[m][0] - L_ref) / L_ref:.1e}"
+    print("   loss, relative to the reference: " + ", ".join(f"{m} {abs(vg[m][0] - L_ref) / L_ref:.1e}"
                                                              for m in METHODS))
     print(f"   max |g_row - g_col| / max |g_col|; reference: ett forward sensitivities at tol {REF_TOL:g}; "
           f"central diff: max relative error at the largest-|g| parameter of each block "

@@ -17,7 +17,6 @@ too, and expectations factor over the independent ``z``: the moment engine
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

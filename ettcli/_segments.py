@@ -30,7 +30,7 @@ from ._cache import IntegratorCache
 from ._config import FixedTimeSpec, FreeFinalTime, SwitchEventSpec
 from ._errors import InputError, NumericalError
 from ._ettmap import EttMap
-from ._event_function import event_taylor, substitution_rows
+from ._event_function import event_taylor
 from ._expansion import _provenance, characteristic_scales, expand_problem
 from ._integrators import integrator_kwargs, reset, _options_key
 from ._map_inversion import SingularJacobian, solve_implicit

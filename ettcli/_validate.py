@@ -187,7 +187,6 @@ def simulate_segmented(system: System, ett: EttMap, d: np.ndarray, cache, progre
     return out, hit
 
 
-
 def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: bool,
                plot_axes: list[str] | None = None) -> list[str]:
     from . import _plots

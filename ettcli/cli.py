@@ -153,11 +153,12 @@ def _emit(result: dict, json_out: bool, json_file: Optional[Path], table) -> Non
     """Results to stdout (a table, or JSON with --json) and, with --json-file, to a file."""
     from ._json import dumps
 
+    text = dumps(result) if json_out or json_file is not None else None
     if json_file is not None:
         from ._atomic import write_bytes_atomic
 
-        write_bytes_atomic(Path(json_file), (dumps(result) + "\n").encode(), force=True)
-    typer.echo(dumps(result) if json_out else table(result))
+        write_bytes_atomic(Path(json_file), (text + "\n").encode(), force=True)
+    typer.echo(text if json_out else table(result))
 
 
 PROB = typer.Option(None, "--prob", help="Probability of a condition on the outputs, e.g. "

@@ -1,6 +1,5 @@
 """Switched trajectories, boundary conditions and composed event maps (the control layer)."""
 
-import copy
 
 import heyoka as hy
 import numpy as np

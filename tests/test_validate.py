@@ -7,8 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import CASES, harmonic
-from ettcli import build_system, expand, load_case
-from ettcli._ettfile import write_ett
+from ettcli import build_system, load_case
 from ettcli._integrators import event_integrator, reset
 from ettcli._cache import IntegratorCache
 from ettcli._montecarlo import simulate
