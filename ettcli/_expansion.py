@@ -36,7 +36,7 @@ from ._map_inversion import SingularJacobian, solve_implicit
 from ._polynomial import basis
 from ._system import System
 
-__all__ = ["expand", "GRAZING_COSINE"]
+__all__ = ["expand", "expand_problem", "GRAZING_COSINE"]
 
 log = logging.getLogger("ett")
 
@@ -204,32 +204,6 @@ class MultivariateFlow:
         return state_polynomials_tc(self.vi, self.vi.ta.tc, self.k)
 
 
-def characteristic_scales(case, names: list[str]) -> np.ndarray:
-    """A deviation size per variable (from the case's uncertainty, else 1).
-
-    Only used to balance rounding in the directional recovery: the map itself does not
-    depend on it.
-    """
-    scales = np.ones(len(names))
-    unc = case.model.uncertainty or {}
-    for key, dist in unc.items():
-        kind = dist.distribution
-        if kind == "mvnormal":
-            for v, var in zip(dist.variables, np.diag(dist.covariance)):
-                scales[names.index(v)] = np.sqrt(var)
-            continue
-        if kind == "normal":
-            sc = dist.std
-        elif kind == "uniform":
-            lo, hi = dist.bounds
-            sc = max(abs(lo), abs(hi))
-        else:
-            sc = np.sqrt(abs(dist.raw[1])) if len(dist.raw) > 1 else abs(dist.raw[0])
-        if sc > 0 and np.isfinite(sc):
-            scales[names.index(key)] = sc
-    return scales
-
-
 def make_flow(system: System, problem, cache: IntegratorCache, method: str):
     from ._integrators import _options_key, integrator_kwargs
 
@@ -305,6 +279,7 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
 
     if not problem.is_event:
         X = flow.state_polys()
+        _recovery_attrs(flow, attrs)
         tpoly = basis(m, k).constant(t_event)
         attrs["t_final"] = t_event
         attrs["timings"] = stage.timings
@@ -343,4 +318,12 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         raise NonFiniteValues(f"{problem.where_dynamics} the ETT coefficients are not finite")
     attrs["t_event"] = t_event
     attrs["timings"] = stage.timings
+    _recovery_attrs(flow, attrs)
     return coeffs, attrs
+
+
+def _recovery_attrs(flow, attrs: dict) -> None:
+    """The directional engine's balanced scales and self-check figure (see :mod:`ettcli._jets`)."""
+    if getattr(flow, "scales", None) is not None:
+        attrs["direction_scales"] = [float(v) for v in flow.scales]
+        attrs["recovery_check"] = float(flow.recovery_check)

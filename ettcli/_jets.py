@@ -10,21 +10,62 @@ of the multivariate Taylor polynomial evaluated at ``v``:
     (1/j!) d^j x/ds^j (0)  =  sum_{|a| = j}  c_a v^a.
 
 Evaluated along the ``C(m+k-1, k)`` directions of the simplex lattice ``{i : |i| = k}`` (scaled
-to unit length) these
-equations determine every ``c_a`` (the lattice is unisolvent for homogeneous polynomials of
-degree ``k``, and overdetermined, full rank, for lower degrees): Griewank, Utke & Walther,
-*Evaluating higher derivative tensors by forward propagation of univariate Taylor series*,
-Math. Comp. 69 (2000). The recovery is a small least-squares solve per degree with condition
-numbers of ~1 (degree 1) to ~1e2 (degree 4), so the order-``k`` coefficients carry ~1e2 ulps
-of their degree's scale; after the event inversion, whose compositions cancel large terms,
-measured errors are ~1e-12 of the largest order-4 ETT coefficient (~1e-14 for the
-``multivariate`` method): far below any truncation error, and the lower orders that carry
-the map's value stay at ~1e-15.
+to unit length) these equations determine every ``c_a`` (the lattice is unisolvent for
+homogeneous polynomials of degree ``k``, and overdetermined, full rank, for lower degrees):
+Griewank, Utke & Walther, *Evaluating higher derivative tensors by forward propagation of
+univariate Taylor series*, Math. Comp. 69 (2000). Parameters enter the same way: the dynamics
+see ``p + s * w`` (``w`` the direction's parameter part, a runtime parameter), and the initial
+state ``x0 + s * v_x``. Directions run in heyoka's batch mode, SIMD-width at a time. Time Taylor
+coefficients at the final instant give the ``(d, dt)`` polynomials exactly as in the
+multivariate formulation.
 
-Parameters enter the same way: the dynamics see ``p + s * w`` (``w`` the direction's
-parameter part, a runtime parameter), and the initial state ``x0 + s * v_x``. Directions run
-in heyoka's batch mode, SIMD-width at a time. Time Taylor coefficients at the final instant
-give the ``(d, dt)`` polynomials exactly as in the multivariate formulation.
+Scaling the directions, and why it comes from the map
+-----------------------------------------------------
+The lattice lives in scaled variables ``y = d / s``: the physical direction of lattice point
+``u`` is ``s * u``, its degree-``j`` jet is ``J(u) = sum_a (c_a s^a) u^a``, and the recovery
+solves for the scaled coefficients ``c~_a = c_a s^a`` with the pseudo-inverse ``P_j`` of the
+lattice's Vandermonde matrix, then divides by ``s^a``. Each jet carries a rounding and
+truncation error ``eta ~ eps max_b |c~_b|`` (relative to its largest term), so
+
+    |dc_a|  <~  ||P_j[a, :]||_1  eps  max_{|b| = j} |c_b s^b|  /  s^a .
+
+The division by ``s^a`` is where an unbalanced ``s`` ruins a map: with one ``s_i = 1e-5`` and
+the others 1 (what ett did when ``s`` came from an uncertainty block that named one
+variable), the degree-4 coefficients in ``d_i`` lose ``20`` orders of magnitude: errors of
+``1e4`` and more in the coefficients. The error is small for every coefficient when the
+scaled map is *balanced*: when each variable, moved by ``s_i``, changes the outputs by
+comparable amounts, so that ``c_b s^b`` is of one size across ``b``. That is a property of the
+map, not of the uncertainty, so ``s`` is chosen from the map itself:
+
+1. a **pilot** batch integrates the jets along the ``m`` physical axes ``e_i`` (no recovery
+   is needed there: the axis jets are the pure coefficients ``c_{j e_i}`` themselves) and
+   along a few seeded random unit directions (used in step 3);
+2. :func:`balanced_scales` equilibrates the Jacobian ``|c_{r, e_i}|`` (states ``r`` by
+   variables ``i``) by Ruiz's iteration (rows and columns divided by the square roots of
+   their largest entries until both are 1), then caps each ``s_i`` so that no pure term
+   ``|c_{r, j e_i}| s_i^j`` of any degree exceeds its row's scale (a variable whose
+   nonlinearity is strong at its linear scale gets a smaller ``s_i``; one without a
+   first-order effect is scaled by its higher-order terms alone). The scaled problem is
+   balanced whatever the units (a variable in metres instead of kilometres gets an ``s_i``
+   ~1,000x larger; Ruiz's fixed point is not unique, so not exactly 1,000x), and the choice
+   does not depend on the uncertainty at all: the same case gives bit-identical
+   coefficients whatever its ``uncertainty`` block says;
+3. **self-check**: after each recovery the physical polynomial's homogeneous parts are
+   evaluated along the pilot directions, which are independent of the lattice (other
+   directions, other scaling, no pseudo-inverse), and compared with the pilot's jets. A
+   disagreement above :data:`RECOVERY_TOLERANCE` of the row's largest coefficient (degree 1
+   and up) raises :class:`~ettcli._errors.NumericalError` (exit 3) instead of writing the
+   map. The axes test the pure coefficients, where ``1/s^a`` amplifies most, exactly; the
+   random directions test the mixed ones in projection. The largest relative disagreement
+   is reported as the map's ``recovery_check`` attribute.
+
+With balanced scales the condition numbers of ``P_j`` are ~1 (degree 1) to ~1e2 (degree 4),
+so the recovered coefficients carry ~1e2 ulps of their degree's balanced scale; after the
+event inversion, measured errors are ~1e-13..1e-12 of the largest coefficient of an output
+(~1e-14 for the ``multivariate`` method), whatever the uncertainty and the units:
+``tests/test_jets_scales.py`` checks 1e-10 against the multivariate engine over scales from
+1e-8 to 1e2 and mixed units. The pilot costs one batch integration (``ceil((m + 2) / B)``
+batches of ``B`` lanes) on top of the lattice's ``ceil(C(m+k-1, k) / B)``.
 """
 
 from __future__ import annotations
@@ -37,10 +78,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._cache import IntegratorCache
+from ._errors import NumericalError
 from ._polynomial import basis
 from ._system import System
 
-__all__ = ["DirectionalIntegrator", "directional_integrator", "lattice", "recovery_matrices", "DirectionalFlow"]
+__all__ = ["DirectionalIntegrator", "directional_integrator", "lattice", "recovery_matrices", "DirectionalFlow",
+           "balanced_scales", "ruiz", "pilot_directions", "RECOVERY_TOLERANCE"]
+
+#: The self-check's bound: the recovered polynomial's homogeneous parts must reproduce the
+#: pilot's independent jets to this fraction of the output's largest coefficient (degrees
+#: >= 1). Balanced recoveries measure 1e-15..1e-13 here; the issue this fixed produced 1e-2
+#: and worse. 1e-10 is the accuracy ett promises for every coefficient of the file.
+RECOVERY_TOLERANCE = 1e-10
+#: Random unit check directions in the pilot batch (at least; the batch's free lanes too).
+N_CHECK_DIRECTIONS = 2
 
 
 def lattice(m: int, k: int) -> np.ndarray:
@@ -65,6 +116,77 @@ def recovery_matrices(m: int, k: int) -> tuple:
         V = np.prod(dirs[:, None, :] ** A[None, :, :], axis=2)
         out.append(np.linalg.pinv(V, rcond=1e-13))
     return tuple(out)
+
+
+def pilot_directions(m: int, batch: int) -> np.ndarray:
+    """The pilot's physical directions: the ``m`` axes, then seeded random unit vectors.
+
+    At least :data:`N_CHECK_DIRECTIONS` random ones, and as many more as fill the last batch
+    (free lanes cost nothing). The seed is fixed: the same problem always gets the same checks.
+    """
+    n = -(-(m + N_CHECK_DIRECTIONS) // batch) * batch
+    rng = np.random.default_rng(20261216)
+    r = rng.normal(size=(n - m, m))
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    return np.vstack([np.eye(m), r])
+
+
+def ruiz(A: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """Ruiz equilibration of a non-negative matrix: ``(rho, s)`` with ``A * s / rho[:, None]``
+    having largest entry 1 in every non-zero row and column.
+
+    Rows and columns are divided by the square roots of their largest entries; it converges
+    linearly (the log-error halves each sweep): 60 sweeps leave the factors within rounding
+    of 1. Zero rows and columns keep 1.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    rows = A.max(axis=1) > 0
+    cols = A.max(axis=0) > 0
+    s = np.ones(A.shape[1])
+    rho = np.ones(A.shape[0])
+    if rows.any():
+        for _ in range(sweeps):
+            B = A * s[None, :] / rho[:, None]
+            rho[rows] *= np.sqrt(B[rows].max(axis=1))
+            B = A * s[None, :] / rho[:, None]
+            s[cols] /= np.sqrt(B[:, cols].max(axis=0))
+    return rho, s
+
+
+def balanced_scales(pure: np.ndarray) -> np.ndarray:
+    """Direction scales ``s`` (one per variable) that balance the map, from its pure coefficients.
+
+    ``pure[r, i, j-1] = |c_{r, j e_i}|``: the magnitude of the degree-``j`` coefficient of
+    output ``r`` in variable ``i`` alone (``j = 1..k``). Ruiz equilibration (:func:`ruiz`) of
+    the Jacobian ``pure[:, :, 0]`` gives row scales ``rho_r`` (output units) and column scales
+    ``s_i`` (variable units) with ``max_i |c_{r,e_i}| s_i / rho_r = max_r |c_{r,e_i}| s_i / rho_r = 1``;
+    then ``s_i`` is capped at ``min_{r, j >= 2} (rho_r / |c_{r, j e_i}|)^(1/j)`` over the rows with
+    a first-order effect. A variable with no first-order effect takes its cap; one with no pure
+    effect at all (only mixed terms, or none) takes the geometric mean of the others (1 if
+    there are none).
+    """
+    pure = np.abs(np.asarray(pure, dtype=np.float64))
+    n, m, k = pure.shape
+    A = pure[:, :, 0]
+    rows = A.max(axis=1) > 0
+    cols = A.max(axis=0) > 0
+    rho, s = ruiz(A)
+    for i in range(m):
+        cap = np.inf
+        for j in range(1, k):  # degree j + 1
+            c = pure[rows, i, j]
+            ok = c > 0
+            if ok.any():
+                cap = min(cap, float(np.min((rho[rows][ok] / c[ok]) ** (1.0 / (j + 1)))))
+        if cols[i]:
+            s[i] = min(s[i], cap)
+        elif np.isfinite(cap):
+            s[i] = cap
+        else:
+            s[i] = np.nan
+    known = np.isfinite(s)
+    s[~known] = float(np.exp(np.mean(np.log(s[known])))) if known.any() else 1.0
+    return s
 
 
 @dataclass
@@ -110,7 +232,12 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
 
 
 class DirectionalFlow:
-    """The flow's expansion at the current time, from lattice-direction jets."""
+    """The flow's expansion at the current time, from lattice-direction jets.
+
+    The lattice's scales are chosen by :func:`balanced_scales` from the pilot's jets at the
+    first :meth:`propagate_to` (see the module docstring); every recovery is checked against
+    the pilot. ``recovery_check`` holds the largest relative disagreement seen so far.
+    """
 
     def __init__(self, system: System, di: DirectionalIntegrator, problem):
         self.system = system
@@ -118,25 +245,26 @@ class DirectionalFlow:
         self.di = di
         m, k = len(di.names), di.order
         self.m, self.k = m, k
-        self.scales = np.ones(m) if problem.scales is None else np.asarray(problem.scales, dtype=np.float64)
         self.dirs = lattice(m, k)  # in scaled variables d / scales
         self.pinv = recovery_matrices(m, k)
-        n_dir = len(self.dirs)
-        self.n_batches = -(-n_dir // di.batch)
+        self.pilot_dirs = pilot_directions(m, di.batch)  # physical
+        self.scales: np.ndarray | None = None
+        self.recovery_check = 0.0
         self.time = problem.t0
-        self._init_batches()
+        self._pilot = self._batches(self.pilot_dirs)
+        self._lattice = None
 
-    def _init_batches(self):
+    def _batches(self, phys_dirs: np.ndarray) -> list:
         di, sysm, pb = self.di, self.system, self.problem
         n, B = di.n_orig, di.batch
         ta = di.ta
         n_par = ta.pars.shape[0]
         base = np.zeros(n_par)
         base[: min(n_par, len(pb.pars))] = pb.pars[:n_par]
-        self.batches = []
-        for b in range(self.n_batches):
-            idx = np.arange(b * B, (b + 1) * B) % len(self.dirs)  # pad with repeats
-            v = self.dirs[idx] * self.scales[None, :]  # (B, m) physical directions
+        out = []
+        for b in range(-(-len(phys_dirs) // B)):
+            idx = np.arange(b * B, (b + 1) * B) % len(phys_dirs)  # pad with repeats
+            v = phys_dirs[idx]  # (B, m)
             st = np.zeros(ta.state.shape)
             st[:n] = pb.x0[:, None]
             first = np.zeros((n, B))
@@ -147,14 +275,15 @@ class DirectionalFlow:
                 elif di.w_index[name] < n_par:
                     pars[di.w_index[name]] = v[:, j]
             st[di.slices[1]] = first
-            self.batches.append([st, pars, np.full(B, pb.t0)])
+            out.append([st, pars, np.full(B, pb.t0)])
+        return out
 
-    def propagate_to(self, t: float) -> None:
+    def _run(self, batches: list, t: float, n_dirs: int) -> np.ndarray:
         import heyoka as hy
 
         ta = self.di.ta
         tcs = []
-        for bstate in self.batches:
+        for bstate in batches:
             st, pars, times = bstate
             ta.state[:] = st
             ta.pars[:] = pars
@@ -162,37 +291,54 @@ class DirectionalFlow:
             ta.propagate_until(t)
             res = ta.propagate_res
             if any(r[0] != hy.taylor_outcome.time_limit for r in res):
-                from ._errors import NumericalError
-
                 raise NumericalError(f"{self.problem.where_dynamics} the directional variational integration "
                                      f"stopped before t = {t:.17g}: {[r[0] for r in res]}")
             ta.step(max_delta_t=[0.0] * self.di.batch, write_tc=True)
             bstate[0] = ta.state.copy()
             bstate[2] = ta.time.copy()
             tcs.append(ta.tc.copy())
+        return np.concatenate(tcs, axis=2)[:, :, :n_dirs]  # (n_eq, order+1, n_dirs)
+
+    def propagate_to(self, t: float) -> None:
+        self._tc_pilot = self._run(self._pilot, t, len(self.pilot_dirs))
+        if self._lattice is None:
+            if not np.all(np.isfinite(self._tc_pilot)):
+                self._tc = self._tc_pilot  # finite() reports it
+                self.time = t
+                return
+            self.scales = balanced_scales(self._pure())
+            self._lattice = self._batches(self.dirs * self.scales[None, :])
+        self._tc = self._run(self._lattice, t, len(self.dirs))
         self.time = t
-        self._tc = np.concatenate(tcs, axis=2)[:, :, : len(self.dirs)]  # (n_eq, order+1, n_dir)
+
+    def _pure(self) -> np.ndarray:
+        """``|c_{r, j e_i}|`` of the states at the current time, ``(n, m, k)``, from the pilot's axes."""
+        tc = self._tc_pilot
+        return np.stack([np.abs(tc[self.di.slices[j], 0, : self.m]) / math.factorial(j)
+                         for j in range(1, self.k + 1)], axis=2)
 
     def finite(self) -> bool:
-        return bool(np.all(np.isfinite(self._tc)))
+        return bool(np.all(np.isfinite(self._tc)) and np.all(np.isfinite(self._tc_pilot)))
+
+    def _jets(self, tc: np.ndarray, power: int, top: int) -> np.ndarray:
+        return np.stack([tc[self.di.slices[j], power, :].T / math.factorial(j) for j in range(top + 1)])
 
     def state_polys(self) -> np.ndarray:
         """States as polynomials in ``d`` over ``basis(m, k)``."""
-        tc = self._tc
-        jets = np.stack([tc[self.di.slices[j], 0, :].T / math.factorial(j) for j in range(self.k + 1)])
-        return self._recover(jets, self.k)
+        coeffs = self._recover(self._jets(self._tc, 0, self.k), self.k)
+        self._check(coeffs, self._jets(self._tc_pilot, 0, self.k), self.k, "")
+        return coeffs
 
     def state_time_polys(self) -> np.ndarray:
         """States as polynomials in ``(d, dt)`` over ``basis(m + 1, k)``."""
         m, k = self.m, self.k
         big = basis(m + 1, k)
         X = np.zeros((self.di.n_orig, big.n_terms))
-        tc = self._tc
         for i in range(k + 1):  # power of dt
             sub = basis(m, k - i)
-            jets = np.stack([tc[self.di.slices[j], i, :].T / math.factorial(j) for j in range(k - i + 1)])
             # recover degree <= k - i in d with the order-k lattice (unisolvent for all lower degrees)
-            coeffs = self._recover(jets, k - i)
+            coeffs = self._recover(self._jets(self._tc, i, k - i), k - i)
+            self._check(coeffs, self._jets(self._tc_pilot, i, k - i), k - i, f" (dt^{i} part)" if i else "")
             ex = np.hstack([sub.exponents, np.full((sub.n_terms, 1), i)])
             X[:, big.index(ex)] = coeffs
         return X
@@ -208,3 +354,28 @@ class DirectionalFlow:
             sl = b.degree_slices[j]
             out[:, sub.degree_slices[j]] = (self.pinv[j] @ jets[j]).T * inv_scale[sl]
         return out
+
+    def _check(self, coeffs: np.ndarray, pilot_jets: np.ndarray, top: int, part: str) -> None:
+        """Compare the recovered homogeneous parts with the pilot's jets; raise above the bound."""
+        if top < 1:
+            return
+        sub = basis(self.m, top)
+        # per output: the largest coefficient of degree >= 1, floored at the rounding of its
+        # constant (a state that does not depend on d has only rounding-noise coefficients)
+        size = np.maximum(np.abs(coeffs[:, 1:]).max(axis=1), 16 * np.finfo(float).eps * np.abs(coeffs[:, 0]))
+        worst = np.zeros(len(size))
+        for j in range(1, top + 1):
+            sl = sub.degree_slices[j]
+            V = np.prod(self.pilot_dirs[:, None, :] ** sub.exponents[sl][None, :, :], axis=2)
+            dev = np.abs(V @ coeffs[:, sl].T - pilot_jets[j]).max(axis=0)
+            worst = np.maximum(worst, dev)
+        rel = np.where(size > 0, worst / np.where(size > 0, size, 1.0), np.where(worst > 0, np.inf, 0.0))
+        r = int(np.argmax(rel))
+        self.recovery_check = max(self.recovery_check, float(rel[r]))
+        if rel[r] > RECOVERY_TOLERANCE:
+            name = self.system.state_names[r] if r < len(self.system.state_names) else f"state {r}"
+            raise NumericalError(
+                f"{self.problem.where_dynamics} the directional-jet recovery failed its self-check: the "
+                f"coefficients of {name}{part} disagree with independent jets by {rel[r]:.2e} of its largest "
+                f"coefficient (bound {RECOVERY_TOLERANCE:g}); the map is not written. Expand with "
+                "settings.engine.jets: multivariate")

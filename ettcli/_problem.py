@@ -35,7 +35,6 @@ class Problem:
     outputs: list[str]  # state names, or "t"
     event: Event | None = None
     t_final: float | None = None  # for fixed-time maps (STTs)
-    scales: np.ndarray | None = None  # a deviation size per variable (rounding balance only)
     where_dynamics: str = "dynamics"
     extra: dict = field(default_factory=dict)
 
@@ -50,8 +49,6 @@ class Problem:
 
 def problem_from_case(system) -> Problem:
     """The problem a plain case (no controls, no boundary conditions) defines."""
-    from ._expansion import characteristic_scales
-
     case = system.case
     c = case.model
     names = list(c.expansion.variables)
@@ -64,4 +61,4 @@ def problem_from_case(system) -> Problem:
         t_final = float(c.event.time)
     return Problem(t0=system.t0, x0=system.x0, pars=system.par_values.copy(), variables=names,
                    order=c.expansion.order, outputs=case.outputs, event=event, t_final=t_final,
-                   scales=characteristic_scales(case, names), where_dynamics=case.at("dynamics"))
+                   where_dynamics=case.at("dynamics"))

@@ -31,7 +31,7 @@ from ._config import FixedTimeSpec, FreeFinalTime, SwitchEventSpec
 from ._errors import InputError, NumericalError
 from ._ettmap import EttMap
 from ._event_function import event_taylor
-from ._expansion import _provenance, characteristic_scales, expand_problem
+from ._expansion import _provenance, expand_problem
 from ._integrators import integrator_kwargs, reset, _options_key
 from ._map_inversion import SingularJacobian, solve_implicit
 from ._polynomial import basis
@@ -182,7 +182,7 @@ def trajectory(sw: SwitchedSystem, x0: np.ndarray, pars: np.ndarray, t0: float, 
     raise NumericalError("more than 10000 switches: the control chatters (a singular arc?)")
 
 
-def _segment_problem(sw: SwitchedSystem, seg: Segment, variables: list[str], order: int, scales) -> Problem:
+def _segment_problem(sw: SwitchedSystem, seg: Segment, variables: list[str], order: int) -> Problem:
     import heyoka as hy
 
     if seg.end[0] == "switch":
@@ -196,11 +196,11 @@ def _segment_problem(sw: SwitchedSystem, seg: Segment, variables: list[str], ord
     margin = max(1e-6, 0.5 * (seg.t_end - seg.t_start))
     return Problem(t0=seg.t_start, x0=seg.x_start, pars=seg.pars, variables=list(variables), order=order,
                    outputs=list(sw.aug.state_names), event=Event(g, direction, seg.t_end + margin, where, text),
-                   scales=scales, where_dynamics=sw.base.case.at("dynamics"))
+                   where_dynamics=sw.base.case.at("dynamics"))
 
 
 def compose(sw: SwitchedSystem, segments: list[Segment], V: list[str], order: int, cache: IntegratorCache,
-            method: str, scales: dict | None = None, progress=None) -> list[np.ndarray]:
+            method: str, progress=None) -> list[np.ndarray]:
     """Augmented states at every segment boundary as polynomials in the variables ``V``.
 
     ``V`` names initial states (perturbed or unknown), physical parameters, and ``TF``.
@@ -215,12 +215,10 @@ def compose(sw: SwitchedSystem, segments: list[Segment], V: list[str], order: in
             X[sw.aug.state_names.index(v), 1 + j] = 1.0
     out = [X]
     par_vars = [v for v in V if v not in sw.aug.state_names and v != TF]
-    scales = scales or {}
     for si, seg in enumerate(segments):
         final = seg.end[0] == "final"
         vars_s = list(sw.aug.state_names) + par_vars + ([TF] if final and TF in V else [])
-        sc = np.array([scales.get(v, 1.0) for v in vars_s])
-        pb = _segment_problem(sw, seg, vars_s, order, sc)
+        pb = _segment_problem(sw, seg, vars_s, order)
         F, _ = expand_problem(sw.aug, pb, cache, None, method)
         F = F[:n]  # the augmented states (the map's own "t" equals tau)
         bs = basis(len(vars_s), order)
@@ -409,13 +407,12 @@ def expand_segmented(system: System, cache: IntegratorCache | None = None, progr
         raise InputError(case.at("event"), "with controls or boundary conditions the event must be a switch "
                                            "({switch: u, occurrence: 1}) or a fixed time ({time: T})")
     V = d_names + y_names
-    unc_scales = dict(zip(d_names, characteristic_scales(case, d_names)))
     attrs["switch_times"] = [s.t_end for s in (segments_full or segments_event) if s.end and s.end[0] == "switch"]
     m = len(d_names)
     small = basis(m, k)
     if y_names:
         with st(f"composing {len(segments_full)} segment maps and inverting the boundary conditions"):
-            Xs = compose(sw, segments_full, V, k, cache, method, unc_scales)
+            Xs = compose(sw, segments_full, V, k, cache, method)
             R = residual_polynomials(sw, Xs[-1], segments_full[-1], V, k, cache)
             if np.max(np.abs(R[:, 0])) > 1e3 * bc.tolerance:
                 raise NumericalError(f"{case.at('boundary_conditions')} residuals {R[:, 0]} at the solution")
@@ -432,7 +429,7 @@ def expand_segmented(system: System, cache: IntegratorCache | None = None, progr
     else:
         subs = small.identity()
     with st(f"composing {len(segments_event)} segment map(s) to the event"):
-        XsE = compose(sw, segments_event, V, k, cache, method, unc_scales)
+        XsE = compose(sw, segments_event, V, k, cache, method)
         Xe = basis(len(V), k).compose(XsE[-1], subs, small)
     rows = []
     for o in case.outputs:
