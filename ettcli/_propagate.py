@@ -19,7 +19,7 @@ from ._errors import InputError
 from ._ettmap import EttMap
 from ._expr import parse
 from ._moments import moments
-from ._statistics import quantiles_with_ci, wilson_interval
+from ._statistics import quantiles_with_ci, samples_to_bound, wilson_interval
 from ._trust import trust_estimate
 
 __all__ = ["load_uncertainty", "propagate", "OutputExpressions", "sample_outputs"]
@@ -128,7 +128,12 @@ def sample_outputs(ett: EttMap, model: InputModel, n: int, seed: int, where: str
     return z, d, ett.evaluate(d)
 
 
-def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels) -> tuple[list, list]:
+def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
+                      warn_unbounded: bool = True) -> tuple[list, list]:
+    """Probabilities (Wilson 95% intervals) and quantiles (exact order-statistic 95% intervals) of
+    the expressions over the sampled outputs ``values``; a quantile interval that the sample cannot
+    bound on one side (an extreme level, too few samples) is warned about unless ``warn_unbounded``
+    is false."""
     res = OutputExpressions(ett, values)
     n = len(values)
     out_p, out_q = [], []
@@ -140,6 +145,12 @@ def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels) ->
         for text in quants:
             vals = res.evaluate(text, "--quantiles", False)
             qs, cis = quantiles_with_ci(vals, levels)
+            for lev, ci in zip(levels, cis):
+                if warn_unbounded and not all(np.isfinite(ci)):
+                    log.warning("quantile %g of %s: %d samples cannot bound its 95%% interval on the %s side "
+                                "(reported as %s); at least %d samples can (--samples)", lev, text, n,
+                                "lower" if not np.isfinite(ci[0]) else "upper",
+                                "-inf" if not np.isfinite(ci[0]) else "inf", samples_to_bound(lev))
             out_q.append({"expr": text, "levels": list(levels), "values": qs, "ci95": cis, "samples": n})
     return out_p, out_q
 

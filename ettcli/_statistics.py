@@ -21,11 +21,64 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     return (max(0.0, center - half), min(1.0, center + half))
 
 
+def _binomial_cdf_window(n: int, q: float) -> tuple[int, np.ndarray, np.ndarray]:
+    """``(k0, cdf, sf)`` of ``K ~ Binomial(n, q)`` on the window ``k0 .. k0 + len - 1`` that holds
+    all but ~1e-30 of its mass: ``cdf[i] = P(K <= k0 + i)``, ``sf[i] = P(K >= k0 + i)``.
+
+    Below the window ``P(K <= k)`` and above it ``P(K >= k)`` are zero to double precision: the
+    window reaches 12 standard deviations plus 40 counts either side of ``n q`` (Chernoff's bound
+    puts the mass outside below 1e-30 even for tiny ``n q``, where the Poisson tail is wide).
+    """
+    sd = math.sqrt(n * q * (1 - q))
+    k0 = max(0, int(math.floor(n * q - 12 * sd - 40)))
+    k1 = min(n, int(math.ceil(n * q + 12 * sd + 40)))
+    k = np.arange(k0, k1 + 1)
+    lg = np.array([math.lgamma(j + 1) + math.lgamma(n - j + 1) for j in range(k0, k1 + 1)])
+    logpmf = math.lgamma(n + 1) - lg + k * math.log(q) + (n - k) * math.log1p(-q)
+    pmf = np.exp(logpmf)
+    return k0, np.cumsum(pmf), np.cumsum(pmf[::-1])[::-1]
+
+
+def order_statistic_ranks(n: int, q: float, alpha: float = 0.05) -> tuple[int, int]:
+    """1-based ranks ``(l, u)`` of the exact equal-tailed ``1 - alpha`` interval ``[x_(l), x_(u)]``
+    for the ``q`` quantile of a continuous distribution from ``n`` samples.
+
+    ``K``, the number of samples below the true quantile, is ``Binomial(n, q)`` whatever the
+    distribution; the interval misses on the left iff ``K < l`` and on the right iff ``K >= u``.
+    ``l`` is the largest rank with ``P(K < l) <= alpha/2`` and ``u`` the smallest with
+    ``P(K >= u) <= alpha/2``, so the coverage is at least ``1 - alpha`` for every ``n`` and ``q``
+    (more where the binomial's steps are coarse). ``l = 0`` (``u = n + 1``) means that no order
+    statistic bounds the quantile below (above) at this confidence: the sample is too small.
+    """
+    k0, cdf, sf = _binomial_cdf_window(n, q)
+    half = alpha / 2
+    # P(K < l) = P(K <= l - 1) <= half: the largest such l (l = 0 always qualifies)
+    ok = np.flatnonzero(cdf <= half)
+    l = 0 if len(ok) == 0 else int(k0 + ok[-1] + 1)
+    if len(ok) == 0 and k0 > 0:  # the whole window lies above the lower tail
+        l = k0
+    # P(K >= u) <= half: the smallest such u (u = n + 1 always qualifies)
+    ok = np.flatnonzero(sf <= half)
+    u = n + 1 if len(ok) == 0 else int(k0 + ok[0])
+    if len(ok) == 0 and k0 + len(sf) - 1 < n:  # the whole window lies below the upper tail
+        u = k0 + len(sf)
+    return l, u
+
+
+def samples_to_bound(q: float, alpha: float = 0.05) -> int:
+    """The fewest samples whose order statistics bound the ``q`` quantile on both sides at
+    ``1 - alpha``: ``max(q, 1 - q)^n <= alpha/2`` (all samples on one side is then rare enough)."""
+    return int(math.ceil(math.log(alpha / 2) / math.log(max(q, 1.0 - q))))
+
+
 def quantiles_with_ci(values: np.ndarray, levels) -> tuple[list[float], list[list[float]]]:
     """Sample quantiles and distribution-free 95% intervals from order statistics.
 
-    For level q the interval is [x_(l), x_(u)] with l, u = n q -/+ z sqrt(n q (1 - q)) (the
-    normal approximation of the binomial count below the true quantile).
+    The point value is numpy's linear-interpolation quantile; the interval is
+    ``[x_(l), x_(u)]`` with the exact binomial ranks of :func:`order_statistic_ranks` (coverage at
+    least 95% for any continuous distribution and any sample size). A side that no order statistic
+    can bound (too few samples for an extreme level, see :func:`samples_to_bound`) is reported as
+    ``-inf`` / ``inf`` (``null`` in JSON), never as the sample's extreme value.
     """
     v = np.sort(np.asarray(values, dtype=np.float64))
     v = v[np.isfinite(v)]
@@ -37,10 +90,8 @@ def quantiles_with_ci(values: np.ndarray, levels) -> tuple[list[float], list[lis
             cis.append([math.nan, math.nan])
             continue
         qs.append(float(np.quantile(v, q)))
-        half = Z95 * math.sqrt(n * q * (1 - q))
-        lo = int(max(0, math.floor(n * q - half)))
-        hi = int(min(n - 1, math.ceil(n * q + half)))
-        cis.append([float(v[lo]), float(v[hi])])
+        l, u = order_statistic_ranks(n, q)
+        cis.append([float(v[l - 1]) if l >= 1 else -math.inf, float(v[u - 1]) if u <= n else math.inf])
     return qs, cis
 
 

@@ -106,7 +106,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     }
     if probs or quants:
         p_mc, q_mc = summarize_samples(ett, mc_vals[hit], probs, quants, levels)
-        p_ett, q_ett = summarize_samples(ett, ett_vals[hit], probs, quants, levels)
+        p_ett, q_ett = summarize_samples(ett, ett_vals[hit], probs, quants, levels, warn_unbounded=False)
         result["probabilities"] = [{"expr": a["expr"], "mc": {"p": a["p"], "ci95": a["ci95"]},
                                     "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n_hit}
                                    for a, b in zip(p_mc, p_ett)]

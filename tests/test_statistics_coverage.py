@@ -1,0 +1,148 @@
+"""The statistics layer tested like numerics: intervals by their coverage over repeated
+simulation, standard errors against the spread of independent replicates, order statistics
+exactly. Every reference is independent of ett: the normal distribution from the standard
+library (``statistics.NormalDist``), binomial probabilities from exact integer arithmetic.
+
+Bands. Over ``R`` independent replicates the number of intervals that contain the truth is
+``Binomial(R, c)`` with ``c`` the interval's true coverage, so the observed fraction has a
+standard deviation ``sqrt(c (1 - c) / R)``: 0.0069 at ``R = 1000``, ``c = 0.95``. The band
+[0.93, 0.97] is +-2.9 of those around 0.95; the exact coverages of the rules at the sizes used
+here lie in 0.949-0.956 (Wilson: 0.9506 at n = 2000, p = 0.3204 and 0.9494 at p = 0.0228,
+summed over the binomial; order statistics: 0.950-0.956 at the central levels). An interval 3x
+too wide covers ~1.0000, one 3x too narrow ~0.49: both far outside.
+"""
+
+import math
+from fractions import Fraction
+from statistics import NormalDist
+
+import numpy as np
+import pytest
+
+from ettcli._config import validate_uncertainty
+from ettcli._ettmap import EttMap
+from ettcli._propagate import propagate
+from ettcli._statistics import mean_std_se, order_statistic_ranks, quantiles_with_ci, samples_to_bound
+
+R = 1000  # replicates of each coverage experiment (1.8 ms each through propagate)
+N = 2000  # samples per replicate
+BAND = (0.93, 0.97)  # see the module docstring
+STD_NORMAL = NormalDist()
+
+
+def identity_map(std: float = 1.0, mean: float = 0.0) -> tuple[EttMap, dict]:
+    """The order-1 map ``y = x`` with ``x ~ N(mean, std^2)``: ``y`` is exactly that normal."""
+    unc = validate_uncertainty({"x": {"distribution": "normal", "std": std, "mean": mean}}, "u")
+    m = EttMap("time", 1, ["x"], ["y"], np.zeros(1), np.zeros(1), np.array([[0.0, 1.0]]), uncertainty=unc)
+    return m, unc
+
+
+@pytest.fixture(scope="module")
+def replicates():
+    """``R`` independent ``ett propagate`` results (seeds 0..R-1) of y ~ N(0.2, 1.5^2)."""
+    m, unc = identity_map(std=1.5, mean=0.2)
+    out = []
+    for seed in range(R):
+        out.append(propagate(m, unc, "u", max_moment=2, probs=["y < -0.5", "y > 3.2"], quants=["y"],
+                             levels=[0.001, 0.1, 0.5, 0.9, 0.999], samples=N, seed=seed))
+    return out
+
+
+def test_wilson_intervals_cover_the_true_probability_95_percent(replicates):
+    truth = {"y < -0.5": STD_NORMAL.cdf((-0.5 - 0.2) / 1.5),  # 0.3204
+             "y > 3.2": 1.0 - STD_NORMAL.cdf((3.2 - 0.2) / 1.5)}  # 0.0228: a small p, np = 46
+    for i, (expr, p) in enumerate(truth.items()):
+        rows = [r["probabilities"][i] for r in replicates]
+        assert all(row["expr"] == expr and row["samples"] == N for row in rows)
+        covered = np.mean([row["ci95"][0] <= p <= row["ci95"][1] for row in rows])
+        assert BAND[0] <= covered <= BAND[1], (expr, covered)
+        # the point estimates are unbiased: their mean is within 4 standard errors of p
+        est = np.array([row["p"] for row in rows])
+        assert abs(est.mean() - p) < 4 * math.sqrt(p * (1 - p) / (N * R)), (expr, est.mean(), p)
+
+
+def test_quantile_intervals_cover_the_true_quantile_95_percent(replicates):
+    rows = [r["quantiles"][0] for r in replicates]
+    levels = rows[0]["levels"]
+    for j, q in enumerate(levels):
+        truth = 0.2 + 1.5 * STD_NORMAL.inv_cdf(q)
+        cis = np.array([row["ci95"][j] for row in rows])
+        covered = np.mean((cis[:, 0] <= truth) & (truth <= cis[:, 1]))
+        if q in (0.1, 0.5, 0.9):
+            assert BAND[0] <= covered <= BAND[1], (q, covered)
+        else:
+            # 2000 samples cannot bound the 0.1% quantiles on the far side (3688 can): that side
+            # is infinite and the near side alone must still cover at least 95% (exactly:
+            # P(K <= 5) = 0.983 for K ~ Binomial(2000, 0.001)); the normal-approximation rule
+            # this replaced covered 81% here
+            assert covered >= BAND[0], (q, covered)
+            far = 0 if q < 0.5 else 1
+            assert np.all(np.isinf(cis[:, far])) and np.all(np.isfinite(cis[:, 1 - far]))
+
+
+def test_mc_standard_errors_match_the_spread_of_independent_replicates():
+    """``mean_std_se`` (validate's Monte Carlo standard errors) against the standard deviation
+    of the mean and std over R independent replicates, on a skewed, heavy-tailed distribution
+    (exponential: skewness 2, kurtosis 9) where a normal-theory std error would be 2x too small.
+
+    The sample standard deviation of R = 1000 near-normal estimates has a relative error of
+    ~1/sqrt(2 R) = 0.022; the band [0.9, 1.11] is +-4.5 of those, and a 3x (even a 1.5x) error
+    in either standard error falls outside it."""
+    rng = np.random.default_rng(7)
+    n = 500
+    res = [mean_std_se(rng.exponential(size=n)) for _ in range(R)]
+    means = np.array([r["mean"] for r in res])
+    stds = np.array([r["std"] for r in res])
+    for est, reported in ((means, "mean_se"), (stds, "std_se")):
+        rms_se = math.sqrt(np.mean([r[reported] ** 2 for r in res]))
+        ratio = rms_se / est.std(ddof=1)
+        assert 0.9 < ratio < 1.11, (reported, ratio)
+    # and the truth they are the errors of: E = 1, sd = 1 for the unit exponential
+    assert abs(means.mean() - 1.0) < 4 * means.std() / math.sqrt(R)
+    assert abs(stds.mean() - 1.0) < 4 * stds.std() / math.sqrt(R) + 2e-3  # s is biased by O(1/n)
+    assert all(r["n"] == n for r in res)
+
+
+def _binomial_cdf_exact(n: int, q: Fraction, k: int) -> Fraction:
+    """``P(K <= k)`` for ``K ~ Binomial(n, q)`` in exact rational arithmetic."""
+    return sum((math.comb(n, j) * q**j * (1 - q) ** (n - j) for j in range(0, k + 1)), Fraction(0))
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 10, 37, 100, 250])
+@pytest.mark.parametrize("q", ["1/1000", "1/100", "1/10", "1/4", "1/2", "9/10", "99/100", "199/200"])
+def test_order_statistic_intervals_are_exact(n, q):
+    """The interval's ranks are the exact equal-tailed binomial ones (checked in rational
+    arithmetic: each tail at most 2.5% and no tighter rank would do), and on the sample
+    0, 1, ..., n-1 (shuffled) the reported values are those order statistics exactly."""
+    qf = Fraction(q)
+    l, u = order_statistic_ranks(n, float(qf))
+    half = Fraction(1, 40)
+    below = lambda r: _binomial_cdf_exact(n, qf, r - 1) if r >= 1 else Fraction(0)  # P(K < r)
+    assert below(l) <= half and (l == n or below(l + 1) > half)  # l is the largest allowed rank
+    assert 1 - below(u) <= half if u <= n else True  # P(K >= u) <= 2.5%
+    assert 1 - below(u - 1) > half  # and u the smallest one
+    assert 1 - below(u) + below(l) <= Fraction(1, 20)  # coverage >= 95% for every n and q
+    rng = np.random.default_rng(n)
+    vals, (ci,) = quantiles_with_ci(rng.permutation(n).astype(float), [float(qf)])
+    assert vals[0] == pytest.approx(float(qf) * (n - 1), abs=1e-12)  # numpy's linear interpolation
+    assert ci[0] == (l - 1 if l >= 1 else -math.inf) and ci[1] == (u - 1 if u <= n else math.inf)
+    # a side is unbounded exactly when fewer samples than samples_to_bound are given
+    if n >= samples_to_bound(float(qf)):
+        assert math.isfinite(ci[0]) and math.isfinite(ci[1])
+    else:
+        assert not (math.isfinite(ci[0]) and math.isfinite(ci[1]))
+
+
+def test_order_statistic_ranks_at_large_n_match_the_normal_limit():
+    # at n = 1e6 the binomial is normal to ~1e-3 of its sd: ranks n q -/+ 1.96 sqrt(n q (1-q)), +-2
+    for q in (0.001, 0.5, 0.975):
+        n = 1_000_000
+        l, u = order_statistic_ranks(n, q)
+        h = 1.959963984540054 * math.sqrt(n * q * (1 - q))
+        assert abs(l - (n * q - h)) <= 2 and abs(u - (n * q + h)) <= 2, (q, l, u, n * q - h, n * q + h)
+
+
+def test_no_samples_give_nan_not_numbers():
+    vals, cis = quantiles_with_ci(np.array([np.nan, np.inf]), [0.5])
+    assert math.isnan(vals[0]) and all(math.isnan(c) for c in cis[0])
+    assert math.isnan(mean_std_se(np.array([1.0]))["mean_se"])
