@@ -110,17 +110,30 @@ def test_correlated_normal_matches_quadrature_after_cholesky():
         assert rel(r["central"][:, k], W @ cen**k) < 1e-12
 
 
-def test_moments_distribution_equals_the_distribution_it_describes():
+def test_moments_distribution_matches_a_direct_sum_over_its_support():
+    """A ``moments`` distribution of a skewed three-point law (neither normal nor uniform, so no
+    code path of those is reused) against the exact expectation: a finite sum over the three
+    support points times Gauss-Hermite nodes for the normal partner. The raw moments fed to ett
+    are computed here from the support, independently of ett's moment formulas."""
     C, b = random_map(2, seed=2)
-    raw = uniform_raw_moments(16, -0.3, 0.3)[1:].tolist()
-    u1 = validate_uncertainty({"a": {"distribution": "uniform", "half_width": 0.3},
-                               "b": {"distribution": "normal", "std": 0.1}}, "u")
-    u2 = validate_uncertainty({"a": {"distribution": "moments", "raw": raw},
-                               "b": {"distribution": "normal", "std": 0.1}}, "u")
-    r1 = moments(C, b, input_model(u1, ["a", "b"], "u"))
-    r2 = moments(C, b, input_model(u2, ["a", "b"], "u"))
-    for k in ("mean", "covariance", "central"):
-        assert rel(r1[k], r2[k]) < 1e-13
+    pts = np.array([-0.25, 0.05, 0.4])
+    prob = np.array([0.3, 0.5, 0.2])
+    raw = [float(prob @ pts**j) for j in range(1, 17)]  # E[a^j], j = 1..16 (order 4 x moment 4)
+    unc = validate_uncertainty({"a": {"distribution": "moments", "raw": raw},
+                                "b": {"distribution": "normal", "std": 0.1}}, "u")
+    r = moments(C, b, input_model(unc, ["a", "b"], "u"), max_moment=4)
+    y, v = gauss_normal(0.0, 0.1)
+    A, Y = np.meshgrid(pts, y, indexing="ij")
+    W = np.outer(prob, v).ravel()
+    vals = b.evaluate(C, np.c_[A.ravel(), Y.ravel()])
+    mean = W @ vals
+    cen = vals - mean
+    assert rel(r["mean"], mean) < 1e-12
+    assert rel(r["covariance"], (cen * W[:, None]).T @ cen) < 1e-12
+    for k in (3, 4):
+        assert rel(r["central"][:, k], W @ cen**k) < 1e-12, k
+    for k in (1, 2, 3, 4):
+        assert rel(r["raw"][:, k], W @ vals**k) < 1e-12, k
 
 
 def test_too_few_raw_moments_is_an_input_error():

@@ -130,7 +130,9 @@ def test_interrupt_leaves_no_partial_output(files, tmp_path, monkeypatch):
 
 def test_validate_rejects_a_file_of_another_case(files, write_case):
     r = run("validate", write_case(harmonic(event={"time": 1.0})), files["kepler_sphere"], "-n", 10)
-    assert r.exit_code == 2 and "is a event map" in r.stderr or "event map" in r.stderr
+    # (was `code == 2 and A in err or B in err`: `and` binds first, so any exit code passed)
+    assert r.exit_code == 2, r.output
+    assert "event map" in r.stderr and "time map" in r.stderr, r.stderr
 
 
 def test_time_maps_validate_too(write_case, tmp_path):
