@@ -63,6 +63,8 @@ class ValidateSettings(Strict):
     plot_color: Literal["density", "deviation"] = "density"
     plot_scale: float = Field(1.0, gt=0)  # multiplies distances in the 'deviation' colouring (unit change)
     plot_unit: str = ""
+    # validate exits 3 (after printing its results) when more than this fraction of samples miss the event
+    max_miss_fraction: float = Field(1e-3, ge=0, le=1, strict=True, allow_inf_nan=False)
 
 
 class Settings(Strict):

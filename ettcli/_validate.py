@@ -11,7 +11,7 @@ from ._cache import IntegratorCache
 from ._case import LoadedCase
 from ._config import FixedTimeSpec
 from ._distributions import input_model
-from ._errors import InputError
+from ._errors import InputError, NumericalError
 from ._ettmap import EttMap
 from ._moments import moments
 from ._montecarlo import simulate
@@ -21,7 +21,7 @@ from ._statistics import mean_std_se
 from ._system import System
 from ._trust import trust_estimate
 
-__all__ = ["check_compatible", "validate"]
+__all__ = ["check_compatible", "check_misses", "validate"]
 
 log = logging.getLogger("ett")
 
@@ -133,6 +133,20 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
                 Path(plots_dir) / "event_time.png", force, f"{ett.attrs.get('case_name', '')}: time of the event",
                 c.units.get("t", "")))
     return result
+
+
+def check_misses(result: dict, max_fraction: float, where: str, kind: str = "event") -> None:
+    """A :class:`NumericalError` (exit 3) when more than ``max_fraction`` of the Monte Carlo's
+    samples missed the event: the comparison excludes them, so it describes a conditioned
+    population, not the stated uncertainty. Called after the results are printed."""
+    n, missed = result["samples"], result["missed"]
+    if missed > max_fraction * n:
+        what, fix = (("missed the event", "raise event.t_max") if kind == "event" else
+                     ("did not reach the final time", "check the dynamics along the failed samples (--save-samples)"))
+        raise NumericalError(f"{missed} of {n} Monte Carlo samples ({missed / n:.3g}) {what}, more than "
+                             f"{where} = {max_fraction:g}; the results above exclude them and describe only the "
+                             f"samples that reached it: shrink the uncertainty or {fix}, or raise the setting if "
+                             "these misses are expected")
 
 
 def save_samples(path: Path, ett: EttMap, d, mc, ev, hit, seed: int) -> None:

@@ -268,6 +268,9 @@ def validate(
                  plot_axes=s.validate_.plot_axes, at=parse_at(at, list(ett.variables)), samples_out=save_samples)
     result["file"] = file
     _emit(result, json_out, json_file, validate_table)
+    from ._validate import check_misses
+
+    check_misses(result, s.validate_.max_miss_fraction, case.at("settings.validate.max_miss_fraction"), ett.kind)
 
 
 @app.command()

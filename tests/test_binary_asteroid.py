@@ -94,17 +94,45 @@ def test_the_learned_model_reproduces_held_out_truth_arcs():
     assert np.median(errs["cr3bp"]) > 10 * np.median(errs["learned"])
 
 
-def test_ett_quantiles_agree_with_monte_carlo_quantiles(tmp_path):
-    r = runner.invoke(app, ["expand", str(BA / "land.yaml"), "-o", str(tmp_path / "ba.h5"), "-q"])
+def test_ett_quantiles_agree_with_monte_carlo_quantiles_on_independent_samples(tmp_path):
+    """The ETT's landing-dispersion quantiles (``propagate``: 200,000 samples of the map, seed 1)
+    against a Monte Carlo of the full system on *other* draws (``validate``, seed 2): the two
+    agree within the Monte Carlo's sampling error, not by sharing samples."""
+    from ettcli._statistics import order_statistic_ranks, quantiles_with_ci
+
+    levels = [0.1, 0.75, 0.9, 0.999]
+    ba = tmp_path / "ba.h5"
+    r = runner.invoke(app, ["expand", str(BA / "land.yaml"), "-o", str(ba), "-q"])
     assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["validate", str(BA / "land.yaml"), str(tmp_path / "ba.h5"), "-n", "2000", "--json", "-q",
-                            "--quantiles", DIST, "--levels", "0.1,0.75,0.9,0.999"])
+    r = runner.invoke(app, ["propagate", str(ba), "--samples", "200000", "--seed", "1", "--json", "-q",
+                            "--quantiles", DIST, "--levels", ",".join(map(str, levels))])
+    assert r.exit_code == 0, r.output
+    ett_q = json.loads(r.stdout)["quantiles"][0]["values"]
+    samples = tmp_path / "mc.h5"
+    r = runner.invoke(app, ["validate", str(BA / "land.yaml"), str(ba), "-n", "2000", "--seed", "2", "--json", "-q",
+                            "--quantiles", DIST, "--levels", ",".join(map(str, levels)), "--save-samples",
+                            str(samples)])
     assert r.exit_code == 0, r.output
     q = json.loads(r.stdout)["quantiles"][0]
-    for lev, ett, ci in zip(q["levels"], q["ett"], q["mc_ci95"]):
-        assert ci[0] <= ett <= ci[1], (lev, ett, ci)
+    with h5py.File(samples) as f:
+        outs = [s.decode() if isinstance(s, bytes) else s for s in f["outputs"][()]]
+        mc, nom, hit = f["monte_carlo"][()], f["nominal_outputs"][()], f["reached"][()]
+    ix = [outs.index(c) for c in "xyz"]
+    dist = 1190 * np.linalg.norm(mc[hit][:, ix] - nom[ix], axis=1)
+    n = len(dist)
+    # validate reports the Monte Carlo's own quantiles and exact 95% intervals of these samples
+    vals, cis = quantiles_with_ci(dist, levels)
+    np.testing.assert_allclose(q["mc"], vals, rtol=1e-12)
+    assert [[None if not np.isfinite(c) else c for c in ci] for ci in cis] == q["mc_ci95"]
+    # the independent ETT quantile lies within the Monte Carlo's 99.9% order-statistic interval
+    # (four levels at 95% would fail one in five times by chance alone; the map's own error, ~1e-3
+    # m here, is far below the Monte Carlo's ~0.05-0.5 m sampling error)
+    v = np.sort(dist)
+    for lev, e in zip(levels, ett_q):
+        lo, hi = order_statistic_ranks(n, lev, alpha=1e-3)
+        assert (lo < 1 or v[lo - 1] <= e) and (hi > n or e <= v[hi - 1]), (lev, e, lo, hi, vals)
     # the kind of result the paper reports: metres of dispersion from +-3.5 m
-    assert 0.3 < q["ett"][0] < 2.0 and 3.0 < q["ett"][-1] < 8.0
+    assert 0.3 < ett_q[0] < 2.0 and 3.0 < ett_q[-1] < 8.0
 
 
 def test_the_landing_map_converges_with_order_5(land):

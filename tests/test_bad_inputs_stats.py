@@ -1,0 +1,53 @@
+"""Bad inputs of the statistics settings (``settings.validate.max_miss_fraction``) and of the
+quantile levels: one line naming the YAML path or flag and the value, exit 2, before any
+Monte Carlo, and no output file left."""
+
+import pytest
+import yaml
+
+from cli_harness import assert_bad_input, run
+from conftest import harmonic
+
+CASE = harmonic(event={"time": 1.0}, expansion={"variables": ["x"], "order": 2},
+                uncertainty={"x": {"distribution": "normal", "std": 0.01}})
+
+
+@pytest.fixture(scope="module")
+def ett_file(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad")
+    (d / "case.yaml").write_text(yaml.safe_dump(CASE))
+    assert run("expand", d / "case.yaml", "-o", d / "t.h5", "-q").exit_code == 0
+    return d / "t.h5"
+
+
+ROWS = [  # (settings.validate.max_miss_fraction or extra flags, exit code, words)
+    ({"max_miss_fraction": -0.1}, 2, ["settings.validate.max_miss_fraction", "greater than or equal to 0", "-0.1"]),
+    ({"max_miss_fraction": 1.5}, 2, ["settings.validate.max_miss_fraction", "less than or equal to 1", "1.5"]),
+    ({"max_miss_fraction": "a lot"}, 2, ["settings.validate.max_miss_fraction", "valid number", "'a lot'"]),
+    ({"max_miss_fraction": float("nan")}, 2, ["settings.validate.max_miss_fraction", "finite", "nan"]),
+    ({"max_miss_fraction": float("inf")}, 2, ["settings.validate.max_miss_fraction", "finite", "inf"]),
+    ({"max_miss_fraction": True}, 2, ["settings.validate.max_miss_fraction", "valid number", "True"]),
+    ({"max_miss_fraction": None}, 2, ["settings.validate.max_miss_fraction", "valid number", "None"]),
+    ({"max_miss_fraction": [0.1]}, 2, ["settings.validate.max_miss_fraction", "[0.1]"]),
+    (["--levels", "0.5,1"], 2, ["--levels", "'0.5,1'", "strictly between 0 and 1"]),
+    (["--levels", "0,0.5"], 2, ["--levels", "strictly between 0 and 1"]),
+    (["--levels", "nan"], 2, ["--levels", "'nan'", "strictly between 0 and 1"]),
+    (["--levels", "median"], 2, ["--levels", "'median'", "comma-separated probabilities"]),
+]
+
+
+@pytest.mark.parametrize("row,code,words", ROWS, ids=[str(r[0]) for r in ROWS])
+def test_bad_statistics_inputs(ett_file, tmp_path, row, code, words):
+    out, plots = tmp_path / "r.json", tmp_path / "plots"
+    case, flags = tmp_path / "case.yaml", []
+    if isinstance(row, dict):
+        case.write_text(yaml.safe_dump({**CASE, "settings": {"validate": row}}))
+    else:
+        case.write_text(yaml.safe_dump(CASE))
+        flags = row
+    args = ["validate", case, ett_file, "-n", 5, "-q", "--quantiles", "x", "--json-file", out, "--plots", plots,
+            *flags]
+    assert_bad_input(args, code, words, outputs=[out, plots / "histograms.png"])
+    if not isinstance(row, dict):  # propagate takes the same flags and says the same
+        assert_bad_input(["propagate", ett_file, "-q", "--quantiles", "x", "--json-file", out, *flags], code,
+                         words, outputs=[out])
