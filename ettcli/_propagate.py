@@ -170,10 +170,10 @@ def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4
     for o, rel, conv in zip(ett.outputs, trust["relative_to_std"], trust["converging"]):
         if conv is False:
             log.warning("output %s: the map's orders do not decrease over this uncertainty (rate >= 1): the "
-                        "truncated map is not trustworthy here; shrink the uncertainty or raise the order", o)
+                        "truncated map is not trustworthy here; shrink the uncertainty or raise the order (docs/trust.md)", o)
         elif rel is not None and np.isfinite(rel) and rel > trust_warn:
             log.warning("output %s: estimated truncation error is %.2g of its std (above %.2g); validate with "
-                        "'ett validate' or raise the order", o, rel, trust_warn)
+                        "'ett validate' or raise the order (docs/trust.md)", o, rel, trust_warn)
     result = {
         "kind": ett.kind,
         "order": ett.order,

@@ -40,7 +40,7 @@ def propagate_table(r: dict, source: str) -> str:
         trust = "diverging" if conv is False else ("-" if rel is None or not math.isfinite(rel) else f"{rel:.1e}")
         lines.append(f"  {o:10s} {_g(r['nominal'][i])} {_g(r['mean'][i])} {_g(r['std'][i])} "
                      f"{_g(r['skewness'][i])} {_g(r['kurtosis'][i])} {trust:>10s}")
-    lines.append("  trust: estimated RMS truncation error of the map / std (docs: ettcli/_trust.py)")
+    lines.append("  trust: estimated RMS truncation error of the map / std (what it means and when it fails: docs/trust.md)")
     if r.get("probabilities"):
         lines.append(f"probabilities ({r['samples']} samples of the map, seed {r['seed']}):")
         for p in r["probabilities"]:
@@ -67,7 +67,7 @@ def validate_table(r: dict) -> str:
             f"  {o:10s} {_g(r['max_abs_error'][i])} {_g(r['rms_error'][i])} "
             f"{_g(r['trust']['estimated_truncation_rms'][i])} {_g(r['mc']['mean'][i])} {_g(r['mc']['mean_se'][i], 10)} "
             f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['ett']['std'][i])}")
-    lines.append("  z = (ETT mean - MC mean) / MC standard error; est. trunc = trust estimate of the RMS error")
+    lines.append("  z = (ETT mean - MC mean) / MC standard error; est. trunc = trust estimate of the RMS error (docs/trust.md)")
     for p in r.get("probabilities", []):
         lines.append(f"P[{p['expr']}]: MC {p['mc']['p']:.6g} [{p['mc']['ci95'][0]:.6g}, {p['mc']['ci95'][1]:.6g}]"
                      f"   ETT {p['ett']['p']:.6g} [{p['ett']['ci95'][0]:.6g}, {p['ett']['ci95'][1]:.6g}]")

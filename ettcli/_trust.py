@@ -18,7 +18,8 @@ Limits: it is a ratio test on a handful of terms, not a bound. It cannot see a s
 that shows only at orders above ``k`` (a nearly grazing event, a sharp feature of a network
 outside the sampled region), and it is blind where an output depends on the inputs only
 through orders above ``k``. ``ett validate`` prints it beside the measured error so the two
-can be compared case by case.
+can be compared case by case. ``docs/trust.md`` says how to read it, how accurate it was on the
+shipped cases and when it fails, with examples.
 """
 
 from __future__ import annotations

@@ -193,7 +193,8 @@ def propagate(
     json_file: Optional[Path] = JSON_FILE,
     quiet: bool = QUIET,
 ):
-    """Exact moments of the outputs of an ETT file, probabilities and quantiles, and a trust report."""
+    """Exact moments of the outputs of an ETT file, probabilities and quantiles, and a trust report (the
+    estimated truncation error of the map; what it means and when it fails: docs/trust.md)."""
     reporter = _setup(quiet)
     from ._ettfile import read_ett
     from ._propagate import load_uncertainty, parse_at, parse_levels
