@@ -12,6 +12,7 @@ summed over the binomial; order statistics: 0.950-0.956 at the central levels). 
 too wide covers ~1.0000, one 3x too narrow ~0.49: both far outside.
 """
 
+import json
 import math
 from fractions import Fraction
 from statistics import NormalDist
@@ -19,6 +20,8 @@ from statistics import NormalDist
 import numpy as np
 import pytest
 
+from cli_harness import run
+from conftest import harmonic
 from ettcli._config import validate_uncertainty
 from ettcli._ettmap import EttMap
 from ettcli._propagate import propagate
@@ -146,3 +149,24 @@ def test_no_samples_give_nan_not_numbers():
     vals, cis = quantiles_with_ci(np.array([np.nan, np.inf]), [0.5])
     assert math.isnan(vals[0]) and all(math.isnan(c) for c in cis[0])
     assert math.isnan(mean_std_se(np.array([1.0]))["mean_se"])
+
+
+def test_validate_standard_errors_match_the_spread_of_independent_runs(write_case, tmp_path):
+    """End to end: ``ett validate``'s reported Monte Carlo standard errors of the mean and std
+    against the spread of those estimates over 100 runs with independent seeds (a fixed-time
+    harmonic map, so a run of 200 samples takes ~40 ms). With 100 replicates the spread is
+    known to ~1/sqrt(2 * 99) = 7%; the band [0.75, 1.33] is about +-4 of those."""
+    case = write_case(harmonic(event={"time": 2.0}, expansion={"variables": ["x", "v"], "order": 2},
+                               uncertainty={"x": {"distribution": "normal", "std": 0.05},
+                                            "v": {"distribution": "uniform", "half_width": 0.1}}))
+    assert run("expand", case, "-o", tmp_path / "se.h5", "-q").exit_code == 0
+    res = []
+    for seed in range(100):
+        r = run("validate", case, tmp_path / "se.h5", "-n", 200, "--seed", seed, "-q", "--json")
+        assert r.exit_code == 0, r.output
+        res.append(json.loads(r.stdout)["mc"])
+    for est, reported in (("mean", "mean_se"), ("std", "std_se")):
+        values = np.array([r[est] for r in res])  # (runs, outputs x, v)
+        se = np.array([r[reported] for r in res])
+        ratio = np.sqrt(np.mean(se**2, axis=0)) / values.std(axis=0, ddof=1)
+        assert np.all((ratio > 0.75) & (ratio < 1.33)), (reported, ratio)
