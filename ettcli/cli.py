@@ -193,7 +193,8 @@ def propagate(
     json_file: Optional[Path] = JSON_FILE,
     quiet: bool = QUIET,
 ):
-    """Exact moments of the outputs of an ETT file, probabilities and quantiles, and a trust report."""
+    """Exact moments of the outputs of an ETT file, probabilities and quantiles, and a trust report (the
+    estimated truncation error of the map; what it means and when it fails: docs/trust.md)."""
     reporter = _setup(quiet)
     from ._ettfile import read_ett
     from ._propagate import load_uncertainty, parse_at, parse_levels
@@ -268,6 +269,9 @@ def validate(
                  plot_axes=s.validate_.plot_axes, at=parse_at(at, list(ett.variables)), samples_out=save_samples)
     result["file"] = file
     _emit(result, json_out, json_file, validate_table)
+    from ._validate import check_misses
+
+    check_misses(result, s.validate_.max_miss_fraction, case.at("settings.validate.max_miss_fraction"), ett.kind)
 
 
 @app.command()
