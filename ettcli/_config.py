@@ -30,7 +30,9 @@ Expr = Annotated[str, BeforeValidator(_expr_text)]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=False)
+    # allow_inf_nan=False: a NaN or inf anywhere in a case, the settings or an uncertainty
+    # (initial_state, parameters, std, ...) is refused when the file is read (see validate_model)
+    model_config = ConfigDict(extra="forbid", frozen=False, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------- settings
@@ -415,6 +417,11 @@ def validate_model(model: type[BaseModel], data: Any, where: str, context: dict 
             allowed = _allowed_keys(model, loc[:-1])
             hint = f"; allowed keys here: {', '.join(allowed)}" if allowed else ""
             raise InputError(path, f"unknown key{hint}") from None
+        if typ == "finite_number":  # loc may end in a union member's type name ('float')
+            loc = tuple(p for p in loc if p not in ("float", "int"))
+            path = _join(where, _loc_text(loc)) if loc else where
+            raise InputError(path, f"got {fmt_value(err.get('input'))}; give a finite number (NaN and inf are "
+                                   "not values ett can compute with)") from None
         msg = err["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]

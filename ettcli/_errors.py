@@ -53,6 +53,14 @@ class GrazingEvent(NumericalError):
     pass
 
 
+class DoubleRootEvent(GrazingEvent):
+    """The event function has a (near-)double root along the nominal trajectory."""
+
+
+class EventAtStart(NumericalError):
+    """The initial state already lies on the event manifold."""
+
+
 class NonFiniteValues(NumericalError):
     pass
 

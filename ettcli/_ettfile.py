@@ -153,8 +153,9 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
     b = basis(len(variables), order)
     if exps.shape != b.exponents.shape or not np.array_equal(exps, b.exponents):
         # a writer may order terms differently: reorder to ett's graded order
-        if exps.shape[1] != len(variables) or exps.shape[0] != b.n_terms:
+        if exps.ndim != 2 or exps.shape[1] != len(variables) or exps.shape[0] != b.n_terms:
             raise FileFormatError(f"{where}: /exponents has shape {exps.shape}, expected {b.exponents.shape}")
+        _check_exponents(exps, order, where)
         idx = b.index(exps)
         reordered = np.zeros_like(coeffs)
         reordered[:, idx] = coeffs
@@ -163,4 +164,49 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
         raise FileFormatError(f"{where}: /coefficients has shape {coeffs.shape}, expected {(len(outputs), b.n_terms)}")
     if kind not in ("event", "time"):
         raise FileFormatError(f"{where}: kind {kind!r} is neither 'event' nor 'time'")
+    nin = np.asarray(nin, dtype=np.float64).reshape(-1)
+    nout = np.asarray(nout, dtype=np.float64).reshape(-1)
+    if nin.shape != (len(variables),):
+        raise FileFormatError(f"{where}: /nominal/inputs has {nin.size} values for {len(variables)} variables; "
+                              "rewrite the file with 'ett expand'")
+    if nout.shape != (len(outputs),):
+        raise FileFormatError(f"{where}: /nominal/outputs has {nout.size} values for {len(outputs)} outputs; "
+                              "rewrite the file with 'ett expand'")
+    _check_finite(coeffs, "/coefficients", where, outputs, b)
+    _check_finite(nin[None, :], "/nominal/inputs", where, None, None, variables)
+    _check_finite(nout[None, :], "/nominal/outputs", where, None, None, outputs)
+    if "boundary_solution" in attrs:
+        bc = np.atleast_2d(attrs["boundary_solution"]["coefficients"])
+        _check_finite(bc.reshape(1, -1), "/boundary/coefficients", where)
     return EttMap(kind, order, variables, outputs, nin, nout, coeffs, unc, attrs)
+
+
+def _check_exponents(exps: np.ndarray, order: int, where: str) -> None:
+    """Exponent rows (of a file whose terms are not in ett's order) must be distinct monomials
+    of degree <= ``order``: a repeated row would leave another term out of the map silently."""
+    bad = np.flatnonzero((exps < 0).any(axis=1) | (exps.sum(axis=1) > order))
+    if bad.size:
+        r = int(bad[0])
+        raise FileFormatError(f"{where}: /exponents row {r} is {exps[r].tolist()}, not a monomial of degree 0..{order} "
+                              "(negative or above the file's order); rewrite the file with 'ett expand'")
+    _, first, counts = np.unique(exps, axis=0, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        row = exps[first[np.flatnonzero(counts > 1)[0]]]
+        rows = np.flatnonzero((exps == row).all(axis=1)).tolist()
+        raise FileFormatError(f"{where}: /exponents rows {rows} are the same monomial {row.tolist()}; each monomial "
+                              "must appear once (duplicate rows would leave terms out of the map); rewrite the file "
+                              "with 'ett expand'")
+
+
+def _check_finite(values: np.ndarray, dataset: str, where: str, rows=None, b=None, cols=None) -> None:
+    """Refuse NaN/inf in a dataset: name the first bad entry (output and monomial, or variable)."""
+    bad = np.argwhere(~np.isfinite(values))
+    if not bad.size:
+        return
+    i, j = (int(v) for v in bad[0])
+    if rows is not None:
+        at = f"output {rows[i]!r}, term {j} (exponents {b.exponents[j].tolist()})"
+    else:
+        at = f"entry {j} ({cols[j]!r})" if cols is not None and j < len(cols) else f"entry {j}"
+    raise FileFormatError(f"{where}: {dataset} holds {len(bad)} non-finite value(s), the first {values[i, j]!r} at "
+                          f"{at}; ett computes nothing from NaN or inf: rewrite the file with 'ett expand'")

@@ -28,7 +28,7 @@ from datetime import datetime, timezone
 import numpy as np
 
 from ._cache import IntegratorCache
-from ._errors import GrazingEvent, NonFiniteValues, NumericalError
+from ._errors import DoubleRootEvent, GrazingEvent, NonFiniteValues, NumericalError
 from ._ettmap import EttMap
 from ._event_function import event_taylor, substitution_rows
 from ._integrators import VarIntegrator, find_event, reset, variational_integrator
@@ -36,7 +36,7 @@ from ._map_inversion import SingularJacobian, solve_implicit
 from ._polynomial import basis
 from ._system import System
 
-__all__ = ["expand", "expand_problem", "GRAZING_COSINE"]
+__all__ = ["expand", "expand_problem", "GRAZING_COSINE", "DOUBLE_ROOT"]
 
 log = logging.getLogger("ett")
 
@@ -47,6 +47,11 @@ log = logging.getLogger("ett")
 GRAZING_COSINE = 1e-7
 #: Between GRAZING_COSINE and this, expand warns that the map's validity region is small.
 NEAR_GRAZING_COSINE = 1e-3
+#: Double root: the event function's second root along the trajectory lies closer than this
+#: fraction of the dynamics' time scale (see :func:`check_double_root`); same reasoning and
+#: threshold as GRAZING_COSINE (a simple crossing gives O(1), a double root the relative
+#: location error of its root, ~1e-8 or below in double precision).
+DOUBLE_ROOT = 1e-7
 
 
 class _Stage:
@@ -172,6 +177,52 @@ def check_grazing(system: System, where: str, gpoly: np.ndarray, args: list[str]
         log.warning("the nominal trajectory is nearly tangent to the event manifold (cosine %.2e): the ETT's "
                     "region of validity will be small", cosine)
     return cosine
+
+
+def check_double_root(where: str, text: str, G: np.ndarray, X: np.ndarray, m: int, order: int, t_event: float,
+                      t0: float) -> float | None:
+    """Raise :class:`DoubleRootEvent` if ``g`` has a (near-)double root in time at the event.
+
+    Along the nominal trajectory ``h(dt) = g(x(T + dt), T + dt) = h1 dt + h2 dt^2 + ...``
+    (``G`` at ``d = 0``). Its local quadratic model has a second root at ``|h1 / h2|``; at a
+    simple root that is a distance of the dynamics' own time scale ``tau``, at a double root
+    (``g = (x - a)**2``, touching 0 without changing sign; or a trajectory tangent to the
+    manifold) it is the root's location error. The event time's expansion converges only
+    for ``|dt| < |h1 / h2|``, so below ``DOUBLE_ROOT * tau`` it is useless: an error.
+    ``tau`` is the smaller of ``T - t0`` and heyoka's radius-of-convergence estimate from
+    the state's Taylor coefficients in time (the scale of its step). Scale-free in the
+    units of ``g``, time and state. Needs ``order >= 2`` (for ``h2``); returns
+    ``|h1 / h2| / tau`` (None when not computed), recorded as ``root_separation``.
+    """
+    if order < 2:
+        return None
+    big = basis(m + 1, order)
+    unit = np.zeros(m + 1, dtype=np.int64)
+    h = []
+    for j in range(order + 1):
+        unit[m] = j
+        h.append(float(G[big.index(unit)]))
+    if h[2] == 0.0:
+        return None
+    # heyoka's step-size rule: rho = min over p in (order - 1, order) of (|x_0| / |x_p|)^(1/p)
+    norms = []
+    for j in range(order + 1):
+        unit[m] = j
+        norms.append(float(np.max(np.abs(X[:, big.index(unit)]))))
+    rhos = [(norms[0] / norms[p]) ** (1.0 / p) for p in (order - 1, order) if norms[p] > 0 and norms[0] > 0]
+    candidates = [r for r in rhos + [abs(t_event - t0)] if np.isfinite(r) and r > 0]
+    if not candidates:
+        return None
+    tau = min(candidates)
+    sep = abs(h[1] / h[2]) / tau
+    if sep < DOUBLE_ROOT:
+        raise DoubleRootEvent(
+            f"{where} {text!r} has a double root at the event (t = {t_event:.17g}): g and dg/dt vanish together "
+            f"(second root of its local model {abs(h[1] / h[2]):.2e} away in time, {sep:.2e} of the dynamics' time "
+            f"scale, below {DOUBLE_ROOT:g}), as for a squared expression such as (x - a)**2 that touches 0 without "
+            "changing sign; the event time is not a smooth function of the inputs: write the event so that it "
+            "changes sign (e.g. x - a)")
+    return sep
 
 
 class MultivariateFlow:
@@ -303,6 +354,7 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         t_event = float(flow.time)
         velocity = np.r_[X[:, 1 + m], 1.0]  # d x / d dt at d = 0: the right-hand side
         attrs["grazing_cosine"] = check_grazing(system, ev.where, gpoly, et.args, velocity, t_event)
+        attrs["root_separation"] = check_double_root(ev.where, ev.text, G, X, m, k, t_event, problem.t0)
         if dg_dt != 0 and abs(g0 / dg_dt) > 1e-9 * max(1.0, abs(t_event)):
             raise NumericalError(f"{ev.where} could not locate the event precisely "
                                  f"(residual time {g0 / dg_dt:.3g}); tighten settings.integrator.tolerance")

@@ -19,12 +19,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._cache import IntegratorCache
-from ._errors import EventNotReached, NonFiniteValues
+from ._errors import EventAtStart, EventNotReached, NonFiniteValues
 from ._system import System
 
 __all__ = ["VarIntegrator", "variational_integrator", "event_integrator", "find_event", "reset", "integrator_kwargs"]
 
 DIRECTIONS = {"increasing": "positive", "decreasing": "negative", "any": "any"}
+
+#: An event found within this many times max(1, |t0|) of t0 is "at t0": the initial state
+#: lies on the manifold (g(x0) = 0 up to rounding, ~1e-16 in time for an O(1) crossing
+#: speed; 1e-12 leaves room for a g(x0) of rounding size in a slow crossing).
+AT_T0 = 1e-12
 
 
 def integrator_kwargs(system: System) -> dict:
@@ -129,4 +134,15 @@ def find_event(system: System, problem, cache: IntegratorCache) -> tuple[float, 
             f"{ev.where} {ev.text!r} does not cross zero ({ev.direction}) between t0 = {problem.t0} and t_max = "
             f"{ev.t_max} (value at t_max: {final:.6g}; a trajectory that only touches the manifold is not a "
             "crossing); increase event.t_max, or check direction and initial_state")
-    return float(ta.time), ta.state.copy()
+    t_event = float(ta.time)
+    if abs(t_event - problem.t0) <= AT_T0 * max(1.0, abs(problem.t0)):
+        import heyoka as hy
+
+        cf = hy.cfunc([ev.expression], system.state_vars)
+        g0 = float(cf(problem.x0, pars=problem.pars[: cf.nparams], time=problem.t0)[0])
+        raise EventAtStart(
+            f"{ev.where} {ev.text!r} is already zero at t0 = {problem.t0} (value {g0:.3g} at the initial state; "
+            f"event found at t = {t_event:.17g}): the initial state lies on the event manifold, so the event time "
+            "is not a smooth function of the inputs (deviations to one side have crossed before t0); move "
+            "initial_state off the manifold or shift the event")
+    return t_event, ta.state.copy()

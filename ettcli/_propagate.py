@@ -95,6 +95,9 @@ def parse_at(items, variables: list[str]) -> list[np.ndarray]:
                 d[variables.index(name)] = float(val)
             except ValueError:
                 raise InputError("--at", f"{name}={val!r}: not a number") from None
+            if not np.isfinite(d[variables.index(name)]):
+                raise InputError("--at", f"{name}={val!r}: not a finite number; give a finite deviation, "
+                                         f"e.g. --at {name}=0.01")
         out.append(d)
     return out
 
