@@ -144,6 +144,8 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
                         raw = f[name][k][()]
                         extra[f"{name}/{k}"] = raw.decode() if isinstance(raw, bytes) else raw
             attrs["_extra"] = extra
+            if "pinned_outputs" in attrs:
+                attrs["pinned_outputs"] = _pinned_attr(attrs["pinned_outputs"], outputs, where)
             if "boundary" in f:
                 attrs["boundary_solution"] = {
                     "outputs": [v.decode() if isinstance(v, bytes) else str(v) for v in f["boundary/outputs"][()]],
@@ -210,3 +212,15 @@ def _check_finite(values: np.ndarray, dataset: str, where: str, rows=None, b=Non
         at = f"entry {j} ({cols[j]!r})" if cols is not None and j < len(cols) else f"entry {j}"
     raise FileFormatError(f"{where}: {dataset} holds {len(bad)} non-finite value(s), the first {values[i, j]!r} at "
                           f"{at}; ett computes nothing from NaN or inf: rewrite the file with 'ett expand'")
+
+
+def _pinned_attr(raw, outputs: list[str], where: str) -> list[str]:
+    """``/metadata`` ``pinned_outputs``: a JSON list of output names (see docs/ett-format.md)."""
+    try:
+        names = json.loads(raw) if isinstance(raw, str) else raw
+    except json.JSONDecodeError:
+        names = None
+    if not isinstance(names, list) or not all(isinstance(n, str) and n in outputs for n in names):
+        raise FileFormatError(f"{where}: /metadata attribute pinned_outputs is {str(raw)[:80]!r}, expected a JSON "
+                              f"list of output names ({', '.join(outputs)}); fix or delete the attribute")
+    return names

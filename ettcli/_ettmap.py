@@ -13,6 +13,11 @@ from dataclasses import dataclass, field
 #: ~0.2 s for 6 variables at order 4) and runs ~13x faster than the numpy recurrence
 #: (bench/evaluate.py: 0.05 s instead of 0.6 s per 1e6 samples on one core).
 COMPILE_FROM = 100_000
+#: Fallback test of a pinned output in a file without ``pinned_outputs`` (see EttMap.pinned):
+#: the event pins a coordinate exactly, so its degree >= 1 coefficients are rounding of the
+#: inversion, ~1e-17 relative (1e-13 or so after the directional recovery); a real
+#: dependence below 1e-12 relative changes the value by less than its 12th digit.
+PINNED_RTOL = 1e-12
 
 import numpy as np
 
@@ -55,6 +60,31 @@ class EttMap:
             block = np.ascontiguousarray(d[s : s + chunk].T)
             out[:, s : s + chunk] = cf(block)
         return out.T
+
+    @property
+    def pinned(self) -> dict[str, float]:
+        """Outputs the event pins to one value (``z`` for the event ``z - h``): name -> value.
+
+        From ``/metadata`` ``pinned_outputs`` (written by ``ett expand`` from the event
+        expression, see :func:`ettcli._expansion.pinned_by_event`). A file without it (older
+        v1 files, other writers) falls back to the map: an output other than ``t`` whose every
+        degree >= 1 coefficient is below ``PINNED_RTOL`` times its nonzero nominal value.
+        """
+        if self.kind != "event":
+            return {}
+        names = self.attrs.get("pinned_outputs")
+        if names is None:
+            c = np.atleast_2d(self.coefficients)
+            names = [o for i, o in enumerate(self.outputs) if o != "t" and c[i, 0] != 0.0
+                     and np.all(np.abs(c[i, 1:]) <= PINNED_RTOL * abs(c[i, 0]))]
+        return {o: float(self.coefficients[self.outputs.index(o), 0]) for o in names if o in self.outputs}
+
+    def with_pinned_exact(self) -> np.ndarray:
+        """The coefficients with the pinned outputs' degree >= 1 terms (rounding noise) set to 0."""
+        c = np.array(self.coefficients, dtype=np.float64, copy=True)
+        for o in self.pinned:
+            c[self.outputs.index(o), 1:] = 0.0
+        return c
 
     def output_index(self, name: str) -> int:
         return self.outputs.index(name)

@@ -225,6 +225,23 @@ def check_double_root(where: str, text: str, G: np.ndarray, X: np.ndarray, m: in
     return sep
 
 
+def pinned_by_event(system: System, args: list[str], gpoly: np.ndarray, state: np.ndarray) -> dict[str, float]:
+    """The state the event pins, ``{name: value}``, or ``{}``.
+
+    When ``g`` depends on one state ``x_i`` and nothing else that varies (no time, no expanded
+    parameter: ``args == [x_i]``), ``g(x_i) = 0`` with ``dg/dx_i != 0`` (checked by
+    :func:`check_grazing`) fixes ``x_i`` at the event for every deviation near the nominal
+    (implicit function theorem): the output is a constant, its map's degree >= 1 terms are
+    rounding. This reads the expression's structure, so it needs no threshold on coefficients.
+    The value is the event point polished by one Newton step in ``x_i``, ``x_i - g / g'``
+    (``0.05`` rather than ``0.049999999999999996`` for ``z - 0.05``).
+    """
+    if len(args) != 1 or args[0] not in system.state_names or len(gpoly) < 2 or gpoly[1] == 0.0:
+        return {}
+    name = args[0]
+    return {name: float(state[system.state_names.index(name)] - gpoly[0] / gpoly[1])}
+
+
 class MultivariateFlow:
     """The flow's expansion from the order-k variational equations in all ``m`` variables."""
 
@@ -368,6 +385,12 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         coeffs = _outputs_from(system, outputs, Xe, tpoly)
     if not np.all(np.isfinite(coeffs)):
         raise NonFiniteValues(f"{problem.where_dynamics} the ETT coefficients are not finite")
+    pinned = pinned_by_event(system, et.args, gpoly, X[:, 0])
+    for name, value in pinned.items():
+        if name in outputs:  # exactly constant: its degree >= 1 terms are rounding of the inversion
+            coeffs[outputs.index(name)] = 0.0
+            coeffs[outputs.index(name), 0] = value
+    attrs["pinned_outputs"] = [o for o in outputs if o in pinned]
     attrs["t_event"] = t_event
     attrs["timings"] = stage.timings
     _recovery_attrs(flow, attrs)

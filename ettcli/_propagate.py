@@ -15,7 +15,7 @@ import yaml
 
 from ._config import validate_uncertainty
 from ._distributions import InputModel, input_model
-from ._errors import InputError
+from ._errors import InputError, NonFiniteValues, NumericalError
 from ._ettmap import EttMap
 from ._expr import parse
 from ._moments import moments
@@ -131,20 +131,95 @@ def sample_outputs(ett: EttMap, model: InputModel, n: int, seed: int, where: str
     return z, d, ett.evaluate(d)
 
 
+def _numeric_parts(node) -> list:
+    """The numeric operands of a condition's AST (what its comparisons compare), or the node itself."""
+    import ast
+
+    if isinstance(node, ast.Compare):
+        return [node.left, *node.comparators]
+    if isinstance(node, ast.BoolOp):
+        return [p for v in node.values for p in _numeric_parts(v)]
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
+        return _numeric_parts(node.operand)
+    if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.BitAnd, ast.BitOr, ast.BitXor)):
+        return _numeric_parts(node.left) + _numeric_parts(node.right)
+    return [node]
+
+
+def invalid_samples(res: "OutputExpressions", text: str, where: str, boolean: bool) -> np.ndarray:
+    """Mask of the samples where ``text`` (or, for a condition, any quantity it compares) is NaN or inf.
+
+    A comparison with NaN is False, so without this a sqrt of a negative would count silently
+    as "condition not met"; a NaN would also poison a quantile.
+    """
+    import ast
+
+    from ._expr import Expression
+
+    expr = parse(text, where, logic=boolean, dotted=True)
+    n = len(next(iter(res.table.values())))
+    bad = np.zeros(n, dtype=bool)
+    for node in _numeric_parts(expr.tree.body):
+        sub = Expression(ast.unparse(node), ast.Expression(body=node), where, False, True)
+        val = np.asarray(sub.evaluate(res, backend="numpy"))
+        if val.dtype != bool:
+            bad |= np.broadcast_to(~np.isfinite(val), (n,))
+    return bad
+
+
+def _refuse_invalid(bad: np.ndarray, text: str, flag: str, what: str) -> None:
+    k = int(np.count_nonzero(bad))
+    if k:
+        raise NonFiniteValues(f"{flag} {text!r}: the expression is NaN or inf at {k} of {len(bad)} samples "
+                              f"({100.0 * k / len(bad):.3g}%; e.g. sqrt or log of a negative, a division by zero), "
+                              f"so {what} over the samples would be wrong; restrict it to where it is defined "
+                              "(e.g. sqrt(abs(...)) or an added condition) or shrink the uncertainty")
+
+
 def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels) -> tuple[list, list]:
+    """Probabilities (Wilson 95% intervals) and quantiles (order-statistic intervals) over samples.
+
+    An expression that is NaN or inf at any sample is an error (:class:`NonFiniteValues`,
+    exit 3) naming the count: no number is reported from samples where it is undefined.
+    """
     res = OutputExpressions(ett, values)
     n = len(values)
     out_p, out_q = [], []
     with np.errstate(all="ignore"):
         for text in probs:
             mask = res.evaluate(text, "--prob", True)
+            _refuse_invalid(invalid_samples(res, text, "--prob", True), text, "--prob", "a probability")
             k = int(np.count_nonzero(mask))
             out_p.append({"expr": text, "p": k / n, "ci95": list(wilson_interval(k, n)), "samples": n})
         for text in quants:
             vals = res.evaluate(text, "--quantiles", False)
+            _refuse_invalid(~np.isfinite(vals), text, "--quantiles", "a quantile")
             qs, cis = quantiles_with_ci(vals, levels)
             out_q.append({"expr": text, "levels": list(levels), "values": qs, "ci95": cis, "samples": n})
     return out_p, out_q
+
+
+def check_moments(ett: EttMap, mom: dict) -> None:
+    """Every computed moment must be finite (:class:`NonFiniteValues`, exit 3, naming the output).
+
+    Skewness and kurtosis are undefined (reported as null / '-') where the std is 0: a
+    constant output; that is not an error.
+    """
+    std = np.asarray(mom["std"])
+    checks = [("mean", mom["mean"]), ("std", std), ("covariance", np.diagonal(mom["covariance"])),
+              ("covariance", np.max(np.abs(mom["covariance"]), axis=1))]
+    checks += [(f"central moment {r}", mom["central"][:, r]) for r in range(mom["central"].shape[1])]
+    checks += [(f"raw moment {r}", mom["raw"][:, r]) for r in range(mom["raw"].shape[1])]
+    # skewness needs moments up to 3, kurtosis up to 4 (else they are not computed: NaN)
+    checks += [(k, np.where(std > 0, mom[k], 0.0)) for k, r in (("skewness", 3), ("kurtosis", 4))
+               if mom["central"].shape[1] > r]
+    for what, vals in checks:
+        bad = np.flatnonzero(~np.isfinite(np.asarray(vals, dtype=np.float64)))
+        if bad.size:
+            o = ett.outputs[int(bad[0])]
+            raise NonFiniteValues(f"output {o}: the {what} of the map came out {float(np.asarray(vals)[bad[0]])!r} "
+                                  "(overflow: coefficients or uncertainty too large for double precision); "
+                                  "shrink the uncertainty or lower --max-moment")
 
 
 def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(), quants=(),
@@ -156,10 +231,19 @@ def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4
     model = input_model(uncertainty, list(ett.variables), where)
     check_expressions(ett, probs, quants)
     stage = progress.stage if progress is not None else (lambda text: contextlib.nullcontext())
+    import dataclasses
+
+    pinned = ett.pinned
+    coeffs = ett.with_pinned_exact()  # a pinned output is a constant: value, 0 variance, exactly
+    if pinned:
+        ett = dataclasses.replace(ett, coefficients=coeffs)
     with stage("exact moments"):
-        mom = moments(ett.coefficients, ett.basis, model, max_moment=max_moment)
-        trust = trust_estimate(ett.coefficients, ett.basis, model, mom["std"])
+        mom = moments(coeffs, ett.basis, model, max_moment=max_moment)
+        check_moments(ett, mom)
+        trust = trust_estimate(coeffs, ett.basis, model, mom["std"])
     for o, rel, conv in zip(ett.outputs, trust["relative_to_std"], trust["converging"]):
+        if o in pinned:
+            continue
         if conv is False:
             log.warning("output %s: the map's orders do not decrease over this uncertainty (rate >= 1): the "
                         "truncated map is not trustworthy here; shrink the uncertainty or raise the order", o)
@@ -174,6 +258,7 @@ def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4
         "outputs": list(ett.outputs),
         "uncertainty": {k: v.model_dump(exclude_none=True) for k, v in uncertainty.items()},
         "nominal": ett.nominal_outputs.tolist(),
+        "pinned": dict(pinned),
         "mean": mom["mean"].tolist(),
         "std": mom["std"].tolist(),
         "covariance": mom["covariance"].tolist(),

@@ -34,7 +34,11 @@ def propagate_table(r: dict, source: str) -> str:
              "exact moments of the order-%d map:" % r["order"],
              f"  {'output':10s} {'nominal':>12s} {'mean':>12s} {'std':>12s} {'skewness':>12s} {'kurtosis':>12s}"
              f" {'trust':>10s}"]
+    pinned = r.get("pinned", {})
     for i, o in enumerate(r["outputs"]):
+        if o in pinned:  # a constant on the event: no statistics to show, its value is exact
+            lines.append(f"  {o:10s} pinned by the event: {o} = {pinned[o]:.17g} (constant; no statistics)")
+            continue
         rel = r["trust"]["relative_to_std"][i]
         conv = r["trust"]["converging"][i]
         trust = "diverging" if conv is False else ("-" if rel is None or not math.isfinite(rel) else f"{rel:.1e}")
@@ -68,6 +72,8 @@ def validate_table(r: dict) -> str:
             f"{_g(r['trust']['estimated_truncation_rms'][i])} {_g(r['mc']['mean'][i])} {_g(r['mc']['mean_se'][i], 10)} "
             f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['ett']['std'][i])}")
     lines.append("  z = (ETT mean - MC mean) / MC standard error; est. trunc = trust estimate of the RMS error")
+    for o, v in r.get("pinned", {}).items():
+        lines.append(f"  {o} is pinned by the event: {o} = {v:.17g} (its errors are the Monte Carlo's event location)")
     for p in r.get("probabilities", []):
         lines.append(f"P[{p['expr']}]: MC {p['mc']['p']:.6g} [{p['mc']['ci95'][0]:.6g}, {p['mc']['ci95'][1]:.6g}]"
                      f"   ETT {p['ett']['p']:.6g} [{p['ett']['ci95'][0]:.6g}, {p['ett']['ci95'][1]:.6g}]")

@@ -16,7 +16,7 @@ from ._ettmap import EttMap
 from ._moments import moments
 from ._montecarlo import simulate
 from ._progress import bar
-from ._propagate import check_expressions, summarize_samples
+from ._propagate import check_expressions, check_moments, summarize_samples
 from ._statistics import mean_std_se
 from ._system import System
 from ._trust import trust_estimate
@@ -80,8 +80,10 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
                                       "uncertainty may be too large or t_max too small")
     err = ett_vals[hit] - mc_vals[hit]
-    mom = moments(ett.coefficients, ett.basis, model, max_moment=2)
-    trust = trust_estimate(ett.coefficients, ett.basis, model, mom["std"])
+    coeffs = ett.with_pinned_exact()  # a pinned output: its value and 0 variance, exactly
+    mom = moments(coeffs, ett.basis, model, max_moment=2)
+    check_moments(ett, mom)
+    trust = trust_estimate(coeffs, ett.basis, model, mom["std"])
     mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(ett.outputs))]
     ett_sampled = [mean_std_se(ett_vals[hit, i]) for i in range(len(ett.outputs))]
     # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
@@ -102,6 +104,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
                 "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled]},
         "mean_z": mean_z,
+        "pinned": ett.pinned,  # constant on the event: left out of the histograms and the state plot
         "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist()},
     }
     if probs or quants:
@@ -193,13 +196,14 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
 
     out.mkdir(parents=True, exist_ok=True)
     name = ett.attrs.get("case_name", "case")
-    files = [_plots.histograms(ett.outputs, mc, ev, out / "histograms.png", force,
+    free = [i for i, o in enumerate(ett.outputs) if o not in ett.pinned] or list(range(len(ett.outputs)))
+    files = [_plots.histograms([ett.outputs[i] for i in free], mc[:, free], ev[:, free], out / "histograms.png", force,
                                f"{name}: outputs at the {'event' if ett.kind == 'event' else 'final time'}, "
                                f"Monte Carlo vs ETT ({len(mc)} samples)")]
     if plot_axes:
         cols = [ett.outputs.index(a) for a in plot_axes]
     else:
-        cols = [i for i, o in enumerate(ett.outputs) if o != "t"][:3]
+        cols = [i for i, o in enumerate(ett.outputs) if o != "t" and o not in ett.pinned][:3]
     vs = system.case.settings.validate_
     if len(cols) >= 2:
         files.append(_plots.manifold([ett.outputs[i] for i in cols], mc[:, cols], out / "event_states.png", force,
