@@ -237,7 +237,7 @@ def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4
     coeffs = ett.with_pinned_exact()  # a pinned output is a constant: value, 0 variance, exactly
     if pinned:
         ett = dataclasses.replace(ett, coefficients=coeffs)
-    with stage("exact moments"):
+    with stage("exact moments"), np.errstate(over="ignore", invalid="ignore"):  # overflow: check_moments
         mom = moments(coeffs, ett.basis, model, max_moment=max_moment)
         check_moments(ett, mom)
         trust = trust_estimate(coeffs, ett.basis, model, mom["std"])
