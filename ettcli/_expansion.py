@@ -52,6 +52,9 @@ NEAR_GRAZING_COSINE = 1e-3
 #: threshold as GRAZING_COSINE (a simple crossing gives O(1), a double root the relative
 #: location error of its root, ~1e-8 or below in double precision).
 DOUBLE_ROOT = 1e-7
+#: When Newton's polish of the event time fails to converge, a root this close makes the
+#: failure a multiple root (a triple root is located only to ~eps^(1/3) ~ 6e-6).
+NEAR_DOUBLE_ROOT = 1e-3
 
 
 class _Stage:
@@ -180,15 +183,16 @@ def check_grazing(system: System, where: str, gpoly: np.ndarray, args: list[str]
 
 
 def check_double_root(where: str, text: str, G: np.ndarray, X: np.ndarray, m: int, order: int, t_event: float,
-                      t0: float) -> float | None:
+                      t0: float, limit: float = DOUBLE_ROOT) -> float | None:
     """Raise :class:`DoubleRootEvent` if ``g`` has a (near-)double root in time at the event.
 
     Along the nominal trajectory ``h(dt) = g(x(T + dt), T + dt) = h1 dt + h2 dt^2 + ...``
-    (``G`` at ``d = 0``). Its local quadratic model has a second root at ``|h1 / h2|``; at a
-    simple root that is a distance of the dynamics' own time scale ``tau``, at a double root
-    (``g = (x - a)**2``, touching 0 without changing sign; or a trajectory tangent to the
-    manifold) it is the root's location error. The event time's expansion converges only
-    for ``|dt| < |h1 / h2|``, so below ``DOUBLE_ROOT * tau`` it is useless: an error.
+    (``G`` at ``d = 0``, to the expansion order). The nearest other root of this local
+    polynomial (``|h1 / h2|`` for a quadratic) is, at a simple root, a distance of the
+    dynamics' own time scale ``tau``; at a multiple root (``g = (x - a)**2``, touching 0
+    without changing sign; ``(x - a)**3``; a trajectory tangent to the manifold) it is the
+    root's location error. The event time's expansion converges only within that distance,
+    so below ``limit * tau`` (``DOUBLE_ROOT``) it is useless: an error.
     ``tau`` is the smaller of ``T - t0`` and heyoka's radius-of-convergence estimate from
     the state's Taylor coefficients in time (the scale of its step). Scale-free in the
     units of ``g``, time and state. Needs ``order >= 2`` (for ``h2``); returns
@@ -202,7 +206,8 @@ def check_double_root(where: str, text: str, G: np.ndarray, X: np.ndarray, m: in
     for j in range(order + 1):
         unit[m] = j
         h.append(float(G[big.index(unit)]))
-    if h[2] == 0.0:
+    poly = np.trim_zeros(np.array(h[1:]), "b")  # h(dt) / dt = h1 + h2 dt + ... + hk dt^(k-1)
+    if len(poly) < 2 or poly[0] == 0.0 and not np.any(poly):
         return None
     # heyoka's step-size rule: rho = min over p in (order - 1, order) of (|x_0| / |x_p|)^(1/p)
     norms = []
@@ -214,13 +219,14 @@ def check_double_root(where: str, text: str, G: np.ndarray, X: np.ndarray, m: in
     if not candidates:
         return None
     tau = min(candidates)
-    sep = abs(h[1] / h[2]) / tau
-    if sep < DOUBLE_ROOT:
+    other = float(np.min(np.abs(np.roots(poly[::-1])))) if poly[0] != 0.0 else 0.0
+    sep = other / tau
+    if sep < limit:
         raise DoubleRootEvent(
-            f"{where} {text!r} has a double root at the event (t = {t_event:.17g}): g and dg/dt vanish together "
-            f"(second root of its local model {abs(h[1] / h[2]):.2e} away in time, {sep:.2e} of the dynamics' time "
-            f"scale, below {DOUBLE_ROOT:g}), as for a squared expression such as (x - a)**2 that touches 0 without "
-            "changing sign; the event time is not a smooth function of the inputs: write the event so that it "
+            f"{where} {text!r} has a double root (or higher) at the event (t = {t_event:.17g}): g and dg/dt "
+            f"vanish together (another root of its local model {other:.2e} away in time, {sep:.2e} of the "
+            f"dynamics' time scale, below {limit:g}), as for (x - a)**2, which touches 0 without changing sign; "
+            "the event time is not a smooth function of the inputs: write the event as a simple zero that "
             "changes sign (e.g. x - a)")
     return sep
 
@@ -373,6 +379,9 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         attrs["grazing_cosine"] = check_grazing(system, ev.where, gpoly, et.args, velocity, t_event)
         attrs["root_separation"] = check_double_root(ev.where, ev.text, G, X, m, k, t_event, problem.t0)
         if dg_dt != 0 and abs(g0 / dg_dt) > 1e-9 * max(1.0, abs(t_event)):
+            # Newton converging slowly near a multiple root (a triple root is located only to
+            # ~eps^(1/3)): name the cause when the local polynomial shows another root close by
+            check_double_root(ev.where, ev.text, G, X, m, k, t_event, problem.t0, limit=NEAR_DOUBLE_ROOT)
             raise NumericalError(f"{ev.where} could not locate the event precisely "
                                  f"(residual time {g0 / dg_dt:.3g}); tighten settings.integrator.tolerance")
         attrs["event_residual"] = float(g0)
