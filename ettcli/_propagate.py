@@ -173,7 +173,7 @@ def _refuse_invalid(bad: np.ndarray, text: str, flag: str, what: str) -> None:
         raise NonFiniteValues(f"{flag} {text!r}: the expression is NaN or inf at {k} of {len(bad)} samples "
                               f"({100.0 * k / len(bad):.3g}%; e.g. sqrt or log of a negative, a division by zero), "
                               f"so {what} over the samples would be wrong; restrict it to where it is defined "
-                              "(e.g. sqrt(abs(...)) or an added condition) or shrink the uncertainty")
+                              "(an added condition, or e.g. sqrt(x**2) for |x|) or shrink the uncertainty")
 
 
 def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels) -> tuple[list, list]:
