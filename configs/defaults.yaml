@@ -32,6 +32,7 @@ validate:
   plot_color: density    # colour event states by local density, or by their deviation from nominal
   plot_scale: 1.0        # multiplies deviations in the 'deviation' colouring (e.g. to metres)
   plot_unit: ""          # the unit of the scaled deviations
+  max_missed_fraction: 0.01  # more samples than this missing the event: validate fails (exit 3)
 
 training:                # defaults of a case's `training:` block (ett train)
   epochs: 1000

@@ -65,6 +65,7 @@ class ValidateSettings(Strict):
     plot_color: Literal["density", "deviation"] = "density"
     plot_scale: float = Field(1.0, gt=0)  # multiplies distances in the 'deviation' colouring (unit change)
     plot_unit: str = ""
+    max_missed_fraction: float = Field(0.01, ge=0, le=1)  # above it, validate fails (exit 3)
 
 
 class Settings(Strict):

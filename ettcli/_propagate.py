@@ -105,7 +105,11 @@ def parse_at(items, variables: list[str]) -> list[np.ndarray]:
 def point_results(ett: EttMap, points: list[np.ndarray]) -> list[dict]:
     res = []
     for d in points:
-        v = ett.evaluate(d[None])[0]
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused just below
+            v = ett.evaluate(d[None])[0]
+        if not np.all(np.isfinite(v)):
+            raise NonFiniteValues(f"--at {','.join(f'{k}={x:g}' for k, x in zip(ett.variables, d))}: the map is not "
+                                  "finite there (overflow far from the nominal point); give a smaller deviation")
         res.append({"deviation": dict(zip(ett.variables, d.tolist())), "outputs": v.tolist(),
                     "change": (v - ett.nominal_outputs).tolist()})
     return res

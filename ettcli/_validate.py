@@ -11,7 +11,7 @@ from ._cache import IntegratorCache
 from ._case import LoadedCase
 from ._config import FixedTimeSpec
 from ._distributions import input_model
-from ._errors import InputError
+from ._errors import InputError, NonFiniteValues, NumericalError
 from ._ettmap import EttMap
 from ._moments import moments
 from ._montecarlo import simulate
@@ -79,6 +79,18 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     if n_hit == 0:
         raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
                                       "uncertainty may be too large or t_max too small")
+    limit = system.case.settings.validate_.max_missed_fraction
+    if samples - n_hit > limit * samples:
+        raise NumericalError(
+            f"{samples - n_hit} of {samples} Monte Carlo samples ({100.0 * (samples - n_hit) / samples:.3g}%) did not "
+            f"reach the event, above settings.validate.max_missed_fraction = {limit:g}: the ETT describes a crossing "
+            "these inputs do not make, so a comparison on the rest would flatter it; shrink the uncertainty or raise "
+            "event.t_max, or raise settings.validate.max_missed_fraction to accept the misses")
+    for what, vals in (("the ETT", ett_vals[hit]), ("the Monte Carlo", mc_vals[hit])):
+        bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=1)))
+        if bad:
+            raise NonFiniteValues(f"{what} outputs are NaN or inf at {bad} of {n_hit} samples that reached the "
+                                  "event (overflow far from the nominal point); shrink the uncertainty")
     err = ett_vals[hit] - mc_vals[hit]
     coeffs = ett.with_pinned_exact()  # a pinned output: its value and 0 variance, exactly
     mom = moments(coeffs, ett.basis, model, max_moment=2)

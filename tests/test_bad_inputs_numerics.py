@@ -149,6 +149,11 @@ ROWS = [
                                                     "log(x - nominal.x)"], []), 3, ["--quantiles", "NaN or inf at"]),
     ("moments overflow", lambda t: (["propagate", _ett(t, "a.h5", _set("coefficients", lambda a: a * 1e300)),
                                      "--max-moment", 4], []), 3, ["output", "overflow"]),
+    ("--at overflows the map", lambda t: (["propagate", _ett(t, "a.h5"), "--at", "x=1e200"], []),
+     3, ["--at x=1e+200", "not finite"]),
+    ("Monte Carlo misses the event", lambda t: (["validate", *_missing(t), "-n", 64, "--json-file", t / "o.json",
+                                                 "--save-samples", t / "s.h5"], [t / "o.json", t / "s.h5"]),
+     3, ["of 64 Monte Carlo samples", "did not reach the event", "settings.validate.max_missed_fraction = 0.01"]),
     # --- degenerate events
     ("double-root event", lambda t: (["expand", _case(t, "c.yaml", event={"expression": "(x - 0.5)**2",
                                                                            "direction": "any", "t_max": 10.0}),
@@ -161,6 +166,20 @@ ROWS = [
         "expression": f"x - {AMPLITUDE!r}", "direction": "any", "t_max": 10.0}), "-o", t / "o.h5"], [t / "o.h5"]),
      3, ["event.expression", "grazes"]),
 ]
+
+
+MISSING = dict(event={"expression": "x - 0.757", "direction": "increasing", "t_max": 3.0},
+               expansion={"variables": ["x", "v"], "order": 3},
+               uncertainty={"x": {"distribution": "normal", "std": 0.01}, "v": {"distribution": "normal", "std": 0.01}})
+
+
+def _missing(tmp_path, **settings) -> list:
+    """A case whose event (x = 0.757, amplitude 0.7576) many samples miss, and its ETT file."""
+    case = _case(tmp_path, "miss.yaml", **MISSING, **({"settings": settings} if settings else {}))
+    from cli_harness import run
+
+    assert run("expand", case, "-o", tmp_path / "miss.h5", "-q", "-f").exit_code == 0
+    return [case, tmp_path / "miss.h5"]
 
 
 def _unc(tmp_path, data) -> str:
@@ -183,3 +202,15 @@ def test_the_base_file_of_the_table_is_valid(tmp_path):
     assert r.exit_code == 0, r.output
     r = run("propagate", _ett(tmp_path, "b.h5", _set("exponents", lambda a: a[::-1])), "-q")
     assert r.exit_code == 0, r.output  # a writer's own term order is fine; only repeats are refused
+
+
+def test_validate_accepts_misses_up_to_the_stated_fraction(tmp_path):
+    """The same misses pass once the case states it accepts them, and are counted."""
+    import json
+
+    from cli_harness import run
+
+    r = run("validate", *_missing(tmp_path, validate={"max_missed_fraction": 1.0}), "-n", 64, "--json", "-q")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["missed"] > 0.01 * 64 and out["missed"] + out["triggered"] == 64
