@@ -192,3 +192,28 @@ def test_invalid_samples_are_counted_exactly_and_refused():
     # defined everywhere: a number, equal to the direct count
     p, _ = summarize_samples(m, vals, ["sqrt(a**2) < 1"], [], [0.5])
     assert p[0]["p"] == np.count_nonzero(np.abs(vals[:, 0]) < 1) / 5000
+
+
+def test_validate_marks_a_pinned_output_and_leaves_it_out_of_the_plots(tmp_path, monkeypatch):
+    from ettcli import _plots
+
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(harmonic(**_plane("x - 0.5"), expansion={"variables": ["x", "v"], "order": 3},
+                                         uncertainty={"x": {"distribution": "normal", "std": 0.01}}), sort_keys=False))
+    assert run("expand", p, "-o", tmp_path / "p.h5", "-q").exit_code == 0
+    seen = {}
+    real = _plots.histograms
+
+    def spy(outputs, mc, ev, *a, **k):
+        seen["outputs"], seen["cols"] = list(outputs), mc.shape[1]
+        return real(outputs, mc, ev, *a, **k)
+
+    monkeypatch.setattr(_plots, "histograms", spy)
+    r = run("validate", p, tmp_path / "p.h5", "-n", 64, "--json", "-q", "--plots", tmp_path / "figs")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["pinned"] == {"x": 0.5} and seen == {"outputs": ["v", "t"], "cols": 2}
+    i = out["outputs"].index("x")
+    assert out["ett"]["mean"][i] == 0.5 and out["ett"]["std"][i] == 0.0
+    # the Monte Carlo's x at its own located events: 0.5 to the event location's rounding
+    assert out["max_abs_error"][i] < 1e-13
