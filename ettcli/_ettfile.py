@@ -123,7 +123,14 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
             variables = [v.decode() if isinstance(v, bytes) else str(v) for v in f["variables"][()]]
             outputs = [v.decode() if isinstance(v, bytes) else str(v) for v in f["outputs"][()]]
             order = int(f.attrs["order"])
-            exps = f["exponents"][()].astype(np.int64)
+            raw_exps = np.asarray(f["exponents"][()])
+            if raw_exps.dtype.kind not in "iu":  # a float (or other) dataset: exact integers only
+                ok = (raw_exps.dtype.kind == "f" and np.all(np.isfinite(raw_exps))
+                      and np.all(raw_exps == np.round(raw_exps)))
+                if not ok:
+                    raise FileFormatError(f"{where}: /exponents must hold integers, got dtype {raw_exps.dtype} with "
+                                          "non-integral or non-finite entries; rewrite the file with 'ett expand'")
+            exps = raw_exps.astype(np.int64)
             coeffs = f["coefficients"][()].astype(np.float64)
             nin = f["nominal/inputs"][()]
             nout = f["nominal/outputs"][()]

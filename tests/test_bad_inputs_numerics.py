@@ -109,6 +109,8 @@ ROWS = [
      2, ["/nominal/inputs", "inf"]),
     ("duplicate exponent rows", lambda t: (["propagate", _ett(t, "a.h5", _set("exponents", _dup_rows))], []),
      2, ["/exponents rows", "same monomial", "a.h5"]),
+    ("nan exponent", lambda t: (["propagate", _ett(t, "a.h5", _set("exponents", lambda a: _nan_at(1, 0)(a)))], []),
+     2, ["/exponents must hold integers", "float64"]),
     ("negative exponent", lambda t: (["propagate", _ett(t, "a.h5", _set("exponents", lambda a: a[::-1] * -1))], []),
      2, ["/exponents row", "not a monomial"]),
     ("bad pinned_outputs", lambda t: (["propagate", _ett(t, "a.h5", lambda f: f["metadata"].attrs.__setitem__(
