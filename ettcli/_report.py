@@ -37,7 +37,7 @@ def propagate_table(r: dict, source: str) -> str:
     pinned = r.get("pinned", {})
     for i, o in enumerate(r["outputs"]):
         if o in pinned:  # a constant on the event: no statistics to show, its value is exact
-            lines.append(f"  {o:10s} pinned by the event: {o} = {pinned[o]:.17g} (constant; no statistics)")
+            lines.append(f"  {o:10s} pinned by the event: {o} = {float(pinned[o])!r} (constant; no statistics)")
             continue
         rel = r["trust"]["relative_to_std"][i]
         conv = r["trust"]["converging"][i]
@@ -73,7 +73,7 @@ def validate_table(r: dict) -> str:
             f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['ett']['std'][i])}")
     lines.append("  z = (ETT mean - MC mean) / MC standard error; est. trunc = trust estimate of the RMS error")
     for o, v in r.get("pinned", {}).items():
-        lines.append(f"  {o} is pinned by the event: {o} = {v:.17g} (its errors are the Monte Carlo's event location)")
+        lines.append(f"  {o} is pinned by the event: {o} = {float(v)!r} (its errors are the Monte Carlo's event location)")
     for p in r.get("probabilities", []):
         lines.append(f"P[{p['expr']}]: MC {p['mc']['p']:.6g} [{p['mc']['ci95'][0]:.6g}, {p['mc']['ci95'][1]:.6g}]"
                      f"   ETT {p['ett']['p']:.6g} [{p['ett']['ci95'][0]:.6g}, {p['ett']['ci95'][1]:.6g}]")
