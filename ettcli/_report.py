@@ -73,7 +73,8 @@ def validate_table(r: dict) -> str:
             f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['ett']['std'][i])}")
     lines.append("  z = (ETT mean - MC mean) / MC standard error; est. trunc = trust estimate of the RMS error")
     for o, v in r.get("pinned", {}).items():
-        lines.append(f"  {o} is pinned by the event: {o} = {float(v)!r} (its errors are the Monte Carlo's event location)")
+        lines.append(f"  {o} is pinned by the event: {o} = {float(v)!r} (its errors are the Monte Carlo's "
+                     "event location)")
     for p in r.get("probabilities", []):
         lines.append(f"P[{p['expr']}]: MC {p['mc']['p']:.6g} [{p['mc']['ci95'][0]:.6g}, {p['mc']['ci95'][1]:.6g}]"
                      f"   ETT {p['ett']['p']:.6g} [{p['ett']['ci95'][0]:.6g}, {p['ett']['ci95'][1]:.6g}]")
