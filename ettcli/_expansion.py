@@ -28,7 +28,7 @@ from datetime import datetime, timezone
 import numpy as np
 
 from ._cache import IntegratorCache
-from ._errors import GrazingEvent, NonFiniteValues, NumericalError
+from ._errors import DoubleRootEvent, GrazingEvent, NonFiniteValues, NumericalError
 from ._ettmap import EttMap
 from ._event_function import event_taylor, substitution_rows
 from ._integrators import VarIntegrator, find_event, reset, variational_integrator
@@ -36,7 +36,7 @@ from ._map_inversion import SingularJacobian, solve_implicit
 from ._polynomial import basis
 from ._system import System
 
-__all__ = ["expand", "expand_problem", "GRAZING_COSINE"]
+__all__ = ["expand", "expand_problem", "GRAZING_COSINE", "DOUBLE_ROOT"]
 
 log = logging.getLogger("ett")
 
@@ -47,6 +47,14 @@ log = logging.getLogger("ett")
 GRAZING_COSINE = 1e-7
 #: Between GRAZING_COSINE and this, expand warns that the map's validity region is small.
 NEAR_GRAZING_COSINE = 1e-3
+#: Double root: the event function's second root along the trajectory lies closer than this
+#: fraction of the dynamics' time scale (see :func:`check_double_root`); same reasoning and
+#: threshold as GRAZING_COSINE (a simple crossing gives O(1), a double root the relative
+#: location error of its root, ~1e-8 or below in double precision).
+DOUBLE_ROOT = 1e-7
+#: When Newton's polish of the event time fails to converge, a root this close makes the
+#: failure a multiple root (a triple root is located only to ~eps^(1/3) ~ 6e-6).
+NEAR_DOUBLE_ROOT = 1e-3
 
 
 class _Stage:
@@ -172,6 +180,72 @@ def check_grazing(system: System, where: str, gpoly: np.ndarray, args: list[str]
         log.warning("the nominal trajectory is nearly tangent to the event manifold (cosine %.2e): the ETT's "
                     "region of validity will be small", cosine)
     return cosine
+
+
+def check_double_root(where: str, text: str, G: np.ndarray, X: np.ndarray, m: int, order: int, t_event: float,
+                      t0: float, limit: float = DOUBLE_ROOT) -> float | None:
+    """Raise :class:`DoubleRootEvent` if ``g`` has a (near-)double root in time at the event.
+
+    Along the nominal trajectory ``h(dt) = g(x(T + dt), T + dt) = h1 dt + h2 dt^2 + ...``
+    (``G`` at ``d = 0``, to the expansion order). The nearest other root of this local
+    polynomial (``|h1 / h2|`` for a quadratic) is, at a simple root, a distance of the
+    dynamics' own time scale ``tau``; at a multiple root (``g = (x - a)**2``, touching 0
+    without changing sign; ``(x - a)**3``; a trajectory tangent to the manifold) it is the
+    root's location error. The event time's expansion converges only within that distance,
+    so below ``limit * tau`` (``DOUBLE_ROOT``) it is useless: an error.
+    ``tau`` is the smaller of ``T - t0`` and heyoka's radius-of-convergence estimate from
+    the state's Taylor coefficients in time (the scale of its step). Scale-free in the
+    units of ``g``, time and state. Needs ``order >= 2`` (for ``h2``); returns
+    ``|h1 / h2| / tau`` (None when not computed), recorded as ``root_separation``.
+    """
+    if order < 2:
+        return None
+    big = basis(m + 1, order)
+    unit = np.zeros(m + 1, dtype=np.int64)
+    h = []
+    for j in range(order + 1):
+        unit[m] = j
+        h.append(float(G[big.index(unit)]))
+    poly = np.trim_zeros(np.array(h[1:]), "b")  # h(dt) / dt = h1 + h2 dt + ... + hk dt^(k-1)
+    if len(poly) < 2 or poly[0] == 0.0 and not np.any(poly):
+        return None
+    # heyoka's step-size rule: rho = min over p in (order - 1, order) of (|x_0| / |x_p|)^(1/p)
+    norms = []
+    for j in range(order + 1):
+        unit[m] = j
+        norms.append(float(np.max(np.abs(X[:, big.index(unit)]))))
+    rhos = [(norms[0] / norms[p]) ** (1.0 / p) for p in (order - 1, order) if norms[p] > 0 and norms[0] > 0]
+    candidates = [r for r in rhos + [abs(t_event - t0)] if np.isfinite(r) and r > 0]
+    if not candidates:
+        return None
+    tau = min(candidates)
+    other = float(np.min(np.abs(np.roots(poly[::-1])))) if poly[0] != 0.0 else 0.0
+    sep = other / tau
+    if sep < limit:
+        raise DoubleRootEvent(
+            f"{where} {text!r} has a double root (or higher) at the event (t = {t_event:.17g}): g and dg/dt "
+            f"vanish together (another root of its local model {other:.2e} away in time, {sep:.2e} of the "
+            f"dynamics' time scale, below {limit:g}), as for (x - a)**2, which touches 0 without changing sign; "
+            "the event time is not a smooth function of the inputs: write the event as a simple zero that "
+            "changes sign (e.g. x - a)")
+    return sep
+
+
+def pinned_by_event(system: System, args: list[str], gpoly: np.ndarray, state: np.ndarray) -> dict[str, float]:
+    """The state the event pins, ``{name: value}``, or ``{}``.
+
+    When ``g`` depends on one state ``x_i`` and nothing else that varies (no time, no expanded
+    parameter: ``args == [x_i]``), ``g(x_i) = 0`` with ``dg/dx_i != 0`` (checked by
+    :func:`check_grazing`) fixes ``x_i`` at the event for every deviation near the nominal
+    (implicit function theorem): the output is a constant, its map's degree >= 1 terms are
+    rounding. This reads the expression's structure, so it needs no threshold on coefficients.
+    The value is the event point polished by one Newton step in ``x_i``, ``x_i - g / g'``
+    (``0.05`` rather than ``0.049999999999999996`` for ``z - 0.05``).
+    """
+    if len(args) != 1 or args[0] not in system.state_names or len(gpoly) < 2 or gpoly[1] == 0.0:
+        return {}
+    name = args[0]
+    return {name: float(state[system.state_names.index(name)] - gpoly[0] / gpoly[1])}
 
 
 class MultivariateFlow:
@@ -303,7 +377,11 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         t_event = float(flow.time)
         velocity = np.r_[X[:, 1 + m], 1.0]  # d x / d dt at d = 0: the right-hand side
         attrs["grazing_cosine"] = check_grazing(system, ev.where, gpoly, et.args, velocity, t_event)
+        attrs["root_separation"] = check_double_root(ev.where, ev.text, G, X, m, k, t_event, problem.t0)
         if dg_dt != 0 and abs(g0 / dg_dt) > 1e-9 * max(1.0, abs(t_event)):
+            # Newton converging slowly near a multiple root (a triple root is located only to
+            # ~eps^(1/3)): name the cause when the local polynomial shows another root close by
+            check_double_root(ev.where, ev.text, G, X, m, k, t_event, problem.t0, limit=NEAR_DOUBLE_ROOT)
             raise NumericalError(f"{ev.where} could not locate the event precisely "
                                  f"(residual time {g0 / dg_dt:.3g}); tighten settings.integrator.tolerance")
         attrs["event_residual"] = float(g0)
@@ -316,6 +394,12 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         coeffs = _outputs_from(system, outputs, Xe, tpoly)
     if not np.all(np.isfinite(coeffs)):
         raise NonFiniteValues(f"{problem.where_dynamics} the ETT coefficients are not finite")
+    pinned = pinned_by_event(system, et.args, gpoly, X[:, 0])
+    for name, value in pinned.items():
+        if name in outputs:  # exactly constant: its degree >= 1 terms are rounding of the inversion
+            coeffs[outputs.index(name)] = 0.0
+            coeffs[outputs.index(name), 0] = value
+    attrs["pinned_outputs"] = [o for o in outputs if o in pinned]
     attrs["t_event"] = t_event
     attrs["timings"] = stage.timings
     _recovery_attrs(flow, attrs)
