@@ -19,9 +19,68 @@ from ._config import Case, EventSpec, FixedTimeSpec, Settings, SwitchEventSpec, 
 from ._errors import InputError, fmt_value
 from ._expr import CONSTANTS, FUNCTIONS, parse
 
-__all__ = ["LoadedCase", "load_case", "load_defaults", "merge_settings"]
+__all__ = ["LoadedCase", "load_case", "load_defaults", "merge_settings", "safe_load_unique"]
 
 RESERVED = {"t", *CONSTANTS, *FUNCTIONS}
+
+
+class DuplicateKey(Exception):
+    """A YAML mapping that gives a key twice (``path`` is the mapping's dotted YAML path)."""
+
+    def __init__(self, path: str, key, line: int, first_line: int):
+        super().__init__(f"duplicate key {key!r}")
+        self.path, self.key, self.line, self.first_line = path, key, line, first_line
+
+
+def _check_unique(root) -> None:
+    """Raise :class:`DuplicateKey` for the first mapping in the node tree that repeats a key.
+
+    Merge keys (``<<: *anchor``) are exempt: overriding merged keys is what they are for.
+    Iterative (no recursion), and each node once (aliases may form cycles).
+    """
+    seen_nodes = set()
+    stack = [(root, "")]
+    while stack:
+        node, path = stack.pop()
+        if id(node) in seen_nodes:
+            continue
+        seen_nodes.add(id(node))
+        if isinstance(node, yaml.MappingNode):
+            first: dict = {}
+            for key_node, value_node in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    stack.append((value_node, path))
+                    continue
+                key = key_node.value if isinstance(key_node, yaml.ScalarNode) else None
+                if key is not None:
+                    ident = (key_node.tag, key)
+                    if ident in first:
+                        raise DuplicateKey(path, key, key_node.start_mark.line + 1, first[ident])
+                    first[ident] = key_node.start_mark.line + 1
+                stack.append((value_node, f"{path}.{key}" if path else str(key)))
+        elif isinstance(node, yaml.SequenceNode):
+            stack.extend((v, f"{path}[{i}]") for i, v in enumerate(node.value))
+
+
+def safe_load_unique(text: str):
+    """``yaml.safe_load(text)``, except that a mapping giving a key twice raises
+    :class:`DuplicateKey` (PyYAML would silently keep the last value)."""
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_unique(node)
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
+def duplicate_key_error(where: str, exc: DuplicateKey) -> InputError:
+    """The one-line error of a repeated key in the YAML file ``where`` names."""
+    at = f"{where} {exc.path}" if exc.path else where.rstrip(":")
+    return InputError(at, f"the key {exc.key!r} is given twice (lines {exc.first_line} and {exc.line}); YAML would keep "
+                          "only the last one silently; remove or rename one of them")
 
 
 def _read_yaml(path: Path, where: str) -> tuple[str, Any]:
@@ -33,7 +92,9 @@ def _read_yaml(path: Path, where: str) -> tuple[str, Any]:
         raise InputError(where, "is a directory; give the case YAML file (e.g. cases/kepler_sphere/case.yaml)") from None
     try:
         text = raw.decode("utf-8")
-        data = yaml.safe_load(text)
+        data = safe_load_unique(text)
+    except DuplicateKey as exc:
+        raise duplicate_key_error(f"{where}:", exc) from None
     except (UnicodeDecodeError, yaml.YAMLError) as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         at = f" at line {line + 1}" if line is not None else ""
@@ -44,7 +105,10 @@ def _read_yaml(path: Path, where: str) -> tuple[str, Any]:
 
 def load_defaults() -> dict:
     text = resources.files("ettcli.configs").joinpath("defaults.yaml").read_text()
-    data = yaml.safe_load(text) or {}
+    try:
+        data = safe_load_unique(text) or {}
+    except DuplicateKey as exc:
+        raise duplicate_key_error("configs/defaults.yaml:", exc) from None
     validate_model(Settings, data, "configs/defaults.yaml:")
     return data
 
@@ -219,6 +283,16 @@ def _cross_check(case: LoadedCase) -> None:
         raise InputError(case.at("outputs"), f"lists a name twice: {c.outputs}")
     if c.uncertainty is not None:
         check_uncertainty_names(c.uncertainty, list(c.expansion.variables), case.at("uncertainty"))
+    # settings that a command checks only later: here, so that the error comes before any work
+    axes = case.settings.validate_.plot_axes
+    for i, a in enumerate(axes or []):
+        if a not in case.outputs:
+            raise InputError(case.at(f"settings.validate.plot_axes[{i}]"), f"{a!r} is not an output; choose from "
+                                                                         f"{', '.join(case.outputs)}")
+        if a in axes[:i]:
+            raise InputError(case.at(f"settings.validate.plot_axes[{i}]"), f"{a!r} is listed twice; name each axis once")
+    if c.training is not None:
+        training_spec(case).data_model(case.at("training"))
 
 
 def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "--weights") -> None:

@@ -8,7 +8,10 @@ variables exist, ...) are checked in :mod:`ettcli._case`, which knows the file n
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Optional
+import math
+import types
+import typing
+from typing import Annotated, Any, Literal, Optional, Union
 
 import pydantic
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, model_validator
@@ -21,6 +24,9 @@ EPS = 2.220446049250313e-16
 def _expr_text(v):
     if isinstance(v, bool):
         return v  # let pydantic reject it
+    if isinstance(v, float) and not math.isfinite(v):
+        raise ValueError(f"got {fmt_value(v)} (YAML .inf or .nan); an expression must be finite: give a finite "
+                         "number or a formula")
     if isinstance(v, (int, float)):
         return repr(float(v))
     return v
@@ -30,7 +36,9 @@ Expr = Annotated[str, BeforeValidator(_expr_text)]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=False)
+    """Base of every model: unknown keys are errors, and so are non-finite numbers (.inf, .nan)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=False, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------- settings
@@ -51,7 +59,7 @@ class EngineSettings(Strict):
 
 class PropagateSettings(Strict):
     samples: int = Field(1_000_000, ge=1)
-    max_moment: int = Field(4, ge=1, le=8)
+    max_moment: int = Field(4, ge=2, le=8)  # as --max-moment: order 1 alone has no variance
     trust_warn: float = Field(1e-2, gt=0)
 
 
@@ -66,7 +74,7 @@ class ValidateSettings(Strict):
 
 
 class Settings(Strict):
-    seed: int = 20240917
+    seed: int = Field(20240917, ge=0)  # numpy's generators take no negative seed
     integrator: IntegratorSettings = IntegratorSettings()
     cache: CacheSettings = CacheSettings()
     engine: EngineSettings = EngineSettings()
@@ -212,6 +220,23 @@ class MomentsDist(Strict):
     distribution: Literal["moments"]
     raw: list[float] = Field(min_length=1, description="E[d], E[d^2], E[d^3], ...")
 
+    @model_validator(mode="after")
+    def _check(self):
+        """Raw moments of a real distribution: ``E[d^(2k)] >= E[d^k]^2`` (Cauchy-Schwarz), so
+        for ``k = 1`` a variance that is not negative."""
+        m = [1.0, *self.raw]
+        for k in range(1, (len(m) - 1) // 2 + 1):
+            # 4 eps: the rounding of E[d^k]^2 and of the given decimal E[d^(2k)], so that an
+            # exactly degenerate distribution ([a, a**2]) passes
+            if m[2 * k] - m[k] ** 2 < -4 * EPS * m[k] ** 2:
+                if k == 1:
+                    raise ValueError(f"raw = {self.raw}: E[d^2] = {m[2]!r} is less than E[d]^2 = {m[1] ** 2!r}, a "
+                                     f"negative variance ({m[2] - m[1] ** 2:.3g}); raw lists E[d], E[d^2], ... (for "
+                                     "mean m and standard deviation s: [m, m**2 + s**2, ...])")
+                raise ValueError(f"raw = {self.raw}: E[d^{2 * k}] = {m[2 * k]!r} is less than E[d^{k}]^2 = "
+                                 f"{m[k] ** 2!r}, which no distribution has; raw[i] is E[d^(i+1)], check the list")
+        return self
+
 
 class MvNormalDist(Strict):
     distribution: Literal["mvnormal"]
@@ -228,6 +253,17 @@ class MvNormalDist(Strict):
             raise ValueError(f"covariance must be {n}x{n} for variables {self.variables}")
         if self.mean is not None and len(self.mean) != n:
             raise ValueError(f"mean must have {n} entries")
+        import numpy as np
+
+        cov = np.asarray(self.covariance, dtype=np.float64)
+        if not np.allclose(cov, cov.T, rtol=1e-12, atol=0.0):
+            raise ValueError(f"covariance {self.covariance} is not symmetric; give a symmetric matrix")
+        w = np.linalg.eigvalsh(cov)
+        # the same test as the sampler's (ettcli._distributions): eigenvalues down to -1e-12 of
+        # the largest are rounding of a semi-definite matrix
+        if w.min() < -1e-12 * max(w.max(), 0.0) or w.max() <= 0:
+            raise ValueError(f"covariance {self.covariance} is not positive semi-definite (smallest eigenvalue "
+                             f"{w.min():.3g}, a negative variance along some direction); give a valid covariance")
         return self
 
 
@@ -290,7 +326,7 @@ class TrainingSpec(Strict):
     learning_rate: float = Field(gt=0)
     lr_decay: float = Field(gt=0, le=1)  # multiplies the learning rate after every epoch
     validation_fraction: float = Field(ge=0, lt=1)
-    seed: Optional[int] = None  # default: settings.seed
+    seed: Optional[int] = Field(None, ge=0)  # default: settings.seed
     gradient: Literal["auto", "forward", "adjoint"]
     tolerance: Optional[float] = Field(None, gt=0, lt=1)  # default: settings.integrator.tolerance
     checkpoint_every: int = Field(ge=1)
@@ -360,9 +396,14 @@ def _join(where: str, key: str) -> str:
     return f"{where}.{key}"
 
 
+_TYPE_TAGS = {"float", "int", "str", "bool"}
+
+
 def _loc_text(loc) -> str:
     out = ""
-    for p in loc:
+    for i, p in enumerate(loc):
+        if i and isinstance(p, str) and (p in _TYPE_TAGS or p in _model_names()):
+            continue  # pydantic names the member of a union (final_time.float); not a YAML key
         if isinstance(p, int):
             out += f"[{p}]"
         else:
@@ -400,8 +441,71 @@ def _model_in(annotation):
     return None
 
 
+def _model_names() -> set[str]:
+    out, todo = set(), [Strict]
+    while todo:
+        c = todo.pop()
+        out.add(c.__name__)
+        todo.extend(c.__subclasses__())
+    return out
+
+
+def _find_bool(ann, value, loc=()):
+    """``(loc, 'an integer' | 'a number')`` for the first YAML boolean in ``value`` where the
+    annotation ``ann`` wants a number, or None. pydantic's lax mode would read ``true`` as 1."""
+    origin, args = typing.get_origin(ann), typing.get_args(ann)
+    if origin is Annotated:
+        return _find_bool(args[0], value, loc)
+    if origin in (Union, types.UnionType):
+        if isinstance(value, bool) and any(a is bool or a is Any for a in args):
+            return None
+        for a in args:
+            hit = None if a is type(None) else _find_bool(a, value, loc)
+            if hit is not None:
+                return hit
+        return None
+    if isinstance(value, bool):
+        return (loc, "an integer" if ann is int else "a number") if ann in (int, float) else None
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        if isinstance(value, dict):
+            for k, v in value.items():
+                f = ann.model_fields.get(k) or next((f for f in ann.model_fields.values() if f.alias == k), None)
+                hit = None if f is None else _find_bool(f.annotation, v, loc + (k,))
+                if hit is not None:
+                    return hit
+        return None
+    if origin is list and isinstance(value, list):
+        for i, v in enumerate(value):
+            hit = _find_bool(args[0], v, loc + (i,))
+            if hit is not None:
+                return hit
+    if origin is tuple and isinstance(value, (list, tuple)):
+        for i, (a, v) in enumerate(zip(args, value)):
+            hit = None if a is Ellipsis else _find_bool(a, v, loc + (i,))
+            if hit is not None:
+                return hit
+    if origin is dict and isinstance(value, dict):
+        for k, v in value.items():
+            hit = _find_bool(args[1], v, loc + (k,))
+            if hit is not None:
+                return hit
+    return None
+
+
 def validate_model(model: type[BaseModel], data: Any, where: str, context: dict | None = None):
-    """``model.model_validate(data)`` with errors turned into one-line :class:`InputError` s."""
+    """``model.model_validate(data)`` with errors turned into one-line :class:`InputError` s.
+
+    Booleans are refused where a number is expected (``order: true`` is not order 1), and
+    non-finite numbers (``.inf``, ``.nan``) everywhere.
+    """
+    hit = _find_bool(model, data)
+    if hit is not None:
+        loc, kind = hit
+        value = data
+        for p in loc:
+            value = value[p]
+        raise InputError(_join(where, _loc_text(loc)), f"expected {kind}, got {str(value).lower()} (YAML reads true, "
+                                                       f"false, yes, no, on and off as booleans); write {kind}")
     try:
         return model.model_validate(data, context=context)
     except pydantic.ValidationError as exc:
@@ -415,8 +519,22 @@ def validate_model(model: type[BaseModel], data: Any, where: str, context: dict 
             allowed = _allowed_keys(model, loc[:-1])
             hint = f"; allowed keys here: {', '.join(allowed)}" if allowed else ""
             raise InputError(path, f"unknown key{hint}") from None
+        if typ == "finite_number":
+            raise InputError(path, f"must be a finite number, got {fmt_value(err.get('input'))}; .inf and .nan are "
+                                   "not allowed here, give a finite value") from None
         msg = err["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
             raise InputError(path, msg) from None
-        raise InputError(path, f"{msg[0].lower() + msg[1:]}; got {fmt_value(err.get('input'))}") from None
+        fix = _FIXES.get(typ, "")
+        raise InputError(path, f"{msg[0].lower() + msg[1:]}; got {fmt_value(err.get('input'))}{fix}") from None
+
+
+# the fix appended to pydantic's message, by error type
+_FIXES = {
+    "float_parsing": "; write a plain number such as 0.01",
+    "float_type": "; write a plain number such as 0.01",
+    "int_parsing": "; write a whole number such as 4",
+    "int_type": "; write a whole number such as 4",
+    "int_from_float": "; write a whole number such as 4",
+}

@@ -37,15 +37,34 @@ def layer_shapes(spec: NetworkSpec) -> list[tuple[int, int]]:
     return [(sizes[i + 1], sizes[i]) for i in range(len(sizes) - 1)]
 
 
-def _check_layers(spec: NetworkSpec, layers, where: str):
+_REAL_KINDS = "fiu"  # numpy dtype kinds of real numbers: floating point, signed and unsigned integers
+
+
+def _real_array(value, where: str, name: str) -> np.ndarray:
+    """``value`` as float64, refusing complex, boolean, string and object data (numpy would
+    drop imaginary parts, read booleans as 0/1, or fail on strings)."""
+    arr = np.asarray(value)
+    if arr.dtype.kind not in _REAL_KINDS:
+        raise InputError(where, f"{name} has dtype {arr.dtype} ({_KIND_NAMES.get(arr.dtype.kind, 'not numbers')}); "
+                                "weights must be real numbers (float64 or float32): write them as floats")
+    return arr.astype(np.float64)
+
+
+_KIND_NAMES = {"c": "complex numbers", "b": "booleans", "S": "byte strings", "U": "strings", "O": "Python objects",
+               "V": "a compound type", "M": "dates", "m": "time spans"}
+
+
+def _check_layers(spec: NetworkSpec, layers, where: str, source: str = ""):
+    """Check count, shapes, dtypes and finiteness of ``[(W0, b0), ...]``; ``source`` prefixes
+    the dataset names in errors (e.g. the weights file)."""
     shapes = layer_shapes(spec)
     if len(layers) != len(shapes):
         raise InputError(where, f"has {len(layers)} layers, the network {len(spec.inputs)}->{spec.hidden}->"
                                 f"{spec.outputs} needs {len(shapes)}; check 'hidden' or retrain")
     out = []
     for i, ((W, b), (o, n)) in enumerate(zip(layers, shapes)):
-        W = np.asarray(W, dtype=np.float64)
-        b = np.asarray(b, dtype=np.float64)
+        W = _real_array(W, where, f"{source}W{i}")
+        b = _real_array(b, where, f"{source}b{i}")
         if W.shape != (o, n):
             raise InputError(where, f"layer {i}: W{i} has shape {W.shape}, expected {(o, n)} (torch Linear layout "
                                     f"(out, in)); check 'inputs', 'hidden' and 'outputs'")
@@ -74,7 +93,14 @@ def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.nda
                 while f"W{i}" in f:
                     if f"b{i}" not in f:
                         raise InputError(where, f"{path}: dataset W{i} has no matching b{i}")
-                    layers.append((f[f"W{i}"][()], f[f"b{i}"][()]))
+                    pair = []
+                    for name in (f"W{i}", f"b{i}"):
+                        ds = f[name]
+                        if not isinstance(ds, h5py.Dataset):
+                            raise InputError(where, f"{path}: {name} is a {type(ds).__name__}, not a dataset; write "
+                                                    "one real-valued dataset per weight matrix and bias")
+                        pair.append(_real_array(ds[()], where, f"{path}: dataset {name}"))
+                    layers.append(tuple(pair))
                     i += 1
         except OSError as exc:
             raise InputError(where, f"{path} is not a readable HDF5 file ({exc})") from None
@@ -95,7 +121,17 @@ def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.nda
             bk = k[: -len("weight")] + "bias"
             if bk not in sd:
                 raise InputError(where, f"{path}: {k} has no matching {bk}")
-            layers.append((sd[k].detach().double().numpy(), sd[bk].detach().double().numpy()))
+            pair = []
+            for name in (k, bk):
+                t = sd[name]
+                if not isinstance(t, torch.Tensor):
+                    raise InputError(where, f"{path}: {name} is a {type(t).__name__}, not a tensor")
+                if t.is_complex() or t.dtype == torch.bool or not t.is_floating_point() and t.dtype not in (
+                        torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8):
+                    raise InputError(where, f"{path}: tensor {name} has dtype {t.dtype}; weights must be real numbers "
+                                            "(float64 or float32): convert it with .double()")
+                pair.append(t.detach().double().numpy())
+            layers.append(tuple(pair))
     else:
         raise InputError(where, f"weights file {str(path)!r} has suffix {suffix!r}; use .h5 (datasets W0, b0, ...) "
                                 "or .pt (a torch state_dict)")

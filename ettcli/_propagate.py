@@ -32,10 +32,14 @@ def load_uncertainty(ett: EttMap, path: str | None) -> tuple[dict, str]:
     if path is not None:
         p = Path(path)
         where = f"--uncertainty {p}:"
+        from ._case import DuplicateKey, duplicate_key_error, safe_load_unique
+
         try:
-            data = yaml.safe_load(p.read_text())
+            data = safe_load_unique(p.read_text())
         except FileNotFoundError:
             raise InputError("--uncertainty", f"file {str(p)!r} not found") from None
+        except DuplicateKey as exc:
+            raise duplicate_key_error(where, exc) from None
         except yaml.YAMLError as exc:
             raise InputError(where.rstrip(":"), f"not valid YAML ({getattr(exc, 'problem', exc)}); fix the syntax") from None
         unc = validate_uncertainty(data, where)
