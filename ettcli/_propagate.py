@@ -2,7 +2,8 @@
 
 Expressions of the outputs (``--prob``, ``--quantiles``) name outputs directly (``x``,
 ``t``) and their nominal values as ``nominal.<output>`` (``nominal.x``); ``--prob`` takes a
-comparison (``sqrt(vx**2 + vy**2) < 0.23``, combined with ``and``/``or``/``not``).
+comparison (``sqrt(vx**2 + vy**2) < 0.23``, chained as in ``0 < t < 5``, combined with
+``and``/``or``/``not`` or ``&``/``|``).
 """
 
 from __future__ import annotations
