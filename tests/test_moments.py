@@ -143,7 +143,7 @@ def test_fixed_variables_and_closed_form_raw_moments():
 
 
 def test_non_psd_covariance_is_rejected():
-    unc = validate_uncertainty({"g": {"distribution": "mvnormal", "variables": ["a", "b"],
-                                      "covariance": [[1.0, 2.0], [2.0, 1.0]]}}, "u")
-    with pytest.raises(InputError, match="positive semi-definite"):
+    with pytest.raises(InputError, match="positive semi-definite"):  # already when the uncertainty is read
+        unc = validate_uncertainty({"g": {"distribution": "mvnormal", "variables": ["a", "b"],
+                                          "covariance": [[1.0, 2.0], [2.0, 1.0]]}}, "u")
         input_model(unc, ["a", "b"], "u")
