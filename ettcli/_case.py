@@ -79,8 +79,8 @@ def safe_load_unique(text: str):
 def duplicate_key_error(where: str, exc: DuplicateKey) -> InputError:
     """The one-line error of a repeated key in the YAML file ``where`` names."""
     at = f"{where} {exc.path}" if exc.path else where.rstrip(":")
-    return InputError(at, f"the key {exc.key!r} is given twice (lines {exc.first_line} and {exc.line}); YAML would keep "
-                          "only the last one silently; remove or rename one of them")
+    return InputError(at, f"the key {exc.key!r} is given twice (lines {exc.first_line} and {exc.line}); YAML "
+                          "would keep only the last one silently; remove or rename one of them")
 
 
 def _read_yaml(path: Path, where: str) -> tuple[str, Any]:
@@ -290,7 +290,8 @@ def _cross_check(case: LoadedCase) -> None:
             raise InputError(case.at(f"settings.validate.plot_axes[{i}]"), f"{a!r} is not an output; choose from "
                                                                          f"{', '.join(case.outputs)}")
         if a in axes[:i]:
-            raise InputError(case.at(f"settings.validate.plot_axes[{i}]"), f"{a!r} is listed twice; name each axis once")
+            raise InputError(case.at(f"settings.validate.plot_axes[{i}]"),
+                             f"{a!r} is listed twice; name each axis once")
     if c.training is not None:
         training_spec(case).data_model(case.at("training"))
 

@@ -441,7 +441,8 @@ def _fold(root, src, where) -> None:
         if _op_class(node) == "mul":
             for op, operand in _spine(node)[1]:
                 if isinstance(op, ast.Div) and getattr(operand, "_ett_const", None) == 0.0:
-                    which = "" if isinstance(operand, ast.Constant) else f" (the divisor {_snippet(operand, src)!r} is 0)"
+                    which = ("" if isinstance(operand, ast.Constant)
+                             else f" (the divisor {_snippet(operand, src)!r} is 0)")
                     raise InputError(where, f"{_snippet(node, src)!r} divides by zero{which} in {_show(src)}; fix the "
                                             "divisor")
         value = _const_of(node)

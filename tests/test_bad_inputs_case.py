@@ -113,8 +113,8 @@ ROWS = [
     ("uniform-inf", unc({"distribution": "uniform", "low": -1.0, "high": INF}), 2,
      ["uncertainty.x.high", "inf", "finite"]),
     ("raw-nan", unc({"distribution": "moments", "raw": [0.0, NAN]}), 2, ["uncertainty.x.raw[1]", "nan", "finite"]),
-    ("covariance-nan", unc({"distribution": "mvnormal", "variables": ["x", "v"], "covariance": [[1.0, NAN], [0.0, 1.0]]},
-                           key="xv"), 2, ["uncertainty.xv.covariance[0][1]", "nan", "finite"]),
+    ("covariance-nan", unc({"distribution": "mvnormal", "variables": ["x", "v"],
+                            "covariance": [[1.0, NAN], [0.0, 1.0]]}, key="xv"), 2, ["uncertainty.xv.covariance[0][1]", "nan", "finite"]),
     # ---- wrong types in distributions, booleans as numbers
     ("std-string", unc({"distribution": "normal", "std": "abc"}), 2, ["uncertainty.x.std", "'abc'", "valid number"]),
     ("std-list", unc({"distribution": "normal", "std": [1]}), 2, ["uncertainty.x.std", "[1]", "valid number"]),
