@@ -287,7 +287,7 @@ def validate_uncertainty(data: Any, where: str) -> dict[str, Distribution]:
             raise InputError(path, f"expected a mapping with a 'distribution' key ({'|'.join(DISTRIBUTIONS)}), "
                                    f"got {fmt_value(spec)}")
         kind = spec["distribution"]
-        if kind not in DISTRIBUTIONS:
+        if not isinstance(kind, str) or kind not in DISTRIBUTIONS:
             raise InputError(f"{path}.distribution", f"unknown distribution {kind!r}; use one of "
                                                      f"{', '.join(DISTRIBUTIONS)}")
         out[str(key)] = validate_model(DISTRIBUTIONS[kind], spec, path)

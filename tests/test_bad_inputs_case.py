@@ -12,6 +12,7 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+import torch
 import yaml
 
 from cli_harness import assert_bad_input
@@ -73,6 +74,21 @@ def with_weights(datasets: dict):
     return build
 
 
+def with_torch_weights(change: dict):
+    """As :func:`with_weights`, from a torch ``state_dict`` file ``w.pt`` with ``change`` applied."""
+
+    def build(tmp_path):
+        sd = {"0.weight": torch.ones(2, 1, dtype=torch.float64), "0.bias": torch.zeros(2, dtype=torch.float64),
+              "2.weight": torch.ones(1, 2, dtype=torch.float64), "2.bias": torch.zeros(1, dtype=torch.float64)}
+        sd.update(change)
+        torch.save(sd, tmp_path / "w.pt")
+        c = with_weights({})(tmp_path)
+        c["networks"]["u"]["weights"] = "w.pt"
+        return c
+
+    return build
+
+
 GOOD_W = {"W0": np.ones((2, 1)), "b0": np.zeros(2), "W1": np.ones((1, 2)), "b1": np.zeros(1)}
 
 ROWS = [
@@ -118,6 +134,8 @@ ROWS = [
     # ---- wrong types in distributions, booleans as numbers
     ("std-string", unc({"distribution": "normal", "std": "abc"}), 2, ["uncertainty.x.std", "'abc'", "valid number"]),
     ("std-list", unc({"distribution": "normal", "std": [1]}), 2, ["uncertainty.x.std", "[1]", "valid number"]),
+    ("distribution-list", unc({"distribution": ["normal"], "std": 1.0}), 2,
+     ["uncertainty.x.distribution", "['normal']", "normal, uniform"]),
     ("std-bool", unc({"distribution": "normal", "std": True}), 2, ["uncertainty.x.std", "true", "a number"]),
     ("raw-bool", unc({"distribution": "moments", "raw": [0.0, True]}), 2, ["uncertainty.x.raw[1]", "true"]),
     ("order-bool", mutated(lambda c: c["expansion"].update(order=True)), 2,
@@ -157,6 +175,13 @@ ROWS = [
      ["networks.u.weights", "w.h5", "dataset b0", "bool"]),
     ("weights-strings", with_weights({**GOOD_W, "W1": np.array([[b"a", b"b"]])}), 2,
      ["networks.u.weights", "w.h5", "dataset W1", "strings"]),
+    ("weights-group", with_weights({**{k: v for k, v in GOOD_W.items() if k != "b1"}, "b1/x": np.zeros(1)}),
+     2,
+     ["networks.u.weights", "w.h5", "b1 is a Group", "not a dataset"]),
+    ("torch-weights-complex", with_torch_weights({"0.weight": torch.ones(2, 1, dtype=torch.complex128)}), 2,
+     ["networks.u.weights", "w.pt", "tensor 0.weight", "complex128"]),
+    ("torch-weights-bool", with_torch_weights({"2.bias": torch.zeros(1, dtype=torch.bool)}), 2,
+     ["networks.u.weights", "w.pt", "tensor 2.bias", "torch.bool"]),
 ]
 
 
