@@ -206,3 +206,33 @@ def test_good_weights_expand(tmp_path, write_case):
     case = write_case(with_weights(GOOD_W)(tmp_path))
     r = run("expand", case, "-o", tmp_path / "out.h5")
     assert r.exit_code == 0, r.output
+
+
+# --------------------------------------------------------------------------- duplicate keys, unit level
+def test_duplicate_keys_are_found_at_any_depth_with_their_path():
+    from ettcli._case import DuplicateKey, safe_load_unique
+
+    with pytest.raises(DuplicateKey) as ei:
+        safe_load_unique("a:\n  - {b: 1}\n  - {c: 2, c: 3}\n")
+    assert (ei.value.path, ei.value.key, ei.value.first_line, ei.value.line) == ("a[1]", "c", 3, 3)
+
+
+def test_merge_keys_may_override_and_aliases_are_fine():
+    from ettcli._case import safe_load_unique
+
+    text = "base: &b {std: 0.1, mean: 0.0}\nx: {<<: *b, std: 0.2}\ny: *b\n"
+    assert safe_load_unique(text) == {"base": {"std": 0.1, "mean": 0.0}, "x": {"std": 0.2, "mean": 0.0},
+                                      "y": {"std": 0.1, "mean": 0.0}}
+    assert safe_load_unique("") is None
+    # 1 (an int) and '1' (a string) are different keys
+    assert safe_load_unique("1: a\n'1': b\n") == {1: "a", "1": "b"}
+
+
+def test_duplicate_key_in_an_uncertainty_file(tmp_path, write_case):
+    from cli_harness import run
+
+    out = tmp_path / "h.h5"
+    assert run("expand", write_case(harmonic()), "-o", out).exit_code == 0
+    u = tmp_path / "u.yaml"
+    u.write_text("x: {distribution: normal, std: 0.01}\nx: {distribution: normal, std: 0.5}\n")
+    assert_bad_input(["propagate", out, "-u", u], 2, ["--uncertainty", "u.yaml", "'x'", "twice", "lines 1 and 2"])
