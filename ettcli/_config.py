@@ -509,7 +509,12 @@ def validate_model(model: type[BaseModel], data: Any, where: str, context: dict 
     try:
         return model.model_validate(data, context=context)
     except pydantic.ValidationError as exc:
-        err = exc.errors(include_url=False)[0]
+        errs = exc.errors(include_url=False)
+        err = errs[0]
+        tag = next((i for i, p in enumerate(err["loc"]) if i and isinstance(p, str)
+                    and (p in _TYPE_TAGS or p in _model_names())), None)
+        if tag is not None:  # a union: report the member that got furthest (final_time.guess, not "not a number")
+            err = max((e for e in errs if e["loc"][:tag] == err["loc"][:tag]), key=lambda e: len(e["loc"]))
         loc = err["loc"]
         path = _join(where, _loc_text(loc)) if loc else where
         typ = err["type"]

@@ -131,6 +131,12 @@ ROWS = [
     ("raw-nan", unc({"distribution": "moments", "raw": [0.0, NAN]}), 2, ["uncertainty.x.raw[1]", "nan", "finite"]),
     ("covariance-nan", unc({"distribution": "mvnormal", "variables": ["x", "v"],
                             "covariance": [[1.0, NAN], [0.0, 1.0]]}, key="xv"), 2, ["uncertainty.xv.covariance[0][1]", "nan", "finite"]),
+    ("final-time-guess-nan", mutated(lambda c: c.update(boundary_conditions={
+        "unknowns": [], "final_time": {"guess": NAN}, "conditions": ["x"]})), 2,
+     ["boundary_conditions.final_time.guess", "nan", "finite"]),
+    ("final-time-inf", mutated(lambda c: c.update(boundary_conditions={
+        "unknowns": [], "final_time": INF, "conditions": ["x"]})), 2,
+     ["boundary_conditions.final_time:", "inf", "finite"]),
     # ---- wrong types in distributions, booleans as numbers
     ("std-string", unc({"distribution": "normal", "std": "abc"}), 2, ["uncertainty.x.std", "'abc'", "valid number"]),
     ("std-list", unc({"distribution": "normal", "std": [1]}), 2, ["uncertainty.x.std", "[1]", "valid number"]),
