@@ -54,17 +54,16 @@ _KIND_NAMES = {"c": "complex numbers", "b": "booleans", "S": "byte strings", "U"
                "V": "a compound type", "M": "dates", "m": "time spans"}
 
 
-def _check_layers(spec: NetworkSpec, layers, where: str, source: str = ""):
-    """Check count, shapes, dtypes and finiteness of ``[(W0, b0), ...]``; ``source`` prefixes
-    the dataset names in errors (e.g. the weights file)."""
+def _check_layers(spec: NetworkSpec, layers, where: str):
+    """Check count, shapes, dtypes and finiteness of ``[(W0, b0), ...]``."""
     shapes = layer_shapes(spec)
     if len(layers) != len(shapes):
         raise InputError(where, f"has {len(layers)} layers, the network {len(spec.inputs)}->{spec.hidden}->"
                                 f"{spec.outputs} needs {len(shapes)}; check 'hidden' or retrain")
     out = []
     for i, ((W, b), (o, n)) in enumerate(zip(layers, shapes)):
-        W = _real_array(W, where, f"{source}W{i}")
-        b = _real_array(b, where, f"{source}b{i}")
+        W = _real_array(W, where, f"W{i}")
+        b = _real_array(b, where, f"b{i}")
         if W.shape != (o, n):
             raise InputError(where, f"layer {i}: W{i} has shape {W.shape}, expected {(o, n)} (torch Linear layout "
                                     f"(out, in)); check 'inputs', 'hidden' and 'outputs'")
