@@ -1,6 +1,7 @@
 # Defaults for every case. A case overrides any of these under its `settings:` key, e.g.
 #   settings: {integrator: {tolerance: 1.0e-14}, validate: {samples: 2000}}
-# Environment variables override the cache directory (ETT_CACHE_DIR); CLI flags override all.
+# The integrator cache directory is not a setting: --cache-dir, else $ETT_CACHE_DIR, else
+# $XDG_CACHE_HOME/ett, else ~/.cache/ett (a case file cannot choose where code is loaded from).
 
 seed: 20240917            # seed of every random draw (propagate sampling, validate Monte Carlo)
 
@@ -17,7 +18,6 @@ engine:
 
 cache:
   enabled: true          # cache built integrators on disk, keyed on the system's structure
-  directory: null        # null: $ETT_CACHE_DIR, else $XDG_CACHE_HOME/ett, else ~/.cache/ett
 
 propagate:
   samples: 1000000       # samples of the polynomial for probabilities and quantiles

@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal, Optional
 
 import pydantic
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from ._errors import InputError, fmt_value
 
@@ -41,8 +41,20 @@ class IntegratorSettings(Strict):
 
 
 class CacheSettings(Strict):
+    """``settings.cache``. Only ``enabled`` is a setting: the directory is not the case's to choose."""
+
     enabled: bool = True
-    directory: Optional[str] = None
+    directory: None = None  # refused when set: see _no_directory
+
+    @field_validator("directory", mode="before")
+    @classmethod
+    def _no_directory(cls, v):
+        """A case file must not choose where ett unpickles integrators from (that would run code)."""
+        if v is not None:
+            raise ValueError(f"got {fmt_value(v)}, but a case file cannot choose the integrator cache directory "
+                             "(ett loads code from it); remove this key and pass --cache-dir DIR or set "
+                             "ETT_CACHE_DIR")
+        return v
 
 
 class EngineSettings(Strict):

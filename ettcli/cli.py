@@ -67,17 +67,14 @@ def _setup(quiet: bool, verbose: bool = False):
 def _cache(case, cache_dir: Optional[Path], no_cache: bool):
     from ._cache import IntegratorCache
 
-    s = case.settings.cache
-    directory = cache_dir or s.directory
-    if directory is not None and cache_dir is None:
-        directory = case.resolve(directory) if not Path(directory).expanduser().is_absolute() else directory
-    return IntegratorCache(directory, enabled=s.enabled and not no_cache)
+    # the directory comes from the flag or the environment only, never from the case (see _cache)
+    return IntegratorCache(cache_dir, enabled=case.settings.cache.enabled and not no_cache)
 
 
 QUIET = typer.Option(False, "--quiet", "-q", help="Only warnings and errors on stderr; no progress.")
 FORCE = typer.Option(False, "--force", "-f", help="Overwrite an existing output file.")
-CACHE_DIR = typer.Option(None, "--cache-dir", help="Integrator cache directory (default: settings.cache.directory, "
-                                                   "$ETT_CACHE_DIR, ~/.cache/ett).")
+CACHE_DIR = typer.Option(None, "--cache-dir", help="Integrator cache directory (default: $ETT_CACHE_DIR, "
+                                                   "else $XDG_CACHE_HOME/ett, else ~/.cache/ett).")
 NO_CACHE = typer.Option(False, "--no-cache", help="Build integrators afresh and do not store them.")
 WEIGHTS = typer.Option(None, "--weights", help="NAME=PATH: read network NAME's weights from PATH instead of the "
                                                "case's file. Repeatable.")
@@ -146,6 +143,8 @@ def _file_settings(ett):
             over = data.get("settings", {}) if isinstance(data, dict) else {}
         except yaml.YAMLError:
             over = {}
+    if isinstance(over, dict) and isinstance(over.get("cache"), dict):  # files from older ett: unused here, and
+        over = {**over, "cache": {k: v for k, v in over["cache"].items() if k != "directory"}}  # no longer a setting
     return merge_settings(over, "/case/yaml: settings")
 
 

@@ -1,4 +1,4 @@
-"""Shared fixtures. Tests never touch the user's cache: integrators go to a fresh directory."""
+"""Shared fixtures. Tests never touch the user's cache or cache key: both go to fresh directories."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ import pytest
 import yaml
 
 os.environ["ETT_CACHE_DIR"] = tempfile.mkdtemp(prefix="ett-test-cache-")
+# and never the user's cache key: a fresh one, created 0600 on first use
+os.environ["ETT_CACHE_KEY_FILE"] = str(Path(tempfile.mkdtemp(prefix="ett-test-key-")) / "cache.key")
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "cases"
