@@ -27,7 +27,7 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
     import torch
 
     from ._torchnet import TorchNetwork
-    from ._train import _spec_hash, _write_outputs, _write_summary
+    from ._train import HistoryJournal, _spec_hash, _write_outputs, _write_summary
     from ._train_data import load_cloning
 
     c = case.model
@@ -58,28 +58,43 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
     start = 0
     spec_hash = _spec_hash(case, spec)
     ckpt = paths["checkpoint"].with_suffix(".pt")
+    journal = HistoryJournal(ckpt)
+    if not resume:
+        journal.reset()
     if resume:
         if not ckpt.is_file():
             raise InputError("--resume", f"no checkpoint {ckpt} to resume from; run without --resume")
-        st = torch.load(ckpt, weights_only=False)
-        if st["spec_hash"] != spec_hash:
+        try:  # data only: weights_only refuses every pickled object but tensors and plain containers
+            st = torch.load(ckpt, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises many kinds (UnpicklingError, RuntimeError, EOFError)
+            raise InputError("--resume", f"{ckpt} is not a checkpoint ett wrote ({type(exc).__name__}: "
+                                         f"{' '.join(str(exc).split())[:200]}); delete it and run without "
+                                         "--resume") from None
+        if not isinstance(st, dict) or st.get("spec_hash") != spec_hash:
             raise InputError("--resume", f"{ckpt} belongs to another case or training block; delete it")
         model.load_state_dict(st["model"])
         opt.load_state_dict(st["opt"])
         sched.load_state_dict(st["sched"])
-        start, history = st["epoch"], st["history"]
+        start = st["epoch"]
+        if "history" in st:  # a checkpoint of an older ett, with the history inside
+            history = st["history"]
+            journal.reset()
+        else:
+            history = journal.load(int(st["history_rows"]), "--resume")
         rng.bit_generator.state = st["rng"]
         torch.set_rng_state(st["torch_rng"])
 
     import copy
 
     def snapshot(epoch):
-        """Everything a resumed run needs, as of the end of ``epoch``."""
+        """Everything a resumed run needs, as of the end of ``epoch``. The history is append-only:
+        its length stands for it (deep-copying it every epoch made each epoch slower than the last)."""
         return copy.deepcopy({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-                              "epoch": epoch, "history": history, "rng": rng.bit_generator.state,
+                              "epoch": epoch, "history_rows": len(history), "rng": rng.bit_generator.state,
                               "torch_rng": torch.get_rng_state(), "spec_hash": spec_hash})
 
     def checkpoint(state):
+        journal.sync(history, state["history_rows"])  # first the rows, then the checkpoint naming them
         with atomic_path(ckpt, force=True) as tmp:
             torch.save(state, tmp)
 
@@ -132,4 +147,5 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
     _write_summary(paths, result)
     if ckpt.is_file():
         ckpt.unlink()
+    journal.reset()
     return result

@@ -9,6 +9,11 @@ Both are seeded, show a progress bar with the loss, checkpoint every
 ``checkpoint_every`` epochs (and on Ctrl-C) so ``--resume`` continues an interrupted run
 exactly, write the weights where the case's network points (never overwriting without
 ``--force``), a CSV training log and a PNG of the fit beside them.
+
+An epoch costs the same at epoch 20,000 as at epoch 1: the in-memory history is only
+appended to, a checkpoint names how many of its rows it covers, and the rows themselves go
+to an append-only journal beside the checkpoint (:class:`HistoryJournal`); the full history
+is written once, to the log, at the end.
 """
 
 from __future__ import annotations
@@ -65,6 +70,53 @@ def _save_checkpoint(path: Path, payload: dict) -> None:
                     f.attrs[k] = json.dumps(v)
                 else:
                     f.create_dataset(k, data=np.asarray(v))
+
+
+class HistoryJournal:
+    """The training history of a checkpoint, kept append-only beside it (``<checkpoint>.history``).
+
+    Rows are ``[epoch, loss, validation_loss, seconds]`` as raw little-endian float64. A
+    checkpoint records how many rows it covers; :meth:`sync` appends only the rows since the
+    last checkpoint, so a checkpoint costs O(rows since the last one) instead of rewriting the
+    whole history (which made every checkpoint, and so the run, slower as it went on). The
+    journal is appended *before* the checkpoint is replaced, so a crash between the two leaves
+    extra rows, which :meth:`load` drops.
+    """
+
+    WIDTH = 4
+
+    def __init__(self, checkpoint: Path):
+        self.path = checkpoint.with_name(checkpoint.name + ".history")
+        self.written = 0
+
+    def reset(self) -> None:
+        """Start an empty journal (a fresh run)."""
+        self.path.unlink(missing_ok=True)
+        self.written = 0
+
+    def sync(self, history: list, n: int) -> None:
+        """Make the journal hold exactly the first ``n`` rows of ``history`` (appending the new ones)."""
+        if n > self.written:
+            rows = np.asarray(history[self.written:n], dtype="<f8").reshape(-1, self.WIDTH)
+            self.path.parent.mkdir(parents=True, exist_ok=True)  # as the checkpoint's atomic write does
+            with self.path.open("ab") as fh:
+                fh.write(rows.tobytes())
+            self.written = n
+
+    def load(self, n: int, where: str) -> list:
+        """The first ``n`` rows (epochs as ints); the journal is cut back to them."""
+        try:
+            data = np.fromfile(self.path, dtype="<f8") if n else np.zeros(0)
+        except OSError as exc:
+            raise InputError(where, f"the checkpoint's history {self.path} cannot be read ({exc.strerror or exc}); "
+                                    "delete the checkpoint and run without --resume") from None
+        if data.size < n * self.WIDTH:
+            raise InputError(where, f"the checkpoint's history {self.path} holds {data.size // self.WIDTH} of its "
+                                    f"{n} epochs; delete the checkpoint and run without --resume")
+        with self.path.open("ab") as fh:
+            fh.truncate(n * self.WIDTH * 8)
+        self.written = n
+        return [[int(r[0]), *map(float, r[1:])] for r in data[: n * self.WIDTH].reshape(n, self.WIDTH)]
 
 
 def _load_checkpoint(path: Path) -> dict:
@@ -148,6 +200,9 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     start_epoch = 0
     history = []
     spec_hash = _spec_hash(case, spec)
+    journal = HistoryJournal(paths["checkpoint"])
+    if not resume:
+        journal.reset()
     if resume:
         if not paths["checkpoint"].is_file():
             raise InputError("--resume", f"no checkpoint {paths['checkpoint']} to resume from; run without --resume")
@@ -158,7 +213,11 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         theta = np.asarray(ck["theta"])
         opt.load({"m": ck["adam_m"], "v": ck["adam_v"], "t": int(ck["adam_t"]), "lr": float(ck["lr"])})
         start_epoch = int(ck["epoch"])
-        history = ck["history"]
+        if "history" in ck:  # a checkpoint of an older ett, with the history inside
+            history = ck["history"]
+            journal.reset()
+        else:
+            history = journal.load(int(ck["history_rows"]), "--resume")
         rng.bit_generator.state = ck["rng"]
         log.info("resuming from epoch %d", start_epoch)
 
@@ -173,10 +232,15 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         return engine.loss(full_pars(th), t0[sel], x0[sel], t1[sel], x1[sel]) / len(sel)
 
     def snapshot(epoch):
-        """Everything a resumed run needs, as of the end of ``epoch``."""
+        """Everything a resumed run needs, as of the end of ``epoch``. The history is append-only:
+        its length stands for it (copying it every epoch made each epoch slower than the last)."""
         return {"theta": theta.copy(), "adam_m": opt.m.copy(), "adam_v": opt.v.copy(), "adam_t": opt.t,
-                "lr": opt.lr, "epoch": epoch, "history": [list(h) for h in history],
+                "lr": opt.lr, "epoch": epoch, "history_rows": len(history),
                 "rng": rng.bit_generator.state, "spec_hash": spec_hash}
+
+    def save(state):
+        journal.sync(history, state["history_rows"])  # first the rows, then the checkpoint naming them
+        _save_checkpoint(paths["checkpoint"], state)
 
     t_start = time.perf_counter()
     bs = min(spec.batch_size, len(tr))
@@ -198,11 +262,11 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
                 advance(1, f"loss {history[-1][1]:.4g}")
                 last = snapshot(epoch)
                 if epoch % spec.checkpoint_every == 0:
-                    _save_checkpoint(paths["checkpoint"], last)
+                    save(last)
                     log.debug("epoch %d: loss %.6g%s", epoch, history[-1][1],
                              f" (validation {history[-1][2]:.6g})" if len(val) else "")
     except KeyboardInterrupt:
-        _save_checkpoint(paths["checkpoint"], last)  # the last completed epoch: resumes exactly
+        save(last)  # the last completed epoch: resumes exactly
         log.warning("interrupted: checkpoint saved in %s; continue with 'ett train --resume'", paths["checkpoint"])
         raise
     result = {
@@ -228,6 +292,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     _write_summary(paths, result)
     if paths["checkpoint"].is_file():
         paths["checkpoint"].unlink()
+    journal.reset()
     return result
 
 
