@@ -154,8 +154,11 @@ def load_key(path: Path | None = None) -> bytes | None:
     return None
 
 
-def _mac(key: bytes, name: str, payload: bytes) -> bytes:
-    return hmac.new(key, MAGIC + name.encode() + b"\0" + payload, hashlib.sha256).digest()
+def _mac(key: bytes, name: str, payload) -> bytes:
+    """HMAC-SHA256 of ``MAGIC + name + NUL + payload``, fed in pieces (integrators are large: no copies)."""
+    h = hmac.new(key, MAGIC + name.encode() + b"\0", hashlib.sha256)
+    h.update(payload)
+    return h.digest()
 
 
 def seal(key: bytes, name: str, payload: bytes) -> bytes:
@@ -163,12 +166,14 @@ def seal(key: bytes, name: str, payload: bytes) -> bytes:
     return MAGIC + _mac(key, name, payload) + payload
 
 
-def unseal(key: bytes, name: str, blob: bytes) -> bytes | None:
-    """The payload of an entry if its MAC verifies under ``key`` for ``name``; None otherwise."""
+def unseal(key: bytes, name: str, blob: bytes) -> memoryview | None:
+    """The payload of an entry (a view into ``blob``) if its MAC verifies under ``key`` for ``name``;
+    None otherwise."""
     head = len(MAGIC) + MAC_BYTES
     if len(blob) < head or not blob.startswith(MAGIC):
         return None
-    mac, payload = blob[len(MAGIC):head], blob[head:]
+    view = memoryview(blob)
+    mac, payload = view[len(MAGIC):head], view[head:]
     return payload if hmac.compare_digest(mac, _mac(key, name, payload)) else None
 
 
@@ -227,7 +232,9 @@ class IntegratorCache:
                 self.directory.mkdir(mode=0o700, parents=True, exist_ok=True)
                 os.chmod(self.directory, 0o700)  # mkdir's mode is masked by the umask
             with atomic_path(self._file(key), force=True) as tmp:
-                tmp.write_bytes(seal(secret, key, payload))
+                with tmp.open("wb") as fh:  # the header, then the payload: no concatenated copy
+                    fh.write(MAGIC + _mac(secret, key, payload))
+                    fh.write(payload)
         except OSError as exc:
             log.warning("could not write the integrator cache in %s (%s); continuing without it",
                         self.directory, exc.strerror or exc)

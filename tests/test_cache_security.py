@@ -75,7 +75,7 @@ def test_a_valid_entry_round_trips_and_the_key_and_directory_are_private(tmp_pat
     assert stat.S_IMODE((tmp_path / "cache").stat().st_mode) == 0o700
     assert not any(p.name.endswith(".key") for p in (tmp_path / "cache").iterdir())  # the key is not in the cache
     blob = (tmp_path / "cache" / "k1.pickle").read_bytes()
-    assert blob.startswith(MAGIC)
+    assert blob == seal(key.read_bytes(), "k1", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
     clear_memory()
     obj2, src2 = _cache(tmp_path).get("k1", build)  # a new process, same key file
     assert src2 == "disk" and obj2 == obj and calls == [1]
