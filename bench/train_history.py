@@ -9,6 +9,17 @@ as the inverse median epoch duration, and their ratios late/early,
 which is ~1 when the per-epoch cost is constant (it was 22/168 = 0.13 at epoch 23,400 when
 every epoch copied the whole history and every checkpoint rewrote it as JSON).
 
+Measured on the shared 2-core development machine, 21,000 epochs (epochs/s, mean / median):
+
+=========================  ============  ============  ==============
+                           epoch 1,000   epoch 21,000  ratio
+=========================  ============  ============  ==============
+before (history copied)    288 / 408     39 / 93       0.136 / 0.227
+after (journal)            255 / 415     300 / 417     1.18 / 1.006
+=========================  ============  ============  ==============
+
+(the means move with the other processes on the machine; the medians are the per-epoch cost).
+
 Usage: ``python bench/train_history.py [--epochs 21000] [--window 500]``
 """
 
