@@ -1,12 +1,16 @@
 """The ``ett`` command line. Commands only: parsing, calling the library, printing.
 
 Every domain error becomes one line on stderr and a non-zero exit code (2: bad input,
-3: numerical failure, 4: not implemented yet, 130: interrupted); see :mod:`ettcli._errors`.
+including a bad flag and an output path that cannot be written; 3: numerical failure;
+4: not implemented yet; 74: an output could not be written, e.g. the disk is full;
+130: interrupted; 141: stdout was closed by its reader, as for a process killed by SIGPIPE);
+see :mod:`ettcli._errors`. Flag errors are one line too (no usage box).
 """
 
 from __future__ import annotations
 
 import functools
+import io
 import logging
 import os
 import sys
@@ -15,10 +19,88 @@ from typing import Optional
 
 import typer
 
+from typer._click import exceptions as _click_exc
+from typer.core import TyperGroup
+
 from ._errors import EttError
+
+
+def _flag_of(param) -> str:
+    """The name a user knows a parameter by: its long option, or an argument's metavar."""
+    opts = list(getattr(param, "opts", []) or [])
+    if getattr(param, "param_type_name", "") == "argument":
+        return param.metavar or param.name.upper()
+    longs = [o for o in opts if o.startswith("--")]
+    return (longs or opts or [param.name])[0]
+
+
+def _given_value(param, args) -> str | None:
+    """The text given on the command line for option ``param`` (for echoing it back)."""
+    opts = list(getattr(param, "opts", []) or [])
+    for i, a in enumerate(args):
+        for o in opts:
+            if a == o and i + 1 < len(args):
+                return args[i + 1]
+            if a.startswith(o + "="):
+                return a[len(o) + 1:]
+    return None
+
+
+def usage_error_line(exc, args) -> str:
+    """A click usage error as one line: ``ett: error: FLAG: what was wrong; the fix``."""
+    ctx = getattr(exc, "ctx", None)
+    cmd = ctx.command_path if ctx is not None else "ett"
+    see = f"see '{cmd} --help'"
+    msg = " ".join(str(exc.message).split())
+    if isinstance(exc, _click_exc.MissingParameter) and exc.param is not None:
+        kind = "argument" if exc.param.param_type_name == "argument" else "option"
+        text = f"{_flag_of(exc.param)}: missing {kind}; {cmd} needs it ({see})"
+    elif isinstance(exc, _click_exc.BadParameter) and exc.param is not None:
+        value = _given_value(exc.param, args)
+        got = f"got {value!r}: " if value is not None else ""
+        text = f"{_flag_of(exc.param)}: {got}{msg.rstrip('.')}; {see}"
+    elif isinstance(exc, _click_exc.NoSuchOption):
+        maybe = f" (did you mean {', '.join(sorted(exc.possibilities))}?)" if exc.possibilities else ""
+        text = f"{exc.option_name}: no such option of '{cmd}'{maybe}; {see}"
+    elif isinstance(exc, _click_exc.BadOptionUsage):
+        text = f"{exc.option_name}: {msg.rstrip('.')}; {see}"
+    elif msg.startswith("No such command"):
+        names = ", ".join(sorted(ctx.command.commands)) if ctx is not None else ""
+        text = f"{msg.rstrip('.')}; the commands are {names} ({see})"
+    else:
+        text = f"{msg.rstrip('.')}; {see}"
+    return "ett: error: " + " ".join(text.split())
+
+
+class EttGroup(TyperGroup):
+    """The ``ett`` group: click's usage errors (a bad flag value, an unknown option, a missing
+    argument) become one ``ett: error:`` line and exit 2 instead of a multi-line box."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        argv = list(sys.argv[1:] if args is None else args)
+        try:
+            rv = super().main(argv, prog_name, complete_var, standalone_mode=False, **extra)
+        except _click_exc.NoArgsIsHelpError as exc:  # bare `ett`: the help (rich prints it while formatting)
+            if exc.format_message().strip():
+                exc.show()
+            sys.exit(exc.exit_code)
+        except _click_exc.UsageError as exc:
+            print(usage_error_line(exc, argv), file=sys.stderr)
+            sys.exit(2)
+        except _click_exc.ClickException as exc:
+            print("ett: error: " + " ".join(exc.format_message().split()), file=sys.stderr)
+            sys.exit(exc.exit_code)
+        except typer.Abort:
+            print("ett: aborted", file=sys.stderr)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
 
 app = typer.Typer(
     name="ett",
+    cls=EttGroup,
     help="Event Transition Tensors: high-order polynomial models of neural ODEs at events.",
     no_args_is_help=True,
     add_completion=False,
@@ -33,19 +115,27 @@ def _boundary(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        from . import _atomic
+
+        _atomic.begin()
         try:
             return fn(*args, **kwargs)
         except EttError as exc:
             typer.echo(f"ett: error: {exc}", err=True)
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt:
-            typer.echo("ett: interrupted; no output was written", err=True)
+            done = _atomic.written()
+            typer.echo("ett: interrupted; " + (f"these outputs were written before it, complete: "
+                                               f"{', '.join(map(str, done))}; nothing else was written" if done
+                                               else "no output was written"), err=True)
             raise typer.Exit(130) from None
         except (typer.Exit, typer.Abort):
             raise
-        except MemoryError:
-            typer.echo("ett: error: out of memory; lower expansion.order or the number of expansion variables",
-                       err=True)
+        except BrokenPipeError:  # the reader of stdout went away (`ett ... | head`): stop quietly
+            _silence_stdout()
+            raise typer.Exit(141) from None
+        except MemoryError as exc:
+            typer.echo(f"ett: error: out of memory {_memory_fix(exc, fn.__name__)}", err=True)
             raise typer.Exit(3) from None
         except Exception as exc:  # a bug, not a user error: one line, traceback on request
             if os.environ.get("ETT_DEBUG"):
@@ -55,6 +145,44 @@ def _boundary(fn):
             raise typer.Exit(70) from None
 
     return wrapper
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush cannot fail again."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):  # not a real file (tests)
+        pass
+
+
+#: Where a MemoryError was raised -> what to lower. The frames of the traceback decide
+#: (first match in this order), so the fix names the setting that sized the allocation.
+_MEMORY_CAUSES = (
+    (("ettcli._moments.", "ettcli._trust."),
+     "while computing the exact moments; lower --max-moment, or expand at a lower order or in fewer variables"),
+    (("ettcli._montecarlo.", "ettcli._distributions.", "ettcli._statistics.", "ettcli._propagate.sample_outputs",
+      "ettcli._propagate.summarize_samples", "ettcli._validate.validate", "ettcli._validate.simulate_segmented"),
+     "while sampling; lower --samples (default: settings.{cmd}.samples)"),
+    (("ettcli._points.",), "while evaluating the points; split POINTS into smaller files"),
+    (("ettcli._expansion", "ettcli._jets.", "ettcli._polynomial.", "ettcli._segments.", "ettcli._integrators.",
+      "ettcli._system."), "while expanding; lower expansion.order (or --order) or the number of expansion.variables"),
+    (("ettcli._train", "ettcli._cloning.", "ettcli._sensitivities."),
+     "while training; use fewer training data or a smaller network"),
+)
+
+
+def _memory_fix(exc: BaseException, command: str) -> str:
+    """Which stage ran out of memory, and the fix that fits it."""
+    import traceback
+
+    frames = [f"{f.f_globals.get('__name__', '')}.{getattr(f.f_code, 'co_qualname', f.f_code.co_name)}"
+              for f, _ in traceback.walk_tb(exc.__traceback__)]
+    for prefixes, fix in _MEMORY_CAUSES:
+        if any(fr.startswith(prefixes) for fr in frames):
+            return fix.format(cmd=command)
+    return f"in 'ett {command}'; free memory or make the problem smaller"
 
 
 def _setup(quiet: bool, verbose: bool = False):
@@ -100,16 +228,16 @@ def expand(
 ):
     """Compute the ETTs (or STTs, for a fixed final time) of CASE and write an ETT file."""
     reporter = _setup(quiet)
-    from ._atomic import check_writable
+    from ._atomic import declare
     from ._case import load_case, override_weights
     from ._errors import InputError
-    from ._ettfile import write_ett
+    from ._ettfile import ett_bytes, write_ett
     from ._system import build_system
 
     if formulation not in ("taylor", "rescaled"):
         raise InputError("--formulation", f"got {formulation!r}; use 'taylor' or 'rescaled'")
     if output != "-":
-        check_writable(Path(output), force)
+        declare(Path(output), force, "--output")
     case = load_case(case_file)
     override_weights(case, weights)
     if order is not None:
@@ -126,7 +254,10 @@ def expand(
         from ._expansion_rescaled import expand_rescaled
         with reporter.stage("expanding (rescaled-time formulation)"):
             ett = expand_rescaled(system, cache)
-    write_ett(ett, output, force=force, extra={"case/yaml": case.text})
+    if output == "-":
+        _write_stdout(ett_bytes(ett, {"case/yaml": case.text}))
+    else:
+        write_ett(ett, output, force=force, extra={"case/yaml": case.text})
     if output != "-":
         log.info("wrote %s (%s map, order %d, %d variables, %d outputs, %d terms)", output, ett.kind, ett.order,
                  len(ett.variables), len(ett.outputs), ett.coefficients.shape[1])
@@ -149,8 +280,9 @@ def _file_settings(ett):
     return merge_settings(over, "/case/yaml: settings")
 
 
-def _emit(result: dict, json_out: bool, json_file: Optional[Path], table) -> None:
-    """Results to stdout (a table, or JSON with --json) and, with --json-file, to a file."""
+def _emit(result: dict, json_out: bool, json_file: Optional[Path], table) -> str:
+    """Write the JSON results to ``--json-file`` (declared beforehand; inside a transaction it
+    is committed with the other outputs) and return the text for stdout: the table, or JSON."""
     from ._json import dumps
 
     text = dumps(result) if json_out or json_file is not None else None
@@ -158,7 +290,17 @@ def _emit(result: dict, json_out: bool, json_file: Optional[Path], table) -> Non
         from ._atomic import write_bytes_atomic
 
         write_bytes_atomic(Path(json_file), (text + "\n").encode(), force=True)
-    typer.echo(text if json_out else table(result))
+    return text if json_out else table(result)
+
+
+def _write_stdout(data) -> None:
+    """Results to stdout (text gets a newline). A reader that closed the pipe early raises
+    BrokenPipeError, which the boundary turns into a quiet exit."""
+    if isinstance(data, str):
+        typer.echo(data)
+        return
+    sys.stdout.buffer.write(data)
+    sys.stdout.buffer.flush()
 
 
 PROB = typer.Option(None, "--prob", help="Probability of a condition on the outputs, e.g. "
@@ -171,7 +313,7 @@ UNC = typer.Option(None, "--uncertainty", "-u", help="YAML file mapping variable
 SEED = typer.Option(None, "--seed", help="Seed of the random draws (default: settings.seed).")
 JSON = typer.Option(False, "--json", help="Print the results as JSON.")
 JSON_FILE = typer.Option(None, "--json-file", help="Also write the JSON results to this file (the table still "
-                                                   "goes to stdout).")
+                                                   "goes to stdout); an existing file needs --force.")
 AT = typer.Option(None, "--at", help="Evaluate at a deviation of the inputs, e.g. 'x=0.05,y=0.08'. Repeatable.")
 
 
@@ -191,15 +333,19 @@ def propagate(
     at: Optional[list[str]] = AT,
     json_out: bool = JSON,
     json_file: Optional[Path] = JSON_FILE,
+    force: bool = typer.Option(False, "--force", "-f", help="Overwrite an existing --json-file."),
     quiet: bool = QUIET,
 ):
     """Exact moments of the outputs of an ETT file, probabilities and quantiles, and a trust report."""
     reporter = _setup(quiet)
+    from ._atomic import declare, transaction
     from ._ettfile import read_ett
     from ._propagate import load_uncertainty, parse_at, parse_levels
     from ._propagate import propagate as run
     from ._report import propagate_table
 
+    if json_file is not None:
+        declare(json_file, force, "--json-file")
     ett = read_ett(file, where="stdin" if file == "-" else file)
     settings = _file_settings(ett)
     unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
@@ -208,7 +354,9 @@ def propagate(
                  seed=settings.seed if seed is None else seed, trust_warn=settings.propagate.trust_warn,
                  progress=reporter, at=parse_at(at, list(ett.variables)))
     result["file"] = file
-    _emit(result, json_out, json_file, lambda r: propagate_table(r, file))
+    with transaction():
+        text = _emit(result, json_out, json_file, lambda r: propagate_table(r, file))
+    _write_stdout(text)
 
 
 @app.command()
@@ -230,15 +378,19 @@ def validate(
     at: Optional[list[str]] = AT,
     json_out: bool = JSON,
     json_file: Optional[Path] = JSON_FILE,
-    force: bool = typer.Option(False, "--force", "-f", help="Overwrite existing plot files."),
+    force: bool = typer.Option(False, "--force", "-f", help="Overwrite existing outputs (plots, --save-samples, "
+                                                             "--json-file)."),
     weights: Optional[list[str]] = WEIGHTS,
     cache_dir: Optional[Path] = CACHE_DIR,
     no_cache: bool = NO_CACHE,
     quiet: bool = QUIET,
 ):
-    """Check an ETT file against Monte Carlo runs of the full nonlinear system."""
+    """Check an ETT file against Monte Carlo runs of the full nonlinear system.
+
+    Every output (plots, --save-samples, --json-file) is checked before the Monte Carlo
+    starts and written at the end, all together: an error or Ctrl-C leaves none of them."""
     reporter = _setup(quiet)
-    from ._atomic import check_writable
+    from ._atomic import declare, declare_dir, transaction
     from ._case import load_case, override_weights
     from ._ettfile import read_ett
     from ._propagate import load_uncertainty, parse_at, parse_levels
@@ -247,27 +399,57 @@ def validate(
     from ._validate import check_compatible
     from ._validate import validate as run
 
+    _check_argument_order(case_file, file)
     case = load_case(case_file)
     override_weights(case, weights)
     ett = read_ett(file, where="stdin" if file == "-" else file)
     check_compatible(case, ett, "stdin" if file == "-" else file)
     if save_samples is not None:
-        check_writable(save_samples, force)
+        declare(save_samples, force, "--save-samples")
+    if json_file is not None:
+        declare(json_file, force, "--json-file")
     if plots is not None:
-        for name in ("histograms.png", "event_states.png", "error_vs_distance.png", "trajectory.png",
-                     "event_time.png"):
-            check_writable(plots / name, force)
+        declare_dir(plots, ("histograms.png", "event_states.png", "error_vs_distance.png", "trajectory.png",
+                            "event_time.png"), force, "--plots")
     unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
     s = case.settings
     with reporter.stage("loading the case and building the system"):
         system = build_system(case)
-    result = run(system, ett, unc, where, samples=samples or s.validate_.samples,
-                 seed=s.seed if seed is None else seed, probs=prob or [], quants=quantiles or [],
-                 levels=parse_levels(levels), cache=_cache(case, cache_dir, no_cache), batch=s.validate_.batch_size,
-                 threads=threads or s.validate_.threads, progress=reporter, plots_dir=plots, force=force,
-                 plot_axes=s.validate_.plot_axes, at=parse_at(at, list(ett.variables)), samples_out=save_samples)
-    result["file"] = file
-    _emit(result, json_out, json_file, validate_table)
+    with transaction():
+        result = run(system, ett, unc, where, samples=samples or s.validate_.samples,
+                     seed=s.seed if seed is None else seed, probs=prob or [], quants=quantiles or [],
+                     levels=parse_levels(levels), cache=_cache(case, cache_dir, no_cache),
+                     batch=s.validate_.batch_size, threads=threads or s.validate_.threads, progress=reporter,
+                     plots_dir=plots, force=force, plot_axes=s.validate_.plot_axes,
+                     at=parse_at(at, list(ett.variables)), samples_out=save_samples)
+        result["file"] = file
+        text = _emit(result, json_out, json_file, validate_table)
+    _write_stdout(text)
+
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def _is_hdf5(path) -> bool:
+    """Whether ``path`` is a readable file starting with the HDF5 signature."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(8) == _HDF5_SIGNATURE
+    except OSError:
+        return False
+
+
+def _check_argument_order(case_file: Path, file: str) -> None:
+    """``ett validate FILE.h5 CASE.yaml`` (swapped) says so, before either is parsed."""
+    from ._errors import InputError
+
+    if not _is_hdf5(case_file):
+        return
+    if file != "-" and (Path(file).suffix.lower() in (".yaml", ".yml") or not _is_hdf5(file)):
+        raise InputError("CASE", f"{str(case_file)!r} is an HDF5 file and FILE {file!r} is not: the arguments look "
+                                 f"swapped; the case comes first: ett validate {file} {case_file}")
+    raise InputError("CASE", f"{str(case_file)!r} is an HDF5 file, not a case YAML; give the case first: "
+                             "ett validate CASE.yaml FILE.h5")
 
 
 @app.command()
@@ -299,7 +481,53 @@ def train(
         override_weights(case, [f"{net}={output}"], flag="--output")
     result = run(case, force=force, resume=resume, progress=reporter, cache=_cache(case, cache_dir, no_cache),
                  epochs=epochs)
-    _emit(result, json_out, None, _train_table)
+    _write_stdout(_emit(result, json_out, None, _train_table))
+
+
+@app.command()
+@_boundary
+def info(
+    file: str = typer.Argument(..., metavar="FILE", help="ETT file, or '-' for stdin."),
+    json_out: bool = JSON,
+):
+    """Print an ETT file's metadata: kind, order, variables, outputs, nominal values, provenance."""
+    from ._ettfile import read_ett
+    from ._info import file_info, info_table
+    from ._json import dumps
+
+    where = "stdin" if file == "-" else file
+    data = file_info(read_ett(file, where=where), where)
+    _write_stdout(dumps(data) if json_out else info_table(data))
+
+
+@app.command(name="eval")
+@_boundary
+def eval_(
+    file: str = typer.Argument(..., metavar="FILE", help="ETT file, or '-' for stdin."),
+    points: str = typer.Argument(..., metavar="POINTS", help="Deviation points: .csv (header = variable names), "
+                                                             ".npy (2-D, columns in the file's variable order) or "
+                                                             ".h5 (dataset 'points')."),
+    output: str = typer.Option(..., "--output", "-o", help="Where the outputs go: .csv, .npy or .h5, or '-' for "
+                                                          "CSV on stdout."),
+    force: bool = FORCE,
+):
+    """Evaluate the map at deviation points from a file and write the outputs (same formats)."""
+    from ._atomic import declare, transaction
+    from ._ettfile import read_ett
+    from ._points import evaluate_points, output_format, read_points, values_bytes, write_values
+
+    fmt = output_format(output)
+    if output != "-":
+        declare(Path(output), force, "--output")
+    ett = read_ett(file, where="stdin" if file == "-" else file)
+    pts = read_points(points, list(ett.variables))
+    values = evaluate_points(ett, pts, f"POINTS {points}")
+    data = values_bytes(fmt, ett, pts, values)
+    if output == "-":
+        _write_stdout(data)
+        return
+    with transaction():
+        write_values(Path(output), data, force)
 
 
 def _train_table(result: dict) -> str:
@@ -316,13 +544,19 @@ def _train_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-@app.callback()
-def _root(version: bool = typer.Option(False, "--version", help="Print the version and exit.", is_eager=True)):
-    if version:
+def _print_version(value: bool) -> None:
+    """``ett --version``: eager, so it works without a command."""
+    if value:
         from . import __version__
 
         typer.echo(f"ett {__version__}")
         raise typer.Exit(0)
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", help="Print the version and exit.", is_eager=True,
+                                       callback=_print_version, expose_value=False)):
+    """Event Transition Tensors: high-order polynomial models of neural ODEs at events."""
 
 
 def main() -> None:  # console script
