@@ -118,6 +118,10 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
             raise InputError(where, "is not a text file; a .csv file must be UTF-8 text") from None
         a = _read_csv(text, variables, where)
     elif fmt == "npy":
+        with p.open("rb") as fh:
+            magic = fh.read(6)
+        if magic != b"\x93NUMPY":  # numpy would take anything else for a pickle
+            raise InputError(where, "is not a valid .npy file (no NumPy header); write it with numpy.save")
         try:
             raw = np.load(p, allow_pickle=False)
         except ValueError as exc:
@@ -128,8 +132,6 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
                                     "numpy.save") from None
         except (OSError, EOFError) as exc:
             raise InputError(where, f"is not a valid .npy file ({exc}); write it with numpy.save") from None
-        if not isinstance(raw, np.ndarray):
-            raise InputError(where, "is an .npz archive, not an .npy array; save one array with numpy.save")
         a = _check_array(raw, variables, where)
     else:
         import h5py
@@ -160,7 +162,7 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
     bad = np.argwhere(~np.isfinite(a))
     if len(bad):
         i, j = bad[0]
-        raise InputError(where, f"row {i + 1}, variable {variables[j]}: {a[i, j]!r} is not finite ({len(bad)} such "
+        raise InputError(where, f"row {i + 1}, variable {variables[j]}: {float(a[i, j])!r} is not finite ({len(bad)} such "
                                 "value(s)); every deviation must be a finite number")
     return a
 
@@ -172,7 +174,7 @@ def evaluate_points(ett: EttMap, points: np.ndarray, where: str) -> np.ndarray:
     bad = np.argwhere(~np.isfinite(values))
     if len(bad):
         i, j = bad[0]
-        raise NonFiniteValues(f"{where}: the map gives {values[i, j]!r} for output {ett.outputs[j]} at row {i + 1} "
+        raise NonFiniteValues(f"{where}: the map gives {float(values[i, j])!r} for output {ett.outputs[j]} at row {i + 1} "
                               f"({len(bad)} non-finite value(s)); the deviations there are too large for the "
                               "polynomial (overflow): give points within the map's range")
     return values

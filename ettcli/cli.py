@@ -50,6 +50,8 @@ def usage_error_line(exc, args) -> str:
     """A click usage error as one line: ``ett: error: FLAG: what was wrong; the fix``."""
     ctx = getattr(exc, "ctx", None)
     cmd = ctx.command_path if ctx is not None else "ett"
+    if ctx is None:  # an option's missing value: name the command from the arguments
+        cmd = next((f"ett {a}" for a in args if a in app_commands()), "ett")
     see = f"see '{cmd} --help'"
     msg = " ".join(str(exc.message).split())
     if isinstance(exc, _click_exc.MissingParameter) and exc.param is not None:
@@ -70,6 +72,11 @@ def usage_error_line(exc, args) -> str:
     else:
         text = f"{msg.rstrip('.')}; {see}"
     return "ett: error: " + " ".join(text.split())
+
+
+def app_commands() -> list[str]:
+    """The names of ett's commands."""
+    return [c.name or c.callback.__name__ for c in app.registered_commands]
 
 
 class EttGroup(TyperGroup):
@@ -445,9 +452,9 @@ def _check_argument_order(case_file: Path, file: str) -> None:
 
     if not _is_hdf5(case_file):
         return
-    if file != "-" and (Path(file).suffix.lower() in (".yaml", ".yml") or not _is_hdf5(file)):
-        raise InputError("CASE", f"{str(case_file)!r} is an HDF5 file and FILE {file!r} is not: the arguments look "
-                                 f"swapped; the case comes first: ett validate {file} {case_file}")
+    if file != "-" and Path(file).suffix.lower() in (".yaml", ".yml") and not _is_hdf5(file):
+        raise InputError("CASE", f"{str(case_file)!r} is an HDF5 file and FILE {file!r} a YAML file: the arguments "
+                                 f"look swapped; the case comes first: ett validate {file} {case_file}")
     raise InputError("CASE", f"{str(case_file)!r} is an HDF5 file, not a case YAML; give the case first: "
                              "ett validate CASE.yaml FILE.h5")
 
@@ -478,6 +485,10 @@ def train(
             from ._errors import InputError
 
             raise InputError("--output", "this training fits physical parameters only; there are no weights to write")
+        if not resume:
+            from ._atomic import declare
+
+            declare(output, force, "--output")
         override_weights(case, [f"{net}={output}"], flag="--output")
     result = run(case, force=force, resume=resume, progress=reporter, cache=_cache(case, cache_dir, no_cache),
                  epochs=epochs)
