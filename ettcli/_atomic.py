@@ -53,7 +53,7 @@ class _Session:
 
     def __init__(self):
         self.outputs: dict[Path, str] = {}  # declared output -> its flag, e.g. "--json-file"
-        self.dirs: dict[Path, bool] = {}  # declared output directories -> existed before the command
+        self.missing: set[Path] = set()  # directories of declared outputs that did not exist when declared
         self.staging = False
         self.staged: list[tuple[Path, Path]] = []  # (temporary, target)
         self.made: list[Path] = []  # directories created for staged outputs
@@ -106,11 +106,20 @@ def check_writable(path: Path, force: bool, flag: str = "--force", option: str |
         raise OutputExists(f"{label}: exists; pass {flag} to overwrite it, or choose another output path")
 
 
+def _note_missing(directory: Path) -> None:
+    d = _key(directory)
+    while not d.exists() and d != d.parent:
+        _session.missing.add(d)
+        d = d.parent
+
+
 def declare(path: Path, force: bool, option: str, flag: str = "--force") -> Path:
-    """Check ``path`` now (:func:`check_writable`) and mark it an output of this command."""
+    """Check ``path`` now (:func:`check_writable`) and mark it an output of this command;
+    directories it needs that do not exist yet are removed again if the command fails."""
     path = Path(path)
     check_writable(path, force, flag, option)
     _session.outputs[_key(path)] = option
+    _note_missing(path.parent)
     return path
 
 
@@ -120,7 +129,6 @@ def declare_dir(path: Path, names, force: bool, option: str, flag: str = "--forc
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise OutputExists(f"{option} {path}: is a file; give a directory for the outputs")
-    _session.dirs.setdefault(_key(path), path.is_dir())
     for name in names:
         declare(path / name, force, option, flag)
     return path
@@ -187,7 +195,7 @@ def atomic_path(path: Path, force: bool = False, flag: str = "--force"):
             _remove_dirs(made)
 
     if staged:
-        _session.made.extend(made)
+        _session.made.extend(_key(m) for m in made)
     try:
         yield tmp
         umask = os.umask(0)
@@ -214,28 +222,29 @@ def _discard_staged() -> None:
         with contextlib.suppress(OSError):
             tmp.unlink()
     _session.staged.clear()
-    _remove_dirs(_session.made + [d for d, existed in _session.dirs.items() if not existed])
+    _remove_dirs(set(_session.made) | _session.missing)
     _session.made.clear()
 
 
 def _commit() -> None:
-    staged, _session.staged = _session.staged, []
+    """Rename every staged temporary onto its target, in order. What is not renamed stays in
+    the staged list (the caller removes it), so an error or interrupt here leaves complete
+    outputs and no temporaries; :func:`written` says which outputs were committed."""
     masked = threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask")
-    if masked:  # a Ctrl-C during the renames is delivered after them, with every output complete
+    if masked:  # a real Ctrl-C during the renames is delivered after them, with every output complete
         old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        for i, (tmp, target) in enumerate(staged):
+        while _session.staged:
+            tmp, target = _session.staged[0]
             try:
                 os.replace(tmp, target)
             except OSError as exc:
-                for t, _ in staged[i:]:
-                    with contextlib.suppress(OSError):
-                        t.unlink()
                 err = _write_error(target, exc)
                 done = ", ".join(str(p) for p in _session.written)
-                missing = ", ".join(str(p) for _, p in staged[i:])
+                missing = ", ".join(str(p) for _, p in _session.staged)
                 raise OutputWriteError(f"{err}; written: {done or 'nothing'}; not written: {missing}",
                                        err.exit_code) from None
+            _session.staged.pop(0)
             _session.written.append(target)
     finally:
         if masked:
@@ -260,6 +269,7 @@ def transaction():
         _discard_staged()
         raise
     _session.made.clear()
+    _session.missing.clear()
 
 
 def write_bytes_atomic(path: Path, data: bytes, force: bool = False, flag: str = "--force") -> None:

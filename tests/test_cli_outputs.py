@@ -1,0 +1,219 @@
+"""Outputs of the CLI under failure: interrupts (all of validate's outputs or none), a full
+disk and unwritable paths (one line naming the output), a closed stdout pipe (a quiet exit),
+and out-of-memory messages that name the setting that sized the allocation."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+import h5py
+import pytest
+import yaml
+
+from cli_harness import assert_one_line_error, run
+from conftest import harmonic
+
+FIXTURE = pathlib.Path(__file__).resolve().parent / "data" / "ett_format_v1.h5"
+
+
+@pytest.fixture(scope="module")
+def case_and_map(tmp_path_factory):
+    d = tmp_path_factory.mktemp("outputs")
+    case = harmonic(uncertainty={"x": {"distribution": "normal", "std": 0.01},
+                                 "v": {"distribution": "uniform", "half_width": 0.02}})
+    (d / "case.yaml").write_text(yaml.safe_dump(case, sort_keys=False))
+    assert run("expand", d / "case.yaml", "-o", d / "map.h5", "-q").exit_code == 0
+    return d / "case.yaml", d / "map.h5"
+
+
+def _validate_args(case_and_map, out):
+    case, m = case_and_map
+    # --no-cache: no integrator cache entry is written, so the only renames are the outputs'
+    return ["validate", case, m, "-n", 40, "-q", "--no-cache", "--plots", out / "figs", "--save-samples",
+            out / "s.h5", "--json-file", out / "r.json"]
+
+
+def _everything_under(path: pathlib.Path) -> list:
+    return sorted(str(p) for p in path.rglob("*")) if path.exists() else []
+
+
+def test_validate_writes_all_outputs_at_the_end(case_and_map, tmp_path):
+    out = tmp_path / "new" / "out"  # directories that do not exist yet are created
+    r = run(*_validate_args(case_and_map, out))
+    assert r.exit_code == 0, r.output
+    names = {p.name for p in out.rglob("*")}
+    assert {"s.h5", "r.json", "histograms.png", "event_states.png", "trajectory.png", "error_vs_distance.png",
+            "event_time.png"} <= names
+    assert not [n for n in names if n.startswith(".")], names  # no temporaries
+    assert json.loads((out / "r.json").read_text())["samples"] == 40
+
+
+def _raise_interrupt(*a, **k):
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("stage", [
+    "ettcli._validate.simulate",            # during the Monte Carlo: nothing staged yet
+    "ettcli._validate.save_samples",        # writing the samples file
+    "ettcli._plots.error_vs_distance",      # samples and three figures staged
+    "ettcli._plots.event_time",             # the last figure
+    "ettcli._report.validate_table",        # everything staged, the JSON file too
+])
+def test_interrupted_validate_writes_nothing(case_and_map, tmp_path, monkeypatch, stage):
+    monkeypatch.setattr(stage, _raise_interrupt)
+    out = tmp_path / "out"
+    r = run(*_validate_args(case_and_map, out))
+    assert r.exit_code == 130, r.output
+    assert r.stderr.strip().splitlines()[-1] == "ett: interrupted; no output was written"
+    assert _everything_under(tmp_path) == [], _everything_under(tmp_path)  # no output, no temporary, no directory
+
+
+def test_interrupted_validate_keeps_earlier_files_and_its_own_folder(case_and_map, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    (out / "figs").mkdir(parents=True)
+    (out / "notes.txt").write_text("mine")
+    monkeypatch.setattr("ettcli._plots.event_time", _raise_interrupt)
+    r = run(*_validate_args(case_and_map, out))
+    assert r.exit_code == 130
+    assert _everything_under(tmp_path) == [str(out), str(out / "figs"), str(out / "notes.txt")]
+
+
+def test_interrupt_during_the_commit_says_what_was_written(case_and_map, tmp_path, monkeypatch):
+    import ettcli._atomic as A
+
+    real, calls = os.replace, []
+
+    def replace(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:  # the second rename of the commit
+            raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(A.os, "replace", replace)
+    out = tmp_path / "out"
+    r = run(*_validate_args(case_and_map, out))
+    assert r.exit_code == 130
+    first = pathlib.Path(calls[0])
+    line = r.stderr.strip().splitlines()[-1]
+    assert line == f"ett: interrupted; these outputs were written before it, complete: {first}; nothing else was written"
+    left = [p for p in out.rglob("*") if p.is_file()]
+    assert left == [first]  # the one committed file, complete; no temporaries
+    if first.suffix == ".h5":
+        with h5py.File(first) as f:
+            assert f["deviations"].shape == (40, 3)  # variables x, v, k
+
+
+# ---- disk full and unwritable outputs (simulated: the tests cannot fill a disk) ----
+
+def _enospc(self, data):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+@pytest.mark.parametrize("cmd", ["expand", "propagate", "eval"])
+def test_disk_full_is_one_line_naming_the_output(cmd, case_and_map, tmp_path, monkeypatch):
+    case, m = case_and_map
+    (tmp_path / "p.csv").write_text("x,v,k\n0,0,0\n")
+    args, out, flag = {
+        "expand": (["expand", case, "-o", tmp_path / "o.h5", "-q"], tmp_path / "o.h5", "--output"),
+        "propagate": (["propagate", m, "-q", "--json-file", tmp_path / "r.json"], tmp_path / "r.json", "--json-file"),
+        "eval": (["eval", m, tmp_path / "p.csv", "-o", tmp_path / "o.npy"], tmp_path / "o.npy", "--output"),
+    }[cmd]
+    monkeypatch.setattr(pathlib.Path, "write_bytes", _enospc)
+    r = run(*args)
+    assert_one_line_error(r, 74, flag, str(out), "disk is full", "No space left on device")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.csv"]  # nothing written, no temporary
+
+
+@pytest.mark.parametrize("where,err,code,words", [
+    ("mkstemp", errno.EROFS, 2, ["read-only file system", "writable disk"]),
+    ("mkstemp", errno.EACCES, 2, ["permission denied", "you can write"]),
+    ("replace", errno.EACCES, 2, ["permission denied"]),
+    ("replace", errno.EIO, 74, ["could not write it", "check the path and the disk"]),
+])
+def test_unwritable_outputs_are_one_line(where, err, code, words, case_and_map, tmp_path, monkeypatch):
+    import ettcli._atomic as A
+
+    def fail(*a, **k):
+        raise OSError(err, os.strerror(err))
+
+    if where == "mkstemp":
+        monkeypatch.setattr(A.tempfile, "mkstemp", fail)
+    else:
+        monkeypatch.setattr(A.os, "replace", fail)
+    out = tmp_path / "r.json"
+    r = run("propagate", case_and_map[1], "-q", "--json-file", out)
+    assert_one_line_error(r, code, "--json-file", str(out), *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_output_directory_that_cannot_be_written_is_refused_before_work(case_and_map, tmp_path, monkeypatch):
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: False if pathlib.Path(p) == tmp_path else real(p, mode))
+    r = run("propagate", case_and_map[1], "-q", "--json-file", tmp_path / "r.json")
+    assert_one_line_error(r, 2, "--json-file", "cannot write in directory", str(tmp_path))
+    assert "exact moments" not in r.stderr
+
+
+# ---- a closed stdout: quiet, like other Unix tools ----
+
+ENV = dict(os.environ, ETT_CACHE_DIR=tempfile.mkdtemp(prefix="ett-pipe-cache-"))
+
+
+@pytest.mark.parametrize("args", [["propagate", str(FIXTURE), "--json", "-q"], ["info", str(FIXTURE)],
+                                  ["eval", str(FIXTURE), "POINTS", "-o", "-"]])
+def test_closed_stdout_exits_quietly(args, tmp_path):
+    """The reader closes the pipe before ett writes (ett needs ~1 s to start): the write
+    fails with EPIPE every time. Exit 141 (128 + SIGPIPE) is what a shell reports for
+    `yes | head -1`'s writer, so `set -o pipefail` scripts see ett like any other tool."""
+    pts = tmp_path / "p.npy"
+    import numpy as np
+
+    np.save(pts, np.zeros((5000, 3)))
+    args = [str(pts) if a == "POINTS" else a for a in args]
+    p = subprocess.Popen([sys.executable, "-m", "ettcli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         env=ENV)
+    p.stdout.close()
+    err = p.stderr.read()
+    assert p.wait(timeout=120) == 141 and err == b"", err
+
+
+def test_head_in_a_shell_pipe(tmp_path):
+    """`ett ... | head -c1`: the first byte arrives, ett exits 0 (its output fitted the pipe
+    before head closed it) or 141 (it did not), and prints nothing on stderr."""
+    script = (f"set -o pipefail; {sys.executable} -m ettcli propagate {FIXTURE} --json -q 2>{tmp_path}/err "
+              f"| head -c1 > {tmp_path}/first; echo ${{PIPESTATUS[0]}} > {tmp_path}/rc")
+    subprocess.run(["bash", "-c", script], env=ENV, timeout=120, check=False)
+    assert (tmp_path / "first").read_bytes() == b"{"
+    assert int((tmp_path / "rc").read_text()) in (0, 141)
+    assert (tmp_path / "err").read_bytes() == b""
+
+
+# ---- out of memory: the fix fits the stage that ran out ----
+
+def test_too_many_samples_is_named_as_the_cause(case_and_map):
+    # 1e13 samples of 2 variables need 160 TB: numpy's allocation fails at once (a real MemoryError)
+    r = run("propagate", case_and_map[1], "-q", "--prob", "x < 0.7", "--samples", 10**13)
+    line = assert_one_line_error(r, 3, "out of memory", "while sampling", "--samples", "settings.propagate.samples")
+    assert "order" not in line
+    case, m = case_and_map
+    r = run("validate", case, m, "-q", "-n", 10**13)
+    assert_one_line_error(r, 3, "out of memory", "--samples", "settings.validate.samples")
+
+
+def test_memory_in_the_expansion_or_the_moments_names_the_order(case_and_map, tmp_path, monkeypatch):
+    def oom(*a, **k):
+        raise MemoryError
+
+    monkeypatch.setattr("ettcli._expansion.make_flow", oom)
+    r = run("expand", case_and_map[0], "-o", tmp_path / "o.h5", "-q")
+    line = assert_one_line_error(r, 3, "out of memory while expanding", "expansion.order", "expansion.variables")
+    assert "--samples" not in line
+    monkeypatch.setattr("ettcli._moments.to_latent", oom)
+    r = run("propagate", case_and_map[1], "-q", "--max-moment", 8)
+    assert_one_line_error(r, 3, "out of memory while computing the exact moments", "--max-moment")
