@@ -168,7 +168,7 @@ def _silence_stdout() -> None:
 #: (first match in this order), so the fix names the setting that sized the allocation.
 _MEMORY_CAUSES = (
     (("ettcli._moments.", "ettcli._trust."),
-     "while computing the exact moments; lower --max-moment, or expand at a lower order or in fewer variables"),
+     "while computing the exact moments; {maxm}expand at a lower order or in fewer variables"),
     (("ettcli._montecarlo.", "ettcli._distributions.", "ettcli._statistics.", "ettcli._propagate.sample_outputs",
       "ettcli._propagate.summarize_samples", "ettcli._validate.validate", "ettcli._validate.simulate_segmented"),
      "while sampling; lower --samples (default: settings.{cmd}.samples)"),
@@ -188,7 +188,7 @@ def _memory_fix(exc: BaseException, command: str) -> str:
               for f, _ in traceback.walk_tb(exc.__traceback__)]
     for prefixes, fix in _MEMORY_CAUSES:
         if any(fr.startswith(prefixes) for fr in frames):
-            return fix.format(cmd=command)
+            return fix.format(cmd=command, maxm="lower --max-moment, or " if command == "propagate" else "")
     return f"in 'ett {command}'; free memory or make the problem smaller"
 
 
