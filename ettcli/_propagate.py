@@ -36,6 +36,9 @@ def load_uncertainty(ett: EttMap, path: str | None) -> tuple[dict, str]:
             data = yaml.safe_load(p.read_text())
         except FileNotFoundError:
             raise InputError("--uncertainty", f"file {str(p)!r} not found") from None
+        except (IsADirectoryError, UnicodeDecodeError, PermissionError) as exc:
+            raise InputError("--uncertainty", f"{str(p)!r} cannot be read as a YAML text file ({type(exc).__name__}); "
+                                              "give a YAML file mapping variables to distributions") from None
         except yaml.YAMLError as exc:
             raise InputError(where.rstrip(":"), f"not valid YAML ({getattr(exc, 'problem', exc)}); fix the syntax") from None
         unc = validate_uncertainty(data, where)

@@ -55,6 +55,7 @@ def work(tmp_path_factory):
     np.save(d / "nan.npy", np.array([[0.0, np.nan, 0.0]]))
     np.save(d / "norows.npy", np.zeros((0, 3)))
     (d / "garbage.npy").write_bytes(b"not an npy file at all")
+    (d / "binary.bin").write_bytes(b"\xff\xfe\x00binary")
     with h5py.File(d / "nopoints.h5", "w") as f:
         f["pts"] = np.zeros((2, 3))
     with h5py.File(d / "cols.h5", "w") as f:
@@ -88,6 +89,8 @@ ROWS = [
     ("eval {map}", 2, ["POINTS", "missing argument"]),
     ("eval {map} {d}/ok.csv", 2, ["--output", "missing option"]),
     ("frobnicate", 2, ["frobnicate", "the commands are", "expand", "validate"]),
+    ("propagate {map} --uncertainty {d}/adir", 2, ["--uncertainty", "adir", "cannot be read as a YAML text file"]),
+    ("propagate {map} --uncertainty {d}/binary.bin", 2, ["--uncertainty", "cannot be read as a YAML text file"]),
     # outputs: checked before any work; an existing file needs --force
     ("expand {case} -o {d}/existing.h5", 2, ["--output", "existing.h5", "exists", "--force"]),
     ("expand {case} -o {d}/afile/o.h5", 2, ["--output", "afile", "is a file, not a directory"]),
