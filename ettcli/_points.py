@@ -46,7 +46,7 @@ def output_format(path: str) -> str:
 
 def _check_array(a, variables: list[str], where: str) -> np.ndarray:
     if a.dtype.kind not in "fiu":
-        what = {"b": "booleans", "c": "complex numbers", "O": "Python objects", "U": "strings", "S": "bytes"}
+        what = {"b": "booleans", "c": "complex numbers", "O": "strings or Python objects", "U": "strings", "S": "bytes"}
         raise InputError(where, f"holds {what.get(a.dtype.kind, a.dtype.str)} (dtype {a.dtype}); the points must be "
                                 "real numbers (float or integer)")
     if a.ndim != 2:
@@ -141,7 +141,10 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
         except OSError:
             raise InputError(where, "is not an HDF5 file; write the points as dataset 'points'") from None
         with f:
-            if "points" not in f or not isinstance(f["points"], h5py.Dataset):
+            if "points" in f and not isinstance(f["points"], h5py.Dataset):
+                raise InputError(where, "/points is a group, not a dataset; store the points as a 2-D dataset "
+                                        f"/points, shape (N, {len(variables)})")
+            if "points" not in f:
                 raise InputError(where, f"has no dataset 'points' (it has: {', '.join(f) or 'nothing'}); store the "
                                         f"points as /points, shape (N, {len(variables)})")
             raw = f["points"][()]

@@ -63,6 +63,10 @@ def work(tmp_path_factory):
     with h5py.File(d / "badnames.h5", "w") as f:
         f["points"] = np.zeros((2, 3))
         f.create_dataset("variables", data=np.array(["x", "v", "q"], dtype=h5py.string_dtype()))
+    with h5py.File(d / "group.h5", "w") as f:
+        f.create_group("points")
+    with h5py.File(d / "strings.h5", "w") as f:
+        f["points"] = [[b"a", b"b", b"c"]]
     (d / "points.txt").write_text("x,v,k\n0,0,0\n")
     return d
 
@@ -135,6 +139,8 @@ ROWS = [
     ("eval {map} {d}/nopoints.h5 -o {d}/o.csv", 2, ["no dataset 'points'", "pts"]),
     ("eval {map} {d}/cols.h5 -o {d}/o.csv", 2, ["/points", "4 columns", "3 variables"]),
     ("eval {map} {d}/badnames.h5 -o {d}/o.csv", 2, ["'q'", "not a variable"]),
+    ("eval {map} {d}/group.h5 -o {d}/o.csv", 2, ["/points is a group, not a dataset"]),
+    ("eval {map} {d}/strings.h5 -o {d}/o.csv", 2, ["/points", "strings", "real numbers"]),
     ("eval {map} {d}/points.txt -o {d}/o.csv", 2, ["POINTS", "'.txt'", ".csv, .npy, .h5"]),
     ("eval {map} {d}/nothere.csv -o {d}/o.csv", 2, ["nothere.csv", "not found"]),
     ("eval {map} {d}/case.yaml -o {d}/o.csv", 2, ["POINTS", "'.yaml'"]),
