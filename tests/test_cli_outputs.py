@@ -217,3 +217,28 @@ def test_memory_in_the_expansion_or_the_moments_names_the_order(case_and_map, tm
     monkeypatch.setattr("ettcli._moments.to_latent", oom)
     r = run("propagate", case_and_map[1], "-q", "--max-moment", 8)
     assert_one_line_error(r, 3, "out of memory while computing the exact moments", "--max-moment")
+
+
+def test_a_real_ctrl_c_during_the_monte_carlo_leaves_nothing(case_and_map, tmp_path):
+    """SIGINT, as a terminal's Ctrl-C sends it, one second into a Monte Carlo that needs
+    about 30 s (2e6 samples; 2e5 take ~3 s here): exit 130 and no output, no folder."""
+    import signal
+
+    case, m = case_and_map
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "ettcli", "validate", str(case), str(m), "-n", "2000000", "--plots",
+                          str(out / "figs"), "--json-file", str(out / "r.json"), "--save-samples", str(out / "s.h5")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    seen = ""
+    while "building the system" not in seen:  # the Monte Carlo starts right after this line
+        line = p.stderr.readline()
+        assert line, f"ett ended early: {seen}"
+        seen += line
+    import time
+
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "ett: interrupted; no output was written"
+    assert not out.exists() and list(tmp_path.iterdir()) == []
