@@ -166,7 +166,8 @@ ENV = dict(os.environ, ETT_CACHE_DIR=tempfile.mkdtemp(prefix="ett-pipe-cache-"))
 
 
 @pytest.mark.parametrize("args", [["propagate", str(FIXTURE), "--json", "-q"], ["info", str(FIXTURE)],
-                                  ["eval", str(FIXTURE), "POINTS", "-o", "-"]])
+                                  ["eval", str(FIXTURE), "POINTS", "-o", "-"],
+                                  ["expand", str(FIXTURE.parent / "harmonic_v1.yaml"), "-o", "-", "-q"]])
 def test_closed_stdout_exits_quietly(args, tmp_path):
     """The reader closes the pipe before ett writes (ett needs ~1 s to start): the write
     fails with EPIPE every time. Exit 141 (128 + SIGPIPE) is what a shell reports for
