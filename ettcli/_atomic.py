@@ -180,10 +180,12 @@ def atomic_path(path: Path, force: bool = False, flag: str = "--force"):
     path = Path(path)
     check_writable(path, force, flag)
     staged = _session.staging and _key(path) in _session.outputs
+    made: list[Path] = []
     try:
         made = _make_parents(path.parent)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as exc:
+        _remove_dirs(made)
         raise _write_error(path, exc) from None
     os.close(fd)
     tmp = Path(tmp)

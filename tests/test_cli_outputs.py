@@ -146,7 +146,7 @@ def test_unwritable_outputs_are_one_line(where, err, code, words, case_and_map, 
         monkeypatch.setattr(A.tempfile, "mkstemp", fail)
     else:
         monkeypatch.setattr(A.os, "replace", fail)
-    out = tmp_path / "r.json"
+    out = tmp_path / "new" / "r.json"  # its folder is created for it, and removed again
     r = run("propagate", case_and_map[1], "-q", "--json-file", out)
     assert_one_line_error(r, code, "--json-file", str(out), *words)
     assert list(tmp_path.iterdir()) == []
