@@ -76,7 +76,7 @@ class PropagateSettings(Strict):
 
 
 class ValidateSettings(Strict):
-    samples: int = Field(10_000, ge=1)
+    samples: int = Field(10_000, ge=2)  # a standard deviation needs two
     batch_size: int = Field(8, ge=1, le=64)
     threads: Optional[int] = Field(None, ge=1)
     plot_axes: Optional[list[str]] = Field(None, min_length=2, max_length=3)

@@ -89,6 +89,31 @@ def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | No
         tmp.write_bytes(data)
 
 
+def _real(data, name: str, where: str) -> np.ndarray:
+    """A dataset that must hold real numbers (float or integer dtype; not strings, booleans or complex)."""
+    a = np.asarray(data)
+    if a.dtype.kind not in "fiu":
+        raise FileFormatError(f"{where}: {name} must hold real numbers, got dtype {a.dtype}; rewrite the file with "
+                              "'ett expand'")
+    return a.astype(np.float64)
+
+
+def _int_attr(attrs, name: str, where: str, default=None) -> int:
+    """A root attribute that must be an integer (an int, or an integral float): else a FileFormatError."""
+    if name not in attrs:
+        if default is not None:
+            return default
+        raise FileFormatError(f"{where}: malformed ETT file (missing root attribute {name!r}); rewrite it with "
+                              "'ett expand'")
+    v = attrs[name]
+    v = v.item() if isinstance(v, np.generic) else v
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer, float, np.floating)) or \
+            not np.isfinite(v) or float(v) != int(v):
+        raise FileFormatError(f"{where}: root attribute {name} = {v!r} is not an integer; rewrite the file with "
+                              "'ett expand'")
+    return int(v)
+
+
 def read_ett(path: str | Path, where: str | None = None) -> EttMap:
     """Read an ETT file (``"-"``: from stdin). Raises :class:`FileFormatError` if it is not one."""
     import h5py
@@ -113,7 +138,7 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
         if fmt != FORMAT:
             raise FileFormatError(f"{where}: not an ETT file (root attribute format = {fmt!r}, expected 'ett'); "
                                   "give a file written by 'ett expand'")
-        version = int(f.attrs.get("format_version", -1))
+        version = _int_attr(f.attrs, "format_version", where, -1)
         if version > FORMAT_VERSION:
             raise FileFormatError(f"{where}: ETT format version {version} is newer than this ett reads "
                                   f"({FORMAT_VERSION}); upgrade ettcli")
@@ -122,7 +147,10 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
         try:
             variables = [v.decode() if isinstance(v, bytes) else str(v) for v in f["variables"][()]]
             outputs = [v.decode() if isinstance(v, bytes) else str(v) for v in f["outputs"][()]]
-            order = int(f.attrs["order"])
+            order = _int_attr(f.attrs, "order", where)
+            if not 1 <= order <= 32:
+                raise FileFormatError(f"{where}: root attribute order = {order} is not an expansion order (1..32); "
+                                      "rewrite the file with 'ett expand'")
             raw_exps = np.asarray(f["exponents"][()])
             if raw_exps.dtype.kind not in "iu":  # a float (or other) dataset: exact integers only
                 ok = (raw_exps.dtype.kind == "f" and np.all(np.isfinite(raw_exps))
@@ -131,9 +159,9 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
                     raise FileFormatError(f"{where}: /exponents must hold integers, got dtype {raw_exps.dtype} with "
                                           "non-integral or non-finite entries; rewrite the file with 'ett expand'")
             exps = raw_exps.astype(np.int64)
-            coeffs = f["coefficients"][()].astype(np.float64)
-            nin = f["nominal/inputs"][()]
-            nout = f["nominal/outputs"][()]
+            coeffs = _real(f["coefficients"][()], "/coefficients", where)
+            nin = _real(f["nominal/inputs"][()], "/nominal/inputs", where)
+            nout = _real(f["nominal/outputs"][()], "/nominal/outputs", where)
             kind = str(f.attrs["kind"])
             unc = None
             if "uncertainty" in f:
@@ -159,6 +187,9 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
                     "coefficients": f["boundary/coefficients"][()].astype(np.float64)}
         except KeyError as exc:
             raise FileFormatError(f"{where}: malformed ETT file (missing {exc}); rewrite it with 'ett expand'") from None
+        except (ValueError, TypeError, AttributeError, UnicodeDecodeError) as exc:  # a dataset of the wrong type
+            raise FileFormatError(f"{where}: malformed ETT file ({type(exc).__name__}: {' '.join(str(exc).split())}); "
+                                  "rewrite it with 'ett expand'") from None
     b = basis(len(variables), order)
     if exps.shape != b.exponents.shape or not np.array_equal(exps, b.exponents):
         # a writer may order terms differently: reorder to ett's graded order

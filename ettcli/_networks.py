@@ -54,8 +54,8 @@ _KIND_NAMES = {"c": "complex numbers", "b": "booleans", "S": "byte strings", "U"
                "V": "a compound type", "M": "dates", "m": "time spans"}
 
 
-def _check_layers(spec: NetworkSpec, layers, where: str):
-    """Check count, shapes, dtypes and finiteness of ``[(W0, b0), ...]``."""
+def _check_layers(spec: NetworkSpec, layers, where: str, source: str = ""):
+    """Check count, shapes, dtypes and finiteness of ``[(W0, b0), ...]`` (read from ``source``)."""
     shapes = layer_shapes(spec)
     if len(layers) != len(shapes):
         raise InputError(where, f"has {len(layers)} layers, the network {len(spec.inputs)}->{spec.hidden}->"
@@ -69,8 +69,11 @@ def _check_layers(spec: NetworkSpec, layers, where: str):
                                     f"(out, in)); check 'inputs', 'hidden' and 'outputs'")
         if b.shape != (o,):
             raise InputError(where, f"layer {i}: b{i} has shape {b.shape}, expected {(o,)}")
-        if not (np.isfinite(W).all() and np.isfinite(b).all()):
-            raise InputError(where, f"layer {i}: weights contain non-finite values")
+        for name, arr in ((f"W{i}", W), (f"b{i}", b)):
+            bad = int(np.count_nonzero(~np.isfinite(arr)))
+            if bad:
+                raise InputError(where, f"{source + ': ' if source else ''}layer {i}: {name} has {bad} non-finite "
+                                        f"value(s) (NaN or inf) of {arr.size}; retrain the network or fix the file")
         out.append((W, b))
     return out
 
@@ -134,7 +137,7 @@ def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.nda
     else:
         raise InputError(where, f"weights file {str(path)!r} has suffix {suffix!r}; use .h5 (datasets W0, b0, ...) "
                                 "or .pt (a torch state_dict)")
-    return _check_layers(spec, layers, where)
+    return _check_layers(spec, layers, where, str(path))
 
 
 def save_weights(path: Path, layers, attrs: dict | None = None) -> None:

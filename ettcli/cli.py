@@ -316,7 +316,7 @@ QUANT = typer.Option(None, "--quantiles", help="Quantiles of an expression of th
 LEVELS = typer.Option(None, "--levels", help="Quantile levels, comma-separated (default 0.1,0.5,0.9).")
 UNC = typer.Option(None, "--uncertainty", "-u", help="YAML file mapping variables to distributions (default: the "
                                                      "file's /uncertainty).")
-SEED = typer.Option(None, "--seed", help="Seed of the random draws (default: settings.seed).")
+SEED = typer.Option(None, "--seed", min=0, help="Seed of the random draws (default: settings.seed).")
 JSON = typer.Option(False, "--json", help="Print the results as JSON.")
 JSON_FILE = typer.Option(None, "--json-file", help="Also write the JSON results to this file (the table still "
                                                    "goes to stdout); an existing file needs --force.")
@@ -372,7 +372,7 @@ def validate(
     case_file: Path = typer.Argument(..., metavar="CASE", help="Case YAML file the ETT file was expanded from."),
     file: str = typer.Argument(..., metavar="FILE", help="ETT file, or '-' for stdin."),
     uncertainty: Optional[Path] = UNC,
-    samples: Optional[int] = typer.Option(None, "--samples", "-n", min=1,
+    samples: Optional[int] = typer.Option(None, "--samples", "-n", min=2,
                                           help="Monte Carlo samples (default: settings.validate.samples)."),
     seed: Optional[int] = SEED,
     prob: Optional[list[str]] = PROB,

@@ -117,7 +117,20 @@ ROWS = [
         "pinned_outputs", '["nope"]'))], []), 2, ["pinned_outputs", "nope"]),
     ("nan weights", lambda t: (["expand", CASES / "siren_lander" / "case.yaml", "-o", t / "o.h5",
                                 "--weights", f"u={_nan_weights(t)}"], [t / "o.h5"]),
-     2, ["weights", "non-finite", "layer 1"]),
+     2, ["weights", "non-finite", "layer 1", "u_nan.h5", "W1", "1 non-finite value(s)"]),
+    # --- malformed root attributes: one-line format errors, not internal errors
+    ("order not an integer", lambda t: (["propagate", _ett(t, "a.h5", lambda f: f.attrs.__setitem__("order", "four"))],
+                                        []), 2, ["a.h5", "root attribute order = 'four'", "not an integer"]),
+    ("order fractional", lambda t: (["propagate", _ett(t, "a.h5", lambda f: f.attrs.__setitem__("order", 3.5))], []),
+     2, ["root attribute order = 3.5", "not an integer"]),
+    ("order boolean", lambda t: (["propagate", _ett(t, "a.h5", lambda f: f.attrs.__setitem__("order", True))], []),
+     2, ["root attribute order = True", "not an integer"]),
+    ("order zero", lambda t: (["propagate", _ett(t, "a.h5", lambda f: f.attrs.__setitem__("order", 0))], []),
+     2, ["root attribute order = 0", "not an expansion order"]),
+    ("format_version text", lambda t: (["propagate", _ett(t, "a.h5", lambda f: f.attrs.__setitem__(
+        "format_version", "x"))], []), 2, ["root attribute format_version = 'x'"]),
+    ("coefficients of strings", lambda t: (["propagate", _ett(t, "a.h5", _set("coefficients", lambda a: a.astype(
+        "S8")))], []), 2, ["a.h5", "/coefficients must hold real numbers", "|S8"]),
     # --- non-finite values in a case or an uncertainty file
     ("inf initial state", lambda t: (["expand", _case(t, "c.yaml", initial_state={"x": math.inf, "v": 1.1}),
                                       "-o", t / "o.h5"], [t / "o.h5"]), 2, ["initial_state.x", "inf", "finite"]),

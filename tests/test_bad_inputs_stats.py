@@ -26,7 +26,7 @@ ROWS = [  # (settings.validate.max_miss_fraction or extra flags, exit code, word
     ({"max_miss_fraction": "a lot"}, 2, ["settings.validate.max_miss_fraction", "valid number", "'a lot'"]),
     ({"max_miss_fraction": float("nan")}, 2, ["settings.validate.max_miss_fraction", "finite", "nan"]),
     ({"max_miss_fraction": float("inf")}, 2, ["settings.validate.max_miss_fraction", "finite", "inf"]),
-    ({"max_miss_fraction": True}, 2, ["settings.validate.max_miss_fraction", "valid number", "True"]),
+    ({"max_miss_fraction": True}, 2, ["settings.validate.max_miss_fraction", "expected a number", "got true"]),
     ({"max_miss_fraction": None}, 2, ["settings.validate.max_miss_fraction", "valid number", "None"]),
     ({"max_miss_fraction": [0.1]}, 2, ["settings.validate.max_miss_fraction", "[0.1]"]),
     (["--levels", "0.5,1"], 2, ["--levels", "'0.5,1'", "strictly between 0 and 1"]),

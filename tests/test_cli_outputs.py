@@ -231,7 +231,9 @@ def test_a_real_ctrl_c_during_the_monte_carlo_leaves_nothing(case_and_map, tmp_p
     out = tmp_path / "out"
     p = subprocess.Popen([sys.executable, "-m", "ettcli", "validate", str(case), str(m), "-n", "2000000", "--plots",
                           str(out / "figs"), "--json-file", str(out / "r.json"), "--save-samples", str(out / "s.h5")],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+                         # a shell's background job inherits SIGINT ignored; a terminal's ett would not
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     seen = ""
     while "building the system" not in seen:  # the Monte Carlo starts right after this line
         line = p.stderr.readline()
