@@ -34,6 +34,13 @@ validate:
   plot_unit: ""          # the unit of the scaled deviations
   max_miss_fraction: 0.001  # more samples than this missing the event: results printed, then exit 3
 
+splitting:               # automatic domain splitting (ett expand --split TOL; docs/ett-format.md)
+  tolerance: null        # null: a single map; a number: split until each box's error estimate meets it
+  mode: relative         # relative: TOL x each output's std; absolute: TOL in the output's units
+  max_depth: 12          # halvings of one box at most; a box there still above TOL is an error
+  max_boxes: 256         # sub-domains at most
+  k_sigma: null          # normal inputs are split over +-K sigma; null: smallest K with tail mass <= 1e-10
+
 training:                # defaults of a case's `training:` block (ett train)
   epochs: 1000
   batch_size: 16         # observation pairs (trajectory) or samples (cloning) per step

@@ -87,6 +87,16 @@ class ValidateSettings(Strict):
     max_miss_fraction: float = Field(1e-3, ge=0, le=1, strict=True, allow_inf_nan=False)
 
 
+class SplitSettings(Strict):
+    """``settings.splitting``: automatic domain splitting (``ett expand --split``; ettcli._splitting)."""
+
+    tolerance: Optional[float] = Field(None, gt=0)  # null: no splitting
+    mode: Literal["relative", "absolute"] = "relative"  # relative: to each output's std; absolute: its units
+    max_depth: int = Field(12, ge=1, le=40)
+    max_boxes: int = Field(256, ge=1)
+    k_sigma: Optional[float] = Field(None, gt=0, le=40)  # null: the smallest K with tail mass <= 1e-10
+
+
 class Settings(Strict):
     seed: int = Field(20240917, ge=0)  # numpy's generators take no negative seed
     integrator: IntegratorSettings = IntegratorSettings()
@@ -94,6 +104,7 @@ class Settings(Strict):
     engine: EngineSettings = EngineSettings()
     propagate: PropagateSettings = PropagateSettings()
     validate_: ValidateSettings = Field(ValidateSettings(), alias="validate")
+    splitting: SplitSettings = SplitSettings()
     training: dict[str, Any] = {}
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
