@@ -1,4 +1,7 @@
-"""Reading and writing ETT files (HDF5, format version 1; spec: ``docs/ett-format.md``).
+"""Reading and writing ETT files (HDF5, format versions 1 and 2; spec: ``docs/ett-format.md``).
+
+A single map is written as version 1 (readable by every ett); a piecewise map (``ett expand
+--split``, :class:`~ettcli._splitting.PiecewiseMap`) needs version 2, ``kind = "piecewise"``.
 
 ``path`` may be ``"-"``: writing then goes to stdout, reading comes from stdin, so that
 ``ett expand case.yaml -o - | ett propagate -`` works in a pipe.
@@ -22,7 +25,8 @@ from ._polynomial import basis
 __all__ = ["FORMAT", "FORMAT_VERSION", "write_ett", "read_ett", "ett_bytes"]
 
 FORMAT = "ett"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 1  # what a single map is written as
+PIECEWISE_VERSION = 2  # the piecewise kind; also the newest version this ett reads
 
 _ROOT_ATTRS = ("case_name", "case_sha256", "created", "ettcli_version", "heyoka_version")
 
@@ -66,12 +70,67 @@ def _write(f, m: EttMap, extra: dict | None = None) -> None:
         f.create_dataset(k, data=v, dtype=h5py.string_dtype() if isinstance(v, str) else None)
 
 
+def _write_piecewise(f, m, extra: dict | None = None) -> None:
+    """Format version 2, ``kind = "piecewise"``: the boxes and their sub-maps (docs/ett-format.md)."""
+    import h5py
+
+    f.attrs["format"] = FORMAT
+    f.attrs["format_version"] = PIECEWISE_VERSION
+    f.attrs["kind"] = "piecewise"
+    f.attrs["map_kind"] = m.kind
+    f.attrs["order"] = int(m.order)
+    for k in _ROOT_ATTRS:
+        f.attrs[k] = str(m.attrs.get(k, ""))
+    f.create_dataset("variables", data=_str_array(m.variables))
+    f.create_dataset("outputs", data=_str_array(m.outputs))
+    g = f.create_group("nominal")
+    g.create_dataset("inputs", data=np.asarray(m.nominal_inputs, dtype=np.float64))
+    g.create_dataset("outputs", data=np.asarray(m.nominal_outputs, dtype=np.float64))
+    f.create_dataset("exponents", data=m.basis.exponents.astype(np.int32))
+    lat = f.create_group("latent")
+    lat.attrs["k_sigma"] = float(m.k_sigma)
+    lat.attrs["tail_mass"] = float(m.tail_mass)
+    lat.create_dataset("labels", data=_str_array(m.latent_labels))
+    lat.create_dataset("kinds", data=_str_array(m.latent_kinds))
+    lat.create_dataset("A", data=np.asarray(m.A, dtype=np.float64).reshape(len(m.variables), len(m.latent_kinds)))
+    lat.create_dataset("c", data=np.asarray(m.c, dtype=np.float64))
+    bx = f.create_group("boxes")
+    bs = m.boxes
+    bx.attrs["count"] = len(bs)
+    bx.create_dataset("labels", data=_str_array([b.label for b in bs]))
+    bx.create_dataset("depth", data=np.array([b.depth for b in bs], dtype=np.int32))
+    for name in ("lo", "hi"):
+        bx.create_dataset(f"latent_{'low' if name == 'lo' else 'high'}", data=np.array([getattr(b, name) for b in bs]))
+    bx.create_dataset("open_low", data=np.array([b.open_lo for b in bs], dtype=np.int8))
+    bx.create_dataset("open_high", data=np.array([b.open_hi for b in bs], dtype=np.int8))
+    lows, highs = m.input_bounds()
+    bx.create_dataset("inputs_low", data=lows)
+    bx.create_dataset("inputs_high", data=highs)
+    bx.create_dataset("nominal_inputs", data=np.array([b.nominal_inputs for b in bs]))
+    bx.create_dataset("nominal_outputs", data=np.array([b.coefficients[:, 0] for b in bs]))
+    bx.create_dataset("coefficients", data=np.array([b.coefficients for b in bs]))
+    bx.create_dataset("estimated_error", data=np.array([b.estimate for b in bs]))
+    if m.uncertainty:
+        doc = {k: v.model_dump(exclude_none=True) for k, v in m.uncertainty.items()}
+        f.create_dataset("uncertainty", data=json.dumps(doc), dtype=h5py.string_dtype())
+    meta = f.create_group("metadata")
+    for k, v in m.attrs.items():
+        if k in _ROOT_ATTRS or k in ("boundary_solution", "_extra"):
+            continue
+        meta.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+    for k, v in (extra or {}).items():
+        f.create_dataset(k, data=v, dtype=h5py.string_dtype() if isinstance(v, str) else None)
+
+
 def ett_bytes(m: EttMap, extra: dict | None = None) -> bytes:
     import h5py
 
     bio = io.BytesIO()
     with h5py.File(bio, "w") as f:
-        _write(f, m, extra)
+        if getattr(m, "piecewise", False):
+            _write_piecewise(f, m, extra)
+        else:
+            _write(f, m, extra)
     return bio.getvalue()
 
 
@@ -89,8 +148,12 @@ def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | No
         tmp.write_bytes(data)
 
 
-def read_ett(path: str | Path, where: str | None = None) -> EttMap:
-    """Read an ETT file (``"-"``: from stdin). Raises :class:`FileFormatError` if it is not one."""
+def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False) -> EttMap:
+    """Read an ETT file (``"-"``: from stdin). Raises :class:`FileFormatError` if it is not one.
+
+    A piecewise (version 2) file is returned as a :class:`~ettcli._splitting.PiecewiseMap` when
+    ``piecewise`` is true; otherwise it is refused with a message saying which commands read it.
+    """
     import h5py
 
     where = where or str(path)
@@ -114,11 +177,17 @@ def read_ett(path: str | Path, where: str | None = None) -> EttMap:
             raise FileFormatError(f"{where}: not an ETT file (root attribute format = {fmt!r}, expected 'ett'); "
                                   "give a file written by 'ett expand'")
         version = int(f.attrs.get("format_version", -1))
-        if version > FORMAT_VERSION:
+        if version > PIECEWISE_VERSION:
             raise FileFormatError(f"{where}: ETT format version {version} is newer than this ett reads "
-                                  f"({FORMAT_VERSION}); upgrade ettcli")
+                                  f"({PIECEWISE_VERSION}); upgrade ettcli")
         if version < 1:
             raise FileFormatError(f"{where}: invalid format_version {version}")
+        if str(f.attrs.get("kind", "")) == "piecewise":
+            if not piecewise:
+                raise FileFormatError(f"{where}: a piecewise map (format version 2, written by 'ett expand --split'); "
+                                      "this command reads single maps only: use 'ett propagate' on it, or expand "
+                                      "the case without --split")
+            return _read_piecewise(f, where)
         try:
             variables = [v.decode() if isinstance(v, bytes) else str(v) for v in f["variables"][()]]
             outputs = [v.decode() if isinstance(v, bytes) else str(v) for v in f["outputs"][()]]
@@ -231,3 +300,75 @@ def _pinned_attr(raw, outputs: list[str], where: str) -> list[str]:
         raise FileFormatError(f"{where}: /metadata attribute pinned_outputs is {str(raw)[:80]!r}, expected a JSON "
                               f"list of output names ({', '.join(outputs)}); fix or delete the attribute")
     return names
+
+
+def _read_piecewise(f, where: str):
+    """The :class:`~ettcli._splitting.PiecewiseMap` of an open version-2 piecewise file."""
+    from ._splitting import Box, PiecewiseMap
+
+    def strs(ds):
+        return [v.decode() if isinstance(v, bytes) else str(v) for v in ds[()]]
+
+    try:
+        variables, outputs = strs(f["variables"]), strs(f["outputs"])
+        order = int(f.attrs["order"])
+        kind = str(f.attrs["map_kind"])
+        exps = np.asarray(f["exponents"][()]).astype(np.int64)
+        lat = f["latent"]
+        labels, kinds = strs(lat["labels"]), strs(lat["kinds"])
+        A = lat["A"][()].astype(np.float64)
+        c = lat["c"][()].astype(np.float64)
+        k_sigma = float(lat.attrs["k_sigma"])
+        bx = f["boxes"]
+        blabels = strs(bx["labels"])
+        depth = bx["depth"][()]
+        lo, hi = bx["latent_low"][()], bx["latent_high"][()]
+        olo, ohi = bx["open_low"][()].astype(bool), bx["open_high"][()].astype(bool)
+        nin_b = bx["nominal_inputs"][()].astype(np.float64)
+        coeffs = bx["coefficients"][()].astype(np.float64)
+        est = bx["estimated_error"][()].astype(np.float64)
+        nin = f["nominal/inputs"][()].astype(np.float64)
+        nout = f["nominal/outputs"][()].astype(np.float64)
+        unc = None
+        if "uncertainty" in f:
+            raw = f["uncertainty"][()]
+            unc = validate_uncertainty(json.loads(raw.decode() if isinstance(raw, bytes) else raw),
+                                       f"{where}: /uncertainty")
+        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        for k, v in f["metadata"].attrs.items() if "metadata" in f else ():
+            attrs[k] = v.decode() if isinstance(v, bytes) else v
+        for k in ("splitting", "pinned_outputs"):
+            if isinstance(attrs.get(k), str):
+                attrs[k] = json.loads(attrs[k])
+        extra = {}
+        if "case" in f:
+            for k in f["case"]:
+                raw = f["case"][k][()]
+                extra[f"case/{k}"] = raw.decode() if isinstance(raw, bytes) else raw
+        attrs["_extra"] = extra
+    except (KeyError, json.JSONDecodeError) as exc:
+        raise FileFormatError(f"{where}: malformed piecewise ETT file ({type(exc).__name__}: {exc}); rewrite it with "
+                              "'ett expand --split'") from None
+    b = basis(len(variables), order)
+    nb, q, nv = len(blabels), len(kinds), len(variables)
+    shapes = {"/exponents": (exps.shape, b.exponents.shape), "/latent/A": (A.shape, (nv, q)),
+              "/boxes/coefficients": (coeffs.shape, (nb, len(outputs), b.n_terms)),
+              "/boxes/latent_low": (lo.shape, (nb, q)), "/boxes/latent_high": (hi.shape, (nb, q)),
+              "/boxes/nominal_inputs": (nin_b.shape, (nb, nv))}
+    for name, (got, want) in shapes.items():
+        if tuple(got) != tuple(want):
+            raise FileFormatError(f"{where}: {name} has shape {tuple(got)}, expected {tuple(want)}; rewrite the file "
+                                  "with 'ett expand --split'")
+    if not np.array_equal(exps, b.exponents):
+        raise FileFormatError(f"{where}: /exponents of a piecewise file must be in ett's graded order; rewrite the "
+                              "file with 'ett expand --split'")
+    if kind not in ("event", "time") or any(k not in ("normal", "uniform") for k in kinds):
+        raise FileFormatError(f"{where}: map_kind {kind!r} or latent kinds {kinds} not understood; rewrite the file "
+                              "with 'ett expand --split'")
+    for name, arr in (("/boxes/coefficients", coeffs), ("/boxes/nominal_inputs", nin_b), ("/latent/A", A)):
+        if not np.all(np.isfinite(arr)):
+            raise FileFormatError(f"{where}: {name} holds non-finite values; ett computes nothing from NaN or inf: "
+                                  "rewrite the file with 'ett expand --split'")
+    boxes = [Box(lo[i].astype(np.float64), hi[i].astype(np.float64), int(depth[i]), blabels[i], olo[i], ohi[i],
+                 nin_b[i], coeffs[i], est[i]) for i in range(nb)]
+    return PiecewiseMap(kind, order, variables, outputs, nin, nout, labels, kinds, A, c, k_sigma, boxes, unc, attrs)

@@ -247,8 +247,16 @@ def check_moments(ett: EttMap, mom: dict) -> None:
 def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(), quants=(),
               levels=(0.1, 0.5, 0.9), samples: int = 1_000_000, seed: int = 0, trust_warn: float = 1e-2,
               progress=None, at=()) -> dict:
-    """Everything ``ett propagate`` reports, as a JSON-able dict."""
+    """Everything ``ett propagate`` reports, as a JSON-able dict (a piecewise map: see
+    :func:`ettcli._splitting.propagate_piecewise`)."""
     import contextlib
+
+    if getattr(ett, "piecewise", False):
+        from ._splitting import propagate_piecewise
+
+        return propagate_piecewise(ett, uncertainty, where, max_moment=max_moment, probs=probs, quants=quants,
+                                   levels=levels, samples=samples, seed=seed, trust_warn=trust_warn,
+                                   progress=progress, at=at)
 
     model = input_model(uncertainty, list(ett.variables), where)
     check_expressions(ett, probs, quants)

@@ -45,6 +45,14 @@ def propagate_table(r: dict, source: str) -> str:
         lines.append(f"  {o:10s} {_g(r['nominal'][i])} {_g(r['mean'][i])} {_g(r['std'][i])} "
                      f"{_g(r['skewness'][i])} {_g(r['kurtosis'][i])} {trust:>10s}")
     lines.append("  trust: estimated RMS truncation error of the map / std (what it means and when it fails: docs/trust.md)")
+    pw = r.get("piecewise")
+    if pw:  # a split map: the moments above are exact sums over its boxes
+        rels = [(max((x for x in b["relative_to_std"] if x is not None and math.isfinite(x)), default=0.0), b["box"])
+                for b in r["trust"]["boxes"]]
+        worst, label = max(rels)
+        lines.append(f"  piecewise: {pw['boxes']} boxes (depth {pw['depth']}); normal inputs split over "
+                     f"+-{pw['k_sigma']:g} sigma, tail mass {pw['tail_mass']:.1e} beyond it (map extrapolated there); "
+                     f"largest trust of a box {worst:.1e} (box {label})")
     if r.get("probabilities"):
         lines.append(f"probabilities ({r['samples']} samples of the map, seed {r['seed']}):")
         for p in r["probabilities"]:

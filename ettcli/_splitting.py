@@ -213,6 +213,20 @@ class PiecewiseMap:
         d = np.atleast_2d(np.asarray(deviations, dtype=np.float64))
         return self.evaluate_routed(d, self.route(self.latent_of(d)))
 
+    def input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each box in the expansion variables, ``(low, high)`` ``(n_boxes, n_vars)``: the values
+        ``nominal + c + A z`` over the box (exact for independent inputs, the bounding box of the
+        parallelotope for correlated ones; infinite along an open normal tail)."""
+        lows, highs = [], []
+        absA = np.abs(self.A)
+        for b in self.boxes:
+            mid = self.nominal_inputs + self.c + self.A @ b.centre
+            half = absA @ b.half
+            opened = (absA @ (b.open_lo | b.open_hi).astype(float)) > 0
+            lows.append(np.where(opened, -np.inf, mid - half))
+            highs.append(np.where(opened, np.inf, mid + half))
+        return np.array(lows), np.array(highs)
+
     def describe_box(self, i: int) -> str:
         return describe_box(self.boxes[i], self.latent_labels, self.latent_kinds)
 
@@ -330,7 +344,6 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
     t0 = time.perf_counter()
     root = Box(lo0.copy(), hi0.copy(), 0, "r", open_lo=normal.copy(), open_hi=normal.copy())
     expand_box(root)
-    root_attrs = {}
     coeffs_root, root_attrs = expand_problem(system, problem0, cache, None, method)  # cached: attrs of the nominal
     mom = moments(coeffs_root, b, model, max_moment=2)
     std = np.asarray(mom["std"])
@@ -565,3 +578,70 @@ def piecewise_trust(pm: PiecewiseMap, std: np.ndarray) -> dict:
         rel = np.where(std > 0, overall / std, np.nan)
     return {"estimated_truncation_rms": overall.tolist(), "relative_to_std": rel.tolist(),
             "converging": [bool(x) for x in converging], "rate": [None] * n_out, "order_rms": None, "boxes": rows}
+
+
+# --------------------------------------------------------------------------- propagate
+def same_uncertainty(pm: PiecewiseMap, uncertainty: dict, where: str) -> None:
+    """A piecewise map's boxes are in the latent coordinates of the uncertainty it was split for:
+    another uncertainty (``--uncertainty``) would route samples to the wrong boxes."""
+    model = input_model(uncertainty, list(pm.variables), where)
+    ok = (len(model.latents) == len(pm.latent_kinds) and [l.kind for l in model.latents] == pm.latent_kinds
+          and np.allclose(model.A, pm.A, rtol=1e-15, atol=0) and np.allclose(model.c, pm.c, rtol=1e-15, atol=0))
+    if ok:
+        mine = pm.model()
+        ok = all(a.kind != "uniform" or (a.low == b.low and a.high == b.high) for a, b in zip(model.latents, mine.latents))
+    if not ok:
+        raise InputError(where.rstrip(":") or "--uncertainty",
+                         "differs from the uncertainty this piecewise map was split for (its boxes are in that "
+                         "uncertainty's latent coordinates); drop --uncertainty, or re-expand with 'ett expand "
+                         "--split' under the new uncertainty")
+
+
+def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(),
+                        quants=(), levels=(0.1, 0.5, 0.9), samples: int = 1_000_000, seed: int = 0,
+                        trust_warn: float = 1e-2, progress=None, at=()) -> dict:
+    """``ett propagate`` on a piecewise map: exact moments summed over boxes, probabilities and
+    quantiles from samples routed to their box, the trust figure per box and overall."""
+    import contextlib
+
+    from ._propagate import check_expressions, check_moments, point_results, summarize_samples
+
+    same_uncertainty(pm, uncertainty, where)
+    check_expressions(pm, probs, quants)
+    stage = progress.stage if progress is not None else (lambda text: contextlib.nullcontext())
+    pinned = pm.pinned
+    pm = pm.with_pinned_exact()
+    with stage(f"exact moments over {len(pm.boxes)} boxes"), np.errstate(over="ignore", invalid="ignore"):
+        mom = piecewise_moments(pm, max_moment=max_moment)
+        check_moments(pm, mom)
+        trust = piecewise_trust(pm, mom["std"])
+    for o, rel in zip(pm.outputs, trust["relative_to_std"]):
+        if o not in pinned and rel is not None and np.isfinite(rel) and rel > trust_warn:
+            log.warning("output %s: estimated truncation error of the piecewise map is %.2g of its std (above %.2g); "
+                        "validate it or split with a tighter tolerance (docs/trust.md)", o, rel, trust_warn)
+    sp = pm.attrs.get("splitting", {})
+    result = {
+        "kind": pm.kind, "order": pm.order, "case_name": pm.attrs.get("case_name", ""),
+        "variables": list(pm.variables), "outputs": list(pm.outputs),
+        "uncertainty": {k: v.model_dump(exclude_none=True) for k, v in uncertainty.items()},
+        "nominal": pm.nominal_outputs.tolist(), "pinned": dict(pinned),
+        "mean": mom["mean"].tolist(), "std": mom["std"].tolist(), "covariance": mom["covariance"].tolist(),
+        "skewness": mom["skewness"].tolist(), "kurtosis": mom["kurtosis"].tolist(),
+        "central_moments": {str(r): mom["central"][:, r].tolist() for r in range(2, max_moment + 1)},
+        "raw_moments": {str(r): mom["raw"][:, r].tolist() for r in range(1, max_moment + 1)},
+        "trust": trust, "probabilities": [], "quantiles": [],
+        "at": point_results(pm, list(at)),
+        "piecewise": {"boxes": len(pm.boxes), "depth": max(b.depth for b in pm.boxes), "k_sigma": pm.k_sigma,
+                      "tail_mass": pm.tail_mass, "tolerance": sp.get("tolerance"), "mode": sp.get("mode")},
+    }
+    if probs or quants:
+        model = pm.model()
+        with stage(f"sampling the piecewise map ({samples} samples)"):
+            rng = np.random.default_rng(seed)
+            z, d = model.sample(rng, samples)
+            idx = pm.route(z)
+            values = pm.evaluate_routed(d, idx)
+            result["probabilities"], result["quantiles"] = summarize_samples(pm, values, probs, quants, levels)
+        result["samples"] = samples
+        result["seed"] = seed
+    return result

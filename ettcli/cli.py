@@ -229,6 +229,11 @@ def expand(
     formulation: str = typer.Option("taylor", "--formulation",
                                     help="'taylor' (Taylor coefficients at the event, fast) or 'rescaled' (the "
                                          "paper's rescaled-time formulation, a cross-check)."),
+    split: Optional[float] = typer.Option(None, "--split", help="Split the uncertainty into boxes until each box's "
+                                                                "estimated truncation error is below TOL (x each "
+                                                                "output's std; settings.splitting); writes a "
+                                                                "piecewise map (format version 2).", metavar="TOL"),
+    no_split: bool = typer.Option(False, "--no-split", help="A single map even if settings.splitting.tolerance is set."),
 ):
     """Compute the ETTs (or STTs, for a fixed final time) of CASE and write an ETT file."""
     reporter = _setup(quiet)
@@ -240,6 +245,10 @@ def expand(
 
     if formulation not in ("taylor", "rescaled"):
         raise InputError("--formulation", f"got {formulation!r}; use 'taylor' or 'rescaled'")
+    if split is not None and not (split > 0 and split < float("inf")):
+        raise InputError("--split", f"got {split!r}; give a positive finite tolerance, e.g. --split 0.01")
+    if split is not None and no_split:
+        raise InputError("--no-split", "contradicts --split; give one of them")
     if output != "-":
         declare(Path(output), force, "--output")
     case = load_case(case_file)
@@ -249,7 +258,15 @@ def expand(
     with reporter.stage("loading the case and building the system"):
         system = build_system(case)
     cache = _cache(case, cache_dir, no_cache)
-    if formulation == "taylor":
+    splitting = not no_split and (split is not None or case.settings.splitting.tolerance is not None)
+    if splitting:
+        if formulation != "taylor":
+            raise InputError("--formulation", "'rescaled' does not split; use 'taylor' with --split")
+        from ._splitting import split_expand
+        with reporter.stage("expanding and splitting the uncertainty domain"):
+            ett = split_expand(system, cache, tolerance=split,
+                               where="--split" if split is not None else case.at("settings.splitting.tolerance"))
+    elif formulation == "taylor":
         from ._expansion import expand as run
         ett = run(system, cache, progress=reporter)
     else:
@@ -262,7 +279,9 @@ def expand(
         _write_stdout(ett_bytes(ett, {"case/yaml": case.text}))
     else:
         write_ett(ett, output, force=force, extra={"case/yaml": case.text})
-    if output != "-":
+    if output != "-" and splitting:
+        log.info("wrote %s (piecewise %s map, %d boxes, order %d)", output, ett.kind, len(ett.boxes), ett.order)
+    elif output != "-":
         log.info("wrote %s (%s map, order %d, %d variables, %d outputs, %d terms)", output, ett.kind, ett.order,
                  len(ett.variables), len(ett.outputs), ett.coefficients.shape[1])
 
@@ -353,7 +372,7 @@ def propagate(
 
     if json_file is not None:
         declare(json_file, force, "--json-file")
-    ett = read_ett(file, where="stdin" if file == "-" else file)
+    ett = read_ett(file, where="stdin" if file == "-" else file, piecewise=True)
     settings = _file_settings(ett)
     unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
     result = run(ett, unc, where, max_moment=max_moment or settings.propagate.max_moment, probs=prob or [],
