@@ -222,9 +222,12 @@ class PiecewiseMap:
         for b in self.boxes:
             mid = self.nominal_inputs + self.c + self.A @ b.centre
             half = absA @ b.half
-            opened = (absA @ (b.open_lo | b.open_hi).astype(float)) > 0
-            lows.append(np.where(opened, -np.inf, mid - half))
-            highs.append(np.where(opened, np.inf, mid + half))
+            pos, neg = (self.A > 0).astype(float), (self.A < 0).astype(float)
+            olo, ohi = np.asarray(b.open_lo, dtype=float), np.asarray(b.open_hi, dtype=float)
+            down = (pos @ olo + neg @ ohi) > 0  # z_j -> -inf with A_ij > 0 (or +inf with A_ij < 0)
+            up = (pos @ ohi + neg @ olo) > 0
+            lows.append(np.where(down, -np.inf, mid - half))
+            highs.append(np.where(up, np.inf, mid + half))
         return np.array(lows), np.array(highs)
 
     def describe_box(self, i: int) -> str:

@@ -1,0 +1,285 @@
+"""Automatic domain splitting (issue 15): accuracy against direct integration, exact moments
+of piecewise maps against Gauss quadrature, determinism, the file format's piecewise kind."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ettcli import build_system, load_case
+from ettcli._cache import IntegratorCache
+from ettcli._errors import FileFormatError
+from ettcli._ettfile import read_ett, write_ett
+from ettcli._expansion import expand
+from ettcli._moments import moments
+from ettcli._polynomial import basis
+from ettcli._splitting import (Box, PiecewiseMap, default_k_sigma, piecewise_moments, split_expand,
+                               tail_mass)
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "cases" / "pendulum_wide" / "case.yaml"
+DATA = Path(__file__).resolve().parent / "data"
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    """The shipped wide-uncertainty case: its single order-4 map and its split map."""
+    case = load_case(CASE)
+    system = build_system(case)
+    cache = IntegratorCache(enabled=False)
+    return case, system, expand(system, cache), split_expand(system, cache)
+
+
+class Oracle:
+    """Direct integration of the pendulum with heyoka (not through ett): the first crossing of
+    theta = 0 downwards, ``(omega, t)``. One integrator, reset per point."""
+
+    def __init__(self):
+        import heyoka as hy
+
+        th, om = hy.make_vars("theta", "omega")
+        ev = hy.t_event(th, direction=hy.event_direction.negative)
+        self.ta = hy.taylor_adaptive([(th, om), (om, -hy.sin(th))], [1.4, 0.0], t_events=[ev])
+
+    def __call__(self, inputs: np.ndarray) -> np.ndarray:
+        out = []
+        for th0, om0 in inputs:
+            self.ta.time = 0.0
+            self.ta.state[:] = [th0, om0]
+            res = self.ta.propagate_until(20.0)
+            assert int(res[0]) == -1, "the oracle's trajectory must reach the event"
+            out.append([self.ta.state[1], self.ta.time])
+        return np.array(out)
+
+
+def _points_in(pm: PiecewiseMap, i: int, n: int, rng) -> np.ndarray:
+    """``n`` uniform random latent points of box ``i``'s finite part (within +-K for normals)."""
+    b = pm.boxes[i]
+    return b.lo + (b.hi - b.lo) * rng.uniform(size=(n, len(b.lo)))
+
+
+def test_single_map_fails_and_split_map_meets_the_tolerance_in_every_box(pendulum):
+    case, system, single, pm = pendulum
+    oracle = Oracle()
+    rng = np.random.default_rng(7)
+    nominal = single.nominal_inputs
+    # the outputs' spread by direct integration (400 draws of the case's uncertainty): the
+    # reference the issue names for "10% of an output's standard deviation"
+    z, d = pm.model().sample(rng, 400)
+    truth = oracle(nominal + d)
+    std_mc = truth.std(axis=0, ddof=1)
+    err_single = np.abs(single.evaluate(d) - truth).max(axis=0)
+    assert err_single[1] > 0.10 * std_mc[1], (err_single, std_mc)  # the single map fails over this box
+    tol_abs = np.array(pm.attrs["splitting"]["tolerance_absolute"])
+    assert pm.attrs["splitting"]["tolerance"] == 0.01 and len(pm.boxes) > 4
+    # random points of every box (6 each) against direct integration
+    worst = np.zeros(2)
+    for i, b in enumerate(pm.boxes):
+        zb = _points_in(pm, i, 6, rng)
+        db = pm.c + zb @ pm.A.T
+        assert np.all(pm.route(zb) == i)  # routing sends a box's points to that box
+        err = np.abs(pm.sub_map(i).evaluate(db - (b.nominal_inputs - nominal)) - oracle(nominal + db)).max(axis=0)
+        assert np.all(err < tol_abs), (b.label, err, tol_abs)
+        worst = np.maximum(worst, err)
+    # and the routed map over the whole distribution's sample
+    err_split = np.abs(pm.evaluate(d) - truth).max(axis=0)
+    assert np.all(err_split < tol_abs), (err_split, tol_abs)
+    # the tolerance is relative to the std of the single map's exact moments, which is the
+    # measured spread to within 5% here (so "TOL x std" means what it says)
+    assert np.allclose(tol_abs / 0.01, std_mc, rtol=0.05)
+
+
+def test_splitting_is_deterministic(pendulum):
+    case, system, _, pm = pendulum
+    again = split_expand(system, IntegratorCache(enabled=False))
+    assert [b.label for b in again.boxes] == [b.label for b in pm.boxes]
+    for a, b in zip(again.boxes, pm.boxes):
+        assert np.array_equal(a.lo, b.lo) and np.array_equal(a.hi, b.hi)
+        assert np.array_equal(a.coefficients, b.coefficients)
+
+
+def test_boxes_tile_the_latent_domain(pendulum):
+    pm = pendulum[3]
+    w = piecewise_moments(pm, 2)["box_weights"]
+    assert abs(sum(w) - 1.0) < 1e-13  # probabilities of a partition: 1 up to rounding of ~20 terms
+    rng = np.random.default_rng(3)
+    z, _ = pm.model().sample(rng, 20000)
+    z[:5, 1] = [-40.0, 40.0, 0.0, 6.5, -6.5]  # far tails and box faces route too
+    z[5, 0] = 0.8  # the top of the uniform's interval belongs to the top box
+    idx = pm.route(z)
+    assert np.all(idx >= 0)
+    counts = np.bincount(idx, minlength=len(pm.boxes)) / len(z)
+    # each box's share against its exact probability: binomial 5-sigma band
+    se = np.sqrt(np.array(w) * (1 - np.array(w)) / len(z))
+    assert np.all(np.abs(counts - w) < 5 * se + 1e-4)
+
+
+def test_default_k_sigma_states_a_tail_below_1e_9():
+    for q in (1, 2, 6, 20):
+        k = default_k_sigma(q)
+        assert tail_mass(k, q) <= 1e-10 < tail_mass(k - 0.1, q)
+    # one coordinate: P(|z| > K), here by mpmath's quadrature of the density at 30 digits
+    import mpmath
+
+    mpmath.mp.dps = 30
+    sf = mpmath.quad(lambda x: mpmath.exp(-x * x / 2) / mpmath.sqrt(2 * mpmath.pi), [6.5, mpmath.inf])
+    one = float(2 * sf)
+    assert abs(tail_mass(6.5, 1) - one) < 1e-12 * one  # erfc is accurate to ~1e-15 relative
+    three = float(1 - (1 - 2 * sf) ** 3)
+    assert abs(tail_mass(6.5, 3) - three) < 1e-12 * three  # log1p/expm1 keep the small difference exact
+
+
+# ---------------------------------------------------------------- exact moments vs quadrature
+def _synthetic(kinds, A, c, rng, k_sigma=4.0, order=3):
+    """A piecewise map with random sub-maps on a fixed box tree over two latent coordinates."""
+    nv = A.shape[0]
+    lo0 = np.array([-1.0 if k == "uniform" else -k_sigma for k in kinds])
+    hi0 = np.array([2.0 if k == "uniform" else k_sigma for k in kinds])
+    normal = np.array([k == "normal" for k in kinds])
+    # halve coordinate 0, then its low half along coordinate 1: boxes 00, 01 and 1
+    mid0 = 0.5 * (lo0[0] + hi0[0])
+    mid1 = 0.5 * (lo0[1] + hi0[1])
+    spec = [((lo0[0], mid0), (lo0[1], mid1), (True, False), (normal[1], False), "00"),
+            ((lo0[0], mid0), (mid1, hi0[1]), (True, False), (False, normal[1]), "01"),
+            ((mid0, hi0[0]), (lo0[1], hi0[1]), (False, normal[0]), (normal[1], normal[1]), "1")]
+    boxes = []
+    nb = basis(nv, order)
+    nominal = np.array([0.3, -0.2][:nv])
+    for (a0, b0), (a1, b1), (ol0, oh0), (ol1, oh1), lab in spec:
+        lo, hi = np.array([a0, a1]), np.array([b0, b1])
+        olo = np.array([ol0 and normal[0], ol1 and normal[1]])
+        ohi = np.array([oh0 and normal[0], oh1 and normal[1]])
+        centre = 0.5 * (lo + hi)
+        coeffs = rng.normal(size=(2, nb.n_terms)) / (1.0 + nb.degrees)[None, :]
+        boxes.append(Box(lo, hi, len(lab), lab, olo, ohi, nominal + c + A @ centre, coeffs, np.zeros(2)))
+    return PiecewiseMap("event", order, ["a", "b"][:nv], ["y1", "y2"], nominal, boxes[0].coefficients[:, 0],
+                        ["a", "b"], list(kinds), A, c, k_sigma, boxes)
+
+
+def _gauss_reference(pm: PiecewiseMap, max_moment: int):
+    """Mean and central moments by tensor Gauss-Legendre over each box in latent space: 60 nodes
+    per unit-width piece (an open normal end cut 14 sigma out, mass lost < 1e-40), the
+    piecewise polynomial evaluated through its sub-maps in the expansion variables."""
+    x, w = np.polynomial.legendre.leggauss(60)
+
+    def rule(a, b):
+        n = max(1, math.ceil(b - a))
+        e = np.linspace(a, b, n + 1)
+        h, m = 0.5 * np.diff(e), 0.5 * (e[1:] + e[:-1])
+        return (m[:, None] + h[:, None] * x).ravel(), (h[:, None] * w).ravel()
+
+    pts, wts = [], []
+    for i, b in enumerate(pm.boxes):
+        axes = []
+        for v, kind in enumerate(pm.latent_kinds):
+            a = b.lo[v] - 14.0 if b.open_lo[v] else b.lo[v]
+            c = b.hi[v] + 14.0 if b.open_hi[v] else b.hi[v]
+            zz, ww = rule(a, c)
+            dens = np.exp(-0.5 * zz * zz) / math.sqrt(2 * math.pi) if kind == "normal" else np.full_like(zz, 1 / 3.0)
+            axes.append((zz, ww * dens))
+        Z = np.stack(np.meshgrid(axes[0][0], axes[1][0], indexing="ij"), -1).reshape(-1, 2)
+        W = np.outer(axes[0][1], axes[1][1]).ravel()
+        d = pm.c + Z @ pm.A.T
+        pts.append(pm.sub_map(i).evaluate(d - (b.nominal_inputs - pm.nominal_inputs)))
+        wts.append(W)
+    vals, W = np.vstack(pts), np.concatenate(wts)
+    mean = W @ vals / W.sum()
+    central = np.array([W @ (vals - mean) ** r / W.sum() for r in range(max_moment + 1)]).T
+    return mean, central, W.sum()
+
+
+@pytest.mark.parametrize("kinds,A", [
+    (("uniform", "uniform"), np.diag([0.2, 0.05])),
+    (("normal", "normal"), np.diag([0.1, 0.3])),
+    (("uniform", "normal"), np.diag([0.5, 0.2])),
+    (("normal", "normal"), np.array([[0.2, 0.0], [0.12, 0.05]])),  # correlated: a Cholesky factor
+], ids=["uniform", "truncated-normal", "mixed", "correlated-normal"])
+def test_exact_moments_equal_gauss_quadrature(kinds, A):
+    pm = _synthetic(kinds, A, np.array([0.01, -0.02]), np.random.default_rng(11))
+    got = piecewise_moments(pm, max_moment=4)
+    mean, central, mass = _gauss_reference(pm, 4)
+    assert abs(mass - 1.0) < 1e-13 and abs(sum(got["box_weights"]) - 1.0) < 1e-13
+    # 1e-12 relative (the issue's bar); central moments of order r relative to std^r, their
+    # natural scale (an odd central moment may be near 0); both sides are sums of <= 1e5
+    # terms in double precision, so agreement to ~1e-14 is expected and 1e-12 is tight
+    np.testing.assert_allclose(got["mean"], mean, rtol=1e-12, atol=0)
+    std = np.sqrt(central[:, 2])
+    np.testing.assert_allclose(got["std"], std, rtol=1e-12, atol=0)
+    for r in (3, 4):
+        assert np.all(np.abs(got["central"][:, r] - central[:, r]) <= 1e-12 * std ** r), r
+
+
+def test_one_box_equals_the_single_map_moments(pendulum):
+    """A piecewise map of one (root) box has the single map's moments (uniform x full normal):
+    the box sums reduce to :func:`ettcli._moments.moments`, an independent code path."""
+    case, system, single, pm = pendulum
+    root = Box(np.array([-0.8, -pm.k_sigma]), np.array([0.8, pm.k_sigma]), 0, "r", np.array([False, True]),
+               np.array([False, True]), single.nominal_inputs.copy(), single.coefficients, np.zeros(2))
+    one = dataclasses.replace(pm, boxes=[root])
+    got = piecewise_moments(one, 4)
+    ref = moments(single.coefficients, single.basis, one.model(), max_moment=4)
+    np.testing.assert_allclose(got["mean"], ref["mean"], rtol=1e-13)
+    np.testing.assert_allclose(got["std"], ref["std"], rtol=1e-12)
+    np.testing.assert_allclose(got["central"][:, 3:], ref["central"][:, 3:], rtol=1e-10,
+                               atol=1e-12 * ref["std"].max() ** 3)
+
+
+# ---------------------------------------------------------------- the file format
+def test_piecewise_file_round_trip_and_single_map_readers_refuse_it(pendulum, tmp_path):
+    case, _, _, pm = pendulum
+    p = tmp_path / "split.ett"
+    write_ett(pm, p, extra={"case/yaml": case.text})
+    import h5py
+
+    with h5py.File(p) as f:
+        assert f.attrs["format_version"] == 2 and f.attrs["kind"] == "piecewise"
+        assert f["boxes/coefficients"].shape == (len(pm.boxes), 2, 15)
+        lo, hi = f["boxes/inputs_low"][()], f["boxes/inputs_high"][()]
+    # boxes in the expansion variables: theta's intervals are the latent ones shifted by the
+    # nominal 1.4; omega's are 0.1 x the standard-normal ones (inf along an open tail)
+    np.testing.assert_allclose(lo[:, 0], 1.4 + np.array([b.lo[0] for b in pm.boxes]), rtol=1e-15)
+    assert np.all(np.isinf(hi[:, 1]) == np.array([b.open_hi[1] for b in pm.boxes]))
+    back = read_ett(p, piecewise=True)
+    d = np.random.default_rng(0).uniform(-0.8, 0.8, (500, 2)) * [1, 0.3]
+    assert np.array_equal(back.evaluate(d), pm.evaluate(d))
+    assert back.attrs["splitting"]["boxes"] == len(pm.boxes)
+    with pytest.raises(FileFormatError, match="piecewise map .* use 'ett propagate'"):
+        read_ett(p)
+
+
+def test_version_1_file_reads_unchanged_with_the_piecewise_reader():
+    """The archived v1 file (tests/data/README.md) reads as the same single map either way."""
+    a = read_ett(DATA / "ett_format_v1.h5")
+    b = read_ett(DATA / "ett_format_v1.h5", piecewise=True)
+    assert not getattr(b, "piecewise", False)
+    assert np.array_equal(a.coefficients, b.coefficients) and a.variables == b.variables == ["x", "v", "k"]
+
+
+def test_propagate_on_the_split_map_through_the_cli(pendulum, tmp_path):
+    import json
+
+    from cli_harness import run
+
+    case, _, single, pm = pendulum
+    p = tmp_path / "split.ett"
+    write_ett(pm, p, extra={"case/yaml": case.text})
+    r = run("propagate", p, "--json", "--prob", "t > 1.9", "--samples", "200000", "-q")
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    assert res["piecewise"]["boxes"] == len(pm.boxes) and len(res["trust"]["boxes"]) == len(pm.boxes)
+    # the sampled probability of the routed map against the exact box probabilities: P[t > 1.9]
+    # from 4e5 oracle-free draws of the routed map agree with the 2e5 in the command (binomial)
+    rng = np.random.default_rng(5)
+    z, d = pm.model().sample(rng, 400000)
+    p_ref = np.mean(pm.evaluate_routed(d, pm.route(z))[:, 1] > 1.9)
+    pr = res["probabilities"][0]
+    se = math.sqrt(p_ref * (1 - p_ref) * (1 / 200000 + 1 / 400000))
+    assert abs(pr["p"] - p_ref) < 5 * se
+    # the exact mean of the routed map against the sample mean of those draws (5 standard errors)
+    vals = pm.evaluate_routed(d, pm.route(z))
+    se_mean = vals.std(axis=0) / math.sqrt(len(vals))
+    assert np.all(np.abs(np.array(res["mean"]) - vals.mean(axis=0)) < 5 * se_mean)
