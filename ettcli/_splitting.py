@@ -235,12 +235,13 @@ class PiecewiseMap:
 
 
 def describe_box(b: Box, labels, kinds) -> str:
-    """``box 0110 (depth 4): theta in [0.6, 1], omega/sigma in [-6.4, 0]`` (latent intervals)."""
+    """``box 0110 (depth 4): deviation of theta in [-0.8, -0.4], omega's standard-normal coordinate
+    in [-inf, 0]``: the box's latent intervals."""
     parts = []
     for j, (lab, kind) in enumerate(zip(labels, kinds)):
         lo = "-inf" if b.open_lo is not None and b.open_lo[j] else f"{b.lo[j]:.6g}"
         hi = "inf" if b.open_hi is not None and b.open_hi[j] else f"{b.hi[j]:.6g}"
-        name = lab if kind == "uniform" else f"{lab} (standard-normal coordinate)"
+        name = f"deviation of {lab}" if kind == "uniform" else f"{lab}'s standard-normal coordinate"
         parts.append(f"{name} in [{lo}, {hi}]")
     return f"box {b.label} (depth {b.depth}): " + ", ".join(parts)
 
