@@ -80,6 +80,12 @@ def validate_table(r: dict) -> str:
             f"{_g(r['trust']['estimated_truncation_rms'][i])} {_g(r['mc']['mean'][i])} {_g(r['mc']['mean_se'][i], 10)} "
             f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['ett']['std'][i])}")
     lines.append("  z = (ETT mean - MC mean) / MC standard error; est. trunc = trust estimate of the RMS error (docs/trust.md)")
+    pw = r.get("piecewise")
+    if pw and pw.get("tolerance_absolute") is not None:  # a split map: its tolerance checked inside +-K sigma
+        worst = ", ".join(f"{o} {e:.3g} (tol {t:.3g})" for o, e, t in
+                          zip(r["outputs"], pw["max_abs_error_within_k_sigma"], pw["tolerance_absolute"]))
+        lines.append(f"  piecewise map, {pw['boxes']} boxes: max |err| within +-{pw['k_sigma']:g} sigma: {worst}: "
+                     + ("meets the tolerance" if pw["meets_tolerance"] else "ABOVE the tolerance"))
     for o, v in r.get("pinned", {}).items():
         lines.append(f"  {o} is pinned by the event: {o} = {float(v)!r} (its errors are the Monte Carlo's "
                      "event location)")

@@ -15,17 +15,21 @@ its integrator is the cached one, so a sub-domain costs one integration):
    over the box*, ``B_j = sum_{|a| = j} |p_a| h^a`` (``p_a``: the map's coefficients in the
    box's local latent coordinates ``u = z - centre``, ``h``: the box's half-widths), extrapolated
    geometrically past order ``k`` as in Wittig et al. (2015): ``rho = max_j (B_k / B_j)^(1/(k-j))``,
-   ``error ~ B_k rho / (1 - rho)`` (infinite for ``rho >= 1``). This bound, not the trust
-   estimate, because the trust figure (:mod:`ettcli._trust`) is an RMS over the distribution: a
-   box could meet it on average and miss TOL at its corners, while TOL here is a promise at
-   every point of every box (the test checks random points of every box against direct
-   integration);
+   ``error ~ B_k rho / (1 - rho)`` (infinite for ``rho >= 1``), and, because a ratio test on
+   a handful of orders can underestimate (on ``cases/pendulum_wide`` one box's measured max
+   error was 1.3x it), the error *measured* at the box's corners by direct integration of
+   the full system (the corners are where a truncated series is worst; 2^q cheap nominal
+   integrations, see :func:`corner_points`): the larger of the two decides. This, not the
+   trust estimate, because the trust figure (:mod:`ettcli._trust`) is an RMS over the
+   distribution: a box could meet it on average and miss TOL at its corners, while TOL here
+   is a promise at every point of every box (the test checks random points of every box
+   against direct integration);
 3. a box whose estimate exceeds the tolerance (``TOL x`` the output's std, from the exact moments
    of the single map at the nominal point, or ``TOL`` in the output's units with
    ``mode: absolute``) is halved along the latent coordinate that contributes most to the
    top-order terms (``sum_a a_v |p_a| h^a``), breadth first, lowest index on ties: deterministic;
 4. a box at ``max_depth`` still above the tolerance, more than ``max_boxes`` boxes, or a box
-   centre whose trajectory misses the event is an error naming the box.
+   centre or corner whose trajectory misses the event is an error naming the box.
 """
 
 from __future__ import annotations
@@ -301,6 +305,7 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
     """Expand ``system``'s case as a piecewise map meeting ``tolerance`` (default: the setting)."""
     from ._expansion import _provenance, expand_problem
     from ._moments import moments
+    from ._montecarlo import simulate
     from ._problem import problem_from_case
 
     case = system.case
@@ -341,9 +346,24 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         box.coefficients = coeffs
         box.attrs = {"seconds": time.perf_counter() - t, "t_event": attrs.get("t_event"),
                      "grazing_cosine": attrs.get("grazing_cosine")}
-        box.estimate, _, _ = box_error(coeffs, b, model.A, box.half)
         if not np.all(np.isfinite(coeffs)):
             raise NumericalError(f"{where}: the map of {describe_box(box, labels, kinds)} is not finite")
+        box.estimate, _, _ = box_error(coeffs, b, model.A, box.half)
+        # the error measured by direct integration at the box's corners (where a truncated
+        # series is worst): the larger of the two decides
+        zc = corner_points(box)
+        dc = model.c[None, :] + zc @ model.A.T
+        ref, hit = simulate(system, problem0, dc, cache=cache, batch=4, threads=1)
+        if not hit.all():
+            j = int(np.flatnonzero(~hit)[0])
+            raise NumericalError(f"{where}: at a corner of the sub-domain {describe_box(box, labels, kinds)} "
+                                 f"({_point_text(variables, nominal + dc[j])}) the trajectory misses the event "
+                                 "before event.t_max; the uncertainty reaches where the map is not defined: shrink "
+                                 "it (or its k_sigma), or raise event.t_max")
+        shift = box.nominal_inputs - nominal
+        measured = np.abs(b.evaluate(coeffs, dc - shift[None, :]) - ref).max(axis=0)
+        box.attrs["corner_error"] = measured.tolist()
+        box.estimate = np.maximum(box.estimate, measured)
 
     t0 = time.perf_counter()
     root = Box(lo0.copy(), hi0.copy(), 0, "r", open_lo=normal.copy(), open_hi=normal.copy())
@@ -407,6 +427,21 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
     return PiecewiseMap("event" if c.is_event else "time", problem0.order, variables, list(problem0.outputs),
                         nominal, coeffs_root[:, 0].copy(), labels, kinds, model.A, model.c, k_sigma, done,
                         c.uncertainty, attrs)
+
+
+#: Up to this many latent coordinates every corner of a box is checked (2^q points); above it
+#: the 2q face centres and the two extreme corners.
+MAX_CORNER_DIMS = 6
+
+
+def corner_points(box: Box) -> np.ndarray:
+    """The latent points where a box's map is checked by direct integration (finite part)."""
+    q = len(box.lo)
+    if q <= MAX_CORNER_DIMS:
+        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * q, indexing="ij")).reshape(q, -1).T
+    else:
+        signs = np.vstack([np.eye(q), -np.eye(q), np.ones((1, q)), -np.ones((1, q))])
+    return box.centre[None, :] + signs * box.half[None, :]
 
 
 def _tol_text(mode: str, tol: float) -> str:
@@ -649,3 +684,148 @@ def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_
         result["samples"] = samples
         result["seed"] = seed
     return result
+
+
+# --------------------------------------------------------------------------- validate
+#: The figures ``ett validate --plots`` writes for a piecewise map.
+PIECEWISE_PLOTS = ("boxes.png", "histograms.png")
+
+
+def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, *, samples: int, seed: int,
+                       probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache=None, batch: int = 8, threads=None,
+                       progress=None, plots_dir=None, force: bool = False, plot_axes=None, at=(),
+                       samples_out=None) -> dict:
+    """``ett validate`` on a piecewise map: the Monte Carlo of the full system against the map
+    routed box by box; the keys of :func:`ettcli._validate.validate` plus ``piecewise`` (per box:
+    samples, measured max error, the splitting estimate, the tolerance)."""
+    from pathlib import Path
+
+    from ._errors import NonFiniteValues
+    from ._montecarlo import simulate
+    from ._problem import problem_from_case
+    from ._propagate import check_expressions, summarize_samples
+    from ._statistics import mean_std_se
+    from ._validate import save_samples
+
+    same_uncertainty(pm, uncertainty, where)
+    check_expressions(pm, probs, quants)
+    model = pm.model()
+    rng = np.random.default_rng(seed)
+    z, d = model.sample(rng, samples)
+    idx = pm.route(z)
+    ett_vals = pm.evaluate_routed(d, idx)
+    problem = problem_from_case(system)
+    problem.variables, problem.outputs = list(pm.variables), list(pm.outputs)
+
+    def reference(dev, prog):
+        return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog)
+
+    mc_vals, hit = reference(d, progress)
+    n_hit = int(hit.sum())
+    if n_hit == 0:
+        raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
+                                      "uncertainty may be too large or t_max too small")
+    for what, vals in (("the piecewise map's", ett_vals[hit]), ("the Monte Carlo", mc_vals[hit])):
+        bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=1)))
+        if bad:
+            raise NonFiniteValues(f"{what} outputs are NaN or inf at {bad} of {n_hit} samples that reached the "
+                                  "event (overflow far from the nominal point); shrink the uncertainty")
+    err = ett_vals[hit] - mc_vals[hit]
+    pmx = pm.with_pinned_exact()
+    mom = piecewise_moments(pmx, max_moment=2)
+    trust = piecewise_trust(pmx, mom["std"])
+    mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(pm.outputs))]
+    ett_sampled = [mean_std_se(ett_vals[hit, i]) for i in range(len(pm.outputs))]
+    mean_z = [(float(mom["mean"][i]) - s["mean"]) / s["mean_se"]
+              if s["std"] > 1e-14 * (1.0 + abs(s["mean"])) else float("nan") for i, s in enumerate(mc_stats)]
+    tol = pm.attrs.get("splitting", {}).get("tolerance_absolute")
+    per_box, hit_idx, abserr = [], idx[hit], np.abs(err)
+    for i, b in enumerate(pm.boxes):
+        sel = hit_idx == i
+        per_box.append({"box": b.label, "depth": b.depth, "samples": int(sel.sum()),
+                        "max_abs_error": abserr[sel].max(axis=0).tolist() if sel.any() else None,
+                        "estimated_error": np.asarray(b.estimate).tolist()})
+    result = {
+        "samples": samples, "triggered": n_hit, "missed": samples - n_hit, "seed": seed,
+        "outputs": list(pm.outputs), "variables": list(pm.variables),
+        "max_abs_error": abserr.max(axis=0).tolist(), "rms_error": np.sqrt(np.mean(err ** 2, axis=0)).tolist(),
+        "mc": {k: [s[k] for s in mc_stats] for k in ("mean", "std", "mean_se", "std_se")},
+        "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
+                "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled]},
+        "mean_z": mean_z, "pinned": pm.pinned,
+        "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err ** 2, axis=0)).tolist()},
+        "piecewise": {"boxes": len(pm.boxes), "k_sigma": pm.k_sigma, "tail_mass": pm.tail_mass,
+                      "tolerance_absolute": tol, "per_box": per_box},
+    }
+    if tol is not None:
+        inside = np.all(np.abs(np.where(np.asarray(pm.latent_kinds) == "normal", z, 0.0)) <= pm.k_sigma, axis=1)[hit]
+        worst = abserr[inside].max(axis=0) if inside.any() else np.zeros(len(pm.outputs))
+        result["piecewise"]["max_abs_error_within_k_sigma"] = worst.tolist()
+        result["piecewise"]["meets_tolerance"] = bool(np.all(worst <= np.asarray(tol)))
+    if probs or quants:
+        p_mc, q_mc = summarize_samples(pm, mc_vals[hit], probs, quants, levels)
+        p_ett, q_ett = summarize_samples(pm, ett_vals[hit], probs, quants, levels, warn_unbounded=False)
+        result["probabilities"] = [{"expr": a["expr"], "mc": {"p": a["p"], "ci95": a["ci95"]},
+                                    "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n_hit}
+                                   for a, b in zip(p_mc, p_ett)]
+        result["quantiles"] = [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
+                                "mc_ci95": a["ci95"], "samples": n_hit} for a, b in zip(q_mc, q_ett)]
+    if samples_out is not None:
+        save_samples(Path(samples_out), pm, d, mc_vals, ett_vals, hit, seed)
+        result["samples_file"] = str(samples_out)
+    if at:
+        pts = np.array(at)
+        ref, ok = reference(pts, None)
+        result["at"] = [{"deviation": dict(zip(pm.variables, p.tolist())), "ett": pm.evaluate(p[None])[0].tolist(),
+                         "reference": r.tolist(), "reached": bool(k)} for p, r, k in zip(pts, ref, ok)]
+    if plots_dir is not None:
+        from . import _plots
+
+        out = Path(plots_dir)
+        name = pm.attrs.get("case_name", "")
+        measured = np.array([[np.nan if b["max_abs_error"] is None else b["max_abs_error"][o]
+                              for o in range(len(pm.outputs))] for b in per_box])
+        scale = np.asarray(tol, dtype=float) if tol is not None else np.ones(len(pm.outputs))
+        result["plots"] = [boxes_figure(pm, np.nanmax(measured / scale[None, :], axis=1), out / "boxes.png", force,
+                                        f"{name}: {len(pm.boxes)} boxes"),
+                           _plots.histograms(pm.outputs, mc_vals[hit], ett_vals[hit], out / "histograms.png", force,
+                                             f"{name}: Monte Carlo vs piecewise map")]
+    return result
+
+
+def boxes_figure(pm: PiecewiseMap, error_ratio: np.ndarray, path, force: bool, title: str) -> str:
+    """The boxes in the plane of the first two latent coordinates (a strip for one), coloured by
+    depth (left) and by the measured max error / tolerance of each box (right; grey: no sample).
+    Open normal ends are drawn at +-K."""
+    from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.patches import Rectangle
+
+    from ._plots import _mpl, _save
+
+    plt = _mpl()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    q = len(pm.latent_kinds)
+    depth = np.array([b.depth for b in pm.boxes], dtype=float)
+    ok = np.isfinite(error_ratio) & (error_ratio > 0)
+    err_norm = LogNorm(vmin=max(error_ratio[ok].min(), 1e-6), vmax=max(error_ratio[ok].max(), 1.0)) if ok.any() \
+        else Normalize(0, 1)
+    cmaps = (plt.get_cmap("viridis"), plt.get_cmap("magma"))
+    norms = (Normalize(0, max(depth.max(), 1.0)), err_norm)
+    for ax, values, cmap, norm, label in zip(axes, (depth, error_ratio), cmaps, norms,
+                                             ("depth", "measured max error / tolerance")):
+        for b, v in zip(pm.boxes, values):
+            x0, x1 = b.lo[0], b.hi[0]
+            y0, y1 = (b.lo[1], b.hi[1]) if q > 1 else (0.0, 1.0)
+            colour = cmap(norm(v)) if np.isfinite(v) and (label == "depth" or v > 0) else "0.8"
+            ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, facecolor=colour, edgecolor="k", linewidth=0.4))
+        lo = np.array([min(b.lo[j] for b in pm.boxes) for j in range(q)])
+        hi = np.array([max(b.hi[j] for b in pm.boxes) for j in range(q)])
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim((lo[1], hi[1]) if q > 1 else (0, 1))
+        unit = ["" if k == "uniform" else " (sigma)" for k in pm.latent_kinds]
+        ax.set_xlabel(f"{pm.latent_labels[0]}{unit[0]}")
+        if q > 1:
+            ax.set_ylabel(f"{pm.latent_labels[1]}{unit[1]}")
+        fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label=label)
+    fig.suptitle(title)
+    return _save(fig, path, force)

@@ -428,15 +428,20 @@ def validate(
     _check_argument_order(case_file, file)
     case = load_case(case_file)
     override_weights(case, weights)
-    ett = read_ett(file, where="stdin" if file == "-" else file)
+    ett = read_ett(file, where="stdin" if file == "-" else file, piecewise=True)
     check_compatible(case, ett, "stdin" if file == "-" else file)
+    piecewise = getattr(ett, "piecewise", False)
+    if piecewise:  # a split map (ett expand --split): routed box by box, its own figures
+        from ._splitting import PIECEWISE_PLOTS
+        from ._splitting import validate_piecewise as run
     if save_samples is not None:
         declare(save_samples, force, "--save-samples")
     if json_file is not None:
         declare(json_file, force, "--json-file")
     if plots is not None:
-        declare_dir(plots, ("histograms.png", "event_states.png", "error_vs_distance.png", "trajectory.png",
-                            "event_time.png"), force, "--plots")
+        declare_dir(plots, PIECEWISE_PLOTS if piecewise else ("histograms.png", "event_states.png",
+                                                             "error_vs_distance.png", "trajectory.png",
+                                                             "event_time.png"), force, "--plots")
     unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
     s = case.settings
     with reporter.stage("loading the case and building the system"):

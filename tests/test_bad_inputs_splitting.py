@@ -52,9 +52,12 @@ ROWS = [  # (case changes, extra flags, exit code, words)
      ["settings.splitting.tolerance", "reached max_depth 2", "box 00 (depth 2)", "deviation of theta in [-0.8, 0]",
       "estimated error of", "output 't'", "above the tolerance"]),
     ({}, ["--split", "1e-9"], 3, ["--split", "more than max_boxes 128", "estimated error"]),
-    # a sub-domain whose centre misses the event (the period grows with the amplitude)
-    ({"event.t_max": 1.85}, [], 3, ["sub-domain box 1 (depth 1)", "theta = 1.4, omega = 0.325", "does not cross zero",
-                                    "shrink it"]),
+    # a box corner whose trajectory misses the event (the period grows with the amplitude)
+    ({"event.t_max": 1.85}, [], 3, ["at a corner of the sub-domain box r (depth 0)", "theta = 0.6, omega = 0.65", "misses the event",
+                                    "raise event.t_max"]),
+    # the centre itself misses it
+    ({"event.t_max": 1.5}, [], 3, ["sub-domain box r (depth 0)", "cannot be expanded at its centre",
+                                   "theta = 1.4, omega = 0", "does not cross zero", "shrink it"]),
 ]
 
 
@@ -81,7 +84,6 @@ def split_file(tmp_path_factory):
 FILE_ROWS = [  # (command, exit code, words): commands that read single maps, a mismatched uncertainty
     (["info", "{f}"], 2, ["{f}", "piecewise map", "use 'ett propagate'"]),
     (["eval", "{f}", "{pts}", "-o", "{out}"], 2, ["piecewise map", "single maps only"]),
-    (["validate", "{case}", "{f}"], 2, ["piecewise map", "without --split"]),
     (["propagate", "{f}", "--uncertainty", "{other}", "--json-file", "{out}"], 2,
      ["--uncertainty", "differs from the uncertainty this piecewise map was split for", "drop --uncertainty"]),
 ]
