@@ -344,8 +344,7 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
                                  "reaches where the map is not defined: shrink it (or its k_sigma)") from None
         box.nominal_inputs = nominal + d_b
         box.coefficients = coeffs
-        box.attrs = {"seconds": time.perf_counter() - t, "t_event": attrs.get("t_event"),
-                     "grazing_cosine": attrs.get("grazing_cosine")}
+        box.attrs = {"t_event": attrs.get("t_event"), "grazing_cosine": attrs.get("grazing_cosine")}
         if not np.all(np.isfinite(coeffs)):
             raise NumericalError(f"{where}: the map of {describe_box(box, labels, kinds)} is not finite")
         box.estimate, _, _ = box_error(coeffs, b, model.A, box.half)
@@ -364,6 +363,7 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         measured = np.abs(b.evaluate(coeffs, dc - shift[None, :]) - ref).max(axis=0)
         box.attrs["corner_error"] = measured.tolist()
         box.estimate = np.maximum(box.estimate, measured)
+        box.attrs["seconds"] = time.perf_counter() - t  # expansion, error estimate and corner checks
 
     t0 = time.perf_counter()
     root = Box(lo0.copy(), hi0.copy(), 0, "r", open_lo=normal.copy(), open_hi=normal.copy())
@@ -786,7 +786,9 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         measured = np.array([[np.nan if b["max_abs_error"] is None else b["max_abs_error"][o]
                               for o in range(len(pm.outputs))] for b in per_box])
         scale = np.asarray(tol, dtype=float) if tol is not None else np.ones(len(pm.outputs))
-        result["plots"] = [boxes_figure(pm, np.nanmax(measured / scale[None, :], axis=1), out / "boxes.png", force,
+        ratio = measured / scale[None, :]
+        ratio = np.array([np.nan if np.all(np.isnan(r)) else np.nanmax(r) for r in ratio])  # nan: no sample in it
+        result["plots"] = [boxes_figure(pm, ratio, out / "boxes.png", force,
                                         f"{name}: {len(pm.boxes)} boxes"),
                            _plots.histograms(pm.outputs, mc_vals[hit], ett_vals[hit], out / "histograms.png", force,
                                              f"{name}: Monte Carlo vs piecewise map")]

@@ -283,3 +283,29 @@ def test_propagate_on_the_split_map_through_the_cli(pendulum, tmp_path):
     vals = pm.evaluate_routed(d, pm.route(z))
     se_mean = vals.std(axis=0) / math.sqrt(len(vals))
     assert np.all(np.abs(np.array(res["mean"]) - vals.mean(axis=0)) < 5 * se_mean)
+
+
+def test_validate_on_the_split_and_the_single_map(pendulum, tmp_path):
+    """The README's demonstration: against a Monte Carlo of the full system, the single map's
+    max error is above the tolerance the split map meets (inside +-K sigma)."""
+    import json
+
+    from cli_harness import run
+
+    case, _, single, pm = pendulum
+    ps, p1 = tmp_path / "split.ett", tmp_path / "single.ett"
+    write_ett(pm, ps, extra={"case/yaml": case.text})
+    write_ett(single, p1, extra={"case/yaml": case.text})
+    r = run("validate", CASE, ps, "-n", "2000", "--json", "--plots", tmp_path / "plots", "-q")
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    pw = res["piecewise"]
+    assert pw["meets_tolerance"] and sum(b["samples"] for b in pw["per_box"]) == res["triggered"] == 2000
+    assert (tmp_path / "plots" / "boxes.png").stat().st_size > 10_000
+    # the exact moments of the split map against the Monte Carlo: 4 standard errors
+    assert all(abs(z) < 4 for z in res["mean_z"])
+    r1 = run("validate", CASE, p1, "-n", "2000", "--json", "-q")
+    assert r1.exit_code == 0, r1.output
+    single_err = json.loads(r1.stdout)["max_abs_error"]
+    tol = pw["tolerance_absolute"]
+    assert single_err[1] > 10 * tol[1] and max(pw["max_abs_error_within_k_sigma"][1], 0) < tol[1]
