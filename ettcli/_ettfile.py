@@ -1,7 +1,8 @@
 """Reading and writing ETT files (HDF5, format versions 1 and 2; spec: ``docs/ett-format.md``).
 
-A single map is written as version 1 (readable by every ett); a piecewise map (``ett expand
---split``, :class:`~ettcli._splitting.PiecewiseMap`) needs version 2, ``kind = "piecewise"``.
+Every file is written as version 2: a single map has exactly the version-1 layout, and a
+piecewise map (``ett expand --split``, :class:`~ettcli._splitting.PiecewiseMap`) is the new
+``kind = "piecewise"``. Version-1 files read unchanged.
 
 ``path`` may be ``"-"``: writing then goes to stdout, reading comes from stdin, so that
 ``ett expand case.yaml -o - | ett propagate -`` works in a pipe.
@@ -25,8 +26,8 @@ from ._polynomial import basis
 __all__ = ["FORMAT", "FORMAT_VERSION", "write_ett", "read_ett", "ett_bytes"]
 
 FORMAT = "ett"
-FORMAT_VERSION = 1  # what a single map is written as
-PIECEWISE_VERSION = 2  # the piecewise kind; also the newest version this ett reads
+FORMAT_VERSION = 2  # what this ett writes, and the newest version it reads
+PIECEWISE_VERSION = 2  # the version that introduced the piecewise kind
 
 _ROOT_ATTRS = ("case_name", "case_sha256", "created", "ettcli_version", "heyoka_version")
 
@@ -177,12 +178,15 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
             raise FileFormatError(f"{where}: not an ETT file (root attribute format = {fmt!r}, expected 'ett'); "
                                   "give a file written by 'ett expand'")
         version = int(f.attrs.get("format_version", -1))
-        if version > PIECEWISE_VERSION:
+        if version > FORMAT_VERSION:
             raise FileFormatError(f"{where}: ETT format version {version} is newer than this ett reads "
-                                  f"({PIECEWISE_VERSION}); upgrade ettcli")
+                                  f"({FORMAT_VERSION}); upgrade ettcli")
         if version < 1:
             raise FileFormatError(f"{where}: invalid format_version {version}")
         if str(f.attrs.get("kind", "")) == "piecewise":
+            if version < PIECEWISE_VERSION:
+                raise FileFormatError(f"{where}: kind 'piecewise' in a version-{version} file (it needs version "
+                                      f"{PIECEWISE_VERSION}); rewrite it with 'ett expand --split'")
             if not piecewise:
                 raise FileFormatError(f"{where}: a piecewise map (format version 2, written by 'ett expand --split'); "
                                       "this command reads single maps only: use 'ett propagate' on it, or expand "

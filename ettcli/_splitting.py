@@ -213,9 +213,15 @@ class PiecewiseMap:
         return out
 
     def evaluate(self, deviations: np.ndarray) -> np.ndarray:
-        """Outputs at ``nominal_inputs + deviations``, each point by the map of its box."""
+        """Outputs at ``nominal_inputs + deviations``, each point by the map of its box; a point
+        outside a uniform input's range goes to the nearest box (extrapolated, as a single map
+        is outside its box)."""
         d = np.atleast_2d(np.asarray(deviations, dtype=np.float64))
-        return self.evaluate_routed(d, self.route(self.latent_of(d)))
+        z = self.latent_of(d)
+        lo, hi = _domain_bounds(self)
+        uni = np.asarray(self.latent_kinds) == "uniform"
+        z = np.where(uni[None, :], np.clip(z, lo[None, :], hi[None, :]), z)
+        return self.evaluate_routed(d, self.route(z))
 
     def input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Each box in the expansion variables, ``(low, high)`` ``(n_boxes, n_vars)``: the values
@@ -508,8 +514,9 @@ def box_tables(pm_kinds, box: Box, domain_lo: np.ndarray, domain_hi: np.ndarray,
     return mass, table
 
 
-def _box_latent(pm: PiecewiseMap):
-    """Per box: ``(weight, table, L)`` with ``L`` the box's map in local latent coordinates."""
+def _domain_bounds(pm: PiecewiseMap):
+    """``(low, high)`` per latent coordinate: the finite extent of all boxes together (a uniform
+    latent's range; +-K for a normal one)."""
     dlo = np.array([min(b.lo[j] for b in pm.boxes) for j in range(len(pm.latent_kinds))])
     dhi = np.array([max(b.hi[j] for b in pm.boxes) for j in range(len(pm.latent_kinds))])
     return dlo, dhi
@@ -526,7 +533,7 @@ def piecewise_moments(pm: PiecewiseMap, max_moment: int = 4) -> dict:
     b = pm.basis
     k = pm.order
     need = max(2, max_moment) * k
-    dlo, dhi = _box_latent(pm)
+    dlo, dhi = _domain_bounds(pm)
     per = []
     for box in pm.boxes:
         w, table = box_tables(pm.latent_kinds, box, dlo, dhi, need)
@@ -581,7 +588,7 @@ def piecewise_trust(pm: PiecewiseMap, std: np.ndarray) -> dict:
     distribution, and overall: ``sqrt(sum_b P(b) est_b^2)``, the RMS over the whole input."""
     b = pm.basis
     k = pm.order
-    dlo, dhi = _box_latent(pm)
+    dlo, dhi = _domain_bounds(pm)
     n_out = len(pm.outputs)
     total = np.zeros(n_out)
     rows = []

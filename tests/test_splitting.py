@@ -249,6 +249,11 @@ def test_piecewise_file_round_trip_and_single_map_readers_refuse_it(pendulum, tm
     assert back.attrs["splitting"]["boxes"] == len(pm.boxes)
     with pytest.raises(FileFormatError, match="piecewise map .* use 'ett propagate'"):
         read_ett(p)
+    # a point beyond theta's range is evaluated by the nearest box (extrapolated), never NaN
+    far = np.array([[0.9, 0.0], [-0.85, 0.05]])
+    idx = pm.route(pm.latent_of(np.clip(far, -0.8, 0.8)))
+    expect = pm.evaluate_routed(far, idx)
+    assert np.all(np.isfinite(pm.evaluate(far))) and np.array_equal(pm.evaluate(far), expect)
 
 
 def test_version_1_file_reads_unchanged_with_the_piecewise_reader():
