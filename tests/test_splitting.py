@@ -314,3 +314,21 @@ def test_validate_on_the_split_and_the_single_map(pendulum, tmp_path):
     single_err = json.loads(r1.stdout)["max_abs_error"]
     tol = pw["tolerance_absolute"]
     assert single_err[1] > 10 * tol[1] and max(pw["max_abs_error_within_k_sigma"][1], 0) < tol[1]
+
+
+def test_absolute_mode_and_k_sigma_settings(tmp_path):
+    """``mode: absolute`` takes TOL in the outputs' units; ``k_sigma`` sets the normal domain
+    and the stated tail mass (P(|z| > 5) = erfc(5 / sqrt 2) for the one normal input)."""
+    import yaml
+
+    c = yaml.safe_load(CASE.read_text())
+    c["settings"]["splitting"] = {"tolerance": 5e-3, "mode": "absolute", "k_sigma": 5.0, "max_depth": 10}
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(c))
+    pm = split_expand(build_system(load_case(p)), IntegratorCache(enabled=False))
+    sp = pm.attrs["splitting"]
+    assert sp["tolerance_absolute"] == [5e-3, 5e-3] and sp["mode"] == "absolute"
+    assert pm.k_sigma == 5.0 and abs(pm.tail_mass - math.erfc(5 / math.sqrt(2))) < 1e-15
+    j = pm.latent_labels.index("omega")  # the latent order follows the uncertainty mapping's
+    assert min(b.lo[j] for b in pm.boxes) == -5.0 and max(b.hi[j] for b in pm.boxes) == 5.0
+    assert all(np.all(b.estimate <= 5e-3) for b in pm.boxes)
