@@ -45,6 +45,14 @@ def propagate_table(r: dict, source: str) -> str:
         lines.append(f"  {o:10s} {_g(r['nominal'][i])} {_g(r['mean'][i])} {_g(r['std'][i])} "
                      f"{_g(r['skewness'][i])} {_g(r['kurtosis'][i])} {trust:>10s}")
     lines.append("  trust: estimated RMS truncation error of the map / std (what it means and when it fails: docs/trust.md)")
+    pw = r.get("piecewise")
+    if pw:  # a split map: the moments above are exact sums over its boxes
+        rels = [(max((x for x in b["relative_to_std"] if x is not None and math.isfinite(x)), default=0.0), b["box"])
+                for b in r["trust"]["boxes"]]
+        worst, label = max(rels)
+        lines.append(f"  piecewise: {pw['boxes']} boxes (depth {pw['depth']}); normal inputs split over "
+                     f"+-{pw['k_sigma']:g} sigma, tail mass {pw['tail_mass']:.1e} beyond it (map extrapolated there); "
+                     f"largest trust of a box {worst:.1e} (box {label})")
     if r.get("probabilities"):
         lines.append(f"probabilities ({r['samples']} samples of the map, seed {r['seed']}):")
         for p in r["probabilities"]:
@@ -72,6 +80,12 @@ def validate_table(r: dict) -> str:
             f"{_g(r['trust']['estimated_truncation_rms'][i])} {_g(r['mc']['mean'][i])} {_g(r['mc']['mean_se'][i], 10)} "
             f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['ett']['std'][i])}")
     lines.append("  z = (ETT mean - MC mean) / MC standard error; est. trunc = trust estimate of the RMS error (docs/trust.md)")
+    pw = r.get("piecewise")
+    if pw and pw.get("tolerance_absolute") is not None:  # a split map: its tolerance checked inside +-K sigma
+        worst = ", ".join(f"{o} {e:.3g} (tol {t:.3g})" for o, e, t in
+                          zip(r["outputs"], pw["max_abs_error_within_k_sigma"], pw["tolerance_absolute"]))
+        lines.append(f"  piecewise map, {pw['boxes']} boxes: max |err| within +-{pw['k_sigma']:g} sigma: {worst}: "
+                     + ("meets the tolerance" if pw["meets_tolerance"] else "ABOVE the tolerance"))
     for o, v in r.get("pinned", {}).items():
         lines.append(f"  {o} is pinned by the event: {o} = {float(v)!r} (its errors are the Monte Carlo's "
                      "event location)")

@@ -28,7 +28,7 @@ def test_roundtrip_preserves_everything(write_case, tmp_path):
         for key in ("format", "format_version", "kind", "order", "case_name", "case_sha256", "created",
                     "ettcli_version", "heyoka_version"):
             assert key in f.attrs, key
-        assert f.attrs["format"] == "ett" and f.attrs["format_version"] == FORMAT_VERSION
+        assert f.attrs["format"] == "ett" and f.attrs["format_version"] == 1  # single maps stay version 1
         assert f.attrs["case_sha256"] == case.sha256
         assert (f["exponents"][0] == 0).all()  # the zero multi-index first
         assert f["exponents"].shape == (35, 3) and f["coefficients"].shape == (3, 35)
