@@ -8,12 +8,12 @@ The public API is small; the CLI (``ett``) is built on it:
 >>> ett.evaluate([[1e-3, 0, 0, 0]])
 """
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 from ._case import LoadedCase, load_case
 from ._errors import EttError, EventNotReached, FileFormatError, GrazingEvent, InputError, NonFiniteValues, NumericalError
 from ._ettmap import EttMap
-from ._expansion import expand
+from ._api import expand
 from ._system import System, build_system
 
 __all__ = [

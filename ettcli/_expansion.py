@@ -32,9 +32,12 @@ from ._errors import DoubleRootEvent, GrazingEvent, NonFiniteValues, NumericalEr
 from ._ettmap import EttMap
 from ._event_function import event_taylor, substitution_rows
 from ._integrators import VarIntegrator, find_event, reset, variational_integrator
+from ._jets import DirectionalFlow, directional_integrator
 from ._map_inversion import SingularJacobian, solve_implicit
 from ._polynomial import basis
+from ._problem import Problem
 from ._system import System
+from ._version import __version__
 
 __all__ = ["expand", "expand_problem", "GRAZING_COSINE", "DOUBLE_ROOT"]
 
@@ -116,21 +119,23 @@ def state_polynomials(vi: VarIntegrator, state: np.ndarray, order: int) -> np.nd
     return X
 
 
-def _provenance(system: System, formulation: str) -> dict:
+def _provenance(system: System, formulation: str, problem: Problem | None = None) -> dict:
+    """The provenance attributes of an ETT file: the problem's own (case name and hash), the
+    versions, the formulation, the integrator tolerance and the weights' hashes."""
     import heyoka as hy
 
-    from . import __version__
-
-    case = system.case
+    problem = problem if problem is not None else system.problem
+    given = dict(problem.provenance) if problem is not None else {}
     return {
-        "case_name": case.name,
-        "case_sha256": case.sha256,
+        "case_name": given.pop("case_name", ""),
+        "case_sha256": given.pop("case_sha256", ""),
+        **given,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
         "ettcli_version": __version__,
         "heyoka_version": hy.__version__,
         "numpy_version": np.__version__,
         "formulation": formulation,
-        "integrator_tolerance": case.settings.integrator.tolerance,
+        "integrator_tolerance": system.options.tolerance,
         "weights_sha256": dict(system.weights_sha256),
     }
 
@@ -279,42 +284,41 @@ class MultivariateFlow:
 
 
 def make_flow(system: System, problem, cache: IntegratorCache, method: str):
-    from ._integrators import _options_key, integrator_kwargs
-
+    """The flow's expansion engine for ``method`` (``directional`` or ``multivariate``):
+    ``(flow, integrator, source)`` with ``source`` "built" or "cache"."""
     names, k = problem.variables, problem.order
     if method == "multivariate":
         vi, source = variational_integrator(system, names, k, cache)
         return MultivariateFlow(system, vi, problem), vi, source
-    from ._jets import DirectionalFlow, directional_integrator
-
-    di, source = directional_integrator(system, names, k, cache, _options_key(system), integrator_kwargs(system))
+    di, source = directional_integrator(system, names, k, cache, system.options.key(), system.options.kwargs())
     return DirectionalFlow(system, di, problem), di, source
 
 
-def expand(system: System, cache: IntegratorCache | None = None, progress=None, method: str | None = None) -> EttMap:
-    """Compute the ETTs (or STTs, for a fixed final time) of ``system``'s case.
+def expand(system: System, cache: IntegratorCache | None = None, progress=None, method: str | None = None,
+           problem: Problem | None = None) -> EttMap:
+    """The ETTs (or STTs, for a fixed final time) of one single-event or fixed-time problem.
 
-    ``method`` chooses how the flow's multivariate expansion is obtained: ``directional``
-    (jets along lattice directions, :mod:`ettcli._jets`) or ``multivariate`` (the
-    variational equations in all expansion variables at once); default from the settings.
+    ``problem`` defaults to the one ``system`` carries (``system.problem``). ``method``
+    chooses how the flow's multivariate expansion is obtained: ``directional`` (jets along
+    lattice directions, :mod:`ettcli._jets`) or ``multivariate`` (the variational equations
+    in all expansion variables at once); default: the problem's. Switched and boundary-value
+    problems go through :func:`ettcli.expand`, which dispatches between the two engines.
     """
-    from ._problem import problem_from_case
-
-    case = system.case
-    c = case.model
-    if c.controls or c.boundary_conditions is not None:
-        from ._segments import expand_segmented
-
-        return expand_segmented(system, cache, progress, method)
-    problem = problem_from_case(system)
-    method = method or case.settings.engine.jets
+    problem = problem if problem is not None else system.problem
+    if problem is None:
+        raise ValueError("expand needs a problem: build the system with build_system(case) or make_problem(...)")
+    if problem.segmented is not None:
+        raise ValueError("a switched or boundary-value problem: expand it with ettcli.expand, which dispatches "
+                         "to the segmented engine")
+    method = method or problem.method
     coeffs, attrs = expand_problem(system, problem, cache, progress, method)
-    attrs = {**_provenance(system, "taylor-coefficients"), "t0": problem.t0, **attrs}
-    if c.is_event:
-        attrs["event_expression"] = c.event.expression
-        attrs["event_direction"] = c.event.direction
-    return EttMap("event" if c.is_event else "time", problem.order, list(problem.variables), list(problem.outputs),
-                  problem.nominal_inputs(system), coeffs[:, 0].copy(), coeffs, c.uncertainty, attrs)
+    attrs = {**_provenance(system, "taylor-coefficients", problem), "t0": problem.t0, **attrs}
+    if problem.is_event:
+        attrs["event_expression"] = problem.event.text or str(problem.event.expression)
+        attrs["event_direction"] = problem.event.direction
+    return EttMap("event" if problem.is_event else "time", problem.order, list(problem.variables),
+                  list(problem.outputs), problem.nominal_inputs(system), coeffs[:, 0].copy(), coeffs,
+                  problem.uncertainty, attrs)
 
 
 def expand_problem(system: System, problem, cache: IntegratorCache | None = None, progress=None,

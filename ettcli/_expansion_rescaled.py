@@ -25,6 +25,7 @@ from ._event_function import event_taylor, substitution_rows
 from ._expansion import _outputs_from, _provenance, event_time_polynomial, state_polynomials
 from ._integrators import find_event, reset, variational_integrator
 from ._polynomial import basis
+from ._problem import Problem
 from ._system import System
 
 __all__ = ["expand_rescaled"]
@@ -51,16 +52,15 @@ def _augmented(system: System, problem):
     return ode, e, T
 
 
-def expand_rescaled(system: System, cache: IntegratorCache | None = None) -> EttMap:
-    """The event ETTs of ``system`` by the rescaled-time formulation (event cases only)."""
-    from ._problem import problem_from_case
+def expand_rescaled(system: System, cache: IntegratorCache | None = None, problem: Problem | None = None) -> EttMap:
+    """The event ETTs of ``system``'s problem (or ``problem``) by the rescaled-time formulation.
 
+    Event problems only (a fixed final time has no event to rescale).
+    """
     cache = cache or IntegratorCache(enabled=False)
-    case = system.case
-    c = case.model
-    if not c.is_event:
-        raise ValueError("the rescaled formulation applies to event cases only")
-    pb = problem_from_case(system)
+    pb = problem if problem is not None else system.problem
+    if pb is None or pb.segmented is not None or not pb.is_event:
+        raise ValueError("the rescaled formulation applies to (single) event problems only")
     k = pb.order
     names = list(pb.variables)
     m = len(names)
@@ -103,13 +103,13 @@ def expand_rescaled(system: System, cache: IntegratorCache | None = None) -> Ett
     Xe = mid.compose(Pm[:-1], np.vstack([small.identity(), dT[None, :]]), small)
     tpoly = dT.copy()
     tpoly[0] = t_event
-    coeffs = _outputs_from(system, case.outputs, Xe, tpoly)
+    coeffs = _outputs_from(system, pb.outputs, Xe, tpoly)
     nominal_in = pb.nominal_inputs(system)
-    attrs = _provenance(system, "rescaled-time")
+    attrs = _provenance(system, "rescaled-time", pb)
     attrs["t0"] = pb.t0
     attrs["t_event"] = t_event
-    return EttMap("event", k, names, list(case.outputs), nominal_in, coeffs[:, 0].copy(), coeffs,
-                  c.uncertainty, attrs)
+    return EttMap("event", k, names, list(pb.outputs), nominal_in, coeffs[:, 0].copy(), coeffs,
+                  pb.uncertainty, attrs)
 
 
 def _lift(poly: np.ndarray, src, dst) -> np.ndarray:

@@ -33,13 +33,13 @@ AT_T0 = 1e-12
 
 
 def integrator_kwargs(system: System) -> dict:
-    s = system.case.settings.integrator
-    return {"tol": s.tolerance, "compact_mode": s.compact_mode, "high_accuracy": s.high_accuracy}
+    """heyoka's keyword arguments for ``system``'s integrator options (``system.options``)."""
+    return system.options.kwargs()
 
 
 def _options_key(system: System) -> tuple:
-    s = system.case.settings.integrator
-    return (s.tolerance, s.compact_mode, s.high_accuracy)
+    """The cache-key part of ``system``'s integrator options."""
+    return system.options.key()
 
 
 @dataclass
@@ -136,8 +136,6 @@ def find_event(system: System, problem, cache: IntegratorCache) -> tuple[float, 
             "crossing); increase event.t_max, or check direction and initial_state")
     t_event = float(ta.time)
     if abs(t_event - problem.t0) <= AT_T0 * max(1.0, abs(problem.t0)):
-        import heyoka as hy
-
         cf = hy.cfunc([ev.expression], system.state_vars)
         g0 = float(cf(problem.x0, pars=problem.pars[: cf.nparams], time=problem.t0)[0])
         raise EventAtStart(

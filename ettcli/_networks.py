@@ -22,14 +22,17 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._config import NetworkSpec
 from ._errors import InputError
 
 __all__ = ["layer_shapes", "load_weights", "save_weights", "heyoka_parameters", "network_expression",
            "numpy_forward", "siren_init", "parameter_scales", "layers_from_heyoka"]
+
+if TYPE_CHECKING:  # the spec is a case-file model; the weights code only reads its attributes
+    from ._config import NetworkSpec
 
 
 def layer_shapes(spec: NetworkSpec) -> list[tuple[int, int]]:

@@ -1,17 +1,24 @@
 """One expansion problem: from ``(t0, x0, pars)`` along a system's ODE to an event or a time.
 
-A case defines one problem (:func:`problem_from_case`); a case with switching controls or
-boundary conditions defines a sequence of them, one per segment of its trajectory
-(:mod:`ettcli._segments`). The engine (:mod:`ettcli._expansion`) only sees problems.
+A problem is a plain object: it names the expansion variables, the order, the outputs, the
+event (or final time), the engine method, the provenance to record and, for a switched or
+boundary-value trajectory, its :class:`Segmented` description. The case loader
+(:func:`ettcli._system.build_system`) makes one from a case file and attaches it to the
+system (``system.problem``); :func:`ettcli.make_problem` makes one from Python. The engine
+(:mod:`ettcli._expansion`, :mod:`ettcli._segments`) only sees problems and systems.
+
+Error locations are neutral paths (``event.expression``, ``dynamics``); a problem made from a
+case prefixes them with the case file (``origin``), so errors name the YAML path.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Event", "Problem", "problem_from_case"]
+__all__ = ["Event", "Problem", "Boundary", "SwitchEvent", "Segmented", "problem_from_case"]
 
 
 @dataclass
@@ -21,12 +28,48 @@ class Event:
     expression: object  # heyoka expression
     direction: str  # increasing | decreasing | any
     t_max: float
-    where: str = "event.expression"  # the YAML path (or flag) errors name
+    where: str = "event.expression"  # the location errors name (a YAML path, or the argument)
     text: str = ""  # the user's text, echoed in errors
+
+
+@dataclass(frozen=True)
+class Boundary:
+    """Boundary conditions at the final time: initial values ``unknowns`` (and the final time,
+    when ``free_final_time``) fixed by the system's ``conditions`` residuals, by shooting."""
+
+    unknowns: tuple = ()
+    final_time: float = 0.0  # the final time, or its guess when free
+    free_final_time: bool = False
+    tolerance: float = 1e-12
+    max_iterations: int = 50
+
+
+@dataclass(frozen=True)
+class SwitchEvent:
+    """The event of a switched trajectory: the ``occurrence``-th switch of control ``control``."""
+
+    control: str
+    occurrence: int = 1
+    t_max: float | None = None
+
+
+@dataclass
+class Segmented:
+    """What a trajectory with bang-bang controls and/or boundary conditions needs beyond a problem.
+
+    ``event`` is the switch that ends it (None: the problem's ``t_final``);
+    ``switching_text`` echoes each control's switching function in errors.
+    """
+
+    event: SwitchEvent | None = None
+    boundary: Boundary | None = None
+    switching_text: dict = field(default_factory=dict)
 
 
 @dataclass
 class Problem:
+    """An expansion problem for a :class:`~ettcli._system.System` (see the module docstring)."""
+
     t0: float
     x0: np.ndarray
     pars: np.ndarray
@@ -37,28 +80,35 @@ class Problem:
     t_final: float | None = None  # for fixed-time maps (STTs)
     where_dynamics: str = "dynamics"
     extra: dict = field(default_factory=dict)
+    method: str = "directional"  # how the flow's expansion is computed: directional | multivariate
+    uncertainty: dict | None = None  # validated distributions, stored in the ETT file
+    provenance: dict = field(default_factory=dict)  # case_name, case_sha256: recorded in the ETT file
+    segmented: Segmented | None = None  # switched / boundary-value trajectories
+    origin: str = ""  # prefix of error locations (the case file, e.g. "case.yaml:")
+    system: object | None = field(default=None, repr=False, compare=False)  # its System (make_problem, build_system)
 
     @property
     def is_event(self) -> bool:
+        """True for an event map (ETTs), False for a fixed final time (STTs)."""
+        if self.segmented is not None:
+            return self.segmented.event is not None
         return self.event is not None
 
+    def at(self, path: str) -> str:
+        """The error location of ``path`` (a neutral dotted path such as ``event.t_max``)."""
+        return f"{self.origin} {path}" if self.origin else path
+
     def nominal_inputs(self, system) -> np.ndarray:
+        """The nominal values of the expansion variables (initial states or parameters)."""
         return np.array([self.x0[system.state_names.index(v)] if v in system.state_names
                          else self.pars[system.par_names.index(v)] for v in self.variables], dtype=np.float64)
 
 
 def problem_from_case(system) -> Problem:
-    """The problem a plain case (no controls, no boundary conditions) defines."""
-    case = system.case
-    c = case.model
-    names = list(c.expansion.variables)
-    event = None
-    t_final = None
-    if c.is_event:
-        event = Event(system.event, c.event.direction, float(c.event.t_max), case.at("event.expression"),
-                      c.event.expression)
-    else:
-        t_final = float(c.event.time)
-    return Problem(t0=system.t0, x0=system.x0, pars=system.par_values.copy(), variables=names,
-                   order=c.expansion.order, outputs=case.outputs, event=event, t_final=t_final,
-                   where_dynamics=case.at("dynamics"))
+    """The problem a plain case (no controls, no boundary conditions) defines: a copy of the
+    one the case loader attached to ``system`` (``system.problem``)."""
+    if system.problem is None:
+        raise ValueError("this system carries no problem; build it with build_system(case) or make_problem(...)")
+    pb = system.problem
+    return dataclasses.replace(pb, x0=np.array(pb.x0, dtype=np.float64), pars=np.array(pb.pars, dtype=np.float64),
+                               variables=list(pb.variables), outputs=list(pb.outputs), extra=dict(pb.extra))

@@ -26,8 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import contextlib
+
 from ._cache import IntegratorCache
-from ._config import FixedTimeSpec, FreeFinalTime, SwitchEventSpec
 from ._errors import InputError, NumericalError
 from ._ettmap import EttMap
 from ._event_function import event_taylor
@@ -48,12 +49,19 @@ TF = "ett_final_time"  # the final time, a runtime parameter (expanded when free
 
 @dataclass
 class SwitchedSystem:
+    """A system with bang-bang controls made autonomous (time as the state ``TAU``)."""
+
     base: System
     aug: System  # autonomous: the base states and tau; parameters: the base ones and TF
     tf_index: int
     switching: list  # heyoka expressions S_c (time -> tau), in control order
     control_names: list[str]
     conditions: list  # boundary residuals (time -> tau)
+    problem: Problem | None = None  # the problem it serves: error locations, switching texts
+
+    def at(self, path: str) -> str:
+        """The error location of ``path`` (prefixed by the problem's origin, e.g. the case file)."""
+        return self.problem.at(path) if self.problem is not None else path
 
     @property
     def n(self) -> int:
@@ -90,7 +98,8 @@ class SwitchedSystem:
         return self._call(self._cfunc("residual", self.conditions, list(self.aug.state_vars)), x, pars)
 
 
-def switched_system(system: System) -> SwitchedSystem:
+def switched_system(system: System, problem: Problem | None = None) -> SwitchedSystem:
+    """The autonomous switched system of ``system`` for ``problem`` (default ``system.problem``)."""
     import heyoka as hy
 
     tau = hy.make_vars(TAU)
@@ -98,15 +107,17 @@ def switched_system(system: System) -> SwitchedSystem:
     n_par = len(system.par_values)
     tf_index = n_par
     rhs = [hy.subs(f, to_tau) for f in system.rhs] + [hy.expression(1.0)]
-    aug = System(case=system.case, state_names=list(system.state_names) + [TAU],
+    aug = System(state_names=list(system.state_names) + [TAU],
                  state_vars=list(system.state_vars) + [tau], rhs=rhs, par_names=list(system.par_names) + [TF],
                  par_values=np.r_[system.par_values, 0.0], event=None, weights_sha256=system.weights_sha256,
-                 controls=system.controls, conditions=[], hamiltonian=system.hamiltonian, resolver=system.resolver)
+                 controls=system.controls, conditions=[], hamiltonian=system.hamiltonian, resolver=system.resolver,
+                 x0=None if system.x0 is None else np.r_[system.x0, system.t0], t0=system.t0,
+                 options=system.options)
     names = list(system.controls)
     sw = [hy.subs(system.controls[n].switching, to_tau) for n in names]
     conds = [hy.subs(e, to_tau) for e in system.conditions]
     return SwitchedSystem(base=system, aug=aug, tf_index=tf_index, switching=sw, control_names=names,
-                          conditions=conds)
+                          conditions=conds, problem=problem if problem is not None else system.problem)
 
 
 @dataclass
@@ -153,7 +164,7 @@ def trajectory(sw: SwitchedSystem, x0: np.ndarray, pars: np.ndarray, t0: float, 
         oc = ta.propagate_until(t_stop)[0]
         seg = segments[-1]
         if not np.all(np.isfinite(ta.state)):
-            raise NumericalError(f"{sw.base.case.at('dynamics')} the switched trajectory became non-finite at "
+            raise NumericalError(f"{sw.at('dynamics')} the switched trajectory became non-finite at "
                                  f"t = {ta.time:.17g}")
         if int(oc) < 0 and int(oc) >= -len(sw.control_names):  # a switching event
             name = sw.control_names[-int(oc) - 1]
@@ -173,11 +184,11 @@ def trajectory(sw: SwitchedSystem, x0: np.ndarray, pars: np.ndarray, t0: float, 
             seg.t_end, seg.x_end, seg.end = float(ta.time), ta.state.copy(), ("final",)
             if stop_at_switch is not None:
                 name, k = stop_at_switch
-                raise InputError(sw.base.case.at("event"), f"control {name!r} switches only {counts[name]} time(s) "
+                raise InputError(sw.at("event"), f"control {name!r} switches only {counts[name]} time(s) "
                                                            f"before t = {t_stop:.6g}, not {k}; check the nominal "
                                                            "trajectory or event.occurrence")
             return segments
-        raise NumericalError(f"{sw.base.case.at('dynamics')} the switched trajectory stopped at t = {ta.time:.17g} "
+        raise NumericalError(f"{sw.at('dynamics')} the switched trajectory stopped at t = {ta.time:.17g} "
                              f"({oc})")
     raise NumericalError("more than 10000 switches: the control chatters (a singular arc?)")
 
@@ -188,15 +199,16 @@ def _segment_problem(sw: SwitchedSystem, seg: Segment, variables: list[str], ord
     if seg.end[0] == "switch":
         name, direction = seg.end[1], seg.end[2]
         g = sw.switching[sw.control_names.index(name)]
-        where = sw.base.case.at(f"controls.{name}.switching_function")
-        text = str(sw.base.case.model.controls[name].switching_function)
+        where = sw.at(f"controls.{name}.switching_function")
+        texts = sw.problem.segmented.switching_text if sw.problem is not None and sw.problem.segmented else {}
+        text = texts.get(name, str(g))
     else:
         g = sw.aug.state_vars[-1] - hy.par[sw.tf_index]  # tau - t_final
-        direction, where, text = "increasing", sw.base.case.at("boundary_conditions.final_time"), "t - t_final"
+        direction, where, text = "increasing", sw.at("boundary_conditions.final_time"), "t - t_final"
     margin = max(1e-6, 0.5 * (seg.t_end - seg.t_start))
     return Problem(t0=seg.t_start, x0=seg.x_start, pars=seg.pars, variables=list(variables), order=order,
                    outputs=list(sw.aug.state_names), event=Event(g, direction, seg.t_end + margin, where, text),
-                   where_dynamics=sw.base.case.at("dynamics"))
+                   where_dynamics=sw.at("dynamics"), origin=sw.problem.origin if sw.problem else "")
 
 
 def compose(sw: SwitchedSystem, segments: list[Segment], V: list[str], order: int, cache: IntegratorCache,
@@ -310,7 +322,7 @@ def solve_tpbvp(sw: SwitchedSystem, x0: np.ndarray, pars: np.ndarray, t0: float,
         try:
             step = np.linalg.solve(J, -R)
         except np.linalg.LinAlgError:
-            raise NumericalError(f"{sw.base.case.at('boundary_conditions')} the shooting Jacobian is singular; "
+            raise NumericalError(f"{sw.at('boundary_conditions')} the shooting Jacobian is singular; "
                                  "change the unknowns' guesses in initial_state") from None
         # damped Newton: halve the step until the residual decreases
         alpha = 1.0
@@ -327,7 +339,7 @@ def solve_tpbvp(sw: SwitchedSystem, x0: np.ndarray, pars: np.ndarray, t0: float,
             alpha *= 0.5
         y = y + alpha * step
         last_norm = norm
-    raise NumericalError(f"{sw.base.case.at('boundary_conditions')} shooting did not converge in {max_iter} "
+    raise NumericalError(f"{sw.at('boundary_conditions')} shooting did not converge in {max_iter} "
                          f"iterations (residual {last_norm:.3g} > tolerance {tol:g}); improve the guesses in "
                          "initial_state / final_time.guess or raise max_iterations")
 
@@ -344,40 +356,54 @@ def _jacobian(sw, segs, names, cache, method) -> np.ndarray:
     return R[:, 1 : 1 + len(names)]
 
 
-def unknown_names(case) -> list[str]:
-    bc = case.model.boundary_conditions
+def unknown_names(problem: Problem) -> list[str]:
+    """The shooting unknowns of ``problem``: initial values, then ``TF`` when the final time is free."""
+    bc = problem.segmented.boundary if problem.segmented is not None else None
     if bc is None:
         return []
-    return list(bc.unknowns) + ([TF] if isinstance(bc.final_time, FreeFinalTime) else [])
+    return list(bc.unknowns) + ([TF] if bc.free_final_time else [])
+
+
+def _event_stop(sw: SwitchedSystem, problem: Problem, pars: np.ndarray) -> float:
+    """The latest time to look for the switch that ends ``problem``."""
+    seg = problem.segmented
+    if seg.boundary is not None:
+        return float(pars[sw.tf_index])
+    if seg.event.t_max is not None:
+        return float(seg.event.t_max)
+    raise InputError(problem.at("event.t_max"), "missing: without boundary conditions a switch event needs "
+                                                "t_max, the latest time to look for it")
 
 
 def expand_segmented(system: System, cache: IntegratorCache | None = None, progress=None,
-                     method: str | None = None) -> EttMap:
-    """ETTs of a case with switching controls and/or boundary conditions."""
+                     method: str | None = None, problem: Problem | None = None) -> EttMap:
+    """ETTs of a problem with switching controls and/or boundary conditions.
+
+    ``problem`` (default ``system.problem``) must carry a :class:`~ettcli._problem.Segmented`.
+    """
     cache = cache or IntegratorCache(enabled=False)
-    case = system.case
-    c = case.model
-    method = method or case.settings.engine.jets
-    k = c.expansion.order
-    sw = switched_system(system)
-    d_names = list(c.expansion.variables)
-    y_names = unknown_names(case)
-    bc = c.boundary_conditions
-    x0 = np.r_[system.x0, system.t0]
-    pars = sw.aug.par_values.copy()
+    problem = problem if problem is not None else system.problem
+    seg = problem.segmented
+    method = method or problem.method
+    k = problem.order
+    sw = switched_system(system, problem)
+    d_names = list(problem.variables)
+    y_names = unknown_names(problem)
+    bc = seg.boundary
+    x0 = np.r_[problem.x0, problem.t0]
+    pars = np.r_[problem.pars, 0.0]
     stage = progress.stage if progress is not None else None
-    import contextlib
 
     def st(text):
         return stage(text) if stage else contextlib.nullcontext()
 
-    attrs = {**_provenance(system, "segments"), "t0": system.t0, "jets": method}
+    attrs = {**_provenance(system, "segments", problem), "t0": problem.t0, "jets": method}
     if bc is not None:
-        tf_guess = bc.final_time.guess if isinstance(bc.final_time, FreeFinalTime) else float(bc.final_time)
+        tf_guess = bc.final_time
         pars[sw.tf_index] = tf_guess
         guess = np.array([tf_guess if v == TF else x0[sw.aug.state_names.index(v)] for v in y_names])
         with st("solving the boundary-value problem (single shooting)"):
-            shot = solve_tpbvp(sw, x0, pars, system.t0, y_names, guess, cache, method, bc.tolerance,
+            shot = solve_tpbvp(sw, x0, pars, problem.t0, y_names, guess, cache, method, bc.tolerance,
                                bc.max_iterations)
         x0, pars = _setup(sw, x0, pars, y_names, shot.values)
         attrs["shooting_iterations"] = shot.iterations
@@ -386,26 +412,20 @@ def expand_segmented(system: System, cache: IntegratorCache | None = None, progr
         attrs["unknowns_nominal"] = shot.values.tolist()
         segments_full = shot.segments
     else:
-        if isinstance(c.event, FixedTimeSpec):
-            pars[sw.tf_index] = float(c.event.time)
+        if seg.event is None and problem.t_final is not None:
+            pars[sw.tf_index] = float(problem.t_final)
         segments_full = None
-    if isinstance(c.event, SwitchEventSpec):
-        stop = (c.event.switch, c.event.occurrence)
-        if bc is not None:
-            t_stop = float(pars[sw.tf_index])
-        elif c.event.t_max is not None:
-            t_stop = float(c.event.t_max)
-        else:
-            raise InputError(case.at("event.t_max"), "missing: without boundary conditions a switch event needs "
-                                                     "t_max, the latest time to look for it")
+    if seg.event is not None:
+        stop = (seg.event.control, seg.event.occurrence)
+        t_stop = _event_stop(sw, problem, pars)
         with st("integrating the nominal switched trajectory"):
-            segments_event = trajectory(sw, x0, pars, system.t0, t_stop, cache, stop_at_switch=stop)
-    elif isinstance(c.event, FixedTimeSpec):
-        pars[sw.tf_index] = float(c.event.time)
-        segments_event = trajectory(sw, x0, pars, system.t0, float(c.event.time), cache)
+            segments_event = trajectory(sw, x0, pars, problem.t0, t_stop, cache, stop_at_switch=stop)
+    elif problem.t_final is not None:
+        pars[sw.tf_index] = float(problem.t_final)
+        segments_event = trajectory(sw, x0, pars, problem.t0, float(problem.t_final), cache)
     else:
-        raise InputError(case.at("event"), "with controls or boundary conditions the event must be a switch "
-                                           "({switch: u, occurrence: 1}) or a fixed time ({time: T})")
+        raise InputError(problem.at("event"), "with controls or boundary conditions the event must be a switch "
+                                              "({switch: u, occurrence: 1}) or a fixed time ({time: T})")
     V = d_names + y_names
     attrs["switch_times"] = [s.t_end for s in (segments_full or segments_event) if s.end and s.end[0] == "switch"]
     m = len(d_names)
@@ -415,13 +435,13 @@ def expand_segmented(system: System, cache: IntegratorCache | None = None, progr
             Xs = compose(sw, segments_full, V, k, cache, method)
             R = residual_polynomials(sw, Xs[-1], segments_full[-1], V, k, cache)
             if np.max(np.abs(R[:, 0])) > 1e3 * bc.tolerance:
-                raise NumericalError(f"{case.at('boundary_conditions')} residuals {R[:, 0]} at the solution")
+                raise NumericalError(f"{problem.at('boundary_conditions')} residuals {R[:, 0]} at the solution")
             R[:, 0] = 0.0
             try:
                 Y = solve_implicit(R, m, k)  # y(d), no constant
             except SingularJacobian:
-                raise NumericalError(f"{case.at('boundary_conditions')} the boundary conditions do not determine "
-                                     "the unknowns (singular Jacobian)") from None
+                raise NumericalError(f"{problem.at('boundary_conditions')} the boundary conditions do not "
+                                     "determine the unknowns (singular Jacobian)") from None
         subs = np.vstack([small.identity(), Y])
         sol = Y.copy()
         sol[:, 0] = shot.values  # the unknowns as polynomials in d: nominal + y(d)
@@ -432,15 +452,15 @@ def expand_segmented(system: System, cache: IntegratorCache | None = None, progr
         XsE = compose(sw, segments_event, V, k, cache, method)
         Xe = basis(len(V), k).compose(XsE[-1], subs, small)
     rows = []
-    for o in case.outputs:
+    for o in problem.outputs:
         rows.append(Xe[sw.aug.state_names.index(TAU if o == "t" else o)])
     coeffs = np.array(rows)
-    attrs["t_event"] = float(coeffs[case.outputs.index("t"), 0]) if "t" in case.outputs else None
+    attrs["t_event"] = float(coeffs[problem.outputs.index("t"), 0]) if "t" in problem.outputs else None
     attrs["segments"] = len(segments_event)
-    nominal_in = np.array([c.initial_state[v] if v in c.state else c.parameters[v] for v in d_names])
-    kind = "time" if isinstance(c.event, FixedTimeSpec) else "event"
-    return EttMap(kind, k, d_names, list(case.outputs), nominal_in, coeffs[:, 0].copy(), coeffs, c.uncertainty,
-                  {k_: v for k_, v in attrs.items() if v is not None})
+    nominal_in = problem.nominal_inputs(system)
+    kind = "event" if seg.event is not None else "time"
+    return EttMap(kind, k, d_names, list(problem.outputs), nominal_in, coeffs[:, 0].copy(), coeffs,
+                  problem.uncertainty, {k_: v for k_, v in attrs.items() if v is not None})
 
 
 class Resolver:
@@ -452,28 +472,27 @@ class Resolver:
     event.
     """
 
-    def __init__(self, system: System, cache: IntegratorCache | None = None, method: str | None = None):
+    def __init__(self, system: System, cache: IntegratorCache | None = None, method: str | None = None,
+                 problem: Problem | None = None):
         self.system = system
-        self.case = system.case
+        self.problem = problem if problem is not None else system.problem
         self.cache = cache or IntegratorCache(enabled=False)
-        self.method = method or self.case.settings.engine.jets
-        self.sw = switched_system(system)
-        c = self.case.model
-        self.d_names = list(c.expansion.variables)
-        self.y_names = unknown_names(self.case)
-        self.bc = c.boundary_conditions
-        self.x0 = np.r_[system.x0, system.t0]
-        self.pars = self.sw.aug.par_values.copy()
+        self.method = method or self.problem.method
+        self.sw = switched_system(system, self.problem)
+        self.d_names = list(self.problem.variables)
+        self.y_names = unknown_names(self.problem)
+        self.bc = self.problem.segmented.boundary
+        self.x0 = np.r_[self.problem.x0, self.problem.t0]
+        self.pars = np.r_[self.problem.pars, 0.0]
         self.nominal = None
         if self.bc is not None:
-            ft = self.bc.final_time
-            self.pars[self.sw.tf_index] = ft.guess if isinstance(ft, FreeFinalTime) else float(ft)
+            self.pars[self.sw.tf_index] = self.bc.final_time
             guess = np.array([self.pars[self.sw.tf_index] if v == TF else self.x0[self.sw.aug.state_names.index(v)]
                               for v in self.y_names])
-            self.nominal = solve_tpbvp(self.sw, self.x0, self.pars, system.t0, self.y_names, guess, self.cache,
+            self.nominal = solve_tpbvp(self.sw, self.x0, self.pars, self.problem.t0, self.y_names, guess, self.cache,
                                        self.method, self.bc.tolerance, self.bc.max_iterations)
-        elif isinstance(c.event, FixedTimeSpec):
-            self.pars[self.sw.tf_index] = float(c.event.time)
+        elif self.problem.segmented.event is None and self.problem.t_final is not None:
+            self.pars[self.sw.tf_index] = float(self.problem.t_final)
 
     def displaced(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x, p = self.x0.copy(), self.pars.copy()
@@ -491,21 +510,21 @@ class Resolver:
         x, p = self.displaced(d)
         g = self.nominal.values if guess is None else guess
         try:
-            shot = solve_tpbvp(self.sw, x, p, self.system.t0, self.y_names, g, self.cache, self.method,
+            shot = solve_tpbvp(self.sw, x, p, self.problem.t0, self.y_names, g, self.cache, self.method,
                                self.bc.tolerance, self.bc.max_iterations, jacobian=self.nominal.jacobian)
         except (NumericalError, InputError):
             return None
         return shot.values
 
     def outputs(self, d: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """The case's outputs at the event for inputs ``d`` and unknowns ``y``."""
-        c = self.case.model
+        """The problem's outputs at the event for inputs ``d`` and unknowns ``y``."""
+        pb = self.problem
         x, p = self.displaced(d)
         x, p = _setup(self.sw, x, p, self.y_names, y)
-        if isinstance(c.event, SwitchEventSpec):
-            t_stop = float(p[self.sw.tf_index]) if self.bc is not None else float(c.event.t_max)
-            segs = trajectory(self.sw, x, p, self.system.t0, t_stop, self.cache, (c.event.switch, c.event.occurrence))
+        if pb.segmented.event is not None:
+            ev = pb.segmented.event
+            segs = trajectory(self.sw, x, p, pb.t0, _event_stop(self.sw, pb, p), self.cache, (ev.control, ev.occurrence))
         else:
-            segs = trajectory(self.sw, x, p, self.system.t0, float(c.event.time), self.cache)
+            segs = trajectory(self.sw, x, p, pb.t0, float(pb.t_final), self.cache)
         xe = segs[-1].x_end
-        return np.array([xe[self.sw.aug.state_names.index(TAU if o == "t" else o)] for o in self.case.outputs])
+        return np.array([xe[self.sw.aug.state_names.index(TAU if o == "t" else o)] for o in pb.outputs])

@@ -36,8 +36,8 @@ class TrainingDiverged(NumericalError):
 
 
 def _kwargs(system: System, tol: float) -> dict:
-    s = system.case.settings.integrator
-    return {"tol": tol, "compact_mode": s.compact_mode, "high_accuracy": s.high_accuracy}
+    """heyoka's keyword arguments: ``system``'s integrator options at the training tolerance ``tol``."""
+    return system.options.kwargs(tol)
 
 
 def _lanes(n: int, B: int):

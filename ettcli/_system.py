@@ -10,14 +10,18 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._case import LoadedCase
-from ._config import EventSpec
 from ._errors import InputError
 from ._expr import parse
-from ._networks import file_sha256, heyoka_parameters, load_weights, network_expression
+from ._networks import _check_layers, file_sha256, heyoka_parameters, load_weights, network_expression
+from ._options import IntegratorOptions
+from ._problem import Boundary, Event, Problem, Segmented, SwitchEvent
+
+if TYPE_CHECKING:  # build_system reads a loaded case's attributes; this module imports no loader
+    from ._case import LoadedCase
 
 __all__ = ["System", "build_system"]
 
@@ -35,9 +39,14 @@ class Control:
 
 @dataclass
 class System:
-    """A case turned into heyoka expressions. Numeric core: no I/O beyond loading weights."""
+    """An ODE system as heyoka expressions, with its nominal initial point and integrator options.
 
-    case: LoadedCase
+    Plain data: the engine reads these fields and nothing else. ``problem`` is the expansion
+    problem its source defines (a case file, or :func:`ettcli.make_problem`); ``case`` is kept
+    only for the callers above the engine (the CLI, ``validate``) and is None for a system
+    built in Python.
+    """
+
     state_names: list[str]
     state_vars: list
     rhs: list
@@ -49,23 +58,21 @@ class System:
     conditions: list = field(default_factory=list)  # boundary-condition residuals at the final time
     hamiltonian: object | None = None  # heyoka expression of H, when the dynamics derive from one
     resolver: object | None = None  # turns further case expressions into heyoka ones
+    x0: np.ndarray | None = None  # nominal initial state, in the order of state_names
+    t0: float = 0.0  # initial time
+    options: IntegratorOptions = field(default_factory=IntegratorOptions)
+    problem: Problem | None = None
+    case: "LoadedCase | None" = None
 
     @property
     def n_states(self) -> int:
+        """The number of states."""
         return len(self.state_names)
 
     @property
     def ode(self) -> list[tuple]:
+        """``[(state variable, right-hand side), ...]`` as heyoka takes it."""
         return list(zip(self.state_vars, self.rhs))
-
-    @property
-    def x0(self) -> np.ndarray:
-        c = self.case.model
-        return np.array([c.initial_state[s] for s in self.state_names], dtype=np.float64)
-
-    @property
-    def t0(self) -> float:
-        return float(self.case.model.t0)
 
     def symbol(self, name: str):
         """The heyoka symbol of a state (variable) or physical parameter (``hy.par``)."""
@@ -172,8 +179,6 @@ def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights:
         offsets[name] = len(par_names)
         where = case.at(f"networks.{name}.weights")
         if weights is not None and name in weights:
-            from ._networks import _check_layers
-
             layers = _check_layers(spec, weights[name], where)
         elif not need_weights:
             layers = None
@@ -222,11 +227,53 @@ def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights:
         conditions = [res.expression(parse(e, case.at(f"boundary_conditions.conditions[{i}]")))
                       for i, e in enumerate(c.boundary_conditions.conditions)]
     event = None
-    if isinstance(c.event, EventSpec):
+    if hasattr(c.event, "expression"):  # an event {expression, direction, t_max}
         event = res.expression(parse(c.event.expression, case.at("event.expression")))
         if not (hy.get_variables(event) or depends_on_time(event)):
             raise InputError(case.at("event.expression"), f"{c.event.expression!r} depends on no state and not on "
                                                           "t; an event must change along the trajectory")
-    return System(case=case, state_names=list(c.state), state_vars=svars, rhs=rhs, par_names=par_names,
-                  par_values=np.array(par_values, dtype=np.float64), event=event, weights_sha256=wsha,
-                  controls=controls, conditions=conditions, hamiltonian=hamiltonian, resolver=res)
+    system = System(state_names=list(c.state), state_vars=svars, rhs=rhs, par_names=par_names,
+                    par_values=np.array(par_values, dtype=np.float64), event=event, weights_sha256=wsha,
+                    controls=controls, conditions=conditions, hamiltonian=hamiltonian, resolver=res,
+                    x0=np.array([c.initial_state[s] for s in c.state], dtype=np.float64), t0=float(c.t0),
+                    options=IntegratorOptions.from_settings(case.settings.integrator), case=case)
+    system.problem = case_problem(case, system)
+    return system
+
+
+def case_problem(case: LoadedCase, system: System) -> Problem:
+    """The expansion problem a loaded case defines for its built ``system``.
+
+    This is where a case's YAML-backed settings become plain values: the engine method
+    (``settings.engine.jets``), the provenance (case name and hash), the uncertainty, and
+    for controls or boundary conditions the :class:`~ettcli._problem.Segmented` description.
+    """
+    c = case.model
+    ev = c.event
+    event, t_final, segmented = None, None, None
+    if c.controls or c.boundary_conditions is not None:
+        bc = c.boundary_conditions
+        boundary = None
+        if bc is not None:
+            free = hasattr(bc.final_time, "guess")
+            boundary = Boundary(unknowns=tuple(bc.unknowns),
+                                final_time=float(bc.final_time.guess if free else bc.final_time),
+                                free_final_time=free, tolerance=float(bc.tolerance),
+                                max_iterations=int(bc.max_iterations))
+        switch = None
+        if hasattr(ev, "switch"):
+            switch = SwitchEvent(ev.switch, int(ev.occurrence), None if ev.t_max is None else float(ev.t_max))
+        elif hasattr(ev, "time"):
+            t_final = float(ev.time)
+        segmented = Segmented(event=switch, boundary=boundary,
+                              switching_text={n: str(k.switching_function) for n, k in c.controls.items()})
+    elif hasattr(ev, "expression"):
+        event = Event(system.event, ev.direction, float(ev.t_max), case.at("event.expression"), ev.expression)
+    else:
+        t_final = float(ev.time)
+    return Problem(t0=system.t0, x0=system.x0.copy(), pars=system.par_values.copy(),
+                   variables=list(c.expansion.variables), order=c.expansion.order, outputs=case.outputs,
+                   event=event, t_final=t_final, where_dynamics=case.at("dynamics"),
+                   method=case.settings.engine.jets, uncertainty=c.uncertainty,
+                   provenance={"case_name": case.name, "case_sha256": case.sha256}, segmented=segmented,
+                   origin=case.where, system=system)

@@ -297,7 +297,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
 
 
 def _write_outputs(case, spec, paths, net_spec, block_hy, history, result) -> None:
-    from . import __version__
+    from ._version import __version__
 
     if net_spec is not None:
         layers = layers_from_heyoka(net_spec, block_hy)

@@ -15,6 +15,7 @@ from ._errors import InputError, NonFiniteValues, NumericalError
 from ._ettmap import EttMap
 from ._moments import moments
 from ._montecarlo import simulate
+from ._problem import problem_from_case
 from ._progress import bar
 from ._propagate import check_expressions, check_moments, summarize_samples
 from ._statistics import mean_std_se
@@ -62,14 +63,11 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     rng = np.random.default_rng(seed)
     z, d = model.sample(rng, samples)
     ett_vals = ett.evaluate(d)
-    c = system.case.model
-    segmented = bool(c.controls) or c.boundary_conditions is not None
+    segmented = system.problem.segmented is not None
 
     def reference(dev, prog):
         if segmented:
             return simulate_segmented(system, ett, dev, cache, prog)
-        from ._problem import problem_from_case
-
         problem = problem_from_case(system)
         problem.variables, problem.outputs = list(ett.variables), list(ett.outputs)
         return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog)
@@ -243,8 +241,6 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
         files.append(_plots.switched_trajectory(res.sw, segs, names, out / "trajectory.png", force,
                                                 f"{name}: nominal trajectory (shaded: control on)", c.units))
     else:
-        from ._problem import problem_from_case
-
         pb = problem_from_case(system)
         t_end = float(ett.attrs.get("t_event", ett.attrs.get("t_final", pb.t_final or 0.0)))
         names = [ett.outputs[i] for i in cols] if len(cols) >= 2 else list(system.state_names[:3])

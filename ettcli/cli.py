@@ -250,7 +250,7 @@ def expand(
         system = build_system(case)
     cache = _cache(case, cache_dir, no_cache)
     if formulation == "taylor":
-        from ._expansion import expand as run
+        from ._api import expand as run
         ett = run(system, cache, progress=reporter)
     else:
         if not case.model.is_event:
