@@ -7,14 +7,17 @@ the segmented one for switched and boundary-value trajectories (:mod:`ettcli._se
 
 from __future__ import annotations
 
+import numpy as np
+
 from ._cache import IntegratorCache
 from ._ettmap import EttMap
 from ._expansion import expand as expand_single
-from ._problem import Problem
+from ._options import IntegratorOptions
+from ._problem import Event, Problem
 from ._segments import expand_segmented
 from ._system import System
 
-__all__ = ["expand"]
+__all__ = ["expand", "make_problem"]
 
 
 def _system_and_problem(target, problem: Problem | None = None) -> tuple[System, Problem]:
@@ -62,3 +65,285 @@ def expand(target, cache: IntegratorCache | None = None, progress=None, method: 
     if pb.segmented is not None:
         return expand_segmented(system, cache, progress, method, problem=pb)
     return expand_single(system, cache, progress, method, problem=pb)
+
+
+# --------------------------------------------------------------------------- problems from Python
+_EVENT_KEYS = ("expression", "direction", "t_max")
+_DIRECTIONS = ("increasing", "decreasing", "any")
+_METHODS = ("directional", "multivariate")
+MAX_ORDER = 12  # as a case's expansion.order
+
+
+def _closest(name, choices) -> str:
+    """``"; did you mean 'x'?"`` for the choice closest to a misspelled ``name`` (or "")."""
+    import difflib
+
+    best = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1)
+    return f"; did you mean {best[0]!r}?" if best else ""
+
+
+def _number(value, where: str) -> float:
+    """A finite real number from ``value`` (InputError naming ``where`` otherwise)."""
+    from ._errors import InputError, fmt_value
+
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InputError(where, f"got {fmt_value(value)}; give a finite number")
+    v = float(value)
+    if not np.isfinite(v):
+        raise InputError(where, f"got {v!r}; give a finite number")
+    return v
+
+
+def _names(value, where: str, *, allow_empty: bool = False) -> list[str]:
+    """A list of distinct identifier names."""
+    from ._errors import InputError, fmt_value
+
+    if isinstance(value, str) or not isinstance(value, (list, tuple)) or (not value and not allow_empty):
+        raise InputError(where, f"got {fmt_value(value)}; give a list of names, e.g. ['x', 'v']")
+    out = []
+    for i, n in enumerate(value):
+        if not isinstance(n, str) or not n.isidentifier() or n == "t":
+            raise InputError(f"{where}[{i}]", f"got {fmt_value(n)}; a name is an identifier other than 't'")
+        if n in out:
+            raise InputError(f"{where}[{i}]", f"{n!r} is given twice; give each name once")
+        out.append(n)
+    return out
+
+
+def _mapping(value, keys: list[str], where: str) -> dict:
+    """A mapping with exactly the names ``keys`` (missing or unknown ones named, with a suggestion)."""
+    from ._errors import InputError, fmt_value
+
+    if not isinstance(value, dict):
+        raise InputError(where, f"got {fmt_value(value)}; give a mapping from {', '.join(keys)} to values")
+    for k in value:
+        if k not in keys:
+            raise InputError(f"{where}.{k}", f"{k!r} is not one of {', '.join(keys)}{_closest(k, keys)}")
+    for k in keys:
+        if k not in value:
+            raise InputError(f"{where}.{k}", f"missing; give a value for every one of {', '.join(keys)}")
+    return dict(value)
+
+
+class _PythonResolver:
+    """Names in expressions given from Python: states, parameters (``hy.par``), ``t``, definitions."""
+
+    def __init__(self, svars: dict, par_index: dict, definitions: dict):
+        import heyoka as hy
+
+        self.values = {**svars, **{n: hy.par[i] for n, i in par_index.items()}, "t": hy.time}
+        self.par_index = par_index
+        self.svars = svars
+        self.definitions = definitions
+        self.in_progress: list[str] = []
+        self.known = sorted(list(svars) + list(par_index) + list(definitions) + ["t", "pi"])
+
+    def __call__(self, name: str):
+        if name in self.values:
+            return self.values[name]
+        if name in self.definitions:
+            from ._errors import InputError
+
+            if name in self.in_progress:
+                cycle = " -> ".join(self.in_progress[self.in_progress.index(name):] + [name])
+                raise InputError("definitions", f"circular definitions: {cycle}; break the cycle")
+            self.in_progress.append(name)
+            self.values[name] = self.expression(self.definitions[name], f"definitions.{name}")
+            self.in_progress.pop()
+            return self.values[name]
+        raise KeyError(name)
+
+    def expression(self, value, where: str):
+        """A heyoka expression from case-syntax text, a number, or a heyoka expression."""
+        import heyoka as hy
+
+        from ._errors import InputError, fmt_value
+        from ._expr import parse
+
+        if isinstance(value, hy.expression):
+            subs = {}
+            for v in hy.get_variables(value):
+                if v in self.svars:
+                    continue
+                if v in self.par_index:
+                    subs[v] = hy.par[self.par_index[v]]
+                elif v == "t":
+                    subs[v] = hy.time
+                elif v in self.definitions:
+                    subs[v] = self(v)
+                else:
+                    raise InputError(where, f"the heyoka expression {str(value)!r} uses the variable {v!r}, which "
+                                            f"is not a state, parameter or definition ({', '.join(self.known)})"
+                                            f"{_closest(v, self.known)}")
+            return hy.subs(value, subs) if subs else value
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+            raise InputError(where, f"got {fmt_value(value)}; give an expression as text (e.g. '-mu*x/r**3'), "
+                                    "a number or a heyoka expression")
+        out = parse(value, where).evaluate(self, None, backend="heyoka")
+        return out if isinstance(out, hy.expression) else hy.expression(float(out))
+
+
+def make_problem(*, state, dynamics, initial_state, event, variables, order, parameters=None, definitions=None,
+                 t0: float = 0.0, outputs=None, options: IntegratorOptions | None = None,
+                 method: str = "directional", uncertainty=None, name: str = "python") -> Problem:
+    """Build an expansion problem in Python, without a case file.
+
+    Args:
+        state: the state names, in order, e.g. ``["x", "y", "vx", "vy"]``.
+        dynamics: ``{state: right-hand side}``; each a case-syntax text (``"-mu*x/r**3"``), a
+            number, or a heyoka expression in ``heyoka.make_vars(state...)``, parameters as
+            variables of their names (or ``heyoka.par[i]`` in the order of ``parameters``)
+            and time as ``heyoka.time`` (or a variable ``t``).
+        initial_state: ``{state: value}``, the nominal initial point.
+        event: ``{"expression": g, "t_max": T, "direction": "any"}`` (an event map: the ETTs)
+            or ``{"time": T}`` (a fixed final time: the STTs); ``g`` as for ``dynamics``.
+        variables: the expansion variables: state names (initial values) and parameter names.
+        order: the expansion order, 1 to 12.
+        parameters: ``{name: value}``, the physical parameters (runtime parameters of heyoka).
+        definitions: ``{name: expression}``, helper quantities the expressions may use.
+        t0: the initial time.
+        outputs: the map's outputs (state names and ``"t"``); default all states, and ``t``
+            for an event map.
+        options: :class:`~ettcli.IntegratorOptions` (default: ``IntegratorOptions()``).
+        method: ``"directional"`` or ``"multivariate"`` (see :func:`ettcli.expand`).
+        uncertainty: ``{variable: {"distribution": "normal", "std": s}, ...}`` as in a case
+            file; stored in the ETT file for :func:`ettcli.moments` and friends.
+        name: recorded as the ETT file's ``case_name``.
+
+    Returns:
+        A :class:`~ettcli._problem.Problem` (with its ``system``), ready for
+        :func:`ettcli.expand` and :func:`ettcli.simulate`.
+
+    Raises:
+        InputError: a bad argument, named (e.g. ``make_problem: dynamics.x``) with the value
+            received and the fix; nothing is integrated before all arguments are checked.
+
+    Example:
+        >>> import ettcli
+        >>> pb = ettcli.make_problem(state=["x", "v"], dynamics={"x": "v", "v": "-x"},
+        ...                          initial_state={"x": 1.0, "v": 0.0},
+        ...                          event={"expression": "x", "direction": "decreasing", "t_max": 3.0},
+        ...                          variables=["x", "v"], order=3)
+        >>> pb.outputs
+        ['x', 'v', 't']
+    """
+    import hashlib
+    import json
+
+    import heyoka as hy
+
+    from ._errors import InputError, fmt_value
+
+    where = "make_problem:"
+
+    def at(path):
+        return f"{where} {path}"
+
+    try:
+        states = _names(state, "state")
+        params = {} if parameters is None else parameters
+        if not isinstance(params, dict):
+            raise InputError("parameters", f"got {fmt_value(params)}; give a mapping {{name: value}}")
+        par_names = _names(list(params), "parameters", allow_empty=True)
+        for n in par_names:
+            if n in states:
+                raise InputError(f"parameters.{n}", f"{n!r} is also a state; rename one of them")
+        par_values = [_number(params[n], f"parameters.{n}") for n in par_names]
+        defs = {} if definitions is None else definitions
+        if not isinstance(defs, dict):
+            raise InputError("definitions", f"got {fmt_value(defs)}; give a mapping {{name: expression}}")
+        for n in _names(list(defs), "definitions", allow_empty=True):
+            if n in states or n in par_names:
+                raise InputError(f"definitions.{n}", f"{n!r} is also a state or parameter; rename it")
+        dyn = _mapping(dynamics, states, "dynamics")
+        x0 = _mapping(initial_state, states, "initial_state")
+        x0 = np.array([_number(x0[s], f"initial_state.{s}") for s in states], dtype=np.float64)
+        t0 = _number(t0, "t0")
+        if not isinstance(event, dict):
+            raise InputError("event", f"got {fmt_value(event)}; give {{'expression': g, 't_max': T}} or {{'time': T}}")
+        if "time" in event:
+            if len(event) != 1:
+                extra = sorted(k for k in event if k != "time")
+                raise InputError(f"event.{extra[0]}", "a fixed-time event takes 'time' alone; drop the other keys")
+            t_final = _number(event["time"], "event.time")
+            if t_final == t0:
+                raise InputError("event.time", f"got {t_final!r}, equal to t0; give a final time other than t0")
+            is_event = False
+        else:
+            for k in event:
+                if k not in _EVENT_KEYS:
+                    raise InputError(f"event.{k}", f"{k!r} is not one of {', '.join(_EVENT_KEYS)} (or 'time' "
+                                                   f"alone){_closest(k, _EVENT_KEYS + ('time',))}")
+            for k in ("expression", "t_max"):
+                if k not in event:
+                    raise InputError(f"event.{k}", "missing; an event needs 'expression' and 't_max'")
+            direction = event.get("direction", "any")
+            if direction not in _DIRECTIONS:
+                raise InputError("event.direction", f"got {fmt_value(direction)}; use one of {', '.join(_DIRECTIONS)}")
+            t_max = _number(event["t_max"], "event.t_max")
+            is_event = True
+        vars_ = _names(variables, "variables")
+        for i, v in enumerate(vars_):
+            if v not in states and v not in par_names:
+                raise InputError(f"variables[{i}]", f"{v!r} is not a state or parameter ({', '.join(states + par_names)})"
+                                                    f"{_closest(v, states + par_names)}")
+        if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= int(order) <= MAX_ORDER:
+            raise InputError("order", f"got {fmt_value(order)}; give an integer from 1 to {MAX_ORDER}")
+        allowed = states + (["t"] if is_event else [])
+        if outputs is None:
+            outs = list(allowed)
+        else:
+            if isinstance(outputs, str) or not isinstance(outputs, (list, tuple)) or not outputs:
+                raise InputError("outputs", f"got {fmt_value(outputs)}; give a list of state names (and 't')")
+            outs = list(outputs)
+            for i, o in enumerate(outs):
+                if o not in allowed or outs.index(o) != i:
+                    raise InputError(f"outputs[{i}]", f"got {fmt_value(o)}; give each of {', '.join(allowed)} at "
+                                                      f"most once{_closest(o, allowed)}")
+        options = IntegratorOptions() if options is None else options
+        if not isinstance(options, IntegratorOptions):
+            raise InputError("options", f"got {fmt_value(options)}; give ettcli.IntegratorOptions(tolerance=...)")
+        if method not in _METHODS:
+            raise InputError("method", f"got {fmt_value(method)}; use one of {', '.join(_METHODS)}")
+        if not isinstance(name, str) or not name:
+            raise InputError("name", f"got {fmt_value(name)}; give a non-empty name")
+        unc = None
+        if uncertainty is not None:
+            from ._config import validate_uncertainty
+            from ._distributions import check_uncertainty_names
+
+            unc = validate_uncertainty(uncertainty, "uncertainty")
+            check_uncertainty_names(unc, vars_, "uncertainty")
+        # expressions last: every structural argument is checked before anything is parsed
+        svars = hy.make_vars(*states)
+        svars = list(svars) if isinstance(svars, list) else [svars]
+        res = _PythonResolver(dict(zip(states, svars)), {n: i for i, n in enumerate(par_names)}, defs)
+        rhs = [res.expression(dyn[s], f"dynamics.{s}") for s in states]
+        g, ev = None, None
+        if is_event:
+            g = res.expression(event["expression"], "event.expression")
+            from ._system import depends_on_time
+
+            if not (hy.get_variables(g) or depends_on_time(g)):
+                raise InputError("event.expression", f"{fmt_value(event['expression'])} depends on no state and not "
+                                                     "on t; an event must change along the trajectory")
+            text = event["expression"] if isinstance(event["expression"], str) else str(g)
+            ev = Event(g, direction, t_max, at("event.expression"), text)
+    except InputError as exc:
+        if exc.where.startswith(where):
+            raise
+        raise InputError(at(exc.where), exc.message[len(exc.where) + 2:] if exc.message.startswith(exc.where + ": ")
+                         else exc.message) from None
+    system = System(state_names=states, state_vars=svars, rhs=rhs, par_names=par_names,
+                    par_values=np.array(par_values, dtype=np.float64), event=g, x0=x0, t0=t0, options=options)
+    desc = json.dumps({"state": states, "rhs": [str(r) for r in rhs], "parameters": dict(zip(par_names, par_values)),
+                       "x0": x0.tolist(), "t0": t0, "event": None if g is None else [str(g), direction, t_max],
+                       "t_final": None if is_event else t_final, "variables": vars_, "order": int(order),
+                       "outputs": outs}, sort_keys=True)
+    pb = Problem(t0=t0, x0=x0.copy(), pars=system.par_values.copy(), variables=vars_, order=int(order),
+                 outputs=outs, event=ev, t_final=None if is_event else t_final, where_dynamics=at("dynamics"),
+                 method=method, uncertainty=unc,
+                 provenance={"case_name": name, "case_sha256": hashlib.sha256(desc.encode()).hexdigest()},
+                 origin=where, system=system)
+    system.problem = pb
+    return pb

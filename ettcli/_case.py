@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from ._config import Case, EventSpec, FixedTimeSpec, Settings, SwitchEventSpec, validate_model
+from ._distributions import check_uncertainty_names  # noqa: F401 (re-exported: it lived here)
 from ._errors import InputError, fmt_value
 from ._expr import CONSTANTS, FUNCTIONS, parse
 
@@ -337,17 +338,3 @@ def training_spec(case: LoadedCase):
         if k not in c.state:
             raise InputError(case.at(f"training.loss_scale.{k}"), f"{k!r} is not a state")
     return spec
-
-
-def check_uncertainty_names(unc: dict, variables: list[str], where: str) -> None:
-    """Every uncertain variable must be an expansion variable, and appear once."""
-    covered: dict[str, str] = {}
-    for key, dist in unc.items():
-        names = list(dist.variables) if dist.distribution == "mvnormal" else [key]
-        for n in names:
-            if n not in variables:
-                raise InputError(f"{where}.{key}", f"{n!r} is not an expansion variable; the map's variables are "
-                                                   f"{', '.join(variables)}")
-            if n in covered:
-                raise InputError(f"{where}.{key}", f"{n!r} already has a distribution (in {covered[n]!r})")
-            covered[n] = key

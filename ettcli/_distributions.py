@@ -127,8 +127,6 @@ class InputModel:
 
 def input_model(uncertainty: dict, variables: list[str], where: str) -> InputModel:
     """Build the :class:`InputModel` of a validated uncertainty mapping over ``variables``."""
-    from ._case import check_uncertainty_names
-
     check_uncertainty_names(uncertainty, variables, where)
     n = len(variables)
     cols, latents = [], []
@@ -179,3 +177,17 @@ def input_model(uncertainty: dict, variables: list[str], where: str) -> InputMod
                 latents.append(Latent(f"{key}[{b}]", "normal", where=path))
     A = np.stack(cols, axis=1) if cols else np.zeros((n, 0))
     return InputModel(list(variables), latents, A, c)
+
+
+def check_uncertainty_names(unc: dict, variables: list[str], where: str) -> None:
+    """Every uncertain variable must be an expansion variable, and appear once."""
+    covered: dict[str, str] = {}
+    for key, dist in unc.items():
+        names = list(dist.variables) if dist.distribution == "mvnormal" else [key]
+        for n in names:
+            if n not in variables:
+                raise InputError(f"{where}.{key}", f"{n!r} is not an expansion variable; the map's variables are "
+                                                   f"{', '.join(variables)}")
+            if n in covered:
+                raise InputError(f"{where}.{key}", f"{n!r} already has a distribution (in {covered[n]!r})")
+            covered[n] = key
