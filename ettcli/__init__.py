@@ -1,29 +1,60 @@
 """ett: Event Transition Tensors for neural ODEs.
 
-The public API is small; the CLI (``ett``) is built on it:
+The public Python API (the ``ett`` CLI is built on it). A problem comes from a case file or
+from Python; :func:`expand` computes its map; the map's statistics are exact (moments) or
+sampled (probabilities, quantiles); :func:`simulate` is the Monte Carlo reference.
 
->>> from ettcli import load_case, build_system, expand
->>> case = load_case("cases/kepler_sphere/case.yaml")
->>> ett = expand(build_system(case))
->>> ett.evaluate([[1e-3, 0, 0, 0]])
+>>> import ettcli
+>>> pb = ettcli.make_problem(state=["x", "v"], dynamics={"x": "v", "v": "-x"},
+...                          initial_state={"x": 1.0, "v": 0.0}, event={"time": 1.0},
+...                          variables=["x", "v"], order=2)
+>>> ett = ettcli.expand(pb)
+>>> ett.evaluate([[1e-3, 0.0]]).shape
+(1, 2)
+
+From a case file: ``ettcli.load_problem("cases/kepler_sphere/case.yaml")`` (or, as before,
+``ettcli.expand(ettcli.build_system(ettcli.load_case(path)))``). See ``docs/python-api.md``.
 """
 
 from ._version import __version__
 
+from ._api import expand, load_problem, make_problem, moments, probabilities, quantiles, simulate, train
+from ._cache import IntegratorCache
 from ._case import LoadedCase, load_case
 from ._errors import EttError, EventNotReached, FileFormatError, GrazingEvent, InputError, NonFiniteValues, NumericalError
+from ._ettfile import read_ett, write_ett
 from ._ettmap import EttMap
-from ._api import expand
+from ._options import IntegratorOptions
+from ._problem import Event, Problem
 from ._system import System, build_system
 
 __all__ = [
     "__version__",
+    # problems
+    "make_problem",
+    "load_problem",
+    "Problem",
+    "Event",
+    "IntegratorOptions",
     "LoadedCase",
     "load_case",
     "System",
     "build_system",
+    # the engine
     "expand",
+    "IntegratorCache",
     "EttMap",
+    # files
+    "read_ett",
+    "write_ett",
+    # statistics and references
+    "moments",
+    "probabilities",
+    "quantiles",
+    "simulate",
+    # training
+    "train",
+    # errors
     "EttError",
     "InputError",
     "FileFormatError",

@@ -347,3 +347,232 @@ def make_problem(*, state, dynamics, initial_state, event, variables, order, par
                  origin=where, system=system)
     system.problem = pb
     return pb
+
+
+# --------------------------------------------------------------------------- cases, files, statistics
+def load_problem(path) -> Problem:
+    """Load a case file and build its problem (the loader: YAML -> validated case -> problem).
+
+    Args:
+        path: the case YAML file.
+
+    Returns:
+        The case's :class:`~ettcli._problem.Problem`, with its ``system`` built (network
+        weights read from the files the case names).
+
+    Example:
+        >>> import ettcli
+        >>> pb = ettcli.load_problem("cases/kepler_sphere/case.yaml")
+        >>> pb.variables, pb.order
+        (['x', 'y', 'vx', 'vy'], 4)
+    """
+    from ._case import load_case
+    from ._system import build_system
+
+    return build_system(load_case(path)).problem
+
+
+def _uncertainty(ett: EttMap, uncertainty, where: str = "uncertainty") -> dict:
+    """Validated distributions: ``uncertainty`` (plain mappings as in a case file, or validated)
+    or else the map's own."""
+    from ._config import validate_uncertainty
+    from ._errors import InputError
+
+    if uncertainty is None:
+        if not ett.uncertainty:
+            raise InputError(where, "the map carries no uncertainty; pass uncertainty={'x': {'distribution': "
+                                    "'normal', 'std': 0.01}, ...}")
+        return ett.uncertainty
+    if isinstance(uncertainty, dict) and uncertainty and all(hasattr(v, "model_dump") for v in uncertainty.values()):
+        return uncertainty
+    return validate_uncertainty(uncertainty, where)
+
+
+def moments(ett: EttMap, uncertainty=None, max_moment: int = 4) -> dict:
+    """Exact moments of every output of ``ett`` under an input uncertainty (no sampling).
+
+    Args:
+        ett: the map (from :func:`ettcli.expand` or :func:`ettcli.read_ett`).
+        uncertainty: ``{variable: {"distribution": ..., ...}}`` as in a case file; default
+            the map's own (from its problem or case).
+        max_moment: the highest moment order, 2 to 8.
+
+    Returns:
+        A dict of arrays: ``mean`` (n_out,), ``covariance`` (n_out, n_out), ``std``,
+        ``skewness``, ``kurtosis`` (NaN where undefined), ``central`` and ``raw``
+        (n_out, max_moment + 1), in the order of ``ett.outputs``.
+
+    Example:
+        >>> import ettcli
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0},
+        ...                          event={"time": 1.0}, variables=["x"], order=1)
+        >>> m = ettcli.moments(ettcli.expand(pb), {"x": {"distribution": "normal", "std": 0.1}})
+        >>> round(float(m["std"][0]), 12)  # exp(-1) * 0.1
+        0.036787944117
+    """
+    from ._distributions import input_model
+    from ._errors import InputError
+    from ._moments import moments as _moments
+    from ._propagate import check_moments
+
+    if isinstance(max_moment, bool) or not isinstance(max_moment, (int, np.integer)) or not 2 <= max_moment <= 8:
+        raise InputError("max_moment", f"got {max_moment!r}; give an integer from 2 to 8")
+    unc = _uncertainty(ett, uncertainty)
+    model = input_model(unc, list(ett.variables), "uncertainty")
+    with np.errstate(over="ignore", invalid="ignore"):
+        mom = _moments(ett.with_pinned_exact(), ett.basis, model, max_moment=int(max_moment))
+    check_moments(ett, mom)
+    return dict(mom)
+
+
+def _sampled(ett: EttMap, uncertainty, samples: int, seed: int):
+    from ._distributions import input_model
+    from ._errors import InputError
+    from ._propagate import sample_outputs
+
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise InputError("samples", f"got {samples!r}; give a positive number of samples, e.g. 100000")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError("seed", f"got {seed!r}; give a non-negative integer")
+    model = input_model(_uncertainty(ett, uncertainty), list(ett.variables), "uncertainty")
+    return sample_outputs(ett, model, int(samples), int(seed), "samples")[2]
+
+
+def probabilities(ett: EttMap, conditions, uncertainty=None, *, samples: int = 1_000_000, seed: int = 0) -> list[dict]:
+    """Probabilities of conditions on the outputs, sampled from the polynomial map.
+
+    Args:
+        ett: the map.
+        conditions: texts such as ``"x < 0.2"`` or ``"0 < t < 5 and y > nominal.y"``
+            (outputs by name, their nominal values as ``nominal.<output>``).
+        uncertainty: as for :func:`moments` (normal/uniform/mvnormal: it must be sampled).
+        samples: the number of samples of the inputs.
+        seed: the seed of the draw.
+
+    Returns:
+        One dict per condition: ``expr``, ``p``, ``ci95`` (Wilson 95% interval), ``samples``.
+
+    Example:
+        >>> import ettcli
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0},
+        ...                          event={"time": 1.0}, variables=["x"], order=1)
+        >>> p = ettcli.probabilities(ettcli.expand(pb), ["x > nominal.x"],
+        ...                          {"x": {"distribution": "normal", "std": 0.1}}, samples=10000)
+        >>> 0.47 < p[0]["p"] < 0.53
+        True
+    """
+    from ._propagate import check_expressions, summarize_samples
+
+    conditions = _texts(conditions, "conditions")
+    check_expressions(ett, conditions, ())
+    values = _sampled(ett, uncertainty, samples, seed)
+    return summarize_samples(ett, values, conditions, (), ())[0]
+
+
+def quantiles(ett: EttMap, expressions, uncertainty=None, *, levels=(0.1, 0.5, 0.9), samples: int = 1_000_000,
+              seed: int = 0) -> list[dict]:
+    """Quantiles of expressions of the outputs, sampled from the polynomial map.
+
+    Args:
+        ett: the map.
+        expressions: texts such as ``"t"`` or ``"sqrt(vx**2 + vy**2)"``.
+        uncertainty: as for :func:`probabilities`.
+        levels: probabilities strictly between 0 and 1.
+        samples: the number of samples; seed: the seed of the draw.
+
+    Returns:
+        One dict per expression: ``expr``, ``levels``, ``values``, ``ci95`` (exact
+        order-statistic 95% intervals), ``samples``.
+
+    Example:
+        >>> import ettcli
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0},
+        ...                          event={"time": 1.0}, variables=["x"], order=1)
+        >>> q = ettcli.quantiles(ettcli.expand(pb), ["x"], {"x": {"distribution": "uniform", "half_width": 0.1}},
+        ...                      levels=[0.5], samples=10000)
+        >>> abs(q[0]["values"][0] - 0.36788) < 0.002
+        True
+    """
+    from ._errors import InputError
+    from ._propagate import check_expressions, summarize_samples
+
+    expressions = _texts(expressions, "expressions")
+    if isinstance(levels, str) or not isinstance(levels, (list, tuple)) or not levels or \
+            any(isinstance(q, bool) or not isinstance(q, (int, float)) or not 0.0 < q < 1.0 for q in levels):
+        raise InputError("levels", f"got {levels!r}; give probabilities strictly between 0 and 1, e.g. [0.1, 0.5]")
+    check_expressions(ett, (), expressions)
+    values = _sampled(ett, uncertainty, samples, seed)
+    return summarize_samples(ett, values, (), expressions, [float(q) for q in levels])[1]
+
+
+def _texts(value, where: str) -> list[str]:
+    from ._errors import InputError, fmt_value
+
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not value or not all(isinstance(v, str) for v in value):
+        raise InputError(where, f"got {fmt_value(value)}; give a list of expression texts, e.g. ['x < 0.2']")
+    return list(value)
+
+
+def simulate(problem: Problem, deviations, *, cache: IntegratorCache | None = None, batch: int = 8,
+             threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Monte Carlo reference: integrate the full nonlinear system from displaced inputs.
+
+    Args:
+        problem: a single-event or fixed-time problem with its system (switched problems:
+            use ``ett validate``).
+        deviations: ``(N, m)`` deviations of ``problem.variables`` from their nominal values.
+        cache, batch, threads: integrator cache, heyoka batch width, worker threads.
+
+    Returns:
+        ``(outputs, reached)``: ``(N, n_out)`` outputs at the event (NaN where missed) in the
+        order of ``problem.outputs``, and ``(N,)`` booleans, True where the event was reached.
+
+    Example:
+        >>> import numpy as np, ettcli
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0},
+        ...                          event={"time": 1.0}, variables=["x"], order=1)
+        >>> out, hit = ettcli.simulate(pb, np.array([[0.1]]))
+        >>> round(float(out[0, 0]), 12)  # 1.1 * exp(-1)
+        0.404667385289
+    """
+    from ._errors import InputError, fmt_value
+    from ._montecarlo import simulate as _simulate
+
+    system, pb = _system_and_problem(problem)
+    if pb.segmented is not None:
+        raise InputError("problem", "a switched or boundary-value problem is simulated by 'ett validate' (it "
+                                    "re-solves the boundary-value problem per sample); give a single-event problem")
+    d = np.asarray(deviations, dtype=np.float64) if not isinstance(deviations, str) else None
+    if d is None or d.ndim != 2 or d.shape[1] != len(pb.variables) or not np.all(np.isfinite(d)):
+        raise InputError("deviations", f"got {fmt_value(deviations)}; give a finite (N, {len(pb.variables)}) array "
+                                       f"of deviations of {', '.join(pb.variables)}")
+    if isinstance(batch, bool) or not isinstance(batch, int) or not 1 <= batch <= 64:
+        raise InputError("batch", f"got {batch!r}; give an integer from 1 to 64")
+    return _simulate(system, pb, d, cache=cache, batch=batch, threads=threads)
+
+
+def train(case, *, force: bool = False, resume: bool = False, epochs: int | None = None,
+          cache: IntegratorCache | None = None) -> dict:
+    """Train a case's network on its ``training:`` block (trajectory or cloning mode).
+
+    Args:
+        case: the case file path, or a :class:`~ettcli._case.LoadedCase`.
+        force: overwrite existing outputs (weights, log, figure, summary).
+        resume: continue from the checkpoint of an interrupted run.
+        epochs: override ``training.epochs``.
+        cache: an integrator cache (trajectory mode).
+
+    Returns:
+        The training summary (a JSON-able dict: mode, epochs, losses, output paths).
+
+    Example:
+        >>> import ettcli
+        >>> summary = ettcli.train("cases/lv_classical/case.yaml", epochs=1, force=True)  # doctest: +SKIP
+    """
+    from ._case import LoadedCase, load_case
+    from ._train import train as _train
+
+    loaded = case if isinstance(case, LoadedCase) else load_case(case)
+    return _train(loaded, force=force, resume=resume, cache=cache, epochs=epochs)

@@ -183,6 +183,19 @@ class IntegratorCache:
     ``directory`` defaults to :func:`default_directory`, ``key_file`` to
     :func:`default_key_file`. Disk entries are authenticated (see the module docstring);
     with an unusable key the cache works in memory only.
+
+    Args:
+        directory: where compiled integrators are stored (default: ``$ETT_CACHE_DIR``, else
+            ``$XDG_CACHE_HOME/ett``, else ``~/.cache/ett``).
+        enabled: False: build every integrator (nothing read or written on disk).
+        memory: also keep built integrators in this process.
+        key_file: the HMAC key that authenticates disk entries.
+
+    Example:
+        >>> import ettcli
+        >>> cache = ettcli.IntegratorCache(enabled=False)
+        >>> cache.get("k", lambda: 42)[0]
+        42
     """
 
     def __init__(self, directory: str | Path | None = None, enabled: bool = True, memory: bool = True,

@@ -130,7 +130,19 @@ def merge_settings(overrides: dict, where: str) -> Settings:
 
 @dataclass
 class LoadedCase:
-    """A validated case and where it came from."""
+    """A validated case and where it came from (the case loader's product; the engine never reads it).
+
+    Attributes:
+        path, text, sha256: the file, its text and the text's SHA-256.
+        model: the validated :class:`~ettcli._config.Case`.
+        settings: the merged settings (``configs/defaults.yaml`` overridden by ``settings:``).
+        where: the prefix of its error locations (``"path:"``).
+
+    Example:
+        >>> import ettcli
+        >>> ettcli.load_case("cases/kepler_sphere/case.yaml").outputs
+        ['x', 'y', 'vx', 'vy', 't']
+    """
 
     path: Path
     text: str
@@ -164,7 +176,22 @@ class LoadedCase:
 
 
 def load_case(path: str | Path) -> LoadedCase:
-    """Read, validate and cross-check the case file at ``path``."""
+    """Read, validate and cross-check the case file at ``path``.
+
+    Args:
+        path: the case YAML file (``docs/case-format.md``).
+
+    Returns:
+        A :class:`LoadedCase`: the validated model, the merged settings, the text and its hash.
+
+    Raises:
+        InputError: every problem of the file, named by its YAML path.
+
+    Example:
+        >>> import ettcli
+        >>> ettcli.load_case("cases/kepler_sphere/case.yaml").name
+        'kepler_sphere'
+    """
     path = Path(path)
     where = f"{path}:"
     text, data = _read_yaml(path, where.rstrip(":"))

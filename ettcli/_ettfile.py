@@ -78,7 +78,24 @@ def ett_bytes(m: EttMap, extra: dict | None = None) -> bytes:
 def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | None = None, flag: str = "--force") -> None:
     """Write ``m`` to ``path`` atomically, or to stdout for ``"-"``.
 
-    ``extra`` adds string datasets (e.g. ``{"case/yaml": text}`` for provenance).
+    Args:
+        m: the map.
+        path: the ETT (HDF5) file (``docs/ett-format.md``); ``"-"``: stdout.
+        force: overwrite an existing file.
+        extra: string datasets to add (e.g. ``{"case/yaml": text}`` for provenance).
+        flag: how the error for an existing file names the option that overwrites.
+
+    Returns:
+        None; the file is complete or absent (never half-written).
+
+    Example:
+        >>> import ettcli, tempfile, os
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0},
+        ...                          event={"time": 1.0}, variables=["x"], order=2)
+        >>> path = os.path.join(tempfile.mkdtemp(), "x.h5")
+        >>> ettcli.write_ett(ettcli.expand(pb), path)
+        >>> ettcli.read_ett(path).order
+        2
     """
     data = ett_bytes(m, extra)
     if str(path) == "-":
@@ -90,7 +107,23 @@ def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | No
 
 
 def read_ett(path: str | Path, where: str | None = None) -> EttMap:
-    """Read an ETT file (``"-"``: from stdin). Raises :class:`FileFormatError` if it is not one."""
+    """Read an ETT file (``"-"``: from stdin).
+
+    Args:
+        path: the file written by :func:`write_ett` or ``ett expand``.
+        where: how errors name it (default: the path).
+
+    Returns:
+        The :class:`~ettcli.EttMap`, with its uncertainty and provenance attributes.
+
+    Raises:
+        FileFormatError: not an ETT file, or of an unsupported format version.
+
+    Example:
+        >>> import ettcli
+        >>> ettcli.read_ett("tests/data/ett_format_v1.h5").kind
+        'event'
+    """
     import h5py
 
     where = where or str(path)

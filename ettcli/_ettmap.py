@@ -28,6 +28,26 @@ __all__ = ["EttMap"]
 
 @dataclass
 class EttMap:
+    """A polynomial map (ETTs or STTs): deviations of the inputs -> outputs at the event.
+
+    Attributes:
+        kind: ``"event"`` (at an event) or ``"time"`` (at a fixed final time).
+        order: the polynomial degree.
+        variables: the expansion variables (the inputs); outputs: the outputs (states, ``t``).
+        nominal_inputs, nominal_outputs: the values at zero deviation.
+        coefficients: ``(n_out, n_terms)`` over ``basis(len(variables), order)``.
+        uncertainty: validated input distributions, or None.
+        attrs: provenance and engine diagnostics (written to the ETT file's metadata).
+
+    Example:
+        >>> import ettcli
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0},
+        ...                          event={"time": 1.0}, variables=["x"], order=2)
+        >>> ett = ettcli.expand(pb)
+        >>> round(float(ett.evaluate([[0.1]])[0, 0]), 12)  # 1.1 * exp(-1), exact for a linear flow
+        0.404667385289
+    """
+
     kind: str  # "event" or "time"
     order: int
     variables: list[str]

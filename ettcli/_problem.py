@@ -23,7 +23,21 @@ __all__ = ["Event", "Problem", "Boundary", "SwitchEvent", "Segmented", "problem_
 
 @dataclass
 class Event:
-    """A terminal event ``g(x, p, t) = 0`` crossed in ``direction`` before ``t_max``."""
+    """A terminal event ``g(x, p, t) = 0`` crossed in ``direction`` before ``t_max``.
+
+    Attributes:
+        expression: the heyoka expression of ``g``.
+        direction: ``"increasing"``, ``"decreasing"`` or ``"any"``.
+        t_max: the latest time to look for the crossing.
+        where, text: the location and the user's text, for error messages.
+
+    Example:
+        >>> import ettcli
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "1"}, initial_state={"x": 0.0},
+        ...                          event={"expression": "x - 1", "t_max": 2.0}, variables=["x"], order=1)
+        >>> pb.event.direction, pb.event.text
+        ('any', 'x - 1')
+    """
 
     expression: object  # heyoka expression
     direction: str  # increasing | decreasing | any
@@ -68,7 +82,29 @@ class Segmented:
 
 @dataclass
 class Problem:
-    """An expansion problem for a :class:`~ettcli._system.System` (see the module docstring)."""
+    """An expansion problem for a :class:`~ettcli._system.System` (see the module docstring).
+
+    Make one with :func:`ettcli.make_problem` (Python) or :func:`ettcli.load_problem` (a case
+    file); expand it with :func:`ettcli.expand`.
+
+    Attributes:
+        t0, x0, pars: the nominal initial time, state and runtime parameters.
+        variables: the expansion variables (state or parameter names); order: the degree.
+        outputs: the map's outputs (state names and ``"t"``).
+        event: the :class:`Event`, or None with ``t_final`` (a fixed final time).
+        method: ``"directional"`` or ``"multivariate"``.
+        uncertainty: validated input distributions (stored in the ETT file), or None.
+        provenance: ``case_name`` and ``case_sha256``, recorded in the ETT file.
+        segmented: the :class:`Segmented` description of a switched / boundary-value problem.
+        origin: the prefix of its error locations; system: its System.
+
+    Example:
+        >>> import ettcli
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0},
+        ...                          event={"time": 2.0}, variables=["x"], order=3)
+        >>> pb.is_event, pb.t_final, pb.outputs
+        (False, 2.0, ['x'])
+    """
 
     t0: float
     x0: np.ndarray

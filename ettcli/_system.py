@@ -45,6 +45,21 @@ class System:
     problem its source defines (a case file, or :func:`ettcli.make_problem`); ``case`` is kept
     only for the callers above the engine (the CLI, ``validate``) and is None for a system
     built in Python.
+
+    Attributes:
+        state_names, state_vars, rhs: the states, their heyoka variables and right-hand sides.
+        par_names, par_values: the runtime parameters (``hy.par``): physical parameters, then
+            network weights, then controls.
+        event: the heyoka event function, or None.
+        x0, t0: the nominal initial state and time.
+        options: the :class:`~ettcli.IntegratorOptions`.
+
+    Example:
+        >>> import ettcli
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-k*x"}, parameters={"k": 2.0},
+        ...                          initial_state={"x": 1.0}, event={"time": 1.0}, variables=["k"], order=1)
+        >>> pb.system.par_names, pb.system.n_states
+        (['k'], 1)
     """
 
     state_names: list[str]
@@ -160,11 +175,22 @@ def depends_on_time(expr) -> bool:
 
 
 def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights: bool = True) -> System:
-    """Build the heyoka system of ``case``.
+    """Build the heyoka system of ``case``, with the problem it defines (``system.problem``).
 
-    ``weights`` maps network names to layer lists and overrides the files named by the case;
-    with ``need_weights=False`` no weights are read and networks get zeros (only the
-    structure is needed, e.g. to train it).
+    Args:
+        case: a :class:`~ettcli._case.LoadedCase` (:func:`ettcli.load_case`).
+        weights: maps network names to layer lists and overrides the files named by the case.
+        need_weights: False: no weights are read and networks get zeros (only the structure
+            is needed, e.g. to train it).
+
+    Returns:
+        The :class:`System`.
+
+    Example:
+        >>> import ettcli
+        >>> system = ettcli.build_system(ettcli.load_case("cases/kepler_sphere/case.yaml"))
+        >>> system.state_names, system.problem.order
+        (['x', 'y', 'vx', 'vy'], 4)
     """
     import heyoka as hy
 
