@@ -1,0 +1,131 @@
+"""The layering of ettcli, checked statically (ast) and by importing every module alone.
+
+Layers, bottom up (docs/architecture.md): the engine (plain objects: problems, systems,
+polynomials, integrators, the expansion, the statistics of a map), then the case loader
+(YAML -> validated case -> problem) and the API, then the commands, then the CLI.
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "ettcli"
+MODULES = sorted(p.stem for p in PKG.glob("*.py"))
+
+#: the engine: modules that take plain objects and must not reach the case loader, the CLI or YAML
+ENGINE = ["_atomic", "_cache", "_distributions", "_errors", "_ettmap", "_event_function", "_expansion",
+          "_expansion_rescaled", "_expr", "_integrators", "_jets", "_map_inversion", "_moments", "_montecarlo",
+          "_networks", "_options", "_polynomial", "_problem", "_progress", "_segments", "_sensitivities",
+          "_statistics", "_system", "_trust", "_version"]
+#: what the engine must not import, directly or through another module
+FORBIDDEN = {"_case", "_config", "cli", "_api", "yaml", "pydantic", "typer"}
+
+
+def _imports(module: str) -> dict[str, int]:
+    """``{imported name: line}`` of every import in ``module`` (module level and inside functions;
+    ``if TYPE_CHECKING:`` blocks excluded: they do not run). Package-relative imports are named
+    by module (``_case``); third-party ones by their top-level package (``yaml``)."""
+    tree = ast.parse((PKG / f"{module}.py").read_text())
+    typing_only = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            typing_only.update(id(n) for n in ast.walk(node))
+    out: dict[str, int] = {}
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
+        if isinstance(node, ast.ImportFrom):
+            if node.level == 1:
+                names = [node.module] if node.module else [a.name for a in node.names]
+                for n in names:
+                    out.setdefault(n.split(".")[0], node.lineno)
+            elif node.level == 0 and node.module:
+                top = node.module.split(".")[0]
+                out.setdefault(top, node.lineno)
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                out.setdefault(a.name.split(".")[0], node.lineno)
+    return out
+
+
+GRAPH = {m: _imports(m) for m in MODULES}
+
+
+def _reach(start: str) -> dict[str, str]:
+    """Every name ``start`` imports transitively, with the chain that reaches it."""
+    seen: dict[str, str] = {}
+    stack = [(start, start)]
+    while stack:
+        m, chain = stack.pop()
+        for dep in GRAPH.get(m, {}):
+            if dep not in seen:
+                seen[dep] = f"{chain} -> {dep}"
+                if dep in GRAPH:
+                    stack.append((dep, seen[dep]))
+    return seen  # contains start itself when start is on a cycle
+
+
+def test_engine_list_is_current():
+    """Every engine module exists (a renamed module must be renamed here too)."""
+    assert set(ENGINE) <= set(MODULES)
+
+
+@pytest.mark.parametrize("module", ENGINE)
+def test_engine_does_not_import_loader_cli_or_yaml(module):
+    """No engine module imports the case loader (_case, _config), the CLI, the API layer or
+    YAML/pydantic, directly or transitively."""
+    reach = _reach(module)
+    bad = {name: chain for name, chain in reach.items() if name in FORBIDDEN}
+    assert not bad, f"{module} reaches {sorted(bad)}: " + "; ".join(bad.values())
+
+
+def test_no_import_cycles():
+    """The import graph of ettcli (including imports inside functions) has no cycle."""
+    cycles = [m for m in GRAPH if m in _reach(m)]
+    assert not cycles, {m: _reach(m)[m] for m in cycles}
+
+
+def test_static_checker_sees_a_cycle(tmp_path, monkeypatch):
+    """The cycle check can fail: a graph with a -> b -> a is reported."""
+    monkeypatch.setitem(GRAPH, "_a_", {"_b_": 1})
+    monkeypatch.setitem(GRAPH, "_b_", {"_a_": 1})
+    assert "_a_" in _reach("_a_")
+    monkeypatch.setitem(GRAPH, "_c_", {"_case": 1})
+    assert "_case" in _reach("_c_")
+
+
+def test_every_module_imports_alone():
+    """Each module imports in a fresh interpreter on its own (an import cycle hidden by import
+    order, or a missing import, fails here). Two at a time (the CI machine has two cores)."""
+    mods = [f"ettcli.{m}" for m in MODULES if m != "__main__"] + ["ettcli"]
+    failures = []
+    procs: list = []
+    for mod in mods + [None, None]:
+        if mod is not None:
+            procs.append((mod, subprocess.Popen([sys.executable, "-c", f"import {mod}"], cwd=ROOT,
+                                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
+        while procs and (len(procs) >= 2 or mod is None):
+            name, p = procs.pop(0)
+            _, err = p.communicate(timeout=120)
+            if p.returncode != 0:
+                failures.append(f"{name}: {err.strip().splitlines()[-1] if err.strip() else p.returncode}")
+    assert not failures, failures
+
+
+def test_integrator_option_defaults_are_the_defaults_file():
+    """IntegratorOptions' defaults (for Python users) equal configs/defaults.yaml's integrator
+    block (for case files): one set of values, checked."""
+    import dataclasses
+
+    import yaml
+
+    from ettcli._options import IntegratorOptions
+
+    data = yaml.safe_load((ROOT / "configs" / "defaults.yaml").read_text())["integrator"]
+    assert dataclasses.asdict(IntegratorOptions()) == data
