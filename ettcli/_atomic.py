@@ -52,7 +52,7 @@ class _Session:
     """What one command declared, staged and wrote (reset by :func:`begin`)."""
 
     def __init__(self):
-        self.outputs: dict[Path, str] = {}  # declared output -> its flag, e.g. "--json-file"
+        self.outputs: dict[Path, str] = {}  # declared output -> its option, e.g. the JSON file's
         self.missing: set[Path] = set()  # directories of declared outputs that did not exist when declared
         self.staging = False
         self.staged: list[tuple[Path, Path]] = []  # (temporary, target)
@@ -83,12 +83,12 @@ def _label(path: Path, option: str | None = None) -> str:
     return f"{option} {path}" if option else str(path)
 
 
-def check_writable(path: Path, force: bool, flag: str = "--force", option: str | None = None) -> None:
+def check_writable(path: Path, force: bool, flag: str = "`force`", option: str | None = None) -> None:
     """Refuse an output that cannot be written, before any work is done.
 
     The path must not be a directory, its nearest existing ancestor must be a writable
     directory (not a file: ``out.json/x.json``), and an existing file needs ``force``.
-    ``option`` (e.g. ``"--json-file"``) names the flag in the message.
+    ``option`` (the CLI passes its flag) names the output in the message.
     """
     path = Path(path)
     label = _label(path, option)
@@ -113,7 +113,7 @@ def _note_missing(directory: Path) -> None:
         d = d.parent
 
 
-def declare(path: Path, force: bool, option: str, flag: str = "--force") -> Path:
+def declare(path: Path, force: bool, option: str, flag: str = "`force`") -> Path:
     """Check ``path`` now (:func:`check_writable`) and mark it an output of this command;
     directories it needs that do not exist yet are removed again if the command fails."""
     path = Path(path)
@@ -123,7 +123,7 @@ def declare(path: Path, force: bool, option: str, flag: str = "--force") -> Path
     return path
 
 
-def declare_dir(path: Path, names, force: bool, option: str, flag: str = "--force") -> Path:
+def declare_dir(path: Path, names, force: bool, option: str, flag: str = "`force`") -> Path:
     """Declare the files ``names`` in the output directory ``path``; a directory that the
     command creates is removed again if the command fails before committing."""
     path = Path(path)
@@ -174,7 +174,7 @@ def _remove_dirs(dirs) -> None:
 
 
 @contextlib.contextmanager
-def atomic_path(path: Path, force: bool = False, flag: str = "--force"):
+def atomic_path(path: Path, force: bool = False, flag: str = "`force`"):
     """Yield a temporary path; on success it replaces ``path`` (inside a :func:`transaction`,
     a declared output is replaced when the transaction commits)."""
     path = Path(path)
@@ -274,7 +274,7 @@ def transaction():
     _session.missing.clear()
 
 
-def write_bytes_atomic(path: Path, data: bytes, force: bool = False, flag: str = "--force") -> None:
+def write_bytes_atomic(path: Path, data: bytes, force: bool = False, flag: str = "`force`") -> None:
     """Write ``data`` to ``path`` through :func:`atomic_path`."""
     with atomic_path(path, force, flag) as tmp:
         tmp.write_bytes(data)

@@ -15,7 +15,7 @@ Security
 Unpickling runs code, so an entry is unpickled only after it is proven to be one that ett
 itself wrote for this user and this key:
 
-* **Where.** The cache directory comes from ``--cache-dir``, ``$ETT_CACHE_DIR`` or the user
+* **Where.** The cache directory comes from the CLI's cache-directory flag, ``$ETT_CACHE_DIR`` or the user
   default (``$XDG_CACHE_HOME/ett``, else ``~/.cache/ett``), never from a case file (a case
   is input: it may come from anyone). ett creates the directory ``0700``.
 * **What.** Each entry is ``MAGIC + HMAC-SHA256(secret, MAGIC + name + NUL + pickle) +

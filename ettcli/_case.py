@@ -324,9 +324,9 @@ def _cross_check(case: LoadedCase) -> None:
         training_spec(case).data_model(case.at("training"))
 
 
-def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "--weights") -> None:
+def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`weights`") -> None:
     """Point networks at other weights files: ``NAME=PATH`` items (relative to the working
-    directory), as the CLI's ``--weights`` gives them. The case file is not touched."""
+    directory), as the CLI's weights option gives them. The case file is not touched."""
     for item in items or []:
         if "=" not in item:
             raise InputError(flag, f"got {item!r}; write NAME=PATH, e.g. {flag} u=results/u.h5")

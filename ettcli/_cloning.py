@@ -10,6 +10,7 @@ network's structure; if it is missing ett says which bounds the data span.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 
@@ -17,18 +18,31 @@ import numpy as np
 
 from ._atomic import atomic_path
 from ._errors import InputError
-from ._networks import siren_init
-from ._progress import bar
+from ._networks import heyoka_parameters, siren_init
+from ._plots import cloning_fit
+from ._train_data import load_cloning
+from ._train_loop import HistoryJournal, resume_from, run_epochs, spec_hash, write_outputs, write_summary
 
 log = logging.getLogger("ett")
 
 
-def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
+def _torch_checkpoint(path):
+    """A cloning checkpoint (torch, data only); an unreadable or crafted file is an error at ``resume``."""
     import torch
 
-    from ._torchnet import TorchNetwork
-    from ._train import HistoryJournal, _spec_hash, _write_outputs, _write_summary
-    from ._train_data import load_cloning
+    try:  # data only: weights_only refuses every pickled object but tensors and plain containers
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds (UnpicklingError, RuntimeError, EOFError)
+        raise InputError("resume", f"{path} is not a checkpoint ett wrote ({type(exc).__name__}: "
+                                   f"{' '.join(str(exc).split())[:200]}); delete it and run without "
+                                   "resuming") from None
+
+
+def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
+    """Cloning mode: the torch twin of the case's network, Adam on the mean squared error."""
+    import torch
+
+    from ._torchnet import TorchNetwork  # imports torch: only when cloning
 
     c = case.model
     net = c.networks[spec.network]
@@ -56,42 +70,26 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
     Yt = torch.tensor(Y, dtype=torch.float32)
     history: list = []
     start = 0
-    spec_hash = _spec_hash(case, spec)
+    expected = spec_hash(case.sha256, spec)
     ckpt = paths["checkpoint"].with_suffix(".pt")
     journal = HistoryJournal(ckpt)
     if not resume:
         journal.reset()
-    if resume:
-        if not ckpt.is_file():
-            raise InputError("--resume", f"no checkpoint {ckpt} to resume from; run without --resume")
-        try:  # data only: weights_only refuses every pickled object but tensors and plain containers
-            st = torch.load(ckpt, map_location="cpu", weights_only=True)
-        except Exception as exc:  # torch raises many kinds (UnpicklingError, RuntimeError, EOFError)
-            raise InputError("--resume", f"{ckpt} is not a checkpoint ett wrote ({type(exc).__name__}: "
-                                         f"{' '.join(str(exc).split())[:200]}); delete it and run without "
-                                         "--resume") from None
-        if not isinstance(st, dict) or st.get("spec_hash") != spec_hash:
-            raise InputError("--resume", f"{ckpt} belongs to another case or training block; delete it")
+    else:
+        st, history = resume_from(ckpt, _torch_checkpoint, expected, journal)
         model.load_state_dict(st["model"])
         opt.load_state_dict(st["opt"])
         sched.load_state_dict(st["sched"])
         start = st["epoch"]
-        if "history" in st:  # a checkpoint of an older ett, with the history inside
-            history = st["history"]
-            journal.reset()
-        else:
-            history = journal.load(int(st["history_rows"]), "--resume")
         rng.bit_generator.state = st["rng"]
         torch.set_rng_state(st["torch_rng"])
-
-    import copy
 
     def snapshot(epoch):
         """Everything a resumed run needs, as of the end of ``epoch``. The history is append-only:
         its length stands for it (deep-copying it every epoch made each epoch slower than the last)."""
         return copy.deepcopy({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
                               "epoch": epoch, "history_rows": len(history), "rng": rng.bit_generator.state,
-                              "torch_rng": torch.get_rng_state(), "spec_hash": spec_hash})
+                              "torch_rng": torch.get_rng_state(), "spec_hash": expected})
 
     def checkpoint(state):
         journal.sync(history, state["history_rows"])  # first the rows, then the checkpoint naming them
@@ -104,47 +102,32 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
         with torch.no_grad():
             return float(torch.mean((model(Xt[sel]) - Yt[sel]) ** 2))
 
-    t0 = time.perf_counter()
     bs = min(spec.batch_size, len(tr))
-    last = snapshot(start)
-    try:
-        with bar(progress, "cloning", spec.epochs) as advance:
-            advance(start)
-            for epoch in range(start + 1, spec.epochs + 1):
-                order = torch.as_tensor(rng.permutation(tr))
-                for s in range(0, len(order), bs):
-                    sel = order[s : s + bs]
-                    opt.zero_grad()
-                    loss = torch.mean((model(Xt[sel]) - Yt[sel]) ** 2)
-                    loss.backward()
-                    opt.step()
-                sched.step()
-                history.append([epoch, mse(tr), mse(val), time.perf_counter() - t0])
-                if not np.isfinite(history[-1][1]):
-                    raise InputError("training.learning_rate", f"the training diverged at epoch {epoch}; lower it")
-                advance(1, f"mse {history[-1][1]:.4g}")
-                last = snapshot(epoch)
-                if epoch % spec.checkpoint_every == 0:
-                    checkpoint(last)
-                    log.debug("epoch %d: mse %.6g (validation %.6g)", epoch, history[-1][1], history[-1][2])
-    except KeyboardInterrupt:
-        checkpoint(last)  # the last completed epoch: resumes exactly
-        log.warning("interrupted: checkpoint saved in %s; continue with 'ett train --resume'", ckpt)
-        raise
-    layers = model.get_layers()
-    from ._networks import heyoka_parameters
 
+    def epoch_step(epoch):
+        order = torch.as_tensor(rng.permutation(tr))
+        for s in range(0, len(order), bs):
+            sel = order[s : s + bs]
+            opt.zero_grad()
+            loss = torch.mean((model(Xt[sel]) - Yt[sel]) ** 2)
+            loss.backward()
+            opt.step()
+        sched.step()
+
+    t0 = time.perf_counter()
+    run_epochs(label="cloning", epochs=spec.epochs, start=start, history=history, epoch_step=epoch_step,
+               losses=lambda: (mse(tr), mse(val)), snapshot=snapshot, save=checkpoint,
+               checkpoint_every=spec.checkpoint_every, progress=progress, loss_name="mse", checkpoint_path=ckpt)
+    layers = model.get_layers()
     result = {"mode": "cloning", "epochs": spec.epochs, "seed": seed, "samples": int(len(tr)),
               "validation_samples": int(len(val)), "final_loss": history[-1][1], "final_validation_loss": history[-1][2],
               "seconds": time.perf_counter() - t0, "data_input_range": [lo.tolist(), hi.tolist()]}
-    _write_outputs(case, spec, paths, net, heyoka_parameters(net, layers), history, result)
-    from ._plots import cloning_fit
-
+    write_outputs(case, paths, net, heyoka_parameters(net, layers), history, result)
     sel = val if len(val) else tr[: min(len(tr), 20000)]
     with torch.no_grad():
         pred = model(Xt[sel]).double().numpy()
     result["figure"] = cloning_fit(Y[sel], pred, history, paths["figure"], c.name)
-    _write_summary(paths, result)
+    write_summary(paths, result)
     if ckpt.is_file():
         ckpt.unlink()
     journal.reset()

@@ -60,7 +60,7 @@ class CacheSettings(Strict):
         """A case file must not choose where ett unpickles integrators from (that would run code)."""
         if v is not None:
             raise ValueError(f"got {fmt_value(v)}, but a case file cannot choose the integrator cache directory "
-                             "(ett loads code from it); remove this key and pass --cache-dir DIR or set "
+                             "(ett loads code from it); remove this key and pass `cache_dir` DIR or set "
                              "ETT_CACHE_DIR")
         return v
 
@@ -71,7 +71,7 @@ class EngineSettings(Strict):
 
 class PropagateSettings(Strict):
     samples: int = Field(1_000_000, ge=1)
-    max_moment: int = Field(4, ge=2, le=8)  # as --max-moment: order 1 alone has no variance
+    max_moment: int = Field(4, ge=2, le=8)  # as the max_moment option: order 1 alone has no variance
     trust_warn: float = Field(1e-2, gt=0)
 
 
@@ -286,7 +286,7 @@ Distribution = NormalDist | UniformDist | MomentsDist | MvNormalDist
 
 
 def validate_uncertainty(data: Any, where: str) -> dict[str, Distribution]:
-    """Validate an uncertainty mapping (a case's ``uncertainty:`` or a ``--uncertainty`` file).
+    """Validate an uncertainty mapping (a case's ``uncertainty:`` or an uncertainty file).
 
     Keys are variable names, except for ``mvnormal`` entries whose key is a label and whose
     ``variables`` list names the variables.

@@ -66,7 +66,7 @@ class Latent:
         if have < nmax:
             raise InputError(self.where, f"'moments' gives raw moments up to order {have}, but this computation "
                                          f"needs them up to order {nmax} (map order x moment order); give more "
-                                         "raw moments or lower --max-moment")
+                                         "raw moments or lower `max_moment`")
         return np.r_[1.0, np.asarray(self.raw[:nmax], dtype=np.float64)]
 
     @property
@@ -79,7 +79,7 @@ class Latent:
         if self.kind == "uniform":
             return rng.uniform(self.low, self.high, n)
         raise InputError(self.where, "a distribution given only by its raw moments cannot be sampled; give it as "
-                                     "normal or uniform, or drop the options that sample (--prob, --quantiles, "
+                                     "normal or uniform, or drop the options that sample (`prob`, `quantiles`, "
                                      "validate)")
 
 

@@ -4,7 +4,7 @@ Every error a user can cause is an :class:`EttError`. The CLI boundary turns one
 single line on stderr and a non-zero exit code; nothing below the CLI prints or exits.
 
 Messages follow one shape: *where* (a YAML path such as ``case.yaml: event.t_max`` or a
-flag such as ``--samples``), *what was received*, and *the fix*.
+neutral option name such as ``samples``, which the CLI maps to its flag), *what was received*, and *the fix*.
 """
 
 from __future__ import annotations
@@ -109,6 +109,16 @@ class DoubleRootEvent(GrazingEvent):
 
 class EventAtStart(NumericalError):
     """The initial state already lies on the event manifold."""
+
+
+class TrainingDiverged(NumericalError):
+    """Training diverged: non-finite parameters or loss, or the model's integration failed (exit 3).
+
+    Example:
+        >>> from ettcli._errors import TrainingDiverged, NumericalError
+        >>> issubclass(TrainingDiverged, NumericalError)
+        True
+    """
 
 
 class NonFiniteValues(NumericalError):

@@ -75,7 +75,7 @@ def ett_bytes(m: EttMap, extra: dict | None = None) -> bytes:
     return bio.getvalue()
 
 
-def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | None = None, flag: str = "--force") -> None:
+def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | None = None, flag: str = "`force`") -> None:
     """Write ``m`` to ``path`` atomically, or to stdout for ``"-"``.
 
     Args:

@@ -2,7 +2,7 @@
 
 The grammar is Python's, restricted to: numbers; names; ``net[i]`` (output ``i`` of a
 network); ``+ - * / **`` and unary ``-``/``+``; calls of the functions in
-:data:`FUNCTIONS`. For probability expressions (``ett propagate --prob``) comparisons
+:data:`FUNCTIONS`. For probability expressions (probabilities of ``ett propagate``) comparisons
 (``< <= > >=``, chained as in ``0 < x < 1``), ``and``, ``or``, ``not`` and the element-wise
 ``&`` and ``|`` are allowed too.
 
@@ -374,7 +374,7 @@ def _validate(root, src, where, logic, dotted=False):
             if type(node.op) in _LOGIC_BIN:
                 sym = _SYMBOL[type(node.op)]
                 if not logic:
-                    bad(f"the operator '{sym}' (only a condition such as --prob takes one)")
+                    bad(f"the operator '{sym}' (only a condition such as `prob` takes one)")
                 for side in (node.left, node.right):
                     if not _is_condition(side):
                         raise InputError(where, f"'{sym}' combines conditions, but {_snippet(side, src)!r} in {shown} "
@@ -421,7 +421,7 @@ def _validate(root, src, where, logic, dotted=False):
             stack.extend(reversed(node.values))
             continue
         if isinstance(node, (ast.Compare, ast.BoolOp)):
-            bad("a comparison (only a condition such as --prob takes one)")
+            bad("a comparison (only a condition such as `prob` takes one)")
         bad(f"'{_snippet(node, src)}'")
 
 

@@ -66,7 +66,7 @@ def info_table(info: dict) -> str:
     if info["uncertainty"]:
         lines.append("  uncertainty: " + json.dumps(info["uncertainty"]))
     else:
-        lines.append("  uncertainty: none stored (propagate needs --uncertainty)")
+        lines.append("  uncertainty: none stored (propagate needs an uncertainty file)")
     lines.append(f"  case {p['case_name']!r}, sha256 {p['case_sha256'] or '-'}"
                  + (" (case YAML embedded)" if info["case_yaml_embedded"] else ""))
     lines.append(f"  written {p['created'] or '-'} by ettcli {p['ettcli_version'] or '-'} "

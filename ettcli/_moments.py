@@ -90,8 +90,8 @@ def expectation_of_product(ea, ca, eb, cb, table, chunk: int = 4_000_000, what: 
     """``E[A B]`` without forming the product polynomial: sum_ij a_i b_j E[z^(e_i + e_j)]."""
     pairs = len(ea) * len(eb)
     if pairs > MAX_PAIRS:
-        raise InputError("--max-moment", f"{what} needs {pairs:.2e} term pairs (over {MAX_PAIRS:.0e}); lower "
-                                         "--max-moment or the number of uncertain variables")
+        raise InputError("max_moment", f"{what} needs {pairs:.2e} term pairs (over {MAX_PAIRS:.0e}); lower "
+                                         "`max_moment` or the number of uncertain variables")
     total = 0.0
     rows = max(1, chunk // max(1, len(eb)))
     for s in range(0, len(ea), rows):

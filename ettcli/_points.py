@@ -11,7 +11,7 @@ Formats, chosen by the file's suffix:
   ``variables`` names its columns. Written with datasets ``values`` ``(N, n_out)``,
   ``outputs``, ``points`` and ``variables``.
 
-Points are *deviations* from the nominal inputs, as for ``--at``; the outputs are the
+Points are *deviations* from the nominal inputs, as for the points of ``ett propagate``; the outputs are the
 map's values (not changes).
 """
 
@@ -35,13 +35,13 @@ def _format(path: str, where: str) -> str:
     fmt = FORMATS.get(Path(path).suffix.lower())
     if fmt is None:
         raise InputError(where, f"{path!r} has suffix {Path(path).suffix or '(none)'!r}; use .csv, .npy, .h5 or "
-                                ".hdf5" + (", or '-' for CSV on stdout" if where == "--output" else ""))
+                                ".hdf5" + (", or '-' for CSV on stdout" if where == "output" else ""))
     return fmt
 
 
 def output_format(path: str) -> str:
     """The format ``ett eval -o PATH`` writes (``-``: CSV on stdout)."""
-    return "csv" if path == "-" else _format(path, "--output")
+    return "csv" if path == "-" else _format(path, "output")
 
 
 def _check_array(a, variables: list[str], where: str) -> np.ndarray:
@@ -212,7 +212,7 @@ def values_bytes(fmt: str, ett: EttMap, points: np.ndarray, values: np.ndarray) 
 
 
 def write_values(path: Path, data: bytes, force: bool) -> None:
-    """Write ``data`` to ``path`` atomically (``--force`` to overwrite)."""
+    """Write ``data`` to ``path`` atomically (``force`` to overwrite)."""
     from ._atomic import write_bytes_atomic
 
     write_bytes_atomic(Path(path), data, force=force)

@@ -1,7 +1,7 @@
 """``ett propagate``: exact moments, sampled probabilities and quantiles, and the trust report.
 
-Expressions of the outputs (``--prob``, ``--quantiles``) name outputs directly (``x``,
-``t``) and their nominal values as ``nominal.<output>`` (``nominal.x``); ``--prob`` takes a
+Expressions of the outputs (of probabilities and quantiles) name outputs directly (``x``,
+``t``) and their nominal values as ``nominal.<output>`` (``nominal.x``); a probability takes a
 comparison (``sqrt(vx**2 + vy**2) < 0.23``, chained as in ``0 < t < 5``, combined with
 ``and``/``or``/``not`` or ``&``/``|``).
 """
@@ -9,12 +9,9 @@ comparison (``sqrt(vx**2 + vy**2) < 0.23``, chained as in ``0 < t < 5``, combine
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
 import numpy as np
-import yaml
 
-from ._config import validate_uncertainty
 from ._distributions import InputModel, input_model
 from ._errors import InputError, NonFiniteValues, NumericalError
 from ._ettmap import EttMap
@@ -23,35 +20,9 @@ from ._moments import moments
 from ._statistics import quantiles_with_ci, samples_to_bound, wilson_interval
 from ._trust import trust_estimate
 
-__all__ = ["load_uncertainty", "propagate", "OutputExpressions", "sample_outputs"]
+__all__ = ["propagate", "OutputExpressions", "sample_outputs", "summarize_samples", "point_results"]
 
 log = logging.getLogger("ett")
-
-
-def load_uncertainty(ett: EttMap, path: str | None) -> tuple[dict, str]:
-    """The uncertainty to use: ``path`` (a YAML mapping) or the file's ``/uncertainty``."""
-    if path is not None:
-        p = Path(path)
-        where = f"--uncertainty {p}:"
-        from ._case import DuplicateKey, duplicate_key_error, safe_load_unique
-
-        try:
-            data = safe_load_unique(p.read_text())
-        except FileNotFoundError:
-            raise InputError("--uncertainty", f"file {str(p)!r} not found") from None
-        except DuplicateKey as exc:
-            raise duplicate_key_error(where, exc) from None
-        except (IsADirectoryError, UnicodeDecodeError, PermissionError) as exc:
-            raise InputError("--uncertainty", f"{str(p)!r} cannot be read as a YAML text file ({type(exc).__name__}); "
-                                              "give a YAML file mapping variables to distributions") from None
-        except yaml.YAMLError as exc:
-            raise InputError(where.rstrip(":"), f"not valid YAML ({getattr(exc, 'problem', exc)}); fix the syntax") from None
-        unc = validate_uncertainty(data, where)
-        return unc, where
-    if not ett.uncertainty:
-        raise InputError("--uncertainty", "the ETT file carries no uncertainty (its case has no 'uncertainty:'); "
-                                          "pass --uncertainty U.yaml, e.g. '{x: {distribution: normal, std: 0.01}}'")
-    return ett.uncertainty, "/uncertainty"
 
 
 class OutputExpressions:
@@ -72,7 +43,7 @@ class OutputExpressions:
         if boolean and val.dtype != bool:
             raise InputError(where, f"{text!r} is not a condition; write a comparison such as 'x < 0.2'")
         if not boolean and val.dtype == bool:
-            raise InputError(where, f"{text!r} is a condition; --quantiles takes a numeric expression")
+            raise InputError(where, f"{text!r} is a condition; `quantiles` takes a numeric expression")
         return np.broadcast_to(val, (n,))
 
 
@@ -81,33 +52,9 @@ def check_expressions(ett: EttMap, probs, quants) -> None:
     resolver = OutputExpressions(ett, np.zeros((1, len(ett.outputs))))
     with np.errstate(all="ignore"):
         for p in probs:
-            resolver.evaluate(p, "--prob", True)
+            resolver.evaluate(p, "prob", True)
         for q in quants:
-            resolver.evaluate(q, "--quantiles", False)
-
-
-def parse_at(items, variables: list[str]) -> list[np.ndarray]:
-    """``--at "x=0.05,y=0.08"`` items -> deviation vectors (unnamed variables stay at 0)."""
-    out = []
-    for item in items or []:
-        d = np.zeros(len(variables))
-        for part in item.split(","):
-            if not part.strip():
-                continue
-            if "=" not in part:
-                raise InputError("--at", f"got {item!r}; write NAME=DEVIATION pairs, e.g. --at x=0.05,y=0.08")
-            name, val = (p.strip() for p in part.split("=", 1))
-            if name not in variables:
-                raise InputError("--at", f"{name!r} is not a variable of the map ({', '.join(variables)})")
-            try:
-                d[variables.index(name)] = float(val)
-            except ValueError:
-                raise InputError("--at", f"{name}={val!r}: not a number") from None
-            if not np.isfinite(d[variables.index(name)]):
-                raise InputError("--at", f"{name}={val!r}: not a finite number; give a finite deviation, "
-                                         f"e.g. --at {name}=0.01")
-        out.append(d)
-    return out
+            resolver.evaluate(q, "quantiles", False)
 
 
 def point_results(ett: EttMap, points: list[np.ndarray]) -> list[dict]:
@@ -116,28 +63,16 @@ def point_results(ett: EttMap, points: list[np.ndarray]) -> list[dict]:
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused just below
             v = ett.evaluate(d[None])[0]
         if not np.all(np.isfinite(v)):
-            raise NonFiniteValues(f"--at {','.join(f'{k}={x:g}' for k, x in zip(ett.variables, d))}: the map is not "
+            raise NonFiniteValues(f"`at` {','.join(f'{k}={x:g}' for k, x in zip(ett.variables, d))}: the map is not "
                                   "finite there (overflow far from the nominal point); give a smaller deviation")
         res.append({"deviation": dict(zip(ett.variables, d.tolist())), "outputs": v.tolist(),
                     "change": (v - ett.nominal_outputs).tolist()})
     return res
 
 
-def parse_levels(text: str | None) -> list[float]:
-    if text is None:
-        return [0.1, 0.5, 0.9]
-    try:
-        levels = [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise InputError("--levels", f"got {text!r}; give comma-separated probabilities, e.g. 0.1,0.75,0.9") from None
-    if not levels or any(not 0.0 < q < 1.0 for q in levels):
-        raise InputError("--levels", f"got {text!r}; every level must lie strictly between 0 and 1")
-    return levels
-
-
-def sample_outputs(ett: EttMap, model: InputModel, n: int, seed: int, where: str = "--samples"):
+def sample_outputs(ett: EttMap, model: InputModel, n: int, seed: int, where: str = "samples"):
     """Draw ``n`` inputs (seeded) and evaluate the map: ``(z, d, outputs)``."""
-    model.require_sampling("--prob/--quantiles (exact moments need no samples: drop them)")
+    model.require_sampling("`prob`/`quantiles` (exact moments need no samples: drop them)")
     rng = np.random.default_rng(seed)
     z, d = model.sample(rng, n)
     return z, d, ett.evaluate(d)
@@ -203,18 +138,18 @@ def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
     out_p, out_q = [], []
     with np.errstate(all="ignore"):
         for text in probs:
-            mask = res.evaluate(text, "--prob", True)
-            _refuse_invalid(invalid_samples(res, text, "--prob", True), text, "--prob", "a probability")
+            mask = res.evaluate(text, "prob", True)
+            _refuse_invalid(invalid_samples(res, text, "prob", True), text, "`prob`", "a probability")
             k = int(np.count_nonzero(mask))
             out_p.append({"expr": text, "p": k / n, "ci95": list(wilson_interval(k, n)), "samples": n})
         for text in quants:
-            vals = res.evaluate(text, "--quantiles", False)
-            _refuse_invalid(~np.isfinite(vals), text, "--quantiles", "a quantile")
+            vals = res.evaluate(text, "quantiles", False)
+            _refuse_invalid(~np.isfinite(vals), text, "`quantiles`", "a quantile")
             qs, cis = quantiles_with_ci(vals, levels)
             for lev, ci in zip(levels, cis):
                 if warn_unbounded and not all(np.isfinite(ci)):
                     log.warning("quantile %g of %s: %d samples cannot bound its 95%% interval on the %s side "
-                                "(reported as %s); at least %d samples can (--samples)", lev, text, n,
+                                "(reported as %s); at least %d samples can (`samples`)", lev, text, n,
                                 "lower" if not np.isfinite(ci[0]) else "upper",
                                 "-inf" if not np.isfinite(ci[0]) else "inf", samples_to_bound(lev))
             out_q.append({"expr": text, "levels": list(levels), "values": qs, "ci95": cis, "samples": n})
@@ -241,7 +176,7 @@ def check_moments(ett: EttMap, mom: dict) -> None:
             o = ett.outputs[int(bad[0])]
             raise NonFiniteValues(f"output {o}: the {what} of the map came out {float(np.asarray(vals)[bad[0]])!r} "
                                   "(overflow: coefficients or uncertainty too large for double precision); "
-                                  "shrink the uncertainty or lower --max-moment")
+                                  "shrink the uncertainty or lower `max_moment`")
 
 
 def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(), quants=(),

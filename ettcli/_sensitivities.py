@@ -24,15 +24,11 @@ from __future__ import annotations
 import numpy as np
 
 from ._cache import IntegratorCache
-from ._errors import NumericalError
+from ._errors import TrainingDiverged
 from ._integrators import _options_key
 from ._system import System
 
 __all__ = ["ForwardSensitivity", "AdjointSensitivity", "TrajectoryLoss"]
-
-
-class TrainingDiverged(NumericalError):
-    pass
 
 
 def _kwargs(system: System, tol: float) -> dict:

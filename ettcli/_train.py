@@ -6,9 +6,9 @@
   (:mod:`ettcli._cloning`).
 
 Both are seeded, show a progress bar with the loss, checkpoint every
-``checkpoint_every`` epochs (and on Ctrl-C) so ``--resume`` continues an interrupted run
+``checkpoint_every`` epochs (and on Ctrl-C) so a resumed run continues an interrupted one
 exactly, write the weights where the case's network points (never overwriting without
-``--force``), a CSV training log and a PNG of the fit beside them.
+``force``), a CSV training log and a PNG of the fit beside them.
 
 An epoch costs the same at epoch 20,000 as at epoch 1: the in-memory history is only
 appended to, a checkpoint names how many of its rows it covers, and the rows themselves go
@@ -18,7 +18,6 @@ is written once, to the log, at the end.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import time
@@ -29,11 +28,18 @@ import numpy as np
 from ._atomic import atomic_path, check_writable
 from ._cache import IntegratorCache
 from ._case import LoadedCase, training_spec
+from ._cloning import train_cloning
 from ._errors import InputError
-from ._networks import heyoka_parameters, layers_from_heyoka, parameter_scales, save_weights, siren_init
-from ._progress import bar
+from ._networks import heyoka_parameters, parameter_scales, siren_init
+from ._optim import Adam
+from ._plots import trajectory_fit
+from ._sensitivities import TrajectoryLoss
+from ._system import build_system
+from ._train_data import load_arcs, pairs
+from ._train_loop import (HistoryJournal, check_finite_parameters, resume_from, run_epochs, spec_hash,
+                          write_outputs as _write_outputs, write_summary as _write_summary)
 
-__all__ = ["train", "output_paths"]
+__all__ = ["train", "output_paths", "HistoryJournal"]
 
 log = logging.getLogger("ett")
 
@@ -57,7 +63,8 @@ def output_paths(case: LoadedCase, spec) -> dict:
 
 
 def _spec_hash(case: LoadedCase, spec) -> str:
-    return hashlib.sha256(json.dumps([case.sha256, spec.model_dump(mode="json")], sort_keys=True).encode()).hexdigest()
+    """The checkpoint's tie to its case and training block (:func:`ettcli._train_loop.spec_hash`)."""
+    return spec_hash(case.sha256, spec)
 
 
 def _save_checkpoint(path: Path, payload: dict) -> None:
@@ -72,67 +79,26 @@ def _save_checkpoint(path: Path, payload: dict) -> None:
                     f.create_dataset(k, data=np.asarray(v))
 
 
-class HistoryJournal:
-    """The training history of a checkpoint, kept append-only beside it (``<checkpoint>.history``).
-
-    Rows are ``[epoch, loss, validation_loss, seconds]`` as raw little-endian float64. A
-    checkpoint records how many rows it covers; :meth:`sync` appends only the rows since the
-    last checkpoint, so a checkpoint costs O(rows since the last one) instead of rewriting the
-    whole history (which made every checkpoint, and so the run, slower as it went on). The
-    journal is appended *before* the checkpoint is replaced, so a crash between the two leaves
-    extra rows, which :meth:`load` drops.
-    """
-
-    WIDTH = 4
-
-    def __init__(self, checkpoint: Path):
-        self.path = checkpoint.with_name(checkpoint.name + ".history")
-        self.written = 0
-
-    def reset(self) -> None:
-        """Start an empty journal (a fresh run)."""
-        self.path.unlink(missing_ok=True)
-        self.written = 0
-
-    def sync(self, history: list, n: int) -> None:
-        """Make the journal hold exactly the first ``n`` rows of ``history`` (appending the new ones)."""
-        if n > self.written:
-            rows = np.asarray(history[self.written:n], dtype="<f8").reshape(-1, self.WIDTH)
-            self.path.parent.mkdir(parents=True, exist_ok=True)  # as the checkpoint's atomic write does
-            with self.path.open("ab") as fh:
-                fh.write(rows.tobytes())
-            self.written = n
-
-    def load(self, n: int, where: str) -> list:
-        """The first ``n`` rows (epochs as ints); the journal is cut back to them."""
-        try:
-            data = np.fromfile(self.path, dtype="<f8") if n else np.zeros(0)
-        except OSError as exc:
-            raise InputError(where, f"the checkpoint's history {self.path} cannot be read ({exc.strerror or exc}); "
-                                    "delete the checkpoint and run without --resume") from None
-        if data.size < n * self.WIDTH:
-            raise InputError(where, f"the checkpoint's history {self.path} holds {data.size // self.WIDTH} of its "
-                                    f"{n} epochs; delete the checkpoint and run without --resume")
-        with self.path.open("ab") as fh:
-            fh.truncate(n * self.WIDTH * 8)
-        self.written = n
-        return [[int(r[0]), *map(float, r[1:])] for r in data[: n * self.WIDTH].reshape(n, self.WIDTH)]
-
-
 def _load_checkpoint(path: Path) -> dict:
+    """A trajectory-mode checkpoint (HDF5) as a dict; an unreadable file is an error at ``resume``."""
     import h5py
 
     out = {}
-    with h5py.File(path, "r") as f:
-        for k, v in f.attrs.items():
-            out[k] = json.loads(v)
-        for k in f:
-            out[k] = f[k][()]
+    try:
+        with h5py.File(path, "r") as f:
+            for k, v in f.attrs.items():
+                out[k] = json.loads(v)
+            for k in f:
+                out[k] = f[k][()]
+    except (OSError, ValueError) as exc:
+        raise InputError("resume", f"{path} is not a checkpoint ett wrote ({type(exc).__name__}); delete it and run "
+                                   "without resuming") from None
     return out
 
 
 def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progress=None,
           cache: IntegratorCache | None = None, epochs: int | None = None) -> dict:
+    """Train ``case``'s network (and chosen parameters) in its training mode; the summary dict."""
     spec = training_spec(case)
     if epochs is not None:
         spec.epochs = epochs
@@ -141,17 +107,12 @@ def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progre
         if paths[key] is not None and not resume:
             check_writable(paths[key], force)
     if spec.mode == "cloning":
-        from ._cloning import train_cloning
-
         return train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
     return _train_trajectory(case, spec, paths, resume=resume, progress=progress, cache=cache)
 
 
 def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
-    from ._sensitivities import TrajectoryLoss
-    from ._system import build_system
-    from ._train_data import load_arcs, pairs
-
+    """Trajectory mode: Adam on the loss over observation pairs, gradients from heyoka."""
     c = case.model
     cache = cache or IntegratorCache(enabled=False)
     seed = case.settings.seed if spec.seed is None else spec.seed
@@ -194,30 +155,18 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     log.info("training %d parameters on %d observation pairs (%d validation) with %s gradients", len(theta),
              len(tr), len(val), method)
 
-    from ._optim import Adam
-
     opt = Adam(len(theta), spec.learning_rate)
     start_epoch = 0
     history = []
-    spec_hash = _spec_hash(case, spec)
+    expected = _spec_hash(case, spec)
     journal = HistoryJournal(paths["checkpoint"])
     if not resume:
         journal.reset()
-    if resume:
-        if not paths["checkpoint"].is_file():
-            raise InputError("--resume", f"no checkpoint {paths['checkpoint']} to resume from; run without --resume")
-        ck = _load_checkpoint(paths["checkpoint"])
-        if ck.get("spec_hash") != spec_hash:
-            raise InputError("--resume", f"{paths['checkpoint']} belongs to another case or training block; delete it "
-                                         "or run without --resume")
+    else:
+        ck, history = resume_from(paths["checkpoint"], _load_checkpoint, expected, journal)
         theta = np.asarray(ck["theta"])
         opt.load({"m": ck["adam_m"], "v": ck["adam_v"], "t": int(ck["adam_t"]), "lr": float(ck["lr"])})
         start_epoch = int(ck["epoch"])
-        if "history" in ck:  # a checkpoint of an older ett, with the history inside
-            history = ck["history"]
-            journal.reset()
-        else:
-            history = journal.load(int(ck["history_rows"]), "--resume")
         rng.bit_generator.state = ck["rng"]
         log.info("resuming from epoch %d", start_epoch)
 
@@ -236,39 +185,29 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         its length stands for it (copying it every epoch made each epoch slower than the last)."""
         return {"theta": theta.copy(), "adam_m": opt.m.copy(), "adam_v": opt.v.copy(), "adam_t": opt.t,
                 "lr": opt.lr, "epoch": epoch, "history_rows": len(history),
-                "rng": rng.bit_generator.state, "spec_hash": spec_hash}
+                "rng": rng.bit_generator.state, "spec_hash": expected}
 
     def save(state):
         journal.sync(history, state["history_rows"])  # first the rows, then the checkpoint naming them
         _save_checkpoint(paths["checkpoint"], state)
 
-    t_start = time.perf_counter()
     bs = min(spec.batch_size, len(tr))
-    last = snapshot(start_epoch)
-    try:
-        with bar(progress, "training", spec.epochs) as advance:
-            advance(start_epoch)
-            for epoch in range(start_epoch + 1, spec.epochs + 1):
-                order = rng.permutation(tr)
-                for s in range(0, len(order), bs):
-                    sel = order[s : s + bs]
-                    loss, grad = engine.value_and_grad(full_pars(theta), t0[sel], x0[sel], t1[sel], x1[sel])
-                    theta = opt.step(theta, grad * scale_vec / len(sel))
-                    if not np.all(np.isfinite(theta)):
-                        raise InputError("training.learning_rate", f"the training diverged at epoch {epoch} "
-                                                                   "(non-finite parameters); lower learning_rate")
-                opt.lr *= spec.lr_decay
-                history.append([epoch, mean_loss(theta, tr), mean_loss(theta, val), time.perf_counter() - t_start])
-                advance(1, f"loss {history[-1][1]:.4g}")
-                last = snapshot(epoch)
-                if epoch % spec.checkpoint_every == 0:
-                    save(last)
-                    log.debug("epoch %d: loss %.6g%s", epoch, history[-1][1],
-                             f" (validation {history[-1][2]:.6g})" if len(val) else "")
-    except KeyboardInterrupt:
-        save(last)  # the last completed epoch: resumes exactly
-        log.warning("interrupted: checkpoint saved in %s; continue with 'ett train --resume'", paths["checkpoint"])
-        raise
+
+    def epoch_step(epoch):
+        nonlocal theta
+        order = rng.permutation(tr)
+        for s in range(0, len(order), bs):
+            sel = order[s : s + bs]
+            loss, grad = engine.value_and_grad(full_pars(theta), t0[sel], x0[sel], t1[sel], x1[sel])
+            theta = opt.step(theta, grad * scale_vec / len(sel))
+            check_finite_parameters(theta, epoch)
+        opt.lr *= spec.lr_decay
+
+    t_start = time.perf_counter()
+    run_epochs(label="training", epochs=spec.epochs, start=start_epoch, history=history, epoch_step=epoch_step,
+               losses=lambda: (mean_loss(theta, tr), mean_loss(theta, val)), snapshot=snapshot, save=save,
+               checkpoint_every=spec.checkpoint_every, progress=progress, loss_name="loss",
+               checkpoint_path=paths["checkpoint"])
     result = {
         "mode": "trajectory",
         "gradient": method,
@@ -282,10 +221,8 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         "held_out_arcs": sorted(held),
         "seconds": time.perf_counter() - t_start,
     }
-    _write_outputs(case, spec, paths, net_spec, theta[: len(theta_net)] * scale_vec[: len(theta_net)]
+    _write_outputs(case, paths, net_spec, theta[: len(theta_net)] * scale_vec[: len(theta_net)]
                    if net_spec is not None else None, history, result)
-    from ._plots import trajectory_fit
-
     pars = full_pars(theta)
     files = [trajectory_fit(system, pars, arcs, held, history, paths["figure"], c.name)]
     result["figure"] = files[0]
@@ -294,29 +231,3 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         paths["checkpoint"].unlink()
     journal.reset()
     return result
-
-
-def _write_outputs(case, spec, paths, net_spec, block_hy, history, result) -> None:
-    from ._version import __version__
-
-    if net_spec is not None:
-        layers = layers_from_heyoka(net_spec, block_hy)
-        save_weights(paths["weights"], layers, attrs={
-            "trained_by": f"ett train ({result['mode']})", "ettcli_version": __version__, "case_name": case.name,
-            "case_sha256": case.sha256, "seed": result["seed"], "epochs": result["epochs"],
-            "final_loss": float(result["final_loss"])})
-        result["weights"] = str(paths["weights"])
-    with atomic_path(paths["log"], force=True) as tmp:
-        with tmp.open("w") as fh:
-            fh.write("epoch,loss,validation_loss,seconds\n")
-            for row in history:
-                fh.write(",".join(f"{v:.10g}" for v in row) + "\n")
-    result["log"] = str(paths["log"])
-
-
-def _write_summary(paths, result) -> None:
-    from ._json import dumps
-
-    with atomic_path(paths["summary"], force=True) as tmp:
-        tmp.write_text(dumps(result))
-    result["summary"] = str(paths["summary"])

@@ -75,7 +75,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     mc_vals, hit = reference(d, progress)
     n_hit = int(hit.sum())
     if n_hit == 0:
-        raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
+        raise InputError("samples", f"none of the {samples} samples reached the event before event.t_max; the "
                                       "uncertainty may be too large or t_max too small")
     for what, vals in (("the ETT", ett_vals[hit]), ("the Monte Carlo", mc_vals[hit])):
         bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=1)))
@@ -148,7 +148,7 @@ def check_misses(result: dict, max_fraction: float, where: str, kind: str = "eve
     n, missed = result["samples"], result["missed"]
     if missed > max_fraction * n:
         what, fix = (("missed the event", "raise event.t_max") if kind == "event" else
-                     ("did not reach the final time", "check the dynamics along the failed samples (--save-samples)"))
+                     ("did not reach the final time", "check the dynamics along the failed samples (`save_samples`)"))
         raise NumericalError(f"{missed} of {n} Monte Carlo samples ({missed / n:.3g}) {what}, more than "
                              f"{where} = {max_fraction:g}; the results above exclude them and describe only the "
                              f"samples that reached it: shrink the uncertainty or {fix}, or raise the setting if "

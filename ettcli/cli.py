@@ -128,7 +128,9 @@ def _boundary(fn):
         try:
             return fn(*args, **kwargs)
         except EttError as exc:
-            typer.echo(f"ett: error: {exc}", err=True)
+            from ._cli_inputs import error_line
+
+            typer.echo(f"ett: error: {error_line(exc)}", err=True)
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt:
             done = _atomic.written()
@@ -196,6 +198,10 @@ def _setup(quiet: bool, verbose: bool = False):
     from ._progress import Reporter, setup_logging
 
     setup_logging(quiet=quiet, verbose=verbose)
+    from ._cli_inputs import FlagNames
+
+    for h in logging.getLogger("ett").handlers:  # the library's neutral option names as this CLI's flags
+        h.addFilter(FlagNames())
     return Reporter(enabled=not quiet)
 
 
@@ -347,7 +353,7 @@ def propagate(
     reporter = _setup(quiet)
     from ._atomic import declare, transaction
     from ._ettfile import read_ett
-    from ._propagate import load_uncertainty, parse_at, parse_levels
+    from ._cli_inputs import load_uncertainty, parse_at, parse_levels
     from ._propagate import propagate as run
     from ._report import propagate_table
 
@@ -400,7 +406,7 @@ def validate(
     from ._atomic import declare, declare_dir, transaction
     from ._case import load_case, override_weights
     from ._ettfile import read_ett
-    from ._propagate import load_uncertainty, parse_at, parse_levels
+    from ._cli_inputs import load_uncertainty, parse_at, parse_levels
     from ._report import validate_table
     from ._system import build_system
     from ._validate import check_compatible

@@ -129,3 +129,42 @@ def test_integrator_option_defaults_are_the_defaults_file():
 
     data = yaml.safe_load((ROOT / "configs" / "defaults.yaml").read_text())["integrator"]
     assert dataclasses.asdict(IntegratorOptions()) == data
+
+
+#: the CLI layer: the command line and its own input parsing
+CLI_LAYER = {"cli", "__main__"} | {m for m in MODULES if m.startswith("_cli_")}
+FLAG = __import__("re").compile(r"--[a-z]")
+
+
+def test_no_cli_flag_names_below_the_cli_layer():
+    """`git grep -- '--[a-z]'` finds no flag name outside the CLI layer: library messages use
+    neutral option names (``samples``, inline ```max_moment```), which the CLI maps to flags."""
+    hits = []
+    for m in MODULES:
+        if m in CLI_LAYER:
+            continue
+        for i, line in enumerate((PKG / f"{m}.py").read_text().splitlines(), 1):
+            if FLAG.search(line):
+                hits.append(f"ettcli/{m}.py:{i}: {line.strip()}")
+    assert not hits, hits
+
+
+def test_library_modules_do_not_import_the_cli_layer():
+    """Only the CLI layer imports the CLI layer (the library never reaches up to it)."""
+    bad = {m: sorted(set(GRAPH[m]) & CLI_LAYER) for m in MODULES if m not in CLI_LAYER and set(GRAPH[m]) & CLI_LAYER}
+    assert not bad, bad
+
+
+@pytest.mark.parametrize("where, message, expected", [
+    ("samples", "got 0; give a positive number", "--samples: got 0; give a positive number"),
+    ("max_moment", "lower `max_moment` or the number", "--max-moment: lower --max-moment or the number"),
+    ("resume", "no checkpoint x; run without `resume`", "--resume: no checkpoint x; run without --resume"),
+    ("case.yaml: event.t_max", "got -1", "case.yaml: event.t_max: got -1"),  # YAML paths are left alone
+    ("samples_x", "`unknown` stays", "samples_x: `unknown` stays"),  # only known names are mapped
+])
+def test_the_cli_maps_neutral_locations_to_flags(where, message, expected):
+    """The CLI's error line names the flag a user typed for a library error's neutral location."""
+    from ettcli._cli_inputs import error_line
+    from ettcli._errors import InputError
+
+    assert error_line(InputError(where, message)) == expected
