@@ -17,7 +17,7 @@ import yaml
 
 from ._config import Case, EventSpec, FixedTimeSpec, Settings, SwitchEventSpec, validate_model
 from ._distributions import check_uncertainty_names  # noqa: F401 (re-exported: it lived here)
-from ._errors import InputError, fmt_value
+from ._errors import InputError, fmt_value, raise_all
 from ._expr import CONSTANTS, FUNCTIONS, parse
 
 __all__ = ["LoadedCase", "load_case", "load_defaults", "merge_settings", "safe_load_unique"]
@@ -198,8 +198,18 @@ def load_case(path: str | Path) -> LoadedCase:
     if not isinstance(data, dict):
         raise InputError(str(path), f"expected a mapping at the top level, got {fmt_value(data)}; "
                                     "see docs/case-format.md")
-    model = validate_model(Case, data, where, context={"where": where})
-    settings = merge_settings(model.settings, f"{where} settings")
+    errors, model, settings = [], None, None
+    try:
+        model = validate_model(Case, data, where, context={"where": where})
+    except InputError as exc:
+        errors.append(exc)
+    raw = model.settings if model is not None else (data.get("settings") if isinstance(data, dict) else None)
+    if isinstance(raw, dict):  # the settings' errors in the same report as the case's
+        try:
+            settings = merge_settings(raw, f"{where} settings")
+        except InputError as exc:
+            errors.append(exc)
+    raise_all(errors)
     case = LoadedCase(path=path, text=text, sha256=hashlib.sha256(text.encode()).hexdigest(), model=model,
                       settings=settings, where=where)
     _cross_check(case)

@@ -1,22 +1,25 @@
 """The case file and the settings, as strict pydantic models.
 
-Every model forbids unknown keys. Validation errors become one :class:`InputError` line
-naming the file, the dotted YAML path, the value received and what is expected; see
+Every model forbids unknown keys (a misspelled one gets the closest allowed key suggested).
+Validation errors become :class:`InputError` lines naming the file, the dotted YAML path, the
+value received and what is expected, all of a model's errors at once (up to five); see
 :func:`validate_model`. Cross-field rules (every state has a right-hand side, expansion
 variables exist, ...) are checked in :mod:`ettcli._case`, which knows the file name.
 """
 
 from __future__ import annotations
 
+import difflib
 import math
 import types
 import typing
 from typing import Annotated, Any, Literal, Optional, Union
 
 import pydantic
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, RootModel, Tag, ValidationInfo,
+                      field_validator, model_validator)
 
-from ._errors import InputError, fmt_value
+from ._errors import InputError, fmt_value, raise_all
 
 EPS = 2.220446049250313e-16
 
@@ -282,7 +285,25 @@ class MvNormalDist(Strict):
 
 
 DISTRIBUTIONS = {"normal": NormalDist, "uniform": UniformDist, "moments": MomentsDist, "mvnormal": MvNormalDist}
-Distribution = NormalDist | UniformDist | MomentsDist | MvNormalDist
+
+
+def _distribution_tag(v):
+    """The member of :data:`Distribution` a value belongs to, by its ``distribution`` key (None: none)."""
+    if isinstance(v, BaseModel):
+        return type(v).__name__
+    kind = v.get("distribution") if isinstance(v, dict) else None
+    return DISTRIBUTIONS[kind].__name__ if isinstance(kind, str) and kind in DISTRIBUTIONS else None
+
+
+#: one distribution: a union discriminated by its ``distribution`` key (the tags are the model
+#: names, which error locations skip, so errors read ``uncertainty.x.std``)
+Distribution = Annotated[Union[tuple(Annotated[m, Tag(m.__name__)] for m in DISTRIBUTIONS.values())],
+                         Discriminator(_distribution_tag, custom_error_type="distribution_tag",
+                                       custom_error_message="no known distribution")]
+
+
+class UncertaintyMap(RootModel[dict[str, Distribution]]):
+    """An uncertainty mapping: variable name (or an mvnormal's label) -> :data:`Distribution`."""
 
 
 def validate_uncertainty(data: Any, where: str) -> dict[str, Distribution]:
@@ -294,18 +315,7 @@ def validate_uncertainty(data: Any, where: str) -> dict[str, Distribution]:
     if not isinstance(data, dict) or not data:
         raise InputError(where, f"expected a mapping from variable names to distributions, got {fmt_value(data)}; "
                                 "e.g. {x: {distribution: normal, std: 0.01}}")
-    out = {}
-    for key, spec in data.items():
-        path = f"{where}.{key}"
-        if not isinstance(spec, dict) or "distribution" not in spec:
-            raise InputError(path, f"expected a mapping with a 'distribution' key ({'|'.join(DISTRIBUTIONS)}), "
-                                   f"got {fmt_value(spec)}")
-        kind = spec["distribution"]
-        if not isinstance(kind, str) or kind not in DISTRIBUTIONS:
-            raise InputError(f"{path}.distribution", f"unknown distribution {kind!r}; use one of "
-                                                     f"{', '.join(DISTRIBUTIONS)}")
-        out[str(key)] = validate_model(DISTRIBUTIONS[kind], spec, path)
-    return out
+    return dict(validate_model(UncertaintyMap, data, where, join=lambda w, k: f"{w}.{k}").root)
 
 
 # --------------------------------------------------------------------------- training
@@ -353,6 +363,22 @@ class TrainingSpec(Strict):
 
 
 # --------------------------------------------------------------------------- case
+def _event_tag(v):
+    """The member of :data:`EventUnion` a value belongs to: ``{time}``, ``{switch}`` or else an
+    event function (None for a value that is not a mapping)."""
+    if isinstance(v, BaseModel):
+        return type(v).__name__
+    if not isinstance(v, dict):
+        return None
+    return "FixedTimeSpec" if "time" in v else "SwitchEventSpec" if "switch" in v else "EventSpec"
+
+
+#: a case's ``event``: a union discriminated by its keys
+EventUnion = Annotated[Union[Annotated[EventSpec, Tag("EventSpec")], Annotated[FixedTimeSpec, Tag("FixedTimeSpec")],
+                             Annotated[SwitchEventSpec, Tag("SwitchEventSpec")]],
+                       Discriminator(_event_tag, custom_error_type="event_tag", custom_error_message="not an event")]
+
+
 class Case(Strict):
     """A case file. See ``docs/case-format.md`` for the meaning of every key."""
 
@@ -369,30 +395,24 @@ class Case(Strict):
     networks: dict[str, NetworkSpec] = {}
     controls: dict[str, ControlSpec] = {}
     boundary_conditions: Optional[BoundarySpec] = None
-    event: Any
+    event: EventUnion
     expansion: ExpansionSpec
     outputs: Optional[list[str]] = None
-    uncertainty: Optional[Any] = None
+    uncertainty: Optional[dict[str, Distribution]] = None
     training: Optional[dict[str, Any]] = None  # validated by ettcli._case.training_spec
     settings: dict[str, Any] = {}
 
     @model_validator(mode="before")
     @classmethod
-    def _choose_event(cls, data, info: ValidationInfo):
+    def _check_uncertainty(cls, data, info: ValidationInfo):
+        """An empty or non-mapping ``uncertainty:`` is refused with the example of a mapping."""
         where = (info.context or {}).get("where", "")
-        if isinstance(data, dict) and "event" in data:
-            ev = data["event"]
-            if isinstance(ev, dict) and "time" in ev:
-                data = {**data, "event": validate_model(FixedTimeSpec, ev, _join(where, "event"))}
-            elif isinstance(ev, dict) and "switch" in ev:
-                data = {**data, "event": validate_model(SwitchEventSpec, ev, _join(where, "event"))}
-            elif isinstance(ev, dict):
-                data = {**data, "event": validate_model(EventSpec, ev, _join(where, "event"))}
-            else:
-                raise InputError(_join(where, "event"), f"expected a mapping {{expression, direction, t_max}} or "
-                                                        f"{{time}}, got {fmt_value(ev)}")
         if isinstance(data, dict) and data.get("uncertainty") is not None:
-            data = {**data, "uncertainty": validate_uncertainty(data["uncertainty"], _join(where, "uncertainty"))}
+            unc = data["uncertainty"]
+            if not isinstance(unc, dict) or not unc:
+                raise InputError(_join(where, "uncertainty"), f"expected a mapping from variable names to "
+                                                              f"distributions, got {fmt_value(unc)}; e.g. "
+                                                              "{x: {distribution: normal, std: 0.01}}")
         return data
 
     @property
@@ -426,20 +446,39 @@ def _loc_text(loc) -> str:
 
 
 def _allowed_keys(model: type[BaseModel], loc) -> list[str] | None:
-    """The keys allowed at ``loc`` (the parent of an unknown key) inside ``model``."""
+    """The keys allowed at ``loc`` (the parent of an unknown key) inside ``model``; a union's
+    tag in ``loc`` (a model name) selects its member."""
+    by_name = _models_by_name()
     cur: Any = model
-    for p in loc:
-        if isinstance(p, int) or cur is None:
+    for i, p in enumerate(loc):
+        if i and isinstance(p, str) and p in by_name:
+            cur = by_name[p]
             continue
-        if isinstance(cur, type) and issubclass(cur, BaseModel):
-            field = cur.model_fields.get(p) or next((f for f in cur.model_fields.values() if f.alias == p), None)
-            if field is None:
-                return None
-            cur = _model_in(field.annotation)
-        else:
-            cur = None
-    if isinstance(cur, type) and issubclass(cur, BaseModel):
-        return [f.alias or n for n, f in cur.model_fields.items()]
+        cur = _step(cur, p)
+        if cur is None:
+            return None
+    m = cur if isinstance(cur, type) and issubclass(cur, BaseModel) else _model_in(cur)
+    if m is None or issubclass(m, RootModel):
+        return None
+    return [f.alias or n for n, f in m.model_fields.items()]
+
+
+def _step(ann, p):
+    """The annotation one location step ``p`` (a key or an index) below ``ann``, or None."""
+    origin, args = typing.get_origin(ann), typing.get_args(ann)
+    if origin is Annotated:
+        return _step(args[0], p)
+    if origin in (Union, types.UnionType):
+        return next((r for a in args if a is not type(None) for r in [_step(a, p)] if r is not None), None)
+    if origin is dict:
+        return args[1]
+    if origin is list:
+        return args[0] if isinstance(p, int) else None
+    if isinstance(ann, type) and issubclass(ann, RootModel):
+        return _step(ann.model_fields["root"].annotation, p)
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        field = ann.model_fields.get(p) or next((f for f in ann.model_fields.values() if f.alias == p), None)
+        return None if field is None else field.annotation
     return None
 
 
@@ -456,10 +495,16 @@ def _model_in(annotation):
 
 
 def _model_names() -> set[str]:
-    out, todo = set(), [Strict]
+    """The names of every case-file model (union tags in error locations are these)."""
+    return set(_models_by_name())
+
+
+def _models_by_name() -> dict[str, type]:
+    """``{name: model}`` of every case-file model."""
+    out, todo = {}, [Strict]
     while todo:
         c = todo.pop()
-        out.add(c.__name__)
+        out[c.__name__] = c
         todo.extend(c.__subclasses__())
     return out
 
@@ -480,6 +525,8 @@ def _find_bool(ann, value, loc=()):
         return None
     if isinstance(value, bool):
         return (loc, "an integer" if ann is int else "a number") if ann in (int, float) else None
+    if isinstance(ann, type) and issubclass(ann, RootModel):
+        return _find_bool(ann.model_fields["root"].annotation, value, loc)
     if isinstance(ann, type) and issubclass(ann, BaseModel):
         if isinstance(value, dict):
             for k, v in value.items():
@@ -506,49 +553,70 @@ def _find_bool(ann, value, loc=()):
     return None
 
 
-def validate_model(model: type[BaseModel], data: Any, where: str, context: dict | None = None):
+def validate_model(model: type[BaseModel], data: Any, where: str, context: dict | None = None, join=None):
     """``model.model_validate(data)`` with errors turned into one-line :class:`InputError` s.
 
     Booleans are refused where a number is expected (``order: true`` is not order 1), and
     non-finite numbers (``.inf``, ``.nan``) everywhere.
     """
+    join = join or _join
     hit = _find_bool(model, data)
     if hit is not None:
         loc, kind = hit
         value = data
         for p in loc:
             value = value[p]
-        raise InputError(_join(where, _loc_text(loc)), f"expected {kind}, got {str(value).lower()} (YAML reads true, "
+        raise InputError(join(where, _loc_text(loc)), f"expected {kind}, got {str(value).lower()} (YAML reads true, "
                                                        f"false, yes, no, on and off as booleans); write {kind}")
     try:
         return model.model_validate(data, context=context)
     except pydantic.ValidationError as exc:
         errs = exc.errors(include_url=False)
-        err = errs[0]
-        tag = next((i for i, p in enumerate(err["loc"]) if i and isinstance(p, str)
-                    and (p in _TYPE_TAGS or p in _model_names())), None)
-        if tag is not None:  # a union: report the member that got furthest (final_time.guess, not "not a number")
-            err = max((e for e in errs if e["loc"][:tag] == err["loc"][:tag]), key=lambda e: len(e["loc"]))
-        loc = err["loc"]
-        path = _join(where, _loc_text(loc)) if loc else where
-        typ = err["type"]
-        if typ == "missing":
-            raise InputError(path, "missing required key; add it (see docs/case-format.md)") from None
-        if typ == "extra_forbidden":
-            allowed = _allowed_keys(model, loc[:-1])
-            hint = f"; allowed keys here: {', '.join(allowed)}" if allowed else ""
-            raise InputError(path, f"unknown key{hint}") from None
-        if typ == "finite_number":  # loc may end in a union member's type name ('float')
-            loc = tuple(p for p in loc if p not in ("float", "int"))
-            path = _join(where, _loc_text(loc)) if loc else where
-            raise InputError(path, f"must be a finite number, got {fmt_value(err.get('input'))}; .inf and .nan are "
-                                   "not values ett can compute with, give a finite value") from None
-        msg = err["msg"]
-        if msg.startswith("Value error, "):
-            msg = msg[len("Value error, "):]
-            raise InputError(path, msg) from None
-        fix = _FIXES.get(typ, "")
-        raise InputError(path, f"{msg[0].lower() + msg[1:]}; got {fmt_value(err.get('input'))}{fix}") from None
+    raise_all([_input_error(model, where, err, errs, join) for err in errs])
+
+
+def _input_error(model: type[BaseModel], where: str, err: dict, errs: list, join=None) -> InputError:
+    """One pydantic error as an :class:`InputError` naming its YAML path, the value and the fix
+    (``errs``: all the errors, to pick the union member that got furthest)."""
+    tag = next((i for i, p in enumerate(err["loc"]) if i and isinstance(p, str)
+                and (p in _TYPE_TAGS or p in _model_names())), None)
+    if tag is not None:  # a union: report the member that got furthest (final_time.guess, not "not a number")
+        same = [e for e in errs if e["loc"][:tag] == err["loc"][:tag]]
+        if len({e["loc"][tag] if len(e["loc"]) > tag else None for e in same}) > 1:  # not one tagged member
+            err = max(same, key=lambda e: len(e["loc"]))
+    join = join or _join
+    loc = err["loc"]
+    path = join(where, _loc_text(loc)) if loc else where
+    typ = err["type"]
+    value = err.get("input")
+    if typ == "distribution_tag":
+        if isinstance(value, dict) and "distribution" in value:
+            return InputError(f"{path}.distribution", f"unknown distribution {value['distribution']!r}; use one of "
+                                                      f"{', '.join(DISTRIBUTIONS)}")
+        return InputError(path, f"expected a mapping with a 'distribution' key ({'|'.join(DISTRIBUTIONS)}), "
+                                f"got {fmt_value(value)}")
+    if typ == "event_tag":
+        return InputError(path, f"expected a mapping {{expression, direction, t_max}} or {{time}}, got "
+                                f"{fmt_value(value)}")
+    if typ == "missing":
+        return InputError(path, "missing required key; add it (see docs/case-format.md)")
+    if typ == "extra_forbidden":
+        allowed = _allowed_keys(model, loc[:-1])
+        hint = f"; allowed keys here: {', '.join(allowed)}" if allowed else ""
+        best = difflib.get_close_matches(str(loc[-1]), allowed or [], n=1)
+        if best:
+            hint += f"; did you mean {best[0]!r}?"
+        return InputError(path, f"unknown key{hint}")
+    if typ == "finite_number":  # loc may end in a union member's type name ('float')
+        loc = tuple(p for p in loc if p not in ("float", "int"))
+        path = join(where, _loc_text(loc)) if loc else where
+        return InputError(path, f"must be a finite number, got {fmt_value(err.get('input'))}; .inf and .nan are "
+                                "not values ett can compute with, give a finite value")
+    msg = err["msg"]
+    if msg.startswith("Value error, "):
+        return InputError(path, msg[len("Value error, "):])
+    fix = _FIXES.get(typ, "")
+    return InputError(path, f"{msg[0].lower() + msg[1:]}; got {fmt_value(err.get('input'))}{fix}")
 
 
 # the fix appended to pydantic's message, by error type

@@ -56,6 +56,58 @@ class InputError(EttError):
         super().__init__(f"{where}: {message}" if where else message)
 
 
+class InputErrors(InputError):
+    """Several bad inputs found at once (a case's validation reports up to :data:`MAX_REPORTED`).
+
+    The first line is the first error exactly as a single :class:`InputError` would give it;
+    each further error follows on its own line (``  also: <where>: <message>``).
+
+    Args:
+        errors: the :class:`InputError` s, in the order found (at least one).
+        more: how many further errors were found but not listed.
+
+    Example:
+        >>> from ettcli._errors import InputError, InputErrors
+        >>> print(InputErrors([InputError("a.b", "unknown key"), InputError("c", "missing")]))
+        a.b: unknown key
+          also: c: missing
+    """
+
+    def __init__(self, errors: list, more: int = 0):
+        first = errors[0]
+        super().__init__(first.where, first.message[len(first.where) + 2:] if first.where else first.message)
+        self.message = first.message
+        self.errors = list(errors)
+        self.more = more
+
+    def __str__(self) -> str:
+        lines = [" ".join(e.message.split()) for e in self.errors]
+        text = lines[0] + "".join(f"\n  also: {l}" for l in lines[1:])
+        return text + (f"\n  and {self.more} more (fix these first)" if self.more else "")
+
+
+#: the most errors of one case reported at once
+MAX_REPORTED = 5
+
+
+def raise_all(errors: list) -> None:
+    """Raise the InputErrors collected in ``errors`` (none: nothing): one as itself, several
+    together (up to :data:`MAX_REPORTED`, duplicates dropped)."""
+    flat, seen = [], set()
+    more = sum(getattr(e, "more", 0) for e in errors)  # found earlier but not listed
+    for e in errors:
+        for one in getattr(e, "errors", [e]):
+            key = str(one)
+            if key not in seen:
+                seen.add(key)
+                flat.append(one)
+    if not flat:
+        return
+    if len(flat) == 1 and not more:
+        raise flat[0]
+    raise InputErrors(flat[:MAX_REPORTED], more + max(0, len(flat) - MAX_REPORTED))
+
+
 class FileFormatError(EttError):
     """A file that is not an ETT file, or of an unsupported format version (exit 2).
 

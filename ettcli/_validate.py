@@ -64,6 +64,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     z, d = model.sample(rng, samples)
     ett_vals = ett.evaluate(d)
     segmented = system.problem.segmented is not None
+    units = system.case.model.units if system.case is not None else {}  # documentation only: axis labels
 
     def reference(dev, prog):
         if segmented:
@@ -137,7 +138,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
             result["plots"].append(_plots.event_time(
                 mc_vals[hit, i], ett_vals[hit, i], {k: float(m3[k][0]) for k in ("mean", "std", "skewness")},
                 Path(plots_dir) / "event_time.png", force, f"{ett.attrs.get('case_name', '')}: time of the event",
-                c.units.get("t", "")))
+                units.get("t", "")))
     return result
 
 

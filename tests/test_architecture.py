@@ -168,3 +168,21 @@ def test_the_cli_maps_neutral_locations_to_flags(where, message, expected):
     from ettcli._errors import InputError
 
     assert error_line(InputError(where, message)) == expected
+
+
+def test_settings_defaults_are_the_defaults_file():
+    """One set of defaults: the pydantic models' defaults (used when a model is built in Python)
+    equal configs/defaults.yaml (which a case's settings are merged over), key by key; training
+    defaults live in the file only (TrainingSpec has no defaults for them)."""
+    import yaml
+
+    from ettcli._config import Settings, TrainingSpec
+
+    data = yaml.safe_load((ROOT / "configs" / "defaults.yaml").read_text())
+    model = Settings().model_dump(by_alias=True)
+    model["cache"].pop("directory")  # refused when set: not a setting (see CacheSettings)
+    training = data.pop("training")
+    model.pop("training")
+    assert model == data
+    for key in training:
+        assert TrainingSpec.model_fields[key].is_required(), f"training.{key} has a second default"

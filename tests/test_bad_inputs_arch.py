@@ -1,0 +1,158 @@
+"""Bad inputs of the architecture work: every validation error of a case at once, the closest
+key suggested at every level, discriminated event/uncertainty errors, and make_problem's and the
+Python API's arguments. Table-driven: (input, exit code, words, no output file left)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from cli_harness import assert_bad_input, run
+from conftest import harmonic
+
+import ettcli
+
+
+def _case(tmp_path, **changes) -> str:
+    data = harmonic()
+    for key, value in changes.items():
+        parts = key.split(".")
+        d = data
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        if value is None:
+            d.pop(parts[-1], None)
+        else:
+            d[parts[-1]] = value
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    return str(p)
+
+
+# (changes to the harmonic case, exit code, words of the first line, number of lines after it)
+CASES = [
+    ({"dynamcs": {"x": "v"}}, 2, ["dynamcs", "unknown key", "did you mean 'dynamics'?"], 0),  # top level
+    ({"expansion.ordr": 2}, 2, ["expansion.ordr", "did you mean 'order'?"], 0),  # nested
+    ({"settings": {"integrator": {"tolerence": 1e-12}}}, 2,
+     ["settings.integrator.tolerence", "did you mean 'tolerance'?"], 0),  # settings
+    ({"event": {"time": 1.0, "tmax": 2}}, 2, ["event.tmax", "allowed keys here: time"], 0),  # union member
+    ({"event": 5}, 2, ["event", "expected a mapping {expression, direction, t_max} or {time}", "got 5"], 0),
+    ({"uncertainty": {"x": {"distribution": "gauss", "std": 1}}}, 2,
+     ["uncertainty.x.distribution", "unknown distribution 'gauss'", "normal, uniform"], 0),
+    ({"uncertainty": {"x": {"std": 1}}}, 2, ["uncertainty.x", "'distribution' key"], 0),
+    ({"uncertainty": {"x": {"distribution": "normal", "stdd": 1}}}, 2,
+     ["uncertainty.x.std", "missing required key"], 1),  # and uncertainty.x.stdd: did you mean 'std'
+    ({"expansion.ordr": 2, "dynamcs": {}, "settings": {"seeed": 1}, "event": {"time": 1.0, "x": 1},
+      "uncertainty": {"v": {"distribution": "nrmal"}}}, 2, ["unknown key", "allowed keys here"], 4),  # 5 errors
+    ({"a1": 1, "a2": 1, "a3": 1, "a4": 1, "a5": 1, "a6": 1, "a7": 1}, 2, ["unknown key"], 5),  # 5 listed + "and 2 more"
+]
+
+
+@pytest.mark.parametrize("changes, code, words, more", CASES, ids=[str(i) for i in range(len(CASES))])
+def test_case_errors_all_at_once(tmp_path, changes, code, words, more):
+    """One ``ett: error`` line (the first error, in the format tests grep for), then one line per
+    further error (up to five in all, then a count), exit 2, no output file."""
+    out = tmp_path / "out.h5"
+    assert_bad_input(["expand", _case(tmp_path, **changes), "-o", out], code, words, [out])
+    r = run("expand", _case(tmp_path, **changes), "-o", out)
+    rest = [l for l in r.stderr.splitlines() if l.startswith("  also: ") or l.startswith("  and ")]
+    assert len(rest) == more, r.stderr
+
+
+def test_five_errors_then_a_count(tmp_path):
+    """Seven unknown keys: five reported, then 'and 2 more'."""
+    r = run("expand", _case(tmp_path, **{f"a{i}": 1 for i in range(7)}), "-o", tmp_path / "o.h5")
+    assert r.exit_code == 2 and sum(l.startswith("  also: ") for l in r.stderr.splitlines()) == 4
+    assert "  and 2 more (fix these first)" in r.stderr.splitlines()
+
+
+BASE = dict(state=["x", "v"], parameters={"k": 2.5}, dynamics={"x": "v", "v": "-k*x"},
+            initial_state={"x": 0.3, "v": 1.1}, event={"expression": "v", "direction": "decreasing", "t_max": 10.0},
+            variables=["x", "v"], order=2)
+
+# (argument changes, exit code, words)
+PROBLEMS = [
+    ({"state": "x"}, 2, ["make_problem: state", "list of names"]),
+    ({"state": ["x", "x"]}, 2, ["state[1]", "given twice"]),
+    ({"state": ["x", "t"]}, 2, ["state[1]", "other than 't'"]),
+    ({"dynamics": {"x": "v"}}, 2, ["dynamics.v", "missing"]),
+    ({"dynamics": {"x": "v", "v": "-k*x", "w": "1"}}, 2, ["dynamics.w", "not one of x, v"]),
+    ({"dynamics": {"x": "v", "vv": "-k*x"}}, 2, ["dynamics.vv", "did you mean 'v'?"]),
+    ({"dynamics": {"x": "v", "v": "-kk*x"}}, 2, ["dynamics.v", "kk"]),
+    ({"dynamics": {"x": "v", "v": [1]}}, 2, ["dynamics.v", "expression as text"]),
+    ({"initial_state": {"x": 0.3, "v": float("nan")}}, 2, ["initial_state.v", "finite number"]),
+    ({"initial_state": {"x": 0.3, "v": True}}, 2, ["initial_state.v", "finite number"]),
+    ({"parameters": {"x": 1.0}}, 2, ["parameters.x", "also a state"]),
+    ({"parameters": [1.0]}, 2, ["make_problem: parameters", "mapping"]),
+    ({"event": {"expression": "v", "t_mx": 3}}, 2, ["event.t_mx", "did you mean 't_max'?"]),
+    ({"event": {"expression": "v"}}, 2, ["event.t_max", "missing"]),
+    ({"event": {"expression": "v", "t_max": 3, "direction": "down"}}, 2, ["event.direction", "increasing"]),
+    ({"event": {"expression": "k", "t_max": 3}}, 2, ["event.expression", "depends on no state"]),
+    ({"event": {"time": 1.0, "t_max": 3}}, 2, ["event.t_max", "'time' alone"]),
+    ({"event": {"time": 0.0}}, 2, ["event.time", "equal to t0"]),
+    ({"event": "v"}, 2, ["make_problem: event", "'time'"]),
+    ({"variables": ["x", "kk"]}, 2, ["variables[1]", "did you mean 'k'?"]),
+    ({"order": 0}, 2, ["make_problem: order", "1 to 12"]),
+    ({"order": 2.0}, 2, ["make_problem: order", "integer"]),
+    ({"outputs": ["x", "x"]}, 2, ["outputs[1]", "at most once"]),
+    ({"outputs": ["t"], "event": {"time": 1.0}}, 2, ["outputs[0]", "'t'"]),
+    ({"options": {"tolerance": 1e-12}}, 2, ["make_problem: options", "IntegratorOptions"]),
+    ({"method": "jets"}, 2, ["make_problem: method", "directional, multivariate"]),
+    ({"uncertainty": {"x": {"distribution": "gauss"}}}, 2, ["uncertainty.x.distribution", "unknown distribution"]),
+    ({"uncertainty": {"k": {"distribution": "normal", "std": 0.1}}}, 2, ["uncertainty.k", "not an expansion variable"]),
+    ({"definitions": {"r": "r + 1"}, "dynamics": {"x": "v", "v": "-r"}}, 2, ["definitions", "circular"]),
+    ({"event": {"expression": "v", "direction": "decreasing", "t_max": 0.1}}, 3, ["event.expression", "does not cross"]),
+]
+
+
+@pytest.mark.parametrize("changes, code, words", PROBLEMS, ids=[str(i) for i in range(len(PROBLEMS))])
+def test_make_problem_bad_arguments(changes, code, words):
+    """Each bad argument: an EttError with the exit code the CLI would give, naming the argument
+    (``make_problem: ...``), the value or the choices, and the fix; nothing else is raised."""
+    with pytest.raises(ettcli.EttError) as info:
+        ettcli.expand(ettcli.make_problem(**{**BASE, **changes}))
+    exc = info.value
+    assert exc.exit_code == code, (exc.exit_code, str(exc))
+    text = str(exc)
+    assert "\n" not in text
+    for w in words:
+        assert w in text, (w, text)
+
+
+def _ett():
+    return ettcli.expand(ettcli.make_problem(**{**BASE, "event": {"time": 1.0}}))
+
+
+UNC = {"x": {"distribution": "normal", "std": 0.01}}
+
+# (call, exit code, words)
+API = [
+    (lambda m: ettcli.moments(m, UNC, max_moment=1), 2, ["max_moment", "2 to 8"]),
+    (lambda m: ettcli.moments(m), 2, ["uncertainty", "carries no uncertainty"]),
+    (lambda m: ettcli.moments(m, {"y": {"distribution": "normal", "std": 1}}), 2, ["uncertainty.y", "not an expansion"]),
+    (lambda m: ettcli.probabilities(m, ["x <"], UNC, samples=10), 2, ["prob"]),
+    (lambda m: ettcli.probabilities(m, ["x"], UNC, samples=10), 2, ["prob", "not a condition"]),
+    (lambda m: ettcli.probabilities(m, ["x < 1"], UNC, samples=0), 2, ["samples", "positive"]),
+    (lambda m: ettcli.probabilities(m, ["x < 1"], UNC, samples=10, seed=-1), 2, ["seed", "non-negative"]),
+    (lambda m: ettcli.probabilities(m, [], UNC), 2, ["conditions", "list of expression texts"]),
+    (lambda m: ettcli.quantiles(m, ["x"], UNC, levels=[1.0], samples=10), 2, ["levels", "strictly between"]),
+    (lambda m: ettcli.quantiles(m, ["x < 1"], UNC, samples=10), 2, ["quantiles", "a comparison"]),
+    (lambda m: ettcli.quantiles(m, ["log(x - 5)"], UNC, samples=10), 3, ["quantiles", "NaN or inf"]),
+    (lambda m: ettcli.simulate(ettcli.make_problem(**BASE), np.zeros((2, 3))), 2, ["deviations", "(N, 2)"]),
+    (lambda m: ettcli.simulate(ettcli.make_problem(**BASE), [[np.inf, 0]]), 2, ["deviations", "finite"]),
+]
+
+
+@pytest.mark.parametrize("call, code, words", API, ids=[str(i) for i in range(len(API))])
+def test_python_api_bad_arguments(call, code, words):
+    """The statistics and simulate functions name the argument, never a flag, and never return
+    a NaN as a number."""
+    m = _ett()
+    with pytest.raises(ettcli.EttError) as info:
+        call(m)
+    text = str(info.value)
+    assert info.value.exit_code == code, text
+    assert "--" not in text  # neutral names: the CLI adds the flags
+    for w in words:
+        assert w in text, (w, text)
