@@ -232,7 +232,7 @@ def make_problem(*, state, dynamics, initial_state, event, variables, order, par
 
     import heyoka as hy
 
-    from ._errors import InputError, fmt_value
+    from ._errors import InputError, InputErrors, fmt_value
 
     where = "make_problem:"
 
@@ -329,11 +329,16 @@ def make_problem(*, state, dynamics, initial_state, event, variables, order, par
                                                      "on t; an event must change along the trajectory")
             text = event["expression"] if isinstance(event["expression"], str) else str(g)
             ev = Event(g, direction, t_max, at("event.expression"), text)
-    except InputError as exc:
-        if exc.where.startswith(where):
-            raise
-        raise InputError(at(exc.where), exc.message[len(exc.where) + 2:] if exc.message.startswith(exc.where + ": ")
-                         else exc.message) from None
+    except InputError as exc:  # name the function: "make_problem: dynamics.x: ..."
+        def named(e):
+            if e.where.startswith(where):
+                return e
+            return InputError(at(e.where), e.message[len(e.where) + 2:] if e.message.startswith(e.where + ": ")
+                              else e.message)
+
+        if isinstance(exc, InputErrors):
+            raise InputErrors([named(e) for e in exc.errors], exc.more) from None
+        raise named(exc) from None
     system = System(state_names=states, state_vars=svars, rhs=rhs, par_names=par_names,
                     par_values=np.array(par_values, dtype=np.float64), event=g, x0=x0, t0=t0, options=options)
     desc = json.dumps({"state": states, "rhs": [str(r) for r in rhs], "parameters": dict(zip(par_names, par_values)),

@@ -259,8 +259,9 @@ def expand(
         from ._api import expand as run
         ett = run(system, cache, progress=reporter)
     else:
-        if not case.model.is_event:
-            raise InputError("--formulation", "'rescaled' applies to event cases only; use 'taylor'")
+        if not case.model.is_event or system.problem.segmented is not None:
+            raise InputError("--formulation", "'rescaled' applies to single-event cases only (no controls or "
+                                              "boundary conditions); use 'taylor'")
         from ._expansion_rescaled import expand_rescaled
         with reporter.stage("expanding (rescaled-time formulation)"):
             ett = expand_rescaled(system, cache)
