@@ -7,15 +7,28 @@ the segmented one for switched and boundary-value trajectories (:mod:`ettcli._se
 
 from __future__ import annotations
 
+import difflib
+import hashlib
+import json
+
 import numpy as np
 
 from ._cache import IntegratorCache
+from ._case import LoadedCase, load_case
+from ._config import validate_uncertainty
+from ._distributions import check_uncertainty_names, input_model
+from ._errors import InputError, InputErrors, fmt_value
 from ._ettmap import EttMap
 from ._expansion import expand as expand_single
+from ._expr import parse
+from ._moments import moments as _moments
+from ._montecarlo import simulate as _simulate
 from ._options import IntegratorOptions
 from ._problem import Event, Problem
+from ._propagate import check_expressions, check_moments, sample_outputs, summarize_samples
 from ._segments import expand_segmented
-from ._system import System
+from ._system import System, build_system, depends_on_time
+from ._train import train as _train
 
 __all__ = ["expand", "make_problem"]
 
@@ -76,15 +89,12 @@ MAX_ORDER = 12  # as a case's expansion.order
 
 def _closest(name, choices) -> str:
     """``"; did you mean 'x'?"`` for the choice closest to a misspelled ``name`` (or "")."""
-    import difflib
-
     best = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1)
     return f"; did you mean {best[0]!r}?" if best else ""
 
 
 def _number(value, where: str) -> float:
     """A finite real number from ``value`` (InputError naming ``where`` otherwise)."""
-    from ._errors import InputError, fmt_value
 
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise InputError(where, f"got {fmt_value(value)}; give a finite number")
@@ -96,7 +106,6 @@ def _number(value, where: str) -> float:
 
 def _names(value, where: str, *, allow_empty: bool = False) -> list[str]:
     """A list of distinct identifier names."""
-    from ._errors import InputError, fmt_value
 
     if isinstance(value, str) or not isinstance(value, (list, tuple)) or (not value and not allow_empty):
         raise InputError(where, f"got {fmt_value(value)}; give a list of names, e.g. ['x', 'v']")
@@ -112,7 +121,6 @@ def _names(value, where: str, *, allow_empty: bool = False) -> list[str]:
 
 def _mapping(value, keys: list[str], where: str) -> dict:
     """A mapping with exactly the names ``keys`` (missing or unknown ones named, with a suggestion)."""
-    from ._errors import InputError, fmt_value
 
     if not isinstance(value, dict):
         raise InputError(where, f"got {fmt_value(value)}; give a mapping from {', '.join(keys)} to values")
@@ -142,7 +150,6 @@ class _PythonResolver:
         if name in self.values:
             return self.values[name]
         if name in self.definitions:
-            from ._errors import InputError
 
             if name in self.in_progress:
                 cycle = " -> ".join(self.in_progress[self.in_progress.index(name):] + [name])
@@ -157,8 +164,6 @@ class _PythonResolver:
         """A heyoka expression from case-syntax text, a number, or a heyoka expression."""
         import heyoka as hy
 
-        from ._errors import InputError, fmt_value
-        from ._expr import parse
 
         if isinstance(value, hy.expression):
             subs = {}
@@ -227,12 +232,8 @@ def make_problem(*, state, dynamics, initial_state, event, variables, order, par
         >>> pb.outputs
         ['x', 'v', 't']
     """
-    import hashlib
-    import json
-
     import heyoka as hy
 
-    from ._errors import InputError, InputErrors, fmt_value
 
     where = "make_problem:"
 
@@ -309,8 +310,6 @@ def make_problem(*, state, dynamics, initial_state, event, variables, order, par
             raise InputError("name", f"got {fmt_value(name)}; give a non-empty name")
         unc = None
         if uncertainty is not None:
-            from ._config import validate_uncertainty
-            from ._distributions import check_uncertainty_names
 
             unc = validate_uncertainty(uncertainty, "uncertainty")
             check_uncertainty_names(unc, vars_, "uncertainty")
@@ -322,7 +321,6 @@ def make_problem(*, state, dynamics, initial_state, event, variables, order, par
         g, ev = None, None
         if is_event:
             g = res.expression(event["expression"], "event.expression")
-            from ._system import depends_on_time
 
             if not (hy.get_variables(g) or depends_on_time(g)):
                 raise InputError("event.expression", f"{fmt_value(event['expression'])} depends on no state and not "
@@ -371,8 +369,6 @@ def load_problem(path) -> Problem:
         >>> pb.variables, pb.order
         (['x', 'y', 'vx', 'vy'], 4)
     """
-    from ._case import load_case
-    from ._system import build_system
 
     return build_system(load_case(path)).problem
 
@@ -380,8 +376,6 @@ def load_problem(path) -> Problem:
 def _uncertainty(ett: EttMap, uncertainty, where: str = "uncertainty") -> dict:
     """Validated distributions: ``uncertainty`` (plain mappings as in a case file, or validated)
     or else the map's own."""
-    from ._config import validate_uncertainty
-    from ._errors import InputError
 
     if uncertainty is None:
         if not ett.uncertainty:
@@ -415,10 +409,6 @@ def moments(ett: EttMap, uncertainty=None, max_moment: int = 4) -> dict:
         >>> round(float(m["std"][0]), 12)  # exp(-1) * 0.1
         0.036787944117
     """
-    from ._distributions import input_model
-    from ._errors import InputError
-    from ._moments import moments as _moments
-    from ._propagate import check_moments
 
     if isinstance(max_moment, bool) or not isinstance(max_moment, (int, np.integer)) or not 2 <= max_moment <= 8:
         raise InputError("max_moment", f"got {max_moment!r}; give an integer from 2 to 8")
@@ -431,9 +421,6 @@ def moments(ett: EttMap, uncertainty=None, max_moment: int = 4) -> dict:
 
 
 def _sampled(ett: EttMap, uncertainty, samples: int, seed: int):
-    from ._distributions import input_model
-    from ._errors import InputError
-    from ._propagate import sample_outputs
 
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise InputError("samples", f"got {samples!r}; give a positive number of samples, e.g. 100000")
@@ -466,7 +453,6 @@ def probabilities(ett: EttMap, conditions, uncertainty=None, *, samples: int = 1
         >>> 0.47 < p[0]["p"] < 0.53
         True
     """
-    from ._propagate import check_expressions, summarize_samples
 
     conditions = _texts(conditions, "conditions")
     check_expressions(ett, conditions, ())
@@ -498,8 +484,6 @@ def quantiles(ett: EttMap, expressions, uncertainty=None, *, levels=(0.1, 0.5, 0
         >>> abs(q[0]["values"][0] - 0.36788) < 0.002
         True
     """
-    from ._errors import InputError
-    from ._propagate import check_expressions, summarize_samples
 
     expressions = _texts(expressions, "expressions")
     if isinstance(levels, str) or not isinstance(levels, (list, tuple)) or not levels or \
@@ -511,7 +495,6 @@ def quantiles(ett: EttMap, expressions, uncertainty=None, *, levels=(0.1, 0.5, 0
 
 
 def _texts(value, where: str) -> list[str]:
-    from ._errors import InputError, fmt_value
 
     if isinstance(value, str):
         value = [value]
@@ -542,8 +525,6 @@ def simulate(problem: Problem, deviations, *, cache: IntegratorCache | None = No
         >>> round(float(out[0, 0]), 12)  # 1.1 * exp(-1)
         0.404667385289
     """
-    from ._errors import InputError, fmt_value
-    from ._montecarlo import simulate as _simulate
 
     system, pb = _system_and_problem(problem)
     if pb.segmented is not None:
@@ -576,8 +557,6 @@ def train(case, *, force: bool = False, resume: bool = False, epochs: int | None
         >>> import ettcli
         >>> summary = ettcli.train("cases/lv_classical/case.yaml", epochs=1, force=True)  # doctest: +SKIP
     """
-    from ._case import LoadedCase, load_case
-    from ._train import train as _train
 
     loaded = case if isinstance(case, LoadedCase) else load_case(case)
     return _train(loaded, force=force, resume=resume, cache=cache, epochs=epochs)

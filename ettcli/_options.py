@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._errors import InputError
+
 __all__ = ["IntegratorOptions"]
 
 
@@ -38,8 +40,7 @@ class IntegratorOptions:
     high_accuracy: bool = False
 
     def __post_init__(self):
-        from ._errors import InputError
-
+        """Refuse a tolerance outside (0, 1) and non-boolean switches, naming the option."""
         tol = self.tolerance
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (0.0 < float(tol) < 1.0):
             raise InputError("integrator.tolerance", f"got {tol!r}; give a number in (0, 1), e.g. 1e-15")
