@@ -193,6 +193,10 @@ def make_problem(*, state, dynamics, initial_state, event, variables, order, par
                  method: str = "directional", uncertainty=None, name: str = "python") -> Problem:
     """Build an expansion problem in Python, without a case file.
 
+    Single-event and fixed-time problems; bang-bang controls, boundary conditions, networks
+    and Hamiltonian dynamics are built from a case file (:func:`load_problem`), whose
+    problems :func:`expand` takes the same way.
+
     Args:
         state: the state names, in order, e.g. ``["x", "y", "vx", "vy"]``.
         dynamics: ``{state: right-hand side}``; each a case-syntax text (``"-mu*x/r**3"``), a
