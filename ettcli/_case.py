@@ -6,6 +6,7 @@ Settings come from ``configs/defaults.yaml`` (shipped inside the package as
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import keyword
 from dataclasses import dataclass, field
@@ -227,6 +228,19 @@ def _check_name(case: LoadedCase, key: str, name: str, taken: dict[str, str], ki
     taken[name] = kind
 
 
+def _closest(name: str, choices) -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``choices`` to a misspelled ``name``, or ""."""
+    best = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1)
+    return f"; did you mean {best[0]!r}?" if best else ""
+
+
+def _misspelt(name: str, given, names) -> str:
+    """For a missing ``name``: a given key that is no name and is closest to it (its misspelling)."""
+    stray = [k for k in given if k not in names]
+    best = difflib.get_close_matches(name, stray, n=1)
+    return f" (is {best[0]!r} a misspelling of it?)" if best else ""
+
+
 def _cross_check(case: LoadedCase) -> None:
     c = case.model
     taken: dict[str, str] = {}
@@ -256,15 +270,19 @@ def _cross_check(case: LoadedCase) -> None:
         parse(h.expression, case.at("hamiltonian.expression"))
     for s in states:
         if c.dynamics is not None and s not in c.dynamics:
-            raise InputError(case.at("dynamics"), f"no right-hand side for state {s!r}; add '{s}: <expression>'")
+            raise InputError(case.at("dynamics"), f"no right-hand side for state {s!r}; add '{s}: <expression>'"
+                                                  f"{_misspelt(s, c.dynamics, states)}")
         if s not in c.initial_state:
-            raise InputError(case.at("initial_state"), f"no initial value for state {s!r}; add '{s}: <number>'")
+            raise InputError(case.at("initial_state"), f"no initial value for state {s!r}; add '{s}: <number>'"
+                                                       f"{_misspelt(s, c.initial_state, states)}")
     for k in c.dynamics or {}:
         if k not in states:
-            raise InputError(case.at(f"dynamics.{k}"), f"{k!r} is not a state; states are {', '.join(states)}")
+            raise InputError(case.at(f"dynamics.{k}"), f"{k!r} is not a state; states are {', '.join(states)}"
+                                                       f"{_closest(k, states)}")
     for k in c.initial_state:
         if k not in states:
-            raise InputError(case.at(f"initial_state.{k}"), f"{k!r} is not a state; states are {', '.join(states)}")
+            raise InputError(case.at(f"initial_state.{k}"), f"{k!r} is not a state; states are {', '.join(states)}"
+                                                            f"{_closest(k, states)}")
     # every expression must at least parse; names are resolved when the system is built
     for k, v in c.definitions.items():
         parse(v, case.at(f"definitions.{k}"))
@@ -308,7 +326,8 @@ def _cross_check(case: LoadedCase) -> None:
     for i, v in enumerate(c.expansion.variables):
         if v not in expandable:
             raise InputError(case.at(f"expansion.variables[{i}]"),
-                             f"{v!r} is neither a state nor a parameter; choose from {', '.join(expandable)}")
+                             f"{v!r} is neither a state nor a parameter; choose from {', '.join(expandable)}"
+                             f"{_closest(v, expandable)}")
         if v in seen:
             raise InputError(case.at(f"expansion.variables[{i}]"), f"{v!r} is listed twice")
         seen.add(v)

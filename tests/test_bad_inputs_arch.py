@@ -46,6 +46,11 @@ CASES = [
     ({"expansion.ordr": 2, "dynamcs": {}, "settings": {"seeed": 1}, "event": {"time": 1.0, "x": 1},
       "uncertainty": {"v": {"distribution": "nrmal"}}}, 2, ["unknown key", "allowed keys here"], 4),  # 5 errors
     ({"a1": 1, "a2": 1, "a3": 1, "a4": 1, "a5": 1, "a6": 1, "a7": 1}, 2, ["unknown key"], 5),  # 5 listed + "and 2 more"
+    # names used as keys: the closest state or variable (the cross-checks after the schema)
+    ({"dynamics": {"x": "v", "vv": "-k*x"}}, 2, ["dynamics", "no right-hand side for state 'v'",
+                                                 "is 'vv' a misspelling of it?"], 0),
+    ({"initial_state": {"x": 0.3, "vv": 1.1}}, 2, ["initial_state", "is 'vv' a misspelling of it?"], 0),
+    ({"expansion.variables": ["x", "kk"]}, 2, ["expansion.variables[1]", "did you mean 'k'?"], 0),
 ]
 
 
