@@ -147,6 +147,7 @@ class _PythonResolver:
         self.known = sorted(list(svars) + list(par_index) + list(definitions) + ["t", "pi"])
 
     def __call__(self, name: str):
+        """The heyoka value of ``name`` (definitions resolved once, cycles refused); KeyError if unknown."""
         if name in self.values:
             return self.values[name]
         if name in self.definitions:
@@ -425,6 +426,7 @@ def moments(ett: EttMap, uncertainty=None, max_moment: int = 4) -> dict:
 
 
 def _sampled(ett: EttMap, uncertainty, samples: int, seed: int):
+    """The map's outputs at ``samples`` seeded draws of the inputs (arguments checked first)."""
 
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise InputError("samples", f"got {samples!r}; give a positive number of samples, e.g. 100000")
@@ -499,6 +501,7 @@ def quantiles(ett: EttMap, expressions, uncertainty=None, *, levels=(0.1, 0.5, 0
 
 
 def _texts(value, where: str) -> list[str]:
+    """A non-empty list of expression texts (one text is a list of one)."""
 
     if isinstance(value, str):
         value = [value]
