@@ -6,6 +6,7 @@ Settings come from ``configs/defaults.yaml`` (shipped inside the package as
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import keyword
 from dataclasses import dataclass, field
@@ -16,7 +17,8 @@ from typing import Any
 import yaml
 
 from ._config import Case, EventSpec, FixedTimeSpec, Settings, SwitchEventSpec, validate_model
-from ._errors import InputError, fmt_value
+from ._distributions import check_uncertainty_names  # noqa: F401 (re-exported: it lived here)
+from ._errors import InputError, fmt_value, raise_all
 from ._expr import CONSTANTS, FUNCTIONS, parse
 
 __all__ = ["LoadedCase", "load_case", "load_defaults", "merge_settings", "safe_load_unique"]
@@ -129,7 +131,19 @@ def merge_settings(overrides: dict, where: str) -> Settings:
 
 @dataclass
 class LoadedCase:
-    """A validated case and where it came from."""
+    """A validated case and where it came from (the case loader's product; the engine never reads it).
+
+    Attributes:
+        path, text, sha256: the file, its text and the text's SHA-256.
+        model: the validated :class:`~ettcli._config.Case`.
+        settings: the merged settings (``configs/defaults.yaml`` overridden by ``settings:``).
+        where: the prefix of its error locations (``"path:"``).
+
+    Example:
+        >>> import ettcli
+        >>> ettcli.load_case("cases/kepler_sphere/case.yaml").outputs
+        ['x', 'y', 'vx', 'vy', 't']
+    """
 
     path: Path
     text: str
@@ -163,15 +177,40 @@ class LoadedCase:
 
 
 def load_case(path: str | Path) -> LoadedCase:
-    """Read, validate and cross-check the case file at ``path``."""
+    """Read, validate and cross-check the case file at ``path``.
+
+    Args:
+        path: the case YAML file (``docs/case-format.md``).
+
+    Returns:
+        A :class:`LoadedCase`: the validated model, the merged settings, the text and its hash.
+
+    Raises:
+        InputError: every problem of the file, named by its YAML path.
+
+    Example:
+        >>> import ettcli
+        >>> ettcli.load_case("cases/kepler_sphere/case.yaml").name
+        'kepler_sphere'
+    """
     path = Path(path)
     where = f"{path}:"
     text, data = _read_yaml(path, where.rstrip(":"))
     if not isinstance(data, dict):
         raise InputError(str(path), f"expected a mapping at the top level, got {fmt_value(data)}; "
                                     "see docs/case-format.md")
-    model = validate_model(Case, data, where, context={"where": where})
-    settings = merge_settings(model.settings, f"{where} settings")
+    errors, model, settings = [], None, None
+    try:
+        model = validate_model(Case, data, where, context={"where": where})
+    except InputError as exc:
+        errors.append(exc)
+    raw = model.settings if model is not None else (data.get("settings") if isinstance(data, dict) else None)
+    if isinstance(raw, dict):  # the settings' errors in the same report as the case's
+        try:
+            settings = merge_settings(raw, f"{where} settings")
+        except InputError as exc:
+            errors.append(exc)
+    raise_all(errors)
     case = LoadedCase(path=path, text=text, sha256=hashlib.sha256(text.encode()).hexdigest(), model=model,
                       settings=settings, where=where)
     _cross_check(case)
@@ -187,6 +226,19 @@ def _check_name(case: LoadedCase, key: str, name: str, taken: dict[str, str], ki
     if name in taken:
         raise InputError(case.at(key), f"{name!r} is already used as a {taken[name]}; names must be unique")
     taken[name] = kind
+
+
+def _closest(name: str, choices) -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``choices`` to a misspelled ``name``, or ""."""
+    best = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1)
+    return f"; did you mean {best[0]!r}?" if best else ""
+
+
+def _misspelt(name: str, given, names) -> str:
+    """For a missing ``name``: a given key that is no name and is closest to it (its misspelling)."""
+    stray = [k for k in given if k not in names]
+    best = difflib.get_close_matches(name, stray, n=1)
+    return f" (is {best[0]!r} a misspelling of it?)" if best else ""
 
 
 def _cross_check(case: LoadedCase) -> None:
@@ -218,15 +270,19 @@ def _cross_check(case: LoadedCase) -> None:
         parse(h.expression, case.at("hamiltonian.expression"))
     for s in states:
         if c.dynamics is not None and s not in c.dynamics:
-            raise InputError(case.at("dynamics"), f"no right-hand side for state {s!r}; add '{s}: <expression>'")
+            raise InputError(case.at("dynamics"), f"no right-hand side for state {s!r}; add '{s}: <expression>'"
+                                                  f"{_misspelt(s, c.dynamics, states)}")
         if s not in c.initial_state:
-            raise InputError(case.at("initial_state"), f"no initial value for state {s!r}; add '{s}: <number>'")
+            raise InputError(case.at("initial_state"), f"no initial value for state {s!r}; add '{s}: <number>'"
+                                                       f"{_misspelt(s, c.initial_state, states)}")
     for k in c.dynamics or {}:
         if k not in states:
-            raise InputError(case.at(f"dynamics.{k}"), f"{k!r} is not a state; states are {', '.join(states)}")
+            raise InputError(case.at(f"dynamics.{k}"), f"{k!r} is not a state; states are {', '.join(states)}"
+                                                       f"{_closest(k, states)}")
     for k in c.initial_state:
         if k not in states:
-            raise InputError(case.at(f"initial_state.{k}"), f"{k!r} is not a state; states are {', '.join(states)}")
+            raise InputError(case.at(f"initial_state.{k}"), f"{k!r} is not a state; states are {', '.join(states)}"
+                                                            f"{_closest(k, states)}")
     # every expression must at least parse; names are resolved when the system is built
     for k, v in c.definitions.items():
         parse(v, case.at(f"definitions.{k}"))
@@ -270,7 +326,8 @@ def _cross_check(case: LoadedCase) -> None:
     for i, v in enumerate(c.expansion.variables):
         if v not in expandable:
             raise InputError(case.at(f"expansion.variables[{i}]"),
-                             f"{v!r} is neither a state nor a parameter; choose from {', '.join(expandable)}")
+                             f"{v!r} is neither a state nor a parameter; choose from {', '.join(expandable)}"
+                             f"{_closest(v, expandable)}")
         if v in seen:
             raise InputError(case.at(f"expansion.variables[{i}]"), f"{v!r} is listed twice")
         seen.add(v)
@@ -296,9 +353,9 @@ def _cross_check(case: LoadedCase) -> None:
         training_spec(case).data_model(case.at("training"))
 
 
-def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "--weights") -> None:
+def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`weights`") -> None:
     """Point networks at other weights files: ``NAME=PATH`` items (relative to the working
-    directory), as the CLI's ``--weights`` gives them. The case file is not touched."""
+    directory), as the CLI's weights option gives them. The case file is not touched."""
     for item in items or []:
         if "=" not in item:
             raise InputError(flag, f"got {item!r}; write NAME=PATH, e.g. {flag} u=results/u.h5")
@@ -337,17 +394,3 @@ def training_spec(case: LoadedCase):
         if k not in c.state:
             raise InputError(case.at(f"training.loss_scale.{k}"), f"{k!r} is not a state")
     return spec
-
-
-def check_uncertainty_names(unc: dict, variables: list[str], where: str) -> None:
-    """Every uncertain variable must be an expansion variable, and appear once."""
-    covered: dict[str, str] = {}
-    for key, dist in unc.items():
-        names = list(dist.variables) if dist.distribution == "mvnormal" else [key]
-        for n in names:
-            if n not in variables:
-                raise InputError(f"{where}.{key}", f"{n!r} is not an expansion variable; the map's variables are "
-                                                   f"{', '.join(variables)}")
-            if n in covered:
-                raise InputError(f"{where}.{key}", f"{n!r} already has a distribution (in {covered[n]!r})")
-            covered[n] = key

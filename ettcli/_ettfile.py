@@ -1,7 +1,7 @@
 """Reading and writing ETT files (HDF5, format versions 1 and 2; spec: ``docs/ett-format.md``).
 
 Every file is written as version 2: a single map has exactly the version-1 layout, and a
-piecewise map (``ett expand --split``, :class:`~ettcli._splitting.PiecewiseMap`) is the new
+piecewise map (``ett expand`` with a split tolerance, :class:`~ettcli._splitting.PiecewiseMap`) is the new
 ``kind = "piecewise"``. Version-1 files read unchanged.
 
 ``path`` may be ``"-"``: writing then goes to stdout, reading comes from stdin, so that
@@ -137,10 +137,27 @@ def ett_bytes(m: EttMap, extra: dict | None = None) -> bytes:
     return bio.getvalue()
 
 
-def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | None = None, flag: str = "--force") -> None:
+def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | None = None, flag: str = "`force`") -> None:
     """Write ``m`` to ``path`` atomically, or to stdout for ``"-"``.
 
-    ``extra`` adds string datasets (e.g. ``{"case/yaml": text}`` for provenance).
+    Args:
+        m: the map.
+        path: the ETT (HDF5) file (``docs/ett-format.md``); ``"-"``: stdout.
+        force: overwrite an existing file.
+        extra: string datasets to add (e.g. ``{"case/yaml": text}`` for provenance).
+        flag: how the error for an existing file names the option that overwrites.
+
+    Returns:
+        None; the file is complete or absent (never half-written).
+
+    Example:
+        >>> import ettcli, tempfile, os
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0},
+        ...                          event={"time": 1.0}, variables=["x"], order=2)
+        >>> path = os.path.join(tempfile.mkdtemp(), "x.h5")
+        >>> ettcli.write_ett(ettcli.expand(pb), path)
+        >>> ettcli.read_ett(path).order
+        2
     """
     data = ett_bytes(m, extra)
     if str(path) == "-":
@@ -177,10 +194,26 @@ def _int_attr(attrs, name: str, where: str, default=None) -> int:
 
 
 def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False) -> EttMap:
-    """Read an ETT file (``"-"``: from stdin). Raises :class:`FileFormatError` if it is not one.
+    """Read an ETT file (``"-"``: from stdin).
 
     A piecewise (version 2) file is returned as a :class:`~ettcli._splitting.PiecewiseMap` when
     ``piecewise`` is true; otherwise it is refused with a message saying which commands read it.
+
+    Args:
+        path: the file written by :func:`write_ett` or ``ett expand``.
+        where: how errors name it (default: the path).
+        piecewise: accept a piecewise (version 2) map.
+
+    Returns:
+        The :class:`~ettcli.EttMap`, with its uncertainty and provenance attributes.
+
+    Raises:
+        FileFormatError: not an ETT file, or of an unsupported format version.
+
+    Example:
+        >>> import ettcli
+        >>> ettcli.read_ett("tests/data/ett_format_v1.h5").kind
+        'event'
     """
     import h5py
 
@@ -213,11 +246,11 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
         if str(f.attrs.get("kind", "")) == "piecewise":
             if version < PIECEWISE_VERSION:
                 raise FileFormatError(f"{where}: kind 'piecewise' in a version-{version} file (it needs version "
-                                      f"{PIECEWISE_VERSION}); rewrite it with 'ett expand --split'")
+                                      f"{PIECEWISE_VERSION}); rewrite it with 'ett expand `split`'")
             if not piecewise:
-                raise FileFormatError(f"{where}: a piecewise map (format version 2, written by 'ett expand --split'); "
+                raise FileFormatError(f"{where}: a piecewise map (format version 2, written by 'ett expand `split`'); "
                                       "this command reads single maps only: use 'ett propagate' on it, or expand "
-                                      "the case without --split")
+                                      "the case without `split`")
             return _read_piecewise(f, where)
         try:
             variables = [v.decode() if isinstance(v, bytes) else str(v) for v in f["variables"][()]]
@@ -385,7 +418,7 @@ def _read_piecewise(f, where: str):
         attrs["_extra"] = extra
     except (KeyError, json.JSONDecodeError) as exc:
         raise FileFormatError(f"{where}: malformed piecewise ETT file ({type(exc).__name__}: {exc}); rewrite it with "
-                              "'ett expand --split'") from None
+                              "'ett expand `split`'") from None
     b = basis(len(variables), order)
     nb, q, nv = len(blabels), len(kinds), len(variables)
     shapes = {"/exponents": (exps.shape, b.exponents.shape), "/latent/A": (A.shape, (nv, q)),
@@ -395,17 +428,17 @@ def _read_piecewise(f, where: str):
     for name, (got, want) in shapes.items():
         if tuple(got) != tuple(want):
             raise FileFormatError(f"{where}: {name} has shape {tuple(got)}, expected {tuple(want)}; rewrite the file "
-                                  "with 'ett expand --split'")
+                                  "with 'ett expand `split`'")
     if not np.array_equal(exps, b.exponents):
         raise FileFormatError(f"{where}: /exponents of a piecewise file must be in ett's graded order; rewrite the "
-                              "file with 'ett expand --split'")
+                              "file with 'ett expand `split`'")
     if kind not in ("event", "time") or any(k not in ("normal", "uniform") for k in kinds):
         raise FileFormatError(f"{where}: map_kind {kind!r} or latent kinds {kinds} not understood; rewrite the file "
-                              "with 'ett expand --split'")
+                              "with 'ett expand `split`'")
     for name, arr in (("/boxes/coefficients", coeffs), ("/boxes/nominal_inputs", nin_b), ("/latent/A", A)):
         if not np.all(np.isfinite(arr)):
             raise FileFormatError(f"{where}: {name} holds non-finite values; ett computes nothing from NaN or inf: "
-                                  "rewrite the file with 'ett expand --split'")
+                                  "rewrite the file with 'ett expand `split`'")
     boxes = [Box(lo[i].astype(np.float64), hi[i].astype(np.float64), int(depth[i]), blabels[i], olo[i], ohi[i],
                  nin_b[i], coeffs[i], est[i]) for i in range(nb)]
     return PiecewiseMap(kind, order, variables, outputs, nin, nout, labels, kinds, A, c, k_sigma, boxes, unc, attrs)

@@ -24,20 +24,16 @@ from __future__ import annotations
 import numpy as np
 
 from ._cache import IntegratorCache
-from ._errors import NumericalError
+from ._errors import TrainingDiverged
 from ._integrators import _options_key
 from ._system import System
 
 __all__ = ["ForwardSensitivity", "AdjointSensitivity", "TrajectoryLoss"]
 
 
-class TrainingDiverged(NumericalError):
-    pass
-
-
 def _kwargs(system: System, tol: float) -> dict:
-    s = system.case.settings.integrator
-    return {"tol": tol, "compact_mode": s.compact_mode, "high_accuracy": s.high_accuracy}
+    """heyoka's keyword arguments: ``system``'s integrator options at the training tolerance ``tol``."""
+    return system.options.kwargs(tol)
 
 
 def _lanes(n: int, B: int):

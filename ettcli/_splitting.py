@@ -1,6 +1,6 @@
 """Automatic domain splitting: piecewise event maps that stay accurate over wide uncertainty.
 
-An order-``k`` map converges only so far from its nominal point. ``ett expand --split TOL``
+An order-``k`` map converges only so far from its nominal point. ``ett expand`` with a split tolerance ``TOL``
 (or ``settings.splitting.tolerance``) covers the uncertainty with boxes instead, each with its
 own map expanded at the box centre (a :class:`~ettcli._problem.Problem` at a new nominal point:
 its integrator is the cached one, so a sub-domain costs one integration):
@@ -302,7 +302,7 @@ def _latents(model: InputModel, where: str, k_sigma: float):
             hi.append(k_sigma)
         else:
             raise InputError(l.where, "a distribution given only by its raw moments has no domain to split; give it "
-                                      "as normal or uniform, or expand without --split / settings.splitting")
+                                      "as normal or uniform, or expand without `split` / settings.splitting")
     return kinds, np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)
 
 
@@ -319,10 +319,10 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
     s = case.settings.splitting
     tol = s.tolerance if tolerance is None else tolerance
     if tol is None or not (tol > 0 and math.isfinite(tol)):
-        raise InputError(where, f"got {tol!r}; give a positive tolerance, e.g. --split 0.01")
+        raise InputError(where, f"got {tol!r}; give a positive tolerance, e.g. `split` 0.01")
     if c.controls or c.boundary_conditions is not None:
         raise InputError(where, "splitting applies to cases without controls or boundary_conditions (their segment "
-                                "structure may change across a box); expand this case without --split")
+                                "structure may change across a box); expand this case without `split`")
     if not c.uncertainty:
         raise InputError(where, "splitting needs the case's 'uncertainty:' (it splits the input domain); add one, "
                                 "e.g. uncertainty: {x: {distribution: uniform, half_width: 0.1}}")
@@ -629,7 +629,7 @@ def piecewise_trust(pm: PiecewiseMap, std: np.ndarray) -> dict:
 # --------------------------------------------------------------------------- propagate
 def same_uncertainty(pm: PiecewiseMap, uncertainty: dict, where: str) -> None:
     """A piecewise map's boxes are in the latent coordinates of the uncertainty it was split for:
-    another uncertainty (``--uncertainty``) would route samples to the wrong boxes."""
+    another uncertainty (the CLI's uncertainty file) would route samples to the wrong boxes."""
     model = input_model(uncertainty, list(pm.variables), where)
     ok = (len(model.latents) == len(pm.latent_kinds) and [l.kind for l in model.latents] == pm.latent_kinds
           and np.allclose(model.A, pm.A, rtol=1e-15, atol=0) and np.allclose(model.c, pm.c, rtol=1e-15, atol=0))
@@ -637,10 +637,10 @@ def same_uncertainty(pm: PiecewiseMap, uncertainty: dict, where: str) -> None:
         mine = pm.model()
         ok = all(a.kind != "uniform" or (a.low == b.low and a.high == b.high) for a, b in zip(model.latents, mine.latents))
     if not ok:
-        raise InputError(where.rstrip(":") or "--uncertainty",
+        raise InputError(where.rstrip(":") or "uncertainty",
                          "differs from the uncertainty this piecewise map was split for (its boxes are in that "
-                         "uncertainty's latent coordinates); drop --uncertainty, or re-expand with 'ett expand "
-                         "--split' under the new uncertainty")
+                         "uncertainty's latent coordinates); drop `uncertainty`, or re-expand with 'ett expand "
+                         "`split`' under the new uncertainty")
 
 
 def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(),
@@ -694,7 +694,7 @@ def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_
 
 
 # --------------------------------------------------------------------------- validate
-#: The figures ``ett validate --plots`` writes for a piecewise map.
+#: The figures ``ett validate`` writes (its plots option) for a piecewise map.
 PIECEWISE_PLOTS = ("boxes.png", "histograms.png")
 
 
@@ -730,7 +730,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     mc_vals, hit = reference(d, progress)
     n_hit = int(hit.sum())
     if n_hit == 0:
-        raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
+        raise InputError("samples", f"none of the {samples} samples reached the event before event.t_max; the "
                                       "uncertainty may be too large or t_max too small")
     for what, vals in (("the piecewise map's", ett_vals[hit]), ("the Monte Carlo", mc_vals[hit])):
         bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=1)))

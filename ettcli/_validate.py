@@ -15,6 +15,7 @@ from ._errors import InputError, NonFiniteValues, NumericalError
 from ._ettmap import EttMap
 from ._moments import moments
 from ._montecarlo import simulate
+from ._problem import problem_from_case
 from ._progress import bar
 from ._propagate import check_expressions, check_moments, summarize_samples
 from ._statistics import mean_std_se
@@ -62,14 +63,12 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     rng = np.random.default_rng(seed)
     z, d = model.sample(rng, samples)
     ett_vals = ett.evaluate(d)
-    c = system.case.model
-    segmented = bool(c.controls) or c.boundary_conditions is not None
+    segmented = system.problem.segmented is not None
+    units = system.case.model.units if system.case is not None else {}  # documentation only: axis labels
 
     def reference(dev, prog):
         if segmented:
             return simulate_segmented(system, ett, dev, cache, prog)
-        from ._problem import problem_from_case
-
         problem = problem_from_case(system)
         problem.variables, problem.outputs = list(ett.variables), list(ett.outputs)
         return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog)
@@ -77,7 +76,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     mc_vals, hit = reference(d, progress)
     n_hit = int(hit.sum())
     if n_hit == 0:
-        raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
+        raise InputError("samples", f"none of the {samples} samples reached the event before event.t_max; the "
                                       "uncertainty may be too large or t_max too small")
     for what, vals in (("the ETT", ett_vals[hit]), ("the Monte Carlo", mc_vals[hit])):
         bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=1)))
@@ -139,7 +138,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
             result["plots"].append(_plots.event_time(
                 mc_vals[hit, i], ett_vals[hit, i], {k: float(m3[k][0]) for k in ("mean", "std", "skewness")},
                 Path(plots_dir) / "event_time.png", force, f"{ett.attrs.get('case_name', '')}: time of the event",
-                c.units.get("t", "")))
+                units.get("t", "")))
     return result
 
 
@@ -150,7 +149,7 @@ def check_misses(result: dict, max_fraction: float, where: str, kind: str = "eve
     n, missed = result["samples"], result["missed"]
     if missed > max_fraction * n:
         what, fix = (("missed the event", "raise event.t_max") if kind == "event" else
-                     ("did not reach the final time", "check the dynamics along the failed samples (--save-samples)"))
+                     ("did not reach the final time", "check the dynamics along the failed samples (`save_samples`)"))
         raise NumericalError(f"{missed} of {n} Monte Carlo samples ({missed / n:.3g}) {what}, more than "
                              f"{where} = {max_fraction:g}; the results above exclude them and describe only the "
                              f"samples that reached it: shrink the uncertainty or {fix}, or raise the setting if "
@@ -243,8 +242,6 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
         files.append(_plots.switched_trajectory(res.sw, segs, names, out / "trajectory.png", force,
                                                 f"{name}: nominal trajectory (shaded: control on)", c.units))
     else:
-        from ._problem import problem_from_case
-
         pb = problem_from_case(system)
         t_end = float(ett.attrs.get("t_event", ett.attrs.get("t_final", pb.t_final or 0.0)))
         names = [ett.outputs[i] for i in cols] if len(cols) >= 2 else list(system.state_names[:3])

@@ -128,7 +128,9 @@ def _boundary(fn):
         try:
             return fn(*args, **kwargs)
         except EttError as exc:
-            typer.echo(f"ett: error: {exc}", err=True)
+            from ._cli_inputs import error_line
+
+            typer.echo(f"ett: error: {error_line(exc)}", err=True)
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt:
             done = _atomic.written()
@@ -196,6 +198,10 @@ def _setup(quiet: bool, verbose: bool = False):
     from ._progress import Reporter, setup_logging
 
     setup_logging(quiet=quiet, verbose=verbose)
+    from ._cli_inputs import FlagNames
+
+    for h in logging.getLogger("ett").handlers:  # the library's neutral option names as this CLI's flags
+        h.addFilter(FlagNames())
     return Reporter(enabled=not quiet)
 
 
@@ -267,11 +273,12 @@ def expand(
             ett = split_expand(system, cache, tolerance=split,
                                where="--split" if split is not None else case.at("settings.splitting.tolerance"))
     elif formulation == "taylor":
-        from ._expansion import expand as run
+        from ._api import expand as run
         ett = run(system, cache, progress=reporter)
     else:
-        if not case.model.is_event:
-            raise InputError("--formulation", "'rescaled' applies to event cases only; use 'taylor'")
+        if not case.model.is_event or system.problem.segmented is not None:
+            raise InputError("--formulation", "'rescaled' applies to single-event cases only (no controls or "
+                                              "boundary conditions); use 'taylor'")
         from ._expansion_rescaled import expand_rescaled
         with reporter.stage("expanding (rescaled-time formulation)"):
             ett = expand_rescaled(system, cache)
@@ -366,13 +373,15 @@ def propagate(
     reporter = _setup(quiet)
     from ._atomic import declare, transaction
     from ._ettfile import read_ett
-    from ._propagate import load_uncertainty, parse_at, parse_levels
+    from ._cli_inputs import load_uncertainty, parse_at, parse_levels
     from ._propagate import propagate as run
     from ._report import propagate_table
 
     if json_file is not None:
         declare(json_file, force, "--json-file")
     ett = read_ett(file, where="stdin" if file == "-" else file, piecewise=True)
+    if getattr(ett, "piecewise", False):  # a split map: moments summed over its boxes
+        from ._splitting import propagate_piecewise as run
     settings = _file_settings(ett)
     unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
     result = run(ett, unc, where, max_moment=max_moment or settings.propagate.max_moment, probs=prob or [],
@@ -419,7 +428,7 @@ def validate(
     from ._atomic import declare, declare_dir, transaction
     from ._case import load_case, override_weights
     from ._ettfile import read_ett
-    from ._propagate import load_uncertainty, parse_at, parse_levels
+    from ._cli_inputs import load_uncertainty, parse_at, parse_levels
     from ._report import validate_table
     from ._system import build_system
     from ._validate import check_compatible
