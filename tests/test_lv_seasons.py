@@ -143,6 +143,18 @@ def test_readme_two_season_numbers_are_the_pipelines(seasons):
     sw = seasons[1][1].attrs["switch_times"]
     for s in [f"{tf:.2f} years", f"{sw[0]:.2f} years", f"{sw[1]:.2f}", f"{sw[2]:.2f}"]:
         assert s in par, s
+    assert f"{np.sqrt(6 / 1000):.2f}, sqrt(6/1000)" in par  # the standard error of a sample skewness
+    # the problem as the README states it: the target is the learned model's equilibrium
+    system = seasons[1][0]
+    val = dict(zip(system.par_names, system.par_values))
+    assert f"({val['xt'] * 1000:,.0f} hares, {val['yt'] * 1000:,.0f} lynx), hunting at up to {val['umax']:g} per" in par
+    cf = hy.cfunc(system.rhs[:2], vars=system.state_vars)
+    p = system.par_values.copy()
+    p[system.par_names.index("u")] = 0.0
+    rates = cf(np.array([val["xt"], val["yt"], 0.0, 0.0]), pars=p[: cf.nparams]) / np.array([val["xt"], val["yt"]])
+    # per-capita rates there: 0 at the equilibrium, up to ~0.003/year from rounding it to
+    # 100 animals (the rates reach ~0.5/year on the cycle)
+    assert np.all(np.abs(rates) < 0.01), rates
     for k in (1, 2):
         n = season_numbers(*seasons[k])
         system, m = seasons[k]
