@@ -270,3 +270,16 @@ def test_multistart_shooting_finds_no_faster_extremal(seasons):
             found.append(shot.values[2])
     assert len(found) >= 3  # the check is not vacuous
     assert min(found) > tf0 - 1e-6, sorted(found)
+
+
+def test_the_two_season_files_are_one_problem():
+    """seasons_2.yaml is seasons_1.yaml at the start of season 2 (the 3rd switch): nothing
+    else may drift between them."""
+    import yaml
+
+    a, b = (yaml.safe_load((LV / f"seasons_{k}.yaml").read_text()) for k in (1, 2))
+    assert (a["event"], b["event"]) == ({"switch": "u", "occurrence": 1}, {"switch": "u", "occurrence": 3})
+    for d in (a, b):
+        for key in ("name", "description", "event"):
+            d.pop(key)
+    assert a == b
