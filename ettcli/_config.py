@@ -279,6 +279,7 @@ class CloningData(Strict):
     file: str
     inputs: str = "inputs"  # dataset (N, n_inputs)
     outputs: str = "outputs"  # dataset (N, n_outputs)
+    generate: Optional[dict[str, Any]] = None  # how 'ett generate' makes the file (validated in _collocation)
 
 
 class TrainingSpec(Strict):

@@ -320,6 +320,42 @@ def _train_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+@app.command()
+@_boundary
+def generate(
+    case_file: Path = typer.Argument(..., metavar="CASE", help="Case YAML file with a training.data.generate block."),
+    output: Optional[Path] = typer.Option(None, "--output", "-o", help="HDF5 file to write (default: the case's "
+                                                                       "training.data.file)."),
+    trajectories: Optional[int] = typer.Option(None, "--trajectories", "-n", min=1,
+                                               help="Override training.data.generate.trajectories."),
+    seed: Optional[int] = SEED,
+    force: bool = FORCE,
+    json_out: bool = JSON,
+    quiet: bool = QUIET,
+):
+    """Generate optimal trajectories (Hermite-Simpson collocation, IPOPT) as cloning data for 'ett train'."""
+    reporter = _setup(quiet)
+    from ._case import load_case
+    from ._collocation import collocation_spec, generate as run, load_casadi
+
+    case = load_case(case_file)
+    collocation_spec(case)
+    load_casadi(case.at("training.data.generate"))
+    if output is None:
+        from ._config import CloningData, validate_model
+
+        output = case.resolve(validate_model(CloningData, case.model.training["data"], case.at("training.data")).file)
+    out = output
+    res = run(case, out, trajectories=trajectories, seed=seed, force=force, progress=reporter)
+    n = len(res.solutions) + len(res.failures)
+    result = {"file": str(res.path), "requested": n, "solved": len(res.solutions), "failed": len(res.failures),
+              "failure_reasons": sorted({f.reason for f in res.failures}), "seconds": res.seconds,
+              "trajectories_per_second": res.rate}
+    _emit(result, json_out, None, lambda r: (f"solved {r['solved']} of {r['requested']} problems "
+                                             f"({r['failed']} failed and dropped) in {r['seconds']:.1f} s "
+                                             f"({r['trajectories_per_second']:.2f} per second); wrote {r['file']}"))
+
+
 @app.callback()
 def _root(version: bool = typer.Option(False, "--version", help="Print the version and exit.", is_eager=True)):
     if version:

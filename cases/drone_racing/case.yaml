@@ -125,3 +125,24 @@ uncertainty:
   vx: {distribution: uniform, half_width: 0.1}
   vy: {distribution: uniform, half_width: 0.1}
   vz: {distribution: uniform, half_width: 0.1}
+training:
+  mode: cloning
+  data:
+    file: data/optimal.h5
+    generate:                  # ett generate: energy-optimal trajectories to the gate (ettcli/_collocation.py)
+      method: hermite-simpson
+      controls: [u1, u2, u3, u4]
+      control_bounds: {u1: [-1, 1], u2: [-1, 1], u3: [-1, 1], u4: [-1, 1]}
+      state_bounds: {phi: [-1.0471975512, 1.0471975512], theta: [-1.0471975512, 1.0471975512]}   # +-60 deg
+      initial:                 # around the nominal start (-3, 0, 0) m at rest, 2x the ETT box
+        x: [-4.0, -2.0]
+        y: [-1.0, 1.0]
+        z: [-1.0, 1.0]
+        vx: [-2.0, 2.0]
+        vy: [-2.0, 2.0]
+        vz: [-2.0, 2.0]
+      final: {x: 0.0, y: 0.0, z: 0.0, vx: 2.0, vy: 0.0, vz: 0.0}   # the gate centre, crossing at 2 m/s along +x
+      final_time: {guess: 2.0, min: 0.3, max: 8.0}
+      time_weight: 0.01         # J = int sum(u^2) dt + 0.01 tf: without it tf runs to its bound (see ettcli/_collocation.py)
+      intervals: 30
+      trajectories: 200
