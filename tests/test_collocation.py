@@ -1,0 +1,139 @@
+"""Energy-optimal trajectories by Hermite-Simpson collocation (ettcli._collocation) on the
+drone-racing case: defects and bounds of the solutions checked with the independent numpy
+model (tests/drone_reference.py), a solution's controls replayed by heyoka integration, and
+the HDF5 data file with its provenance."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import drone_reference as ref
+
+pytest.importorskip("casadi")
+
+from ettcli import _collocation as C  # noqa: E402
+from ettcli._case import load_case  # noqa: E402
+from ettcli._errors import NumericalError  # noqa: E402
+
+CASE = Path(__file__).resolve().parents[1] / "cases" / "drone_racing" / "case.yaml"
+THETA_MAX = 0.2  # a pitch bound tighter than the case's 60 deg, so that it is active
+
+
+@pytest.fixture(scope="module")
+def case():
+    return load_case(CASE)
+
+
+def _spec(case, **over):
+    spec = C.collocation_spec(case)
+    for k, v in over.items():
+        setattr(spec, k, v)
+    return spec
+
+
+def _x0(case, pos, vel):
+    x = np.array([case.model.initial_state[s] for s in case.model.state])
+    x[0:3], x[3:6] = pos, vel
+    return x
+
+
+@pytest.fixture(scope="module")
+def bounded(case):
+    """Three neighbouring problems solved in a continuation chain, with |theta| <= 0.2."""
+    spec = _spec(case, state_bounds={"phi": (-1.0471975512, 1.0471975512), "theta": (-THETA_MAX, THETA_MAX)})
+    x0s = np.array([_x0(case, [-3.0, 0.4, -0.3], [0.0, 0.5, 0.0]), _x0(case, [-3.1, 0.5, -0.3], [0.2, 0.5, 0.1]),
+                    _x0(case, [-2.9, 0.3, -0.2], [-0.2, 0.4, 0.0])])
+    return spec, C.solve_many(case, spec, x0s)
+
+
+def test_solutions_satisfy_defects_and_bounds(bounded):
+    """Every kept solution, checked with the numpy model (not the CasADi one that was solved):
+    Hermite-Simpson defects below 1e-7 of each state's scale (IPOPT's tolerance is 1e-8 on the
+    scaled constraints; the two models agree to ~1e-14), controls in [-1, 1], |theta| <= 0.2
+    and |phi| <= 60 deg to 1e-8 (IPOPT's interior point may sit on a bound to its tolerance), the
+    initial state exact and the gate reached to 1e-8. The pitch bound is active (the solution
+    touches it), so the bound check is not vacuous."""
+    spec, res = bounded
+    assert len(res.solutions) == 3 and not res.failures
+    for s in res.solutions:
+        scale = np.maximum(1.0, np.max(np.abs(s.x), axis=0))  # each state's magnitude on the path
+        N = spec.intervals
+        h = s.tf / N
+        F = np.array([ref.rhs(x, u) for x, u in zip(s.x, s.u)])
+        k, m, k1 = slice(0, -1, 2), slice(1, None, 2), slice(2, None, 2)
+        d_mid = s.x[m] - (s.x[k] + s.x[k1]) / 2 - h / 8 * (F[k] - F[k1])
+        d_simpson = s.x[k1] - s.x[k] - h / 6 * (F[k] + 4 * F[m] + F[k1])
+        assert np.max(np.abs(d_mid) / scale) < 1e-7
+        assert np.max(np.abs(d_simpson) / scale) < 1e-7
+        assert np.all(np.abs(s.u) <= 1 + 1e-8)
+        assert np.all(np.abs(s.x[:, 7]) <= THETA_MAX + 1e-8)
+        assert np.all(np.abs(s.x[:, 6]) <= 1.0471975512 + 1e-8)
+        assert spec.final_time.min <= s.tf <= spec.final_time.max
+        assert np.all(np.abs(s.x[0] - s.x0) <= 1e-8 * scale)
+        np.testing.assert_allclose(s.x[-1, 0:6], [0, 0, 0, 2.0, 0, 0], atol=1e-8)
+    # active: interior-point iterates stop ~tol^(1/2) inside an active bound (measured 1.5e-6)
+    assert max(np.max(np.abs(s.x[:, 7])) for s in res.solutions) > THETA_MAX - 1e-5
+    # continuation: the warm-started neighbours took fewer IPOPT iterations than the cold start
+    its = [s.iterations for s in res.solutions]
+    assert max(its[1:]) < its[0], its
+
+
+def test_replayed_controls_reach_the_gate(case):
+    """A solution's controls (Hermite-Simpson's quadratic interpolant) integrated by heyoka
+    from its initial state reach the gate within the transcription's error. Hermite-Simpson is
+    4th order: measured on this problem, the gate error is 1.1 cm (position) with 15 intervals
+    and 0.6 mm with 30 (ratio 17, h^4 predicts 16). Stated error for 30 intervals: 2 mm and
+    2 cm/s (3x margin); and halving h must shrink the error by at least 8 (the order is > 3)."""
+    x0 = _x0(case, [-3.0, 0.5, -0.4], [0.3, -0.5, 0.2])
+    errs = {}
+    for N in (15, 30):
+        s = C.HermiteSimpson(case, _spec(case, intervals=N)).solve(x0)
+        assert s.ok, s.reason
+        xr = C.replay(case, list(_spec(case).controls), s)
+        errs[N] = (np.max(np.abs(xr[-1, 0:3] - [0, 0, 0])), np.max(np.abs(xr[-1, 3:6] - [2.0, 0, 0])))
+        # the replay follows the collocated trajectory at every node, not only at the gate
+        assert np.max(np.abs(xr[:, 0:3] - s.x[::2, 0:3])) <= 1.01 * max(errs[N][0], 1e-12) * 5
+    assert errs[30][0] < 2e-3 and errs[30][1] < 2e-2, errs
+    assert errs[15][0] / errs[30][0] > 8, errs
+
+
+def test_generate_writes_checked_trajectories_with_provenance(case, tmp_path):
+    """``generate``: seeded (same seed, same initial states), HDF5 cloning pairs at every node
+    and midpoint of every kept trajectory, provenance attributes, counts."""
+    out = tmp_path / "opt.h5"
+    res = C.generate(case, out, trajectories=3, seed=11)
+    import h5py
+
+    n_pts = 2 * C.collocation_spec(case).intervals + 1
+    with h5py.File(out, "r") as f:
+        assert f["inputs"].shape == (3 * n_pts, 16) and f["outputs"].shape == (3 * n_pts, 4)
+        assert f["inputs"].chunks is not None
+        assert f.attrs["solved"] == 3 and f.attrs["failed"] == 0 and f.attrs["seed"] == 11
+        assert f.attrs["case_sha256"] == case.sha256
+        assert json.loads(f.attrs["controls"]) == ["u1", "u2", "u3", "u4"]
+        x0s = np.array([f["trajectories"][str(i)]["states"][0] for i in range(3)])
+    want = C.sample_initial_states(case, C.collocation_spec(case), 3, 11)
+    # the same three initial states (written in continuation order)
+    assert sorted(map(tuple, np.round(x0s, 12))) == sorted(map(tuple, np.round(want, 12)))
+    assert res.rate > 0
+
+
+def test_generate_counts_failures_and_writes_nothing_when_all_fail(case, tmp_path):
+    """IPOPT capped at 3 iterations solves nothing: every failure is counted with its reason,
+    and no file (nor a temporary one) is left."""
+    spec = _spec(case, max_iterations=3)
+    res = C.solve_many(case, spec, C.sample_initial_states(case, spec, 2, 1))
+    assert not res.solutions and len(res.failures) == 2
+    assert all("Maximum_Iterations_Exceeded" in f.reason for f in res.failures)
+    import yaml
+
+    data = yaml.safe_load(CASE.read_text())
+    data["training"]["data"]["generate"]["max_iterations"] = 3
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises(NumericalError, match="none of the 2 problems was solved"):
+        C.generate(load_case(tmp_path / "c.yaml"), tmp_path / "o.h5", trajectories=2)
+    assert list(tmp_path.iterdir()) == [tmp_path / "c.yaml"]
