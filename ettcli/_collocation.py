@@ -49,12 +49,16 @@ __all__ = ["CollocationSpec", "HermiteSimpson", "Solution", "collocation_spec", 
 
 
 # --------------------------------------------------------------------------- specification
-def _interval(v):
-    if not (isinstance(v, (list, tuple)) and len(v) == 2):
-        raise ValueError(f"expected [low, high], got {v!r}")
-    lo, hi = float(v[0]), float(v[1])
+def _interval(v, key: str = ""):
+    at = f"{key}: " if key else ""
+    if not (isinstance(v, (list, tuple)) and len(v) == 2) or isinstance(v[0], bool) or isinstance(v[1], bool):
+        raise ValueError(f"{at}expected [low, high], got {v!r}")
+    try:
+        lo, hi = float(v[0]), float(v[1])
+    except (TypeError, ValueError):
+        raise ValueError(f"{at}expected two numbers [low, high], got {v!r}") from None
     if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi:
-        raise ValueError(f"expected finite low < high, got {v!r}")
+        raise ValueError(f"{at}expected finite numbers with low < high, got {v!r}")
     return (lo, hi)
 
 
@@ -102,14 +106,14 @@ class CollocationSpec(Strict):
     @field_validator("control_bounds", "state_bounds", "initial")
     @classmethod
     def _boxes(cls, v):
-        return {k: _interval(b) for k, b in v.items()}
+        return {k: _interval(b, k) for k, b in v.items()}
 
     @field_validator("scales")
     @classmethod
     def _scales(cls, v):
         for k, s in v.items():
             if not s > 0:
-                raise ValueError(f"scales.{k}: expected a positive number, got {s!r}")
+                raise ValueError(f"{k}: expected a positive number, got {s!r}")
         return v
 
 
@@ -178,25 +182,30 @@ class _CasadiResolver:
         self.values.update({n: u[i] for i, n in enumerate(controls)})
         self.known = sorted(list(c.state) + list(c.parameters) + list(c.definitions) + ["pi"])
         self.stack: list[str] = []
+        self.current = (case.at("dynamics"), "")  # (YAML path, text) of the expression being evaluated
 
     def __call__(self, name):
         if name in self.values:
             return self.values[name]
         c = self.case.model
         if name == "t":
-            raise InputError(self.case.at("dynamics"), "depends on t; collocation of time-dependent dynamics is not "
-                                                       "supported (write the time dependence as a state)")
+            where, text = self.current
+            raise InputError(where, f"{text!r} depends on t; collocation of time-dependent dynamics is not "
+                                    "supported (write the time dependence as a state)")
         if name in c.definitions:
+            outer = self.current
+            self.current = (self.case.at(f"definitions.{name}"), c.definitions[name])
             if name in self.stack:
                 raise InputError(self.case.at("definitions"), f"circular definitions through {name!r}")
             self.stack.append(name)
             self.values[name] = self.expression(parse(c.definitions[name], self.case.at(f"definitions.{name}")))
             self.stack.pop()
+            self.current = outer
             return self.values[name]
         raise KeyError(name)
 
     def network(self, name, index):
-        raise InputError(self.case.at("dynamics"), f"uses network {name!r}; the optimal-control data are generated "
+        raise InputError(self.current[0], f"uses network {name!r}; the optimal-control data are generated "
                                                    "from the dynamics with the controls as parameters, before any "
                                                    "network is trained")
 
@@ -216,6 +225,7 @@ def casadi_dynamics(case, controls: list[str]):
         raise InputError(case.at("dynamics"), "missing: collocation needs explicit dynamics (not a Hamiltonian)")
     rhs = []
     for s in c.state:
+        res.current = (case.at(f"dynamics.{s}"), c.dynamics[s])
         v = res.expression(parse(c.dynamics[s], case.at(f"dynamics.{s}")))
         rhs.append(v if isinstance(v, ca.SX) else ca.SX(float(v)))
     return ca.Function("f", [x, u], [ca.vertcat(*rhs)], ["x", "u"], ["xdot"])

@@ -326,7 +326,7 @@ def generate(
     case_file: Path = typer.Argument(..., metavar="CASE", help="Case YAML file with a training.data.generate block."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="HDF5 file to write (default: the case's "
                                                                        "training.data.file)."),
-    trajectories: Optional[int] = typer.Option(None, "--trajectories", "-n", min=1,
+    trajectories: Optional[int] = typer.Option(None, "--trajectories", "-n",
                                                help="Override training.data.generate.trajectories."),
     seed: Optional[int] = SEED,
     force: bool = FORCE,
