@@ -38,6 +38,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/polynomial.py
 	$(BIN)/python bench/evaluate.py
 	$(BIN)/python bench/train.py
+	$(BIN)/python bench/collocation.py
 	$(BIN)/python bench/train_hamiltonian.py
 
 clean:

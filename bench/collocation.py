@@ -1,0 +1,81 @@
+"""Benchmark: solved optimal trajectories per second per core of ``ett generate``
+(Hermite-Simpson collocation + IPOPT with continuation warm starts, ettcli/_collocation.py).
+
+On the drone-racing case's problem (16 states, 4 controls, 30 intervals: 1,221 NLP variables),
+from ``--trajectories`` initial states drawn in the case's box. One process, one thread
+(OMP_NUM_THREADS=1, set before CasADi loads): "per core" is the solved count over the
+process's CPU time, which does not depend on what else the machine runs; the wall-clock rate is
+printed too. The NLP build (once per process) is timed apart. Also printed: the cold-start
+rate (every problem from the straight-line guess, no continuation) on the first
+``--cold`` problems, the failure count and the IPOPT iterations.
+
+Usage: ``python bench/collocation.py [--trajectories 100] [--cold 10] [--seed 1]``
+Goal (issue 14): >= 2 solved trajectories per second per core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", default=str(ROOT / "cases" / "drone_racing" / "case.yaml"))
+    ap.add_argument("--trajectories", type=int, default=100)
+    ap.add_argument("--cold", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+
+    from ettcli import load_case
+    from ettcli import _collocation as C
+
+    case = load_case(args.case)
+    spec = C.collocation_spec(case)
+    x0s = C.sample_initial_states(case, spec, args.trajectories, args.seed)
+
+    c0, w0 = time.process_time(), time.perf_counter()
+    hs = C.HermiteSimpson(case, spec)
+    build_cpu, build_wall = time.process_time() - c0, time.perf_counter() - w0
+
+    order = C.continuation_order(x0s, hs.sx)
+    kept, failed, its = [], 0, []
+    c0, w0 = time.process_time(), time.perf_counter()
+    warm = None
+    for i in order:
+        s = hs.solve(x0s[i], warm)
+        if not s.ok and warm is not None:
+            s = hs.solve(x0s[i], None)
+        if s.ok:
+            kept.append(s)
+            warm = s
+            its.append(s.iterations)
+        else:
+            failed += 1
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+
+    c0 = time.process_time()
+    cold = [hs.solve(x0s[i]) for i in order[: args.cold]]
+    cold_cpu = time.process_time() - c0
+    cold_ok = sum(s.ok for s in cold)
+
+    print(f"case {case.name}: {hs.n} states, {hs.m} controls, {spec.intervals} intervals, "
+          f"{len(hs.lbz)} NLP variables, {hs.ng} constraints")
+    print(f"NLP build: {build_cpu:.2f} s CPU ({build_wall:.2f} s wall), once per process")
+    print(f"continuation: {len(kept)} solved, {failed} failed of {args.trajectories}; "
+          f"{cpu:.2f} s CPU, {wall:.2f} s wall; IPOPT iterations median {statistics.median(its) if its else 0:g}, "
+          f"max {max(its) if its else 0}")
+    print(f"  {len(kept) / cpu:.2f} solved trajectories per second per core (CPU time; goal >= 2); "
+          f"{len(kept) / wall:.2f} per second wall clock")
+    print(f"cold starts: {cold_ok} of {len(cold)} solved, {cold_ok / cold_cpu:.2f} per second per core")
+
+
+if __name__ == "__main__":
+    main()
