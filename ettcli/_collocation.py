@@ -447,10 +447,9 @@ def generate(case, out: Path | str, *, trajectories: int | None = None, seed: in
     """Generate the case's cloning data by collocation and write them to ``out`` (HDF5).
 
     ``trajectories`` and ``seed`` override the specification's; ``progress`` is a
-    :class:`~ettcli._progress.Reporter` (or None). Raises :class:`NumericalError` (nothing written) if no problem could be solved.
+    :class:`~ettcli._progress.Reporter` (or None). Raises :class:`NumericalError` (nothing
+    written) if no problem could be solved.
     """
-    import h5py
-
     from ._atomic import atomic_path, check_writable
 
     spec = collocation_spec(case)

@@ -145,4 +145,4 @@ training:
       final_time: {guess: 2.0, min: 0.3, max: 8.0}
       time_weight: 0.01         # J = int sum(u^2) dt + 0.01 tf: without it tf runs to its bound (see ettcli/_collocation.py)
       intervals: 30
-      trajectories: 200
+      trajectories: 1000
