@@ -174,3 +174,25 @@ def test_pure_yaw_manoeuvre(model):
     assert 0 < xe[11] < r_ss
     assert np.max(np.abs(xe[[0, 1, 3, 4, 6, 7, 9, 10]])) < 1e-12  # x, y, vx, vy, phi, theta, p, q
     assert 0 < xe[2] < 1e-3 and xe[5] > 0  # sinks slightly during the rotor transient
+
+
+def test_closed_loop_case_has_the_same_model():
+    """gate.yaml (closed by the G&CNET) repeats case.yaml's model: the same parameters (less
+    the commands u1..u4), dynamics and definitions, except that the commanded rotor speeds take
+    the network's outputs N[0..3] where case.yaml has u1..u4. A model edit in one file only
+    fails here."""
+    import yaml
+
+    a = yaml.safe_load(CASE.read_text())
+    b = yaml.safe_load((CASE.parent / "gate.yaml").read_text())
+    assert b["state"] == a["state"]
+    assert b["dynamics"] == a["dynamics"]
+    assert b["parameters"] == {k: v for k, v in a["parameters"].items() if k not in ("u1", "u2", "u3", "u4")}
+    want = dict(a["definitions"])
+    for i in range(1, 5):
+        want[f"wc{i}"] = want[f"wc{i}"].replace(f"u{i}", f"N[{i - 1}]")
+    assert b["definitions"] == want
+    net = b["networks"]["N"]
+    assert net["inputs"] == a["state"] and net["hidden"] == [32, 32, 32] and net["outputs"] == 4
+    n_params = sum(o * (i + 1) for i, o in zip([16, 32, 32, 32], [32, 32, 32, 4]))
+    assert n_params == 2788  # the paper's G&CNET size
