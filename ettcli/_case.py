@@ -349,7 +349,10 @@ def _cross_check(case: LoadedCase) -> None:
         if a in axes[:i]:
             raise InputError(case.at(f"settings.validate.plot_axes[{i}]"),
                              f"{a!r} is listed twice; name each axis once")
-    if c.training is not None:
+    # (a case without networks may carry a cloning block for 'ett generate' alone, e.g. the
+    # drone case before its G&CNET exists: 'ett train' refuses it when it runs)
+    if c.training is not None and (c.networks or not isinstance(c.training, dict)
+                                   or c.training.get("mode") != "cloning"):
         training_spec(case).data_model(case.at("training"))
 
 
