@@ -41,13 +41,25 @@ def _peak_mb() -> float:
 
 
 # --------------------------------------------------------------------------- ett variants
-def run_ett(case_path: str, cache_dir: str, variant: str, out: str) -> dict:
+def _override(case, variables=None, order=None):
+    """Expand in other variables (states and parameters) or to another order than the case says."""
+    if variables is not None:
+        case.model.expansion.variables = list(variables)
+    if order is not None:
+        case.model.expansion.order = int(order)
+    return case
+
+
+def run_ett(case_path: str, cache_dir: str, variant: str, out: str, variables=None, order=None) -> dict:
     t_all = time.perf_counter()
+    import heyoka  # noqa: F401  (timed as the imports)
+
     from ettcli import build_system, load_case
     from ettcli._cache import IntegratorCache
     from ettcli._ettfile import write_ett
 
-    case = load_case(case_path)
+    t_imports = time.perf_counter() - t_all
+    case = _override(load_case(case_path), variables, order)
     weights = None
     if variant == "ett-warm":
         # a new nominal point and new weights: same structure, so the cached build is reused
@@ -77,14 +89,19 @@ def run_ett(case_path: str, cache_dir: str, variant: str, out: str) -> dict:
         timings = dict(m.attrs["timings"])
         timings["formulate"] = m.attrs.get("formulate_seconds", 0.0)
         timings["compile"] = m.attrs.get("compile_seconds", 0.0)
+        timings["recover"] = m.attrs.get("recover_seconds", 0.0)
+        timings["source"] = m.attrs.get("integrator_source")
     write_ett(m, out, force=True)
-    return {"variant": variant, "system": t_system, **timings, "peak_mb": _peak_mb(),
+    return {"variant": variant, "imports": t_imports, "system": t_system, **timings, "peak_mb": _peak_mb(),
             "wall": time.perf_counter() - t_all}
 
 
 # --------------------------------------------------------------------------- the DA peer
-def run_dace(case_path: str, out: str, tol: float = 1e-13) -> dict:
-    """Differential algebra on the same case (hand-written for siren_lander3d's dynamics)."""
+def run_dace(case_path: str, out: str, tol: float = 1e-13, variables=None, order=None) -> dict:
+    """Differential algebra on the same case (hand-written for siren_lander3d's dynamics).
+
+    Expansion variables may be states and the parameters of the right-hand sides (each a DA
+    variable added to its nominal value)."""
     t_all = time.perf_counter()
     import daceypy
     from daceypy import DA, array
@@ -97,7 +114,7 @@ def run_dace(case_path: str, out: str, tol: float = 1e-13) -> dict:
     from ettcli._networks import load_weights
     from ettcli._polynomial import basis
 
-    case = load_case(case_path)
+    case = _override(load_case(case_path), variables, order)
     c = case.model
     if c.name != "siren_lander3d":
         raise SystemExit("the DA peer is written for cases/siren_lander3d only")
@@ -110,15 +127,17 @@ def run_dace(case_path: str, out: str, tol: float = 1e-13) -> dict:
     lo = np.array([b[0] for b in spec.input_bounds])
     hi = np.array([b[1] for b in spec.input_bounds])
     a_in, c_in = 2.0 / (hi - lo), -(hi + lo) / (hi - lo)
-    p = c.parameters
     w0 = spec.omega0
     names = list(c.expansion.variables)
     k = c.expansion.order
     m = len(names)
+    if "h" in names:
+        raise SystemExit("the DA peer expands in the dynamics' parameters, not in the event's h")
 
     t = time.perf_counter()
-    DA.init(k, m + 1)  # d (4) and dT
+    DA.init(k, m + 1)  # d (m) and dT
     DA.setEps(1e-40)
+    p = {n: (DA(names.index(n) + 1) + v if n in names else v) for n, v in c.parameters.items()}
 
     def net(state):
         z = array([state[i] * a_in[i] + c_in[i] for i in range(len(state))])
@@ -154,7 +173,7 @@ def run_dace(case_path: str, out: str, tol: float = 1e-13) -> dict:
     xf = integ.propagate(init, 0.0, 1.0)[-1]
     t_int = time.perf_counter() - t
     t = time.perf_counter()
-    g = xf[2] - p["h"]  # the event z - h, a polynomial in (d, dT)
+    g = xf[2] - c.parameters["h"]  # the event z - h, a polynomial in (d, dT)
     M = array([DA(i + 1) for i in range(m)] + [g - g.cons()])
     Minv = M.invert()
     dT = Minv[m].plug(m + 1, 0.0)
@@ -168,7 +187,7 @@ def run_dace(case_path: str, out: str, tol: float = 1e-13) -> dict:
         poly = (dT + (T0 + system.t0)) if o == "t" else xe[c.state.index(o)]
         for ti, ex in enumerate(b.exponents):
             coeffs[j, ti] = poly.getCoefficient(list(map(int, ex)) + [0])
-    nominal_in = np.array([c.initial_state[v] for v in names])
+    nominal_in = np.array([c.initial_state[v] if v in c.initial_state else c.parameters[v] for v in names])
     write_ett(EttMap("event", k, names, outs, nominal_in, coeffs[:, 0].copy(), coeffs), out, force=True)
     return {"variant": "dace", "build": t_setup, "integrate": t_int, "invert": t_inv, "peak_mb": _peak_mb(),
             "wall": time.perf_counter() - t_all}

@@ -15,6 +15,9 @@ engine:
   #   directional  - univariate jets along lattice directions, recovered exactly (fast to build)
   #   multivariate - heyoka's variational equations in all expansion variables at once
   jets: directional
+  # threads integrating the directional engine's direction batches (independent: the
+  # coefficients do not depend on it); null: every core this process may use
+  threads: null
 
 cache:
   enabled: true          # cache built integrators on disk, keyed on the system's structure

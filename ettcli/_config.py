@@ -67,6 +67,7 @@ class CacheSettings(Strict):
 
 class EngineSettings(Strict):
     jets: Literal["directional", "multivariate"] = "directional"
+    threads: Optional[int] = Field(None, ge=1)  # directional batches in parallel; None: all cores
 
 
 class PropagateSettings(Strict):

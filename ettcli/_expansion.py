@@ -288,7 +288,8 @@ def make_flow(system: System, problem, cache: IntegratorCache, method: str):
     from ._jets import DirectionalFlow, directional_integrator
 
     di, source = directional_integrator(system, names, k, cache, _options_key(system), integrator_kwargs(system))
-    return DirectionalFlow(system, di, problem), di, source
+    threads = getattr(system.case.settings.engine, "threads", None)
+    return DirectionalFlow(system, di, problem, threads=threads), di, source
 
 
 def expand(system: System, cache: IntegratorCache | None = None, progress=None, method: str | None = None) -> EttMap:
@@ -411,3 +412,4 @@ def _recovery_attrs(flow, attrs: dict) -> None:
     if getattr(flow, "scales", None) is not None:
         attrs["direction_scales"] = [float(v) for v in flow.scales]
         attrs["recovery_check"] = float(flow.recovery_check)
+        attrs["recover_seconds"] = float(flow.recover_seconds)

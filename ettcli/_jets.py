@@ -70,8 +70,11 @@ batches of ``B`` lanes) on top of the lattice's ``ceil(C(m+k-1, k) / B)``.
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
+import os
+import threading
 import time
 from dataclasses import dataclass
 
@@ -189,6 +192,14 @@ def balanced_scales(pure: np.ndarray) -> np.ndarray:
     return s
 
 
+def default_threads() -> int:
+    """The cores this process may run on (its CPU affinity), else ``os.cpu_count()``."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 @dataclass
 class DirectionalIntegrator:
     ta: object  # heyoka taylor_adaptive_batch
@@ -237,10 +248,14 @@ class DirectionalFlow:
     The lattice's scales are chosen by :func:`balanced_scales` from the pilot's jets at the
     first :meth:`propagate_to` (see the module docstring); every recovery is checked against
     the pilot. ``recovery_check`` holds the largest relative disagreement seen so far.
+    The direction batches are integrated on ``threads`` threads (default: every core this
+    process may use, :func:`default_threads`); the coefficients do not depend on it.
     """
 
-    def __init__(self, system: System, di: DirectionalIntegrator, problem):
+    def __init__(self, system: System, di: DirectionalIntegrator, problem, threads: int | None = None):
         self.system = system
+        self.threads = int(threads) if threads else default_threads()
+        self._tas = [di.ta]
         self.problem = problem
         self.di = di
         m, k = len(di.names), di.order
@@ -250,6 +265,7 @@ class DirectionalFlow:
         self.pilot_dirs = pilot_directions(m, di.batch)  # physical
         self.scales: np.ndarray | None = None
         self.recovery_check = 0.0
+        self.recover_seconds = 0.0  # time spent in the recoveries and their self-checks
         self.time = problem.t0
         self._pilot = self._batches(self.pilot_dirs)
         self._lattice = None
@@ -278,25 +294,61 @@ class DirectionalFlow:
             out.append([st, pars, np.full(B, pb.t0)])
         return out
 
-    def _run(self, batches: list, t: float, n_dirs: int) -> np.ndarray:
+    def _integrators(self, n: int) -> list:
+        """``n`` independent integrators: the cached one, then shallow copies (heyoka copies the
+        compiled code by reference: ~10 ms each), kept for the flow's later propagations."""
+        while len(self._tas) < n:
+            self._tas.append(copy.copy(self.di.ta))
+        return self._tas[:n]
+
+    def _run_one(self, ta, bstate: list, t: float) -> np.ndarray:
+        """Integrate one direction batch from its saved state to ``t``; save the new state, return tc."""
         import heyoka as hy
 
-        ta = self.di.ta
-        tcs = []
-        for bstate in batches:
-            st, pars, times = bstate
-            ta.state[:] = st
-            ta.pars[:] = pars
-            ta.set_time(times)
-            ta.propagate_until(t)
-            res = ta.propagate_res
-            if any(r[0] != hy.taylor_outcome.time_limit for r in res):
-                raise NumericalError(f"{self.problem.where_dynamics} the directional variational integration "
-                                     f"stopped before t = {t:.17g}: {[r[0] for r in res]}")
-            ta.step(max_delta_t=[0.0] * self.di.batch, write_tc=True)
-            bstate[0] = ta.state.copy()
-            bstate[2] = ta.time.copy()
-            tcs.append(ta.tc.copy())
+        st, pars, times = bstate
+        ta.state[:] = st
+        ta.pars[:] = pars
+        ta.set_time(times)
+        ta.propagate_until(t)
+        res = ta.propagate_res
+        if any(r[0] != hy.taylor_outcome.time_limit for r in res):
+            raise NumericalError(f"{self.problem.where_dynamics} the directional variational integration "
+                                 f"stopped before t = {t:.17g}: {[r[0] for r in res]}")
+        ta.step(max_delta_t=[0.0] * self.di.batch, write_tc=True)
+        bstate[0] = ta.state.copy()
+        bstate[2] = ta.time.copy()
+        return ta.tc.copy()
+
+    def _run(self, batches: list, t: float, n_dirs: int) -> np.ndarray:
+        """Integrate every batch to ``t`` (independent: on ``self.threads`` threads, each with its
+        own integrator; heyoka releases the GIL while it integrates). The result does not depend on
+        the thread count: each batch is integrated alone, from its own saved state, by identical code."""
+        workers = max(1, min(self.threads, len(batches)))
+        tcs: list = [None] * len(batches)
+        if workers == 1:
+            for i, bstate in enumerate(batches):
+                tcs[i] = self._run_one(self.di.ta, bstate, t)
+        else:
+            tas = self._integrators(workers)
+            errors: list[BaseException] = []
+
+            def work(w: int) -> None:
+                try:
+                    for i in range(w, len(batches), workers):
+                        if errors:
+                            return
+                        tcs[i] = self._run_one(tas[w], batches[i], t)
+                except BaseException as exc:  # re-raised in the calling thread
+                    errors.append(exc)
+
+            pool = [threading.Thread(target=work, args=(w,), daemon=True) for w in range(1, workers)]
+            for th in pool:
+                th.start()
+            work(0)
+            for th in pool:
+                th.join()
+            if errors:
+                raise errors[0]
         return np.concatenate(tcs, axis=2)[:, :, :n_dirs]  # (n_eq, order+1, n_dirs)
 
     def propagate_to(self, t: float) -> None:
@@ -325,13 +377,16 @@ class DirectionalFlow:
 
     def state_polys(self) -> np.ndarray:
         """States as polynomials in ``d`` over ``basis(m, k)``."""
+        t = time.perf_counter()
         coeffs = self._recover(self._jets(self._tc, 0, self.k), self.k)
         self._check(coeffs, self._jets(self._tc_pilot, 0, self.k), self.k, "")
+        self.recover_seconds += time.perf_counter() - t
         return coeffs
 
     def state_time_polys(self) -> np.ndarray:
         """States as polynomials in ``(d, dt)`` over ``basis(m + 1, k)``."""
         m, k = self.m, self.k
+        t = time.perf_counter()
         big = basis(m + 1, k)
         X = np.zeros((self.di.n_orig, big.n_terms))
         for i in range(k + 1):  # power of dt
@@ -341,6 +396,7 @@ class DirectionalFlow:
             self._check(coeffs, self._jets(self._tc_pilot, i, k - i), k - i, f" (dt^{i} part)" if i else "")
             ex = np.hstack([sub.exponents, np.full((sub.n_terms, 1), i)])
             X[:, big.index(ex)] = coeffs
+        self.recover_seconds += time.perf_counter() - t
         return X
 
     def _recover(self, jets: np.ndarray, top: int) -> np.ndarray:
