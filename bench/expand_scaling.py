@@ -150,10 +150,18 @@ def main() -> None:
                         maps[v] = read_ett(out).coefficients
                 rows.append((m, k, res, maps))
                 print(_row(m, k, res, maps), file=sys.stderr, flush=True)
+                _write(args.output, _table(rows, args, time.perf_counter() - t_start, partial=True))
     table = _table(rows, args, time.perf_counter() - t_start)
     print(table)
-    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.output).write_text(table)
+    _write(args.output, table)
+
+
+def _write(path: str, text: str) -> None:
+    """Write the table (after every grid point, so a stopped run leaves what it measured)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(path).with_suffix(".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 HEADER = ("| m | k | DA | ett cold | cold/DA | ett warm | warm/DA | ett peak | DA peak | cold split: formulate / "
@@ -190,7 +198,7 @@ def _row(m, k, res, maps) -> str:
             f"{peak(cold)} | {peak(da)} | {split} | {wsplit} | {vs_mv} | {vs_da} |")
 
 
-def _table(rows, args, total) -> str:
+def _table(rows, args, total, partial: bool = False) -> str:
     lines = [HEADER, "|" + "---|" * (HEADER.count("|") - 1)]
     lines += [_row(m, k, res, maps) for m, k, res, maps in rows]
     lines.append("")
@@ -202,6 +210,8 @@ def _table(rows, args, total) -> str:
                  f"Python {platform.python_version()}; benchmark took {total / 60:.0f} min.")
     if args.note:
         lines.append(args.note)
+    if partial:
+        lines.append("(partial: the run was still going when this was written)")
     return "\n".join(lines) + "\n"
 
 

@@ -67,7 +67,7 @@ class CacheSettings(Strict):
 
 class EngineSettings(Strict):
     jets: Literal["directional", "multivariate"] = "directional"
-    threads: Optional[int] = Field(None, ge=1)  # directional batches in parallel; None: all cores
+    threads: Optional[int] = Field(None, ge=1, strict=True)  # directional batches in parallel; None: all cores
 
 
 class PropagateSettings(Strict):
