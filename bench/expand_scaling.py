@@ -132,8 +132,8 @@ def main() -> None:
                 res, maps = {}, {}
                 cache = os.path.join(tmp, f"cache-{m}-{k}")
                 for v in variants:
-                    if v == "warm" and res.get("cold") is None:
-                        res[v] = None
+                    if v == "warm" and not isinstance(res.get("cold"), dict):
+                        res[v] = None  # nothing cached to be warm with
                         continue
                     if any(m >= m0 and k >= k0 for m0, k0 in over[v]):
                         res[v] = "skipped"

@@ -331,22 +331,29 @@ class DirectionalFlow:
         else:
             tas = self._integrators(workers)
             errors: list[BaseException] = []
+            stop = threading.Event()
 
             def work(w: int) -> None:
                 try:
                     for i in range(w, len(batches), workers):
-                        if errors:
+                        if stop.is_set():
                             return
                         tcs[i] = self._run_one(tas[w], batches[i], t)
-                except BaseException as exc:  # re-raised in the calling thread
+                except BaseException as exc:  # re-raised in the calling thread (Ctrl-C there too)
                     errors.append(exc)
+                    stop.set()
 
             pool = [threading.Thread(target=work, args=(w,), daemon=True) for w in range(1, workers)]
             for th in pool:
                 th.start()
-            work(0)
-            for th in pool:
-                th.join()
+            work(0)  # the calling thread takes its share
+            try:
+                for th in pool:
+                    while th.is_alive():
+                        th.join(0.1)
+            except KeyboardInterrupt:  # the others stop after their current batch
+                stop.set()
+                raise
             if errors:
                 raise errors[0]
         return np.concatenate(tcs, axis=2)[:, :, :n_dirs]  # (n_eq, order+1, n_dirs)

@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -97,3 +99,24 @@ def test_warm_expand_writes_the_cold_file(write_case, tmp_path):
     assert a.keys() == b.keys()
     for k in a:
         assert str(a[k]) == str(b[k]), k
+
+
+def test_an_error_in_a_worker_thread_reaches_the_caller(write_case, monkeypatch):
+    """A batch that fails on another thread (here: every batch not on the calling thread; with
+    2 threads the pilot's second batch is one) is re-raised by expand, in the caller."""
+    from ettcli import NumericalError
+    from ettcli import _jets
+
+    real = _jets.DirectionalFlow._run_one
+    on_worker = []
+
+    def failing(self, ta, bstate, t):
+        if threading.current_thread() is not threading.main_thread():
+            on_worker.append(True)
+            raise NumericalError("batch failed on a worker")
+        return real(self, ta, bstate, t)
+
+    monkeypatch.setattr(_jets.DirectionalFlow, "_run_one", failing)
+    with pytest.raises(NumericalError, match="batch failed on a worker"):
+        _expand(_case(2, write_case, "e.yaml"))
+    assert on_worker  # it really ran on a worker thread
