@@ -66,6 +66,15 @@ event inversion, measured errors are ~1e-13..1e-12 of the largest coefficient of
 ``tests/test_jets_scales.py`` checks 1e-10 against the multivariate engine over scales from
 1e-8 to 1e2 and mixed units. The pilot costs one batch integration (``ceil((m + 2) / B)``
 batches of ``B`` lanes) on top of the lattice's ``ceil(C(m+k-1, k) / B)``.
+
+Threads
+-------
+The batches are independent, so :class:`DirectionalFlow` integrates them on
+``settings.engine.threads`` threads (default: every core the process may use), each with its
+own copy of the integrator (``copy.copy``: the compiled code is shared, ~10 ms a copy) and
+heyoka releasing the GIL while it integrates. Batch ``b`` goes to thread ``b mod T`` and is
+integrated alone from its own saved state, so the coefficients are bit-identical for every
+thread count (``tests/test_expand_speed.py``).
 """
 
 from __future__ import annotations
