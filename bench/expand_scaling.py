@@ -117,8 +117,12 @@ def main() -> None:
     args = ap.parse_args()
     if args.child:
         return child(args)
-    if max(args.m) > len(VARIABLES):
-        raise SystemExit(f"--m: at most {len(VARIABLES)} variables ({', '.join(VARIABLES)})")
+    if not all(1 <= m <= len(VARIABLES) for m in args.m):
+        raise SystemExit(f"--m: got {args.m}; each m must be 1..{len(VARIABLES)} (variables {', '.join(VARIABLES)})")
+    if not all(k >= 1 for k in args.k):
+        raise SystemExit(f"--k: got {args.k}; each order must be 1 or more")
+    if not args.budget > 0:
+        raise SystemExit(f"--budget: got {args.budget}; give a positive number of seconds")
 
     from ettcli._ettfile import read_ett
 
