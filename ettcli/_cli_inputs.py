@@ -26,7 +26,7 @@ __all__ = ["FLAGS", "to_flags", "error_line", "FlagNames", "load_uncertainty", "
 FLAGS = {
     "at": "--at", "cache_dir": "--cache-dir", "force": "--force", "json_file": "--json-file",
     "levels": "--levels", "max_moment": "--max-moment", "output": "--output", "prob": "--prob",
-    "quantiles": "--quantiles", "resume": "--resume", "samples": "--samples", "save_samples": "--save-samples", "split": "--split", "no_split": "--no-split",
+    "quantiles": "--quantiles", "resume": "--resume", "samples": "--samples", "save_samples": "--save-samples", "split": "--split", "no_split": "--no-split", "trajectories": "--trajectories",
     "uncertainty": "--uncertainty", "weights": "--weights",
 }
 _INLINE = re.compile(r"`([a-z_]+)`")

@@ -457,7 +457,7 @@ def generate(case, out: Path | str, *, trajectories: int | None = None, seed: in
     check_writable(out, force)
     n = trajectories if trajectories is not None else spec.trajectories
     if n < 1:
-        raise InputError("--trajectories", f"got {n}; give a positive number of trajectories")
+        raise InputError("trajectories", f"got {n}; give a positive number of trajectories")
     seed = seed if seed is not None else (spec.seed if spec.seed is not None else case.settings.seed)
     x0s = sample_initial_states(case, spec, n, seed)
     from ._progress import bar

@@ -291,7 +291,7 @@ def make_flow(system: System, problem, cache: IntegratorCache, method: str):
         vi, source = variational_integrator(system, names, k, cache)
         return MultivariateFlow(system, vi, problem), vi, source
     di, source = directional_integrator(system, names, k, cache, system.options.key(), system.options.kwargs())
-    return DirectionalFlow(system, di, problem), di, source
+    return DirectionalFlow(system, di, problem, threads=problem.threads), di, source
 
 
 def expand(system: System, cache: IntegratorCache | None = None, progress=None, method: str | None = None,
@@ -415,3 +415,4 @@ def _recovery_attrs(flow, attrs: dict) -> None:
     if getattr(flow, "scales", None) is not None:
         attrs["direction_scales"] = [float(v) for v in flow.scales]
         attrs["recovery_check"] = float(flow.recovery_check)
+        attrs["recover_seconds"] = float(flow.recover_seconds)
