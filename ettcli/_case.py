@@ -135,6 +135,17 @@ def _cross_check(case: LoadedCase) -> None:
             _check_name(case, f"{group}.{name}", name, taken, kind)
     for n in c.controls:
         _check_name(case, f"controls.{n}", n, taken, "control")
+    if c.gravity is not None:
+        g = c.gravity
+        for i, n in enumerate(g.acceleration):
+            _check_name(case, f"gravity.acceleration[{i}]", n, taken, "gravity name")
+        if g.potential is not None:
+            _check_name(case, "gravity.potential", g.potential, taken, "gravity name")
+        for i, e in enumerate(g.position):
+            parse(e, case.at(f"gravity.position[{i}]"))
+        from ._gravity import load_mascons
+
+        load_mascons(case.resolve(g.file), case.at("gravity.file"))  # checked before any work
     states = list(c.state)
     if (c.dynamics is None) == (c.hamiltonian is None):
         raise InputError(case.at("dynamics"), "give either 'dynamics' (right-hand sides) or 'hamiltonian' "

@@ -306,6 +306,18 @@ class TrainingSpec(Strict):
         return validate_model(model, self.data, f"{where}.data")
 
 
+# --------------------------------------------------------------------------- gravity
+class GravitySpec(Strict):
+    """A gravity field defined as named expressions (``kind: mascons``: point masses from a
+    CSV file); see ettcli._gravity and docs/case-format.md."""
+
+    kind: Literal["mascons"]
+    file: str  # CSV: a header row, then x, y, z, GM (the case's units)
+    position: list[Expr] = Field(min_length=3, max_length=3)  # the field point
+    acceleration: list[str] = Field(min_length=3, max_length=3)  # names given to g = grad U
+    potential: Optional[str] = None  # name given to U = sum GM_k / |r - r_k| (> 0)
+
+
 # --------------------------------------------------------------------------- case
 class Case(Strict):
     """A case file. See ``docs/case-format.md`` for the meaning of every key."""
@@ -316,6 +328,7 @@ class Case(Strict):
     state: list[str] = Field(min_length=1)
     parameters: dict[str, float] = {}
     definitions: dict[str, Expr] = {}
+    gravity: Optional[GravitySpec] = None
     dynamics: Optional[dict[str, Expr]] = None
     hamiltonian: Optional[HamiltonianSpec] = None
     initial_state: dict[str, float]

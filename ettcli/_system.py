@@ -101,6 +101,9 @@ class _Resolver:
         self.known = sorted(list(state_vars) + list(par_index) + list(c.definitions) + ["t", "pi"]) + \
             [f"{n}[0..{s.outputs - 1}]" for n, s in c.networks.items()]
         self.networks = list(c.networks)
+        self.gravity = c.gravity
+        if self.gravity is not None:
+            self.known += list(self.gravity.acceleration) + [self.gravity.potential] * (self.gravity.potential is not None)
 
     def __call__(self, name: str):
         if name in self.values:
@@ -112,6 +115,10 @@ class _Resolver:
             self.values[name] = self.expression(expr)
             self.in_progress.pop()
             return self.values[name]
+        g = self.gravity
+        if g is not None and (name in g.acceleration or name == g.potential):
+            self._gravity()
+            return self.values[name]
         if name in c.networks:
             raise InputError(self.case.at("networks"), f"network {name!r} is used without an index; write "
                                                       f"{name}[0] .. {name}[{c.networks[name].outputs - 1}]")
@@ -122,6 +129,20 @@ class _Resolver:
             cycle = " -> ".join(self.in_progress[self.in_progress.index(name):] + [name])
             raise InputError(self.case.at("definitions"), f"circular definitions: {cycle}; break the cycle")
         self.in_progress.append(name)
+
+    def _gravity(self):
+        """Define the gravity block's names (heyoka mascon sums at its position expressions)."""
+        from ._gravity import load_mascons, mascon_expressions
+
+        g = self.gravity
+        self._enter("gravity")
+        point = [self.expression(parse(e, self.case.at(f"gravity.position[{i}]"))) for i, e in enumerate(g.position)]
+        self.in_progress.pop()
+        pos, gm = load_mascons(self.case.resolve(g.file), self.case.at("gravity.file"))
+        acc, U = mascon_expressions(pos, gm, point)
+        self.values.update(zip(g.acceleration, acc))
+        if g.potential is not None:
+            self.values[g.potential] = U
 
     def network(self, name: str, index: int):
         c = self.case.model
