@@ -25,19 +25,23 @@ def load_mascons(path: Path, where: str) -> tuple[np.ndarray, np.ndarray]:
     if not Path(path).is_file():
         raise InputError(where, f"file not found: {str(path)!r}; give a CSV with a header row and columns x, y, z, GM "
                                 "(cases/comet_67p/make_mascons.py writes one)")
+    import warnings
+
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # an empty file: reported below
+            data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
     except ValueError as exc:
         raise InputError(where, f"{str(path)!r} is not a numeric CSV ({exc}); write a header row, then rows x, y, z, GM")
-    if data.shape[1] != 4 or len(data) == 0:
-        raise InputError(where, f"{str(path)!r} has {data.shape[1]} columns and {len(data)} rows; need rows of 4 "
+    if data.size == 0 or data.shape[1] != 4:
+        raise InputError(where, f"{str(path)!r} has {data.shape[1] if data.size else 0} columns and {len(data) if data.size else 0} rows; need rows of 4 "
                                 "columns x, y, z, GM")
     if not np.all(np.isfinite(data)):
         row = int(np.argwhere(~np.isfinite(data))[0, 0])
         raise InputError(where, f"{str(path)!r} row {row + 2} holds a non-finite value {data[row].tolist()}; fix the file")
     if np.any(data[:, 3] <= 0):
         row = int(np.argmax(data[:, 3] <= 0))
-        raise InputError(where, f"{str(path)!r} row {row + 2} has GM = {data[row, 3]!r}; every mascon's GM must be > 0")
+        raise InputError(where, f"{str(path)!r} row {row + 2} has GM = {float(data[row, 3])!r}; every mascon's GM must be > 0")
     return data[:, :3].copy(), data[:, 3].copy()
 
 

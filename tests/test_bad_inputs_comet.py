@@ -1,0 +1,91 @@
+"""Bad inputs of the ``gravity:`` case block (the comet case's mascon field), as one table.
+
+Each row: an edit of a small valid case with a two-mascon gravity block, the exit code, the
+words its one error line must contain, and the output that must not be left behind. Every
+one is refused while the case loads, before any integrator is built.
+"""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from cli_harness import assert_bad_input, run
+
+MASCONS = "x,y,z,GM\n1.0,0.0,0.0,0.5\n-1.0,0.0,0.0,0.5\n"
+
+
+def _case(tmp_path, edit=None, mascons=MASCONS):
+    """A planar orbit about two mascons, written to tmp_path; ``edit(dict)`` breaks it."""
+    (tmp_path / "m.csv").write_text(mascons)
+    c = {"name": "two_mascons", "state": ["x", "y", "z", "vx", "vy", "vz"],
+         "gravity": {"kind": "mascons", "file": "m.csv", "position": ["x", "y", "z"],
+                     "acceleration": ["gx", "gy", "gz"], "potential": "U"},
+         "dynamics": {"x": "vx", "y": "vy", "z": "vz", "vx": "gx", "vy": "gy", "vz": "gz"},
+         "initial_state": {"x": 0.0, "y": 3.0, "z": 0.0, "vx": 0.5, "vy": 0.0, "vz": 0.0},
+         "event": {"time": 1.0}, "expansion": {"variables": ["x"], "order": 1}}
+    if edit is not None:
+        edit(c)
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(c))
+    return p
+
+
+def _set(path, value):
+    def edit(c):
+        *head, last = path.split(".")
+        d = c
+        for k in head:
+            d = d[k]
+        if value is KeyError:
+            del d[last]
+        else:
+            d[last] = value
+    return edit
+
+
+ROWS = [
+    # (id, edit, mascon CSV, exit code, words)
+    ("file missing", _set("gravity.file", "nope.csv"), MASCONS, 2, ["gravity.file", "file not found", "nope.csv"]),
+    ("three columns", None, "x,y,z\n1,0,0\n", 2, ["gravity.file", "3 columns", "x, y, z, GM"]),
+    ("not numeric", None, "x,y,z,GM\n1,0,zero,1\n", 2, ["gravity.file", "not a numeric CSV"]),
+    ("non-finite", None, "x,y,z,GM\n1,0,0,nan\n", 2, ["gravity.file", "row 2", "non-finite"]),
+    ("GM not positive", None, "x,y,z,GM\n1,0,0,1\n2,0,0,-0.5\n", 2, ["gravity.file", "row 3", "GM = -0.5", "> 0"]),
+    ("empty", None, "x,y,z,GM\n", 2, ["gravity.file", "0 rows"]),
+    ("name clash", _set("gravity.acceleration", ["x", "gy", "gz"]), MASCONS, 2,
+     ["gravity.acceleration[0]", "'x'", "already used"]),
+    ("reserved name", _set("gravity.potential", "t"), MASCONS, 2, ["gravity.potential", "reserved"]),
+    ("unknown kind", _set("gravity.kind", "polyhedron"), MASCONS, 2, ["gravity.kind", "mascons"]),
+    ("two coordinates", _set("gravity.position", ["x", "y"]), MASCONS, 2, ["gravity.position"]),
+    ("unknown key", _set("gravity.G", 6.674e-11), MASCONS, 2, ["gravity", "G"]),
+    ("missing file key", _set("gravity.file", KeyError), MASCONS, 2, ["gravity.file", "missing"]),
+    ("bad position expression", _set("gravity.position", ["x", "y", "z +"]), MASCONS, 2, ["gravity.position[2]"]),
+    ("undefined name in position", _set("gravity.position", ["x", "y", "q"]), MASCONS, 2, ["'q'"]),
+]
+
+
+@pytest.mark.parametrize("edit,mascons,code,words", [r[1:] for r in ROWS], ids=[r[0] for r in ROWS])
+def test_gravity_bad_inputs(tmp_path, edit, mascons, code, words):
+    case = _case(tmp_path, edit, mascons)
+    out = tmp_path / "out.ett"
+    assert_bad_input(["expand", case, "-o", out, "--no-cache", "-q"], code, words, [out])
+
+
+def test_valid_gravity_case_expands(tmp_path):
+    """The unbroken table case runs (so the rows above fail for their defect alone), and its
+    potential is reachable as a name in an expression (the energy is conserved to 1e-13)."""
+    case = _case(tmp_path, _set("definitions", {"E": "0.5*(vx**2 + vy**2 + vz**2) - U"}))
+    out = tmp_path / "out.ett"
+    r = run("expand", case, "-o", out, "--no-cache", "-q")
+    assert r.exit_code == 0, r.output
+    from ettcli._case import load_case
+    from ettcli._system import build_system
+    import heyoka as hy
+    import numpy as np
+
+    s = build_system(load_case(case))
+    ta = hy.taylor_adaptive(s.ode, s.x0)
+    E = hy.cfunc([s.resolver("E")], vars=s.state_vars)
+    e0 = E(s.x0)[0]
+    ta.propagate_until(5.0)
+    assert abs(E(ta.state)[0] - e0) < 1e-13 * abs(e0)
