@@ -1,0 +1,154 @@
+"""BGOE (ettcli._bgoe) on a small rotating two-mascon problem: Pontryagin's conditions along
+the generated arcs, the pointwise minimum of H, forward replay to the target, and the HDF5
+file (chunked, seeded, with provenance)."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from ettcli._bgoe import BgoeSpec, build_problem, final_conditions, generate, integrate_arcs
+from ettcli._case import load_case
+
+CASE = """name: bgoe_toy
+state: [x, y, z, vx, vy, vz, m]
+parameters: {w: 0.5, Tmax: 1.0, c: 2.0, u: 0.0, ix: 0.0, iy: 0.0, iz: 1.0}
+gravity: {kind: mascons, file: m.csv, position: [x, y, z], acceleration: [gx, gy, gz]}
+dynamics:
+  x: vx
+  y: vy
+  z: vz
+  vx: gx + 2*w*vy + w**2*x + Tmax*u*ix/m
+  vy: gy - 2*w*vx + w**2*y + Tmax*u*iy/m
+  vz: gz + Tmax*u*iz/m
+  m: -Tmax*u/c
+initial_state: {x: 0.0, y: 0.0, z: 1.2, vx: 0.0, vy: 0.0, vz: 0.0, m: 1.0}
+event: {time: 1.0}
+expansion: {variables: [x], order: 1}
+"""
+TARGET = dict(x=0.1, y=-0.2, z=1.2, vx=0.0, vy=0.0, vz=-0.05)
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bgoe")
+    (d / "case.yaml").write_text(CASE)
+    (d / "m.csv").write_text("x,y,z,GM\n0.3,0,0,0.5\n-0.3,0.1,0,0.4\n")
+    case = load_case(d / "case.yaml")
+    spec = BgoeSpec(throttle="u", direction=["ix", "iy", "iz"], mass="m", mass_flow="Tmax/c", target=TARGET,
+                    final_mass=(0.5, 1.0), duration=1.5, epsilon=0.1, points_per_arc=25, arcs=10,
+                    region="x**2 + y**2 + z**2 - 0.6**2", seed=3)
+    return case, spec, build_problem(case, spec)
+
+
+def _arcs(toy, n=8):
+    """n arcs, each cut (NaN) after its first point outside the region of interest, as the
+    generator cuts them (an arc may pass near a mascon, where nothing is claimed)."""
+    case, spec, prob = toy
+    Yf = final_conditions(prob, np.random.default_rng(11), n)
+    assert np.all(np.isfinite(Yf))
+    t, Y = integrate_arcs(prob, Yf)
+    region = prob.evaluate(Y.reshape(-1, 2 * prob.n))[:, 1].reshape(Y.shape[:2])
+    outside = np.cumsum(~(region > 0), axis=1) > 0
+    Y[outside] = np.nan
+    assert (~outside).sum() > 0.8 * outside.size
+    return prob, t, Y
+
+
+def test_hamiltonian_zero_at_tf_and_constant(toy):
+    """H(tf) = 0 (solved by bisection to the last bit: 1e-14 of the largest term q) and H
+    constant along each backward arc (an autonomous Hamiltonian system: a wrong costate
+    equation would make it drift; 1e-12 allows the integrator's eps-tolerance error over the
+    arc). lambda_m(tf) = 0 and the final state is the target exactly."""
+    prob, t, Y = _arcs(toy)
+    H = prob.evaluate(np.nan_to_num(Y.reshape(-1, 2 * prob.n)))[:, 0].reshape(Y.shape[:2])
+    H[np.isnan(Y[:, :, 0])] = np.nan
+    q = 0.5  # Tmax / c, the scale of H's running-cost term
+    assert np.all(np.abs(H[:, 0]) < 1e-14 * q * 10)
+    assert np.nanmax(np.abs(H - H[:, :1])) < 1e-12  # measured: ~4e-15
+    n = prob.n
+    assert np.all(Y[:, 0, n + prob.state_names.index("m")] == 0.0)
+    for k, s in enumerate(prob.state_names):
+        if s != "m":
+            assert np.all(Y[:, 0, k] == TARGET[s])
+    # the arcs are not trivial: the throttle varies and the state moves
+    u = prob.evaluate(np.nan_to_num(Y.reshape(-1, 2 * n)))[:, 2][~np.isnan(Y.reshape(-1, 2 * n)[:, 0])]
+    assert np.ptp(u) > 0.1 and np.nanmax(Y[:, :, 2]) - np.nanmin(Y[:, :, 2]) > 0.05
+
+
+def test_control_minimises_the_hamiltonian(toy):
+    """At 200 points of the arcs H(x, lambda; u*, i*) <= H(x, lambda; u, i) for 200 random
+    throttles in (0, 1) and unit directions each (up to rounding, 1e-13), and u* zeroes
+    dH/du (the barrier's minimiser is unique: H is strictly convex in u)."""
+    import heyoka as hy
+
+    prob, t, Y = _arcs(toy)
+    case, spec, _ = toy
+    pn = list(case.model.parameters)
+    cf = hy.cfunc([prob.h_free], vars=[v for v, _ in prob.ode], compact_mode=True)
+    Z = Y.reshape(-1, 2 * prob.n)
+    Z = Z[~np.isnan(Z[:, 0])][:200]
+    ctrl = prob.evaluate(Z)[:, 2:]
+    rng = np.random.default_rng(4)
+
+    def H(u, i):
+        P = np.repeat(prob.par_values[:, None], len(Z), 1)
+        P[pn.index("u")] = u
+        P[[pn.index(d) for d in ("ix", "iy", "iz")]] = i.T
+        return cf(np.ascontiguousarray(Z.T), pars=P[:cf.nparams])[0]
+
+    h_star = H(ctrl[:, 0], ctrl[:, 1:])
+    for _ in range(200):
+        i = rng.normal(size=(len(Z), 3))
+        i /= np.linalg.norm(i, axis=1, keepdims=True)
+        assert np.all(h_star <= H(rng.uniform(1e-6, 1 - 1e-6, len(Z)), i) + 1e-13)
+    du = 1e-6
+    dH = (H(ctrl[:, 0] + du, ctrl[:, 1:]) - H(ctrl[:, 0] - du, ctrl[:, 1:])) / (2 * du)
+    assert np.all(np.abs(dH) < 1e-7)  # FD truncation ~ du^2 |H'''| ~ 1e-10 here, rounding eps/du ~ 1e-10
+
+
+def test_forward_replay_reaches_the_target(toy):
+    """An arc's earliest state and costate integrated forward under the optimal control over
+    the same duration land on the target: measured error ~1e-14; the stated bound is 1e-10
+    (position and velocity, units of the problem), the integrator's eps tolerance amplified
+    by the arc's sensitivity."""
+    import heyoka as hy
+
+    prob, t, Y = _arcs(toy, 4)
+    ta = hy.taylor_adaptive(prob.ode, Y[0, 0], compact_mode=True)
+    ta.pars[:] = prob.par_values[:len(ta.pars)]
+    for a in range(len(Y)):
+        last = int(np.sum(~np.isnan(Y[a, :, 0]))) - 1  # the earliest point kept
+        assert last >= 5
+        ta.time = t[last]
+        ta.state[:] = Y[a, last]
+        ta.propagate_until(0.0)
+        x = ta.state[:prob.n]
+        for k, s in enumerate(prob.state_names):
+            want = Y[a, 0, k]
+            assert abs(x[k] - want) < 1e-10, (s, x[k], want)
+
+
+def test_generated_file_chunked_seeded_with_provenance(toy, tmp_path):
+    """generate() writes every pair of the kept arcs; the data do not depend on the chunk size
+    (chunks of 3 arcs = one chunk of 10, to 1e-13: heyoka's batch lanes carry different
+    companion arcs, which moves the last bits), the seed reproduces them, every input lies in
+    the region of interest, and the attributes record the spec, the seed and the homotopy."""
+    case, spec, _ = toy
+    a = generate(case, spec, tmp_path / "a.h5", chunk_arcs=3)
+    b = generate(case, spec, tmp_path / "b.h5", chunk_arcs=10)
+    assert a["arcs"] == 10 and a["pairs"] == b["pairs"] > 0
+    with h5py.File(tmp_path / "a.h5") as fa, h5py.File(tmp_path / "b.h5") as fb:
+        np.testing.assert_allclose(fa["inputs"][:], fb["inputs"][:], rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(fa["outputs"][:], fb["outputs"][:], rtol=1e-13, atol=1e-13)
+        X = fa["inputs"][:]
+        assert X.shape == (a["pairs"], 7) and fa["outputs"].shape == (a["pairs"], 4)
+        assert fa["inputs"].chunks is not None
+        assert np.all(np.sum(X[:, :3] ** 2, axis=1) > 0.36)
+        assert np.all((fa["outputs"][:, 0] > 0) & (fa["outputs"][:, 0] < 1))
+        np.testing.assert_allclose(np.linalg.norm(fa["outputs"][:, 1:], axis=1), 1.0, rtol=1e-15)
+        assert json.loads(fa.attrs["spec"])["seed"] == 3 and fa.attrs["case_sha256"] == case.sha256
+        assert "log-barrier" in fa.attrs["homotopy"]
