@@ -279,6 +279,7 @@ class CloningData(Strict):
     file: str
     inputs: str = "inputs"  # dataset (N, n_inputs)
     outputs: str = "outputs"  # dataset (N, n_outputs)
+    generator: Optional[dict[str, Any]] = None  # e.g. {kind: bgoe, ...}: makes 'file' if missing (ettcli._bgoe)
 
 
 class TrainingSpec(Strict):

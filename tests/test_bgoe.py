@@ -152,3 +152,41 @@ def test_generated_file_chunked_seeded_with_provenance(toy, tmp_path):
         np.testing.assert_allclose(np.linalg.norm(fa["outputs"][:, 1:], axis=1), 1.0, rtol=1e-15)
         assert json.loads(fa.attrs["spec"])["seed"] == 3 and fa.attrs["case_sha256"] == case.sha256
         assert "log-barrier" in fa.attrs["homotopy"]
+
+
+def _train_case(tmp_path, generator_edit=None):
+    """The toy problem as a cloning case whose training data come from the BGOE generator."""
+    import yaml
+
+    c = yaml.safe_load(CASE)
+    (tmp_path / "m.csv").write_text("x,y,z,GM\n0.3,0,0,0.5\n-0.3,0.1,0,0.4\n")
+    gen = {"kind": "bgoe", "throttle": "u", "direction": ["ix", "iy", "iz"], "mass": "m", "mass_flow": "Tmax/c",
+           "target": TARGET, "final_mass": [0.5, 1.0], "duration": 1.5, "points_per_arc": 25, "arcs": 8,
+           "region": "x**2 + y**2 + z**2 - 0.6**2", "seed": 3}
+    if generator_edit:
+        generator_edit(gen)
+    c["networks"] = {"K": {"inputs": list(c["state"]), "hidden": [8], "outputs": 4, "activation": "sin",
+                           "omega0": 1.0, "input_bounds": [[-2, 2]] * 6 + [[0.4, 2.0]], "weights": "K.h5"}}
+    c["training"] = {"mode": "cloning", "data": {"file": "pairs.h5", "generator": gen}, "epochs": 2,
+                     "batch_size": 32}
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(c))
+    return p
+
+
+def test_ett_train_generates_the_pairs_from_the_case(tmp_path):
+    """`ett train` on a case whose training.data names the BGOE generator writes the pairs file
+    first (8 arcs), trains on it, and reuses the file on a second run with the same spec."""
+    from cli_harness import run
+
+    p = _train_case(tmp_path)
+    r = run("train", p, "-q")
+    assert r.exit_code == 0, r.output
+    with h5py.File(tmp_path / "pairs.h5") as f:
+        assert f.attrs["generator"] == "bgoe" and f["inputs"].shape[1] == 7 and len(set(f["arc"][:])) == 8
+        stamp = f.attrs["case_sha256"]
+    assert (tmp_path / "K.h5").exists()
+    r = run("train", p, "-q", "--force")
+    assert r.exit_code == 0, r.output
+    with h5py.File(tmp_path / "pairs.h5") as f:
+        assert f.attrs["case_sha256"] == stamp
