@@ -23,11 +23,20 @@ SITE = {"x": -573.194, "y": -1823.62366667, "z": 1086.90733333, "vx": 0.0, "vy":
 
 
 def comet_spec(arcs: int, points: int) -> _bgoe.BgoeSpec:
-    """The comet's BGOE problem: land at rest on the head-lobe site; 20-minute arcs."""
+    """The comet's BGOE problem: land at rest on the head-lobe site; 20-minute arcs, stopped
+    (backwards) where the mascon potential exceeds 1.02 x its value at the site: a crude
+    stand-in for "inside the body" (an arc diving through the comet meets the mascons' 1/r
+    singularities and crawls) until the neural altitude surface of item 5 exists."""
+    import numpy as np
+
+    from ettcli._polyhedron import mascon_field
+
+    m = np.loadtxt(ROOT / "cases" / "comet_67p" / "shape" / "mascons.csv", delimiter=",", skiprows=1)
+    u_site = float(mascon_field(m[:, :3], m[:, 3], [[SITE["x"], SITE["y"], SITE["z"]]])[0][0])
     return _bgoe.BgoeSpec(throttle="u", direction=["ix", "iy", "iz"], mass="m", mass_flow="Tmax/(Isp*g0)",
                           target=SITE, final_mass=(90.0, 100.0), duration=1200.0, epsilon=0.1,
                           points_per_arc=points, costate_std=3e-5, scale_max=10.0,
-                          region="6000**2 - (x**2 + y**2 + z**2)", arcs=arcs, seed=1)
+                          region=f"{1.02 * u_site!r} - U", arcs=arcs, seed=1)
 
 
 def main() -> None:

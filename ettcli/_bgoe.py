@@ -233,10 +233,11 @@ def integrate_arcs(prob: BgoeProblem, Yf: np.ndarray, ta=None):
         ta.set_time(0.0)
         ta.state[:] = st.T
         res = ta.propagate_grid(np.repeat(grid[:, None], B, 1))
-        ok = np.array([r[0] == hy.taylor_outcome.time_limit for r in ta.propagate_res]) \
-            if hasattr(ta, "propagate_res") else np.ones(B, bool)
+        # a lane stopped by the region's terminal event has NaN after its stop: arc_pairs cuts there
+        failed = np.array([r[0] in (hy.taylor_outcome.err_nf_state, hy.taylor_outcome.step_limit)
+                           for r in ta.propagate_res])
         Ys = np.transpose(res[-1] if isinstance(res, tuple) else res, (2, 0, 1))  # (B, p, 2n)
-        Ys[~ok] = np.nan
+        Ys[failed] = np.nan
         out[s:s + k] = Ys[:k]
     return grid, out
 
@@ -247,6 +248,8 @@ def batch_integrator(prob: BgoeProblem):
 
     B = prob.spec.batch
     kw = {} if prob.spec.tolerance is None else {"tol": prob.spec.tolerance}
+    if prob.region is not None:  # stop a lane when it leaves the region (e.g. before it dives through the body)
+        kw["t_events"] = [hy.t_event_batch(prob.region, direction=hy.event_direction.negative)]
     ta = hy.taylor_adaptive_batch(prob.ode, np.zeros((2 * prob.n, B)), compact_mode=True, **kw)
     ta.pars[:] = np.repeat(prob.par_values[:ta.pars.shape[0], None], B, 1)
     return ta
