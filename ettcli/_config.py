@@ -348,6 +348,7 @@ class CloningData(Strict):
     inputs: str = "inputs"  # dataset (N, n_inputs)
     outputs: str = "outputs"  # dataset (N, n_outputs)
     generate: Optional[dict[str, Any]] = None  # how 'ett generate' makes the file (validated in _collocation)
+    generator: Optional[dict[str, Any]] = None  # e.g. {kind: bgoe, ...}: makes 'file' if missing (ettcli._bgoe)
 
 
 class TrainingSpec(Strict):
@@ -373,6 +374,18 @@ class TrainingSpec(Strict):
     def data_model(self, where: str):
         model = TrajectoryData if self.mode == "trajectory" else CloningData
         return validate_model(model, self.data, f"{where}.data")
+
+
+# --------------------------------------------------------------------------- gravity
+class GravitySpec(Strict):
+    """A gravity field defined as named expressions (``kind: mascons``: point masses from a
+    CSV file); see ettcli._gravity and docs/case-format.md."""
+
+    kind: Literal["mascons"]
+    file: str  # CSV: a header row, then x, y, z, GM (the case's units)
+    position: list[Expr] = Field(min_length=3, max_length=3)  # the field point
+    acceleration: list[str] = Field(min_length=3, max_length=3)  # names given to g = grad U
+    potential: Optional[str] = None  # name given to U = sum GM_k / |r - r_k| (> 0)
 
 
 # --------------------------------------------------------------------------- case
@@ -401,6 +414,7 @@ class Case(Strict):
     state: list[str] = Field(min_length=1)
     parameters: dict[str, float] = {}
     definitions: dict[str, Expr] = {}
+    gravity: Optional[GravitySpec] = None
     dynamics: Optional[dict[str, Expr]] = None
     hamiltonian: Optional[HamiltonianSpec] = None
     initial_state: dict[str, float]
