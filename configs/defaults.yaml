@@ -28,11 +28,16 @@ validate:
   samples: 10000         # Monte Carlo samples of the full nonlinear system
   batch_size: 8          # heyoka batch integrator width
   threads: null          # null: all cores
+  chunk_size: 2048       # samples per chunk (a multiple of batch_size); each chunk has its own seed
   plot_axes: null        # outputs for the event-state figure (2 or 3); null: the first 3 states
   plot_color: density    # colour event states by local density, or by their deviation from nominal
   plot_scale: 1.0        # multiplies deviations in the 'deviation' colouring (e.g. to metres)
   plot_unit: ""          # the unit of the scaled deviations
   max_miss_fraction: 0.001  # more samples than this missing the event: results printed, then exit 3
+
+executor:                # where validate's Monte Carlo runs (--workers N / --scheduler ADDRESS override)
+  workers: null          # null: local threads; N: a Dask LocalCluster of N processes on 127.0.0.1
+                         # (needs pip install 'ettcli[dask]'); a scheduler address is a flag only
 
 training:                # defaults of a case's `training:` block (ett train)
   epochs: 1000

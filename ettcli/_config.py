@@ -79,12 +79,33 @@ class ValidateSettings(Strict):
     samples: int = Field(10_000, ge=1)
     batch_size: int = Field(8, ge=1, le=64)
     threads: Optional[int] = Field(None, ge=1)
+    # samples per Monte Carlo chunk (a multiple of batch_size): each chunk has its own seed, so this
+    # (with the seed) fixes the draws; the executor running the chunks does not change them
+    chunk_size: int = Field(2048, ge=1)
     plot_axes: Optional[list[str]] = Field(None, min_length=2, max_length=3)
     plot_color: Literal["density", "deviation"] = "density"
     plot_scale: float = Field(1.0, gt=0)  # multiplies distances in the 'deviation' colouring (unit change)
     plot_unit: str = ""
     # validate exits 3 (after printing its results) when more than this fraction of samples miss the event
     max_miss_fraction: float = Field(1e-3, ge=0, le=1, strict=True, allow_inf_nan=False)
+
+
+class ExecutorSettings(Strict):
+    """``settings.executor``: where the parallel work runs. ``workers: N`` starts a Dask
+    LocalCluster of N processes on 127.0.0.1; null: local threads. A case file cannot name a
+    scheduler (ett unpickles what it sends back): that is ``--scheduler ADDRESS`` only."""
+
+    workers: Optional[int] = Field(None, ge=1)
+    scheduler: None = None  # refused when set: see _no_scheduler
+
+    @field_validator("scheduler", mode="before")
+    @classmethod
+    def _no_scheduler(cls, v):
+        """A case file must not choose a machine whose replies ett unpickles (that would run its code)."""
+        if v is not None:
+            raise ValueError(f"got {fmt_value(v)}, but a case file cannot choose the Dask scheduler (ett loads "
+                             "the results it sends back); remove this key and pass --scheduler ADDRESS")
+        return v
 
 
 class Settings(Strict):
@@ -94,6 +115,7 @@ class Settings(Strict):
     engine: EngineSettings = EngineSettings()
     propagate: PropagateSettings = PropagateSettings()
     validate_: ValidateSettings = Field(ValidateSettings(), alias="validate")
+    executor: ExecutorSettings = ExecutorSettings()
     training: dict[str, Any] = {}
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)

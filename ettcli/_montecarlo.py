@@ -5,8 +5,9 @@ lane stops ``propagate_until`` for the whole batch after that step, and calling 
 would carry the lanes that already stopped past their event. So every lane gets its own
 final time: when a lane's event fires, its final time is frozen at the event time and the
 batch is resumed until every lane has either fired or reached ``t_max`` (a *missed* event,
-counted and reported, never silently dropped). heyoka releases the GIL while it integrates,
-so shards of batches run on threads, each with its own copy of the integrator.
+counted and reported, never silently dropped). Chunks of batches run on an executor of
+:mod:`ettcli._executor`: local threads by default (heyoka releases the GIL while it
+integrates; each thread has its own copy of the integrator), or Dask workers.
 """
 
 from __future__ import annotations
@@ -14,16 +15,12 @@ from __future__ import annotations
 import copy
 import logging
 import math
-import os
-import threading
-import time
-
 import numpy as np
 
 from ._cache import IntegratorCache
 from ._errors import NumericalError
+from ._executor import chunk_bounds
 from ._integrators import DIRECTIONS, _options_key, integrator_kwargs
-from ._progress import bar
 from ._system import System
 
 __all__ = ["simulate", "batch_integrator"]
@@ -58,30 +55,31 @@ class _Plan:
         self.out_idx = [-1 if o == "t" else system.state_names.index(o) for o in outputs]
 
 
-def _run_batch(ta, system: System, problem, plan: _Plan, dev: np.ndarray, t_end: float, is_event: bool):
+def _run_batch(ta, job: "_McJob", dev: np.ndarray):
     """Integrate one batch of deviations ``dev`` (B, m). Returns (outputs (B, n_out), hit (B,))."""
     import heyoka as hy
 
+    plan, t_end, is_event = job.plan, job.t_end, job.is_event
     B = ta.batch_size
     n_par = ta.pars.shape[0]
-    st = np.repeat(problem.x0[:, None], B, axis=1)
+    st = np.repeat(job.x0[:, None], B, axis=1)
     for j, i in plan.state_idx:
         st[i] += dev[:, j]
     pars = np.zeros((n_par, B))
-    base = problem.pars[:n_par]
+    base = job.pars[:n_par]
     pars[: len(base)] = base[:, None]
     for j, i in plan.par_idx:
         if i < n_par:
             pars[i] += dev[:, j]
     ta.state[:] = st
     ta.pars[:] = pars
-    ta.set_time(np.full(B, problem.t0))
+    ta.set_time(np.full(B, job.t0))
     if ta.with_events:
         ta.reset_cooldowns()
     t_final = np.full(B, t_end)
     done = np.zeros(B, dtype=bool)
     hit = np.zeros(B, dtype=bool)
-    out_state = np.full((system.n_states, B), np.nan)
+    out_state = np.full((job.n_states, B), np.nan)
     out_time = np.full(B, np.nan)
     for _ in range(100000):
         ta.propagate_until(t_final)
@@ -100,7 +98,7 @@ def _run_batch(ta, system: System, problem, plan: _Plan, dev: np.ndarray, t_end:
                 done[b] = True
             else:
                 continue
-            out_state[:, b] = ta.state[: system.n_states, b]
+            out_state[:, b] = ta.state[: job.n_states, b]
             out_time[b] = times[b]
             t_final[b] = times[b]  # freeze the lane where it stopped
         if done.all():
@@ -112,77 +110,94 @@ def _run_batch(ta, system: System, problem, plan: _Plan, dev: np.ndarray, t_end:
     return outs, hit
 
 
+class _McJob:
+    """The Monte Carlo as a job of :mod:`ettcli._executor`: everything a worker needs to
+    integrate chunks of deviations (picklable: the built batch integrator, the nominal point,
+    where each variable goes), and nothing of the case or the network objects.
+
+    An item is an array of deviations whose first row is at a sample index that is a multiple
+    of the batch size, so every batch holds the same samples on any executor."""
+
+    def __init__(self, ta, system: System, problem, plan: _Plan, t_end: float, is_event: bool, key: str):
+        self.ta = ta
+        self.batch = ta.batch_size
+        self.x0 = np.array(problem.x0, dtype=float)
+        self.pars = np.array(problem.pars, dtype=float)
+        self.t0 = float(problem.t0)
+        self.n_states = system.n_states
+        self.plan = plan
+        self.t_end = t_end
+        self.is_event = is_event
+        self.n_out = len(plan.out_idx)
+        self.key = key
+
+    def setup(self, first: bool):
+        """This thread's integrator: the job's own for the first local thread, else a copy."""
+        return self.ta if first else copy.deepcopy(self.ta)
+
+    def run(self, ta, dev: np.ndarray):
+        """``(outputs (n, n_out), hit (n,))`` of the deviations ``dev`` (n, m), batch by batch;
+        a last partial batch is padded by repeating its last row."""
+        n, B = len(dev), self.batch
+        out = np.full((n, self.n_out), np.nan)
+        hit = np.zeros(n, dtype=bool)
+        for s in range(0, n, B):
+            d = dev[s:s + B]
+            k = len(d)
+            if k < B:
+                d = np.vstack([d, np.repeat(d[-1:], B - k, axis=0)])
+            o, h = _run_batch(ta, self, d)
+            out[s:s + k], hit[s:s + k] = o[:k], h[:k]
+        return out, hit
+
+    def split(self, dev: np.ndarray, parts: int) -> list[np.ndarray]:
+        """``dev`` in at most ``parts`` pieces of whole batches (identical results when joined)."""
+        n_b = math.ceil(len(dev) / self.batch)
+        per = math.ceil(n_b / max(1, parts)) * self.batch
+        return [dev[s:s + per] for s in range(0, len(dev), per)]
+
+    def join(self, results):
+        """The pieces' results, concatenated in order."""
+        return np.concatenate([r[0] for r in results]), np.concatenate([r[1] for r in results])
+
+
+#: Samples per chunk when the caller gives none (settings.validate.chunk_size's default).
+DEFAULT_CHUNK = 2048
+
+
 def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorCache | None = None,
-             batch: int = 8, threads: int | None = None, progress=None) -> tuple[np.ndarray, np.ndarray]:
+             batch: int = 8, threads: int | None = None, progress=None, executor=None,
+             chunk_size: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Integrate the full system for each row of ``deviations`` (N, m) of ``problem.variables``.
 
     Returns ``(outputs (N, n_out), triggered (N,))`` for ``problem.outputs``; rows that missed
-    the event are NaN.
+    the event are NaN. The rows are cut into chunks of ``chunk_size`` samples (a multiple of
+    ``batch``) run on ``executor`` (default: :class:`~ettcli._executor.LocalExecutor` with
+    ``threads``); the result does not depend on the executor.
     """
+    from ._executor import LocalExecutor
+
     cache = cache or IntegratorCache(enabled=False)
+    chunk_size = chunk_size or max(batch, DEFAULT_CHUNK // batch * batch)
+    if chunk_size % batch:
+        raise ValueError(f"chunk_size {chunk_size} is not a multiple of the batch size {batch}")
     is_event = problem.is_event
     t_end = float(problem.event.t_max if is_event else problem.t_final)
     variables, outputs = list(problem.variables), list(problem.outputs)
     plan = _Plan(system, variables, outputs)
     n = len(deviations)
-    n_out = len(outputs)
-    out = np.full((n, n_out), np.nan)
-    hit = np.zeros(n, dtype=bool)
+    if n == 0:
+        return np.full((0, len(outputs)), np.nan), np.zeros(0, dtype=bool)
     proto = batch_integrator(system, problem.event, batch, cache)
-    n_batches = math.ceil(n / batch)
-    threads = max(1, min(threads or os.cpu_count() or 1, n_batches))
-
-    def batch_slice(bi):
-        s = bi * batch
-        e = min(s + batch, n)
-        dev = deviations[s:e]
-        if len(dev) < batch:  # pad the last batch by repeating its last row
-            dev = np.vstack([dev, np.repeat(dev[-1:], batch - len(dev), axis=0)])
-        return s, e, dev
-
-    # a pilot batch measures the rate and says how long the run will take
-    t = time.perf_counter()
-    s, e, dev = batch_slice(0)
-    o, h = _run_batch(proto, system, problem, plan, dev, t_end, is_event)
-    out[s:e], hit[s:e] = o[: e - s], h[: e - s]
-    per_batch = time.perf_counter() - t
-    eta = per_batch * (n_batches - 1) / threads
-    if eta > 2.0:
-        log.info("Monte Carlo: %d samples of the full system on %d thread(s), about %.0f s", n, threads, eta)
-    lock = threading.Lock()
-    errors: list[BaseException] = []
-    stop = threading.Event()
-
-    with bar(progress, "Monte Carlo", n) as advance:
-        advance(e - s)
-        todo = list(range(1, n_batches))
-        shards = [todo[i::threads] for i in range(threads)]
-
-        def work(shard, ta):
-            try:
-                for bi in shard:
-                    if stop.is_set():
-                        return
-                    s_, e_, d_ = batch_slice(bi)
-                    o_, h_ = _run_batch(ta, system, problem, plan, d_, t_end, is_event)
-                    out[s_:e_], hit[s_:e_] = o_[: e_ - s_], h_[: e_ - s_]
-                    with lock:
-                        advance(e_ - s_)
-            except BaseException as exc:  # surfaced in the main thread
-                errors.append(exc)
-                stop.set()
-
-        workers = [threading.Thread(target=work, args=(sh, proto if i == 0 else copy.deepcopy(proto)), daemon=True)
-                   for i, sh in enumerate(shards) if sh]
-        for w in workers:
-            w.start()
-        try:
-            for w in workers:
-                while w.is_alive():
-                    w.join(0.1)
-        except KeyboardInterrupt:
-            stop.set()
-            raise
-    if errors:
-        raise errors[0]
+    key = system.structure_key("mc-batch", batch, str(getattr(problem.event, "expression", None)),
+                               getattr(problem.event, "direction", None), _options_key(system))
+    job = _McJob(proto, system, problem, plan, t_end, is_event, key)
+    executor = executor or LocalExecutor(threads)
+    items = [np.ascontiguousarray(deviations[s:e]) for s, e in chunk_bounds(n, chunk_size)]
+    if progress is not None:
+        log.info("Monte Carlo: %d samples of the full system in %d chunk(s) of %d on %s", n, len(items),
+                 chunk_size, executor.description)
+    results = executor.map(job, items, progress, "Monte Carlo (chunks)")
+    out = np.concatenate([r[0] for r in results])
+    hit = np.concatenate([r[1] for r in results])
     return out, hit

@@ -13,6 +13,7 @@ from ._config import FixedTimeSpec
 from ._distributions import input_model
 from ._errors import InputError, NonFiniteValues, NumericalError
 from ._ettmap import EttMap
+from ._executor import LocalExecutor, chunk_bounds, chunk_seed
 from ._moments import moments
 from ._montecarlo import simulate
 from ._progress import bar
@@ -55,26 +56,38 @@ def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
 def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
              probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache: IntegratorCache | None = None,
              batch: int = 8, threads: int | None = None, progress=None, plots_dir: Path | None = None,
-             force: bool = False, plot_axes: list[str] | None = None, at=(), samples_out: Path | None = None) -> dict:
+             force: bool = False, plot_axes: list[str] | None = None, at=(), samples_out: Path | None = None,
+             executor=None, chunk_size: int | None = None) -> dict:
+    """Monte Carlo of the full system against the ETT map ``ett``; the result's dictionary.
+
+    The ``samples`` are cut into chunks of ``chunk_size`` (default settings.validate.chunk_size,
+    a multiple of ``batch``) by sample index; chunk ``k`` is drawn from its own seed
+    (:func:`ettcli._executor.chunk_seed`), the chunks run on ``executor`` (default: local
+    threads) and are reduced in chunk order: the same seed gives the same result anywhere."""
     model = input_model(uncertainty, list(ett.variables), where)
     check_expressions(ett, probs, quants)
     model.require_sampling("a Monte Carlo")
-    rng = np.random.default_rng(seed)
-    z, d = model.sample(rng, samples)
-    ett_vals = ett.evaluate(d)
     c = system.case.model
     segmented = bool(c.controls) or c.boundary_conditions is not None
+    chunk_size = check_chunking(system, batch, chunk_size)
+    if segmented and executor is not None and not isinstance(executor, LocalExecutor):
+        raise InputError(getattr(executor, "where", "--workers"),
+                         "a switched or boundary-value case re-solves its boundary-value problem per sample, "
+                         "which runs on this process only; drop the option to run it locally")
+    z, d = draw_samples(model, seed, samples, chunk_size)
+    ett_vals = ett.evaluate(d)
 
-    def reference(dev, prog):
+    def reference(dev, prog, ex):
         if segmented:
             return simulate_segmented(system, ett, dev, cache, prog)
         from ._problem import problem_from_case
 
         problem = problem_from_case(system)
         problem.variables, problem.outputs = list(ett.variables), list(ett.outputs)
-        return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog)
+        return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog,
+                        executor=ex, chunk_size=chunk_size)
 
-    mc_vals, hit = reference(d, progress)
+    mc_vals, hit = reference(d, progress, executor)
     n_hit = int(hit.sum())
     if n_hit == 0:
         raise InputError("--samples", f"none of the {samples} samples reached the event before event.t_max; the "
@@ -125,7 +138,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         result["samples_file"] = str(samples_out)
     if at:
         pts = np.array(at)
-        ref, ok = reference(pts, None)
+        ref, ok = reference(pts, None, None)  # a few points: on this process
         result["at"] = [{"deviation": dict(zip(ett.variables, p.tolist())), "ett": ett.evaluate(p[None])[0].tolist(),
                          "reference": r.tolist(), "reached": bool(k)} for p, r, k in zip(pts, ref, ok)]
     if plots_dir is not None:
@@ -141,6 +154,31 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
                 Path(plots_dir) / "event_time.png", force, f"{ett.attrs.get('case_name', '')}: time of the event",
                 c.units.get("t", "")))
     return result
+
+
+def check_chunking(system: System, batch: int, chunk_size: int | None) -> int:
+    """The chunk size (default: the case's settings.validate.chunk_size): whole batches only,
+    so that every batch holds the same samples whatever runs it."""
+    where = system.case.at("settings.validate.chunk_size")
+    if chunk_size is None:
+        chunk_size = system.case.settings.validate_.chunk_size
+    if chunk_size % batch:
+        up = (chunk_size // batch + 1) * batch
+        raise InputError(where, f"got {chunk_size}, not a multiple of settings.validate.batch_size = {batch} (every "
+                                f"batch must hold the same samples on any executor); use {up}")
+    return chunk_size
+
+
+def draw_samples(model, seed: int, n: int, chunk_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(z, d)`` of ``n`` samples: chunk ``k`` (samples ``k*chunk_size`` on) drawn from
+    :func:`~ettcli._executor.chunk_seed` ``(seed, k)``, so a chunk's draws depend on the seed
+    and its index only (not on ``n``, nor on what runs it)."""
+    zs, ds = [], []
+    for k, (s, e) in enumerate(chunk_bounds(n, chunk_size)):
+        z, d = model.sample(np.random.default_rng(chunk_seed(seed, k)), e - s)
+        zs.append(z)
+        ds.append(d)
+    return np.concatenate(zs), np.concatenate(ds)
 
 
 def check_misses(result: dict, max_fraction: float, where: str, kind: str = "event") -> None:

@@ -381,7 +381,14 @@ def validate(
     plots: Optional[Path] = typer.Option(None, "--plots", help="Directory for PNG figures."),
     save_samples: Optional[Path] = typer.Option(None, "--save-samples", help="Write the samples (inputs, Monte Carlo "
                                                                              "and ETT outputs) to this HDF5 file."),
-    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Threads (default: all cores)."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Threads (default: all cores; with "
+                                                                        "--workers: threads per worker, default 1)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run the Monte Carlo on the Dask cluster of "
+                                                                      "this scheduler, e.g. tcp://HOST:8786 (needs "
+                                                                      "pip install 'ettcli[dask]')."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Run the Monte Carlo on a Dask "
+                                                                         "LocalCluster of N processes on 127.0.0.1 "
+                                                                         "(default: settings.executor.workers)."),
     at: Optional[list[str]] = AT,
     json_out: bool = JSON,
     json_file: Optional[Path] = JSON_FILE,
@@ -422,13 +429,14 @@ def validate(
     s = case.settings
     with reporter.stage("loading the case and building the system"):
         system = build_system(case)
-    with transaction():
+    executor = _validate_executor(case, scheduler, workers, threads)  # before the work: a missing extra says so
+    with executor, transaction():
         result = run(system, ett, unc, where, samples=samples or s.validate_.samples,
                      seed=s.seed if seed is None else seed, probs=prob or [], quants=quantiles or [],
                      levels=parse_levels(levels), cache=_cache(case, cache_dir, no_cache),
                      batch=s.validate_.batch_size, threads=threads or s.validate_.threads, progress=reporter,
                      plots_dir=plots, force=force, plot_axes=s.validate_.plot_axes,
-                     at=parse_at(at, list(ett.variables)), samples_out=save_samples)
+                     at=parse_at(at, list(ett.variables)), samples_out=save_samples, executor=executor)
         result["file"] = file
         text = _emit(result, json_out, json_file, validate_table)
     _write_stdout(text)
@@ -436,6 +444,25 @@ def validate(
 
     # the results are printed and written; too many misses then fail the command (exit 3)
     check_misses(result, s.validate_.max_miss_fraction, case.at("settings.validate.max_miss_fraction"), ett.kind)
+
+
+def _validate_executor(case, scheduler: Optional[str], workers: Optional[int], threads: Optional[int]):
+    """The executor of validate's Monte Carlo: --scheduler, --workers, settings.executor.workers,
+    else local threads; started before the work, so that a missing extra or an unreachable
+    scheduler is said at once."""
+    from ._errors import InputError
+    from ._executor import make_executor
+
+    where = "--workers"
+    if workers is None and scheduler is None and case.settings.executor.workers is not None:
+        workers, where = case.settings.executor.workers, case.at("settings.executor.workers")
+    if scheduler is not None and threads is not None:
+        raise InputError("--threads", f"got {threads} with --scheduler: the scheduler's workers have their own "
+                                      "threads (dask worker --nthreads); drop --threads")
+    if scheduler is not None:
+        where = "--scheduler"
+    local_threads = threads or case.settings.validate_.threads
+    return make_executor(scheduler, workers, threads if workers is not None else local_threads, where)
 
 
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
