@@ -181,9 +181,12 @@ class DaskExecutor:
                                         "tcp://HOST:8786") from None
             self.label = f"the Dask scheduler at {scheduler}"
         else:
-            # loopback only: the scheduler, the workers, their nannies; no dashboard (it would listen too)
+            # loopback only: the scheduler, the workers, their nannies; no dashboard, and the scheduler's
+            # small HTTP server (health, metrics) on a free loopback port, not on 8787 of every interface
             self.cluster = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=int(threads or 1),
                                                     processes=True, host="127.0.0.1", dashboard_address=None,
+                                                    scheduler_kwargs={"dashboard_address": "127.0.0.1:0",
+                                                                      "dashboard": False},
                                                     silence_logs=logging.ERROR)
             self.client = distributed.Client(self.cluster, set_as_default=False)
             self.label = f"a local Dask cluster of {workers} process(es)"
@@ -249,10 +252,12 @@ class DaskExecutor:
 def make_executor(scheduler: str | None = None, workers: int | None = None, threads: int | None = None,
                   where: str = "--workers"):
     """The executor the options ask for: Dask at ``scheduler`` or on ``workers`` processes, else
-    local threads. ``where`` names the option that chose Dask, for errors."""
+    local threads. ``where`` names the option that gave ``workers``, for errors."""
     if scheduler is not None and workers is not None:
         raise InputError("--scheduler", f"got --scheduler {scheduler!r} and {where} {workers}: give one; "
                                         "--scheduler uses an existing cluster, --workers starts a local one")
-    if scheduler is not None or workers is not None:
-        return DaskExecutor(scheduler=scheduler, workers=workers, threads=threads, where=where)
+    if scheduler is not None:
+        return DaskExecutor(scheduler=scheduler, threads=threads, where="--scheduler")
+    if workers is not None:
+        return DaskExecutor(workers=workers, threads=threads, where=where)
     return LocalExecutor(threads)

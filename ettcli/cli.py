@@ -459,8 +459,9 @@ def _validate_executor(case, scheduler: Optional[str], workers: Optional[int], t
     if scheduler is not None and threads is not None:
         raise InputError("--threads", f"got {threads} with --scheduler: the scheduler's workers have their own "
                                       "threads (dask worker --nthreads); drop --threads")
-    if scheduler is not None:
-        where = "--scheduler"
+    if scheduler is not None and case.settings.validate_.threads is not None:
+        log.warning("%s = %d does not apply with --scheduler: its workers have their own threads",
+                    case.at("settings.validate.threads"), case.settings.validate_.threads)
     local_threads = threads or case.settings.validate_.threads
     return make_executor(scheduler, workers, threads if workers is not None else local_threads, where)
 

@@ -1,0 +1,215 @@
+"""The executor layer (ettcli._executor): seeded chunks, local threads and Dask, identical bytes.
+
+The Dask tests share one 2-process LocalCluster started by ett's own DaskExecutor (module
+fixture), plus the one that ``ett validate --workers 2`` starts itself; together they take
+about half a minute on a loaded 2-core machine.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from cli_harness import run
+from conftest import harmonic
+from ettcli import build_system, load_case
+from ettcli._distributions import input_model
+from ettcli._executor import LocalExecutor, chunk_bounds, chunk_seed
+from ettcli._montecarlo import simulate
+from ettcli._problem import problem_from_case
+from ettcli._validate import draw_samples
+
+distributed = pytest.importorskip("distributed")  # the 'test' extra installs it; CI always runs these
+
+UNC = {"x": {"distribution": "normal", "std": 0.01}, "v": {"distribution": "normal", "std": 0.01},
+       "k": {"distribution": "uniform", "half_width": 0.05}}
+
+
+@pytest.fixture(scope="module")
+def case_files(tmp_path_factory):
+    """A harmonic-oscillator case with small chunks (many of them), and its ETT file."""
+    import yaml
+
+    d = tmp_path_factory.mktemp("dask")
+    c = d / "case.yaml"
+    c.write_text(yaml.safe_dump(harmonic(uncertainty=UNC, settings={"validate": {"chunk_size": 64}}),
+                                sort_keys=False))
+    assert run("expand", c, "-o", d / "h.h5", "-q").exit_code == 0
+    return c, d / "h.h5"
+
+
+@pytest.fixture(scope="module")
+def dask_executor():
+    """ett's DaskExecutor on a LocalCluster of 2 worker processes (what --workers 2 starts)."""
+    from ettcli._executor import DaskExecutor
+
+    ex = DaskExecutor(workers=2)
+    yield ex
+    ex.close()
+
+
+def _system(case_path):
+    system = build_system(load_case(case_path))
+    return system, problem_from_case(system)
+
+
+# --------------------------------------------------------------------------- seeds and chunks
+def test_chunk_seed_is_the_spawned_child_and_chunks_cover_the_samples():
+    # the reference: numpy's own SeedSequence.spawn, which chunk_seed must equal without spawning k children
+    for seed in (0, 20240917):
+        kids = np.random.SeedSequence(seed).spawn(6)
+        for k in (0, 1, 5):
+            assert np.array_equal(chunk_seed(seed, k).generate_state(8), kids[k].generate_state(8))
+    assert chunk_bounds(10, 4) == [(0, 4), (4, 8), (8, 10)]
+    assert chunk_bounds(8, 4) == [(0, 4), (4, 8)]
+
+
+def test_a_chunks_draws_depend_on_the_seed_and_its_index_only(case_files):
+    model = input_model(load_case(case_files[0]).model.uncertainty, ["x", "v", "k"], "u")
+    z3, d3 = draw_samples(model, 7, 3 * 512, 512)
+    z2, d2 = draw_samples(model, 7, 2 * 512 + 5, 512)
+    assert np.array_equal(d3[: 2 * 512], d2[: 2 * 512])  # more samples: the first chunks unchanged
+    assert d2.shape == (2 * 512 + 5, 3)  # (a partial chunk draws variable by variable: not a prefix of a whole one)
+    assert not np.array_equal(draw_samples(model, 8, 512, 512)[1], d3[:512])  # another seed, other draws
+    # chunks are independent streams: the sample correlation of two chunks' standard normals is
+    # N(0, 1/n) for independent draws; 4.5 standard errors is a false alarm once in ~1.5e5 runs
+    r = np.corrcoef(z3[:512, 0], z3[512:1024, 0])[0, 1]
+    assert abs(r) < 4.5 / np.sqrt(512), r
+    # and each is standard normal: its mean within 4.5 standard errors of 0
+    assert abs(z3[:, 0].mean()) < 4.5 / np.sqrt(len(z3))
+
+
+def test_local_results_do_not_depend_on_threads_or_chunking(case_files):
+    system, pb = _system(case_files[0])
+    dev = np.random.default_rng(5).normal(scale=0.01, size=(301, 3))  # 301: a partial last batch
+    ref_out, ref_hit = simulate(system, pb, dev, batch=8, executor=LocalExecutor(1), chunk_size=8)
+    assert ref_hit.all()
+    for threads, chunk in ((1, 2048), (2, 64), (3, 16), (2, 296)):
+        out, hit = simulate(system, pb, dev, batch=8, executor=LocalExecutor(threads), chunk_size=chunk)
+        assert out.tobytes() == ref_out.tobytes() and np.array_equal(hit, ref_hit), (threads, chunk)
+    # the outputs are the event states: v = 0 there, and x**2 + v**2/k is conserved (the
+    # amplitude); integrator tolerance eps gives both to ~1e-15 of the O(1) amplitude
+    x0, v0 = pb.x0[0] + dev[:, 0], pb.x0[1] + dev[:, 1]
+    k = pb.pars[0] + dev[:, 2]
+    amp = np.sqrt(x0**2 + v0**2 / k)
+    i_x = pb.outputs.index("x")
+    np.testing.assert_allclose(np.abs(ref_out[:, i_x]), amp, rtol=0, atol=1e-13)
+
+
+# --------------------------------------------------------------------------- Dask
+def test_the_local_cluster_listens_on_loopback_only(dask_executor):
+    import psutil
+
+    client = dask_executor.client
+    info = client.scheduler_info()
+    addrs = [info["address"], *info["workers"]]
+    assert len(info["workers"]) == 2
+    assert all(a.startswith("tcp://127.0.0.1:") for a in addrs), addrs
+    pids = {os.getpid(), *client.run(os.getpid).values()}
+    pids |= {c.pid for c in psutil.Process().children(recursive=True)}  # nannies and workers
+    listening = [(p, c.laddr) for p in pids for c in psutil.Process(p).net_connections("inet")
+                 if c.status == psutil.CONN_LISTEN]
+    ports = {int(a.rsplit(":", 1)[1]) for a in addrs}
+    assert ports <= {a.port for _, a in listening}, "the check must see the cluster's own sockets"
+    assert all(a.ip == "127.0.0.1" for _, a in listening), listening
+
+
+def test_validate_on_two_worker_processes_gives_the_local_bytes(case_files, tmp_path):
+    c, h5 = case_files
+    args = ["validate", c, h5, "-n", 1000, "-q", "--json"]
+    local = run(*args)
+    assert local.exit_code == 0, local.output
+    one = run(*args, "--threads", 1)
+    workers = run(*args, "--workers", 2, "--json-file", tmp_path / "w.json")
+    assert workers.exit_code == 0, workers.output
+    assert json.loads(local.stdout)["samples"] == 1000  # 16 chunks of 64 (the last of 40)
+    assert workers.stdout == local.stdout == one.stdout
+    assert (tmp_path / "w.json").read_text() == local.stdout
+
+
+def test_validate_against_a_scheduler_gives_the_local_bytes(case_files, dask_executor):
+    c, h5 = case_files
+    args = ["validate", c, h5, "-n", 700, "-q", "--json", "--prob", "v < 0"]
+    local = run(*args)
+    remote = run(*args, "--scheduler", dask_executor.client.scheduler.address)
+    assert remote.exit_code == 0, remote.output
+    assert remote.stdout == local.stdout
+
+
+@contextlib.contextmanager
+def _calling(fn):
+    """A progress reporter whose bar calls ``fn(count)`` at each completed chunk."""
+
+    class P:
+        done = 0
+
+        @contextlib.contextmanager
+        def bar(self, text, total):
+            P.total = total
+
+            def advance(n=1, info=None):
+                P.done += n
+                fn(P.done)
+
+            yield advance
+
+    yield P()
+
+
+def test_a_killed_worker_process_changes_nothing(case_files, dask_executor):
+    system, pb = _system(case_files[0])
+    dev = np.random.default_rng(11).normal(scale=0.01, size=(2400, 3))
+    ref_out, ref_hit = simulate(system, pb, dev, batch=8, executor=LocalExecutor(2), chunk_size=40)
+    client = dask_executor.client
+    pids = client.run(os.getpid)
+    victim = sorted(pids.values())[0]
+    killed = []
+
+    def kill_once(done):
+        if not killed:
+            killed.append(done)
+            os.kill(victim, signal.SIGKILL)
+
+    with _calling(kill_once) as prog:
+        out, hit = simulate(system, pb, dev, batch=8, executor=dask_executor, chunk_size=40, progress=prog)
+    assert killed == [1] and prog.total == 60  # killed after the first of 60 chunks: mid-run
+    assert out.tobytes() == ref_out.tobytes() and np.array_equal(hit, ref_hit)
+    # the victim is gone (its nanny started another worker); the cluster still has two
+    client.wait_for_workers(2, timeout=60)
+    assert victim not in client.run(os.getpid).values()
+
+
+def test_ctrl_c_cancels_the_futures_writes_nothing_and_exits_130(case_files, dask_executor, tmp_path, monkeypatch):
+    import ettcli._executor as E
+
+    c, h5 = case_files
+    real_bar = E.bar
+
+    @contextlib.contextmanager
+    def interrupting_bar(progress, text, total):
+        with real_bar(progress, text, total):
+            def advance(n=1, info=None):
+                raise KeyboardInterrupt
+
+            yield advance
+
+    monkeypatch.setattr(E, "bar", interrupting_bar)
+    out = tmp_path / "r.json"
+    scheduler = dask_executor.cluster.scheduler
+    r = run("validate", c, h5, "-n", 2000, "--json-file", out, "--save-samples", tmp_path / "s.h5",
+            "--scheduler", scheduler.address)
+    assert r.exit_code == 130, r.output
+    assert "interrupted" in r.stderr and "no output was written" in r.stderr
+    assert not out.exists() and not (tmp_path / "s.h5").exists() and not list(tmp_path.iterdir())
+    # the run's futures were cancelled and its plugin removed: nothing of it is left on the cluster
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(str(k).startswith("ett-") for k in scheduler.tasks):
+        time.sleep(0.1)
+    assert not [k for k in scheduler.tasks if str(k).startswith("ett-")]
+    assert not [n for n in scheduler.worker_plugins if n.startswith("ett-")]
