@@ -28,7 +28,7 @@ validate:
   samples: 10000         # Monte Carlo samples of the full nonlinear system
   batch_size: 8          # heyoka batch integrator width
   threads: null          # null: all cores
-  chunk_size: 2048       # samples per chunk (a multiple of batch_size); each chunk has its own seed
+  chunk_size: 4096       # samples per chunk (a multiple of batch_size); each chunk has its own seed
   plot_axes: null        # outputs for the event-state figure (2 or 3); null: the first 3 states
   plot_color: density    # colour event states by local density, or by their deviation from nominal
   plot_scale: 1.0        # multiplies deviations in the 'deviation' colouring (e.g. to metres)

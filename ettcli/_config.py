@@ -81,7 +81,7 @@ class ValidateSettings(Strict):
     threads: Optional[int] = Field(None, ge=1)
     # samples per Monte Carlo chunk (a multiple of batch_size): each chunk has its own seed, so this
     # (with the seed) fixes the draws; the executor running the chunks does not change them
-    chunk_size: int = Field(2048, ge=1)
+    chunk_size: int = Field(4096, ge=1)
     plot_axes: Optional[list[str]] = Field(None, min_length=2, max_length=3)
     plot_color: Literal["density", "deviation"] = "density"
     plot_scale: float = Field(1.0, gt=0)  # multiplies distances in the 'deviation' colouring (unit change)

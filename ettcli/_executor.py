@@ -183,11 +183,17 @@ class DaskExecutor:
         else:
             # loopback only: the scheduler, the workers, their nannies; no dashboard, and the scheduler's
             # small HTTP server (health, metrics) on a free loopback port, not on 8787 of every interface
-            self.cluster = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=int(threads or 1),
-                                                    processes=True, host="127.0.0.1", dashboard_address=None,
-                                                    scheduler_kwargs={"dashboard_address": "127.0.0.1:0",
-                                                                      "dashboard": False},
-                                                    silence_logs=logging.ERROR)
+            # worker-saturation inf: every chunk goes to a worker at once, so a worker starts its
+            # next chunk without waiting for the scheduler (bench/montecarlo_dask.py: smaller gaps)
+            import dask
+
+            with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+                self.cluster = distributed.LocalCluster(n_workers=int(workers),
+                                                        threads_per_worker=int(threads or 1), processes=True,
+                                                        host="127.0.0.1", dashboard_address=None,
+                                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0",
+                                                                          "dashboard": False},
+                                                        silence_logs=logging.ERROR)
             self.client = distributed.Client(self.cluster, set_as_default=False)
             self.label = f"a local Dask cluster of {workers} process(es)"
 

@@ -162,7 +162,7 @@ class _McJob:
 
 
 #: Samples per chunk when the caller gives none (settings.validate.chunk_size's default).
-DEFAULT_CHUNK = 2048
+DEFAULT_CHUNK = 4096
 
 
 def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorCache | None = None,
