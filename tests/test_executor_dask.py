@@ -213,3 +213,22 @@ def test_ctrl_c_cancels_the_futures_writes_nothing_and_exits_130(case_files, das
         time.sleep(0.1)
     assert not [k for k in scheduler.tasks if str(k).startswith("ett-")]
     assert not [n for n in scheduler.worker_plugins if n.startswith("ett-")]
+
+
+def test_a_chunk_that_kills_every_worker_it_runs_on_is_one_error(dask_executor):
+    """Past the scheduler's allowed failures a chunk is given up: exit 3 naming it, not a hang.
+    (Last in the file: the killed worker restarts while nothing else needs it.)"""
+    from types import SimpleNamespace
+
+    from ettcli._errors import NumericalError
+
+    scheduler = dask_executor.cluster.scheduler
+    allowed = scheduler.allowed_failures
+    scheduler.allowed_failures = 0  # the first death gives the chunk up (the default allows 3)
+    try:
+        job = SimpleNamespace(key="killer", setup=lambda first: None, run=lambda state, item: os._exit(1))
+        with pytest.raises(NumericalError, match="chunk 0 of 1 killed the Dask workers"):
+            dask_executor.map(job, [0])
+    finally:
+        scheduler.allowed_failures = allowed
+    assert not [n for n in scheduler.worker_plugins if n.startswith("ett-")]
