@@ -456,6 +456,11 @@ def _validate_executor(case, scheduler: Optional[str], workers: Optional[int], t
     where = "--workers"
     if workers is None and scheduler is None and case.settings.executor.workers is not None:
         workers, where = case.settings.executor.workers, case.at("settings.executor.workers")
+    c = case.model
+    if (scheduler is not None or workers is not None) and (c.controls or c.boundary_conditions is not None):
+        raise InputError("--scheduler" if scheduler is not None else where,
+                         "a switched or boundary-value case re-solves its boundary-value problem per sample, which "
+                         "runs on this process only; drop the option to run it on local threads")
     if scheduler is not None and threads is not None:
         raise InputError("--threads", f"got {threads} with --scheduler: the scheduler's workers have their own "
                                       "threads (dask worker --nthreads); drop --threads")

@@ -62,3 +62,24 @@ def test_bad_executor_input(base, tmp_path, monkeypatch, settings, extra, block,
     case = base / "case.yaml" if settings is None else _case(base, settings)
     out = tmp_path / "r.json"
     assert_bad_input(["validate", case, base / "h.h5", "-n", 50, "--json-file", out, *extra], code, words, [out])
+
+
+@pytest.mark.parametrize("scheduler, workers, word", [(None, 2, "--workers"), (NOWHERE, None, "--scheduler")])
+def test_a_switched_case_is_refused_on_dask_before_a_cluster_starts(monkeypatch, scheduler, workers, word):
+    """Its per-sample boundary-value solves run on this process only: said before any cluster
+    starts or any scheduler is contacted (DaskExecutor must not be reached)."""
+    import ettcli._executor as E
+    from ettcli._case import load_case
+    from ettcli._errors import InputError
+    from ettcli.cli import _validate_executor
+
+    from conftest import CASES
+
+    def no_cluster(*a, **k):
+        raise AssertionError("a cluster was started")
+
+    monkeypatch.setattr(E, "DaskExecutor", no_cluster)
+    case = load_case(CASES / "lv_classical" / "case.yaml")
+    assert case.model.controls  # the refusal is about this
+    with pytest.raises(InputError, match=f"^{word}: a switched or boundary-value case"):
+        _validate_executor(case, scheduler, workers, None)
