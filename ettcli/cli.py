@@ -385,7 +385,7 @@ def validate(
                                                                         "--workers: threads per worker, default 1)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run the Monte Carlo on the Dask cluster of "
                                                                       "this scheduler, e.g. tcp://HOST:8786 (needs "
-                                                                      "pip install 'ettcli[dask]')."),
+                                                                      "pip install 'ettcli\\[dask]')."),
     workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Run the Monte Carlo on a Dask "
                                                                          "LocalCluster of N processes on 127.0.0.1 "
                                                                          "(default: settings.executor.workers)."),
