@@ -16,6 +16,12 @@ job installation spread over the chunks), the scaling efficiency (rate / (worker
 1-thread rate)), and the worker-hours 10^8 samples of this case need at the measured rate.
 Every mode's outputs are checked byte-identical to the local executor's.
 
+Measured on the shared 2-core development machine (load average 12-19), siren_lander3d,
+16,384 samples in chunks of 4096 (traj/s): threads before 271 (1 thread) / 440 (2); local
+executor 233 / 209; Dask LocalCluster 191 (1 worker) / 272 (2 workers); Dask's per-chunk
+overhead 0.2% (143 ms a chunk of 95 s); 10^8 samples: 119 core-hours at 233 traj/s. The README's
+*Running ett validate on a cluster* discusses them.
+
 Usage: ``python bench/montecarlo_dask.py [--case siren_lander3d] [--samples N] [--chunk 4096]``
 (the default case is the comet-landing G&CNET of the paper, ``cases/siren_lander3d``).
 """
