@@ -173,12 +173,13 @@ def draw_samples(model, seed: int, n: int, chunk_size: int) -> tuple[np.ndarray,
     """``(z, d)`` of ``n`` samples: chunk ``k`` (samples ``k*chunk_size`` on) drawn from
     :func:`~ettcli._executor.chunk_seed` ``(seed, k)``, so a chunk's draws depend on the seed
     and its index only (not on ``n``, nor on what runs it)."""
-    zs, ds = [], []
+    # allocated whole first: a sample count too large for memory fails at once (MemoryError,
+    # named by the CLI), not after filling memory chunk by chunk
+    z = np.empty((n, model.n_latent))
+    d = np.empty((n, len(model.variables)))
     for k, (s, e) in enumerate(chunk_bounds(n, chunk_size)):
-        z, d = model.sample(np.random.default_rng(chunk_seed(seed, k)), e - s)
-        zs.append(z)
-        ds.append(d)
-    return np.concatenate(zs), np.concatenate(ds)
+        z[s:e], d[s:e] = model.sample(np.random.default_rng(chunk_seed(seed, k)), e - s)
+    return z, d
 
 
 def check_misses(result: dict, max_fraction: float, where: str, kind: str = "event") -> None:
