@@ -68,6 +68,10 @@ def chunk_seed(seed: int, k: int) -> np.random.SeedSequence:
 
 
 # --------------------------------------------------------------------------- local threads
+#: Samples per piece of a local thread's work (a few batches): how soon a stop is seen.
+PIECE = 64
+
+
 class LocalExecutor:
     """Threads of this process; ``threads=None``: one per core."""
 
@@ -94,12 +98,15 @@ class LocalExecutor:
             return []
         threads = self.threads
         # pieces: (item index, piece index); an item is split only when there are too few to share
+        # and into pieces of about PIECE samples, so that a stop (an error, Ctrl-C) is seen
+        # within a few batches: a thread must not be left inside heyoka when the process exits
         parts = 1
         if hasattr(job, "split") and n < 4 * threads:
             parts = math.ceil(4 * threads / n)
         pieces: list[tuple[int, int, Any]] = []
         for i, item in enumerate(items):
-            sub = job.split(item, parts) if parts > 1 else [item]
+            k = max(parts, math.ceil(len(item) / PIECE)) if hasattr(job, "split") and hasattr(item, "__len__") else 1
+            sub = job.split(item, k) if k > 1 else [item]
             pieces.extend((i, j, p) for j, p in enumerate(sub))
         n_parts = [0] * n
         for i, _, _ in pieces:
@@ -144,10 +151,12 @@ class LocalExecutor:
                             w.join(0.1)
                 except KeyboardInterrupt:
                     stop.set()
+                    for w in workers:  # each ends after its current piece
+                        w.join()
                     raise
         if errors:
             raise errors[0]
-        return [r[0] if len(r) == 1 and parts == 1 else job.join(r) for r in results]
+        return [r[0] if len(r) == 1 else job.join(r) for r in results]
 
 
 # --------------------------------------------------------------------------- Dask
