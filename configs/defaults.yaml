@@ -31,6 +31,7 @@ validate:
   samples: 10000         # Monte Carlo samples of the full nonlinear system
   batch_size: 8          # heyoka batch integrator width
   threads: null          # null: all cores
+  chunk_size: 4096       # samples per chunk (a multiple of batch_size); each chunk has its own seed
   plot_axes: null        # outputs for the event-state figure (2 or 3); null: the first 3 states
   plot_color: density    # colour event states by local density, or by their deviation from nominal
   plot_scale: 1.0        # multiplies deviations in the 'deviation' colouring (e.g. to metres)
@@ -43,6 +44,9 @@ splitting:               # automatic domain splitting (ett expand --split TOL; d
   max_depth: 12          # halvings of one box at most; a box there still above TOL is an error
   max_boxes: 256         # sub-domains at most
   k_sigma: null          # normal inputs are split over +-K sigma; null: smallest K with tail mass <= 1e-10
+executor:                # where validate's Monte Carlo runs (--workers N / --scheduler ADDRESS override)
+  workers: null          # null: local threads; N: a Dask LocalCluster of N processes on 127.0.0.1
+                         # (needs pip install 'ettcli[dask]'); a scheduler address is a flag only
 
 training:                # defaults of a case's `training:` block (ett train)
   epochs: 1000

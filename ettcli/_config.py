@@ -83,6 +83,9 @@ class ValidateSettings(Strict):
     samples: int = Field(10_000, ge=2)  # a standard deviation needs two
     batch_size: int = Field(8, ge=1, le=64)
     threads: Optional[int] = Field(None, ge=1)
+    # samples per Monte Carlo chunk (a multiple of batch_size): each chunk has its own seed, so this
+    # (with the seed) fixes the draws; the executor running the chunks does not change them
+    chunk_size: int = Field(4096, ge=1)
     plot_axes: Optional[list[str]] = Field(None, min_length=2, max_length=3)
     plot_color: Literal["density", "deviation"] = "density"
     plot_scale: float = Field(1.0, gt=0)  # multiplies distances in the 'deviation' colouring (unit change)
@@ -101,6 +104,24 @@ class SplitSettings(Strict):
     k_sigma: Optional[float] = Field(None, gt=0, le=40)  # null: the smallest K with tail mass <= 1e-10
 
 
+class ExecutorSettings(Strict):
+    """``settings.executor``: where the parallel work runs. ``workers: N`` starts a Dask
+    LocalCluster of N processes on 127.0.0.1; null: local threads. A case file cannot name a
+    scheduler (ett unpickles what it sends back): that is the CLI's scheduler option only."""
+
+    workers: Optional[int] = Field(None, ge=1)
+    scheduler: None = None  # refused when set: see _no_scheduler
+
+    @field_validator("scheduler", mode="before")
+    @classmethod
+    def _no_scheduler(cls, v):
+        """A case file must not choose a machine whose replies ett unpickles (that would run its code)."""
+        if v is not None:
+            raise ValueError(f"got {fmt_value(v)}, but a case file cannot choose the Dask scheduler (ett loads "
+                             "the results it sends back); remove this key and pass `scheduler` ADDRESS")
+        return v
+
+
 class Settings(Strict):
     seed: int = Field(20240917, ge=0)  # numpy's generators take no negative seed
     integrator: IntegratorSettings = IntegratorSettings()
@@ -109,6 +130,7 @@ class Settings(Strict):
     propagate: PropagateSettings = PropagateSettings()
     validate_: ValidateSettings = Field(ValidateSettings(), alias="validate")
     splitting: SplitSettings = SplitSettings()
+    executor: ExecutorSettings = ExecutorSettings()
     training: dict[str, Any] = {}
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)

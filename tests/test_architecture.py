@@ -103,7 +103,12 @@ def test_static_checker_sees_a_cycle(tmp_path, monkeypatch):
 def test_every_module_imports_alone():
     """Each module imports in a fresh interpreter on its own (an import cycle hidden by import
     order, or a missing import, fails here). Two at a time (the CI machine has two cores)."""
-    mods = [f"ettcli.{m}" for m in MODULES if m != "__main__"] + ["ettcli"]
+    import importlib.util
+
+    # modules of an optional extra import only where it is installed (CI installs them all)
+    extras = {"_dask_worker": "distributed"}
+    mods = [f"ettcli.{m}" for m in MODULES if m != "__main__"
+            and (m not in extras or importlib.util.find_spec(extras[m]) is not None)] + ["ettcli"]
     failures = []
     procs: list = []
     for mod in mods + [None, None]:
@@ -181,6 +186,7 @@ def test_settings_defaults_are_the_defaults_file():
     data = yaml.safe_load((ROOT / "configs" / "defaults.yaml").read_text())
     model = Settings().model_dump(by_alias=True)
     model["cache"].pop("directory")  # refused when set: not a setting (see CacheSettings)
+    model["executor"].pop("scheduler")  # likewise (see ExecutorSettings): a flag only
     training = data.pop("training")
     model.pop("training")
     assert model == data

@@ -81,7 +81,8 @@ KEPLER = dict(
 #: attributes that differ between any two runs, or between a file and a Python call by design:
 #: the creation time, the hash of the case text (there is no text in Python), and the engine's
 #: timings and cache provenance (whether an integrator was built or found in the cache)
-RUN_SPECIFIC = {"created", "case_sha256", "timings", "integrator_source", "formulate_seconds", "compile_seconds"}
+RUN_SPECIFIC = {"created", "case_sha256", "timings", "integrator_source", "formulate_seconds", "compile_seconds",
+                "recover_seconds"}
 
 
 def _file_contents(path: Path) -> dict:
