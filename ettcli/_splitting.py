@@ -701,10 +701,11 @@ PIECEWISE_PLOTS = ("boxes.png", "histograms.png")
 def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, *, samples: int, seed: int,
                        probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache=None, batch: int = 8, threads=None,
                        progress=None, plots_dir=None, force: bool = False, plot_axes=None, at=(),
-                       samples_out=None) -> dict:
+                       samples_out=None, executor=None) -> dict:
     """``ett validate`` on a piecewise map: the Monte Carlo of the full system against the map
     routed box by box; the keys of :func:`ettcli._validate.validate` plus ``piecewise`` (per box:
-    samples, measured max error, the splitting estimate, the tolerance)."""
+    samples, measured max error, the splitting estimate, the tolerance). ``executor`` runs the
+    Monte Carlo (:mod:`ettcli._executor`; default local threads)."""
     from pathlib import Path
 
     from ._errors import NonFiniteValues
@@ -725,7 +726,8 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     problem.variables, problem.outputs = list(pm.variables), list(pm.outputs)
 
     def reference(dev, prog):
-        return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog)
+        return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog,
+                        executor=executor)
 
     mc_vals, hit = reference(d, progress)
     n_hit = int(hit.sum())
