@@ -16,11 +16,12 @@ job installation spread over the chunks), the scaling efficiency (rate / (worker
 1-thread rate)), and the worker-hours 10^8 samples of this case need at the measured rate.
 Every mode's outputs are checked byte-identical to the local executor's.
 
-Measured on the shared 2-core development machine (load average 12-19), siren_lander3d,
-16,384 samples in chunks of 4096 (traj/s): threads before 271 (1 thread) / 440 (2); local
-executor 233 / 209; Dask LocalCluster 191 (1 worker) / 272 (2 workers); Dask's per-chunk
-overhead 0.2% (143 ms a chunk of 95 s); 10^8 samples: 119 core-hours at 233 traj/s. The README's
-*Running ett validate on a cluster* discusses them.
+Last run (the README's table), on the 2-core development machine otherwise idle,
+siren_lander3d, 16,384 samples in chunks of 4096, best of 2 (traj/s): threads before 1204 (1
+thread) / 2185 (2); local executor 1284 / 2417; Dask LocalCluster 1368 (1 worker) / 2214 (2
+workers); Dask's per-chunk overhead 0.8% (31.5 ms a chunk of 3.9 s); 10^8 samples: 21.6
+core-hours at 1284 traj/s. (An earlier run under load 12-19 gave 271/440, 233/209, 191/272:
+wall-clock ratios on a loaded machine are noise.)
 
 Usage: ``python bench/montecarlo_dask.py [--case siren_lander3d] [--samples N] [--chunk 4096]``
 (the default case is the comet-landing G&CNET of the paper, ``cases/siren_lander3d``).
