@@ -39,13 +39,11 @@ def _str_array(values):
     return np.array([str(v) for v in values], dtype=h5py.string_dtype())
 
 
-def _write(f, m: EttMap, extra: dict | None = None) -> None:
-    import h5py
-
+def _write_header(f, m, version: int, kind: str) -> None:
+    """What every kind shares: the root attributes, the names and the nominal values."""
     f.attrs["format"] = FORMAT
-    # a single map keeps the version-1 layout, so it is written as version 1: an older ett reads it
-    f.attrs["format_version"] = SINGLE_MAP_VERSION
-    f.attrs["kind"] = m.kind
+    f.attrs["format_version"] = version
+    f.attrs["kind"] = kind
     f.attrs["order"] = int(m.order)
     for k in _ROOT_ATTRS:
         f.attrs[k] = str(m.attrs.get(k, ""))
@@ -54,6 +52,13 @@ def _write(f, m: EttMap, extra: dict | None = None) -> None:
     g = f.create_group("nominal")
     g.create_dataset("inputs", data=np.asarray(m.nominal_inputs, dtype=np.float64))
     g.create_dataset("outputs", data=np.asarray(m.nominal_outputs, dtype=np.float64))
+
+
+def _write(f, m: EttMap, extra: dict | None = None) -> None:
+    import h5py
+
+    # a single map keeps the version-1 layout, so it is written as version 1: an older ett reads it
+    _write_header(f, m, SINGLE_MAP_VERSION, m.kind)
     f.create_dataset("exponents", data=m.exponents.astype(np.int32))
     f.create_dataset("coefficients", data=np.asarray(m.coefficients, dtype=np.float64))
     if m.uncertainty:
@@ -77,18 +82,8 @@ def _write_piecewise(f, m, extra: dict | None = None) -> None:
     """Format version 2, ``kind = "piecewise"``: the boxes and their sub-maps (docs/ett-format.md)."""
     import h5py
 
-    f.attrs["format"] = FORMAT
-    f.attrs["format_version"] = PIECEWISE_VERSION
-    f.attrs["kind"] = "piecewise"
+    _write_header(f, m, PIECEWISE_VERSION, "piecewise")
     f.attrs["map_kind"] = m.kind
-    f.attrs["order"] = int(m.order)
-    for k in _ROOT_ATTRS:
-        f.attrs[k] = str(m.attrs.get(k, ""))
-    f.create_dataset("variables", data=_str_array(m.variables))
-    f.create_dataset("outputs", data=_str_array(m.outputs))
-    g = f.create_group("nominal")
-    g.create_dataset("inputs", data=np.asarray(m.nominal_inputs, dtype=np.float64))
-    g.create_dataset("outputs", data=np.asarray(m.nominal_outputs, dtype=np.float64))
     f.create_dataset("exponents", data=m.basis.exponents.astype(np.int32))
     lat = f.create_group("latent")
     lat.attrs["k_sigma"] = float(m.k_sigma)

@@ -126,18 +126,8 @@ def moments(coeffs: np.ndarray, b: Basis, model: InputModel, max_moment: int = 4
         Q = L[o].copy()
         Q[0] -= mean[o]
         nz = np.flatnonzero(Q)
-        eq, cq = ex[nz], Q[nz]
-        powers = {1: (eq, cq)}
-        for r in range(3, max_moment + 1):
-            r1, r2 = r // 2, r - r // 2
-            for p in (r1, r2):
-                if p not in powers:
-                    lo = max(k for k in powers if k < p)
-                    e_, c_ = powers[lo]
-                    e2, c2 = powers[p - lo]
-                    powers[p] = sparse_mul(e_, c_, e2, c2)
-            central[o, r] = expectation_of_product(*powers[r1], *powers[r2], table,
-                                                   what=f"the order-{r} moment")
+        for r, v in higher_central_moments(ex[nz], Q[nz], table, max_moment).items():
+            central[o, r] = v
     raw = np.zeros((n_out, max_moment + 1))
     for r in range(max_moment + 1):
         raw[:, r] = sum(math.comb(r, j) * mean ** (r - j) * central[:, j] for j in range(r + 1))
@@ -145,6 +135,21 @@ def moments(coeffs: np.ndarray, b: Basis, model: InputModel, max_moment: int = 4
         skew = np.where(std > 0, central[:, 3] / std**3, np.nan) if max_moment >= 3 else np.full(n_out, np.nan)
         kurt = np.where(std > 0, central[:, 4] / std**4, np.nan) if max_moment >= 4 else np.full(n_out, np.nan)
     return MomentResult(mean=mean, covariance=cov, std=std, skewness=skew, kurtosis=kurt, central=central, raw=raw)
+
+
+def higher_central_moments(eq: np.ndarray, cq: np.ndarray, table: np.ndarray, max_moment: int) -> dict:
+    """``{r: E[P^r]}`` for ``r = 3..max_moment`` of the sparse latent polynomial ``P`` (exponents
+    ``eq``, coefficients ``cq``; centred by the caller), from powers built by repeated halving."""
+    powers = {1: (eq, cq)}
+    out = {}
+    for r in range(3, max_moment + 1):
+        r1, r2 = r // 2, r - r // 2
+        for p in (r1, r2):
+            if p not in powers:
+                lo = max(k for k in powers if k < p)
+                powers[p] = sparse_mul(*powers[lo], *powers[p - lo])
+        out[r] = expectation_of_product(*powers[r1], *powers[r2], table, what=f"the order-{r} moment")
+    return out
 
 
 def _moment_matrix(lb: Basis, table: np.ndarray) -> np.ndarray:

@@ -45,7 +45,7 @@ import numpy as np
 from ._distributions import InputModel, input_model
 from ._errors import InputError, NumericalError
 from ._ettmap import EttMap
-from ._moments import _moment_of, expectation_of_product, sparse_mul, to_latent
+from ._moments import _moment_of, higher_central_moments, to_latent
 from ._polynomial import Basis, basis
 
 __all__ = ["Box", "PiecewiseMap", "split_expand", "default_k_sigma", "tail_mass", "box_tables",
@@ -557,16 +557,8 @@ def piecewise_moments(pm: PiecewiseMap, max_moment: int = 4) -> dict:
         cov += w * (Q @ M @ Q.T)
         for o in range(n_out):
             nz = np.flatnonzero(Q[o])
-            eq, cq = ex[nz], Q[o, nz]
-            powers = {1: (eq, cq)}
-            for r in range(3, max_moment + 1):
-                r1, r2 = r // 2, r - r // 2
-                for p in (r1, r2):
-                    if p not in powers:
-                        lo = max(kk for kk in powers if kk < p)
-                        powers[p] = sparse_mul(*powers[lo], *powers[p - lo])
-                central[o, r] += w * expectation_of_product(*powers[r1], *powers[r2], table,
-                                                            what=f"the order-{r} moment")
+            for r, v in higher_central_moments(ex[nz], Q[o, nz], table, max_moment).items():
+                central[o, r] += w * v
     cov = 0.5 * (cov + cov.T) / wsum
     central[:, 3:] /= wsum
     var = np.clip(np.diag(cov), 0.0, None)
@@ -711,9 +703,9 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     from ._errors import NonFiniteValues
     from ._montecarlo import simulate
     from ._problem import problem_from_case
-    from ._propagate import check_expressions, summarize_samples
+    from ._propagate import check_expressions
     from ._statistics import mean_std_se
-    from ._validate import save_samples
+    from ._validate import compare_samples, save_samples
 
     same_uncertainty(pm, uncertainty, where)
     check_expressions(pm, probs, quants)
@@ -772,13 +764,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         result["piecewise"]["max_abs_error_within_k_sigma"] = worst.tolist()
         result["piecewise"]["meets_tolerance"] = bool(np.all(worst <= np.asarray(tol)))
     if probs or quants:
-        p_mc, q_mc = summarize_samples(pm, mc_vals[hit], probs, quants, levels)
-        p_ett, q_ett = summarize_samples(pm, ett_vals[hit], probs, quants, levels, warn_unbounded=False)
-        result["probabilities"] = [{"expr": a["expr"], "mc": {"p": a["p"], "ci95": a["ci95"]},
-                                    "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n_hit}
-                                   for a, b in zip(p_mc, p_ett)]
-        result["quantiles"] = [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
-                                "mc_ci95": a["ci95"], "samples": n_hit} for a, b in zip(q_mc, q_ett)]
+        result.update(compare_samples(pm, mc_vals[hit], ett_vals[hit], probs, quants, levels))
     if samples_out is not None:
         save_samples(Path(samples_out), pm, d, mc_vals, ett_vals, hit, seed)
         result["samples_file"] = str(samples_out)

@@ -23,7 +23,7 @@ from ._statistics import mean_std_se
 from ._system import System
 from ._trust import trust_estimate
 
-__all__ = ["check_compatible", "check_misses", "validate"]
+__all__ = ["check_compatible", "check_misses", "compare_samples", "validate"]
 
 log = logging.getLogger("ett")
 
@@ -52,6 +52,18 @@ def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
     if sha and sha != case.sha256:
         log.warning("%s was expanded from a different version of %s (case_sha256 differs); comparing anyway",
                     file_label, case.path)
+
+
+def compare_samples(m, mc_vals: np.ndarray, ett_vals: np.ndarray, probs, quants, levels) -> dict:
+    """``probabilities`` and ``quantiles`` of the expressions over the Monte Carlo's and the map's
+    outputs at the same samples (those that reached the event), side by side."""
+    n = len(mc_vals)
+    p_mc, q_mc = summarize_samples(m, mc_vals, probs, quants, levels)
+    p_ett, q_ett = summarize_samples(m, ett_vals, probs, quants, levels, warn_unbounded=False)
+    return {"probabilities": [{"expr": a["expr"], "mc": {"p": a["p"], "ci95": a["ci95"]},
+                               "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n} for a, b in zip(p_mc, p_ett)],
+            "quantiles": [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
+                           "mc_ci95": a["ci95"], "samples": n} for a, b in zip(q_mc, q_ett)]}
 
 
 def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
@@ -125,13 +137,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist()},
     }
     if probs or quants:
-        p_mc, q_mc = summarize_samples(ett, mc_vals[hit], probs, quants, levels)
-        p_ett, q_ett = summarize_samples(ett, ett_vals[hit], probs, quants, levels, warn_unbounded=False)
-        result["probabilities"] = [{"expr": a["expr"], "mc": {"p": a["p"], "ci95": a["ci95"]},
-                                    "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n_hit}
-                                   for a, b in zip(p_mc, p_ett)]
-        result["quantiles"] = [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
-                                "mc_ci95": a["ci95"], "samples": n_hit} for a, b in zip(q_mc, q_ett)]
+        result.update(compare_samples(ett, mc_vals[hit], ett_vals[hit], probs, quants, levels))
     if samples_out is not None:
         save_samples(Path(samples_out), ett, d, mc_vals, ett_vals, hit, seed)
         result["samples_file"] = str(samples_out)
