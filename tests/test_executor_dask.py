@@ -232,3 +232,39 @@ def test_a_chunk_that_kills_every_worker_it_runs_on_is_one_error(dask_executor):
     finally:
         scheduler.allowed_failures = allowed
     assert not [n for n in scheduler.worker_plugins if n.startswith("ett-")]
+
+
+def test_a_ctrl_c_between_thread_starts_leaves_no_thread_running(monkeypatch):
+    """A Ctrl-C that lands while the local executor starts its threads (Thread.start waits for
+    the new thread, so under load the signal can arrive there) must not return while a started
+    thread is still working: at exit, a thread inside heyoka aborts the process ('terminate
+    called') instead of exiting with 130. The second start raises; the first thread, busy in its
+    setup, must have ended by the time the KeyboardInterrupt reaches the caller."""
+    import threading
+    import time
+
+    from ettcli._executor import LocalExecutor
+
+    class SlowJob:
+        def setup(self, first):
+            time.sleep(0.3)  # a thread inside a long native call
+            return None
+
+        def run(self, state, item):
+            time.sleep(0.01)
+            return item
+
+    started = []
+    real_start = threading.Thread.start
+
+    def start(self):
+        started.append(self)
+        if len(started) == 2:
+            raise KeyboardInterrupt
+        real_start(self)
+
+    monkeypatch.setattr(threading.Thread, "start", start)
+    with pytest.raises(KeyboardInterrupt):
+        LocalExecutor(threads=2).map(SlowJob(), list(range(8)))
+    assert len(started) == 2
+    assert not started[0].is_alive()  # joined before the interrupt was re-raised
