@@ -121,7 +121,7 @@ def state_polynomials(vi: VarIntegrator, state: np.ndarray, order: int) -> np.nd
 
 def _provenance(system: System, formulation: str, problem: Problem | None = None) -> dict:
     """The provenance attributes of an ETT file: the problem's own (case name and hash), the
-    versions, the formulation, the integrator tolerance and the weights' hashes."""
+    versions, the formulation, the integrator tolerance and the hashes of the weights and data files."""
     import heyoka as hy
 
     problem = problem if problem is not None else system.problem
@@ -137,6 +137,7 @@ def _provenance(system: System, formulation: str, problem: Problem | None = None
         "formulation": formulation,
         "integrator_tolerance": system.options.tolerance,
         "weights_sha256": dict(system.weights_sha256),
+        "data_sha256": dict(system.data_sha256),
     }
 
 

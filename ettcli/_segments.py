@@ -110,6 +110,7 @@ def switched_system(system: System, problem: Problem | None = None) -> SwitchedS
     aug = System(state_names=list(system.state_names) + [TAU],
                  state_vars=list(system.state_vars) + [tau], rhs=rhs, par_names=list(system.par_names) + [TF],
                  par_values=np.r_[system.par_values, 0.0], event=None, weights_sha256=system.weights_sha256,
+                 data_sha256=system.data_sha256,
                  controls=system.controls, conditions=[], hamiltonian=system.hamiltonian, resolver=system.resolver,
                  x0=None if system.x0 is None else np.r_[system.x0, system.t0], t0=system.t0,
                  options=system.options)

@@ -69,6 +69,9 @@ class System:
     par_values: np.ndarray
     event: object | None  # heyoka expression of the event function, or None (fixed time)
     weights_sha256: dict[str, str] = field(default_factory=dict)
+    #: other data files the right-hand side is built from (a gravity field's mascon CSV): the
+    #: case-file key that names the file -> SHA-256 of its bytes, for the provenance
+    data_sha256: dict[str, str] = field(default_factory=dict)
     controls: dict[str, Control] = field(default_factory=dict)
     conditions: list = field(default_factory=list)  # boundary-condition residuals at the final time
     hamiltonian: object | None = None  # heyoka expression of H, when the dynamics derive from one
@@ -124,6 +127,7 @@ class _Resolver:
             [f"{n}[0..{s.outputs - 1}]" for n, s in c.networks.items()]
         self.networks = list(c.networks)
         self.gravity = c.gravity
+        self.data_sha256: dict[str, str] = {}
         if self.gravity is not None:
             self.known += list(self.gravity.acceleration) + [self.gravity.potential] * (self.gravity.potential is not None)
 
@@ -160,7 +164,9 @@ class _Resolver:
         self._enter("gravity")
         point = [self.expression(parse(e, self.case.at(f"gravity.position[{i}]"))) for i, e in enumerate(g.position)]
         self.in_progress.pop()
-        pos, gm = load_mascons(self.case.resolve(g.file), self.case.at("gravity.file"))
+        path = self.case.resolve(g.file)
+        pos, gm = load_mascons(path, self.case.at("gravity.file"))
+        self.data_sha256["gravity.file"] = file_sha256(path)
         acc, U = mascon_expressions(pos, gm, point)
         self.values.update(zip(g.acceleration, acc))
         if g.potential is not None:
@@ -281,7 +287,7 @@ def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights:
                                                           "t; an event must change along the trajectory")
     system = System(state_names=list(c.state), state_vars=svars, rhs=rhs, par_names=par_names,
                     par_values=np.array(par_values, dtype=np.float64), event=event, weights_sha256=wsha,
-                    controls=controls, conditions=conditions, hamiltonian=hamiltonian, resolver=res,
+                    data_sha256=dict(res.data_sha256), controls=controls, conditions=conditions, hamiltonian=hamiltonian, resolver=res,
                     x0=np.array([c.initial_state[s] for s in c.state], dtype=np.float64), t0=float(c.t0),
                     options=IntegratorOptions.from_settings(case.settings.integrator), case=case)
     system.problem = case_problem(case, system)
