@@ -9,13 +9,18 @@ RMS uncertain by ~30%; with 6 nodes per variable the leading error term's square
 is integrated almost exactly (5 and 6 nodes agree to 1% on both shipped cases).
 
 What is asserted, per case: the geometric mean over the informative outputs of
-``estimate / measured`` within a factor 1.5, and every informative output within a factor 2.5.
-Measured (order 4): harmonic 0.77 and 0.68; kepler_sphere 2.06 (x), 0.62 (y), 0.99, 1.02,
-0.83; siren_lander 0.67, 0.41 (vx), 1.22, 0.84. The two outliers beyond a factor 2 are the
-ratio test's known limits (docs/trust.md): kepler x has a small linear part, so the rate from
-order 1 is pessimistic; siren vx's terms decay faster up to order 4 (ratio 0.019) than beyond
-(0.047), which no estimate from orders <= 4 can see. A trust estimate 3x too large or too small
-moves every geometric mean outside its band (3x: 3.0, 2.2, 2.2).
+``estimate / measured`` within a factor 1.5, and every informative output within a factor
+``within``: 2.0 (the issue's requirement) on three systems, harmonic (order 4),
+binary_asteroid/land (order 4) and kepler_sphere at order 5; 2.5 on the two shipped cases at
+their shipped order 4 whose outliers are the ratio test's known limits (docs/trust.md):
+kepler x (2.06) has a small linear part, so the rate from order 1 is pessimistic; siren vx
+(0.41) has terms that decay faster up to order 4 (ratio 0.019) than beyond (0.047), which no
+estimate from orders <= 4 can see. Measured: harmonic 0.77, 0.68; binary_asteroid 0.72 to
+1.01; kepler_sphere order 5 0.80 to 1.52; kepler_sphere order 4 2.06 (x), 0.62, 0.99, 1.02,
+0.83; siren_lander 0.67, 0.41 (vx), 1.22, 0.84. The estimate is not tuned to these: on
+held-out cases and orders it is often beyond a factor 2 (docs/trust.md, "How good it is",
+from ``make trust-table``). An estimate 2.5x too large or too small on every output fails
+every case (checked by scaling it in a throwaway run: the geometric means move beyond 1.5).
 """
 
 import itertools
@@ -65,12 +70,12 @@ def estimate_over_measured(m, model, truth_at, q: int) -> dict:
     return {o: est[i] / measured[i] for i, o in enumerate(m.outputs) if not pinned[i]}
 
 
-def check(ratios: dict, case: str) -> None:
+def check(ratios: dict, case: str, within: float) -> None:
     r = np.array(list(ratios.values()))
     assert len(r) >= 2 and np.all(np.isfinite(r)), (case, ratios)
     geo = math.exp(np.mean(np.log(r)))
     assert 1 / 1.5 < geo < 1.5, (case, geo, ratios)
-    assert np.all((r > 1 / 2.5) & (r < 2.5)), (case, ratios)
+    assert np.all((r > 1 / within) & (r < within)), (case, within, ratios)
 
 
 def test_trust_estimate_on_a_harmonic_oscillator_at_a_wide_uncertainty(write_case):
@@ -86,17 +91,22 @@ def test_trust_estimate_on_a_harmonic_oscillator_at_a_wide_uncertainty(write_cas
 
     ratios = estimate_over_measured(m, input_model(validate_uncertainty(unc, "u"), m.variables, "u"), truth, 10)
     assert set(ratios) == {"x", "t"}  # v = 0 is the event itself
-    check(ratios, "harmonic")
-    assert all(0.5 < r < 2 for r in ratios.values()), ratios  # here within a factor 2 each
+    check(ratios, "harmonic", 2.0)
 
 
-@pytest.mark.parametrize("name", ["kepler_sphere", "siren_lander"])
-def test_trust_estimate_on_the_shipped_cases(name):
-    case = load_case(CASES / name / "case.yaml")
+def shipped_ratios(path: str, order: int | None = None, q: int = 6) -> dict:
+    """Estimate / measured on a shipped case (at ``order``, default the case's), the truth by
+    direct integration at every node of a ``q``-node rule. The error of an order-k map starts at
+    degree k + 1, its square at 2k + 2, which q = k + 2 Gauss nodes integrate exactly (q = 6, 7
+    and 9 agree to 0.05% on kepler_sphere at order 5 and binary_asteroid at order 4)."""
+    case = load_case(CASES / path)
     system = build_system(case)
     cache = IntegratorCache(enabled=False)
-    m = expand(system, cache)
     problem = problem_from_case(system)
+    if order is not None:
+        problem.order = order
+    m = expand(system, cache, problem=problem)
+    assert m.order == problem.order
     problem.variables, problem.outputs = list(m.variables), list(m.outputs)
 
     def truth(d):
@@ -104,5 +114,14 @@ def test_trust_estimate_on_the_shipped_cases(name):
         assert hit.all()
         return out
 
-    ratios = estimate_over_measured(m, input_model(case.model.uncertainty, m.variables, "u"), truth, 6)
-    check(ratios, name)
+    return estimate_over_measured(m, input_model(case.model.uncertainty, m.variables, "u"), truth, q)
+
+
+@pytest.mark.parametrize("path, order, q, within", [
+    ("kepler_sphere/case.yaml", None, 6, 2.5),  # x 2.06: a small linear part (docs/trust.md, failure 3)
+    ("siren_lander/case.yaml", None, 6, 2.5),  # vx 0.41: the decay slows after order 4 (failure 1)
+    ("kepler_sphere/case.yaml", 5, 7, 2.0),  # 0.80 .. 1.52
+    ("binary_asteroid/land.yaml", None, 6, 2.0),  # 0.72 .. 1.01 on its 7 outputs
+])
+def test_trust_estimate_on_the_shipped_cases(path, order, q, within):
+    check(shipped_ratios(path, order, q), f"{path} order {order or 'shipped'}", within)
