@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.ett-installed
 RESULTS ?= results
 
-.PHONY: install test test-all demo binary-asteroid bench clean
+.PHONY: install test test-all demo binary-asteroid trust-table bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -30,6 +30,10 @@ demo: $(STAMP)
 ## binary-asteroid: the binary-asteroid case end to end (about 3 minutes)
 binary-asteroid: $(STAMP)
 	PATH="$(abspath $(BIN)):$$PATH" bash scripts/binary_asteroid.sh $(RESULTS)
+
+## trust-table: the trust estimate against the exact RMS error, 7 cases at orders 3-6 (docs/trust.md; about 10 minutes)
+trust-table: $(STAMP)
+	$(BIN)/python scripts/trust_table.py
 
 ## bench: speed benchmarks (ratios against a baseline in the same process)
 bench: $(STAMP)

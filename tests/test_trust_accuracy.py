@@ -78,18 +78,22 @@ def check(ratios: dict, case: str, within: float) -> None:
     assert np.all((r > 1 / within) & (r < within)), (case, within, ratios)
 
 
+HARMONIC_UNC = {"x": {"distribution": "normal", "std": 0.1}, "v": {"distribution": "normal", "std": 0.2},
+                "k": {"distribution": "uniform", "half_width": 0.4}}  # 30%, 18% and 16% of nominal
+
+
+def harmonic_truth(d):
+    """The first maximum of x of conftest.harmonic: amplitude and phase / frequency, in closed form."""
+    x0, v0, k = 0.3 + d[:, 0], 1.1 + d[:, 1], 2.5 + d[:, 2]
+    w = np.sqrt(k)
+    return np.stack([np.hypot(x0, v0 / w), np.zeros_like(x0), np.arctan2(v0 / w, x0) / w], axis=1)
+
+
 def test_trust_estimate_on_a_harmonic_oscillator_at_a_wide_uncertainty(write_case):
-    unc = {"x": {"distribution": "normal", "std": 0.1}, "v": {"distribution": "normal", "std": 0.2},
-           "k": {"distribution": "uniform", "half_width": 0.4}}  # 30%, 18% and 16% of nominal
-    m = expand(build_system(load_case(write_case(harmonic(uncertainty=unc)))))
+    m = expand(build_system(load_case(write_case(harmonic(uncertainty=HARMONIC_UNC)))))
     assert m.outputs == ["x", "v", "t"]
-
-    def truth(d):  # the first maximum of x: amplitude and phase / frequency, in closed form
-        x0, v0, k = 0.3 + d[:, 0], 1.1 + d[:, 1], 2.5 + d[:, 2]
-        w = np.sqrt(k)
-        return np.stack([np.hypot(x0, v0 / w), np.zeros_like(x0), np.arctan2(v0 / w, x0) / w], axis=1)
-
-    ratios = estimate_over_measured(m, input_model(validate_uncertainty(unc, "u"), m.variables, "u"), truth, 10)
+    model = input_model(validate_uncertainty(HARMONIC_UNC, "u"), m.variables, "u")
+    ratios = estimate_over_measured(m, model, harmonic_truth, 10)
     assert set(ratios) == {"x", "t"}  # v = 0 is the event itself
     check(ratios, "harmonic", 2.0)
 
