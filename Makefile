@@ -31,7 +31,7 @@ demo: $(STAMP)
 binary-asteroid: $(STAMP)
 	PATH="$(abspath $(BIN)):$$PATH" bash scripts/binary_asteroid.sh $(RESULTS)
 
-## trust-table: the trust estimate against the exact RMS error, 7 cases at orders 3-6 (docs/trust.md; about 10 minutes)
+## trust-table: the trust estimate against the exact RMS error, 7 cases at orders 3-6 (docs/trust.md; about 12 minutes)
 trust-table: $(STAMP)
 	$(BIN)/python scripts/trust_table.py
 

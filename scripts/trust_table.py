@@ -10,7 +10,7 @@ lv_classical). Each case is expanded once at order 7; the order-k maps are its t
 Taylor coefficients of order <= k do not depend on the expansion order), so ``r_(k+1)``, the
 first neglected order, is known too and shown as the ideal a rate estimate aims at.
 
-Run: ``make trust-table`` (about 10 minutes on one core; ``--cases`` picks a subset).
+Run: ``make trust-table`` (about 12 minutes on one core; ``--cases`` picks a subset).
 """
 
 from __future__ import annotations
