@@ -369,8 +369,18 @@ class CloningData(Strict):
     file: str
     inputs: str = "inputs"  # dataset (N, n_inputs)
     outputs: str = "outputs"  # dataset (N, n_outputs)
-    generate: Optional[dict[str, Any]] = None  # how 'ett generate' makes the file (validated in _collocation)
-    generator: Optional[dict[str, Any]] = None  # e.g. {kind: bgoe, ...}: makes 'file' if missing (ettcli._bgoe)
+    #: how the file is made when it is missing ('ett train') or asked for ('ett generate'):
+    #: {kind: collocation, ...} (direct, ettcli._collocation) or {kind: bgoe, ...} (indirect,
+    #: ettcli._bgoe); validated by the generator of that kind (ettcli._generators)
+    generator: Optional[dict[str, Any]] = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, v):
+        if isinstance(v, dict) and "generate" in v:
+            raise ValueError("the key 'generate' is now 'generator' with 'kind: collocation' (the same keys "
+                             "otherwise); rename it")
+        return v
 
 
 class TrainingSpec(Strict):

@@ -628,39 +628,59 @@ def _train_table(result: dict) -> str:
 @app.command()
 @_boundary
 def generate(
-    case_file: Path = typer.Argument(..., metavar="CASE", help="Case YAML file with a training.data.generate block."),
+    case_file: Path = typer.Argument(..., metavar="CASE", help="Case YAML file with a training.data.generator block."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="HDF5 file to write (default: the case's "
                                                                        "training.data.file)."),
     trajectories: Optional[int] = typer.Option(None, "--trajectories", "-n",
-                                               help="Override training.data.generate.trajectories."),
+                                               help="Override the generator's trajectories (kind: collocation) or "
+                                                    "arcs (kind: bgoe)."),
     seed: Optional[int] = SEED,
     force: bool = FORCE,
     json_out: bool = JSON,
     quiet: bool = QUIET,
 ):
-    """Generate optimal trajectories (Hermite-Simpson collocation, IPOPT) as cloning data for 'ett train'."""
+    """Generate optimal-control cloning data for 'ett train': collocation (IPOPT) or BGOE (Pontryagin)."""
     reporter = _setup(quiet)
     from ._case import load_case
-    from ._collocation import collocation_spec, generate as run, load_casadi
+    from ._config import CloningData, validate_model
+    from ._errors import InputError
+    from ._generators import generate as run, generator_kind
 
     case = load_case(case_file)
-    collocation_spec(case)
-    load_casadi(case.at("training.data.generate"))
-    if output is None:
-        from ._config import CloningData, validate_model
+    training = case.model.training if isinstance(case.model.training, dict) else {}
+    data_where = case.at("training.data")
+    if not isinstance(training.get("data"), dict) or training["data"].get("generator") is None:
+        if isinstance(training.get("data"), dict) and "generate" in training["data"]:
+            validate_model(CloningData, training["data"], data_where)  # the rename error
+        raise InputError(case.at("training.data.generator"), "missing: 'ett generate' needs a training.data.generator "
+                                                             "block (kind: collocation or bgoe); see docs/case-format.md")
+    block = training["data"]["generator"]
+    where = case.at("training.data.generator")
+    kind = generator_kind(block, where)
+    if kind == "collocation":  # validated before anything is solved
+        from ._collocation import collocation_spec, load_casadi
 
-        output = case.resolve(validate_model(CloningData, case.model.training["data"], case.at("training.data")).file)
+        collocation_spec(case)
+        load_casadi(where)
+    else:
+        from ._bgoe import BgoeSpec, build_problem
+
+        build_problem(case, validate_model(BgoeSpec, block, where), where)
+    if trajectories is not None and trajectories < 1:
+        raise InputError("trajectories", f"got {trajectories}; give a positive number")
+    if output is None:
+        output = case.resolve(validate_model(CloningData, training["data"], data_where).file)
     from ._atomic import declare
 
-    out = declare(output, force, "--output")  # checked before the solves start
-    res = run(case, out, trajectories=trajectories, seed=seed, force=force, progress=reporter)
-    n = len(res.solutions) + len(res.failures)
-    result = {"file": str(res.path), "requested": n, "solved": len(res.solutions), "failed": len(res.failures),
-              "failure_reasons": sorted({f.reason for f in res.failures}), "seconds": res.seconds,
-              "trajectories_per_second": res.rate}
-    _write_stdout(_emit(result, json_out, None, lambda r: (f"solved {r['solved']} of {r['requested']} problems "
-                                             f"({r['failed']} failed and dropped) in {r['seconds']:.1f} s "
-                                             f"({r['trajectories_per_second']:.2f} per second); wrote {r['file']}")))
+    out = declare(output, force, "--output")  # checked before the work starts
+    r = run(case, block, out, where, count=trajectories, seed=seed, force=force, progress=reporter)
+    if kind == "collocation":
+        text = (f"solved {r['solved']} of {r['requested']} problems ({r['failed']} failed and dropped) in "
+                f"{r['seconds']:.1f} s ({r['trajectories_per_second']:.2f} per second); wrote {r['file']}")
+    else:
+        text = (f"{r['pairs']} pairs from {r['arcs']} arcs ({r['rejected']} final conditions rejected) in "
+                f"{r['seconds']:.1f} s ({r['pairs_per_second']:.0f} pairs per second); wrote {r['file']}")
+    _write_stdout(_emit(r, json_out, None, lambda _: text))
 
 
 def _print_version(value: bool) -> None:

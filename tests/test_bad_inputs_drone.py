@@ -15,7 +15,7 @@ from cli_harness import assert_bad_input
 pytest.importorskip("casadi")
 
 CASE = yaml.safe_load((Path(__file__).resolve().parents[1] / "cases" / "drone_racing" / "case.yaml").read_text())
-G = "training.data.generate"
+G = "training.data.generator"
 
 
 def _set(path: str, value):
@@ -34,6 +34,15 @@ def _set(path: str, value):
 
 
 g = f"{G}."
+def _renamed():
+    """A case written before the rename: ``training.data.generate`` (no kind)."""
+    data = copy.deepcopy(CASE)
+    block = data["training"]["data"].pop("generator")
+    block.pop("kind")
+    data["training"]["data"]["generate"] = block
+    return data
+
+
 ROWS = [  # (case edit, extra flags, exit code, words)
     ((g + "controls", ["u9", "u2", "u3", "u4"]), [], 2, [f"{G}.controls[0]", "'u9'", "not a parameter"]),
     ((g + "controls", ["u1", "u1"]), [], 2, [f"{G}.controls", "twice"]),
@@ -58,7 +67,9 @@ ROWS = [  # (case edit, extra flags, exit code, words)
     ((g + "tolerance", float("nan")), [], 2, [f"{G}.tolerance", "finite"]),
     ((g + "scales", {"w1": 0.0}), [], 2, [f"{G}.scales", "w1", "positive"]),
     ((g + "ipopt", {"tol": 1e-3}), [], 2, [f"{G}.ipopt", "unknown key"]),
-    (("training.data.generate", KeyError), [], 2, [G, "missing", "ett generate"]),
+    (("training.data.generator", KeyError), [], 2, [G, "missing", "ett generate"]),
+    ((g + "kind", "shooting"), [], 2, [f"{G}.kind", "'shooting'", "collocation", "bgoe"]),
+    ((g + "kind", KeyError), [], 2, [f"{G}.kind", "missing", "collocation", "bgoe"]),
     (("dynamics.x", "vx + 0*t"), [], 2, ["dynamics.x", "'vx + 0*t'", "depends on t"]),
     (("definitions.dw1", "(wc1 - w1)/tau*t"), [], 2, ["definitions.dw1", "depends on t"]),
     (None, ["-n", "0"], 2, ["--trajectories", "got 0", "positive"]),
@@ -84,3 +95,19 @@ def test_existing_output_is_kept(tmp_path):
     out.write_bytes(b"keep me")
     assert_bad_input(["generate", case, "-o", out, "-q", "-n", 1], 2, [str(out), "exists", "--force"])
     assert out.read_bytes() == b"keep me"
+
+
+@pytest.mark.parametrize("command", ["generate", "train"])
+def test_the_old_generate_key_names_its_new_name(tmp_path, command):
+    """``training.data.generate`` (before the two generators shared one key) is refused by both
+    commands with the new spelling, before any work."""
+    data = _renamed()
+    if command == "train":  # the closed loop (it has the network to train), with the old block
+        gate = yaml.safe_load((Path(__file__).resolve().parents[1] / "cases" / "drone_racing" / "gate.yaml").read_text())
+        gate["training"]["data"]["generate"] = data["training"]["data"]["generate"]
+        data = gate
+    case = tmp_path / "case.yaml"
+    case.write_text(yaml.safe_dump(data))
+    out = tmp_path / "out.h5"
+    args = ["generate", case, "-o", out, "-q", "-n", 1] if command == "generate" else ["train", case, "-o", out, "-q"]
+    assert_bad_input(args, 2, ["training.data", "'generate' is now 'generator'", "kind: collocation"], outputs=[out])

@@ -190,3 +190,28 @@ def test_ett_train_generates_the_pairs_from_the_case(tmp_path):
     assert r.exit_code == 0, r.output
     with h5py.File(tmp_path / "pairs.h5") as f:
         assert f.attrs["case_sha256"] == stamp
+
+
+def test_ett_generate_runs_the_bgoe_generator_too(tmp_path):
+    """`ett generate` makes the cloning file of either generator kind: here BGOE, with -n
+    overriding the arcs and --seed the seed; the file equals the one the Python API writes
+    with the same overrides (the CLI adds nothing), and the summary counts the pairs."""
+    from cli_harness import run
+
+    p = _train_case(tmp_path)
+    r = run("generate", p, "-o", tmp_path / "cli.h5", "-n", 3, "--seed", 5, "--json", "-q")
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["kind"] == "bgoe" and summary["arcs"] == 3
+    from ettcli._bgoe import BgoeSpec, generate
+    from ettcli._config import validate_model
+
+    case = load_case(p)
+    spec = validate_model(BgoeSpec, case.model.training["data"]["generator"], "g").model_copy(
+        update={"arcs": 3, "seed": 5})
+    generate(case, spec, tmp_path / "api.h5")
+    with h5py.File(tmp_path / "cli.h5") as a, h5py.File(tmp_path / "api.h5") as b:
+        assert summary["pairs"] == len(a["inputs"]) > 0
+        np.testing.assert_array_equal(a["inputs"][:], b["inputs"][:])
+        np.testing.assert_array_equal(a["outputs"][:], b["outputs"][:])
+        assert a.attrs["spec"] == b.attrs["spec"] and json.loads(a.attrs["spec"])["seed"] == 5

@@ -129,7 +129,8 @@ training:
   mode: cloning
   data:
     file: data/optimal.h5
-    generate:                  # ett generate: energy-optimal trajectories to the gate (ettcli/_collocation.py)
+    generator:                 # ett generate: energy-optimal trajectories to the gate (ettcli/_collocation.py)
+      kind: collocation
       method: hermite-simpson
       controls: [u1, u2, u3, u4]
       control_bounds: {u1: [-1, 1], u2: [-1, 1], u3: [-1, 1], u4: [-1, 1]}

@@ -1,0 +1,73 @@
+"""Training-data generators: one case key, ``training.data.generator``, two kinds.
+
+``kind: collocation`` solves the direct (Hermite-Simpson + IPOPT) optimal-control problem from
+sampled initial states (:mod:`ettcli._collocation`); ``kind: bgoe`` integrates Pontryagin's
+state-costate system backwards from sampled final conditions (:mod:`ettcli._bgoe`). Both
+write an HDF5 cloning file (``inputs``, ``outputs``, provenance with the spec that made it).
+``ett generate`` makes the file on request; ``ett train`` (cloning mode) makes it first when
+it is missing, and refuses a file that another spec made (an option is never silently
+ignored).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._errors import InputError
+
+__all__ = ["KINDS", "generator_kind", "ensure_generated", "generate"]
+
+#: the generator kinds and what they are
+KINDS = {"collocation": "direct optimal control (Hermite-Simpson collocation, IPOPT)",
+         "bgoe": "backward generation of optimal examples (Pontryagin)"}
+
+
+def generator_kind(block, where: str) -> str:
+    """The ``kind`` of a ``generator`` block, or an InputError naming the kinds."""
+    kinds = ", ".join(f"'{k}' ({v})" for k, v in KINDS.items())
+    if not isinstance(block, dict):
+        raise InputError(where, f"expected a mapping with a 'kind' ({kinds}), got {block!r}")
+    kind = block.get("kind")
+    if kind is None:
+        raise InputError(f"{where}.kind", f"missing: say which generator makes the data: {kinds}")
+    if kind not in KINDS:
+        raise InputError(f"{where}.kind", f"unknown generator {kind!r}; the kinds are {kinds}")
+    return kind
+
+
+def ensure_generated(case, data, where: str, progress=None) -> None:
+    """``training.data`` (a validated CloningData) with a ``generator``: write ``data.file``
+    if it is missing; if it exists it must have been made by the same spec (else InputError)."""
+    kind = generator_kind(data.generator, f"{where}.generator")
+    if kind == "bgoe":
+        from ._bgoe import ensure_generated as ensure
+    else:
+        from ._collocation import ensure_generated as ensure
+    ensure(case, data, where, progress)
+
+
+def generate(case, block: dict, out: Path, where: str, *, count: int | None = None, seed: int | None = None,
+             force: bool = False, progress=None) -> dict:
+    """Run the generator ``block`` of ``case`` into ``out``; ``count`` overrides its number of
+    trajectories (collocation) or arcs (bgoe), ``seed`` its seed. Returns a summary with
+    ``kind``, ``file``, ``pairs``, ``seconds`` and the kind's own counts."""
+    kind = generator_kind(block, where)
+    if count is not None and count < 1:
+        raise InputError("trajectories", f"got {count}; give a positive number of "
+                                         f"{'arcs' if kind == 'bgoe' else 'trajectories'}")
+    if kind == "bgoe":
+        from ._bgoe import BgoeSpec, generate as run
+        from ._config import validate_model
+
+        spec = validate_model(BgoeSpec, block, where)
+        update = {k: v for k, v in (("arcs", count), ("seed", seed)) if v is not None}
+        spec = spec.model_copy(update=update) if update else spec
+        res = run(case, spec, out, progress=progress, force=force)
+        return {"kind": kind, "file": str(out), **res}
+    from ._collocation import generate as run
+
+    res = run(case, out, trajectories=count, seed=seed, force=force, progress=progress)
+    n = len(res.solutions) + len(res.failures)
+    return {"kind": kind, "file": str(res.path), "requested": n, "solved": len(res.solutions),
+            "failed": len(res.failures), "failure_reasons": sorted({f.reason for f in res.failures}),
+            "seconds": res.seconds, "trajectories_per_second": res.rate}
