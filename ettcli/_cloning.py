@@ -47,10 +47,10 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
     c = case.model
     net = c.networks[spec.network]
     data = spec.data_model(case.at("training"))
-    if data.generator is not None:  # generated pairs (BGOE): made first when the file is missing
-        from ._bgoe import ensure_generated
+    if data.generator is not None:  # generated pairs (BGOE, a sampled target): made first when the file is missing
+        from ._target_data import ensure_generated
 
-        ensure_generated(case, data, case.at("training.data"), progress)
+        ensure_generated(case, data, case.at("training.data"), spec.network, progress)
     X, Y = load_cloning(case.resolve(data.file), data, len(net.inputs), net.outputs, case.at("training.data"))
     lo, hi = X.min(axis=0), X.max(axis=0)
     if net.input_bounds is None:

@@ -370,7 +370,7 @@ class CloningData(Strict):
     inputs: str = "inputs"  # dataset (N, n_inputs)
     outputs: str = "outputs"  # dataset (N, n_outputs)
     generate: Optional[dict[str, Any]] = None  # how 'ett generate' makes the file (validated in _collocation)
-    generator: Optional[dict[str, Any]] = None  # e.g. {kind: bgoe, ...}: makes 'file' if missing (ettcli._bgoe)
+    generator: Optional[dict[str, Any]] = None  # {kind: bgoe | surface_distance | function, ...}: makes 'file' if missing (ettcli._target_data)
 
 
 class TrainingSpec(Strict):
