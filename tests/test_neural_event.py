@@ -181,6 +181,40 @@ def test_validate_and_propagate_run_on_the_neural_event(tmp_path):
     assert "400 reached the event" in r.output
 
 
+
+def test_a_network_in_a_switching_function_the_event_of_a_switched_problem(tmp_path):
+    """Switched problems take their event from a control's switching function: a network there
+    works the same way (expand composes the segments; validate's Monte Carlo switches on the
+    network's zero). The Monte Carlo agrees with the order-3 map to its truncation."""
+    import json
+
+    import yaml
+
+    from cli_harness import run
+    from ettcli._networks import save_weights
+
+    rng = np.random.default_rng(3)
+    save_weights(tmp_path / "h.h5", [(rng.normal(size=(8, 2)), rng.normal(size=8)), (rng.normal(size=(1, 8)), [0.0])])
+    case = {"name": "switched", "state": ["x", "v"], "parameters": {"a": 1.0},
+            "networks": {"h": {"inputs": ["x", "v"], "hidden": [8], "outputs": 1, "activation": "tanh",
+                               "weights": "h.h5"}},
+            "controls": {"u": {"switching_function": "0.5 - x + 0.05*h[0]", "when_positive": "a",
+                               "when_negative": 0.0}},
+            "dynamics": {"x": "v", "v": "u - 0.2*v"}, "initial_state": {"x": 0.0, "v": 0.1},
+            "event": {"switch": "u", "occurrence": 1, "t_max": 10.0},
+            "expansion": {"variables": ["x", "v"], "order": 3},
+            "uncertainty": {"x": {"distribution": "normal", "std": 0.01}, "v": {"distribution": "normal", "std": 0.01}}}
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(case))
+    r = run("expand", p, "-o", tmp_path / "s.ett.h5", "-q")
+    assert r.exit_code == 0, r.output
+    r = run("validate", p, tmp_path / "s.ett.h5", "-n", "200", "--json-file", tmp_path / "v.json", "-q")
+    assert r.exit_code == 0, r.output
+    res = json.loads((tmp_path / "v.json").read_text())
+    assert res["missed"] == 0
+    # measured ~7e-7 at these 2-3 sigma draws of 0.01 (order 3: the truncation ~ s^4 x the jets)
+    assert max(res["max_abs_error"]) < 1e-5
+
 # --------------------------------------------------------------------------- the comet's altitude network
 COMET = CASES / "comet_67p"
 #: the committed altitude network's errors against the mesh (m), as README.md states them: the
@@ -214,26 +248,36 @@ def test_comet_altitude_network_against_the_mesh():
 @pytest.mark.slow
 def test_comet_neural_event_expands_and_meets_its_monte_carlo(tmp_path):
     """`ett expand` on cases/comet_67p/manifold.yaml (mascon gravity, event: the altitude
-    network's zero, descending): the nominal event state is on the network's zero and ~250 m
-    above the mesh (to the fit's error), and the order-2 map matches Monte Carlo samples of the
-    full system to its truncation (samples at the corners of the +-25 m, +-0.1 kg box)."""
+    network's zero, descending), then `ett propagate` and `ett validate -n 800` (the Monte
+    Carlo of the full system, each sample stopped on the network's zero): the nominal event
+    point is on the network's zero (numpy forward pass) and within the fit's level-set error of
+    250 m above the mesh; the order-2 map matches the samples to the README's numbers."""
+    import json
+
+    from cli_harness import run
+    from ettcli import read_ett
     from ettcli._polyhedron import load_mesh
     from ettcli._target_data import signed_distance
 
+    ett, js = tmp_path / "c.ett.h5", tmp_path / "v.json"
+    r = run("expand", COMET / "manifold.yaml", "-o", ett, "-q")
+    assert r.exit_code == 0, r.output
+    m = read_ett(ett)
     case = load_case(COMET / "manifold.yaml")
-    system = build_system(case)
-    m = expand(system)
-    spec, layers = case.model.networks["h"], None
+    spec = case.model.networks["h"]
     layers = load_weights(spec, case.resolve(spec.weights), "h")
     x = m.nominal_outputs[:3]
     assert abs(numpy_forward(spec, layers, x[None])[0, 0]) < 1e-12
     mesh = load_mesh(COMET / "shape" / "vertices.csv", COMET / "shape" / "triangles.csv")
     alt = signed_distance(mesh, x[None])[0]
     assert abs(alt - 250.0) < COMET_FIT["level_max"], alt
-    D = np.array([[sx * 25.0, sy * 25.0, sz * 25.0, sm * 0.1] for sx in (-1, 1) for sy in (-1, 1)
-                  for sz in (-1, 1) for sm in (-1, 1)])
-    out, hit = simulate(system.problem, D)
-    assert hit.all()
-    err = np.abs(m.evaluate(D) - out).max(axis=0)
-    scale = np.abs(m.evaluate(D) - m.nominal_outputs).max(axis=0)  # each output's spread over the box
-    assert np.all(err <= 0.05 * scale + 1e-9), (err, scale)  # an order-2 map over +-25 m: a few % of the spread
+    assert abs(m.nominal_outputs[-1] - 1842.6) < 0.1  # the README's event time
+    r = run("propagate", ett, "-q")
+    assert r.exit_code == 0, r.output
+    r = run("validate", COMET / "manifold.yaml", ett, "-n", "800", "--json-file", js, "-q")
+    assert r.exit_code == 0, r.output
+    res = json.loads(js.read_text())
+    err = dict(zip(m.outputs, res["max_abs_error"]))
+    # README: 8.4 mm in position, 4.9e-6 m/s in velocity, 5.6 ms in time (order 2 over +-25 m)
+    assert max(err["x"], err["y"], err["z"]) < 0.01 and max(err["vx"], err["vy"], err["vz"]) < 1e-5
+    assert err["t"] < 0.01
