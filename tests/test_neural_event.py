@@ -219,7 +219,7 @@ def test_a_network_in_a_switching_function_the_event_of_a_switched_problem(tmp_p
 COMET = CASES / "comet_67p"
 #: the committed altitude network's errors against the mesh (m), as README.md states them: the
 #: output of `python cases/comet_67p/manifold_fit.py` (4000 points, seed 7), rounded up
-COMET_FIT = {"max": 56.0, "rms": 15.0, "level_max": 47.0, "level_rms": 23.5}
+COMET_FIT = {"max": 52.0, "rms": 12.0, "level_max": 46.0, "level_rms": 21.5}
 
 
 def _comet_fit(points, seed=7):
@@ -271,13 +271,14 @@ def test_comet_neural_event_expands_and_meets_its_monte_carlo(tmp_path):
     mesh = load_mesh(COMET / "shape" / "vertices.csv", COMET / "shape" / "triangles.csv")
     alt = signed_distance(mesh, x[None])[0]
     assert abs(alt - 250.0) < COMET_FIT["level_max"], alt
-    assert abs(m.nominal_outputs[-1] - 1842.6) < 0.1  # the README's event time
+    assert abs(m.nominal_outputs[-1] - 1841.7) < 0.1  # the README's event time and place
+    np.testing.assert_allclose(x, [-559.0, -2086.1, 1280.8], atol=0.1)
     r = run("propagate", ett, "-q")
     assert r.exit_code == 0, r.output
     r = run("validate", COMET / "manifold.yaml", ett, "-n", "800", "--json-file", js, "-q")
     assert r.exit_code == 0, r.output
     res = json.loads(js.read_text())
     err = dict(zip(m.outputs, res["max_abs_error"]))
-    # README: 8.4 mm in position, 4.9e-6 m/s in velocity, 5.6 ms in time (order 2 over +-25 m)
-    assert max(err["x"], err["y"], err["z"]) < 0.01 and max(err["vx"], err["vy"], err["vz"]) < 1e-5
-    assert err["t"] < 0.01
+    # README: 12.3 mm in position, 7.2e-6 m/s in velocity, 7.8 ms in time (order 2 over +-25 m)
+    assert max(err["x"], err["y"], err["z"]) < 0.02 and max(err["vx"], err["vy"], err["vz"]) < 1e-5
+    assert err["t"] < 0.02

@@ -10,7 +10,8 @@
 # The network's weights (weights/altitude.h5) come from `ett train cases/comet_67p/manifold.yaml`
 # (the training block below: the pairs are sampled from the mesh first, data/altitude.h5,
 # ~3 minutes; then Adam, ~5 minutes, on 2 shared cores). Its error against the mesh's true
-# distance is in README.md (tests/test_neural_event.py checks it).
+# distance (11.9 m rms, 51.6 m max over the region; 21 m rms at 250 m) is in README.md
+# (cases/comet_67p/manifold_fit.py; tests/test_neural_event.py checks it).
 name: comet_67p_manifold
 description: Lander in 67P's rotating frame with fixed thrust; event where the fitted altitude network crosses 250 m.
 units: {t: s, x: m, y: m, z: m, vx: m/s, vy: m/s, vz: m/s, m: kg}
@@ -35,8 +36,9 @@ networks:
     inputs: [x, y, z]
     hidden: [32, 32]
     outputs: 1
-    activation: tanh
-    input_bounds: [[-1700, 100], [-3100, -1400], [600, 3100]]   # the region of interest (m), see below
+    activation: sin            # SIREN; omega0 = 3, not 30: the distance is smooth on the box's scale
+    omega0: 3                  # (tanh, same training: validation rms 14.7 m instead of 11.6 m)
+    input_bounds: [[-1700, 100], [-3100, -1400], [600, 3100]]   # region of interest (m): the release point, the descent, the site
     weights: weights/altitude.h5
 dynamics:
   x: vx
