@@ -215,6 +215,30 @@ def test_a_network_in_a_switching_function_the_event_of_a_switched_problem(tmp_p
     # measured ~7e-7 at these 2-3 sigma draws of 0.01 (order 3: the truncation ~ s^4 x the jets)
     assert max(res["max_abs_error"]) < 1e-5
 
+
+@pytest.mark.parametrize("edit,words", [
+    (lambda c: c["event"].update(expression="h[1]"), ["networks.h", "h[1] is out of range", "h[0]..h[0]"]),
+    (lambda c: c["event"].update(expression="h"), ["networks", "without an index", "h[0]"]),
+    (lambda c: c["networks"]["h"].update(weights="nope.h5"), ["networks.h.weights", "nope.h5", "not found"]),
+    (lambda c: c["networks"]["h"].pop("weights"), ["networks.h.weights", "missing", "ett train"]),
+])
+def test_bad_networks_in_the_event_are_one_line_errors(tmp_path, edit, words):
+    """A network the event uses is checked like one in the dynamics (exit 2, the YAML path)."""
+    import shutil
+
+    import yaml
+
+    from cli_harness import assert_bad_input
+
+    c = yaml.safe_load(NEURAL.read_text())
+    (tmp_path / "weights").mkdir()
+    shutil.copy(NEURAL.parent / "weights" / "sphere.h5", tmp_path / "weights" / "sphere.h5")
+    c.pop("training")
+    edit(c)
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(c))
+    assert_bad_input(["expand", p, "-o", tmp_path / "o.ett.h5"], 2, words, outputs=[tmp_path / "o.ett.h5"])
+
 # --------------------------------------------------------------------------- the comet's altitude network
 COMET = CASES / "comet_67p"
 #: the committed altitude network's errors against the mesh (m), as README.md states them: the
