@@ -47,10 +47,10 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
     c = case.model
     net = c.networks[spec.network]
     data = spec.data_model(case.at("training"))
-    if data.generator is not None:  # generated pairs (BGOE, collocation): made first when the file is missing
+    if data.generator is not None:  # generated pairs (any generator kind): made first when the file is missing
         from ._generators import ensure_generated
 
-        ensure_generated(case, data, case.at("training.data"), progress)
+        ensure_generated(case, data, case.at("training.data"), progress, network=spec.network)
     X, Y = load_cloning(case.resolve(data.file), data, len(net.inputs), net.outputs, case.at("training.data"))
     lo, hi = X.min(axis=0), X.max(axis=0)
     if net.input_bounds is None:

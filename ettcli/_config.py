@@ -370,8 +370,8 @@ class CloningData(Strict):
     inputs: str = "inputs"  # dataset (N, n_inputs)
     outputs: str = "outputs"  # dataset (N, n_outputs)
     #: how the file is made when it is missing ('ett train') or asked for ('ett generate'):
-    #: {kind: collocation, ...} (direct, ettcli._collocation) or {kind: bgoe, ...} (indirect,
-    #: ettcli._bgoe); validated by the generator of that kind (ettcli._generators)
+    #: {kind: collocation | bgoe | surface_distance | function, ...} (ettcli._generators says
+    #: what each is); validated by the generator of that kind
     generator: Optional[dict[str, Any]] = None
 
     @model_validator(mode="before")

@@ -1,9 +1,12 @@
-"""Training-data generators: one case key, ``training.data.generator``, two kinds.
+"""Training-data generators: one case key, ``training.data.generator``, four kinds.
 
-``kind: collocation`` solves the direct (Hermite-Simpson + IPOPT) optimal-control problem from
-sampled initial states (:mod:`ettcli._collocation`); ``kind: bgoe`` integrates Pontryagin's
-state-costate system backwards from sampled final conditions (:mod:`ettcli._bgoe`). Both
-write an HDF5 cloning file (``inputs``, ``outputs``, provenance with the spec that made it).
+Optimal control, for a G&CNET: ``kind: collocation`` solves the direct (Hermite-Simpson +
+IPOPT) problem from sampled initial states (:mod:`ettcli._collocation`); ``kind: bgoe``
+integrates Pontryagin's state-costate system backwards from sampled final conditions
+(:mod:`ettcli._bgoe`). A known target, for a network that represents a function (a neural
+event manifold): ``kind: surface_distance`` (a closed mesh's signed distance minus an offset)
+and ``kind: function`` (a case expression), sampled over a box (:mod:`ettcli._target_data`).
+Each writes an HDF5 cloning file (``inputs``, ``outputs``, provenance with the spec that made it).
 ``ett generate`` makes the file on request; ``ett train`` (cloning mode) makes it first when
 it is missing, and refuses a file that another spec made (an option is never silently
 ignored).
@@ -19,7 +22,9 @@ __all__ = ["KINDS", "generator_kind", "ensure_generated", "generate"]
 
 #: the generator kinds and what they are
 KINDS = {"collocation": "direct optimal control (Hermite-Simpson collocation, IPOPT)",
-         "bgoe": "backward generation of optimal examples (Pontryagin)"}
+         "bgoe": "backward generation of optimal examples (Pontryagin)",
+         "surface_distance": "a closed mesh's signed distance minus an offset, sampled",
+         "function": "a case expression of the network's inputs, sampled"}
 
 
 def generator_kind(block, where: str) -> str:
@@ -35,23 +40,38 @@ def generator_kind(block, where: str) -> str:
     return kind
 
 
-def ensure_generated(case, data, where: str, progress=None) -> None:
+def ensure_generated(case, data, where: str, progress=None, network: str | None = None) -> None:
     """``training.data`` (a validated CloningData) with a ``generator``: write ``data.file``
-    if it is missing; if it exists it must have been made by the same spec (else InputError)."""
+    if it is missing; if it exists it must have been made by the same spec (else InputError).
+    ``network``: the network being trained (whose inputs a sampled target is drawn over)."""
     kind = generator_kind(data.generator, f"{where}.generator")
     if kind == "bgoe":
         from ._bgoe import ensure_generated as ensure
-    else:
+    elif kind == "collocation":
         from ._collocation import ensure_generated as ensure
+    else:
+        from ._target_data import ensure_generated as sampled
+
+        return sampled(case, data, where, progress, network=network)
     ensure(case, data, where, progress)
 
 
 def generate(case, block: dict, out: Path, where: str, *, count: int | None = None, seed: int | None = None,
-             force: bool = False, progress=None) -> dict:
+             force: bool = False, progress=None, network: str | None = None) -> dict:
     """Run the generator ``block`` of ``case`` into ``out``; ``count`` overrides its number of
-    trajectories (collocation) or arcs (bgoe), ``seed`` its seed. Returns a summary with
-    ``kind``, ``file``, ``pairs``, ``seconds`` and the kind's own counts."""
+    trajectories (collocation), arcs (bgoe) or points (sampled targets), ``seed`` its seed.
+    Returns a summary with ``kind``, ``file``, ``seconds`` and the kind's own counts."""
     kind = generator_kind(block, where)
+    if kind in ("surface_distance", "function"):
+        from ._target_data import generate as run, sampled_spec
+
+        if count is not None and count < 1:
+            raise InputError("trajectories", f"got {count}; give a positive number of points")
+        spec = sampled_spec(block, where)
+        update = {k: v for k, v in (("points", count), ("seed", seed)) if v is not None}
+        spec = spec.model_copy(update=update) if update else spec
+        res = run(case, spec, out, network=network, where=where, progress=progress, force=force)
+        return {"kind": kind, "file": str(out), **res}
     if count is not None and count < 1:
         raise InputError("trajectories", f"got {count}; give a positive number of "
                                          f"{'arcs' if kind == 'bgoe' else 'trajectories'}")

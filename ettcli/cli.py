@@ -632,14 +632,14 @@ def generate(
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="HDF5 file to write (default: the case's "
                                                                        "training.data.file)."),
     trajectories: Optional[int] = typer.Option(None, "--trajectories", "-n",
-                                               help="Override the generator's trajectories (kind: collocation) or "
-                                                    "arcs (kind: bgoe)."),
+                                               help="Override the generator's trajectories (kind: collocation), "
+                                                    "arcs (bgoe) or points (surface_distance, function)."),
     seed: Optional[int] = SEED,
     force: bool = FORCE,
     json_out: bool = JSON,
     quiet: bool = QUIET,
 ):
-    """Generate optimal-control cloning data for 'ett train': collocation (IPOPT) or BGOE (Pontryagin)."""
+    """Generate cloning data for 'ett train': optimal control (collocation, BGOE) or a sampled target."""
     reporter = _setup(quiet)
     from ._case import load_case
     from ._config import CloningData, validate_model
@@ -662,10 +662,14 @@ def generate(
 
         collocation_spec(case)
         load_casadi(where)
-    else:
+    elif kind == "bgoe":
         from ._bgoe import BgoeSpec, build_problem
 
         build_problem(case, validate_model(BgoeSpec, block, where), where)
+    else:
+        from ._target_data import sampled_spec
+
+        sampled_spec(block, where)
     if trajectories is not None and trajectories < 1:
         raise InputError("trajectories", f"got {trajectories}; give a positive number")
     if output is None:
@@ -673,8 +677,11 @@ def generate(
     from ._atomic import declare
 
     out = declare(output, force, "--output")  # checked before the work starts
-    r = run(case, block, out, where, count=trajectories, seed=seed, force=force, progress=reporter)
-    if kind == "collocation":
+    r = run(case, block, out, where, count=trajectories, seed=seed, force=force, progress=reporter,
+            network=training.get("network"))
+    if kind in ("surface_distance", "function"):
+        text = (f"{r['pairs']} points of the target ({r['drawn']} drawn) in {r['seconds']:.1f} s; wrote {r['file']}")
+    elif kind == "collocation":
         text = (f"solved {r['solved']} of {r['requested']} problems ({r['failed']} failed and dropped) in "
                 f"{r['seconds']:.1f} s ({r['trajectories_per_second']:.2f} per second); wrote {r['file']}")
     else:
