@@ -221,10 +221,25 @@ class DirectionalIntegrator:
     batch: int
     formulate_seconds: float = 0.0
     compile_seconds: float = 0.0
+    #: "taylor": the state holds the normalised jets (1/j!) d^j x/ds^j (:mod:`ettcli._taylor_jets`);
+    #: "variational": heyoka's var_ode_sys, the raw derivatives d^j x/ds^j
+    formulation: str = "variational"
+
+    def jet_factor(self, j: int) -> float:
+        """What turns the order-``j`` block of the state into the normalised jet."""
+        return 1.0 if self.formulation == "taylor" else 1.0 / math.factorial(j)
 
 
 def directional_integrator(system: System, names: list[str], order: int, cache: IntegratorCache,
-                           options_key: tuple, kwargs: dict) -> tuple[DirectionalIntegrator, str]:
+                           options_key: tuple, kwargs: dict,
+                           formulation: str = "auto") -> tuple[DirectionalIntegrator, str]:
+    """The batch integrator of the jets along a direction, cached by structure.
+
+    ``formulation``: ``taylor`` (truncated Taylor arithmetic in ``s``, :mod:`ettcli._taylor_jets`),
+    ``variational`` (heyoka's ``var_ode_sys`` in ``s``), or ``auto``: taylor when every operation
+    of the right-hand side is supported, else variational (a function of the structure alone,
+    so it is part of the cache key's inputs, not of the key).
+    """
     import heyoka as hy
 
     npar = len(system.par_values)
@@ -232,21 +247,36 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     s_index = npar
     w_index = {p: npar + 1 + i for i, p in enumerate(par_names)}
     batch = int(hy.recommended_simd_size())
-    key = system.structure_key("directional", names, order, batch, options_key)
+    key = system.structure_key("directional-v2", formulation, names, order, batch, options_key)
 
     def build():
         t = time.perf_counter()
-        s = hy.par[s_index]
-        subs = {hy.par[system.par_names.index(p)]: hy.par[system.par_names.index(p)] + s * hy.par[w_index[p]]
-                for p in par_names}
-        ode = [(x, hy.subs(f, subs) if subs else f) for x, f in system.ode]
-        vsys = hy.var_ode_sys(ode, [s], order=order)
+        ode, used = None, "variational"
+        if formulation in ("auto", "taylor"):
+            from ._taylor_jets import Unsupported, decomposition, taylor_jet_ode
+
+            try:
+                ode = taylor_jet_ode(system, decomposition(system, kwargs), order,
+                                     {system.par_names.index(p): w_index[p] for p in par_names})
+                used = "taylor"
+            except Unsupported:
+                if formulation == "taylor":
+                    raise
+        if ode is None:
+            s = hy.par[s_index]
+            subs = {hy.par[system.par_names.index(p)]: hy.par[system.par_names.index(p)] + s * hy.par[w_index[p]]
+                    for p in par_names}
+            ode = hy.var_ode_sys([(x, hy.subs(f, subs) if subs else f) for x, f in system.ode], [s], order=order)
         t1 = time.perf_counter()
-        ta = hy.taylor_adaptive_batch(vsys, np.zeros((system.n_states, batch)), **kwargs)
-        slices = [ta.get_vslice(order=j) for j in range(order + 1)]
-        return DirectionalIntegrator(ta=ta, n_orig=system.n_states, order=order, names=list(names),
+        ta = hy.taylor_adaptive_batch(ode, np.zeros((system.n_states * (1 if used == "variational" else order + 1),
+                                                     batch)), **kwargs)
+        n = system.n_states
+        slices = ([ta.get_vslice(order=j) for j in range(order + 1)] if used == "variational"
+                  else [slice(j * n, (j + 1) * n) for j in range(order + 1)])
+        return DirectionalIntegrator(ta=ta, n_orig=n, order=order, names=list(names),
                                      s_index=s_index, w_index=w_index, slices=slices, batch=batch,
-                                     formulate_seconds=t1 - t, compile_seconds=time.perf_counter() - t1)
+                                     formulate_seconds=t1 - t, compile_seconds=time.perf_counter() - t1,
+                                     formulation=used)
 
     return cache.get(key, build)
 
@@ -382,14 +412,14 @@ class DirectionalFlow:
     def _pure(self) -> np.ndarray:
         """``|c_{r, j e_i}|`` of the states at the current time, ``(n, m, k)``, from the pilot's axes."""
         tc = self._tc_pilot
-        return np.stack([np.abs(tc[self.di.slices[j], 0, : self.m]) / math.factorial(j)
+        return np.stack([np.abs(tc[self.di.slices[j], 0, : self.m]) * self.di.jet_factor(j)
                          for j in range(1, self.k + 1)], axis=2)
 
     def finite(self) -> bool:
         return bool(np.all(np.isfinite(self._tc)) and np.all(np.isfinite(self._tc_pilot)))
 
     def _jets(self, tc: np.ndarray, power: int, top: int) -> np.ndarray:
-        return np.stack([tc[self.di.slices[j], power, :].T / math.factorial(j) for j in range(top + 1)])
+        return np.stack([tc[self.di.slices[j], power, :].T * self.di.jet_factor(j) for j in range(top + 1)])
 
     def state_polys(self) -> np.ndarray:
         """States as polynomials in ``d`` over ``basis(m, k)``."""

@@ -1,0 +1,336 @@
+"""The directional jets' ODE by truncated Taylor arithmetic in the curve variable ``s``.
+
+Along one direction the flow ``x(t; s) = sum_j x_j(t) s^j`` (``x_j`` the *normalised* jet,
+``(1/j!) d^j x / ds^j`` at ``s = 0``) obeys ``x_j' = [f(x(t; s), p + s w)]_j``: the order-``j``
+Taylor coefficient in ``s`` of the right-hand side evaluated on truncated power series. heyoka's
+``var_ode_sys`` gets the same equations by differentiating ``f`` ``k`` times symbolically, and
+its expressions grow faster than ``k^2`` per elementary function (each differentiation
+multiplies the terms of a composite function: ``d^k sin(z(s))`` has as many terms as ``k`` has
+partitions). Here every elementary function costs what its Taylor recurrence costs: a sum or a
+product by a parameter ``k + 1`` nodes, a product of two series, ``sin``/``cos``, ``tanh``,
+``exp``, a quotient ``O(k^2 / 2)``: the same rules heyoka applies in time (Jorba & Zou 2005,
+*A software package for the numerical integration of ODEs by means of high-order Taylor
+methods*, Exp. Math. 14; Griewank & Walther, *Evaluating derivatives*, ch. 13).
+
+The right-hand side's expression graph is read from heyoka's own Taylor decomposition of the
+plain system (``taylor_adaptive(...).decomposition``, built at ``opt_level=0``): a list of
+elementary operations on earlier entries (``u_i``), parameters (``p_i``), time and constants,
+printed with 17 significant digits (round-trip exact) and parsed here with :mod:`ast`, never
+evaluated. An operation outside the supported set (below) raises :class:`Unsupported`, and the
+caller falls back to ``var_ode_sys``: the formulation is a function of the structure alone.
+
+Supported: ``+ - * /`` (and heyoka's ``sub``, ``div``), unary ``-``, powers with a constant
+exponent (small positive integers as products, others by the power recurrence), ``sin``,
+``cos`` (heyoka's ``combined_sin``/``combined_cos``), ``tanh``, ``exp``, ``log``, ``sigmoid``.
+"""
+
+from __future__ import annotations
+
+import ast
+
+import numpy as np
+
+__all__ = ["Unsupported", "taylor_jet_ode"]
+
+
+class Unsupported(Exception):
+    """The right-hand side uses an operation this formulation does not implement."""
+
+
+def _sum(terms):
+    import heyoka as hy
+
+    terms = [t for t in terms if t is not None]
+    if not terms:
+        return None
+    return terms[0] if len(terms) == 1 else hy.sum(terms)
+
+
+class _Series:
+    """A truncated power series in ``s``: ``c[j]`` heyoka expressions, None for an exact zero."""
+
+    __slots__ = ("c",)
+
+    def __init__(self, c):
+        self.c = c
+
+    @property
+    def const(self) -> bool:
+        return all(x is None for x in self.c[1:])
+
+
+class _Lifter:
+    def __init__(self, k: int):
+        import heyoka as hy
+
+        self.hy = hy
+        self.k = k
+        self._sincos: dict[int, tuple] = {}
+
+    def const(self, e) -> _Series:
+        return _Series([e] + [None] * self.k)
+
+    def add(self, args, signs) -> _Series:
+        out = []
+        for j in range(self.k + 1):
+            terms = []
+            for a, sg in zip(args, signs):
+                x = a.c[j]
+                if x is not None:
+                    terms.append(x if sg > 0 else -x)
+            out.append(_sum(terms))
+        if out[0] is None:
+            out[0] = self.hy.expression(0.0)
+        return _Series(out)
+
+    def scale(self, a: _Series, e) -> _Series:
+        return _Series([None if x is None else e * x for x in a.c])
+
+    def mul(self, a: _Series, b: _Series) -> _Series:
+        if a.const:
+            return self.scale(b, a.c[0])
+        if b.const:
+            return self.scale(a, b.c[0])
+        return _Series([_sum(a.c[i] * b.c[j - i] for i in range(j + 1)
+                             if a.c[i] is not None and b.c[j - i] is not None) for j in range(self.k + 1)])
+
+    def div(self, a: _Series, b: _Series) -> _Series:
+        if b.const:
+            return _Series([None if x is None else x / b.c[0] for x in a.c])
+        q = [None] * (self.k + 1)
+        for j in range(self.k + 1):
+            conv = _sum(b.c[i] * q[j - i] for i in range(1, j + 1) if b.c[i] is not None and q[j - i] is not None)
+            num = a.c[j] if conv is None else (conv * -1.0 if a.c[j] is None else a.c[j] - conv)
+            q[j] = None if num is None else num / b.c[0]
+        return _Series(q)
+
+    def _weighted(self, a: _Series) -> list:
+        """``i a_i`` (the series of ``s a'(s)``), shared by every recurrence on ``a``."""
+        return [None] + [None if a.c[i] is None else float(i) * a.c[i] for i in range(1, self.k + 1)]
+
+    def _recur(self, ia: list, d: list, j: int):
+        """``(1/j) sum_{i=1..j} i a_i d_{j-i}``: the coefficient ``j`` of ``y`` with ``y' = d a'``."""
+        t = _sum(ia[i] * d[j - i] for i in range(1, j + 1) if ia[i] is not None and d[j - i] is not None)
+        return None if t is None else (t if j == 1 else t * (1.0 / j))
+
+    def sincos(self, key: int, a: _Series) -> tuple:
+        if key in self._sincos:
+            return self._sincos[key]
+        hy = self.hy
+        s = [hy.sin(a.c[0])] + [None] * self.k
+        c = [hy.cos(a.c[0])] + [None] * self.k
+        if not a.const:
+            ia = self._weighted(a)
+            for j in range(1, self.k + 1):
+                s[j] = self._recur(ia, c, j)
+                cj = self._recur(ia, s, j)
+                c[j] = None if cj is None else -cj
+        self._sincos[key] = (_Series(s), _Series(c))
+        return self._sincos[key]
+
+    def tanh(self, a: _Series) -> _Series:
+        t = [self.hy.tanh(a.c[0])] + [None] * self.k
+        if a.const:
+            return _Series(t)
+        d = [1.0 - t[0] * t[0]] + [None] * self.k  # 1 - tanh^2
+        ia = self._weighted(a)
+        for j in range(1, self.k + 1):
+            t[j] = self._recur(ia, d, j)
+            sq = _sum(t[i] * t[j - i] for i in range(j + 1) if t[i] is not None and t[j - i] is not None)
+            d[j] = None if sq is None else -sq
+        return _Series(t)
+
+    def sigmoid(self, a: _Series) -> _Series:
+        g = [self.hy.sigmoid(a.c[0])] + [None] * self.k
+        if a.const:
+            return _Series(g)
+        d = [g[0] * (1.0 - g[0])] + [None] * self.k  # sigma - sigma^2
+        ia = self._weighted(a)
+        for j in range(1, self.k + 1):
+            g[j] = self._recur(ia, d, j)
+            sq = _sum(g[i] * g[j - i] for i in range(j + 1) if g[i] is not None and g[j - i] is not None)
+            d[j] = g[j] if sq is None else (sq * -1.0 if g[j] is None else g[j] - sq)
+        return _Series(g)
+
+    def exp(self, a: _Series) -> _Series:
+        e = [self.hy.exp(a.c[0])] + [None] * self.k
+        if not a.const:
+            ia = self._weighted(a)
+            for j in range(1, self.k + 1):
+                e[j] = self._recur(ia, e, j)
+        return _Series(e)
+
+    def log(self, a: _Series) -> _Series:
+        l = [self.hy.log(a.c[0])] + [None] * self.k  # noqa: E741
+        if a.const:
+            return _Series(l)
+        for j in range(1, self.k + 1):
+            conv = _sum(float(i) * l[i] * a.c[j - i] for i in range(1, j) if l[i] is not None and a.c[j - i] is not None)
+            num = a.c[j] if conv is None else (conv * (-1.0 / j) if a.c[j] is None else a.c[j] - conv * (1.0 / j))
+            l[j] = None if num is None else num / a.c[0]
+        return _Series(l)
+
+    def power(self, a: _Series, p: float) -> _Series:
+        if a.const:
+            return self.const(a.c[0] ** p)
+        if p == 0.0:
+            return self.const(self.hy.expression(1.0))
+        if float(p).is_integer() and 1 <= p <= 4:  # products: no division by a_0 (x**2 at x = 0 is fine)
+            r = a
+            for _ in range(int(p) - 1):
+                r = self.mul(r, a)
+            return r
+        if p == -1.0:
+            return self.div(self.const(self.hy.expression(1.0)), a)
+        out = [a.c[0] ** p] + [None] * self.k
+        for j in range(1, self.k + 1):
+            t = _sum((((p + 1.0) * i - j) / j) * a.c[i] * out[j - i] for i in range(1, j + 1)
+                     if a.c[i] is not None and out[j - i] is not None)
+            out[j] = None if t is None else t / a.c[0]
+        return _Series(out)
+
+
+def _number(node) -> float | None:
+    if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
+        return float(node.value)
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        v = _number(node.operand)
+        return None if v is None else -v
+    return None
+
+
+def taylor_jet_ode(system, decomposition, order: int, par_series: dict[int, int]) -> list[tuple]:
+    """The jets' ODE ``[(x_{i,j}, [f_i]_j)]`` ordered by order ``j``, then state ``i``.
+
+    ``decomposition``: heyoka's Taylor decomposition of ``system.ode`` (``ta.decomposition``);
+    ``par_series``: ``{parameter index: index of its direction component}`` for the expanded
+    parameters (the dynamics see ``p + s w``). Order-0 variables are the system's own; order
+    ``j >= 1`` of state ``i`` is a new variable. Raises :class:`Unsupported` for an operation
+    outside the supported set.
+    """
+    import heyoka as hy
+
+    n, k = system.n_states, order
+    dec = [str(e) for e, _ in decomposition]
+    names = [str(v) for v in system.state_vars]
+    if len(dec) < 2 * n or dec[:n] != names:
+        raise Unsupported("unexpected decomposition layout")
+    jet_names = [f"ett_jet{j}_{i}" for j in range(1, k + 1) for i in range(n)]
+    if set(jet_names) & set(names):
+        raise Unsupported("state names collide with the jet variables")
+    jet_vars = hy.make_vars(*jet_names) if jet_names else []
+    if not isinstance(jet_vars, list):
+        jet_vars = [jet_vars]
+    L = _Lifter(k)
+    trees = [None] * n + [ast.parse(s, mode="eval").body for s in dec[n:]]
+    # entries reachable from the outputs (the last n): heyoka's hidden dependencies are not
+    refs: list[set] = [set() for _ in dec]
+    for idx in range(n, len(dec)):
+        for node in ast.walk(trees[idx]):
+            if isinstance(node, ast.Name) and node.id.startswith("u_"):
+                refs[idx].add(int(node.id[2:]))
+    need = [False] * len(dec)
+    for idx in range(len(dec) - n, len(dec)):
+        need[idx] = True
+    for idx in range(len(dec) - 1, n - 1, -1):
+        if need[idx]:
+            for r in refs[idx]:
+                if r >= idx:
+                    raise Unsupported("decomposition not in topological order")
+                need[r] = True
+    values: list = [None] * len(dec)
+    for i in range(n):
+        values[i] = _Series([system.state_vars[i]] + [jet_vars[(j - 1) * n + i] for j in range(1, k + 1)])
+    pars: dict[int, _Series] = {}
+
+    def par(i: int) -> _Series:
+        if i not in pars:
+            pars[i] = _Series([hy.par[i], hy.par[par_series[i]]] + [None] * (k - 1)) if i in par_series and k >= 1 \
+                else L.const(hy.par[i])
+        return pars[i]
+
+    def go(node, idx: int) -> _Series:
+        v = _number(node)
+        if v is not None:
+            return L.const(hy.expression(v))
+        if isinstance(node, ast.Name):
+            nm = node.id
+            if nm.startswith("u_") and nm[2:].isdigit():
+                return values[int(nm[2:])]
+            if nm.startswith("p") and nm[1:].isdigit():
+                return par(int(nm[1:]))
+            if nm == "t":
+                return L.const(hy.time)
+            raise Unsupported(f"name {nm!r}")
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+            a = go(node.operand, idx)
+            return _Series([None if x is None else -x for x in a.c])
+        if isinstance(node, ast.BinOp):
+            if isinstance(node.op, (ast.Add, ast.Sub)):
+                terms, signs = [], []
+
+                def flat(nd, sg):
+                    if isinstance(nd, ast.BinOp) and isinstance(nd.op, (ast.Add, ast.Sub)):
+                        flat(nd.left, sg)
+                        flat(nd.right, sg if isinstance(nd.op, ast.Add) else -sg)
+                    else:
+                        terms.append(go(nd, idx))
+                        signs.append(sg)
+
+                flat(node, 1)
+                return L.add(terms, signs)
+            if isinstance(node.op, ast.Mult):
+                return L.mul(go(node.left, idx), go(node.right, idx))
+            if isinstance(node.op, ast.Div):
+                return L.div(go(node.left, idx), go(node.right, idx))
+            if isinstance(node.op, ast.Pow):
+                p = _number(node.right)
+                if p is None:
+                    raise Unsupported("a power with a non-constant exponent")
+                return L.power(go(node.left, idx), p)
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.keywords:
+            f, args = node.func.id, node.args
+            if f == "sub" and len(args) == 2:
+                return L.add([go(args[0], idx), go(args[1], idx)], [1, -1])
+            if f == "div" and len(args) == 2:
+                return L.div(go(args[0], idx), go(args[1], idx))
+            if len(args) == 1:
+                a = go(args[0], idx)
+                if f in ("combined_sin", "sin", "combined_cos", "cos"):
+                    arg = args[0]
+                    key = int(arg.id[2:]) if isinstance(arg, ast.Name) and arg.id.startswith("u_") else -1 - idx
+                    sc = L.sincos(key, a)
+                    return sc[0] if f.endswith("sin") else sc[1]
+                if f == "tanh":
+                    return L.tanh(a)
+                if f == "exp":
+                    return L.exp(a)
+                if f == "log":
+                    return L.log(a)
+                if f == "sigmoid":
+                    return L.sigmoid(a)
+            raise Unsupported(f"function {f!r}")
+        raise Unsupported(f"operation {ast.dump(node)[:60]}")
+
+    for idx in range(n, len(dec)):
+        if need[idx]:
+            values[idx] = go(trees[idx], idx)
+    outs = values[len(dec) - n:]
+    zero = hy.expression(0.0)
+    ode = []
+    for j in range(k + 1):
+        for i in range(n):
+            var = system.state_vars[i] if j == 0 else jet_vars[(j - 1) * n + i]
+            rhs = outs[i].c[j]
+            ode.append((var, zero if rhs is None else rhs))
+    return ode
+
+
+def decomposition(system, kwargs: dict):
+    """heyoka's Taylor decomposition of the plain system (built at ``opt_level=0``: only the
+    decomposition is used, so the JIT need not optimise)."""
+    import heyoka as hy
+
+    kw = {key: v for key, v in kwargs.items() if key in ("compact_mode", "tol")}
+    ta = hy.taylor_adaptive(system.ode, np.zeros(system.n_states), opt_level=0, **kw)
+    return ta.decomposition
