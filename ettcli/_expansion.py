@@ -416,3 +416,4 @@ def _recovery_attrs(flow, attrs: dict) -> None:
         attrs["direction_scales"] = [float(v) for v in flow.scales]
         attrs["recovery_check"] = float(flow.recovery_check)
         attrs["recover_seconds"] = float(flow.recover_seconds)
+        attrs["jet_formulation"] = flow.di.formulation
