@@ -12,7 +12,8 @@ fresh child process run in turn (never two at once):
 * ``mv``       ett's multivariate engine, empty cache: the accuracy reference (``--no-mv``
                skips it).
 
-Per run: wall time of the child process, its peak memory (``ru_maxrss`` of that child from
+Per run: wall time of the child process, its CPU time (user + system, all its threads:
+on a loaded machine the steadier measure), its peak memory (``ru_maxrss`` of that child from
 ``os.wait4``) and the time split: ``imports`` (heyoka and ett), ``system`` (case and
 symbolic system), ``formulate`` / ``compile`` (a cold build), ``load`` (the cached build),
 ``event`` (nominal event), ``integrate``, ``recover`` (directional recovery and its
@@ -46,6 +47,7 @@ CASE = ROOT / "cases" / "siren_lander3d" / "case.yaml"
 EXPAND = ROOT / "bench" / "expand.py"
 VARIABLES = ["x", "y", "vx", "vy", "z", "vz", "kp", "kd"]
 RESULTS = ROOT / "bench" / "results" / "expand_scaling.md"
+LOAD = os.getloadavg()  # at the start of the run (the table reports it)
 CHILD_VARIANT = {"dace": "dace", "cold": "ett-cold", "warm": "ett-warm", "mv": "ett-mv-cold"}
 
 
@@ -89,6 +91,7 @@ def spawn(variant: str, m: int, k: int, cache: str, out: str, budget: float) -> 
     res = json.loads(next(ln for ln in stdout.splitlines() if ln.startswith("BENCH "))[6:])
     res["process_wall"] = wall
     res["maxrss_mb"] = ru.ru_maxrss / 1024.0  # Linux: KiB
+    res["cpu"] = ru.ru_utime + ru.ru_stime  # the child's CPU time, all its threads
     return res
 
 
@@ -168,7 +171,8 @@ def _write(path: str, text: str) -> None:
     os.replace(tmp, path)
 
 
-HEADER = ("| m | k | DA | ett cold | cold/DA | ett warm | warm/DA | ett peak | DA peak | cold split: formulate / "
+HEADER = ("| m | k | DA | ett cold | cold/DA | ett warm | warm/DA | CPU: DA / cold / warm | cold/DA CPU | ett peak | "
+          "DA peak | cold split: formulate / "
           "compile / integrate / recover / invert / imports | warm split: load / integrate / imports | "
           "vs multivariate | vs DA |")
 
@@ -198,8 +202,10 @@ def _row(m, k, res, maps) -> str:
     ref = maps.get("mv")
     vs_mv = "; ".join(f"{v} {d:.0e}" for v in ("cold",) if (d := _diff(maps.get(v), ref)) is not None) or "-"
     vs_da = f"{d:.0e}" if (d := _diff(maps.get("cold"), maps.get("dace"))) is not None else "-"
+    cpu = " / ".join(f"{r['cpu']:.1f}" if ok(r) else "-" for r in (da, cold, warm))
+    cpu_ratio = f"{cold['cpu'] / da['cpu']:.2f}" if ok(cold) and ok(da) else "-"
     return (f"| {m} | {k} | {_cell(da)} | {_cell(cold)} | {ratio(cold)} | {_cell(warm)} | {ratio(warm)} | "
-            f"{peak(cold)} | {peak(da)} | {split} | {wsplit} | {vs_mv} | {vs_da} |")
+            f"{cpu} s | {cpu_ratio} | {peak(cold)} | {peak(da)} | {split} | {wsplit} | {vs_mv} | {vs_da} |")
 
 
 def _table(rows, args, total, partial: bool = False) -> str:
@@ -207,11 +213,13 @@ def _table(rows, args, total, partial: bool = False) -> str:
     lines += [_row(m, k, res, maps) for m, k, res, maps in rows]
     lines.append("")
     lines.append(f"siren_lander3d, variables the first m of {', '.join(VARIABLES)}; each run a fresh process, in turn; "
-                 f"times are process wall times, ratios against DA (daceypy RK78, tol 1e-13) in this same run; "
+                 f"times are process wall times (CPU: user + system time of the child, all threads), ratios against DA (daceypy RK78, tol 1e-13) in this same run; "
                  f"peak = ru_maxrss of the child; budget {args.budget:.0f} s per run ('> budget': stopped, 'skipped': "
                  f"a smaller point was over it); 'vs multivariate' / 'vs DA' = max |c - c_ref| / max |c_ref| of "
                  f"ett cold's map. {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
                  f"Python {platform.python_version()}; benchmark took {total / 60:.0f} min.")
+    lines.append(f"Load average (1 min) of the machine: {LOAD[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at "
+                 f"the end of this table.")
     if args.note:
         lines.append(args.note)
     if partial:

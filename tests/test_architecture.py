@@ -20,7 +20,7 @@ MODULES = sorted(p.stem for p in PKG.glob("*.py"))
 
 #: the engine: modules that take plain objects and must not reach the case loader, the CLI or YAML
 ENGINE = ["_atomic", "_cache", "_distributions", "_errors", "_ettmap", "_event_function", "_expansion",
-          "_expansion_rescaled", "_expr", "_integrators", "_jets", "_map_inversion", "_moments", "_montecarlo",
+          "_expansion_rescaled", "_expr", "_integrators", "_jets", "_taylor_jets", "_map_inversion", "_moments", "_montecarlo",
           "_networks", "_options", "_polynomial", "_problem", "_progress", "_segments", "_sensitivities",
           "_statistics", "_system", "_trust", "_version"]
 #: what the engine must not import, directly or through another module
