@@ -391,8 +391,7 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         attrs["event_residual"] = float(g0)
     with stage("invert", "inverting the event map"):
         dt = event_time_polynomial(ev.where, G, m, k, t_event)
-        subs = np.vstack([small.identity(), dt[None, :]])
-        Xe = big.compose(X, subs, small)
+        Xe = big.compose_last(X, dt, small)  # X(d, dt(d))
         tpoly = dt.copy()
         tpoly[0] = t_event
         coeffs = _outputs_from(system, outputs, Xe, tpoly)

@@ -81,7 +81,9 @@ def solve_implicit(F: np.ndarray, n_known: int, order: int, *, max_condition: fl
     y = np.zeros((r, small.n_terms))
     for _ in range(order):
         subs[m:] = y
-        y = -A_y_inv @ (lin + big.compose(N, subs, small))
+        # one unknown (an event time): Horner in it, the same polynomial at a fraction of the cost
+        comp = big.compose_last(N, y[0], small) if r == 1 else big.compose(N, subs, small)
+        y = -A_y_inv @ (lin + comp)
     return y
 
 

@@ -70,6 +70,7 @@ class Basis:
             [math.prod(math.factorial(int(a)) for a in row) for row in self.exponents], dtype=np.float64
         )
         self._mul_tables = None
+        self._last_split: dict = {}
 
     def __repr__(self) -> str:
         return f"Basis(nvars={self.nvars}, order={self.order}, n_terms={self.n_terms})"
@@ -164,6 +165,36 @@ class Basis:
             raise ValueError("compose: the inner polynomials must have no constant term")
         mono = self.monomials_of(subs, target)
         return np.asarray(coeffs, dtype=np.float64) @ mono
+
+    def compose_last(self, coeffs: np.ndarray, y: np.ndarray, target: "Basis") -> np.ndarray:
+        """``P(e, y(e))``: ``P`` over this basis (``m + 1`` variables), its first ``m`` variables
+        kept and the last replaced by ``y`` (over ``target`` = ``basis(m, order)``, no constant term).
+
+        What :meth:`compose` gives with ``subs = [identity; y]``, by Horner's rule in the last
+        variable, ``P = sum_j P_j(e) t^j = P_0 + y (P_1 + y (P_2 + ...))``: ``order`` truncated
+        products instead of every monomial of this basis (at m = 4, order 8: 8 products of 495
+        terms instead of 1,287 monomials). Truncation commutes with products, and ``y`` has no
+        constant term, so it is exact.
+        """
+        y = np.asarray(y, dtype=np.float64)
+        if target.nvars + 1 != self.nvars or target.order != self.order or y.shape != (target.n_terms,):
+            raise ValueError("compose_last: needs basis(m + 1, k), y over basis(m, k)")
+        if y[0] != 0.0:
+            raise ValueError("compose: the inner polynomials must have no constant term")
+        parts = self._last_split.get((target.nvars, target.order))
+        if parts is None:
+            last = self.exponents[:, -1]
+            parts = [(np.flatnonzero(last == j), target.index(self.exponents[last == j, :-1]))
+                     for j in range(self.order + 1)]
+            self._last_split[(target.nvars, target.order)] = parts
+        coeffs = np.asarray(coeffs, dtype=np.float64)
+        out = None
+        for j in range(self.order, -1, -1):
+            src, dst = parts[j]
+            pj = np.zeros(coeffs.shape[:-1] + (target.n_terms,))
+            pj[..., dst] = coeffs[..., src]
+            out = pj if out is None else target.mul(out, y) + pj
+        return out
 
     def truncate_to(self, coeffs: np.ndarray, target: "Basis") -> np.ndarray:
         """Re-express ``coeffs`` on ``target`` (same nvars), dropping degrees above its order."""

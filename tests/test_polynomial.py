@@ -98,3 +98,23 @@ def test_truncate_to_drops_high_orders():
     t = b4.truncate_to(c, b2)
     assert t.shape == (b2.n_terms,)
     assert (t == c[: b2.n_terms]).all()  # graded order: the low orders come first
+
+
+@pytest.mark.parametrize("m, k", [(1, 3), (3, 4), (4, 6)])
+def test_compose_last_equals_compose_with_identity_and_y(m, k):
+    """Horner in the last variable gives the general composition's polynomial, and both agree
+    with evaluating P(e, y(e)) directly at small e (truncation error ~|e|^(k+1))."""
+    rng = np.random.default_rng(m * 10 + k)
+    big, small = basis(m + 1, k), basis(m, k)
+    P = rng.normal(size=(3, big.n_terms))
+    y = rng.normal(size=small.n_terms)
+    y[0] = 0.0
+    fast = big.compose_last(P, y, small)
+    slow = big.compose(P, np.vstack([small.identity(), y[None, :]]), small)
+    # the same sums in another order: rounding, measured <= 5e-16 relative
+    assert np.abs(fast - slow).max() < 1e-13 * np.abs(slow).max()
+    e = rng.normal(size=(5, m)) * 1e-3
+    direct = big.evaluate(P, np.hstack([e, small.evaluate(y[None, :], e)]))
+    assert np.abs(small.evaluate(fast, e) - direct).max() < 1e-10  # the dropped degrees > k: measured 3e-12 at k = 3, 1e-15 at k = 6
+    with pytest.raises(ValueError):
+        big.compose_last(P, np.r_[1.0, y[1:]], small)  # a constant term would mix orders
