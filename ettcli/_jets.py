@@ -19,6 +19,17 @@ state ``x0 + s * v_x``. Directions run in heyoka's batch mode, SIMD-width at a t
 coefficients at the final instant give the ``(d, dt)`` polynomials exactly as in the
 multivariate formulation.
 
+The jets' equations
+-------------------
+By default (``formulation="auto"``) the jets' ODE is written by truncated Taylor arithmetic in
+``s`` (:mod:`ettcli._taylor_jets`: every elementary function costs its power-series
+recurrence, ``O(k^2)`` nodes, and the state holds the normalised jets ``(1/j!) d^j x/ds^j``);
+a right-hand side with an operation that module does not implement falls back to heyoka's
+``var_ode_sys`` in ``s`` (the raw derivatives). Both give the same map to rounding
+(``tests/test_taylor_jets.py``); on the 2,500-parameter SIREN closed loop at k = 6 the series
+form has 26k elementary operations against var_ode_sys's 46k, and integrates about 2x faster.
+The map records which was used (``jet_formulation``).
+
 Scaling the directions, and why it comes from the map
 -----------------------------------------------------
 The lattice lives in scaled variables ``y = d / s``: the physical direction of lattice point
@@ -221,13 +232,13 @@ class DirectionalIntegrator:
     batch: int
     formulate_seconds: float = 0.0
     compile_seconds: float = 0.0
-    #: "taylor": the state holds the normalised jets (1/j!) d^j x/ds^j (:mod:`ettcli._taylor_jets`);
+    #: "series": the state holds the normalised jets (1/j!) d^j x/ds^j (:mod:`ettcli._taylor_jets`);
     #: "variational": heyoka's var_ode_sys, the raw derivatives d^j x/ds^j
     formulation: str = "variational"
 
     def jet_factor(self, j: int) -> float:
         """What turns the order-``j`` block of the state into the normalised jet."""
-        return 1.0 if self.formulation == "taylor" else 1.0 / math.factorial(j)
+        return 1.0 if self.formulation == "series" else 1.0 / math.factorial(j)
 
 
 def directional_integrator(system: System, names: list[str], order: int, cache: IntegratorCache,
@@ -235,8 +246,8 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
                            formulation: str = "auto") -> tuple[DirectionalIntegrator, str]:
     """The batch integrator of the jets along a direction, cached by structure.
 
-    ``formulation``: ``taylor`` (truncated Taylor arithmetic in ``s``, :mod:`ettcli._taylor_jets`),
-    ``variational`` (heyoka's ``var_ode_sys`` in ``s``), or ``auto``: taylor when every operation
+    ``formulation``: ``series`` (truncated Taylor arithmetic in ``s``, :mod:`ettcli._taylor_jets`),
+    ``variational`` (heyoka's ``var_ode_sys`` in ``s``), or ``auto``: series when every operation
     of the right-hand side is supported, else variational (a function of the structure alone,
     so it is part of the cache key's inputs, not of the key).
     """
@@ -252,15 +263,15 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     def build():
         t = time.perf_counter()
         ode, used = None, "variational"
-        if formulation in ("auto", "taylor"):
+        if formulation in ("auto", "series"):
             from ._taylor_jets import Unsupported, decomposition, taylor_jet_ode
 
             try:
                 ode = taylor_jet_ode(system, decomposition(system, kwargs), order,
                                      {system.par_names.index(p): w_index[p] for p in par_names})
-                used = "taylor"
+                used = "series"
             except Unsupported:
-                if formulation == "taylor":
+                if formulation == "series":
                     raise
         if ode is None:
             s = hy.par[s_index]

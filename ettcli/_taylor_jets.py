@@ -108,10 +108,10 @@ class _Lifter:
         """``i a_i`` (the series of ``s a'(s)``), shared by every recurrence on ``a``."""
         return [None] + [None if a.c[i] is None else float(i) * a.c[i] for i in range(1, self.k + 1)]
 
-    def _recur(self, ia: list, d: list, j: int):
-        """``(1/j) sum_{i=1..j} i a_i d_{j-i}``: the coefficient ``j`` of ``y`` with ``y' = d a'``."""
+    def _recur(self, ia: list, d: list, j: int, sign: float = 1.0):
+        """``(sign/j) sum_{i=1..j} i a_i d_{j-i}``: the coefficient ``j`` of ``y`` with ``y' = sign d a'``."""
         t = _sum(ia[i] * d[j - i] for i in range(1, j + 1) if ia[i] is not None and d[j - i] is not None)
-        return None if t is None else (t if j == 1 else t * (1.0 / j))
+        return None if t is None else (t if sign / j == 1.0 else t * (sign / j))
 
     def sincos(self, key: int, a: _Series) -> tuple:
         if key in self._sincos:
@@ -123,8 +123,7 @@ class _Lifter:
             ia = self._weighted(a)
             for j in range(1, self.k + 1):
                 s[j] = self._recur(ia, c, j)
-                cj = self._recur(ia, s, j)
-                c[j] = None if cj is None else -cj
+                c[j] = self._recur(ia, s, j, -1.0)  # cos' = -sin a'; the sign folded into 1/j
         self._sincos[key] = (_Series(s), _Series(c))
         return self._sincos[key]
 

@@ -58,7 +58,7 @@ def _rel(a, ref) -> float:
 def test_taylor_formulation_is_chosen_and_agrees_with_multivariate_and_variational(monkeypatch):
     pb = _problem()
     taylor = _expand(pb, "directional")
-    assert taylor.attrs["jet_formulation"] == "taylor"
+    assert taylor.attrs["jet_formulation"] == "series"
     mv = _expand(pb, "multivariate")
     var = _expand(pb, "directional", "variational", monkeypatch)
     assert var.attrs["jet_formulation"] == "variational"
@@ -100,7 +100,7 @@ def _direct(d: np.ndarray) -> np.ndarray:
 
 def test_taylor_map_error_shrinks_like_h_to_the_k_plus_1():
     m = _expand(_problem(), "directional")
-    assert m.attrs["jet_formulation"] == "taylor"
+    assert m.attrs["jet_formulation"] == "series"
     b = basis(len(VARIABLES), ORDER)
     rng = np.random.default_rng(11)
     dirs = rng.normal(size=(12, len(VARIABLES)))
@@ -122,6 +122,6 @@ def test_single_operation_jets_agree_with_variational(text, monkeypatch):
     pb = ettcli.make_problem(state=["x"], dynamics={"x": text}, initial_state={"x": 0.6}, event={"time": 0.5},
                              variables=["x"], order=6)
     taylor = _expand(pb, "directional")
-    assert taylor.attrs["jet_formulation"] == "taylor"
+    assert taylor.attrs["jet_formulation"] == "series"
     var = _expand(pb, "directional", "variational", monkeypatch)
     assert _rel(taylor.coefficients, var.coefficients) < 1e-10  # measured ~1e-15
