@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.ett-installed
 RESULTS ?= results
 
-.PHONY: install test test-all demo binary-asteroid bench clean
+.PHONY: install test test-all demo binary-asteroid bench bench-scaling clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -40,6 +40,11 @@ bench: $(STAMP)
 	$(BIN)/python bench/train.py
 	$(BIN)/python bench/collocation.py
 	$(BIN)/python bench/train_hamiltonian.py
+
+## bench-scaling: expand over m, k in {2, 4, 6, 8} against DA (README's scaling table; 30-60 minutes)
+bench-scaling: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[bench]'
+	$(BIN)/python bench/expand_scaling.py --budget 150
 
 clean:
 	rm -rf $(VENV) $(RESULTS) .pytest_cache
