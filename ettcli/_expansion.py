@@ -392,8 +392,7 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         attrs["event_residual"] = float(g0)
     with stage("invert", "inverting the event map"):
         dt = event_time_polynomial(ev.where, G, m, k, t_event)
-        subs = np.vstack([small.identity(), dt[None, :]])
-        Xe = big.compose(X, subs, small)
+        Xe = big.compose_last(X, dt, small)  # X(d, dt(d))
         tpoly = dt.copy()
         tpoly[0] = t_event
         coeffs = _outputs_from(system, outputs, Xe, tpoly)
@@ -417,3 +416,4 @@ def _recovery_attrs(flow, attrs: dict) -> None:
         attrs["direction_scales"] = [float(v) for v in flow.scales]
         attrs["recovery_check"] = float(flow.recovery_check)
         attrs["recover_seconds"] = float(flow.recover_seconds)
+        attrs["jet_formulation"] = flow.di.formulation
