@@ -511,7 +511,7 @@ def write_hdf5(path: Path, case, spec: CollocationSpec, res: GenerateResult, see
 
     import h5py
 
-    from . import __version__
+    from ._version import __version__
 
     ca = load_casadi()
     X = np.concatenate([s.x for s in res.solutions])

@@ -693,7 +693,7 @@ def generate(
 def _print_version(value: bool) -> None:
     """``ett --version``: eager, so it works without a command."""
     if value:
-        from . import __version__
+        from ._version import __version__
 
         typer.echo(f"ett {__version__}")
         raise typer.Exit(0)
