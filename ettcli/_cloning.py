@@ -38,6 +38,20 @@ def _torch_checkpoint(path):
                                    "resuming") from None
 
 
+def validation_split(rng, n: int, fraction: float, groups=None):
+    """(validation, training) row indices: a random ``fraction`` of the rows, or with ``groups``
+    a random ``fraction`` of the groups (whole arcs held out: the validation error is then that
+    on arcs the network never saw, not on neighbours of training points)."""
+    if groups is None:
+        perm = rng.permutation(n)
+        n_val = int(round(fraction * n))
+        return perm[:n_val], perm[n_val:]
+    ids = np.unique(groups)
+    held = rng.permutation(ids)[: int(round(fraction * len(ids)))]
+    mask = np.isin(groups, held)
+    return np.flatnonzero(mask), rng.permutation(np.flatnonzero(~mask))
+
+
 def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     """Cloning mode: the torch twin of the case's network, Adam on the mean squared error."""
     import torch
@@ -51,7 +65,8 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
         from ._bgoe import ensure_generated
 
         ensure_generated(case, data, case.at("training.data"), progress)
-    X, Y = load_cloning(case.resolve(data.file), data, len(net.inputs), net.outputs, case.at("training.data"))
+    X, Y, groups = load_cloning(case.resolve(data.file), data, len(net.inputs), net.outputs, case.at("training.data"),
+                                with_groups=True)
     lo, hi = X.min(axis=0), X.max(axis=0)
     if net.input_bounds is None:
         bounds = ", ".join(f"[{a:.6g}, {b:.6g}]" for a, b in zip(lo, hi))
@@ -61,9 +76,9 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
     seed = case.settings.seed if spec.seed is None else spec.seed
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
-    perm = rng.permutation(len(X))
-    n_val = int(round(spec.validation_fraction * len(X)))
-    val, tr = perm[:n_val], perm[n_val:]
+    val, tr = validation_split(rng, len(X), spec.validation_fraction, groups)
+    if len(tr) == 0:
+        raise InputError(case.at("training.validation_fraction"), "leaves no training sample; lower it")
     layers = siren_init(net, rng)
     W, b = layers[-1]
     layers[-1] = (W * spec.init_scale, b * spec.init_scale)
@@ -119,13 +134,23 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
         sched.step()
 
     t0 = time.perf_counter()
-    run_epochs(label="cloning", epochs=spec.epochs, start=start, history=history, epoch_step=epoch_step,
-               losses=lambda: (mse(tr), mse(val)), snapshot=snapshot, save=checkpoint,
-               checkpoint_every=spec.checkpoint_every, progress=progress, loss_name="mse", checkpoint_path=ckpt)
+    threads = torch.get_num_threads()
+    # one thread: these networks are small (thousands of parameters), and on a loaded machine
+    # torch's intra-op threads contend - measured 3.8 ms per Adam step of a 2,500-parameter
+    # SIREN at batch 256 on one thread, 82 ms on two (2-core machine at load 7)
+    torch.set_num_threads(1)
+    try:
+        run_epochs(label="cloning", epochs=spec.epochs, start=start, history=history, epoch_step=epoch_step,
+                   losses=lambda: (mse(tr), mse(val)), snapshot=snapshot, save=checkpoint,
+                   checkpoint_every=spec.checkpoint_every, progress=progress, loss_name="mse", checkpoint_path=ckpt)
+    finally:
+        torch.set_num_threads(threads)
     layers = model.get_layers()
     result = {"mode": "cloning", "epochs": spec.epochs, "seed": seed, "samples": int(len(tr)),
               "validation_samples": int(len(val)), "final_loss": history[-1][1], "final_validation_loss": history[-1][2],
               "seconds": time.perf_counter() - t0, "data_input_range": [lo.tolist(), hi.tolist()]}
+    if groups is not None:  # which groups (arcs) were held out, for closed-loop checks on unseen arcs
+        result["validation_groups"] = sorted(int(g) for g in np.unique(groups[val]))
     write_outputs(case, paths, net, heyoka_parameters(net, layers), history, result)
     sel = val if len(val) else tr[: min(len(tr), 20000)]
     with torch.no_grad():

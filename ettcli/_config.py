@@ -371,6 +371,8 @@ class CloningData(Strict):
     outputs: str = "outputs"  # dataset (N, n_outputs)
     generate: Optional[dict[str, Any]] = None  # how 'ett generate' makes the file (validated in _collocation)
     generator: Optional[dict[str, Any]] = None  # e.g. {kind: bgoe, ...}: makes 'file' if missing (ettcli._bgoe)
+    groups: Optional[str] = None  # dataset (N,) naming each row's group (e.g. BGOE's 'arc'): validation holds out whole groups
+    logit_outputs: list[int] = []  # output columns in (0, 1) fitted as log(y / (1 - y)) (a throttle: sigmoid of the output)
 
 
 class TrainingSpec(Strict):

@@ -94,7 +94,9 @@ def pairs(arcs: list[Arc]):
     return np.concatenate(t0), np.concatenate(x0), np.concatenate(t1), np.concatenate(x1)
 
 
-def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str) -> tuple[np.ndarray, np.ndarray]:
+def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_groups: bool = False):
+    """(X, Y) of a cloning file, or (X, Y, groups) with ``with_groups`` (groups None without
+    ``spec.groups``). ``spec.logit_outputs`` columns are returned as log(y / (1 - y))."""
     import h5py
 
     if not path.is_file():
@@ -106,10 +108,26 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str) -> tuple[n
                     raise InputError(f"{where}", f"{path} has no dataset {k!r}")
             X = f[spec.inputs][()].astype(np.float64)
             Y = f[spec.outputs][()].astype(np.float64)
+            groups = None
+            if getattr(spec, "groups", None) is not None:
+                if spec.groups not in f:
+                    raise InputError(f"{where}.groups", f"{path} has no dataset {spec.groups!r}; name the dataset "
+                                                        "of each row's group (BGOE writes 'arc') or remove 'groups'")
+                groups = f[spec.groups][()]
     except OSError as exc:
         raise InputError(f"{where}.file", f"{path}: not an HDF5 file ({exc})") from None
     if X.ndim != 2 or X.shape[1] != n_in:
         raise InputError(f"{where}.inputs", f"dataset has shape {X.shape}, the network takes {n_in} inputs")
     if Y.ndim != 2 or Y.shape[1] != n_out or len(Y) != len(X):
         raise InputError(f"{where}.outputs", f"dataset has shape {Y.shape}, expected ({len(X)}, {n_out})")
-    return X, Y
+    if groups is not None and groups.shape != (len(X),):
+        raise InputError(f"{where}.groups", f"dataset has shape {groups.shape}, expected ({len(X)},)")
+    for k in getattr(spec, "logit_outputs", []):
+        if not 0 <= k < n_out:
+            raise InputError(f"{where}.logit_outputs", f"column {k} is not an output column (0..{n_out - 1})")
+        col = Y[:, k]
+        if not np.all((col > 0) & (col < 1)):
+            raise InputError(f"{where}.logit_outputs", f"output column {k} has values outside (0, 1) (range "
+                                                       f"[{col.min():.6g}, {col.max():.6g}]); a logit needs 0 < y < 1")
+        Y[:, k] = np.log(col / (1.0 - col))
+    return (X, Y, groups) if with_groups else (X, Y)
