@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.ett-installed
 RESULTS ?= results
 
-.PHONY: install test test-all demo binary-asteroid bench clean
+.PHONY: install test test-all demo binary-asteroid comet bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -30,6 +30,10 @@ demo: $(STAMP)
 ## binary-asteroid: the binary-asteroid case end to end (about 3 minutes)
 binary-asteroid: $(STAMP)
 	PATH="$(abspath $(BIN)):$$PATH" bash scripts/binary_asteroid.sh $(RESULTS)
+
+## comet: the comet-67P landing end to end (COMET_TRAIN=0: fly the committed weights)
+comet: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" bash scripts/comet.sh $(RESULTS)
 
 ## bench: speed benchmarks (ratios against a baseline in the same process)
 bench: $(STAMP)

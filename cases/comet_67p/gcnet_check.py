@@ -64,9 +64,16 @@ def validation_errors(arcs: dict) -> dict:
     d = out[:, 1:4] / np.linalg.norm(out[:, 1:4], axis=1, keepdims=True)
     ang = np.degrees(np.arccos(np.clip(np.sum(d * Y[:, 1:4], axis=1), -1, 1)))
     du = u - Y[:, 0]
-    return {"arcs": len(arcs), "pairs": int(len(X)), "throttle_rms": float(np.sqrt(np.mean(du**2))),
-            "throttle_max": float(np.abs(du).max()), "direction_rms_deg": float(np.sqrt(np.mean(ang**2))),
-            "direction_max_deg": float(ang.max())}
+    # near the target the optimal direction is no function of the state: every arc ends there
+    # at rest with its own final costates (random), so pairs within 100 m are reported apart
+    far = np.linalg.norm(X[:, :3] - TARGET, axis=1) > 100.0
+    res = {"arcs": len(arcs)}
+    for key, sel in (("all", np.ones(len(X), bool)), ("beyond_100m", far)):
+        res[key] = {"pairs": int(sel.sum()), "throttle_rms": float(np.sqrt(np.mean(du[sel] ** 2))),
+                    "throttle_max": float(np.abs(du[sel]).max()),
+                    "direction_rms_deg": float(np.sqrt(np.mean(ang[sel] ** 2))),
+                    "direction_max_deg": float(ang[sel].max())}
+    return res
 
 
 def touchdown_problem(tmp: Path, nominal: np.ndarray):

@@ -1,0 +1,125 @@
+"""The comet case's cloned G&CNET (issue 13, item 4) flown in the 2,973-mascon field.
+
+The closed loop starts from the first points of BGOE arcs that training held out
+(cases/comet_67p/held_out_starts.csv; the 23 that start >= 40 deg above the site's horizon)
+and must reach the landing gate 5 m above the site within the stated error. The bounds are
+the measured ones with a margin (README, results): lateral miss <= 37 m and speed <= 0.15 m/s
+over the 21 of 23 that reach the gate (2 hover above it past t_max = 6000 s).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "cases" / "comet_67p"
+
+MISS_M = 40.0  # lateral miss at the gate: measured <= 36.7 m on the 21 that reach it
+SPEED_M_S = 0.2  # speed at the gate: measured <= 0.153 m/s
+
+
+def _check():
+    spec = importlib.util.spec_from_file_location("comet_gcnet_check", CASE / "gcnet_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["comet_gcnet_check"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_cloned_closed_loop_lands_from_held_out_starts_fast():
+    """Three held-out starts (about 15 s, most of it compiling the field and the network)."""
+    g = _check()
+    ids, starts = g.read_starts()
+    r = g.fly(starts[:3])
+    assert r["reached_gate"] == 3, r
+    assert r["miss_max_m"] < MISS_M and r["speed_max_m_s"] < SPEED_M_S, r
+
+
+@pytest.mark.slow
+def test_cloned_closed_loop_lands_from_all_held_out_starts():
+    g = _check()
+    ids, starts = g.read_starts()
+    r = g.fly(starts)
+    assert r["starts"] == 23 and r["reached_gate"] >= 21, r
+    assert r["miss_max_m"] < MISS_M and r["speed_max_m_s"] < SPEED_M_S, r
+
+
+def test_network_maps_outputs_to_a_unit_direction_and_a_throttle():
+    """landing.yaml's control is sigmoid(gc[0]) and gc[1:4] normalised (regularised by 1e-3
+    under the root): checked against numpy on the committed weights at the held-out starts."""
+    import heyoka as hy
+
+    from ettcli import build_system, load_case
+    from ettcli._networks import load_weights, numpy_forward
+
+    case = load_case(CASE / "landing.yaml")
+    system = build_system(case)
+    spec = case.model.networks["gc"]
+    layers = load_weights(spec, case.resolve(spec.weights), "gc")
+    _, starts = _check().read_starts()
+    out = numpy_forward(spec, layers, starts)
+    u = 1.0 / (1.0 + np.exp(-out[:, 0]))
+    a = 0.05 * u / (starts[:, 6] * np.sqrt(np.sum(out[:, 1:4] ** 2, axis=1) + 1e-3))
+    mdot = -0.05 * u / (300.0 * 9.80665)
+    cf = hy.cfunc(system.rhs, vars=system.state_vars, compact_mode=True)
+    rhs = cf(np.ascontiguousarray(starts.T), pars=np.repeat(system.par_values[:, None], len(starts), 1)).T
+    np.testing.assert_allclose(rhs[:, 6], mdot, rtol=1e-12)  # the mass flow is the throttle's
+    # the thrust acceleration: v' minus the mascon sum (numpy) and the frame's terms
+    M = np.loadtxt(CASE / "shape" / "mascons.csv", delimiter=",", skiprows=1)
+    r, v = starts[:, :3], starts[:, 3:6]
+    dr = r[:, None, :] - M[None, :, :3]
+    g = -np.sum(M[None, :, 3:4] * dr / np.linalg.norm(dr, axis=2, keepdims=True) ** 3, axis=1)
+    w = np.array([0.0, 0.0, 1.4070739290181356e-4])
+    frame = -2 * np.cross(w, v) - np.cross(w, np.cross(w, r))
+    thrust = rhs[:, 3:6] - g - frame
+    # |g| ~ 1e-4 m/s^2 summed in a different order than heyoka: ~1e-16 absolute; the thrust ~1e-4
+    np.testing.assert_allclose(thrust, a[:, None] * out[:, 1:4], rtol=1e-9, atol=1e-17)
+    assert np.all((u > 0) & (u < 1))
+
+
+@pytest.mark.slow
+def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(tmp_path):
+    """The requirement |v_rel| <= 0.5 m/s at 250 m: ``propagate``'s probability (the order-4
+    map, 200,000 samples, seed 1) lies within the 99.9% Wilson interval of a Monte Carlo of
+    the full closed loop on other draws (``validate``, 1,000 samples, seed 2), and so does the
+    map's 99% quantile of |v_rel| within the Monte Carlo's 99.9% order-statistic interval."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from ettcli._statistics import order_statistic_ranks, wilson_interval
+    from ettcli.cli import app
+
+    runner = CliRunner()
+    v_rel = "sqrt(vx**2 + vy**2 + vz**2)"
+    ett = tmp_path / "ett.h5"
+    r = runner.invoke(app, ["expand", str(CASE / "landing.yaml"), "-o", str(ett), "-q"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["propagate", str(ett), "--samples", "200000", "--seed", "1", "--json", "-q",
+                            "--prob", f"{v_rel} <= 0.5", "--quantiles", v_rel, "--levels", "0.99"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    p_ett = res["probabilities"][0]["p"]
+    q_ett = res["quantiles"][0]["values"][0]
+    samples = tmp_path / "mc.h5"
+    r = runner.invoke(app, ["validate", str(CASE / "landing.yaml"), str(ett), "-n", "1000", "--seed", "2", "-q",
+                            "--json", "--prob", f"{v_rel} <= 0.5", "--save-samples", str(samples)])
+    assert r.exit_code == 0, r.output
+    import h5py
+
+    with h5py.File(samples) as f:
+        outs = [s.decode() if isinstance(s, bytes) else s for s in f["outputs"][()]]
+        mc, hit = f["monte_carlo"][()], f["reached"][()]
+    assert hit.all()
+    v = np.linalg.norm(mc[:, [outs.index(c) for c in ("vx", "vy", "vz")]], axis=1)
+    n, k = len(v), int(np.sum(v <= 0.5))
+    lo, hi = wilson_interval(k, n, z=3.29)  # 99.9%: two checks at 95% would fail one in ten by chance
+    assert lo <= p_ett <= hi, (p_ett, k, n, lo, hi)
+    vs = np.sort(v)
+    a, b = order_statistic_ranks(n, 0.99, alpha=1e-3)
+    assert (a < 1 or vs[a - 1] <= q_ett) and (b > n or q_ett <= vs[b - 1]), (q_ett, a, b, vs[-15:])
