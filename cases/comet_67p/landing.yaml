@@ -57,10 +57,12 @@ event:
   expression: height - h_event
   direction: decreasing
   t_max: 6000.0
-expansion: {variables: [x, y, z, m], order: 4}
+expansion: {variables: [x, y, z, m], order: 3}   # README: order 4 failed the directional self-check on m
 outputs: [x, y, z, vx, vy, vz, m, t]
 uncertainty:
   x: {distribution: uniform, half_width: 25.0}
   y: {distribution: uniform, half_width: 25.0}
   z: {distribution: uniform, half_width: 25.0}
   m: {distribution: uniform, half_width: 0.1}
+settings:
+  engine: {jets: multivariate}   # README: the directional engine's self-check refused orders 3 and 4 here
