@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.ett-installed
 RESULTS ?= results
 
-.PHONY: install test test-all demo binary-asteroid trust-table bench bench-scaling clean
+.PHONY: install test test-all demo binary-asteroid comet trust-table bench bench-scaling clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -34,6 +34,10 @@ binary-asteroid: $(STAMP)
 ## trust-table: the trust estimate against the exact RMS error, 7 cases at orders 3-6 (docs/trust.md; about 12 minutes)
 trust-table: $(STAMP)
 	$(BIN)/python scripts/trust_table.py
+
+## comet: the comet-67P landing end to end (COMET_TRAIN=0: fly the committed weights)
+comet: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" bash scripts/comet.sh $(RESULTS)
 
 ## bench: speed benchmarks (ratios against a baseline in the same process)
 bench: $(STAMP)

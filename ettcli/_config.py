@@ -381,6 +381,8 @@ class CloningData(Strict):
             raise ValueError("the key 'generate' is now 'generator' with 'kind: collocation' (the same keys "
                              "otherwise); rename it")
         return v
+    groups: Optional[str] = None  # dataset (N,) naming each row's group (e.g. BGOE's 'arc'): validation holds out whole groups
+    logit_outputs: list[int] = []  # output columns in (0, 1) fitted as log(y / (1 - y)) (a throttle: sigmoid of the output)
 
 
 class TrainingSpec(Strict):
