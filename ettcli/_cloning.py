@@ -10,6 +10,7 @@ network's structure; if it is missing ett says which bounds the data span.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import logging
 import time
@@ -38,8 +39,34 @@ def _torch_checkpoint(path):
                                    "resuming") from None
 
 
+@contextlib.contextmanager
+def _one_torch_thread():
+    """Torch's intra-op threads off while cloning, restored after.
+
+    A G&CNET's layers are tiny (32 wide, batches of ~1,000): a step is microseconds of work per
+    operation, and splitting it over OpenMP threads only adds synchronisation. On a loaded
+    machine it is far worse: threads spin-waiting for a core held by another process made an
+    epoch of the drone case (61k pairs, 2,788 parameters) 7.5 s with 2 threads against 0.27 s
+    with 1 (tests/test_train.py checks the loss history does not depend on the ambient count).
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
-    """Cloning mode: the torch twin of the case's network, Adam on the mean squared error."""
+    """Cloning mode: the torch twin of the case's network, Adam on the mean squared error
+    (on one torch thread: see :func:`_one_torch_thread`)."""
+    with _one_torch_thread():
+        return _train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
+
+
+def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     import torch
 
     from ._torchnet import TorchNetwork  # imports torch: only when cloning

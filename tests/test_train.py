@@ -122,6 +122,62 @@ def test_cloning_reproduces_a_known_feedback_law(tmp_path):
     np.testing.assert_allclose(got, pred, rtol=0, atol=1e-13)
 
 
+def test_cloning_runs_on_one_torch_thread_with_the_loss_history_of_the_threaded_run(tmp_path, monkeypatch):
+    """Cloning sets torch to one intra-op thread (2 threads on a loaded 2-core machine made the
+    drone case's epochs 28x slower) and restores the caller's count; the loss history is the one
+    the multi-threaded run gives: the same steps, only reductions summed in another order."""
+    import contextlib
+
+    import h5py
+    import torch
+
+    import ettcli._cloning as C
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-1, 1, size=(3000, 2))
+    with h5py.File(tmp_path / "bc.h5", "w") as f:
+        f["inputs"], f["outputs"] = X, np.tanh(-1.5 * X[:, :1] - 0.8 * X[:, 1:])
+    case = {"name": "clone", "state": ["x", "v"], "parameters": {},
+            "networks": {"u": {"inputs": ["x", "v"], "hidden": [32, 32], "outputs": 1, "activation": "sin",
+                               "omega0": 3.0, "input_bounds": [[-1, 1], [-1, 1]], "weights": "u.h5"}},
+            "dynamics": {"x": "v", "v": "u[0]"}, "initial_state": {"x": 0.5, "v": 0.0}, "event": {"time": 1.0},
+            "expansion": {"variables": ["x"], "order": 1},
+            "training": {"mode": "cloning", "data": {"file": "bc.h5"}, "epochs": 4, "batch_size": 1024,
+                         "learning_rate": 3e-3, "validation_fraction": 0.2}}
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(case))
+
+    def history():
+        rows = [r.split(",") for r in (tmp_path / "u.h5.log.csv").read_text().splitlines()[1:]]
+        return np.array([[float(v) for v in r[:3]] for r in rows])
+
+    seen = []
+    orig_step = torch.optim.Adam.step
+
+    def step(self, *a, **k):
+        seen.append(torch.get_num_threads())
+        return orig_step(self, *a, **k)
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        monkeypatch.setattr(torch.optim.Adam, "step", step)
+        train(load_case(p), force=True)
+        assert set(seen) == {1} and torch.get_num_threads() == 2  # one thread inside, restored after
+        one = history()
+        torch.set_num_threads(1)
+        train(load_case(p), force=True)
+        np.testing.assert_array_equal(history(), one)  # independent of the caller's thread count
+        monkeypatch.setattr(C, "_one_torch_thread", contextlib.nullcontext)  # the old, threaded loop
+        torch.set_num_threads(2)
+        train(load_case(p), force=True)
+        # float32 sums of ~2,400 squared errors in another order differ by a few ulps (1e-7
+        # relative) per step; 4 epochs of 3 steps keep the history within 1e-5
+        np.testing.assert_allclose(history(), one, rtol=1e-5, atol=0)
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_interrupted_training_resumes_to_the_same_result(tmp_path, monkeypatch):
     import ettcli._sensitivities as S
 
