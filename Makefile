@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.ett-installed
 RESULTS ?= results
 
-.PHONY: install test test-all demo binary-asteroid bench clean
+.PHONY: install test test-all demo binary-asteroid drone bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -30,6 +30,10 @@ demo: $(STAMP)
 ## binary-asteroid: the binary-asteroid case end to end (about 3 minutes)
 binary-asteroid: $(STAMP)
 	PATH="$(abspath $(BIN)):$$PATH" bash scripts/binary_asteroid.sh $(RESULTS)
+
+## drone: the drone-racing case end to end from the committed G&CNET (DRONE_TRAIN=1 retrains it first)
+drone: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" bash scripts/drone.sh $(RESULTS)
 
 ## bench: speed benchmarks (ratios against a baseline in the same process)
 bench: $(STAMP)

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# The drone-racing case end to end, from the committed G&CNET (cases/drone_racing/weights/gcnet.h5):
+# held-out optimal trajectories -> validation error and closed-loop gate accuracy -> order-4
+# ETTs of the gate crossing -> P(within 10 cm of the centre) and distance quantiles -> Monte
+# Carlo of the full closed loop -> figures.
+# DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate), DAgger rounds on
+# the states the closed loop visits (cases/drone_racing/dagger.py); about an hour on 2 cores.
+set -euo pipefail
+out="${1:-results}/drone_racing"
+mkdir -p "$out"
+dr=cases/drone_racing
+w="$dr/weights/gcnet.h5"
+dist="sqrt(y**2 + z**2)"   # metres from the gate centre at the crossing (the gate plane is x = 0)
+if [ "${DRONE_TRAIN:-0}" = 1 ]; then
+  ett generate "$dr/case.yaml" -o "$out/optimal.h5" --force
+  python "$dr/dagger.py" --base "$out/optimal.h5" --rounds 4 --epochs 60 --seed 101 \
+    --out "$out/dagger1.h5" --weights-out "$out/gcnet1.h5" --force
+  python "$dr/dagger.py" --base "$out/dagger1.h5" --init-weights "$out/gcnet1.h5" --rounds 3 --epochs 100 \
+    --seed 102 --out "$out/dagger.h5" --weights-out "$out/gcnet.h5" --force
+  w="$out/gcnet.h5"
+fi
+# 1. 100 held-out energy-optimal trajectories (a seed no training data used), the network's
+#    command error on them, and 500 closed-loop flights from held-out starts in the ETT box
+ett generate "$dr/case.yaml" -n 100 --seed 99 -o "$out/heldout.h5" --force -q
+python "$dr/closed_loop.py" --weights "$w" --samples 500 --seed 8 --validation "$out/heldout.h5" \
+  --json-file "$out/closed_loop.json" | tee "$out/closed_loop.txt"
+# 2. the order-4 ETTs of the gate crossing in (x, y, z, vx, vy, vz) under +-0.5 m, +-1 m/s
+ett expand "$dr/gate.yaml" --weights "N=$w" -o "$out/ett.h5" --force
+# 3. P(distance to the centre < 10 cm) and the distance's quantiles, with the trust estimate
+ett propagate "$out/ett.h5" --prob "$dist < 0.1" --quantiles "$dist" --levels 0.5,0.9,0.99 \
+  --json-file "$out/propagate.json" --force | tee "$out/propagate.txt"
+# 4. the Monte Carlo of the full closed loop (independent samples), and the figures
+ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1" --quantiles "$dist" \
+  --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 --save-samples "$out/samples.h5" --force \
+  --json-file "$out/validate.json" | tee "$out/validate.txt" || echo "validate exit $?" >&2
+python "$dr/figures.py" "$out/samples.h5" "$out/plots" --weights "$w"
+echo "results in $out: closed_loop.{txt,json}, ett.h5, propagate.{txt,json}, validate.{txt,json}, samples.h5," >&2
+echo "  plots/: gate_crossings.png, trajectories.png" >&2
