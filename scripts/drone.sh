@@ -4,7 +4,9 @@
 # ETTs of the gate crossing -> P(within 10 cm of the centre) and distance quantiles -> Monte
 # Carlo of the full closed loop -> figures.
 # DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate), DAgger rounds on
-# the states the closed loop visits (cases/drone_racing/dagger.py); about an hour on 2 cores.
+# the states the closed loop visits (cases/drone_racing/dagger.py); about 30 minutes on 2 cores.
+# Over the full box the single order-4 map diverges (its trust column says so) and the Monte
+# Carlo's figures are the ones to read; step 5 is the box where the map holds.
 set -euo pipefail
 out="${1:-results}/drone_racing"
 mkdir -p "$out"
@@ -32,7 +34,15 @@ ett propagate "$out/ett.h5" --prob "$dist < 0.1" --quantiles "$dist" --levels 0.
 # 4. the Monte Carlo of the full closed loop (independent samples), and the figures
 ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1" --quantiles "$dist" \
   --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 --save-samples "$out/samples.h5" --force \
-  --json-file "$out/validate.json" | tee "$out/validate.txt" || echo "validate exit $?" >&2
+  --json-file "$out/validate.json" | tee "$out/validate.txt"
+# 5. where the single order-4 map holds (5% of the box, cases/drone_racing/box_5pct.yaml):
+#    the distance's quantiles and P(distance < 9.3 cm, about its median) by the map, confirmed
+#    by the Monte Carlo of the full closed loop on independent samples
+ett propagate "$out/ett.h5" -u "$dr/box_5pct.yaml" --prob "$dist < 0.093" --quantiles "$dist" \
+  --levels 0.1,0.5,0.9 --json-file "$out/propagate_5pct.json" --force | tee "$out/propagate_5pct.txt"
+ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_5pct.yaml" --weights "N=$w" --prob "$dist < 0.093" \
+  --quantiles "$dist" --levels 0.1,0.5,0.9 --samples 10000 --seed 4343 --force \
+  --json-file "$out/validate_5pct.json" | tee "$out/validate_5pct.txt"
 python "$dr/figures.py" "$out/samples.h5" "$out/plots" --weights "$w"
 echo "results in $out: closed_loop.{txt,json}, ett.h5, propagate.{txt,json}, validate.{txt,json}, samples.h5," >&2
 echo "  plots/: gate_crossings.png, trajectories.png" >&2

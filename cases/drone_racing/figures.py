@@ -61,9 +61,14 @@ def main() -> None:
     args.outdir.mkdir(parents=True, exist_ok=True)
 
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
-    rho = density(y, z)
+    lim = 0.75  # m: the gate and its surroundings; the few points beyond are counted in the title
+    near = (np.abs(y) < lim) & (np.abs(z) < lim)
+    rho = density(y[near], z[near])
     order = np.argsort(rho)
-    sc = ax.scatter(y[order], -z[order], c=rho[order], cmap="jet", s=2)
+    sc = ax.scatter(y[near][order], -z[near][order], c=rho, cmap="jet", s=2)
+    sc.set_array(rho[order])
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
     th = np.linspace(0, 2 * np.pi, 200)
     ax.plot(0.1 * np.cos(th), 0.1 * np.sin(th), "k-", lw=1, label="10 cm from the centre")
     g = GATE_HALF
@@ -74,7 +79,8 @@ def main() -> None:
     fig.colorbar(sc, ax=ax, label="points per histogram cell")
     ax.legend(fontsize=8, loc="upper right")
     ax.set_title(f"gate crossings of {len(d)} Monte Carlo flights (+-0.5 m, +-1 m/s)\n"
-                 f"P(within 10 cm) = {np.mean(d < 0.1):.3f}, median distance {np.median(d) * 100:.1f} cm",
+                 f"P(within 10 cm) = {np.mean(d < 0.1):.3f}, median distance {np.median(d) * 100:.1f} cm\n"
+                 f"{np.sum(~near)} beyond the {lim} m frame of this plot",
                  fontsize=9)
     fig.savefig(args.outdir / "gate_crossings.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -84,7 +90,8 @@ def main() -> None:
     system = build_system(case)
     ix = system.state_names.index("x")
     ev = hy.t_event(system.state_vars[ix], direction=hy.event_direction.positive)
-    ta = hy.taylor_adaptive(system.ode, system.x0, pars=system.par_values, tol=1e-10, t_events=[ev])
+    ta = hy.taylor_adaptive(system.ode, system.x0, pars=system.par_values, tol=1e-10, t_events=[ev],
+                            compact_mode=True)
     X0 = np.vstack([system.x0, held_out_starts(system.x0, args.flights, 11)])
     fig = plt.figure(figsize=(9, 6))
     ax = fig.add_subplot(111, projection="3d")
