@@ -4,11 +4,11 @@
 # the energy-optimal trajectories of `ett generate case.yaml` (data/optimal.h5). The network's
 # outputs are the commands in [-1, 1] (not clipped: the data span |u| <= 0.26).
 #
-# STATUS: no trained weights yet (weights/gcnet.h5 does not exist; `ett train gate.yaml`
-# writes it). A 40-epoch trial (the training block below, 3 minutes) reached a validation MSE
-# of 6.1e-5 (rms 0.008 against a command std of 0.043), but in closed loop it misses: the
-# nominal flight crosses the plane 1.07 m from the centre, 7 of 50 held-out starts miss the
-# plane (closed_loop.py). A usable G&CNET needs far longer training; see README.md.
+# STATUS: weights/gcnet.h5 is trained: cloning, then DAgger rounds (dagger.py: OCP labels on the
+# states the closed loop visits), since cloning the optimal trajectories alone misses the gate
+# (README.md). Held out: 498 of 500 starts in the ETT box cross the plane, 97% inside the 1 m
+# gate, median 8.8 cm from the centre. The training block below is `ett train`'s plain
+# cloning (a 300-epoch run of it misses: 9 of 50 held-out starts), kept for comparison.
 # The event: crossing the gate plane x = gx (centre (0, 0, 0), normal +x) in +x.
 name: drone_racing_gate
 description: Bebop quadcopter closed by a cloned SIREN G&CNET, crossing a racing gate.
