@@ -43,6 +43,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/evaluate.py
 	$(BIN)/python bench/train.py
 	$(BIN)/python bench/collocation.py
+	$(BIN)/python bench/drone_expand.py
 	$(BIN)/python bench/train_hamiltonian.py
 
 clean:

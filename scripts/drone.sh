@@ -4,7 +4,7 @@
 # ETTs of the gate crossing -> P(within 10 cm of the centre) and distance quantiles -> Monte
 # Carlo of the full closed loop -> figures.
 # DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate), DAgger rounds on
-# the states the closed loop visits (cases/drone_racing/dagger.py); about 30 minutes on 2 cores.
+# the states the closed loop visits (cases/drone_racing/dagger.py); about 45 minutes on 2 cores.
 # Over the full box the single order-4 map diverges (its trust column says so) and the Monte
 # Carlo's figures are the ones to read; step 5 is the box where the map holds.
 set -euo pipefail
@@ -18,7 +18,9 @@ if [ "${DRONE_TRAIN:-0}" = 1 ]; then
   python "$dr/dagger.py" --base "$out/optimal.h5" --rounds 4 --epochs 60 --seed 101 \
     --out "$out/dagger1.h5" --weights-out "$out/gcnet1.h5" --force
   python "$dr/dagger.py" --base "$out/dagger1.h5" --init-weights "$out/gcnet1.h5" --rounds 3 --epochs 100 \
-    --seed 102 --out "$out/dagger.h5" --weights-out "$out/gcnet.h5" --force
+    --seed 102 --out "$out/dagger2.h5" --weights-out "$out/gcnet2.h5" --force
+  python "$dr/dagger.py" --base "$out/dagger2.h5" --init-weights "$out/gcnet2.h5" --rounds 3 --epochs 100 \
+    --seed 104 --keep-best --out "$out/dagger.h5" --weights-out "$out/gcnet.h5" --force
   w="$out/gcnet.h5"
 fi
 # 1. 100 held-out energy-optimal trajectories (a seed no training data used), the network's
@@ -36,11 +38,11 @@ ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1"
   --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 --save-samples "$out/samples.h5" --force \
   --json-file "$out/validate.json" | tee "$out/validate.txt"
 # 5. where the single order-4 map holds (5% of the box, cases/drone_racing/box_5pct.yaml):
-#    the distance's quantiles and P(distance < 9.3 cm, about its median) by the map, confirmed
+#    the distance's quantiles and P(distance < 6.66 cm, about its median) by the map, confirmed
 #    by the Monte Carlo of the full closed loop on independent samples
-ett propagate "$out/ett.h5" -u "$dr/box_5pct.yaml" --prob "$dist < 0.093" --quantiles "$dist" \
+ett propagate "$out/ett.h5" -u "$dr/box_5pct.yaml" --prob "$dist < 0.0666" --quantiles "$dist" \
   --levels 0.1,0.5,0.9 --json-file "$out/propagate_5pct.json" --force | tee "$out/propagate_5pct.txt"
-ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_5pct.yaml" --weights "N=$w" --prob "$dist < 0.093" \
+ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_5pct.yaml" --weights "N=$w" --prob "$dist < 0.0666" \
   --quantiles "$dist" --levels 0.1,0.5,0.9 --samples 10000 --seed 4343 --force \
   --json-file "$out/validate_5pct.json" | tee "$out/validate_5pct.txt"
 python "$dr/figures.py" "$out/samples.h5" "$out/plots" --weights "$w"

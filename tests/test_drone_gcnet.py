@@ -33,11 +33,11 @@ def test_the_gcnet_passes_the_gate_from_held_out_starts(gate):
     case, system = gate
     res = fly(system, held_out_starts(system.x0, 40, 8), float(case.model.event.t_max), tol=1e-10)
     s = summary(res)
-    # the README's figures (500 flights, seed 8, by `make drone`): 2 of 500 miss the plane,
-    # 97% cross inside the 1 m gate, median 8.8 cm, 90% within 22 cm; these 40 (the first 40
-    # of those 500) measured 1 miss, median 9.3 cm, 90% 33 cm: the bounds are those of a
-    # 40-flight sample of that distribution
-    assert s["missed_plane"] <= 1, s
+    # the README's figures (500 flights, seed 8, by `make drone`): all 500 cross the plane,
+    # 97.8% inside the 1 m gate, median 8.2 cm, 90% within 24 cm; these 40 (the first 40 of
+    # those 500) measured 0 misses, 97.5% inside, median 9.6 cm, 90% 31 cm: the bounds are
+    # those of a 40-flight sample of that distribution
+    assert s["missed_plane"] == 0, s
     assert s["inside_gate"] >= 0.9, s
     assert s["median_distance_m"] < 0.12, s
     assert s["q90_distance_m"] < 0.40, s
@@ -51,7 +51,7 @@ def test_the_gcnet_commands_match_held_out_optimal_trajectories(gate, tmp_path):
     generate(ocp, tmp_path / "heldout.h5", trajectories=4, seed=99)  # a seed no training data used
     e = validation_error(case, system, tmp_path / "heldout.h5")
     assert e["validation_trajectories"] == 4
-    # the README's held-out rms is 0.0074 (100 trajectories, seed 99) against a command std of
+    # the README's held-out rms is 0.0077 (100 trajectories, seed 99) against a command std of
     # 0.043; 4 trajectories scatter about it
     assert e["validation_rms"] < 0.012, e
 
@@ -102,7 +102,7 @@ def test_the_gate_map_error_shrinks_like_s_to_the_5_at_order_4():
 def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carlo():
     """On the box where the single order-4 map holds (box_5pct.yaml: 5% of the issue's box;
     over the full box the map diverges and no map probability is reported): P(distance to the
-    gate centre < 9.3 cm, about the median) from the polynomial against 3,000 closed-loop
+    gate centre < 6.66 cm, about the median) from the polynomial against 3,000 closed-loop
     flights of the full system, independent samples (their own seed and draw)."""
     import yaml
 
@@ -112,7 +112,7 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     system = build_system(case)
     m = expand(system)
     box = yaml.safe_load((DRONE / "box_5pct.yaml").read_text())
-    cond = "sqrt(y**2 + z**2) < 0.093"
+    cond = "sqrt(y**2 + z**2) < 0.0666"
     p_map = probabilities(m, [cond], box, samples=400_000, seed=1)[0]
     hw = np.array([box[v]["half_width"] for v in ("x", "y", "z", "vx", "vy", "vz")])
     rng = np.random.default_rng(2024)
@@ -121,7 +121,7 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     X0[:, :6] += rng.uniform(-1.0, 1.0, (n, 6)) * hw
     res = fly(system, X0, float(case.model.event.t_max), tol=1e-12)
     assert np.all(np.isfinite(res[:, 0]))  # every flight of the small box crosses the plane
-    hits = np.hypot(res[:, 1], res[:, 2]) < 0.093
+    hits = np.hypot(res[:, 1], res[:, 2]) < 0.0666
     p_mc = hits.mean()
     se = np.sqrt(p_mc * (1 - p_mc) / n + p_map["p"] * (1 - p_map["p"]) / p_map["samples"])
     # both are estimates of one number (the map's truncation error is ~1e-4 m on y, z against

@@ -60,6 +60,11 @@ def _train(model, X, Y, *, epochs, lr, decay, batch, rng, Xv=None, Yv=None):
     return tr, va
 
 
+def _score(t: dict) -> float:
+    """The monitor's figure of merit: the fraction within 10 cm less the fraction lost."""
+    return t.get("within_10cm", 0.0) - t["missed_plane"] / t["flights"]
+
+
 def _train_with(model, opt, sched, X, Y, *, epochs, batch, rng):
     import torch
 
@@ -89,6 +94,8 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=60, help="epochs after each aggregation")
     ap.add_argument("--polish", type=int, default=0, help="epochs of a last training on the aggregate (learning "
                     "rate 5e-4 decaying 0.97 per epoch), keeping the best network on the monitor flights every 25")
+    ap.add_argument("--keep-best", action="store_true", help="end with the network that scored best on the "
+                    "monitor flights (before each round and after the last), not the last one")
     ap.add_argument("--seed", type=int, default=101)
     ap.add_argument("--force", action="store_true")
     args = ap.parse_args()
@@ -119,6 +126,7 @@ def main() -> None:
     lo = np.array([spec.initial[s][0] for s in ocp_case.model.state[:6]])
     hi = np.array([spec.initial[s][1] for s in ocp_case.model.state[:6]])
     log = []
+    best = (-np.inf, None, -1)
     with _one_torch_thread():
         if args.init_weights:
             from ettcli._networks import load_weights
@@ -134,6 +142,8 @@ def main() -> None:
             system = build_system(gate, weights={"N": model.get_layers()})
             test = summary(fly(system, held_out_starts(system.x0, 100, 7), t_max))
             print(f"  held-out closed loop before round {r}: {json.dumps(test)}", flush=True)
+            if _score(test) > best[0]:
+                best = (_score(test), model.get_layers(), r - 1)
             starts = np.tile(system.x0, (args.flights, 1))
             starts[:, :6] = rng.uniform(lo, hi, (args.flights, 6))
             t1 = time.perf_counter()
@@ -161,12 +171,16 @@ def main() -> None:
         system = build_system(gate, weights={"N": model.get_layers()})
         test = summary(fly(system, held_out_starts(system.x0, 100, 7), t_max))
         print(f"  held-out closed loop after round {args.rounds}: {json.dumps(test)}", flush=True)
+        if _score(test) > best[0]:
+            best = (_score(test), model.get_layers(), args.rounds)
+        if args.keep_best and best[1] is not None:
+            model.set_layers(best[1])
+            print(f"  kept the network after round {best[2]} (monitor score {best[0]:.3f})", flush=True)
+            log.append({"kept_round": best[2]})
         if args.polish:
             # model selection on the monitor flights (seed 7); the figures reported come from
             # other seeds (closed_loop.py --seed 8, validate's Monte Carlo)
-            def score(t):
-                return t.get("within_10cm", 0.0) - t["missed_plane"] / t["flights"]
-
+            score = _score
             best, best_layers = score(test), model.get_layers()
             opt = torch.optim.Adam(model.parameters(), lr=5e-4)
             sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=0.97)
