@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.ett-installed
 RESULTS ?= results
 
-.PHONY: install test test-all demo binary-asteroid comet trust-table bench bench-scaling clean
+.PHONY: install test test-all demo binary-asteroid comet drone trust-table bench bench-scaling clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -39,6 +39,10 @@ trust-table: $(STAMP)
 comet: $(STAMP)
 	PATH="$(abspath $(BIN)):$$PATH" bash scripts/comet.sh $(RESULTS)
 
+## drone: the drone-racing case end to end from the committed G&CNET (DRONE_TRAIN=1 retrains it first)
+drone: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" bash scripts/drone.sh $(RESULTS)
+
 ## bench: speed benchmarks (ratios against a baseline in the same process)
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q -e '.[bench]'
@@ -47,6 +51,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/evaluate.py
 	$(BIN)/python bench/train.py
 	$(BIN)/python bench/collocation.py
+	$(BIN)/python bench/drone_expand.py
 	$(BIN)/python bench/train_hamiltonian.py
 
 ## bench-scaling: expand over m, k in {2, 4, 6, 8} against DA (README's scaling table; 30-60 minutes)

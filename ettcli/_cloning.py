@@ -10,6 +10,7 @@ network's structure; if it is missing ett says which bounds the data span.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import logging
 import time
@@ -52,8 +53,35 @@ def validation_split(rng, n: int, fraction: float, groups=None):
     return np.flatnonzero(mask), rng.permutation(np.flatnonzero(~mask))
 
 
+@contextlib.contextmanager
+def _one_torch_thread():
+    """Torch's intra-op threads off while cloning, restored after.
+
+    A G&CNET's layers are tiny (32 wide, batches of ~1,000): a step is microseconds of work per
+    operation, and splitting it over OpenMP threads only adds synchronisation. On a loaded
+    machine it is far worse: threads spin-waiting for a core held by another process made an
+    epoch of the drone case (61k pairs, 2,788 parameters) 7.5 s with 2 threads against 0.27 s
+    with 1, and an Adam step of the comet's 2,500-parameter SIREN at batch 256 82 ms against 3.8 ms
+    (tests/test_train.py checks the loss history does not depend on the ambient count).
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
-    """Cloning mode: the torch twin of the case's network, Adam on the mean squared error."""
+    """Cloning mode: the torch twin of the case's network, Adam on the mean squared error
+    (on one torch thread: see :func:`_one_torch_thread`)."""
+    with _one_torch_thread():
+        return _train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
+
+
+def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     import torch
 
     from ._torchnet import TorchNetwork  # imports torch: only when cloning
@@ -134,17 +162,9 @@ def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> 
         sched.step()
 
     t0 = time.perf_counter()
-    threads = torch.get_num_threads()
-    # one thread: these networks are small (thousands of parameters), and on a loaded machine
-    # torch's intra-op threads contend - measured 3.8 ms per Adam step of a 2,500-parameter
-    # SIREN at batch 256 on one thread, 82 ms on two (2-core machine at load 7)
-    torch.set_num_threads(1)
-    try:
-        run_epochs(label="cloning", epochs=spec.epochs, start=start, history=history, epoch_step=epoch_step,
-                   losses=lambda: (mse(tr), mse(val)), snapshot=snapshot, save=checkpoint,
-                   checkpoint_every=spec.checkpoint_every, progress=progress, loss_name="mse", checkpoint_path=ckpt)
-    finally:
-        torch.set_num_threads(threads)
+    run_epochs(label="cloning", epochs=spec.epochs, start=start, history=history, epoch_step=epoch_step,
+               losses=lambda: (mse(tr), mse(val)), snapshot=snapshot, save=checkpoint,
+               checkpoint_every=spec.checkpoint_every, progress=progress, loss_name="mse", checkpoint_path=ckpt)
     layers = model.get_layers()
     result = {"mode": "cloning", "epochs": spec.epochs, "seed": seed, "samples": int(len(tr)),
               "validation_samples": int(len(val)), "final_loss": history[-1][1], "final_validation_loss": history[-1][2],
