@@ -54,6 +54,16 @@ def _write_header(f, m, version: int, kind: str) -> None:
     g.create_dataset("outputs", data=np.asarray(m.nominal_outputs, dtype=np.float64))
 
 
+def _write_metadata(f, attrs: dict) -> None:
+    """``/metadata``: every attribute that is not a root attribute; dicts and lists as JSON; an
+    attribute that was not computed (None, e.g. ``root_separation`` at order 1) is absent."""
+    meta = f.create_group("metadata")
+    for k, v in attrs.items():
+        if k in _ROOT_ATTRS or k in ("boundary_solution", "_extra") or v is None:
+            continue
+        meta.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+
+
 def _write(f, m: EttMap, extra: dict | None = None) -> None:
     import h5py
 
@@ -69,11 +79,7 @@ def _write(f, m: EttMap, extra: dict | None = None) -> None:
         g = f.create_group("boundary")
         g.create_dataset("outputs", data=_str_array(bs["outputs"]))
         g.create_dataset("coefficients", data=np.asarray(bs["coefficients"], dtype=np.float64))
-    meta = f.create_group("metadata")
-    for k, v in m.attrs.items():
-        if k in _ROOT_ATTRS or k in ("boundary_solution", "_extra"):
-            continue
-        meta.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+    _write_metadata(f, m.attrs)
     for k, v in (extra or {}).items():
         f.create_dataset(k, data=v, dtype=h5py.string_dtype() if isinstance(v, str) else None)
 
@@ -111,11 +117,7 @@ def _write_piecewise(f, m, extra: dict | None = None) -> None:
     if m.uncertainty:
         doc = {k: v.model_dump(exclude_none=True) for k, v in m.uncertainty.items()}
         f.create_dataset("uncertainty", data=json.dumps(doc), dtype=h5py.string_dtype())
-    meta = f.create_group("metadata")
-    for k, v in m.attrs.items():
-        if k in _ROOT_ATTRS or k in ("boundary_solution", "_extra"):
-            continue
-        meta.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+    _write_metadata(f, m.attrs)
     for k, v in (extra or {}).items():
         f.create_dataset(k, data=v, dtype=h5py.string_dtype() if isinstance(v, str) else None)
 

@@ -104,3 +104,21 @@ def test_missing_case_and_bad_flags(tmp_path):
     assert_one_line_error(r, 2, "--formulation", "'dace'")
     r = run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", tmp_path / "o.h5", "--order", "0")
     assert r.exit_code == 2 and "--order" in r.output
+
+
+@pytest.mark.parametrize("formulation", ["taylor", "rescaled"])
+def test_order_one_writes_its_file_and_is_the_jacobian(tmp_path, formulation):
+    """Order 1 is a linear map (the state transition at the event): it writes its file (it once
+    failed as an internal error on the double-root check's absent attribute), and its
+    coefficients are the order-4 map's linear terms (the same Taylor coefficients, truncated:
+    equal to rounding, 1e-12 of the largest)."""
+    case = CASES / "kepler_sphere" / "case.yaml"
+    r = run("expand", case, "-o", tmp_path / "k1.h5", "--order", "1", "--formulation", formulation)
+    assert r.exit_code == 0, r.output
+    m1 = read_ett(tmp_path / "k1.h5")
+    assert m1.order == 1 and "root_separation" not in m1.attrs
+    assert run("expand", case, "-o", tmp_path / "k4.h5", "--formulation", formulation).exit_code == 0
+    m4 = read_ett(tmp_path / "k4.h5")
+    rows = [i for i, e in enumerate(m4.exponents) if e.sum() <= 1]
+    c4 = np.asarray(m4.coefficients)[:, rows]
+    np.testing.assert_allclose(np.asarray(m1.coefficients), c4, rtol=0, atol=1e-12 * np.abs(c4).max())
