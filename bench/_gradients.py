@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from ettcli._sensitivities import AdjointSensitivity, ForwardSensitivity
+from ettcli.training.sensitivities import AdjointSensitivity, ForwardSensitivity
 
 ENGINES = (("ett-forward", ForwardSensitivity), ("ett-adjoint", AdjointSensitivity))
 

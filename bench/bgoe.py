@@ -3,7 +3,7 @@
     python bench/bgoe.py [--arcs 256] [--points 200]
 
 Builds the Pontryagin system of cases/comet_67p/descent.yaml (2,973 mascons; the costate
-equations hold their Hessian) once, then times ettcli._bgoe.generate writing arcs x points
+equations hold their Hessian) once, then times ettcli.generators.bgoe.generate writing arcs x points
 pairs (building and compiling are reported apart, not counted in the rate). Goal (issue 13):
 >= 1e5 pairs/s on 2 cores.
 """
@@ -15,8 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from ettcli import _bgoe
-from ettcli._case import load_case
+from ettcli.generators import bgoe as _bgoe
+from ettcli.io.case import load_case
 
 ROOT = Path(__file__).resolve().parents[1]
 SITE = {"x": -573.194, "y": -1823.62366667, "z": 1086.90733333, "vx": 0.0, "vy": 0.0, "vz": 0.0}
@@ -29,7 +29,7 @@ def comet_spec(arcs: int, points: int) -> _bgoe.BgoeSpec:
     singularities and crawls) until the neural altitude surface of item 5 exists."""
     import numpy as np
 
-    from ettcli._polyhedron import mascon_field
+    from ettcli.model.polyhedron import mascon_field
 
     m = np.loadtxt(ROOT / "cases" / "comet_67p" / "shape" / "mascons.csv", delimiter=",", skiprows=1)
     u_site = float(mascon_field(m[:, :3], m[:, 3], [[SITE["x"], SITE["y"], SITE["z"]]])[0][0])

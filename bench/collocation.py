@@ -1,5 +1,5 @@
 """Benchmark: solved optimal trajectories per second per core of ``ett generate``
-(Hermite-Simpson collocation + IPOPT with continuation warm starts, ettcli/_collocation.py).
+(Hermite-Simpson collocation + IPOPT with continuation warm starts, ettcli/generators/collocation.py).
 
 On the drone-racing case's problem (16 states, 4 controls, 30 intervals: 1,221 NLP variables),
 from ``--trajectories`` initial states drawn in the case's box. One process, one thread
@@ -35,7 +35,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from ettcli import load_case
-    from ettcli import _collocation as C
+    from ettcli.generators import collocation as C
 
     case = load_case(args.case)
     spec = C.collocation_spec(case)

@@ -37,10 +37,10 @@ def main() -> None:
     args = ap.parse_args()
 
     from ettcli import build_system, load_case
-    from ettcli._cache import IntegratorCache
-    from ettcli._distributions import input_model
-    from ettcli._expansion import expand
-    from ettcli._montecarlo import simulate
+    from ettcli.engine.cache import IntegratorCache
+    from ettcli.uncertainty.distributions import input_model
+    from ettcli.engine.expansion import expand
+    from ettcli.montecarlo.simulate import simulate
 
     case = load_case(ROOT / "cases" / "siren_lander3d" / "case.yaml")
     c = case.model
@@ -51,7 +51,7 @@ def main() -> None:
     t = time.perf_counter()
     m = expand(system, cache)
     t_expand = time.perf_counter() - t
-    from ettcli._config import validate_uncertainty
+    from ettcli.io.config import validate_uncertainty
 
     unc = validate_uncertainty({v: {"distribution": "uniform", "half_width": 0.005} for v in m.variables}, "bench")
     model = input_model(unc, m.variables, "bench")
@@ -59,7 +59,7 @@ def main() -> None:
     print(f"map: {len(m.outputs)} outputs, {len(m.variables)} variables, order {m.order}, "
           f"{m.coefficients.shape[1]} terms (expanded in {t_expand:.1f} s)")
 
-    from ettcli._ettmap import compile_polynomial
+    from ettcli.engine.ettmap import compile_polynomial
 
     t = time.perf_counter()
     v_np = m.basis.evaluate(m.coefficients, d)
@@ -75,7 +75,7 @@ def main() -> None:
 
     n_mc = min(args.mc_samples, args.samples)
     t = time.perf_counter()
-    from ettcli._problem import problem_from_case
+    from ettcli.model.problem import problem_from_case
 
     problem = problem_from_case(system)
     v_mc, hit = simulate(system, problem, d[:n_mc], cache=cache, threads=os.cpu_count())

@@ -55,8 +55,8 @@ def run_ett(case_path: str, cache_dir: str, variant: str, out: str, variables=No
     import heyoka  # noqa: F401  (timed as the imports)
 
     from ettcli import build_system, load_case
-    from ettcli._cache import IntegratorCache
-    from ettcli._ettfile import write_ett
+    from ettcli.engine.cache import IntegratorCache
+    from ettcli.io.ettfile import write_ett
 
     t_imports = time.perf_counter() - t_all
     case = _override(load_case(case_path), variables, order)
@@ -66,7 +66,7 @@ def run_ett(case_path: str, cache_dir: str, variant: str, out: str, variables=No
         c = case.model
         for k in c.initial_state:
             c.initial_state[k] += 1e-3
-        from ettcli._networks import load_weights
+        from ettcli.model.networks import load_weights
 
         weights = {}
         for name, spec in c.networks.items():
@@ -77,13 +77,13 @@ def run_ett(case_path: str, cache_dir: str, variant: str, out: str, variables=No
     t_system = time.perf_counter() - t
     cache = IntegratorCache(cache_dir)
     if variant == "paper-cold":
-        from ettcli._expansion_rescaled import expand_rescaled
+        from ettcli.engine.rescaled import expand_rescaled
 
         t = time.perf_counter()
         m = expand_rescaled(system, cache)
         timings = {"total_expand": time.perf_counter() - t}
     else:
-        from ettcli._expansion import expand
+        from ettcli.engine.expansion import expand
 
         m = expand(system, cache, method="multivariate" if variant == "ett-mv-cold" else "directional")
         timings = dict(m.attrs["timings"])
@@ -107,19 +107,19 @@ def run_dace(case_path: str, out: str, tol: float = 1e-13, variables=None, order
     from daceypy import DA, array
 
     from ettcli import build_system, load_case
-    from ettcli._ettmap import EttMap
-    from ettcli._ettfile import write_ett
-    from ettcli._integrators import find_event
-    from ettcli._cache import IntegratorCache
-    from ettcli._networks import load_weights
-    from ettcli._polynomial import basis
+    from ettcli.engine.ettmap import EttMap
+    from ettcli.io.ettfile import write_ett
+    from ettcli.engine.integrators import find_event
+    from ettcli.engine.cache import IntegratorCache
+    from ettcli.model.networks import load_weights
+    from ettcli.algebra.polynomial import basis
 
     case = _override(load_case(case_path), variables, order)
     c = case.model
     if c.name != "siren_lander3d":
         raise SystemExit("the DA peer is written for cases/siren_lander3d only")
     system = build_system(case)
-    from ettcli._problem import problem_from_case
+    from ettcli.model.problem import problem_from_case
 
     T0 = find_event(system, problem_from_case(system), IntegratorCache(enabled=False))[0] - system.t0  # duration
     spec = c.networks["u"]
@@ -226,7 +226,7 @@ def main() -> None:
     if args.child:
         return child(args)
 
-    from ettcli._ettfile import read_ett
+    from ettcli.io.ettfile import read_ett
 
     with tempfile.TemporaryDirectory() as tmp:
         cache = os.path.join(tmp, "cache")

@@ -127,7 +127,7 @@ def main() -> None:
     if not args.budget > 0:
         raise SystemExit(f"--budget: got {args.budget}; give a positive number of seconds")
 
-    from ettcli._ettfile import read_ett
+    from ettcli.io.ettfile import read_ett
 
     variants = ["dace", "cold", "warm"] + ([] if args.no_mv else ["mv"])
     over: dict[str, list[tuple[int, int]]] = {v: [] for v in variants}  # points past the budget

@@ -1,4 +1,4 @@
-"""Benchmark: validate's Monte Carlo throughput on the executors of ``ettcli._executor``.
+"""Benchmark: validate's Monte Carlo throughput on the executors of ``ettcli.montecarlo.executor``.
 
 Trajectories of the full closed loop per second, for the same samples (one seed, cut into
 chunks of ``--chunk`` samples) on
@@ -43,13 +43,22 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
+#: the flat modules the baseline imports -> where they live since the folder layout
+_MOVED = {"_cache": "engine.cache", "_errors": "errors", "_integrators": "engine.integrators",
+          "_progress": "progress", "_system": "model.system"}
+
+
 def baseline_simulate(commit: str):
-    """``simulate`` of ettcli/_montecarlo.py at ``commit`` (the threads before the executor), or None."""
+    """``simulate`` of ettcli/_montecarlo.py at ``commit`` (the threads before the executor), or
+    None; its package-relative imports are pointed at today's modules (the folder layout moved them)."""
+    import re
+
     try:
         src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:ettcli/_montecarlo.py"], check=True,
                              capture_output=True, text=True).stdout
     except (OSError, subprocess.CalledProcessError):
         return None
+    src = re.sub(r"from \.(_\w+) import", lambda m: f"from ettcli.{_MOVED[m.group(1)]} import", src)
     spec = importlib.util.spec_from_loader("ettcli._montecarlo_baseline", loader=None)
     mod = importlib.util.module_from_spec(spec)
     mod.__package__ = "ettcli"
@@ -78,12 +87,12 @@ def main() -> None:
     args = ap.parse_args()
 
     from ettcli import build_system, load_case
-    from ettcli._cache import IntegratorCache
-    from ettcli._distributions import input_model
-    from ettcli._executor import DaskExecutor, LocalExecutor
-    from ettcli._montecarlo import simulate
-    from ettcli._problem import problem_from_case
-    from ettcli._validate import draw_samples
+    from ettcli.engine.cache import IntegratorCache
+    from ettcli.uncertainty.distributions import input_model
+    from ettcli.montecarlo.executor import DaskExecutor, LocalExecutor
+    from ettcli.montecarlo.simulate import simulate
+    from ettcli.model.problem import problem_from_case
+    from ettcli.montecarlo.validate import draw_samples
 
     case = load_case(ROOT / "cases" / args.case / "case.yaml")
     system = build_system(case)

@@ -29,18 +29,18 @@ def main() -> None:
     from daceypy import DA, array
 
     from ettcli import build_system, load_case
-    from ettcli._cache import IntegratorCache
-    from ettcli._expansion import make_flow
-    from ettcli._integrators import find_event
-    from ettcli._map_inversion import solve_implicit
-    from ettcli._polynomial import basis
+    from ettcli.engine.cache import IntegratorCache
+    from ettcli.engine.expansion import make_flow
+    from ettcli.engine.integrators import find_event
+    from ettcli.algebra.map_inversion import solve_implicit
+    from ettcli.algebra.polynomial import basis
 
     case = load_case(args.case)
     system = build_system(case)
     names = list(case.model.expansion.variables)
     m, k = len(names), case.model.expansion.order
     cache = IntegratorCache()
-    from ettcli._problem import problem_from_case
+    from ettcli.model.problem import problem_from_case
 
     problem = problem_from_case(system)
     t_event, _ = find_event(system, problem, cache)

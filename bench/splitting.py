@@ -69,10 +69,10 @@ def run_ett(oracle, rng):
     import tempfile
 
     from ettcli import build_system, load_case
-    from ettcli._cache import IntegratorCache
-    from ettcli._expansion import expand_problem
-    from ettcli._problem import problem_from_case
-    from ettcli._splitting import split_expand
+    from ettcli.engine.cache import IntegratorCache
+    from ettcli.engine.expansion import expand_problem
+    from ettcli.model.problem import problem_from_case
+    from ettcli.splitting.split import split_expand
 
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "case.yaml"
@@ -103,8 +103,9 @@ def run_ett(oracle, rng):
         worst = max(worst, float(np.abs(pred - oracle(nominal + dev)).max()))
     per_box = float(np.median(pm.attrs["splitting"]["seconds_per_box"][1:]))
     # what a sub-domain adds to its expansion: the error estimate and the corner checks
-    from ettcli._montecarlo import simulate
-    from ettcli._splitting import box_error, corner_points
+    from ettcli.montecarlo.simulate import simulate
+    from ettcli.splitting.piecewise import box_error
+    from ettcli.splitting.split import corner_points
 
     b = pm.boxes[len(pm.boxes) // 2]
     dc = pm.c[None, :] + corner_points(b) @ pm.A.T

@@ -12,9 +12,9 @@ Methods, all in this one process on the same data, network, initial weights and 
 * ``dopri5``       ``torchdiffeq.odeint`` (dopri5), gradient by autograd through the solver.
                    **The baseline of every ratio.**
 * ``odeint_adj``   ``torchdiffeq.odeint_adjoint`` (dopri5 forward and backward);
-* ``ett-forward``  :class:`ettcli._sensitivities.ForwardSensitivity` (heyoka, variational
+* ``ett-forward``  :class:`ettcli.training.sensitivities.ForwardSensitivity` (heyoka, variational
                    equations w.r.t. the weights, one pair per SIMD lane);
-* ``ett-adjoint``  :class:`ettcli._sensitivities.AdjointSensitivity` (heyoka, Taylor adjoint).
+* ``ett-adjoint``  :class:`ettcli.training.sensitivities.AdjointSensitivity` (heyoka, Taylor adjoint).
 
 torch integrates a mini-batch as one ``(B, 2)`` state from 0 to ``dt`` (the pairs share ``dt``
 and the ODE is autonomous); ett gets each pair's own ``(t_i, t_{i+1})``. torch runs on one
@@ -32,7 +32,7 @@ Printed:
 2. time per training iteration (loss + gradient of one mini-batch, median over ``--reps``
    after a warm-up), and its ratio to dopri5 measured in this run;
 3. the loss reached: ``--iterations`` Adam steps (lr ``--lr``) from the same weights on the same
-   mini-batches, ett with ``ettcli._optim.Adam``, torch with ``torch.optim.Adam`` (the same
+   mini-batches, ett with ``ettcli.training.optim.Adam``, torch with ``torch.optim.Adam`` (the same
    algorithm); the full-data loss of each result, evaluated by the same reference integrator;
 4. scaling: (2) for the wider hidden layers of ``--hidden`` (``--scaling-reps`` repeats; 200
    units are 1,002 parameters, 400 are 2,002, 1000 are 5,002, 2000 are 10,002), with the
@@ -56,10 +56,10 @@ import torchdiffeq
 from torch import nn
 
 from ettcli import build_system, load_case
-from ettcli._cache import IntegratorCache
-from ettcli._networks import heyoka_parameters, layers_from_heyoka, siren_init
-from ettcli._optim import Adam
-from ettcli._sensitivities import ForwardSensitivity
+from ettcli.engine.cache import IntegratorCache
+from ettcli.model.networks import heyoka_parameters, layers_from_heyoka, siren_init
+from ettcli.training.optim import Adam
+from ettcli.training.sensitivities import ForwardSensitivity
 
 from _gradients import GradientProblem, build_engines, rel  # bench/, beside this script
 

@@ -17,13 +17,13 @@ permutation of the training pairs from one seeded numpy Generator, cut into ``--
 * ``dopri5``       ``torchdiffeq.odeint`` (dopri5), gradient by autograd through the solver.
                    **The baseline of every ratio.**
 * ``odeint_adj``   ``torchdiffeq.odeint_adjoint`` (dopri5 forward and backward, same rtol/atol);
-* ``ett-forward``  :class:`ettcli._sensitivities.ForwardSensitivity` (heyoka, first-order
+* ``ett-forward``  :class:`ettcli.training.sensitivities.ForwardSensitivity` (heyoka, first-order
                    variational equations w.r.t. the weights, ``n + nP`` = 5,652 equations, one
                    pair per SIMD lane);
-* ``ett-adjoint``  :class:`ettcli._sensitivities.AdjointSensitivity` (heyoka, the paper's Taylor
+* ``ett-adjoint``  :class:`ettcli.training.sensitivities.AdjointSensitivity` (heyoka, the paper's Taylor
                    adjoint: state forward, then ``2n + P`` = 953 equations backward).
 
-The torch twin: :class:`ettcli._torchnet.TorchNetwork` (float64, ett's SIREN convention
+The torch twin: :class:`ettcli.training.torchnet.TorchNetwork` (float64, ett's SIREN convention
 ``sin(omega0 W z + b)``) inside the same Hamiltonian, Hamilton's equations by torch autograd
 (``dq/dt = dH/dp``, ``dp/dt = -dH/dq``, ``torch.autograd.grad`` with ``create_graph`` whenever
 gradients are recorded, so the parameter gradient flows through the vector field). torch
@@ -71,13 +71,13 @@ import torchdiffeq
 from torch import nn
 
 from ettcli import build_system, load_case
-from ettcli._cache import IntegratorCache
-from ettcli._case import training_spec
-from ettcli._networks import layers_from_heyoka, load_weights, parameter_scales
-from ettcli._sensitivities import ForwardSensitivity
-from ettcli._system import depends_on_time
-from ettcli._torchnet import TorchNetwork
-from ettcli._train_data import load_arcs, pairs
+from ettcli.engine.cache import IntegratorCache
+from ettcli.io.case import training_spec
+from ettcli.model.networks import layers_from_heyoka, load_weights, parameter_scales
+from ettcli.training.sensitivities import ForwardSensitivity
+from ettcli.model.system import depends_on_time
+from ettcli.training.torchnet import TorchNetwork
+from ettcli.training.data import load_arcs, pairs
 
 from _gradients import GradientProblem, build_engines, rel  # bench/, beside this script
 

@@ -55,9 +55,9 @@ def main() -> None:
         ap.error(f"--epochs {args.epochs}: give at least {1000 + args.window} (1,000 + --window)")
 
     from ettcli import load_case
-    from ettcli._cache import IntegratorCache
-    from ettcli._case import override_weights
-    from ettcli._train import train
+    from ettcli.engine.cache import IntegratorCache
+    from ettcli.io.case import override_weights
+    from ettcli.training.train import train
 
     with tempfile.TemporaryDirectory(prefix="ett-bench-train-") as tmp:
         tmp = Path(tmp)

@@ -16,17 +16,25 @@ From a case file: ``ettcli.load_problem("cases/kepler_sphere/case.yaml")`` (or, 
 ``ettcli.expand(ettcli.build_system(ettcli.load_case(path)))``). See ``docs/python-api.md``.
 """
 
-from ._version import __version__
-
-from ._api import expand, load_problem, make_problem, moments, probabilities, quantiles, simulate, train
-from ._cache import IntegratorCache
-from ._case import LoadedCase, load_case
-from ._errors import EttError, EventNotReached, FileFormatError, GrazingEvent, InputError, NonFiniteValues, NumericalError
-from ._ettfile import read_ett, write_ett
-from ._ettmap import EttMap
-from ._options import IntegratorOptions
-from ._problem import Event, Problem
-from ._system import System, build_system
+from .api import expand, load_problem, make_problem, moments, probabilities, quantiles, simulate, train
+from .engine.cache import IntegratorCache
+from .engine.ettmap import EttMap
+from .errors import (
+    EttError,
+    EventNotReached,
+    FileFormatError,
+    GrazingEvent,
+    InputError,
+    NonFiniteValues,
+    NumericalError,
+)
+from .io.case import LoadedCase, load_case
+from .io.case_system import build_system
+from .io.ettfile import read_ett, write_ett
+from .model.options import IntegratorOptions
+from .model.problem import Event, Problem
+from .model.system import System
+from .version import __version__
 
 __all__ = [
     "__version__",

@@ -2,7 +2,7 @@
 
 Prints the markdown tables of docs/trust.md ("How good it is"): for each case and each order
 k = 3..6, the ratio estimate / measured of every informative output, for the estimator ett
-uses (ettcli._trust) and for the alternatives that were tried in its place. The measured error
+uses (ettcli.uncertainty.trust) and for the alternatives that were tried in its place. The measured error
 is the same as in tests/test_trust_accuracy.py: the exact RMS of ``map - truth`` over the input
 distribution by tensor Gauss quadrature, the truth from direct integration at every node (a
 closed form for the harmonic oscillator, the boundary-value problem re-solved at every node for
@@ -32,14 +32,14 @@ from conftest import harmonic  # noqa: E402
 from test_trust_accuracy import HARMONIC_UNC, gauss_nodes, harmonic_truth  # noqa: E402
 
 from ettcli import build_system, expand, load_case  # noqa: E402
-from ettcli._cache import IntegratorCache  # noqa: E402
-from ettcli._config import validate_uncertainty  # noqa: E402
-from ettcli._distributions import input_model  # noqa: E402
-from ettcli._moments import homogeneous_rms, moments  # noqa: E402
-from ettcli._montecarlo import simulate  # noqa: E402
-from ettcli._problem import problem_from_case  # noqa: E402
-from ettcli._trust import trust_estimate  # noqa: E402
-from ettcli._validate import simulate_segmented  # noqa: E402
+from ettcli.engine.cache import IntegratorCache  # noqa: E402
+from ettcli.io.config import validate_uncertainty  # noqa: E402
+from ettcli.uncertainty.distributions import input_model  # noqa: E402
+from ettcli.uncertainty.moments import homogeneous_rms, moments  # noqa: E402
+from ettcli.montecarlo.simulate import simulate  # noqa: E402
+from ettcli.model.problem import problem_from_case  # noqa: E402
+from ettcli.uncertainty.trust import trust_estimate  # noqa: E402
+from ettcli.montecarlo.validate import simulate_segmented  # noqa: E402
 
 ORDERS = (3, 4, 5, 6)
 K = 7  # the expansion order: r_(k+1) for every k in ORDERS
@@ -59,7 +59,7 @@ CASES = {
 
 # ---------------------------------------------------------------------------- rate estimates
 # r[j] = sqrt(E[P_j^2]), j = 0..k; each returns the estimate of the RMS truncation error.
-def rate_max(r, k):  # what ettcli._trust does
+def rate_max(r, k):  # what ettcli.uncertainty.trust does
     return max((r[k] / r[j]) ** (1.0 / (k - j)) for j in range(1, k) if r[j] > 0)
 
 

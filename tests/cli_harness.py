@@ -11,7 +11,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from ettcli.cli import app
+from ettcli.cli.app import app
 
 runner = CliRunner()
 

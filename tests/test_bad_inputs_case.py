@@ -216,7 +216,7 @@ def test_good_weights_expand(tmp_path, write_case):
 
 # --------------------------------------------------------------------------- duplicate keys, unit level
 def test_duplicate_keys_are_found_at_any_depth_with_their_path():
-    from ettcli._case import DuplicateKey, safe_load_unique
+    from ettcli.io.case import DuplicateKey, safe_load_unique
 
     with pytest.raises(DuplicateKey) as ei:
         safe_load_unique("a:\n  - {b: 1}\n  - {c: 2, c: 3}\n")
@@ -224,7 +224,7 @@ def test_duplicate_keys_are_found_at_any_depth_with_their_path():
 
 
 def test_merge_keys_may_override_and_aliases_are_fine():
-    from ettcli._case import safe_load_unique
+    from ettcli.io.case import safe_load_unique
 
     text = "base: &b {std: 0.1, mean: 0.0}\nx: {<<: *b, std: 0.2}\ny: *b\n"
     assert safe_load_unique(text) == {"base": {"std": 0.1, "mean": 0.0}, "x": {"std": 0.2, "mean": 0.0},

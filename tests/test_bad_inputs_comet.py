@@ -78,8 +78,8 @@ def test_valid_gravity_case_expands(tmp_path):
     out = tmp_path / "out.ett"
     r = run("expand", case, "-o", out, "--no-cache", "-q")
     assert r.exit_code == 0, r.output
-    from ettcli._case import load_case
-    from ettcli._system import build_system
+    from ettcli.io.case import load_case
+    from ettcli.io.case_system import build_system
     import heyoka as hy
     import numpy as np
 

@@ -52,7 +52,7 @@ ROWS = [
 @pytest.mark.parametrize("settings, extra, block, code, words", ROWS,
                          ids=[" ".join(map(str, r[1])) or str(r[0]) for r in ROWS])
 def test_bad_executor_input(base, tmp_path, monkeypatch, settings, extra, block, code, words):
-    import ettcli._executor as E
+    import ettcli.montecarlo.executor as E
 
     monkeypatch.setattr(E, "CONNECT_TIMEOUT", 2.0)  # refused at once; the timeout only bounds retries
     if block:  # the extra is not installed: `import distributed` fails
@@ -68,10 +68,10 @@ def test_bad_executor_input(base, tmp_path, monkeypatch, settings, extra, block,
 def test_a_switched_case_is_refused_on_dask_before_a_cluster_starts(monkeypatch, scheduler, workers, word):
     """Its per-sample boundary-value solves run on this process only: said before any cluster
     starts or any scheduler is contacted (DaskExecutor must not be reached)."""
-    import ettcli._executor as E
-    from ettcli._case import load_case
-    from ettcli._errors import InputError
-    from ettcli.cli import _validate_executor
+    import ettcli.montecarlo.executor as E
+    from ettcli.io.case import load_case
+    from ettcli.errors import InputError
+    from ettcli.cli.app import _validate_executor
 
     from conftest import CASES
 

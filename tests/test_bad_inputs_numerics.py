@@ -17,14 +17,14 @@ import yaml
 
 from cli_harness import assert_bad_input
 from conftest import CASES, harmonic
-from ettcli._ettfile import write_ett
-from ettcli._ettmap import EttMap
-from ettcli._polynomial import basis
+from ettcli.io.ettfile import write_ett
+from ettcli.engine.ettmap import EttMap
+from ettcli.algebra.polynomial import basis
 
 
 def _base_map() -> EttMap:
     """A valid order-2 event map in (x, v) with outputs x, v, t and a normal uncertainty."""
-    from ettcli._config import validate_uncertainty
+    from ettcli.io.config import validate_uncertainty
 
     b = basis(2, 2)
     rng = np.random.default_rng(1)

@@ -1,4 +1,4 @@
-"""BGOE (ettcli._bgoe) on a small rotating two-mascon problem: Pontryagin's conditions along
+"""BGOE (ettcli.generators.bgoe) on a small rotating two-mascon problem: Pontryagin's conditions along
 the generated arcs, the pointwise minimum of H, forward replay to the target, and the HDF5
 file (chunked, seeded, with provenance)."""
 
@@ -10,8 +10,8 @@ import h5py
 import numpy as np
 import pytest
 
-from ettcli._bgoe import BgoeSpec, build_problem, final_conditions, generate, integrate_arcs
-from ettcli._case import load_case
+from ettcli.generators.bgoe import BgoeSpec, build_problem, final_conditions, generate, integrate_arcs
+from ettcli.io.case import load_case
 
 CASE = """name: bgoe_toy
 state: [x, y, z, vx, vy, vz, m]
@@ -203,8 +203,8 @@ def test_ett_generate_runs_the_bgoe_generator_too(tmp_path):
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["kind"] == "bgoe" and summary["arcs"] == 3
-    from ettcli._bgoe import BgoeSpec, generate
-    from ettcli._config import validate_model
+    from ettcli.generators.bgoe import BgoeSpec, generate
+    from ettcli.io.config import validate_model
 
     case = load_case(p)
     spec = validate_model(BgoeSpec, case.model.training["data"]["generator"], "g").model_copy(

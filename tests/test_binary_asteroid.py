@@ -13,9 +13,9 @@ from typer.testing import CliRunner
 
 from conftest import CASES
 from ettcli import build_system, expand, load_case
-from ettcli._cache import IntegratorCache
-from ettcli._networks import load_weights
-from ettcli.cli import app
+from ettcli.engine.cache import IntegratorCache
+from ettcli.model.networks import load_weights
+from ettcli.cli.app import app
 
 BA = CASES / "binary_asteroid"
 runner = CliRunner()
@@ -68,9 +68,9 @@ def test_the_learned_model_conserves_its_hamiltonian(land):
 
 
 def test_the_learned_model_reproduces_held_out_truth_arcs():
-    from ettcli._case import training_spec
-    from ettcli._sensitivities import _Base
-    from ettcli._train_data import load_arcs
+    from ettcli.io.case import training_spec
+    from ettcli.training.sensitivities import _Base
+    from ettcli.training.data import load_arcs
 
     case = load_case(BA / "learn.yaml")
     system = build_system(case)
@@ -98,7 +98,7 @@ def test_ett_quantiles_agree_with_monte_carlo_quantiles_on_independent_samples(t
     """The ETT's landing-dispersion quantiles (``propagate``: 200,000 samples of the map, seed 1)
     against a Monte Carlo of the full system on *other* draws (``validate``, seed 2): the two
     agree within the Monte Carlo's sampling error, not by sharing samples."""
-    from ettcli._statistics import order_statistic_ranks, quantiles_with_ci
+    from ettcli.uncertainty.statistics import order_statistic_ranks, quantiles_with_ci
 
     levels = [0.1, 0.75, 0.9, 0.999]
     ba = tmp_path / "ba.h5"

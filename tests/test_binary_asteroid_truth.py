@@ -205,7 +205,7 @@ def test_script_writes_the_documented_file(tmp_path, model, ta):
 
 def test_ett_reads_the_arcs(tmp_path):
     """The file loads through ett's trajectory-training reader, states in case order."""
-    from ettcli._train_data import load_arcs
+    from ettcli.training.data import load_arcs
 
     out = tmp_path / "arcs.h5"
     assert T.main(["--out", str(out), "--arcs", "3", "--held-out", "1"]) == 0

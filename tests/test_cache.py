@@ -4,7 +4,7 @@ import numpy as np
 
 from conftest import harmonic
 from ettcli import build_system, expand, load_case
-from ettcli._cache import IntegratorCache, clear_memory
+from ettcli.engine.cache import IntegratorCache, clear_memory
 
 
 def test_disk_cache_reuses_integrators_and_gives_identical_maps(write_case, tmp_path):

@@ -18,7 +18,7 @@ import yaml
 from cli_harness import assert_bad_input, run
 from conftest import harmonic
 from ettcli import build_system, expand, load_case
-from ettcli._cache import KEY_BYTES, MAGIC, IntegratorCache, clear_memory, default_key_file, seal
+from ettcli.engine.cache import KEY_BYTES, MAGIC, IntegratorCache, clear_memory, default_key_file, seal
 
 
 class Evil:
@@ -262,7 +262,7 @@ def test_a_crafted_cloning_checkpoint_is_not_unpickled(tmp_path):
 
 def test_an_ett_file_from_a_case_that_named_a_cache_directory_still_propagates(write_case, tmp_path):
     """Older ett embedded such cases in its files; reading a file uses no cache, so it is no error."""
-    from ettcli._ettfile import write_ett
+    from ettcli.io.ettfile import write_ett
 
     case = load_case(write_case(harmonic()))
     m = expand(build_system(case), IntegratorCache(enabled=False))

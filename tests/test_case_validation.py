@@ -4,7 +4,7 @@ import pytest
 
 from conftest import harmonic
 from ettcli import load_case
-from ettcli._errors import InputError
+from ettcli.errors import InputError
 
 
 def err(write_case, data) -> str:

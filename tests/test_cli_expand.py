@@ -8,8 +8,8 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import CASES, harmonic
-from ettcli._ettfile import read_ett
-from ettcli.cli import app
+from ettcli.io.ettfile import read_ett
+from ettcli.cli.app import app
 
 runner = CliRunner()
 

@@ -61,11 +61,11 @@ def _raise_interrupt(*a, **k):
 
 
 @pytest.mark.parametrize("stage", [
-    "ettcli._validate.simulate",            # during the Monte Carlo: nothing staged yet
-    "ettcli._validate.save_samples",        # writing the samples file
-    "ettcli._plots.error_vs_distance",      # samples and three figures staged
-    "ettcli._plots.event_time",             # the last figure
-    "ettcli._report.validate_table",        # everything staged, the JSON file too
+    "ettcli.montecarlo.validate.simulate",            # during the Monte Carlo: nothing staged yet
+    "ettcli.montecarlo.validate.save_samples",        # writing the samples file
+    "ettcli.figures.error_vs_distance",      # samples and three figures staged
+    "ettcli.figures.event_time",             # the last figure
+    "ettcli.cli.report.validate_table",        # everything staged, the JSON file too
 ])
 def test_interrupted_validate_writes_nothing(case_and_map, tmp_path, monkeypatch, stage):
     monkeypatch.setattr(stage, _raise_interrupt)
@@ -80,14 +80,14 @@ def test_interrupted_validate_keeps_earlier_files_and_its_own_folder(case_and_ma
     out = tmp_path / "out"
     (out / "figs").mkdir(parents=True)
     (out / "notes.txt").write_text("mine")
-    monkeypatch.setattr("ettcli._plots.event_time", _raise_interrupt)
+    monkeypatch.setattr("ettcli.figures.event_time", _raise_interrupt)
     r = run(*_validate_args(case_and_map, out))
     assert r.exit_code == 130
     assert _everything_under(tmp_path) == [str(out), str(out / "figs"), str(out / "notes.txt")]
 
 
 def test_interrupt_during_the_commit_says_what_was_written(case_and_map, tmp_path, monkeypatch):
-    import ettcli._atomic as A
+    import ettcli.atomic as A
 
     real, calls = os.replace, []
 
@@ -139,7 +139,7 @@ def test_disk_full_is_one_line_naming_the_output(cmd, case_and_map, tmp_path, mo
     ("replace", errno.EIO, 74, ["could not write it", "check the path and the disk"]),
 ])
 def test_unwritable_outputs_are_one_line(where, err, code, words, case_and_map, tmp_path, monkeypatch):
-    import ettcli._atomic as A
+    import ettcli.atomic as A
 
     def fail(*a, **k):
         raise OSError(err, os.strerror(err))
@@ -213,11 +213,11 @@ def test_memory_in_the_expansion_or_the_moments_names_the_order(case_and_map, tm
     def oom(*a, **k):
         raise MemoryError
 
-    monkeypatch.setattr("ettcli._expansion.make_flow", oom)
+    monkeypatch.setattr("ettcli.engine.expansion.make_flow", oom)
     r = run("expand", case_and_map[0], "-o", tmp_path / "o.h5", "-q")
     line = assert_one_line_error(r, 3, "out of memory while expanding", "expansion.order", "expansion.variables")
     assert "--samples" not in line
-    monkeypatch.setattr("ettcli._moments.to_latent", oom)
+    monkeypatch.setattr("ettcli.uncertainty.moments.to_latent", oom)
     r = run("propagate", case_and_map[1], "-q", "--max-moment", 8)
     assert_one_line_error(r, 3, "out of memory while computing the exact moments", "--max-moment")
 

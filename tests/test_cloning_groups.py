@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import yaml
 
-from ettcli._case import load_case
-from ettcli._cloning import validation_split
-from ettcli._errors import InputError
-from ettcli._train import train
+from ettcli.io.case import load_case
+from ettcli.training.cloning import validation_split
+from ettcli.errors import InputError
+from ettcli.training.train import train
 
 
 def test_validation_split_holds_out_whole_groups():
@@ -45,7 +45,7 @@ def _case(tmp_path, data_extra, outputs):
 
 
 def test_logit_output_clones_a_throttle_law(tmp_path):
-    from ettcli._networks import load_weights, numpy_forward
+    from ettcli.model.networks import load_weights, numpy_forward
 
     law = lambda X: 1.0 / (1.0 + np.exp(-(1.5 * X[:, :1] - 0.8 * X[:, 1:])))  # noqa: E731 - a throttle in (0, 1)
     p = _case(tmp_path, {"groups": "arc", "logit_outputs": [0]}, law)

@@ -1,4 +1,4 @@
-"""Energy-optimal trajectories by Hermite-Simpson collocation (ettcli._collocation) on the
+"""Energy-optimal trajectories by Hermite-Simpson collocation (ettcli.generators.collocation) on the
 drone-racing case: defects and bounds of the solutions checked with the independent numpy
 model (tests/drone_reference.py), a solution's controls replayed by heyoka integration, and
 the HDF5 data file with its provenance."""
@@ -15,9 +15,9 @@ import drone_reference as ref
 
 pytest.importorskip("casadi")
 
-from ettcli import _collocation as C  # noqa: E402
-from ettcli._case import load_case  # noqa: E402
-from ettcli._errors import NumericalError  # noqa: E402
+from ettcli.generators import collocation as C  # noqa: E402
+from ettcli.io.case import load_case  # noqa: E402
+from ettcli.errors import NumericalError  # noqa: E402
 
 CASE = Path(__file__).resolve().parents[1] / "cases" / "drone_racing" / "case.yaml"
 THETA_MAX = 0.2  # a pitch bound tighter than the case's 60 deg, so that it is active
@@ -149,9 +149,9 @@ def test_train_makes_a_missing_collocation_file_and_refuses_another_specs(tmp_pa
     import h5py
     import yaml
 
-    from ettcli._config import CloningData, validate_model
-    from ettcli._errors import InputError
-    from ettcli._generators import ensure_generated
+    from ettcli.io.config import CloningData, validate_model
+    from ettcli.errors import InputError
+    from ettcli.generators.dispatch import ensure_generated
 
     data = yaml.safe_load(CASE.read_text())
     data["training"]["data"]["file"] = "pairs.h5"

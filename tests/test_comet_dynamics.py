@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ettcli._case import load_case
-from ettcli._polyhedron import mascon_field
-from ettcli._system import build_system
+from ettcli.io.case import load_case
+from ettcli.model.polyhedron import mascon_field
+from ettcli.io.case_system import build_system
 
 CASE = Path(__file__).resolve().parents[1] / "cases" / "comet_67p" / "descent.yaml"
 

@@ -55,7 +55,7 @@ def test_network_maps_outputs_to_a_unit_direction_and_a_throttle():
     import heyoka as hy
 
     from ettcli import build_system, load_case
-    from ettcli._networks import load_weights, numpy_forward
+    from ettcli.model.networks import load_weights, numpy_forward
 
     case = load_case(CASE / "landing.yaml")
     system = build_system(case)
@@ -95,8 +95,8 @@ def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(
 
     from typer.testing import CliRunner
 
-    from ettcli._statistics import order_statistic_ranks, wilson_interval
-    from ettcli.cli import app
+    from ettcli.uncertainty.statistics import order_statistic_ranks, wilson_interval
+    from ettcli.cli.app import app
 
     runner = CliRunner()
     v_rel = "sqrt(vx**2 + vy**2 + vz**2)"

@@ -44,7 +44,7 @@ def test_the_gcnet_passes_the_gate_from_held_out_starts(gate):
 
 
 def test_the_gcnet_commands_match_held_out_optimal_trajectories(gate, tmp_path):
-    from ettcli._collocation import generate
+    from ettcli.generators.collocation import generate
 
     case, system = gate
     ocp = load_case(DRONE / "case.yaml")

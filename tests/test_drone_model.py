@@ -22,8 +22,8 @@ def model():
     """The case's heyoka system and a compiled function of its right-hand side."""
     import heyoka as hy
 
-    from ettcli._case import load_case
-    from ettcli._system import build_system
+    from ettcli.io.case import load_case
+    from ettcli.io.case_system import build_system
 
     system = build_system(load_case(CASE))
     cf = hy.cfunc(system.rhs, vars=system.state_vars)

@@ -8,8 +8,8 @@ import pytest
 
 from conftest import harmonic
 from ettcli import build_system, expand, load_case
-from ettcli._errors import FileFormatError
-from ettcli._ettfile import FORMAT_VERSION, read_ett, write_ett
+from ettcli.errors import FileFormatError
+from ettcli.io.ettfile import FORMAT_VERSION, read_ett, write_ett
 
 DATA = Path(__file__).parent / "data"
 

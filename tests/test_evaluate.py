@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from ettcli._ettmap import COMPILE_FROM, EttMap
-from ettcli._polynomial import basis
+from ettcli.engine.ettmap import COMPILE_FROM, EttMap
+from ettcli.algebra.polynomial import basis
 
 
 def test_compiled_and_numpy_evaluation_agree():

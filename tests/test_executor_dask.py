@@ -1,4 +1,4 @@
-"""The executor layer (ettcli._executor): seeded chunks, local threads and Dask, identical bytes.
+"""The executor layer (ettcli.montecarlo.executor): seeded chunks, local threads and Dask, identical bytes.
 
 The Dask tests share one 2-process LocalCluster started by ett's own DaskExecutor (module
 fixture), plus the one that ``ett validate --workers 2`` starts itself; together they take
@@ -19,11 +19,11 @@ import pytest
 from cli_harness import run
 from conftest import harmonic
 from ettcli import build_system, load_case
-from ettcli._distributions import input_model
-from ettcli._executor import LocalExecutor, chunk_bounds, chunk_seed
-from ettcli._montecarlo import simulate
-from ettcli._problem import problem_from_case
-from ettcli._validate import draw_samples
+from ettcli.uncertainty.distributions import input_model
+from ettcli.montecarlo.executor import LocalExecutor, chunk_bounds, chunk_seed
+from ettcli.montecarlo.simulate import simulate
+from ettcli.model.problem import problem_from_case
+from ettcli.montecarlo.validate import draw_samples
 
 distributed = pytest.importorskip("distributed")  # the 'test' extra installs it; CI always runs these
 
@@ -47,7 +47,7 @@ def case_files(tmp_path_factory):
 @pytest.fixture(scope="module")
 def dask_executor():
     """ett's DaskExecutor on a LocalCluster of 2 worker processes (what --workers 2 starts)."""
-    from ettcli._executor import DaskExecutor
+    from ettcli.montecarlo.executor import DaskExecutor
 
     ex = DaskExecutor(workers=2)
     yield ex
@@ -186,7 +186,7 @@ def test_a_killed_worker_process_changes_nothing(case_files, dask_executor):
 
 
 def test_ctrl_c_cancels_the_futures_writes_nothing_and_exits_130(case_files, dask_executor, tmp_path, monkeypatch):
-    import ettcli._executor as E
+    import ettcli.montecarlo.executor as E
 
     c, h5 = case_files
     real_bar = E.bar
@@ -220,7 +220,7 @@ def test_a_chunk_that_kills_every_worker_it_runs_on_is_one_error(dask_executor):
     (Last in the file: the killed worker restarts while nothing else needs it.)"""
     from types import SimpleNamespace
 
-    from ettcli._errors import NumericalError
+    from ettcli.errors import NumericalError
 
     scheduler = dask_executor.cluster.scheduler
     allowed = scheduler.allowed_failures
@@ -243,7 +243,7 @@ def test_a_ctrl_c_between_thread_starts_leaves_no_thread_running(monkeypatch):
     import threading
     import time
 
-    from ettcli._executor import LocalExecutor
+    from ettcli.montecarlo.executor import LocalExecutor
 
     class SlowJob:
         def setup(self, first):

@@ -11,8 +11,8 @@ import pytest
 
 from conftest import harmonic
 from ettcli import build_system, expand, load_case
-from ettcli._expansion_rescaled import expand_rescaled
-from ettcli._polynomial import basis
+from ettcli.engine.rescaled import expand_rescaled
+from ettcli.algebra.polynomial import basis
 
 # Tolerances, relative to the largest coefficient of the same output and degree:
 # * multivariate: every coefficient is integrated with tolerance eps and rounding accumulates

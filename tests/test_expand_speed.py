@@ -18,10 +18,10 @@ import pytest
 from cli_harness import run
 from conftest import harmonic
 from ettcli import build_system, load_case
-from ettcli._cache import IntegratorCache, clear_memory
-from ettcli._ettfile import read_ett
-from ettcli._expansion import expand
-from ettcli._polynomial import basis
+from ettcli.engine.cache import IntegratorCache, clear_memory
+from ettcli.io.ettfile import read_ett
+from ettcli.engine.expansion import expand
+from ettcli.algebra.polynomial import basis
 
 #: harmonic oscillator, variables (x, v, k), order 6: C(8, 6) = 28 lattice directions, 7
 #: batches of 4 (SIMD width on AVX2) or 4 of 8: enough to give every thread several batches
@@ -105,7 +105,7 @@ def test_an_error_in_a_worker_thread_reaches_the_caller(write_case, monkeypatch)
     """A batch that fails on another thread (here: every batch not on the calling thread; with
     2 threads the pilot's second batch is one) is re-raised by expand, in the caller."""
     from ettcli import NumericalError
-    from ettcli import _jets
+    from ettcli.engine import jets as _jets
 
     real = _jets.DirectionalFlow._run_one
     on_worker = []

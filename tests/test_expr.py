@@ -6,8 +6,8 @@ import heyoka as hy
 import numpy as np
 import pytest
 
-from ettcli._errors import InputError
-from ettcli._expr import MAX_DEPTH, MAX_LENGTH, parse
+from ettcli.errors import InputError
+from ettcli.model.expressions import MAX_DEPTH, MAX_LENGTH, parse
 
 
 def resolver(table):
@@ -263,7 +263,7 @@ def test_expand_with_functions_of_constants_gives_the_same_map(tmp_path, write_c
     the coefficients must be identical to those of the plain case."""
     from cli_harness import run
     from conftest import harmonic
-    from ettcli._ettfile import read_ett
+    from ettcli.io.ettfile import read_ett
 
     plain, folded = tmp_path / "plain.h5", tmp_path / "folded.h5"
     assert run("expand", write_case(harmonic(), "a.yaml"), "-o", plain).exit_code == 0

@@ -17,7 +17,7 @@ import yaml
 from cli_harness import run
 from conftest import harmonic
 from ettcli import __version__
-from ettcli._ettfile import read_ett
+from ettcli.io.ettfile import read_ett
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "ett_format_v1.h5"
 

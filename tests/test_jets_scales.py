@@ -2,7 +2,7 @@
 
 Issue: the directional-jet engine used to scale its lattice by the case's uncertainty; with
 one variable at ``std: 1e-5`` and the others without one, its maps were off by 1e4..1e7 of
-the largest coefficient. The scales now come from the map (:func:`ettcli._jets.balanced_scales`).
+the largest coefficient. The scales now come from the map (:func:`ettcli.engine.jets.balanced_scales`).
 
 References, each independent of the directional recovery:
 
@@ -26,8 +26,8 @@ import pytest
 
 from conftest import CASES, harmonic
 from ettcli import NumericalError, build_system, load_case
-from ettcli import _jets
-from ettcli._expansion import expand
+from ettcli.engine import jets as _jets
+from ettcli.engine.expansion import expand
 
 ROCKET = {
     "name": "rocket",

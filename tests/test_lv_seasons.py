@@ -10,11 +10,11 @@ import pytest
 
 from conftest import CASES
 from ettcli import build_system, expand, load_case
-from ettcli._cache import IntegratorCache
-from ettcli._moments import moments
-from ettcli._distributions import input_model
-from ettcli._segments import Resolver, TF, solve_tpbvp
-from ettcli._trust import trust_estimate
+from ettcli.engine.cache import IntegratorCache
+from ettcli.uncertainty.moments import moments
+from ettcli.uncertainty.distributions import input_model
+from ettcli.engine.segments import Resolver, TF, solve_tpbvp
+from ettcli.uncertainty.trust import trust_estimate
 
 LV = CASES / "lotka_volterra"
 README = CASES.parent / "README.md"
@@ -210,14 +210,14 @@ def test_readme_monte_carlo_numbers_are_the_demos(seasons, k, tmp_path):
     README's z-scores and KS p-values, and the ETT within 3 standard errors of the Monte Carlo."""
     import json
 
-    from ettcli._validate import validate
+    from ettcli.montecarlo.validate import validate
 
     system, m = seasons[k]
     c = system.case
     v = validate(system, m, m.uncertainty, "/uncertainty", samples=1000, seed=c.settings.seed, at=[D],
                  samples_out=tmp_path / "s.h5")
     (tmp_path / "v.json").write_text(json.dumps(v))
-    from ettcli._ettfile import write_ett
+    from ettcli.io.ettfile import write_ett
 
     write_ett(m, tmp_path / "e.h5")
     import importlib.util
@@ -239,8 +239,8 @@ def test_multistart_shooting_finds_no_faster_extremal(seasons):
     every converged extremal takes at least the nominal's final time."""
     import logging
 
-    from ettcli._errors import EttError
-    from ettcli._segments import switched_system
+    from ettcli.errors import EttError
+    from ettcli.engine.segments import switched_system
 
     system, m = seasons[1]
     tf0 = m.attrs["unknowns_nominal"][2]

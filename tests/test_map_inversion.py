@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from ettcli._map_inversion import SingularJacobian, invert_map, solve_implicit
-from ettcli._polynomial import basis
+from ettcli.algebra.map_inversion import SingularJacobian, invert_map, solve_implicit
+from ettcli.algebra.polynomial import basis
 
 
 def test_inverse_of_x_plus_x2_is_catalan_series():

@@ -13,11 +13,11 @@ import pytest
 from numpy.polynomial.hermite_e import hermegauss
 from numpy.polynomial.legendre import leggauss
 
-from ettcli._config import validate_uncertainty
-from ettcli._distributions import input_model, normal_raw_moments, uniform_raw_moments
-from ettcli._errors import InputError
-from ettcli._moments import moments
-from ettcli._polynomial import basis
+from ettcli.io.config import validate_uncertainty
+from ettcli.uncertainty.distributions import input_model, normal_raw_moments, uniform_raw_moments
+from ettcli.errors import InputError
+from ettcli.uncertainty.moments import moments
+from ettcli.algebra.polynomial import basis
 
 Q = 12
 

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from ettcli._config import NetworkSpec
-from ettcli._errors import InputError
-from ettcli._networks import heyoka_parameters, load_weights, network_expression, numpy_forward, save_weights, \
+from ettcli.io.config import NetworkSpec
+from ettcli.errors import InputError
+from ettcli.model.networks import heyoka_parameters, load_weights, network_expression, numpy_forward, save_weights, \
     siren_init
-from ettcli._torchnet import TorchNetwork
+from ettcli.training.torchnet import TorchNetwork
 
 
 def spec(**kw):

@@ -24,7 +24,7 @@ import pytest
 
 from conftest import CASES
 from ettcli import build_system, expand, load_case, simulate
-from ettcli._networks import load_weights, numpy_forward
+from ettcli.model.networks import load_weights, numpy_forward
 
 NEURAL = CASES / "kepler_sphere" / "neural.yaml"
 ANALYTIC = CASES / "kepler_sphere" / "case.yaml"
@@ -36,7 +36,7 @@ def _network(case):
 
 
 def h_numpy(case, xy):
-    """The network h at points (N, 2), numpy (ettcli._networks.numpy_forward), not heyoka."""
+    """The network h at points (N, 2), numpy (ettcli.model.networks.numpy_forward), not heyoka."""
     spec, layers = _network(case)
     return numpy_forward(spec, layers, xy)[:, 0]
 
@@ -191,7 +191,7 @@ def test_a_network_in_a_switching_function_the_event_of_a_switched_problem(tmp_p
     import yaml
 
     from cli_harness import run
-    from ettcli._networks import save_weights
+    from ettcli.model.networks import save_weights
 
     rng = np.random.default_rng(3)
     save_weights(tmp_path / "h.h5", [(rng.normal(size=(8, 2)), rng.normal(size=8)), (rng.normal(size=(1, 8)), [0.0])])
@@ -280,8 +280,8 @@ def test_comet_neural_event_expands_and_meets_its_monte_carlo(tmp_path):
 
     from cli_harness import run
     from ettcli import read_ett
-    from ettcli._polyhedron import load_mesh
-    from ettcli._target_data import signed_distance
+    from ettcli.model.polyhedron import load_mesh
+    from ettcli.generators.sampled import signed_distance
 
     ett, js = tmp_path / "c.ett.h5", tmp_path / "v.json"
     r = run("expand", COMET / "manifold.yaml", "-o", ett, "-q")

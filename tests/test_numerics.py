@@ -17,11 +17,11 @@ import yaml
 from cli_harness import run
 from conftest import harmonic
 from ettcli import build_system, expand, load_case
-from ettcli._errors import DoubleRootEvent, NonFiniteValues
-from ettcli._ettfile import read_ett, write_ett
-from ettcli._ettmap import EttMap
-from ettcli._expansion import DOUBLE_ROOT, check_double_root
-from ettcli._polynomial import basis
+from ettcli.errors import DoubleRootEvent, NonFiniteValues
+from ettcli.io.ettfile import read_ett, write_ett
+from ettcli.engine.ettmap import EttMap
+from ettcli.engine.expansion import DOUBLE_ROOT, check_double_root
+from ettcli.algebra.polynomial import basis
 
 K, X0, V0 = 2.5, 0.3, 1.1  # the harmonic case: x'' = -k x
 
@@ -177,7 +177,7 @@ def _linear_map() -> EttMap:
 
 
 def test_invalid_samples_are_counted_exactly_and_refused():
-    from ettcli._propagate import summarize_samples
+    from ettcli.uncertainty.propagate import summarize_samples
 
     m = _linear_map()
     rng = np.random.default_rng(7)
@@ -195,7 +195,7 @@ def test_invalid_samples_are_counted_exactly_and_refused():
 
 
 def test_validate_marks_a_pinned_output_and_leaves_it_out_of_the_plots(tmp_path, monkeypatch):
-    from ettcli import _plots
+    from ettcli import figures as _plots
 
     p = tmp_path / "case.yaml"
     p.write_text(yaml.safe_dump(harmonic(**_plane("x - 0.5"), expansion={"variables": ["x", "v"], "order": 3},

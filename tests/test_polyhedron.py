@@ -1,4 +1,4 @@
-"""The exact polyhedron gravity (ettcli._polyhedron) against independent references, and the
+"""The exact polyhedron gravity (ettcli.model.polyhedron) against independent references, and the
 comet's mascon field against it.
 
 References: Gauss-Legendre cubature of G rho / |r - r'| over a cube and a tetrahedron (an
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ettcli._polyhedron import (Mesh, field, inside, load_mesh, mascon_field, mascon_grid, solid_angle_sum,
+from ettcli.model.polyhedron import (Mesh, field, inside, load_mesh, mascon_field, mascon_grid, solid_angle_sum,
                                 surface_distance, volume_properties)
 
 ROOT = Path(__file__).resolve().parents[1]

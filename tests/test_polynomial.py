@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from ettcli._polynomial import Basis, basis
+from ettcli.algebra.polynomial import Basis, basis
 
 
 def to_dict(b: Basis, c):

@@ -8,8 +8,8 @@ from typer.testing import CliRunner
 
 from conftest import CASES, harmonic
 from ettcli import build_system, expand, load_case
-from ettcli._ettfile import write_ett
-from ettcli.cli import app
+from ettcli.io.ettfile import write_ett
+from ettcli.cli.app import app
 
 runner = CliRunner()
 

@@ -7,8 +7,8 @@ import pytest
 
 from conftest import CASES
 from ettcli import build_system, expand, load_case
-from ettcli._polynomial import basis
-from ettcli._segments import Resolver
+from ettcli.algebra.polynomial import basis
+from ettcli.engine.segments import Resolver
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +140,7 @@ def test_ett_of_the_optimal_switch_converges_against_resolved_tpbvps(lv):
 def test_bad_guess_fails_cleanly(tmp_path):
     import yaml
 
-    from ettcli._errors import EttError
+    from ettcli.errors import EttError
 
     data = yaml.safe_load((CASES / "lv_classical" / "case.yaml").read_text())
     data["initial_state"].update(lx=50.0, ly=50.0)

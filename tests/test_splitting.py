@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from ettcli import build_system, load_case
-from ettcli._cache import IntegratorCache
-from ettcli._errors import FileFormatError
-from ettcli._ettfile import read_ett, write_ett
-from ettcli._expansion import expand
-from ettcli._moments import moments
-from ettcli._polynomial import basis
-from ettcli._splitting import (Box, PiecewiseMap, default_k_sigma, piecewise_moments, split_expand,
-                               tail_mass)
+from ettcli.engine.cache import IntegratorCache
+from ettcli.errors import FileFormatError
+from ettcli.io.ettfile import read_ett, write_ett
+from ettcli.engine.expansion import expand
+from ettcli.uncertainty.moments import moments
+from ettcli.algebra.polynomial import basis
+from ettcli.splitting.piecewise import Box, PiecewiseMap, default_k_sigma, piecewise_moments, tail_mass
+from ettcli.splitting.split import split_expand
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "cases" / "pendulum_wide" / "case.yaml"
@@ -215,7 +215,7 @@ def test_exact_moments_equal_gauss_quadrature(kinds, A):
 
 def test_one_box_equals_the_single_map_moments(pendulum):
     """A piecewise map of one (root) box has the single map's moments (uniform x full normal):
-    the box sums reduce to :func:`ettcli._moments.moments`, an independent code path."""
+    the box sums reduce to :func:`ettcli.uncertainty.moments.moments`, an independent code path."""
     case, system, single, pm = pendulum
     root = Box(np.array([-0.8, -pm.k_sigma]), np.array([0.8, pm.k_sigma]), 0, "r", np.array([False, True]),
                np.array([False, True]), single.nominal_inputs.copy(), single.coefficients, np.zeros(2))

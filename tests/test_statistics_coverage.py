@@ -22,10 +22,10 @@ import pytest
 
 from cli_harness import run
 from conftest import harmonic
-from ettcli._config import validate_uncertainty
-from ettcli._ettmap import EttMap
-from ettcli._propagate import propagate
-from ettcli._statistics import mean_std_se, order_statistic_ranks, quantiles_with_ci, samples_to_bound
+from ettcli.io.config import validate_uncertainty
+from ettcli.engine.ettmap import EttMap
+from ettcli.uncertainty.propagate import propagate
+from ettcli.uncertainty.statistics import mean_std_se, order_statistic_ranks, quantiles_with_ci, samples_to_bound
 
 R = 1000  # replicates of each coverage experiment (1.8 ms each through propagate)
 N = 2000  # samples per replicate

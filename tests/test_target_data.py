@@ -1,4 +1,4 @@
-"""The sampled-target data generators (ettcli._target_data): `kind: function` and
+"""The sampled-target data generators (ettcli.generators.sampled): `kind: function` and
 `kind: surface_distance`, each against an independent closed form, and their bad inputs."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import yaml
 
 from cli_harness import assert_bad_input, run
 from ettcli import load_case
-from ettcli._target_data import FunctionSpec, SurfaceDistanceSpec, generate, signed_distance
+from ettcli.generators.sampled import FunctionSpec, SurfaceDistanceSpec, generate, signed_distance
 
 #: a cube [-H, H]^3 as 12 outward triangles (counter-clockwise seen from outside)
 H = 0.7
@@ -55,7 +55,7 @@ def test_signed_distance_of_a_cube_equals_its_closed_form():
     """Inside, outside, near faces, edges and corners: the mesh's signed distance (exact
     point-to-triangle distance, sign by winding number) equals the box's closed form to
     rounding (1e-15 relative to the distances of order 1)."""
-    from ettcli._polyhedron import Mesh
+    from ettcli.model.polyhedron import Mesh
 
     rng = np.random.default_rng(0)
     p = np.r_[rng.uniform(-2, 2, (2000, 3)), rng.uniform(-H, H, (200, 3)) * 0.999,

@@ -1,4 +1,4 @@
-"""The directional engine's Taylor-arithmetic formulation (``ettcli._taylor_jets``).
+"""The directional engine's Taylor-arithmetic formulation (``ettcli.engine.series_jets``).
 
 Its jets come from truncated power-series recurrences instead of heyoka's ``var_ode_sys``;
 on a system that uses every operation it supports (sums, products, quotients, integer and
@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 import ettcli
-import ettcli._expansion as expansion
-import ettcli._jets as jets
-from ettcli._cache import IntegratorCache, clear_memory
-from ettcli._polynomial import basis
+import ettcli.engine.expansion as expansion
+import ettcli.engine.jets as jets
+from ettcli.engine.cache import IntegratorCache, clear_memory
+from ettcli.algebra.polynomial import basis
 
 ORDER = 4
 T = 1.2

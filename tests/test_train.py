@@ -10,11 +10,11 @@ from typer.testing import CliRunner
 
 from conftest import CASES
 from ettcli import build_system, load_case
-from ettcli._cache import IntegratorCache
-from ettcli._networks import load_weights
-from ettcli._sensitivities import AdjointSensitivity, ForwardSensitivity
-from ettcli._train import train
-from ettcli.cli import app
+from ettcli.engine.cache import IntegratorCache
+from ettcli.model.networks import load_weights
+from ettcli.training.sensitivities import AdjointSensitivity, ForwardSensitivity
+from ettcli.training.train import train
+from ettcli.cli.app import app
 
 runner = CliRunner()
 
@@ -89,8 +89,8 @@ def test_cloning_reproduces_a_known_feedback_law(tmp_path):
     import h5py
     import torch
 
-    from ettcli._networks import network_expression, heyoka_parameters
-    from ettcli._torchnet import TorchNetwork
+    from ettcli.model.networks import network_expression, heyoka_parameters
+    from ettcli.training.torchnet import TorchNetwork
 
     rng = np.random.default_rng(0)
     X = rng.uniform(-1, 1, size=(4000, 2))
@@ -131,7 +131,7 @@ def test_cloning_runs_on_one_torch_thread_with_the_loss_history_of_the_threaded_
     import h5py
     import torch
 
-    import ettcli._cloning as C
+    import ettcli.training.cloning as C
 
     rng = np.random.default_rng(3)
     X = rng.uniform(-1, 1, size=(3000, 2))
@@ -179,7 +179,7 @@ def test_cloning_runs_on_one_torch_thread_with_the_loss_history_of_the_threaded_
 
 
 def test_interrupted_training_resumes_to_the_same_result(tmp_path, monkeypatch):
-    import ettcli._sensitivities as S
+    import ettcli.training.sensitivities as S
 
     p = fit_case(tmp_path, epochs=20, checkpoint_every=5, batch_size=7)
     ref = train(load_case(p), force=True)

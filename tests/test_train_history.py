@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from ettcli import load_case
-from ettcli._errors import InputError
-from ettcli._train import HistoryJournal, train
+from ettcli.errors import InputError
+from ettcli.training.train import HistoryJournal, train
 from test_train import fit_case
 
 
@@ -41,7 +41,7 @@ def test_the_journal_appends_only_new_rows_and_resumes_exactly(tmp_path):
 def test_a_checkpoint_does_not_grow_with_the_history(tmp_path):
     """The checkpoint names a row count; the rows sit once in the journal (32 bytes per epoch)."""
     p = fit_case(tmp_path, epochs=40, checkpoint_every=10, batch_size=7)
-    import ettcli._train as T
+    import ettcli.training.train as T
 
     sizes, seen = [], []
     orig = T._save_checkpoint
@@ -63,7 +63,7 @@ def test_a_checkpoint_does_not_grow_with_the_history(tmp_path):
 
 
 def test_an_interrupted_trajectory_run_resumes_to_the_same_log_and_summary(tmp_path, monkeypatch):
-    import ettcli._sensitivities as S
+    import ettcli.training.sensitivities as S
 
     p = fit_case(tmp_path, epochs=20, checkpoint_every=5, batch_size=7)
     ref = train(load_case(p), force=True)

@@ -1,4 +1,4 @@
-"""The training loop shared by trajectory and cloning modes (ettcli._train_loop): checkpoints,
+"""The training loop shared by trajectory and cloning modes (ettcli.training.loop): checkpoints,
 interrupts, divergence as one error type, resuming; and both modes go through it."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from ettcli._errors import InputError, TrainingDiverged
-from ettcli._train_loop import HistoryJournal, resume_from, run_epochs
+from ettcli.errors import InputError, TrainingDiverged
+from ettcli.training.loop import HistoryJournal, resume_from, run_epochs
 
 
 def _loop(tmp_path, losses, epochs=6, start=0, every=2, interrupt_at=None):
@@ -62,7 +62,7 @@ def test_a_resumed_loop_continues_from_its_epoch(tmp_path):
 
 def test_resume_refusals_name_the_neutral_option(tmp_path):
     """No checkpoint, a foreign checkpoint: InputError at 'resume' (the CLI shows --resume)."""
-    from ettcli._cli_inputs import error_line
+    from ettcli.cli.inputs import error_line
 
     j = HistoryJournal(tmp_path / "x.ckpt")
     with pytest.raises(InputError) as info:
@@ -82,7 +82,7 @@ def test_trajectory_mode_divergence_is_training_diverged(tmp_path):
     from test_train import fit_case
 
     from ettcli import load_case
-    from ettcli._train import train
+    from ettcli.training.train import train
 
     with pytest.raises(TrainingDiverged):
         train(load_case(fit_case(tmp_path, learning_rate=1e8, epochs=5, gradient="forward")), force=True)

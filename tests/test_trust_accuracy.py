@@ -33,13 +33,13 @@ from numpy.polynomial.legendre import leggauss
 
 from conftest import CASES, harmonic
 from ettcli import build_system, expand, load_case
-from ettcli._cache import IntegratorCache
-from ettcli._config import validate_uncertainty
-from ettcli._distributions import input_model
-from ettcli._moments import moments
-from ettcli._montecarlo import simulate
-from ettcli._problem import problem_from_case
-from ettcli._trust import trust_estimate
+from ettcli.engine.cache import IntegratorCache
+from ettcli.io.config import validate_uncertainty
+from ettcli.uncertainty.distributions import input_model
+from ettcli.uncertainty.moments import moments
+from ettcli.montecarlo.simulate import simulate
+from ettcli.model.problem import problem_from_case
+from ettcli.uncertainty.trust import trust_estimate
 
 
 def gauss_nodes(model, q: int) -> tuple[np.ndarray, np.ndarray]:

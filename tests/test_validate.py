@@ -8,11 +8,11 @@ from typer.testing import CliRunner
 
 from conftest import CASES, harmonic
 from ettcli import build_system, load_case
-from ettcli._integrators import event_integrator, reset
-from ettcli._cache import IntegratorCache
-from ettcli._montecarlo import simulate
-from ettcli._problem import problem_from_case
-from ettcli.cli import app
+from ettcli.engine.integrators import event_integrator, reset
+from ettcli.engine.cache import IntegratorCache
+from ettcli.montecarlo.simulate import simulate
+from ettcli.model.problem import problem_from_case
+from ettcli.cli.app import app
 
 runner = CliRunner()
 
@@ -116,7 +116,7 @@ def test_validate_probabilities_quantiles_and_plots(files, tmp_path):
 
 
 def test_interrupt_leaves_no_partial_output(files, tmp_path, monkeypatch):
-    import ettcli._validate as V
+    import ettcli.montecarlo.validate as V
 
     def boom(*a, **k):
         raise KeyboardInterrupt

@@ -101,7 +101,7 @@ def main() -> None:
     plt.close(fig)
 
     # the nominal descent with the bodies, and the learned vs true perturbation along it
-    from ettcli._case import override_weights
+    from ettcli.io.case import override_weights
 
     case = load_case(HERE / "land.yaml")
     override_weights(case, [f"N={args.weights}"] if args.weights else None)

@@ -45,7 +45,7 @@ def main(argv=None) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from ettcli import build_system, load_case
-    from ettcli._polyhedron import load_mesh
+    from ettcli.model.polyhedron import load_mesh
 
     with h5py.File(a.samples, "r") as f:
         outs = [o.decode() if isinstance(o, bytes) else o for o in f["outputs"][()]]

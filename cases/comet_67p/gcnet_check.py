@@ -44,8 +44,8 @@ def held_out_arcs(data=HERE / "data" / "bgoe.h5", summary=HERE / "weights" / "gc
 
 def network(case_file=HERE / "landing.yaml"):
     """(spec, layers) of the case's G&CNET."""
-    from ettcli._case import load_case
-    from ettcli._networks import load_weights
+    from ettcli.io.case import load_case
+    from ettcli.model.networks import load_weights
 
     case = load_case(case_file)
     spec = case.model.networks["gc"]
@@ -54,7 +54,7 @@ def network(case_file=HERE / "landing.yaml"):
 
 def validation_errors(arcs: dict) -> dict:
     """Throttle and direction errors of the network on the held-out arcs' pairs."""
-    from ettcli._networks import numpy_forward
+    from ettcli.model.networks import numpy_forward
 
     spec, layers = network()
     X = np.concatenate([v[0] for v in arcs.values()])
@@ -143,7 +143,7 @@ def monte_carlo(n: int = 1000, seed: int = 7, threads: int = 1) -> dict:
     with ``seed``: the three positions, then the mass), |v_rel| at the 250 m event."""
     import ettcli
 
-    from ettcli._statistics import wilson_interval
+    from ettcli.uncertainty.statistics import wilson_interval
 
     pb = ettcli.load_problem(HERE / "landing.yaml")
     rng = np.random.default_rng(seed)
@@ -162,7 +162,7 @@ STARTS = HERE / "held_out_starts.csv"
 
 def write_starts(arcs: dict, path: Path = STARTS) -> None:
     """The steep held-out starts with their arc ids, for tests that have no BGOE file."""
-    from ettcli._atomic import atomic_path
+    from ettcli.atomic import atomic_path
 
     S = steep_starts(arcs)
     ids = [k for k, v in arcs.items() if len(v[0]) >= 150 and any(np.array_equal(v[0][-1], s) for s in S)]
@@ -192,7 +192,7 @@ def main(argv=None) -> None:
     res = {"validation": validation_errors(arcs), "closed_loop": closed_loop(arcs, a.limit)}
     if a.mc:
         res["monte_carlo"] = monte_carlo(a.mc)
-    from ettcli._atomic import atomic_path
+    from ettcli.atomic import atomic_path
 
     with atomic_path(a.out, force=True) as tmp:
         Path(tmp).write_text(json.dumps(res, indent=2))

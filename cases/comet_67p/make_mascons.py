@@ -1,7 +1,7 @@
 """Write the comet's mascon model: ``python cases/comet_67p/make_mascons.py [--spacing 200]``.
 
 The homogeneous 67P mesh (shape/) with GM = 666.2 m^3/s^2 is filled with mascons by
-:func:`ettcli._polyhedron.mascon_grid` (a cubic grid of the given spacing, boundary cells
+:func:`ettcli.model.polyhedron.mascon_grid` (a cubic grid of the given spacing, boundary cells
 split into 4^3 sub-cells so that their mascon has the inside part's mass and centroid) and
 written to ``shape/mascons.csv`` (x_m, y_m, z_m, GM_m3_s2). Deterministic: no random numbers.
 Takes about 4 minutes at 200 m on one core.
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ettcli._atomic import atomic_path
-from ettcli._polyhedron import load_mesh, mascon_grid
+from ettcli.atomic import atomic_path
+from ettcli.model.polyhedron import load_mesh, mascon_grid
 
 HERE = Path(__file__).resolve().parent
 GM = 666.2  # m^3/s^2

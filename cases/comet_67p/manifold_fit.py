@@ -3,7 +3,7 @@
     python cases/comet_67p/manifold_fit.py [POINTS] [SEED]
 
 prints the error of the fitted altitude (1 km * h + 250 m) against the exact signed
-distance to the 1,828-triangle mesh (ettcli._polyhedron: point-to-triangle distances, sign
+distance to the 1,828-triangle mesh (ettcli.model.polyhedron: point-to-triangle distances, sign
 by winding number):
 
 * over the region of interest: POINTS (default 4000) points drawn uniformly in the network's
@@ -30,9 +30,9 @@ HERE = Path(__file__).resolve().parent
 
 def fit_errors(points: int = 4000, seed: int = 7) -> dict:
     from ettcli import load_case
-    from ettcli._networks import load_weights, numpy_forward
-    from ettcli._polyhedron import load_mesh
-    from ettcli._target_data import signed_distance
+    from ettcli.model.networks import load_weights, numpy_forward
+    from ettcli.model.polyhedron import load_mesh
+    from ettcli.generators.sampled import signed_distance
 
     case = load_case(HERE / "manifold.yaml")
     spec = case.model.networks["h"]

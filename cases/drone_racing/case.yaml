@@ -129,7 +129,7 @@ training:
   mode: cloning
   data:
     file: data/optimal.h5
-    generator:                 # ett generate: energy-optimal trajectories to the gate (ettcli/_collocation.py)
+    generator:                 # ett generate: energy-optimal trajectories to the gate (ettcli/generators/collocation.py)
       kind: collocation
       method: hermite-simpson
       controls: [u1, u2, u3, u4]
@@ -144,6 +144,6 @@ training:
         vz: [-2.0, 2.0]
       final: {x: 0.0, y: 0.0, z: 0.0, vx: 2.0, vy: 0.0, vz: 0.0}   # the gate centre, crossing at 2 m/s along +x
       final_time: {guess: 2.0, min: 0.3, max: 8.0}
-      time_weight: 0.01         # J = int sum(u^2) dt + 0.01 tf: without it tf runs to its bound (see ettcli/_collocation.py)
+      time_weight: 0.01         # J = int sum(u^2) dt + 0.01 tf: without it tf runs to its bound (see ettcli/generators/collocation.py)
       intervals: 30
       trajectories: 1000

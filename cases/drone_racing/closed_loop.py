@@ -86,7 +86,7 @@ def validation_error(case, system, path: Path) -> dict:
     import h5py
     import heyoka as hy
 
-    from ettcli._networks import network_expression
+    from ettcli.model.networks import network_expression
 
     with h5py.File(path, "r") as f:
         X, U = f["inputs"][()], f["outputs"][()]
@@ -114,7 +114,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from ettcli import build_system, load_case
-    from ettcli._networks import load_weights
+    from ettcli.model.networks import load_weights
 
     case = load_case(args.case)
     w = None

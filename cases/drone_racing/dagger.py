@@ -9,7 +9,7 @@ Gordon & Bagnell 2011) aggregates data where the learned policy goes:
   round r: fly the current network from ``--flights`` starts drawn in the data's initial box
   (x..vz; seeds disjoint from the training data's and the held-out test's); record the state
   every ``--every`` s; solve the energy-optimal problem (case.yaml's Hermite-Simpson + IPOPT,
-  ``ettcli._collocation.solve_many``, every solution checked, failures dropped and counted) from
+  ``ettcli.generators.collocation.solve_many``, every solution checked, failures dropped and counted) from
   up to ``--labels`` of those states; add every node of the new optimal trajectories; continue
   training on the aggregate (``--epochs`` epochs, Adam, the learning rate decaying).
 
@@ -104,11 +104,11 @@ def main() -> None:
     import torch
 
     from ettcli import build_system, load_case
-    from ettcli._atomic import atomic_path, check_writable
-    from ettcli._cloning import _one_torch_thread
-    from ettcli._collocation import collocation_spec, solve_many
-    from ettcli._networks import save_weights, siren_init
-    from ettcli._torchnet import TorchNetwork
+    from ettcli.atomic import atomic_path, check_writable
+    from ettcli.training.cloning import _one_torch_thread
+    from ettcli.generators.collocation import collocation_spec, solve_many
+    from ettcli.model.networks import save_weights, siren_init
+    from ettcli.training.torchnet import TorchNetwork
 
     out = Path(args.out)
     check_writable(out, args.force)
@@ -129,7 +129,7 @@ def main() -> None:
     best = (-np.inf, None, -1)
     with _one_torch_thread():
         if args.init_weights:
-            from ettcli._networks import load_weights
+            from ettcli.model.networks import load_weights
 
             model = TorchNetwork(net, load_weights(net, Path(args.init_weights), "init-weights"), dtype=torch.float32)
         else:

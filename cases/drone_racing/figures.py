@@ -51,7 +51,7 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     from ettcli import build_system, load_case
-    from ettcli._case import override_weights
+    from ettcli.io.case import override_weights
 
     with h5py.File(args.samples, "r") as f:
         outs = [o.decode() if isinstance(o, bytes) else o for o in f["outputs"][()]]

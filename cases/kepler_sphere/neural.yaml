@@ -1,6 +1,6 @@
 # case.yaml with a *neural* event manifold: the same point mass in a Kepler field, the event
 # the zero (descending) of a tanh network h fitted to sqrt(x^2 + y^2) - R, the signed distance
-# to the sphere (ettcli._target_data, kind: function). The network's ETTs are compared with
+# to the sphere (ettcli.generators.sampled, kind: function). The network's ETTs are compared with
 # case.yaml's analytic-surface ETTs in tests/test_neural_event.py, where the bound on their
 # difference is the fit error at the event divided by the speed across the surface.
 # The weights (weights/sphere.h5) were made by `ett train cases/kepler_sphere/neural.yaml`

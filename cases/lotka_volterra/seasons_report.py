@@ -48,10 +48,10 @@ def season(tag: str, ett_file: str, validate_json: str, samples_file: str, plots
     """The summary of one season start (see the module docstring)."""
     import h5py
 
-    from ettcli._distributions import input_model
-    from ettcli._ettfile import read_ett
-    from ettcli._moments import moments
-    from ettcli._plots import _mpl
+    from ettcli.uncertainty.distributions import input_model
+    from ettcli.io.ettfile import read_ett
+    from ettcli.uncertainty.moments import moments
+    from ettcli.figures import _mpl
 
     ett = read_ett(ett_file)
     v = json.loads(Path(validate_json).read_text())

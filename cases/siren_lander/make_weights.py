@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 
 from ettcli import load_case
-from ettcli._networks import save_weights, siren_init
+from ettcli.model.networks import save_weights, siren_init
 
 here = Path(__file__).parent
 case = load_case(here / "case.yaml")

@@ -1,0 +1,1 @@
+"""Truncated multivariate polynomials and the inversion of polynomial maps (numpy only)."""

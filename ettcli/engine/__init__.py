@@ -1,0 +1,1 @@
+"""From a problem to a map: integrators, directional jets, the event map, segmented problems."""

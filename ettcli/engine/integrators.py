@@ -1,0 +1,146 @@
+"""Building (and caching) the heyoka integrators a case needs.
+
+* :func:`event_integrator`: the plain system with the case's terminal event, to find the
+  nominal event time;
+* :func:`variational_integrator`: the order-``k`` variational system (``var_ode_sys``) with
+  respect to chosen states and parameters, with the index tables that map its state vector
+  to ``(component, multi-index)``.
+
+Both are cached by structure (:mod:`ettcli.engine.cache`); before each use every runtime value
+(time, state, parameters, variational initial conditions) is reset here, so a cached
+integrator never leaks state from an earlier run.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import EventAtStart, EventNotReached, NonFiniteValues
+from ..model.system import System
+from .cache import IntegratorCache
+
+__all__ = ["VarIntegrator", "variational_integrator", "event_integrator", "find_event", "reset", "integrator_kwargs"]
+
+DIRECTIONS = {"increasing": "positive", "decreasing": "negative", "any": "any"}
+
+#: An event found within this many times max(1, |t0|) of t0 is "at t0": the initial state
+#: lies on the manifold (g(x0) = 0 up to rounding, ~1e-16 in time for an O(1) crossing
+#: speed; 1e-12 leaves room for a g(x0) of rounding size in a slow crossing).
+AT_T0 = 1e-12
+
+
+def integrator_kwargs(system: System) -> dict:
+    """heyoka's keyword arguments for ``system``'s integrator options (``system.options``)."""
+    return system.options.kwargs()
+
+
+def _options_key(system: System) -> tuple:
+    """The cache-key part of ``system``'s integrator options."""
+    return system.options.key()
+
+
+@dataclass
+class VarIntegrator:
+    """A variational integrator plus what is needed to read its state."""
+
+    ta: object
+    n_orig: int
+    vargs: list[str]
+    order: int
+    ic: np.ndarray  # full initial state vector as built (variational part: identity/zeros)
+    components: np.ndarray  # (n_state,) original-state component of each entry
+    mindex: np.ndarray  # (n_state, n_vargs) differentiation multi-index of each entry
+    formulate_seconds: float = 0.0  # var_ode_sys: the symbolic variational equations
+    compile_seconds: float = 0.0  # taylor_adaptive: decomposition and JIT compilation
+
+
+def variational_integrator(system: System, vargs: list[str], order: int, cache: IntegratorCache,
+                           ode=None, n_orig: int | None = None, tag: str = "var",
+                           extra_symbols: dict | None = None) -> tuple[VarIntegrator, str]:
+    """The order-``order`` variational integrator w.r.t. ``vargs`` (state or parameter names).
+
+    ``ode``/``n_orig``/``extra_symbols`` allow an augmented system (the
+    rescaled-time formulation); by default the case's own system.
+    """
+    import heyoka as hy
+
+    ode = system.ode if ode is None else ode
+    n_orig = system.n_states if n_orig is None else n_orig
+    symbols = dict(extra_symbols or {})
+    key = system.structure_key(tag, [str(l) + "=" + str(r) for l, r in ode], vargs, order, _options_key(system))
+
+    def build():
+        t = time.perf_counter()
+        args = [symbols[v] if v in symbols else system.symbol(v) for v in vargs]
+        vsys = hy.var_ode_sys(ode, args, order=order)
+        t1 = time.perf_counter()
+        ta = hy.taylor_adaptive(vsys, [0.0] * n_orig, **integrator_kwargs(system))
+        n = len(ta.state)
+        mi = np.array([ta.get_mindex(i) for i in range(n)], dtype=np.int64)
+        return VarIntegrator(ta=ta, n_orig=n_orig, vargs=list(vargs), order=order, ic=ta.state.copy(),
+                             components=mi[:, 0].copy(), mindex=mi[:, 1:].copy(),
+                             formulate_seconds=t1 - t, compile_seconds=time.perf_counter() - t1)
+
+    return cache.get(key, build)
+
+
+def reset(ta, t0: float, x0: np.ndarray, pars: np.ndarray, ic: np.ndarray | None = None) -> None:
+    """Put every runtime value of ``ta`` back: time, state (and variational ICs), parameters."""
+    if ic is not None:
+        ta.state[:] = ic
+    ta.state[: len(x0)] = x0
+    # an integrator holds only the parameters its equations use (the lowest indices up to
+    # the highest used); the rest (e.g. a parameter used only by the event) is not there
+    npar = len(ta.pars)
+    ta.pars[:] = pars[:npar] if len(pars) >= npar else np.r_[pars, np.zeros(npar - len(pars))]
+    ta.time = t0
+    if ta.with_events:
+        ta.reset_cooldowns()
+
+
+def event_integrator(system: System, event, cache: IntegratorCache):
+    """The plain system with ``event`` (a :class:`~ettcli.model.problem.Event`) as a terminal event."""
+    import heyoka as hy
+
+    direction = getattr(hy.event_direction, DIRECTIONS[event.direction])
+    key = system.structure_key("event", str(event.expression), event.direction, _options_key(system))
+
+    def build():
+        return hy.taylor_adaptive(system.ode, np.zeros(system.n_states),
+                                  t_events=[hy.t_event(event.expression, direction=direction)],
+                                  **integrator_kwargs(system))
+
+    return cache.get(key, build)
+
+
+def find_event(system: System, problem, cache: IntegratorCache) -> tuple[float, np.ndarray]:
+    """Integrate the problem's nominal trajectory to its event; return ``(t_event, state)``."""
+    import heyoka as hy
+
+    ev = problem.event
+    ta, _ = event_integrator(system, ev, cache)
+    reset(ta, problem.t0, problem.x0, problem.pars)
+    outcome = ta.propagate_until(ev.t_max)[0]
+    if outcome == hy.taylor_outcome.err_nf_state or not np.all(np.isfinite(ta.state)):
+        raise NonFiniteValues(f"{problem.where_dynamics} the nominal trajectory became non-finite at "
+                              f"t = {ta.time:.17g} before the event; check the dynamics and initial_state")
+    if int(outcome) != -1:
+        cf = hy.cfunc([ev.expression], system.state_vars)
+        final = float(cf(ta.state, pars=problem.pars[: cf.nparams], time=ta.time)[0])
+        raise EventNotReached(
+            f"{ev.where} {ev.text!r} does not cross zero ({ev.direction}) between t0 = {problem.t0} and t_max = "
+            f"{ev.t_max} (value at t_max: {final:.6g}; a trajectory that only touches the manifold is not a "
+            "crossing); increase event.t_max, or check direction and initial_state")
+    t_event = float(ta.time)
+    if abs(t_event - problem.t0) <= AT_T0 * max(1.0, abs(problem.t0)):
+        cf = hy.cfunc([ev.expression], system.state_vars)
+        g0 = float(cf(problem.x0, pars=problem.pars[: cf.nparams], time=problem.t0)[0])
+        raise EventAtStart(
+            f"{ev.where} {ev.text!r} is already zero at t0 = {problem.t0} (value {g0:.3g} at the initial state; "
+            f"event found at t = {t_event:.17g}): the initial state lies on the event manifold, so the event time "
+            "is not a smooth function of the inputs (deviations to one side have crossed before t0); move "
+            "initial_state off the manifold or shift the event")
+    return t_event, ta.state.copy()

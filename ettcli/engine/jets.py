@@ -1,0 +1,494 @@
+"""Multivariate Taylor coefficients of the flow from univariate jets along directions.
+
+The order-``k`` variational equations w.r.t. ``m`` variables have ``n C(m+k, k)``
+components, and heyoka's symbolic formulation and decomposition of them dominates the cost
+of a large neural system. Along one direction ``v`` the flow ``x(t; x0 + s v)`` needs the
+variational equations w.r.t. a single variable ``s`` only (``n (k+1)`` components: a
+fraction of the symbolic work). Its jet ``d^j x / ds^j`` is the homogeneous degree-``j`` part
+of the multivariate Taylor polynomial evaluated at ``v``:
+
+    (1/j!) d^j x/ds^j (0)  =  sum_{|a| = j}  c_a v^a.
+
+Evaluated along the ``C(m+k-1, k)`` directions of the simplex lattice ``{i : |i| = k}`` (scaled
+to unit length) these equations determine every ``c_a`` (the lattice is unisolvent for
+homogeneous polynomials of degree ``k``, and overdetermined, full rank, for lower degrees):
+Griewank, Utke & Walther, *Evaluating higher derivative tensors by forward propagation of
+univariate Taylor series*, Math. Comp. 69 (2000). Parameters enter the same way: the dynamics
+see ``p + s * w`` (``w`` the direction's parameter part, a runtime parameter), and the initial
+state ``x0 + s * v_x``. Directions run in heyoka's batch mode, SIMD-width at a time. Time Taylor
+coefficients at the final instant give the ``(d, dt)`` polynomials exactly as in the
+multivariate formulation.
+
+The jets' equations
+-------------------
+By default (``formulation="auto"``) the jets' ODE is written by truncated Taylor arithmetic in
+``s`` (:mod:`ettcli.engine.series_jets`: every elementary function costs its power-series
+recurrence, ``O(k^2)`` nodes, and the state holds the normalised jets ``(1/j!) d^j x/ds^j``);
+a right-hand side with an operation that module does not implement falls back to heyoka's
+``var_ode_sys`` in ``s`` (the raw derivatives). Both give the same map to rounding
+(``tests/test_taylor_jets.py``); on the 2,500-parameter SIREN closed loop at k = 6 the series
+form has 26k elementary operations against var_ode_sys's 46k, and integrates about 2x faster.
+The map records which was used (``jet_formulation``).
+
+Scaling the directions, and why it comes from the map
+-----------------------------------------------------
+The lattice lives in scaled variables ``y = d / s``: the physical direction of lattice point
+``u`` is ``s * u``, its degree-``j`` jet is ``J(u) = sum_a (c_a s^a) u^a``, and the recovery
+solves for the scaled coefficients ``c~_a = c_a s^a`` with the pseudo-inverse ``P_j`` of the
+lattice's Vandermonde matrix, then divides by ``s^a``. Each jet carries a rounding and
+truncation error ``eta ~ eps max_b |c~_b|`` (relative to its largest term), so
+
+    |dc_a|  <~  ||P_j[a, :]||_1  eps  max_{|b| = j} |c_b s^b|  /  s^a .
+
+The division by ``s^a`` is where an unbalanced ``s`` ruins a map: with one ``s_i = 1e-5`` and
+the others 1 (what ett did when ``s`` came from an uncertainty block that named one
+variable), the degree-4 coefficients in ``d_i`` lose ``20`` orders of magnitude: errors of
+``1e4`` and more in the coefficients. The error is small for every coefficient when the
+scaled map is *balanced*: when each variable, moved by ``s_i``, changes the outputs by
+comparable amounts, so that ``c_b s^b`` is of one size across ``b``. That is a property of the
+map, not of the uncertainty, so ``s`` is chosen from the map itself:
+
+1. a **pilot** batch integrates the jets along the ``m`` physical axes ``e_i`` (no recovery
+   is needed there: the axis jets are the pure coefficients ``c_{j e_i}`` themselves) and
+   along a few seeded random unit directions (used in step 3);
+2. :func:`balanced_scales` equilibrates the Jacobian ``|c_{r, e_i}|`` (states ``r`` by
+   variables ``i``) by Ruiz's iteration (rows and columns divided by the square roots of
+   their largest entries until both are 1), then caps each ``s_i`` so that no pure term
+   ``|c_{r, j e_i}| s_i^j`` of any degree exceeds its row's scale (a variable whose
+   nonlinearity is strong at its linear scale gets a smaller ``s_i``; one without a
+   first-order effect is scaled by its higher-order terms alone). The scaled problem is
+   balanced whatever the units (a variable in metres instead of kilometres gets an ``s_i``
+   ~1,000x larger; Ruiz's fixed point is not unique, so not exactly 1,000x), and the choice
+   does not depend on the uncertainty at all: the same case gives bit-identical
+   coefficients whatever its ``uncertainty`` block says;
+3. **self-check**: after each recovery the physical polynomial's homogeneous parts are
+   evaluated along the pilot directions, which are independent of the lattice (other
+   directions, other scaling, no pseudo-inverse), and compared with the pilot's jets. A
+   disagreement above :data:`RECOVERY_TOLERANCE` of the row's largest coefficient (degree 1
+   and up) raises :class:`~ettcli.errors.NumericalError` (exit 3) instead of writing the
+   map. The axes test the pure coefficients, where ``1/s^a`` amplifies most, exactly; the
+   random directions test the mixed ones in projection. The largest relative disagreement
+   is reported as the map's ``recovery_check`` attribute.
+
+With balanced scales the condition numbers of ``P_j`` are ~1 (degree 1) to ~1e2 (degree 4),
+so the recovered coefficients carry ~1e2 ulps of their degree's balanced scale; after the
+event inversion, measured errors are ~1e-13..1e-12 of the largest coefficient of an output
+(~1e-14 for the ``multivariate`` method), whatever the uncertainty and the units:
+``tests/test_jets_scales.py`` checks 1e-10 against the multivariate engine over scales from
+1e-8 to 1e2 and mixed units. The pilot costs one batch integration (``ceil((m + 2) / B)``
+batches of ``B`` lanes) on top of the lattice's ``ceil(C(m+k-1, k) / B)``.
+
+Threads
+-------
+The batches are independent, so :class:`DirectionalFlow` integrates them on
+``settings.engine.threads`` threads (default: every core the process may use), each with its
+own copy of the integrator (``copy.copy``: the compiled code is shared, ~10 ms a copy) and
+heyoka releasing the GIL while it integrates. Batch ``b`` goes to thread ``b mod T`` and is
+integrated alone from its own saved state, so the coefficients are bit-identical for every
+thread count (``tests/test_expand_speed.py``).
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..algebra.polynomial import basis
+from ..errors import NumericalError
+from ..model.system import System
+from .cache import IntegratorCache
+
+__all__ = ["DirectionalIntegrator", "directional_integrator", "lattice", "recovery_matrices", "DirectionalFlow",
+           "balanced_scales", "ruiz", "pilot_directions", "RECOVERY_TOLERANCE"]
+
+#: The self-check's bound: the recovered polynomial's homogeneous parts must reproduce the
+#: pilot's independent jets to this fraction of the output's largest coefficient (degrees
+#: >= 1). Balanced recoveries measure 1e-15..1e-13 here; the issue this fixed produced 1e-2
+#: and worse. 1e-10 is the accuracy ett promises for every coefficient of the file.
+RECOVERY_TOLERANCE = 1e-10
+#: Random unit check directions in the pilot batch (at least; the batch's free lanes too).
+N_CHECK_DIRECTIONS = 2
+
+
+def lattice(m: int, k: int) -> np.ndarray:
+    """The simplex lattice ``{i in N^m : |i| = k}`` scaled to unit length, ``(C(m+k-1, k), m)``.
+
+    Unit length balances the jets' magnitudes across directions; it cuts the condition number
+    of the degree-4 recovery from ~3e2 to ~8e1 (m = 4) at no cost.
+    """
+    b = basis(m, k)
+    dirs = b.exponents[b.degree_slices[k]].astype(np.float64)
+    return dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
+@functools.lru_cache(maxsize=32)
+def recovery_matrices(m: int, k: int) -> tuple:
+    """For each degree ``j = 1..k``: the pseudo-inverse mapping the lattice jets to ``c_a``, ``|a| = j``."""
+    b = basis(m, k)
+    dirs = lattice(m, k)
+    out = [None]
+    for j in range(1, k + 1):
+        A = b.exponents[b.degree_slices[j]]
+        V = np.prod(dirs[:, None, :] ** A[None, :, :], axis=2)
+        out.append(np.linalg.pinv(V, rcond=1e-13))
+    return tuple(out)
+
+
+def pilot_directions(m: int, batch: int) -> np.ndarray:
+    """The pilot's physical directions: the ``m`` axes, then seeded random unit vectors.
+
+    At least :data:`N_CHECK_DIRECTIONS` random ones, and as many more as fill the last batch
+    (free lanes cost nothing). The seed is fixed: the same problem always gets the same checks.
+    """
+    n = -(-(m + N_CHECK_DIRECTIONS) // batch) * batch
+    rng = np.random.default_rng(20261216)
+    r = rng.normal(size=(n - m, m))
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    return np.vstack([np.eye(m), r])
+
+
+def ruiz(A: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """Ruiz equilibration of a non-negative matrix: ``(rho, s)`` with ``A * s / rho[:, None]``
+    having largest entry 1 in every non-zero row and column.
+
+    Rows and columns are divided by the square roots of their largest entries; it converges
+    linearly (the log-error halves each sweep): 60 sweeps leave the factors within rounding
+    of 1. Zero rows and columns keep 1.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    rows = A.max(axis=1) > 0
+    cols = A.max(axis=0) > 0
+    s = np.ones(A.shape[1])
+    rho = np.ones(A.shape[0])
+    if rows.any():
+        for _ in range(sweeps):
+            B = A * s[None, :] / rho[:, None]
+            rho[rows] *= np.sqrt(B[rows].max(axis=1))
+            B = A * s[None, :] / rho[:, None]
+            s[cols] /= np.sqrt(B[:, cols].max(axis=0))
+    return rho, s
+
+
+def balanced_scales(pure: np.ndarray) -> np.ndarray:
+    """Direction scales ``s`` (one per variable) that balance the map, from its pure coefficients.
+
+    ``pure[r, i, j-1] = |c_{r, j e_i}|``: the magnitude of the degree-``j`` coefficient of
+    output ``r`` in variable ``i`` alone (``j = 1..k``). Ruiz equilibration (:func:`ruiz`) of
+    the Jacobian ``pure[:, :, 0]`` gives row scales ``rho_r`` (output units) and column scales
+    ``s_i`` (variable units) with ``max_i |c_{r,e_i}| s_i / rho_r = max_r |c_{r,e_i}| s_i / rho_r = 1``;
+    then ``s_i`` is capped at ``min_{r, j >= 2} (rho_r / |c_{r, j e_i}|)^(1/j)`` over the rows with
+    a first-order effect. A variable with no first-order effect takes its cap; one with no pure
+    effect at all (only mixed terms, or none) takes the geometric mean of the others (1 if
+    there are none).
+    """
+    pure = np.abs(np.asarray(pure, dtype=np.float64))
+    n, m, k = pure.shape
+    A = pure[:, :, 0]
+    rows = A.max(axis=1) > 0
+    cols = A.max(axis=0) > 0
+    rho, s = ruiz(A)
+    for i in range(m):
+        cap = np.inf
+        for j in range(1, k):  # degree j + 1
+            c = pure[rows, i, j]
+            ok = c > 0
+            if ok.any():
+                cap = min(cap, float(np.min((rho[rows][ok] / c[ok]) ** (1.0 / (j + 1)))))
+        if cols[i]:
+            s[i] = min(s[i], cap)
+        elif np.isfinite(cap):
+            s[i] = cap
+        else:
+            s[i] = np.nan
+    known = np.isfinite(s)
+    s[~known] = float(np.exp(np.mean(np.log(s[known])))) if known.any() else 1.0
+    return s
+
+
+def default_threads() -> int:
+    """The cores this process may run on (its CPU affinity), else ``os.cpu_count()``."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass
+class DirectionalIntegrator:
+    ta: object  # heyoka taylor_adaptive_batch
+    n_orig: int
+    order: int
+    names: list[str]
+    s_index: int  # parameter index of the curve variable s
+    w_index: dict[str, int]  # expanded parameter -> parameter index of its direction component
+    slices: list  # state slice of the order-j jets, j = 0..order
+    batch: int
+    formulate_seconds: float = 0.0
+    compile_seconds: float = 0.0
+    #: "series": the state holds the normalised jets (1/j!) d^j x/ds^j (:mod:`ettcli.engine.series_jets`);
+    #: "variational": heyoka's var_ode_sys, the raw derivatives d^j x/ds^j
+    formulation: str = "variational"
+
+    def jet_factor(self, j: int) -> float:
+        """What turns the order-``j`` block of the state into the normalised jet."""
+        return 1.0 if self.formulation == "series" else 1.0 / math.factorial(j)
+
+
+def directional_integrator(system: System, names: list[str], order: int, cache: IntegratorCache,
+                           options_key: tuple, kwargs: dict,
+                           formulation: str = "auto") -> tuple[DirectionalIntegrator, str]:
+    """The batch integrator of the jets along a direction, cached by structure.
+
+    ``formulation``: ``series`` (truncated Taylor arithmetic in ``s``, :mod:`ettcli.engine.series_jets`),
+    ``variational`` (heyoka's ``var_ode_sys`` in ``s``), or ``auto``: series when every operation
+    of the right-hand side is supported, else variational (a function of the structure alone,
+    so it is part of the cache key's inputs, not of the key).
+    """
+    import heyoka as hy
+
+    npar = len(system.par_values)
+    par_names = [n for n in names if n not in system.state_names]
+    s_index = npar
+    w_index = {p: npar + 1 + i for i, p in enumerate(par_names)}
+    batch = int(hy.recommended_simd_size())
+    key = system.structure_key("directional-v2", formulation, names, order, batch, options_key)
+
+    def build():
+        t = time.perf_counter()
+        ode, used = None, "variational"
+        if formulation in ("auto", "series"):
+            from .series_jets import Unsupported, decomposition, taylor_jet_ode
+
+            try:
+                ode = taylor_jet_ode(system, decomposition(system, kwargs), order,
+                                     {system.par_names.index(p): w_index[p] for p in par_names})
+                used = "series"
+            except Unsupported:
+                if formulation == "series":
+                    raise
+        if ode is None:
+            s = hy.par[s_index]
+            subs = {hy.par[system.par_names.index(p)]: hy.par[system.par_names.index(p)] + s * hy.par[w_index[p]]
+                    for p in par_names}
+            ode = hy.var_ode_sys([(x, hy.subs(f, subs) if subs else f) for x, f in system.ode], [s], order=order)
+        t1 = time.perf_counter()
+        ta = hy.taylor_adaptive_batch(ode, np.zeros((system.n_states * (1 if used == "variational" else order + 1),
+                                                     batch)), **kwargs)
+        n = system.n_states
+        slices = ([ta.get_vslice(order=j) for j in range(order + 1)] if used == "variational"
+                  else [slice(j * n, (j + 1) * n) for j in range(order + 1)])
+        return DirectionalIntegrator(ta=ta, n_orig=n, order=order, names=list(names),
+                                     s_index=s_index, w_index=w_index, slices=slices, batch=batch,
+                                     formulate_seconds=t1 - t, compile_seconds=time.perf_counter() - t1,
+                                     formulation=used)
+
+    return cache.get(key, build)
+
+
+class DirectionalFlow:
+    """The flow's expansion at the current time, from lattice-direction jets.
+
+    The lattice's scales are chosen by :func:`balanced_scales` from the pilot's jets at the
+    first :meth:`propagate_to` (see the module docstring); every recovery is checked against
+    the pilot. ``recovery_check`` holds the largest relative disagreement seen so far.
+    The direction batches are integrated on ``threads`` threads (default: every core this
+    process may use, :func:`default_threads`); the coefficients do not depend on it.
+    """
+
+    def __init__(self, system: System, di: DirectionalIntegrator, problem, threads: int | None = None):
+        self.system = system
+        self.threads = int(threads) if threads else default_threads()
+        self._tas = [di.ta]
+        self.problem = problem
+        self.di = di
+        m, k = len(di.names), di.order
+        self.m, self.k = m, k
+        self.dirs = lattice(m, k)  # in scaled variables d / scales
+        self.pinv = recovery_matrices(m, k)
+        self.pilot_dirs = pilot_directions(m, di.batch)  # physical
+        self.scales: np.ndarray | None = None
+        self.recovery_check = 0.0
+        self.recover_seconds = 0.0  # time spent in the recoveries and their self-checks
+        self.time = problem.t0
+        self._pilot = self._batches(self.pilot_dirs)
+        self._lattice = None
+
+    def _batches(self, phys_dirs: np.ndarray) -> list:
+        di, sysm, pb = self.di, self.system, self.problem
+        n, B = di.n_orig, di.batch
+        ta = di.ta
+        n_par = ta.pars.shape[0]
+        base = np.zeros(n_par)
+        base[: min(n_par, len(pb.pars))] = pb.pars[:n_par]
+        out = []
+        for b in range(-(-len(phys_dirs) // B)):
+            idx = np.arange(b * B, (b + 1) * B) % len(phys_dirs)  # pad with repeats
+            v = phys_dirs[idx]  # (B, m)
+            st = np.zeros(ta.state.shape)
+            st[:n] = pb.x0[:, None]
+            first = np.zeros((n, B))
+            pars = np.repeat(base[:, None], B, axis=1)
+            for j, name in enumerate(di.names):
+                if name in sysm.state_names:
+                    first[sysm.state_names.index(name)] = v[:, j]
+                elif di.w_index[name] < n_par:
+                    pars[di.w_index[name]] = v[:, j]
+            st[di.slices[1]] = first
+            out.append([st, pars, np.full(B, pb.t0)])
+        return out
+
+    def _integrators(self, n: int) -> list:
+        """``n`` independent integrators: the cached one, then shallow copies (heyoka copies the
+        compiled code by reference: ~10 ms each), kept for the flow's later propagations."""
+        while len(self._tas) < n:
+            self._tas.append(copy.copy(self.di.ta))
+        return self._tas[:n]
+
+    def _run_one(self, ta, bstate: list, t: float) -> np.ndarray:
+        """Integrate one direction batch from its saved state to ``t``; save the new state, return tc."""
+        import heyoka as hy
+
+        st, pars, times = bstate
+        ta.state[:] = st
+        ta.pars[:] = pars
+        ta.set_time(times)
+        ta.propagate_until(t)
+        res = ta.propagate_res
+        if any(r[0] != hy.taylor_outcome.time_limit for r in res):
+            raise NumericalError(f"{self.problem.where_dynamics} the directional variational integration "
+                                 f"stopped before t = {t:.17g}: {[r[0] for r in res]}")
+        ta.step(max_delta_t=[0.0] * self.di.batch, write_tc=True)
+        bstate[0] = ta.state.copy()
+        bstate[2] = ta.time.copy()
+        return ta.tc.copy()
+
+    def _run(self, batches: list, t: float, n_dirs: int) -> np.ndarray:
+        """Integrate every batch to ``t`` (independent: on ``self.threads`` threads, each with its
+        own integrator; heyoka releases the GIL while it integrates). The result does not depend on
+        the thread count: each batch is integrated alone, from its own saved state, by identical code."""
+        workers = max(1, min(self.threads, len(batches)))
+        tcs: list = [None] * len(batches)
+        if workers == 1:
+            for i, bstate in enumerate(batches):
+                tcs[i] = self._run_one(self.di.ta, bstate, t)
+        else:
+            tas = self._integrators(workers)
+            errors: list[BaseException] = []
+            stop = threading.Event()
+
+            def work(w: int) -> None:
+                try:
+                    for i in range(w, len(batches), workers):
+                        if stop.is_set():
+                            return
+                        tcs[i] = self._run_one(tas[w], batches[i], t)
+                except BaseException as exc:  # re-raised in the calling thread (Ctrl-C there too)
+                    errors.append(exc)
+                    stop.set()
+
+            pool = [threading.Thread(target=work, args=(w,), daemon=True) for w in range(1, workers)]
+            for th in pool:
+                th.start()
+            work(0)  # the calling thread takes its share
+            try:
+                for th in pool:
+                    while th.is_alive():
+                        th.join(0.1)
+            except KeyboardInterrupt:  # the others stop after their current batch
+                stop.set()
+                raise
+            if errors:
+                raise errors[0]
+        return np.concatenate(tcs, axis=2)[:, :, :n_dirs]  # (n_eq, order+1, n_dirs)
+
+    def propagate_to(self, t: float) -> None:
+        self._tc_pilot = self._run(self._pilot, t, len(self.pilot_dirs))
+        if self._lattice is None:
+            if not np.all(np.isfinite(self._tc_pilot)):
+                self._tc = self._tc_pilot  # finite() reports it
+                self.time = t
+                return
+            self.scales = balanced_scales(self._pure())
+            self._lattice = self._batches(self.dirs * self.scales[None, :])
+        self._tc = self._run(self._lattice, t, len(self.dirs))
+        self.time = t
+
+    def _pure(self) -> np.ndarray:
+        """``|c_{r, j e_i}|`` of the states at the current time, ``(n, m, k)``, from the pilot's axes."""
+        tc = self._tc_pilot
+        return np.stack([np.abs(tc[self.di.slices[j], 0, : self.m]) * self.di.jet_factor(j)
+                         for j in range(1, self.k + 1)], axis=2)
+
+    def finite(self) -> bool:
+        return bool(np.all(np.isfinite(self._tc)) and np.all(np.isfinite(self._tc_pilot)))
+
+    def _jets(self, tc: np.ndarray, power: int, top: int) -> np.ndarray:
+        return np.stack([tc[self.di.slices[j], power, :].T * self.di.jet_factor(j) for j in range(top + 1)])
+
+    def state_polys(self) -> np.ndarray:
+        """States as polynomials in ``d`` over ``basis(m, k)``."""
+        t = time.perf_counter()
+        coeffs = self._recover(self._jets(self._tc, 0, self.k), self.k)
+        self._check(coeffs, self._jets(self._tc_pilot, 0, self.k), self.k, "")
+        self.recover_seconds += time.perf_counter() - t
+        return coeffs
+
+    def state_time_polys(self) -> np.ndarray:
+        """States as polynomials in ``(d, dt)`` over ``basis(m + 1, k)``."""
+        m, k = self.m, self.k
+        t = time.perf_counter()
+        big = basis(m + 1, k)
+        X = np.zeros((self.di.n_orig, big.n_terms))
+        for i in range(k + 1):  # power of dt
+            sub = basis(m, k - i)
+            # recover degree <= k - i in d with the order-k lattice (unisolvent for all lower degrees)
+            coeffs = self._recover(self._jets(self._tc, i, k - i), k - i)
+            self._check(coeffs, self._jets(self._tc_pilot, i, k - i), k - i, f" (dt^{i} part)" if i else "")
+            ex = np.hstack([sub.exponents, np.full((sub.n_terms, 1), i)])
+            X[:, big.index(ex)] = coeffs
+        self.recover_seconds += time.perf_counter() - t
+        return X
+
+    def _recover(self, jets: np.ndarray, top: int) -> np.ndarray:
+        """Coefficients of degree <= ``top`` from ``jets[j]`` (n_dir, n_out), the degree-j jets."""
+        b = basis(self.m, self.k)
+        sub = basis(self.m, top)
+        out = np.zeros((jets.shape[2], sub.n_terms))
+        out[:, 0] = jets[0].mean(axis=0)
+        inv_scale = 1.0 / np.prod(self.scales[None, :] ** b.exponents, axis=1)
+        for j in range(1, top + 1):
+            sl = b.degree_slices[j]
+            out[:, sub.degree_slices[j]] = (self.pinv[j] @ jets[j]).T * inv_scale[sl]
+        return out
+
+    def _check(self, coeffs: np.ndarray, pilot_jets: np.ndarray, top: int, part: str) -> None:
+        """Compare the recovered homogeneous parts with the pilot's jets; raise above the bound."""
+        if top < 1:
+            return
+        sub = basis(self.m, top)
+        # per output: the largest coefficient of degree >= 1, floored at the rounding of its
+        # constant (a state that does not depend on d has only rounding-noise coefficients)
+        size = np.maximum(np.abs(coeffs[:, 1:]).max(axis=1), 16 * np.finfo(float).eps * np.abs(coeffs[:, 0]))
+        worst = np.zeros(len(size))
+        for j in range(1, top + 1):
+            sl = sub.degree_slices[j]
+            V = np.prod(self.pilot_dirs[:, None, :] ** sub.exponents[sl][None, :, :], axis=2)
+            dev = np.abs(V @ coeffs[:, sl].T - pilot_jets[j]).max(axis=0)
+            worst = np.maximum(worst, dev)
+        rel = np.where(size > 0, worst / np.where(size > 0, size, 1.0), np.where(worst > 0, np.inf, 0.0))
+        r = int(np.argmax(rel))
+        self.recovery_check = max(self.recovery_check, float(rel[r]))
+        if rel[r] > RECOVERY_TOLERANCE:
+            name = self.system.state_names[r] if r < len(self.system.state_names) else f"state {r}"
+            raise NumericalError(
+                f"{self.problem.where_dynamics} the directional-jet recovery failed its self-check: the "
+                f"coefficients of {name}{part} disagree with independent jets by {rel[r]:.2e} of its largest "
+                f"coefficient (bound {RECOVERY_TOLERANCE:g}); the map is not written. Expand with "
+                "settings.engine.jets: multivariate")

@@ -1,0 +1,356 @@
+"""Backward Generation of Optimal Examples (BGOE) for mass-optimal thrusting.
+
+Given a case whose dynamics contain a throttle parameter ``u`` and a thrust-direction
+parameter vector ``i`` (entering as ``(k(x) u) i`` in the velocity equations, as
+``cases/comet_67p/descent.yaml``), this builds Pontryagin's necessary conditions for the
+mass-optimal problem with free final time and free final mass, with a **logarithmic-barrier
+homotopy** of the cost (Bertrand & Epenoy 2002):
+
+    J = int  q(x) (u - eps log(u (1 - u))) dt,   q = the mass flow at full throttle,
+
+so that the optimal throttle is a smooth function of the switching function instead of
+bang-bang (eps -> 0 recovers bang-bang). With the Hamiltonian
+``H = lambda . f(x, u, i) + q (u - eps log(u (1 - u)))`` (costate lambda, lambda_0 = 1):
+
+* thrust direction ``i* = -lambda_v / |lambda_v|`` (lambda_v: the costates of the states
+  whose right-hand sides contain i);
+* switching function ``S = 1 + (d(lambda . f)/du at i*) / q`` and the minimiser of H over
+  u in (0, 1): ``u* = 2 eps / (S + 2 eps + sqrt(S^2 + 4 eps^2))``;
+* costate equations ``lambda' = -dH/dx`` by heyoka's symbolic differentiation, with u, i
+  substituted by u*, i* afterwards (valid: dH/du = 0 at u*, and |i| = 1 does not depend on
+  x).
+
+At the final time the state is the target (with a final mass drawn uniformly from a range),
+``lambda_m(tf) = 0`` (free final mass) and ``lambda_r(tf)`` random; ``lambda_v(tf) = s n``
+with ``n`` a random unit vector and ``s > 0`` solved so that ``H(tf) = 0`` (free final time).
+State and costate are then integrated **backwards** together (heyoka batch mode), and every
+grid point of an arc, up to the first one that leaves the region of interest, is a pair
+(state -> optimal control (u*, i*)). The pairs go to HDF5 in chunks (``inputs``,
+``outputs``, ``costates``, ``arc``, ``t``), with the problem and seed as attributes.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Optional
+
+import numpy as np
+from pydantic import Field
+
+from ..atomic import atomic_path
+from ..errors import InputError
+from ..io.config import Strict, validate_model
+from ..model.expressions import parse
+
+__all__ = ["BgoeSpec", "BgoeProblem", "build_problem", "generate", "ensure_generated"]
+
+
+class BgoeSpec(Strict):
+    """The generator's options (``training.data.generator`` with ``kind: bgoe``, or Python)."""
+
+    kind: Literal["bgoe"] = "bgoe"
+    throttle: str  # the case parameter that is the throttle, in (0, 1)
+    direction: list[str] = Field(min_length=1)  # the case parameters that are the unit thrust direction
+    mass: str  # the mass state
+    mass_flow: str  # expression: the mass flow (cost rate) at full throttle, e.g. Tmax/(Isp*g0)
+    target: dict[str, float]  # final values of every state but the mass
+    final_mass: tuple[float, float]  # final mass drawn uniformly in [low, high]
+    duration: float  # how long each arc is integrated backwards from tf
+    epsilon: float = 0.1  # barrier weight of the homotopy
+    points_per_arc: int = 100  # grid points (pairs) per arc, tf included
+    costate_std: float = Field(1.0, gt=0)  # std of each lambda_r(tf) component (non-velocity, non-mass costates)
+    scale_max: float = Field(1e6, gt=0)  # largest |lambda_v(tf)| searched for H(tf) = 0
+    region: Optional[str] = None  # expression > 0 inside the region of interest (None: everywhere)
+    arcs: int = Field(100, ge=1)
+    seed: int = 1
+    batch: int = Field(4, ge=1, le=64)  # heyoka batch size (arcs integrated together)
+    tolerance: Optional[float] = Field(None, gt=0, lt=1)  # integrator tolerance (default: machine epsilon)
+
+
+@dataclass
+class BgoeProblem:
+    """The compiled Pontryagin system of a case: 2n variables (states, then costates)."""
+
+    spec: BgoeSpec
+    state_names: list[str]
+    par_values: np.ndarray  # the case's parameters (throttle and direction unused)
+    ode: list  # (variable, rhs) pairs of the state-costate system, u and i substituted
+    hamiltonian: object  # H(x, lambda) at the optimal control
+    controls: list  # [u*, i*_1, ...] as expressions of (x, lambda)
+    region: object | None
+    velocity: list[int] = field(default_factory=list)  # indices of the states whose rhs holds i
+    h_free: object = None  # H(x, lambda; u, i) with u, i the case's parameters (for checks)
+    _cf: object = None
+
+    @property
+    def n(self) -> int:
+        return len(self.state_names)
+
+    def evaluate(self, Y: np.ndarray) -> np.ndarray:
+        """(N, 2n) state-costates -> (N, 2 + len(controls)): H, region (or 1), u*, i*."""
+        Y = np.atleast_2d(Y)
+        kw = {"pars": np.repeat(self.par_values[:self._cf.nparams, None], len(Y), 1)} if self._cf.nparams else {}
+        return self._cf(np.ascontiguousarray(Y.T), **kw).T
+
+
+def _spec_error(where: str, msg: str):
+    return InputError(where, msg)
+
+
+def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") -> BgoeProblem:
+    """Pontryagin's state-costate system for ``case`` (a LoadedCase) and ``spec``."""
+    import heyoka as hy
+
+    from ..io.case_system import build_system
+
+    system = build_system(case, need_weights=False)  # e.g. the network being cloned: not in the dynamics
+    if system.resolver.net_outputs:  # networks in the dynamics: their weights are needed
+        system = build_system(case)
+    names = system.state_names
+    pars = system.par_names
+    for key, p in [("throttle", spec.throttle)] + [(f"direction[{k}]", d) for k, d in enumerate(spec.direction)]:
+        if p not in pars:
+            raise _spec_error(case.at(f"{where}.{key}"), f"{p!r} is not a parameter of the case; parameters are "
+                                                          f"{', '.join(case.model.parameters)}")
+    if spec.mass not in names:
+        raise _spec_error(case.at(f"{where}.mass"), f"{spec.mass!r} is not a state; states are {', '.join(names)}")
+    missing = [s for s in names if s != spec.mass and s not in spec.target]
+    if missing:
+        raise _spec_error(case.at(f"{where}.target"), f"no target value for state(s) {missing}; give every state "
+                                                       f"but the mass ({spec.mass})")
+    if not (0 < spec.final_mass[0] <= spec.final_mass[1]):
+        raise _spec_error(case.at(f"{where}.final_mass"), f"got {list(spec.final_mass)}; give [low, high] with "
+                                                           "0 < low <= high")
+    if not 0 < spec.epsilon <= 1:
+        raise _spec_error(case.at(f"{where}.epsilon"), f"got {spec.epsilon!r}; the barrier weight must be in (0, 1]")
+    if not spec.duration > 0:
+        raise _spec_error(case.at(f"{where}.duration"), f"got {spec.duration!r}; must be > 0 (integrated backwards)")
+    if spec.points_per_arc < 2:
+        raise _spec_error(case.at(f"{where}.points_per_arc"), f"got {spec.points_per_arc}; need at least 2")
+    x = system.state_vars
+    lam = list(hy.make_vars(*[f"lambda_{s}" for s in names]))
+    u = hy.par[pars.index(spec.throttle)]
+    i_par = [hy.par[pars.index(d)] for d in spec.direction]
+    q = system.resolver.expression(parse(spec.mass_flow, case.at(f"{where}.mass_flow")))
+    f = system.rhs
+    dependent = lambda e, p: str(hy.diff(e, p)) not in ("0", "0.0000000000000000")  # noqa: E731
+    velocity = [k for k, e in enumerate(f) if any(dependent(e, p) for p in i_par)]
+    if len(velocity) != len(i_par):
+        raise _spec_error(case.at(f"{where}.direction"), f"the direction parameters enter {len(velocity)} right-hand "
+                                                          f"sides ({[names[k] for k in velocity]}); BGOE needs each to "
+                                                          "enter one velocity equation as (k u) i")
+    lam_f = hy.sum([l * e for l, e in zip(lam, f)])
+    H0 = lam_f + q * (u - spec.epsilon * hy.log(u * (1.0 - u)))
+    lv = [lam[k] for k in velocity]
+    norm = hy.sqrt(hy.sum([l * l for l in lv]))
+    i_star = [-l / norm for l in lv]
+    sub_i = dict(zip(i_par, i_star))
+    B = hy.subs(hy.diff(lam_f, u), sub_i)
+    S = 1.0 + B / q
+    eps = spec.epsilon
+    u_star = 2.0 * eps / (S + 2.0 * eps + hy.sqrt(S * S + 4.0 * eps * eps))
+    sub = {**sub_i, u: u_star}
+    rhs_x = [hy.subs(e, sub) for e in f]
+    rhs_l = [hy.subs(-hy.diff(H0, xi), sub) for xi in x]
+    H = hy.subs(H0, sub)
+    region = None
+    if spec.region is not None:
+        region = system.resolver.expression(parse(spec.region, case.at(f"{where}.region")))
+    controls = [u_star, *i_star]
+    prob = BgoeProblem(spec=spec, state_names=names, par_values=system.par_values.copy(),
+                       ode=list(zip(list(x) + lam, rhs_x + rhs_l)), hamiltonian=H, controls=controls, region=region,
+                       velocity=velocity, h_free=H0)
+    outs = [H, region if region is not None else hy.expression(1.0), *controls]
+    prob._cf = hy.cfunc(outs, vars=list(x) + lam, compact_mode=True)
+    return prob
+
+
+def final_conditions(prob: BgoeProblem, rng, n: int) -> np.ndarray:
+    """(n, 2n) state-costates at tf: the target, a uniform final mass, lambda_m = 0,
+    lambda_r ~ N(0, costate_std), lambda_v = s n (n uniform on the sphere) with H = 0 solved
+    for s in (0, scale_max] by bracketing on a log grid and bisection. ``rng`` is a numpy
+    Generator, or a list of n of them (one per arc: the data then do not depend on how arcs
+    are grouped). Rows without a root are NaN (the caller redraws)."""
+    spec, N = prob.spec, prob.n
+    im = prob.state_names.index(spec.mass)
+    rngs = rng if isinstance(rng, (list, tuple)) else [rng] * n
+    others = [k for k in range(N) if k not in prob.velocity and k != im]
+    Y = np.zeros((n, 2 * N))
+    d = np.zeros((n, len(prob.velocity)))
+    for r in range(n):
+        g = rngs[r]
+        for k, s in enumerate(prob.state_names):
+            Y[r, k] = spec.target[s] if s != spec.mass else g.uniform(*spec.final_mass)
+        Y[r, [N + k for k in others]] = g.normal(0.0, spec.costate_std, len(others))
+        d[r] = g.normal(size=len(prob.velocity))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    grid = np.geomspace(spec.scale_max * 1e-12, spec.scale_max, 121)
+    lv_cols = [N + k for k in prob.velocity]
+    Z = np.repeat(Y, len(grid), 0)
+    Z[:, lv_cols] = np.repeat(d, len(grid), 0) * np.tile(grid, n)[:, None]
+    h = prob.evaluate(Z)[:, 0].reshape(n, len(grid))
+    rows = np.arange(n)
+    sign = np.sign(h)
+    change = np.argmax(sign[:, :-1] * sign[:, 1:] < 0, axis=1)
+    has = np.any(sign[:, :-1] * sign[:, 1:] < 0, axis=1)
+    lo, hi = grid[change], grid[change + 1]
+    hlo = h[rows, change]
+    for _ in range(200):  # bisection to the last bit
+        mid = 0.5 * (lo + hi)
+        Z = Y.copy()
+        Z[:, lv_cols] = d * mid[:, None]
+        hm = prob.evaluate(Z)[:, 0]
+        left = np.sign(hm) == np.sign(hlo)
+        lo, hlo = np.where(left, mid, lo), np.where(left, hm, hlo)
+        hi = np.where(left, hi, mid)
+        if np.all(hi - lo <= 4 * np.finfo(float).eps * hi):
+            break
+    s = 0.5 * (lo + hi)
+    Y[:, lv_cols] = d * s[:, None]
+    Y[~has] = np.nan
+    return Y
+
+
+def integrate_arcs(prob: BgoeProblem, Yf: np.ndarray, ta=None):
+    """Integrate the rows of Yf (k, 2n) backwards over ``duration`` in batches: returns the
+    grid times (p,) (tf = 0 first, then negative) and the state-costates (k, p, 2n)."""
+    import heyoka as hy
+
+    spec = prob.spec
+    B = spec.batch
+    if ta is None:
+        ta = batch_integrator(prob)
+    grid = np.linspace(0.0, -spec.duration, spec.points_per_arc)
+    out = np.full((len(Yf), len(grid), 2 * prob.n), np.nan)
+    for s in range(0, len(Yf), B):
+        rows = Yf[s:s + B]
+        k = len(rows)
+        st = np.repeat(rows[-1:], B, 0)
+        st[:k] = rows
+        ta.set_time(0.0)
+        ta.state[:] = st.T
+        res = ta.propagate_grid(np.repeat(grid[:, None], B, 1))
+        # a lane stopped by the region's terminal event has NaN after its stop: arc_pairs cuts there
+        failed = np.array([r[0] in (hy.taylor_outcome.err_nf_state, hy.taylor_outcome.step_limit)
+                           for r in ta.propagate_res])
+        Ys = np.transpose(res[-1] if isinstance(res, tuple) else res, (2, 0, 1))  # (B, p, 2n)
+        Ys[failed] = np.nan
+        out[s:s + k] = Ys[:k]
+    return grid, out
+
+
+def batch_integrator(prob: BgoeProblem):
+    """A heyoka batch integrator of the state-costate system (compact mode)."""
+    import heyoka as hy
+
+    B = prob.spec.batch
+    kw = {} if prob.spec.tolerance is None else {"tol": prob.spec.tolerance}
+    if prob.region is not None:  # stop a lane when it leaves the region (e.g. before it dives through the body)
+        kw["t_events"] = [hy.t_event_batch(prob.region, direction=hy.event_direction.negative)]
+    ta = hy.taylor_adaptive_batch(prob.ode, np.zeros((2 * prob.n, B)), compact_mode=True, **kw)
+    ta.pars[:] = np.repeat(prob.par_values[:ta.pars.shape[0], None], B, 1)
+    return ta
+
+
+def arc_pairs(prob: BgoeProblem, t: np.ndarray, Y: np.ndarray):
+    """One arc (p, 2n) -> (inputs (k, n), outputs (k, 1 + dir), costates (k, n), t (k,)): its
+    points from tf backwards up to the first one outside the region (or non-finite)."""
+    ev = prob.evaluate(np.nan_to_num(Y))
+    good = np.all(np.isfinite(Y), axis=1) & (ev[:, 1] > 0) & np.all(np.isfinite(ev), axis=1)
+    k = len(good) if good.all() else int(np.argmin(good))
+    n = prob.n
+    return Y[:k, :n], ev[:k, 2:], Y[:k, n:], t[:k]
+
+
+def spec_json(spec: BgoeSpec) -> str:
+    """The spec as canonical JSON (stored in the file; compared to reuse a generated file)."""
+    return json.dumps(spec.model_dump(mode="json"), sort_keys=True)
+
+
+def ensure_generated(case, data, where: str, progress=None) -> None:
+    """``training.data`` with a ``generator``: write ``data.file`` with BGOE if it is missing;
+    if it exists it must have been made by the same spec (else InputError: options are never
+    silently ignored)."""
+    import h5py
+
+    spec = validate_model(BgoeSpec, data.generator, f"{where}.generator")
+    path = case.resolve(data.file)
+    if path.exists():
+        try:
+            with h5py.File(path, "r") as f:
+                old = f.attrs.get("spec")
+        except OSError:
+            old = None
+        if old != spec_json(spec):
+            raise InputError(f"{where}.file", f"{str(path)!r} exists but was not generated by this generator spec; "
+                                              "delete it to regenerate, or give another 'file'")
+        return
+    generate(case, spec, path, progress=progress)
+
+
+def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = False,
+             chunk_arcs: int = 64) -> dict:
+    """Generate ``spec.arcs`` arcs and write their pairs to ``out`` in chunks of
+    ``chunk_arcs`` arcs; returns a summary (pairs, arcs, rejected final conditions, seconds,
+    pairs per second)."""
+    import h5py
+
+    from ..progress import bar
+
+    out = Path(out)
+    prob = build_problem(case, spec)
+    ta = batch_integrator(prob)
+    n = prob.n
+    n_dir = len(spec.direction)
+    total, done, rejected, drawn, t0 = 0, 0, 0, 0, time.perf_counter()
+    with atomic_path(out, force) as tmp, h5py.File(tmp, "w") as f:
+        ds = {
+            "inputs": f.create_dataset("inputs", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
+            "outputs": f.create_dataset("outputs", (0, 1 + n_dir), maxshape=(None, 1 + n_dir), chunks=(4096, 1 + n_dir),
+                                        dtype="f8"),
+            "costates": f.create_dataset("costates", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
+            "arc": f.create_dataset("arc", (0,), maxshape=(None,), chunks=(4096,), dtype="i8"),
+            "t": f.create_dataset("t", (0,), maxshape=(None,), chunks=(4096,), dtype="f8"),
+        }
+        with bar(progress, "BGOE arcs", spec.arcs) as advance:
+            while done < spec.arcs:
+                k = min(chunk_arcs, spec.arcs - done)
+                # arc j's final conditions come from its own generator (seed, j): chunking does not matter
+                Yf = final_conditions(prob, [np.random.default_rng((spec.seed, drawn + j)) for j in range(k)], k)
+                drawn += k
+                okf = np.all(np.isfinite(Yf), axis=1)
+                rejected += int((~okf).sum())
+                Yf = Yf[okf]
+                if len(Yf) == 0:
+                    if rejected > 100 * spec.arcs:
+                        raise InputError(case.at("training.data.generator.scale_max"), f"{rejected} final conditions without a root of "
+                                                                    "H(tf) = 0; widen scale_max or change costate_std")
+                    continue
+                t, Y = integrate_arcs(prob, Yf, ta)
+                parts = [arc_pairs(prob, t, Y[a]) for a in range(len(Yf))]
+                cols = [np.concatenate([p[j] for p in parts]) for j in range(4)]
+                arc_ids = np.concatenate([np.full(len(p[3]), done + a) for a, p in enumerate(parts)])
+                m = len(arc_ids)
+                for name, arr in zip(("inputs", "outputs", "costates", "t"), cols):
+                    ds[name].resize(total + m, axis=0)
+                    ds[name][total:] = arr
+                ds["arc"].resize(total + m, axis=0)
+                ds["arc"][total:] = arc_ids
+                total += m
+                done += len(Yf)
+                advance(len(Yf))
+        seconds = time.perf_counter() - t0
+        f.attrs["generator"] = "bgoe"
+        f.attrs["case_name"] = case.name
+        f.attrs["case_sha256"] = case.sha256
+        f.attrs["spec"] = spec_json(spec)
+        f.attrs["seed"] = spec.seed
+        f.attrs["homotopy"] = "log-barrier: q (u - eps log(u (1 - u)))"
+        f.attrs["input_names"] = json.dumps(prob.state_names)
+        f.attrs["output_names"] = json.dumps([spec.throttle, *spec.direction])
+        f.attrs["rejected_final_conditions"] = rejected
+    return {"pairs": total, "arcs": done, "rejected": rejected, "seconds": seconds,
+            "pairs_per_second": total / seconds if seconds > 0 else float("nan")}

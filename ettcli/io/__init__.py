@@ -1,0 +1,1 @@
+"""Files: YAML case -> validated case -> problem (pydantic), and the versioned ETT HDF5 format."""

@@ -1,0 +1,441 @@
+"""Reading and writing ETT files (HDF5, format versions 1 and 2; spec: ``docs/ett-format.md``).
+
+Every file is written as version 2: a single map has exactly the version-1 layout, and a
+piecewise map (``ett expand`` with a split tolerance, :class:`~ettcli.splitting.split.PiecewiseMap`) is the new
+``kind = "piecewise"``. Version-1 files read unchanged.
+
+``path`` may be ``"-"``: writing then goes to stdout, reading comes from stdin, so that
+``ett expand case.yaml -o - | ett propagate -`` works in a pipe.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..algebra.polynomial import basis
+from ..atomic import atomic_path
+from ..engine.ettmap import EttMap
+from ..errors import FileFormatError
+from .config import validate_uncertainty
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "write_ett", "read_ett", "ett_bytes"]
+
+FORMAT = "ett"
+FORMAT_VERSION = 2  # what this ett writes, and the newest version it reads
+PIECEWISE_VERSION = 2  # the version that introduced the piecewise kind
+SINGLE_MAP_VERSION = 1  # single maps: the layout has not changed since version 1
+
+_ROOT_ATTRS = ("case_name", "case_sha256", "created", "ettcli_version", "heyoka_version")
+
+
+def _str_array(values):
+    import h5py
+
+    return np.array([str(v) for v in values], dtype=h5py.string_dtype())
+
+
+def _write_header(f, m, version: int, kind: str) -> None:
+    """What every kind shares: the root attributes, the names and the nominal values."""
+    f.attrs["format"] = FORMAT
+    f.attrs["format_version"] = version
+    f.attrs["kind"] = kind
+    f.attrs["order"] = int(m.order)
+    for k in _ROOT_ATTRS:
+        f.attrs[k] = str(m.attrs.get(k, ""))
+    f.create_dataset("variables", data=_str_array(m.variables))
+    f.create_dataset("outputs", data=_str_array(m.outputs))
+    g = f.create_group("nominal")
+    g.create_dataset("inputs", data=np.asarray(m.nominal_inputs, dtype=np.float64))
+    g.create_dataset("outputs", data=np.asarray(m.nominal_outputs, dtype=np.float64))
+
+
+def _write_metadata(f, attrs: dict) -> None:
+    """``/metadata``: every attribute that is not a root attribute; dicts and lists as JSON; an
+    attribute that was not computed (None, e.g. ``root_separation`` at order 1) is absent."""
+    meta = f.create_group("metadata")
+    for k, v in attrs.items():
+        if k in _ROOT_ATTRS or k in ("boundary_solution", "_extra") or v is None:
+            continue
+        meta.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+
+
+def _write(f, m: EttMap, extra: dict | None = None) -> None:
+    import h5py
+
+    # a single map keeps the version-1 layout, so it is written as version 1: an older ett reads it
+    _write_header(f, m, SINGLE_MAP_VERSION, m.kind)
+    f.create_dataset("exponents", data=m.exponents.astype(np.int32))
+    f.create_dataset("coefficients", data=np.asarray(m.coefficients, dtype=np.float64))
+    if m.uncertainty:
+        doc = {k: v.model_dump(exclude_none=True) for k, v in m.uncertainty.items()}
+        f.create_dataset("uncertainty", data=json.dumps(doc), dtype=h5py.string_dtype())
+    bs = m.attrs.get("boundary_solution")
+    if bs:
+        g = f.create_group("boundary")
+        g.create_dataset("outputs", data=_str_array(bs["outputs"]))
+        g.create_dataset("coefficients", data=np.asarray(bs["coefficients"], dtype=np.float64))
+    _write_metadata(f, m.attrs)
+    for k, v in (extra or {}).items():
+        f.create_dataset(k, data=v, dtype=h5py.string_dtype() if isinstance(v, str) else None)
+
+
+def _write_piecewise(f, m, extra: dict | None = None) -> None:
+    """Format version 2, ``kind = "piecewise"``: the boxes and their sub-maps (docs/ett-format.md)."""
+    import h5py
+
+    _write_header(f, m, PIECEWISE_VERSION, "piecewise")
+    f.attrs["map_kind"] = m.kind
+    f.create_dataset("exponents", data=m.basis.exponents.astype(np.int32))
+    lat = f.create_group("latent")
+    lat.attrs["k_sigma"] = float(m.k_sigma)
+    lat.attrs["tail_mass"] = float(m.tail_mass)
+    lat.create_dataset("labels", data=_str_array(m.latent_labels))
+    lat.create_dataset("kinds", data=_str_array(m.latent_kinds))
+    lat.create_dataset("A", data=np.asarray(m.A, dtype=np.float64).reshape(len(m.variables), len(m.latent_kinds)))
+    lat.create_dataset("c", data=np.asarray(m.c, dtype=np.float64))
+    bx = f.create_group("boxes")
+    bs = m.boxes
+    bx.attrs["count"] = len(bs)
+    bx.create_dataset("labels", data=_str_array([b.label for b in bs]))
+    bx.create_dataset("depth", data=np.array([b.depth for b in bs], dtype=np.int32))
+    for name in ("lo", "hi"):
+        bx.create_dataset(f"latent_{'low' if name == 'lo' else 'high'}", data=np.array([getattr(b, name) for b in bs]))
+    bx.create_dataset("open_low", data=np.array([b.open_lo for b in bs], dtype=np.int8))
+    bx.create_dataset("open_high", data=np.array([b.open_hi for b in bs], dtype=np.int8))
+    lows, highs = m.input_bounds()
+    bx.create_dataset("inputs_low", data=lows)
+    bx.create_dataset("inputs_high", data=highs)
+    bx.create_dataset("nominal_inputs", data=np.array([b.nominal_inputs for b in bs]))
+    bx.create_dataset("nominal_outputs", data=np.array([b.coefficients[:, 0] for b in bs]))
+    bx.create_dataset("coefficients", data=np.array([b.coefficients for b in bs]))
+    bx.create_dataset("estimated_error", data=np.array([b.estimate for b in bs]))
+    if m.uncertainty:
+        doc = {k: v.model_dump(exclude_none=True) for k, v in m.uncertainty.items()}
+        f.create_dataset("uncertainty", data=json.dumps(doc), dtype=h5py.string_dtype())
+    _write_metadata(f, m.attrs)
+    for k, v in (extra or {}).items():
+        f.create_dataset(k, data=v, dtype=h5py.string_dtype() if isinstance(v, str) else None)
+
+
+def ett_bytes(m: EttMap, extra: dict | None = None) -> bytes:
+    import h5py
+
+    bio = io.BytesIO()
+    with h5py.File(bio, "w") as f:
+        if getattr(m, "piecewise", False):
+            _write_piecewise(f, m, extra)
+        else:
+            _write(f, m, extra)
+    return bio.getvalue()
+
+
+def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | None = None, flag: str = "`force`") -> None:
+    """Write ``m`` to ``path`` atomically, or to stdout for ``"-"``.
+
+    Args:
+        m: the map.
+        path: the ETT (HDF5) file (``docs/ett-format.md``); ``"-"``: stdout.
+        force: overwrite an existing file.
+        extra: string datasets to add (e.g. ``{"case/yaml": text}`` for provenance).
+        flag: how the error for an existing file names the option that overwrites.
+
+    Returns:
+        None; the file is complete or absent (never half-written).
+
+    Example:
+        >>> import ettcli, tempfile, os
+        >>> pb = ettcli.make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0},
+        ...                          event={"time": 1.0}, variables=["x"], order=2)
+        >>> path = os.path.join(tempfile.mkdtemp(), "x.h5")
+        >>> ettcli.write_ett(ettcli.expand(pb), path)
+        >>> ettcli.read_ett(path).order
+        2
+    """
+    data = ett_bytes(m, extra)
+    if str(path) == "-":
+        sys.stdout.buffer.write(data)
+        sys.stdout.buffer.flush()
+        return
+    with atomic_path(Path(path), force=force, flag=flag) as tmp:
+        tmp.write_bytes(data)
+
+
+def _real(data, name: str, where: str) -> np.ndarray:
+    """A dataset that must hold real numbers (float or integer dtype; not strings, booleans or complex)."""
+    a = np.asarray(data)
+    if a.dtype.kind not in "fiu":
+        raise FileFormatError(f"{where}: {name} must hold real numbers, got dtype {a.dtype}; rewrite the file with "
+                              "'ett expand'")
+    return a.astype(np.float64)
+
+
+def _int_attr(attrs, name: str, where: str, default=None) -> int:
+    """A root attribute that must be an integer (an int, or an integral float): else a FileFormatError."""
+    if name not in attrs:
+        if default is not None:
+            return default
+        raise FileFormatError(f"{where}: malformed ETT file (missing root attribute {name!r}); rewrite it with "
+                              "'ett expand'")
+    v = attrs[name]
+    v = v.item() if isinstance(v, np.generic) else v
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer, float, np.floating)) or \
+            not np.isfinite(v) or float(v) != int(v):
+        raise FileFormatError(f"{where}: root attribute {name} = {v!r} is not an integer; rewrite the file with "
+                              "'ett expand'")
+    return int(v)
+
+
+def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False) -> EttMap:
+    """Read an ETT file (``"-"``: from stdin).
+
+    A piecewise (version 2) file is returned as a :class:`~ettcli.splitting.split.PiecewiseMap` when
+    ``piecewise`` is true; otherwise it is refused with a message saying which commands read it.
+
+    Args:
+        path: the file written by :func:`write_ett` or ``ett expand``.
+        where: how errors name it (default: the path).
+        piecewise: accept a piecewise (version 2) map.
+
+    Returns:
+        The :class:`~ettcli.EttMap`, with its uncertainty and provenance attributes.
+
+    Raises:
+        FileFormatError: not an ETT file, or of an unsupported format version.
+
+    Example:
+        >>> import ettcli
+        >>> ettcli.read_ett("tests/data/ett_format_v1.h5").kind
+        'event'
+    """
+    import h5py
+
+    where = where or str(path)
+    if str(path) == "-":
+        data = sys.stdin.buffer.read()
+        if not data:
+            raise FileFormatError(f"{where}: stdin is empty; pipe an ETT file, e.g. 'ett expand case.yaml -o - | ...'")
+        src = io.BytesIO(data)
+    else:
+        p = Path(path)
+        if not p.is_file():
+            raise FileFormatError(f"{where}: file not found; give an ETT file written by 'ett expand'")
+        src = p
+    try:
+        f = h5py.File(src, "r")
+    except OSError:
+        raise FileFormatError(f"{where}: not an HDF5 file; give an ETT file written by 'ett expand'") from None
+    with f:
+        fmt = f.attrs.get("format")
+        if fmt != FORMAT:
+            raise FileFormatError(f"{where}: not an ETT file (root attribute format = {fmt!r}, expected 'ett'); "
+                                  "give a file written by 'ett expand'")
+        version = _int_attr(f.attrs, "format_version", where, -1)
+        if version > FORMAT_VERSION:
+            raise FileFormatError(f"{where}: ETT format version {version} is newer than this ett reads "
+                                  f"({FORMAT_VERSION}); upgrade ettcli")
+        if version < 1:
+            raise FileFormatError(f"{where}: invalid format_version {version}")
+        if str(f.attrs.get("kind", "")) == "piecewise":
+            if version < PIECEWISE_VERSION:
+                raise FileFormatError(f"{where}: kind 'piecewise' in a version-{version} file (it needs version "
+                                      f"{PIECEWISE_VERSION}); rewrite it with 'ett expand `split`'")
+            if not piecewise:
+                raise FileFormatError(f"{where}: a piecewise map (format version 2, written by 'ett expand `split`'); "
+                                      "this command reads single maps only: use 'ett propagate' on it, or expand "
+                                      "the case without `split`")
+            return _read_piecewise(f, where)
+        try:
+            variables = [v.decode() if isinstance(v, bytes) else str(v) for v in f["variables"][()]]
+            outputs = [v.decode() if isinstance(v, bytes) else str(v) for v in f["outputs"][()]]
+            order = _int_attr(f.attrs, "order", where)
+            if not 1 <= order <= 32:
+                raise FileFormatError(f"{where}: root attribute order = {order} is not an expansion order (1..32); "
+                                      "rewrite the file with 'ett expand'")
+            raw_exps = np.asarray(f["exponents"][()])
+            if raw_exps.dtype.kind not in "iu":  # a float (or other) dataset: exact integers only
+                ok = (raw_exps.dtype.kind == "f" and np.all(np.isfinite(raw_exps))
+                      and np.all(raw_exps == np.round(raw_exps)))
+                if not ok:
+                    raise FileFormatError(f"{where}: /exponents must hold integers, got dtype {raw_exps.dtype} with "
+                                          "non-integral or non-finite entries; rewrite the file with 'ett expand'")
+            exps = raw_exps.astype(np.int64)
+            coeffs = _real(f["coefficients"][()], "/coefficients", where)
+            nin = _real(f["nominal/inputs"][()], "/nominal/inputs", where)
+            nout = _real(f["nominal/outputs"][()], "/nominal/outputs", where)
+            kind = str(f.attrs["kind"])
+            unc = None
+            if "uncertainty" in f:
+                raw = f["uncertainty"][()]
+                unc = validate_uncertainty(json.loads(raw.decode() if isinstance(raw, bytes) else raw),
+                                           f"{where}: /uncertainty")
+            attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+            if "metadata" in f:
+                for k, v in f["metadata"].attrs.items():
+                    attrs[k] = v.decode() if isinstance(v, bytes) else v
+            extra = {}
+            for name in ("case",):
+                if name in f:
+                    for k in f[name]:
+                        raw = f[name][k][()]
+                        extra[f"{name}/{k}"] = raw.decode() if isinstance(raw, bytes) else raw
+            attrs["_extra"] = extra
+            if "pinned_outputs" in attrs:
+                attrs["pinned_outputs"] = _pinned_attr(attrs["pinned_outputs"], outputs, where)
+            if "boundary" in f:
+                attrs["boundary_solution"] = {
+                    "outputs": [v.decode() if isinstance(v, bytes) else str(v) for v in f["boundary/outputs"][()]],
+                    "coefficients": f["boundary/coefficients"][()].astype(np.float64)}
+        except KeyError as exc:
+            raise FileFormatError(f"{where}: malformed ETT file (missing {exc}); rewrite it with 'ett expand'") from None
+        except (ValueError, TypeError, AttributeError, UnicodeDecodeError) as exc:  # a dataset of the wrong type
+            raise FileFormatError(f"{where}: malformed ETT file ({type(exc).__name__}: {' '.join(str(exc).split())}); "
+                                  "rewrite it with 'ett expand'") from None
+    b = basis(len(variables), order)
+    if exps.shape != b.exponents.shape or not np.array_equal(exps, b.exponents):
+        # a writer may order terms differently: reorder to ett's graded order
+        if exps.ndim != 2 or exps.shape[1] != len(variables) or exps.shape[0] != b.n_terms:
+            raise FileFormatError(f"{where}: /exponents has shape {exps.shape}, expected {b.exponents.shape}")
+        _check_exponents(exps, order, where)
+        idx = b.index(exps)
+        reordered = np.zeros_like(coeffs)
+        reordered[:, idx] = coeffs
+        coeffs = reordered
+    if coeffs.shape != (len(outputs), b.n_terms):
+        raise FileFormatError(f"{where}: /coefficients has shape {coeffs.shape}, expected {(len(outputs), b.n_terms)}")
+    if kind not in ("event", "time"):
+        raise FileFormatError(f"{where}: kind {kind!r} is neither 'event' nor 'time'")
+    nin = np.asarray(nin, dtype=np.float64).reshape(-1)
+    nout = np.asarray(nout, dtype=np.float64).reshape(-1)
+    if nin.shape != (len(variables),):
+        raise FileFormatError(f"{where}: /nominal/inputs has {nin.size} values for {len(variables)} variables; "
+                              "rewrite the file with 'ett expand'")
+    if nout.shape != (len(outputs),):
+        raise FileFormatError(f"{where}: /nominal/outputs has {nout.size} values for {len(outputs)} outputs; "
+                              "rewrite the file with 'ett expand'")
+    _check_finite(coeffs, "/coefficients", where, outputs, b)
+    _check_finite(nin[None, :], "/nominal/inputs", where, None, None, variables)
+    _check_finite(nout[None, :], "/nominal/outputs", where, None, None, outputs)
+    if "boundary_solution" in attrs:
+        bc = np.atleast_2d(attrs["boundary_solution"]["coefficients"])
+        _check_finite(bc.reshape(1, -1), "/boundary/coefficients", where)
+    return EttMap(kind, order, variables, outputs, nin, nout, coeffs, unc, attrs)
+
+
+def _check_exponents(exps: np.ndarray, order: int, where: str) -> None:
+    """Exponent rows (of a file whose terms are not in ett's order) must be distinct monomials
+    of degree <= ``order``: a repeated row would leave another term out of the map silently."""
+    bad = np.flatnonzero((exps < 0).any(axis=1) | (exps.sum(axis=1) > order))
+    if bad.size:
+        r = int(bad[0])
+        raise FileFormatError(f"{where}: /exponents row {r} is {exps[r].tolist()}, not a monomial of degree 0..{order} "
+                              "(negative or above the file's order); rewrite the file with 'ett expand'")
+    _, first, counts = np.unique(exps, axis=0, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        row = exps[first[np.flatnonzero(counts > 1)[0]]]
+        rows = np.flatnonzero((exps == row).all(axis=1)).tolist()
+        raise FileFormatError(f"{where}: /exponents rows {rows} are the same monomial {row.tolist()}; each monomial "
+                              "must appear once (duplicate rows would leave terms out of the map); rewrite the file "
+                              "with 'ett expand'")
+
+
+def _check_finite(values: np.ndarray, dataset: str, where: str, rows=None, b=None, cols=None) -> None:
+    """Refuse NaN/inf in a dataset: name the first bad entry (output and monomial, or variable)."""
+    bad = np.argwhere(~np.isfinite(values))
+    if not bad.size:
+        return
+    i, j = (int(v) for v in bad[0])
+    if rows is not None:
+        at = f"output {rows[i]!r}, term {j} (exponents {b.exponents[j].tolist()})"
+    else:
+        at = f"entry {j} ({cols[j]!r})" if cols is not None and j < len(cols) else f"entry {j}"
+    raise FileFormatError(f"{where}: {dataset} holds {len(bad)} non-finite value(s), the first {values[i, j]!r} at "
+                          f"{at}; ett computes nothing from NaN or inf: rewrite the file with 'ett expand'")
+
+
+def _pinned_attr(raw, outputs: list[str], where: str) -> list[str]:
+    """``/metadata`` ``pinned_outputs``: a JSON list of output names (see docs/ett-format.md)."""
+    try:
+        names = json.loads(raw) if isinstance(raw, str) else raw
+    except json.JSONDecodeError:
+        names = None
+    if not isinstance(names, list) or not all(isinstance(n, str) and n in outputs for n in names):
+        raise FileFormatError(f"{where}: /metadata attribute pinned_outputs is {str(raw)[:80]!r}, expected a JSON "
+                              f"list of output names ({', '.join(outputs)}); fix or delete the attribute")
+    return names
+
+
+def _read_piecewise(f, where: str):
+    """The :class:`~ettcli.splitting.split.PiecewiseMap` of an open version-2 piecewise file."""
+    from ..splitting.piecewise import Box, PiecewiseMap
+
+    def strs(ds):
+        return [v.decode() if isinstance(v, bytes) else str(v) for v in ds[()]]
+
+    try:
+        variables, outputs = strs(f["variables"]), strs(f["outputs"])
+        order = int(f.attrs["order"])
+        kind = str(f.attrs["map_kind"])
+        exps = np.asarray(f["exponents"][()]).astype(np.int64)
+        lat = f["latent"]
+        labels, kinds = strs(lat["labels"]), strs(lat["kinds"])
+        A = lat["A"][()].astype(np.float64)
+        c = lat["c"][()].astype(np.float64)
+        k_sigma = float(lat.attrs["k_sigma"])
+        bx = f["boxes"]
+        blabels = strs(bx["labels"])
+        depth = bx["depth"][()]
+        lo, hi = bx["latent_low"][()], bx["latent_high"][()]
+        olo, ohi = bx["open_low"][()].astype(bool), bx["open_high"][()].astype(bool)
+        nin_b = bx["nominal_inputs"][()].astype(np.float64)
+        coeffs = bx["coefficients"][()].astype(np.float64)
+        est = bx["estimated_error"][()].astype(np.float64)
+        nin = f["nominal/inputs"][()].astype(np.float64)
+        nout = f["nominal/outputs"][()].astype(np.float64)
+        unc = None
+        if "uncertainty" in f:
+            raw = f["uncertainty"][()]
+            unc = validate_uncertainty(json.loads(raw.decode() if isinstance(raw, bytes) else raw),
+                                       f"{where}: /uncertainty")
+        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        for k, v in f["metadata"].attrs.items() if "metadata" in f else ():
+            attrs[k] = v.decode() if isinstance(v, bytes) else v
+        for k in ("splitting", "pinned_outputs"):
+            if isinstance(attrs.get(k), str):
+                attrs[k] = json.loads(attrs[k])
+        extra = {}
+        if "case" in f:
+            for k in f["case"]:
+                raw = f["case"][k][()]
+                extra[f"case/{k}"] = raw.decode() if isinstance(raw, bytes) else raw
+        attrs["_extra"] = extra
+    except (KeyError, json.JSONDecodeError) as exc:
+        raise FileFormatError(f"{where}: malformed piecewise ETT file ({type(exc).__name__}: {exc}); rewrite it with "
+                              "'ett expand `split`'") from None
+    b = basis(len(variables), order)
+    nb, q, nv = len(blabels), len(kinds), len(variables)
+    shapes = {"/exponents": (exps.shape, b.exponents.shape), "/latent/A": (A.shape, (nv, q)),
+              "/boxes/coefficients": (coeffs.shape, (nb, len(outputs), b.n_terms)),
+              "/boxes/latent_low": (lo.shape, (nb, q)), "/boxes/latent_high": (hi.shape, (nb, q)),
+              "/boxes/nominal_inputs": (nin_b.shape, (nb, nv))}
+    for name, (got, want) in shapes.items():
+        if tuple(got) != tuple(want):
+            raise FileFormatError(f"{where}: {name} has shape {tuple(got)}, expected {tuple(want)}; rewrite the file "
+                                  "with 'ett expand `split`'")
+    if not np.array_equal(exps, b.exponents):
+        raise FileFormatError(f"{where}: /exponents of a piecewise file must be in ett's graded order; rewrite the "
+                              "file with 'ett expand `split`'")
+    if kind not in ("event", "time") or any(k not in ("normal", "uniform") for k in kinds):
+        raise FileFormatError(f"{where}: map_kind {kind!r} or latent kinds {kinds} not understood; rewrite the file "
+                              "with 'ett expand `split`'")
+    for name, arr in (("/boxes/coefficients", coeffs), ("/boxes/nominal_inputs", nin_b), ("/latent/A", A)):
+        if not np.all(np.isfinite(arr)):
+            raise FileFormatError(f"{where}: {name} holds non-finite values; ett computes nothing from NaN or inf: "
+                                  "rewrite the file with 'ett expand `split`'")
+    boxes = [Box(lo[i].astype(np.float64), hi[i].astype(np.float64), int(depth[i]), blabels[i], olo[i], ohi[i],
+                 nin_b[i], coeffs[i], est[i]) for i in range(nb)]
+    return PiecewiseMap(kind, order, variables, outputs, nin, nout, labels, kinds, A, c, k_sigma, boxes, unc, attrs)

@@ -1,0 +1,53 @@
+"""The worker side of :class:`ettcli.montecarlo.executor.DaskExecutor` (imported only with Dask installed).
+
+:class:`JobPlugin` installs a job (with its built integrator) on every worker once, and on
+workers that join or restart later; :func:`run_chunk` runs one chunk with the installed job
+and this worker thread's working state, built on the thread's first chunk and kept. A module
+of its own so that both pickle by reference (a worker imports it), not by value.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from distributed import WorkerPlugin
+
+__all__ = ["JobPlugin", "run_chunk"]
+
+_JOBS: dict[str, Any] = {}
+_STATES: dict[tuple[str, int], Any] = {}
+_LOCK = threading.Lock()
+
+
+class JobPlugin(WorkerPlugin):
+    """Installs one job under ``name`` on every worker; its teardown forgets the job and states."""
+
+    def __init__(self, name: str, job):
+        self.name = name
+        self.job = job
+
+    def setup(self, worker):
+        """Keep the job (unpickled once per worker, when the plugin arrives)."""
+        _JOBS[self.name] = self.job
+
+    def teardown(self, worker):
+        """Drop the job and every thread's state built from it."""
+        _JOBS.pop(self.name, None)
+        with _LOCK:
+            for k in [k for k in _STATES if k[0] == self.name]:
+                del _STATES[k]
+
+
+def run_chunk(name: str, item):
+    """One chunk on a worker: the installed job ``name``, this thread's state, the result."""
+    job = _JOBS.get(name)
+    if job is None:  # pragma: no cover - the scheduler installs plugins before a worker runs tasks
+        raise RuntimeError(f"ett job {name} is not installed on this worker")
+    key = (name, threading.get_ident())
+    state = _STATES.get(key)
+    if state is None:
+        state = job.setup(False)
+        with _LOCK:
+            _STATES[key] = state
+    return job.run(state, item)

@@ -1,0 +1,306 @@
+"""The executor layer: every embarrassingly parallel job of ett runs through it.
+
+A *job* is an object with
+
+* ``key``: a string naming what the job builds (its integrator, like the disk cache's key);
+* ``setup(first)``: the per-thread working state (e.g. a copy of the built integrator);
+  ``first`` is true for one thread of the client, which may use the job's own objects;
+* ``run(state, item)``: the result of one work item (a chunk of samples);
+* optionally ``split(item, parts)`` and ``join(results)``: cut one item into smaller pieces
+  whose joined results are identical, bit for bit, to the item's (local threads use this to
+  keep every core busy when there are fewer chunks than threads).
+
+:meth:`Executor.map` returns the results in item order, whatever ran where and in which
+order, so a reduction over them in that order is deterministic. Two executors:
+
+* :class:`LocalExecutor` (the default): threads of this process (heyoka releases the GIL),
+  each with its own working state, pulling pieces from a shared queue.
+* :class:`DaskExecutor`: a ``distributed`` cluster: an existing scheduler (the CLI's scheduler
+  ADDRESS``) or a :class:`distributed.LocalCluster` of N worker processes bound to 127.0.0.1
+  (the CLI's workers option or ``settings.executor.workers``). The job (with its built integrator) is
+  installed on every worker once, by a worker plugin (also on workers that join or restart
+  later), not sent with each chunk. A worker that dies has its chunks recomputed elsewhere
+  (the scheduler's reassignment, up to ``distributed.scheduler.allowed-failures`` deaths per
+  chunk); Ctrl-C cancels the futures.
+
+Chunking and seeding (:func:`chunk_bounds`, :func:`chunk_seed`) are by sample index only:
+chunk ``k`` holds samples ``[k*size, min((k+1)*size, n))`` and draws them from the ``k``-th
+child of ``SeedSequence(seed)``, so the same seed gives the same numbers on any executor.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+import uuid
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..errors import InputError, NumericalError
+from ..progress import bar
+
+__all__ = ["DaskExecutor", "LocalExecutor", "chunk_bounds", "chunk_seed", "make_executor", "EXTRA_HINT"]
+
+log = logging.getLogger("ett")
+
+#: How to install the optional dependency (named in the missing-extra error).
+EXTRA_HINT = "pip install 'ettcli[dask]'"
+
+#: How long to wait for an existing scheduler to answer before giving up (seconds).
+CONNECT_TIMEOUT = 10.0
+
+
+# --------------------------------------------------------------------------- chunks and seeds
+def chunk_bounds(n: int, size: int) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]``: ``n`` samples cut into chunks of ``size`` by sample index."""
+    if size < 1:
+        raise ValueError(f"chunk size must be positive, got {size}")
+    return [(s, min(s + size, n)) for s in range(0, n, size)]
+
+
+def chunk_seed(seed: int, k: int) -> np.random.SeedSequence:
+    """The seed of chunk ``k``: the ``k``-th child of ``SeedSequence(seed)`` (as ``.spawn``
+    would give it), built directly so that it costs the same for any ``k``."""
+    return np.random.SeedSequence(seed, spawn_key=(k,))
+
+
+# --------------------------------------------------------------------------- local threads
+#: Samples per piece of a local thread's work (a few batches): how soon a stop is seen.
+PIECE = 64
+
+
+class LocalExecutor:
+    """Threads of this process; ``threads=None``: one per core."""
+
+    def __init__(self, threads: int | None = None):
+        self.threads = max(1, int(threads or os.cpu_count() or 1))
+
+    @property
+    def description(self) -> str:
+        return f"{self.threads} local thread(s)"
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def map(self, job, items: Sequence, progress=None, label: str = "working") -> list:
+        """``[job.run(state, item) for item in items]``, on threads, in item order."""
+        n = len(items)
+        if n == 0:
+            return []
+        threads = self.threads
+        # pieces: (item index, piece index); an item is split only when there are too few to share
+        # and into pieces of about PIECE samples, so that a stop (an error, Ctrl-C) is seen
+        # within a few batches: a thread must not be left inside heyoka when the process exits
+        parts = 1
+        if hasattr(job, "split") and n < 4 * threads:
+            parts = math.ceil(4 * threads / n)
+        pieces: list[tuple[int, int, Any]] = []
+        for i, item in enumerate(items):
+            k = max(parts, math.ceil(len(item) / PIECE)) if hasattr(job, "split") and hasattr(item, "__len__") else 1
+            sub = job.split(item, k) if k > 1 else [item]
+            pieces.extend((i, j, p) for j, p in enumerate(sub))
+        n_parts = [0] * n
+        for i, _, _ in pieces:
+            n_parts[i] += 1
+        results: list[list] = [[None] * k for k in n_parts]
+        left = list(n_parts)
+        threads = max(1, min(threads, len(pieces)))
+        lock = threading.Lock()
+        nxt = [0]
+        errors: list[BaseException] = []
+        stop = threading.Event()
+
+        with bar(progress, label, n) as advance:
+            def work(first: bool):
+                try:
+                    if stop.is_set():  # started after a Ctrl-C: do not enter heyoka
+                        return
+                    state = job.setup(first)
+                    while not stop.is_set():
+                        with lock:
+                            if nxt[0] >= len(pieces):
+                                return
+                            i, j, piece = pieces[nxt[0]]
+                            nxt[0] += 1
+                        r = job.run(state, piece)
+                        with lock:
+                            results[i][j] = r
+                            left[i] -= 1
+                            if left[i] == 0:
+                                advance(1)
+                except BaseException as exc:  # surfaced in the calling thread
+                    errors.append(exc)
+                    stop.set()
+
+            if threads == 1:
+                work(True)
+            else:
+                workers = [threading.Thread(target=work, args=(k == 0,), daemon=True) for k in range(threads)]
+                launched: list[threading.Thread] = []
+                try:  # the starts too: a Ctrl-C between two starts must not leave the first one running
+                    for w in workers:
+                        launched.append(w)
+                        w.start()
+                    for w in workers:
+                        while w.is_alive():
+                            w.join(0.1)
+                except KeyboardInterrupt:
+                    stop.set()
+                    _join_all(launched)
+                    raise
+        if errors:
+            raise errors[0]
+        return [r[0] if len(r) == 1 else job.join(r) for r in results]
+
+
+def _join_all(workers: list[threading.Thread]) -> None:
+    """Wait for every worker whose start() was called (each ends after its current piece), through further
+    Ctrl-Cs: the process must not exit while a thread is inside heyoka (C++ aborts with
+    'terminate called' instead of the exit code 130)."""
+    again = False
+    for w in workers:
+        # a start() that the Ctrl-C interrupted may still have spawned its thread: give it a
+        # moment to come up (it then sees the stop flag and returns at once)
+        for _ in range(100):
+            try:
+                while w.is_alive():
+                    w.join(0.1)
+                if w.ident is None:
+                    time.sleep(0.01)
+                    continue
+                break
+            except KeyboardInterrupt:
+                again = True
+    if again:
+        log.warning("interrupted again while the Monte Carlo's threads finished their pieces; they have now")
+
+
+# --------------------------------------------------------------------------- Dask
+def _import_distributed(where: str):
+    """``distributed``, or the one-line error naming the extra that provides it."""
+    try:
+        import distributed
+    except ImportError as exc:
+        raise InputError(where, f"running on Dask needs the optional extra 'dask' (dask[distributed]), which is "
+                                f"not installed ({exc}); install it with {EXTRA_HINT}, or drop "
+                                f"{'`' + where + '`' if where.isidentifier() else where} to run on "
+                                "local threads") from None
+    return distributed
+
+
+class DaskExecutor:
+    """Chunks as futures on a ``distributed`` cluster: an existing scheduler at ``scheduler``,
+    or a LocalCluster of ``workers`` processes (``threads`` each, default 1) on 127.0.0.1."""
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None, threads: int | None = None,
+                 where: str = "workers"):
+        distributed = _import_distributed(where)
+        self.cluster = None
+        self.where = where
+        if scheduler is not None:
+            try:
+                self.client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT, set_as_default=False)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise InputError(where, f"could not connect to a Dask scheduler at {scheduler!r} within "
+                                        f"{CONNECT_TIMEOUT:g} s ({' '.join(str(exc).split()) or type(exc).__name__}); "
+                                        "start one (dask scheduler) and give its address, e.g. "
+                                        "tcp://HOST:8786") from None
+            self.label = f"the Dask scheduler at {scheduler}"
+        else:
+            # loopback only: the scheduler, the workers, their nannies; no dashboard, and the scheduler's
+            # small HTTP server (health, metrics) on a free loopback port, not on 8787 of every interface
+            # worker-saturation inf: every chunk goes to a worker at once, so a worker starts its
+            # next chunk without waiting for the scheduler (bench/montecarlo_dask.py: smaller gaps)
+            import dask
+
+            with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+                self.cluster = distributed.LocalCluster(n_workers=int(workers),
+                                                        threads_per_worker=int(threads or 1), processes=True,
+                                                        host="127.0.0.1", dashboard_address=None,
+                                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0",
+                                                                          "dashboard": False},
+                                                        silence_logs=logging.ERROR)
+            self.client = distributed.Client(self.cluster, set_as_default=False)
+            self.label = f"a local Dask cluster of {workers} process(es)"
+
+    @property
+    def description(self) -> str:
+        n = len(self.client.scheduler_info().get("workers", {}))
+        return f"{self.label} ({n} worker(s))"
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        """Close the client (and the LocalCluster this executor started)."""
+        try:
+            self.client.close()
+        finally:
+            if self.cluster is not None:
+                self.cluster.close()
+
+    def map(self, job, items: Sequence, progress=None, label: str = "working") -> list:
+        """``[job.run(state, item) for item in items]`` on the cluster, in item order."""
+        from distributed import as_completed
+        from distributed.scheduler import KilledWorker
+
+        n = len(items)
+        if n == 0:
+            return []
+        name = f"ett-{job.key[:16]}-{uuid.uuid4().hex[:12]}"
+        from .dask_worker import JobPlugin, run_chunk
+
+        self.client.register_plugin(JobPlugin(name, job), name=name)
+        futures = []
+        try:
+            futures = [self.client.submit(run_chunk, name, item, key=f"{name}-chunk-{i}", pure=False)
+                       for i, item in enumerate(items)]
+            index = {f.key: i for i, f in enumerate(futures)}
+            results: list = [None] * n
+            with bar(progress, label, n) as advance:
+                for fut in as_completed(futures, loop=self.client.loop):
+                    try:
+                        results[index[fut.key]] = fut.result()
+                    except KilledWorker as exc:
+                        raise NumericalError(f"chunk {index[fut.key]} of {n} killed the Dask workers that ran it "
+                                             f"({exc}); a worker process died each time (out of memory?): give the "
+                                             "workers more memory or lower settings.validate.chunk_size") from None
+                    advance(1)
+            return results
+        except BaseException:  # Ctrl-C or an error: stop the rest, keep nothing
+            if futures:
+                self.client.cancel(futures, force=True)
+            raise
+        finally:
+            try:
+                self.client.unregister_worker_plugin(name)
+            except Exception as exc:  # pragma: no cover - the cluster went away: nothing left to clean
+                log.debug("could not unregister %s: %s", name, exc)
+
+
+def make_executor(scheduler: str | None = None, workers: int | None = None, threads: int | None = None,
+                  where: str = "workers"):
+    """The executor the options ask for: Dask at ``scheduler`` or on ``workers`` processes, else
+    local threads. ``where`` names the option that gave ``workers``, for errors."""
+    if scheduler is not None and workers is not None:
+        named = f"`{where}`" if where.isidentifier() else where
+        raise InputError("scheduler", f"got `scheduler` {scheduler!r} and {named} {workers}: give one; "
+                                      "`scheduler` uses an existing cluster, `workers` starts a local one")
+    if scheduler is not None:
+        return DaskExecutor(scheduler=scheduler, threads=threads, where="scheduler")
+    if workers is not None:
+        return DaskExecutor(workers=workers, threads=threads, where=where)
+    return LocalExecutor(threads)

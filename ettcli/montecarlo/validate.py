@@ -1,0 +1,303 @@
+"""``ett validate``: the ETT polynomial against Monte Carlo runs of the full nonlinear system."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ..engine.cache import IntegratorCache
+from ..engine.ettmap import EttMap
+from ..errors import InputError, NonFiniteValues, NumericalError
+from ..io.case import LoadedCase
+from ..io.config import FixedTimeSpec
+from ..model.problem import problem_from_case
+from ..model.system import System
+from ..progress import bar
+from ..uncertainty.distributions import input_model
+from ..uncertainty.moments import moments
+from ..uncertainty.propagate import check_expressions, check_moments, summarize_samples
+from ..uncertainty.statistics import mean_std_se
+from ..uncertainty.trust import trust_estimate
+from .executor import LocalExecutor, chunk_bounds, chunk_seed
+from .simulate import simulate
+
+__all__ = ["check_compatible", "check_misses", "compare_samples", "validate"]
+
+log = logging.getLogger("ett")
+
+
+def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
+    """The ETT file must describe this case's system; a changed case file is only a warning."""
+    c = case.model
+    axes = case.settings.validate_.plot_axes
+    if axes is not None:
+        for i, a in enumerate(axes):
+            if a not in ett.outputs:
+                raise InputError(case.at(f"settings.validate.plot_axes[{i}]"),
+                                 f"{a!r} is not an output of {file_label} ({', '.join(ett.outputs)})")
+    kind = "event" if c.is_event else "time"
+    if ett.kind != kind:
+        raise InputError(file_label, f"is a {ett.kind} map but the case {case.path} defines a {kind} map; give the "
+                                     "ETT file expanded from this case")
+    expandable = list(c.state) + list(c.parameters)
+    for v in ett.variables:
+        if v not in expandable:
+            raise InputError(file_label, f"expansion variable {v!r} is not a state or parameter of case {case.path}")
+    for o in ett.outputs:
+        if o != "t" and o not in c.state:
+            raise InputError(file_label, f"output {o!r} is not a state of case {case.path}")
+    sha = ett.attrs.get("case_sha256")
+    if sha and sha != case.sha256:
+        log.warning("%s was expanded from a different version of %s (case_sha256 differs); comparing anyway",
+                    file_label, case.path)
+
+
+def compare_samples(m, mc_vals: np.ndarray, ett_vals: np.ndarray, probs, quants, levels) -> dict:
+    """``probabilities`` and ``quantiles`` of the expressions over the Monte Carlo's and the map's
+    outputs at the same samples (those that reached the event), side by side."""
+    n = len(mc_vals)
+    p_mc, q_mc = summarize_samples(m, mc_vals, probs, quants, levels)
+    p_ett, q_ett = summarize_samples(m, ett_vals, probs, quants, levels, warn_unbounded=False)
+    return {"probabilities": [{"expr": a["expr"], "mc": {"p": a["p"], "ci95": a["ci95"]},
+                               "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n} for a, b in zip(p_mc, p_ett)],
+            "quantiles": [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
+                           "mc_ci95": a["ci95"], "samples": n} for a, b in zip(q_mc, q_ett)]}
+
+
+def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
+             probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache: IntegratorCache | None = None,
+             batch: int = 8, threads: int | None = None, progress=None, plots_dir: Path | None = None,
+             force: bool = False, plot_axes: list[str] | None = None, at=(), samples_out: Path | None = None,
+             executor=None, chunk_size: int | None = None) -> dict:
+    """Monte Carlo of the full system against the ETT map ``ett``; the result's dictionary.
+
+    The ``samples`` are cut into chunks of ``chunk_size`` (default settings.validate.chunk_size,
+    a multiple of ``batch``) by sample index; chunk ``k`` is drawn from its own seed
+    (:func:`ettcli.montecarlo.executor.chunk_seed`), the chunks run on ``executor`` (default: local
+    threads) and are reduced in chunk order: the same seed gives the same result anywhere."""
+    model = input_model(uncertainty, list(ett.variables), where)
+    check_expressions(ett, probs, quants)
+    model.require_sampling("a Monte Carlo")
+    segmented = system.problem.segmented is not None
+    units = system.case.model.units if system.case is not None else {}  # documentation only: axis labels
+    chunk_size = check_chunking(system, batch, chunk_size)
+    if segmented and executor is not None and not isinstance(executor, LocalExecutor):
+        raise InputError(getattr(executor, "where", "workers"),
+                         "a switched or boundary-value case re-solves its boundary-value problem per sample, "
+                         "which runs on this process only; drop the option to run it locally")
+    z, d = draw_samples(model, seed, samples, chunk_size)
+    ett_vals = ett.evaluate(d)
+
+    def reference(dev, prog, ex):
+        if segmented:
+            return simulate_segmented(system, ett, dev, cache, prog)
+        problem = problem_from_case(system)
+        problem.variables, problem.outputs = list(ett.variables), list(ett.outputs)
+        return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog,
+                        executor=ex, chunk_size=chunk_size)
+
+    mc_vals, hit = reference(d, progress, executor)
+    n_hit = int(hit.sum())
+    if n_hit == 0:
+        raise InputError("samples", f"none of the {samples} samples reached the event before event.t_max; the "
+                                      "uncertainty may be too large or t_max too small")
+    for what, vals in (("the ETT", ett_vals[hit]), ("the Monte Carlo", mc_vals[hit])):
+        bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=1)))
+        if bad:
+            raise NonFiniteValues(f"{what} outputs are NaN or inf at {bad} of {n_hit} samples that reached the "
+                                  "event (overflow far from the nominal point); shrink the uncertainty")
+    err = ett_vals[hit] - mc_vals[hit]
+    coeffs = ett.with_pinned_exact()  # a pinned output: its value and 0 variance, exactly
+    mom = moments(coeffs, ett.basis, model, max_moment=2)
+    check_moments(ett, mom)
+    trust = trust_estimate(coeffs, ett.basis, model, mom["std"])
+    mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(ett.outputs))]
+    ett_sampled = [mean_std_se(ett_vals[hit, i]) for i in range(len(ett.outputs))]
+    # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
+    # spread of rounding only: a z-score there would compare rounding with rounding
+    mean_z = [(float(mom["mean"][i]) - s["mean"]) / s["mean_se"]
+              if s["std"] > 1e-14 * (1.0 + abs(s["mean"])) else float("nan")
+              for i, s in enumerate(mc_stats)]
+    result = {
+        "samples": samples,
+        "triggered": n_hit,
+        "missed": samples - n_hit,
+        "seed": seed,
+        "outputs": list(ett.outputs),
+        "variables": list(ett.variables),
+        "max_abs_error": np.abs(err).max(axis=0).tolist(),
+        "rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist(),
+        "mc": {k: [s[k] for s in mc_stats] for k in ("mean", "std", "mean_se", "std_se")},
+        "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
+                "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled]},
+        "mean_z": mean_z,
+        "pinned": ett.pinned,  # constant on the event: left out of the histograms and the state plot
+        "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist()},
+    }
+    if probs or quants:
+        result.update(compare_samples(ett, mc_vals[hit], ett_vals[hit], probs, quants, levels))
+    if samples_out is not None:
+        save_samples(Path(samples_out), ett, d, mc_vals, ett_vals, hit, seed)
+        result["samples_file"] = str(samples_out)
+    if at:
+        pts = np.array(at)
+        ref, ok = reference(pts, None, None)  # a few points: on this process
+        result["at"] = [{"deviation": dict(zip(ett.variables, p.tolist())), "ett": ett.evaluate(p[None])[0].tolist(),
+                         "reference": r.tolist(), "reached": bool(k)} for p, r, k in zip(pts, ref, ok)]
+    if plots_dir is not None:
+        result["plots"] = make_plots(system, ett, model, d[hit], mc_vals[hit], ett_vals[hit], Path(plots_dir), force,
+                                     plot_axes)
+        if "t" in ett.outputs and ett.kind == "event":
+            from .. import figures as _plots
+
+            i = ett.outputs.index("t")
+            m3 = moments(ett.coefficients[i : i + 1], ett.basis, model, max_moment=3)
+            result["plots"].append(_plots.event_time(
+                mc_vals[hit, i], ett_vals[hit, i], {k: float(m3[k][0]) for k in ("mean", "std", "skewness")},
+                Path(plots_dir) / "event_time.png", force, f"{ett.attrs.get('case_name', '')}: time of the event",
+                units.get("t", "")))
+    return result
+
+
+def check_chunking(system: System, batch: int, chunk_size: int | None) -> int:
+    """The chunk size (default: the case's settings.validate.chunk_size): whole batches only,
+    so that every batch holds the same samples whatever runs it."""
+    where = system.case.at("settings.validate.chunk_size")
+    if chunk_size is None:
+        chunk_size = system.case.settings.validate_.chunk_size
+    if chunk_size % batch:
+        up = (chunk_size // batch + 1) * batch
+        raise InputError(where, f"got {chunk_size}, not a multiple of settings.validate.batch_size = {batch} (every "
+                                f"batch must hold the same samples on any executor); use {up}")
+    return chunk_size
+
+
+def draw_samples(model, seed: int, n: int, chunk_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(z, d)`` of ``n`` samples: chunk ``k`` (samples ``k*chunk_size`` on) drawn from
+    :func:`~ettcli.montecarlo.executor.chunk_seed` ``(seed, k)``, so a chunk's draws depend on the seed
+    and its index only (not on ``n``, nor on what runs it)."""
+    # allocated whole first: a sample count too large for memory fails at once (MemoryError,
+    # named by the CLI), not after filling memory chunk by chunk
+    z = np.empty((n, model.n_latent))
+    d = np.empty((n, len(model.variables)))
+    for k, (s, e) in enumerate(chunk_bounds(n, chunk_size)):
+        z[s:e], d[s:e] = model.sample(np.random.default_rng(chunk_seed(seed, k)), e - s)
+    return z, d
+
+
+def check_misses(result: dict, max_fraction: float, where: str, kind: str = "event") -> None:
+    """A :class:`NumericalError` (exit 3) when more than ``max_fraction`` of the Monte Carlo's
+    samples missed the event: the comparison excludes them, so it describes a conditioned
+    population, not the stated uncertainty. Called after the results are printed."""
+    n, missed = result["samples"], result["missed"]
+    if missed > max_fraction * n:
+        what, fix = (("missed the event", "raise event.t_max") if kind == "event" else
+                     ("did not reach the final time", "check the dynamics along the failed samples (`save_samples`)"))
+        raise NumericalError(f"{missed} of {n} Monte Carlo samples ({missed / n:.3g}) {what}, more than "
+                             f"{where} = {max_fraction:g}; the results above exclude them and describe only the "
+                             f"samples that reached it: shrink the uncertainty or {fix}, or raise the setting if "
+                             "these misses are expected")
+
+
+def save_samples(path: Path, ett: EttMap, d, mc, ev, hit, seed: int) -> None:
+    """The Monte Carlo's samples, for figures and further analysis (HDF5, atomic):
+    ``deviations`` (N, n_vars), ``monte_carlo`` and ``ett`` (N, n_out; NaN where missed),
+    ``reached`` (N,), with the variable and output names and the nominal values."""
+    import h5py
+
+    from ..atomic import atomic_path
+
+    with atomic_path(path, force=True) as tmp:
+        with h5py.File(tmp, "w") as f:
+            str_t = h5py.string_dtype()
+            f.create_dataset("variables", data=np.array(ett.variables, dtype=str_t))
+            f.create_dataset("outputs", data=np.array(ett.outputs, dtype=str_t))
+            f["deviations"], f["monte_carlo"], f["ett"], f["reached"] = d, mc, ev, hit
+            f["nominal_inputs"], f["nominal_outputs"] = ett.nominal_inputs, ett.nominal_outputs
+            f.attrs["seed"] = seed
+            f.attrs["case_name"] = str(ett.attrs.get("case_name", ""))
+
+
+def simulate_segmented(system: System, ett: EttMap, d: np.ndarray, cache, progress):
+    """Monte Carlo of a switched / boundary-value case: per sample, the boundary-value problem
+    is re-solved (warm-started from the ETT's prediction of the unknowns) and the switched
+    trajectory integrated to the event. Samples whose shooting fails count as missed."""
+    import time
+
+    from ..algebra.polynomial import basis
+    from ..engine.segments import Resolver
+
+    res = Resolver(system, cache)
+    bs = ett.attrs.get("boundary_solution")
+    b = basis(len(ett.variables), ett.order)
+    out = np.full((len(d), len(ett.outputs)), np.nan)
+    hit = np.zeros(len(d), dtype=bool)
+    t = time.perf_counter()
+    with bar(progress, "Monte Carlo (re-solving the boundary-value problem per sample)", len(d)) as advance:
+        for i, di in enumerate(d):
+            guess = None if not bs else b.evaluate(np.asarray(bs["coefficients"]), di[None])[0]
+            y = res.solve(di, guess)
+            if y is not None:
+                try:
+                    out[i] = res.outputs(di, y)
+                    hit[i] = True
+                except Exception as exc:  # a structure change (a switch appears or vanishes): a miss
+                    log.debug("sample %d: %s", i, exc)
+            advance(1)
+            if i == 9:
+                eta = (time.perf_counter() - t) / 10 * (len(d) - 10)
+                if eta > 2:
+                    log.info("Monte Carlo: about %.0f s more for %d samples", eta, len(d))
+    return out, hit
+
+
+def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: bool,
+               plot_axes: list[str] | None = None) -> list[str]:
+    from .. import figures as _plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    name = ett.attrs.get("case_name", "case")
+    free = [i for i, o in enumerate(ett.outputs) if o not in ett.pinned] or list(range(len(ett.outputs)))
+    files = [_plots.histograms([ett.outputs[i] for i in free], mc[:, free], ev[:, free], out / "histograms.png", force,
+                               f"{name}: outputs at the {'event' if ett.kind == 'event' else 'final time'}, "
+                               f"Monte Carlo vs ETT ({len(mc)} samples)")]
+    if plot_axes:
+        cols = [ett.outputs.index(a) for a in plot_axes]
+    else:
+        cols = [i for i, o in enumerate(ett.outputs) if o != "t" and o not in ett.pinned][:3]
+    vs = system.case.settings.validate_
+    if len(cols) >= 2:
+        files.append(_plots.manifold([ett.outputs[i] for i in cols], mc[:, cols], out / "event_states.png", force,
+                                     f"{name}: states at the event (Monte Carlo)", color=vs.plot_color,
+                                     nominal=ett.nominal_outputs[cols], scale=vs.plot_scale, unit=vs.plot_unit))
+    c = system.case.model
+    if c.controls:
+        from ..engine.segments import Resolver, trajectory
+
+        res = Resolver(system)
+        names = list(c.hamiltonian.coordinates) if c.hamiltonian is not None else list(c.state)
+        if res.nominal is not None:
+            segs = res.nominal.segments
+        else:
+            x, p = res.displaced(np.zeros(len(ett.variables)))
+            t_stop = float(p[res.sw.tf_index]) if isinstance(c.event, FixedTimeSpec) else float(c.event.t_max)
+            segs = trajectory(res.sw, x, p, system.t0, t_stop, res.cache)
+        files.append(_plots.switched_trajectory(res.sw, segs, names, out / "trajectory.png", force,
+                                                f"{name}: nominal trajectory (shaded: control on)", c.units))
+    else:
+        pb = problem_from_case(system)
+        t_end = float(ett.attrs.get("t_event", ett.attrs.get("t_final", pb.t_final or 0.0)))
+        names = [ett.outputs[i] for i in cols] if len(cols) >= 2 else list(system.state_names[:3])
+        files.append(_plots.nominal_trajectory(system, pb, t_end, names, out / "trajectory.png", force,
+                                               f"{name}: nominal trajectory", c.units))
+    scale = model.scales()
+    scale = np.where(scale > 0, scale, 1.0)
+    dist = np.linalg.norm((d - model.c[None, :]) / scale[None, :], axis=1)
+    sd = np.nanstd(mc, axis=0)
+    sd = np.where(sd > 0, sd, 1.0)
+    err = np.nanmax(np.abs(ev - mc) / sd[None, :], axis=1)
+    files.append(_plots.error_vs_distance(dist, err, ett.order, out / "error_vs_distance.png", force,
+                                          f"{name}: ETT error against input distance (order {ett.order})"))
+    return files

@@ -1,0 +1,1 @@
+"""Automatic domain splitting: piecewise maps, their moments, the splitting driver."""

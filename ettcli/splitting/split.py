@@ -1,0 +1,235 @@
+"""Automatic domain splitting: piecewise event maps that stay accurate over wide uncertainty.
+
+An order-``k`` map converges only so far from its nominal point. ``ett expand`` with a split tolerance ``TOL``
+(or ``settings.splitting.tolerance``) covers the uncertainty with boxes instead, each with its
+own map expanded at the box centre (a :class:`~ettcli.model.problem.Problem` at a new nominal point:
+its integrator is the cached one, so a sub-domain costs one integration):
+
+1. boxes live in the *latent* coordinates ``z`` of :mod:`ettcli.uncertainty.distributions` (``d = c + A z``):
+   a uniform input over its ``[low, high]``, a normal (or correlated normal) one in its
+   standard-normal coordinate over ``[-K, K]`` (``settings.splitting.k_sigma``). The outermost
+   boxes extend to infinity, so the piecewise map is defined everywhere; the probability mass
+   outside ``[-K, K]`` per normal coordinate, where the error estimate was not checked, is
+   stated as ``tail_mass`` (default K: the smallest with ``tail_mass <= 1e-10``);
+2. each box's truncation error is estimated per output as the *sup bound of the top-order part
+   over the box*, ``B_j = sum_{|a| = j} |p_a| h^a`` (``p_a``: the map's coefficients in the
+   box's local latent coordinates ``u = z - centre``, ``h``: the box's half-widths), extrapolated
+   geometrically past order ``k`` as in Wittig et al. (2015): ``rho = max_j (B_k / B_j)^(1/(k-j))``,
+   ``error ~ B_k rho / (1 - rho)`` (infinite for ``rho >= 1``), and, because a ratio test on
+   a handful of orders can underestimate (on ``cases/pendulum_wide`` one box's measured max
+   error was 1.3x it), the error *measured* at the box's corners by direct integration of
+   the full system (the corners are where a truncated series is worst; 2^q cheap nominal
+   integrations, see :func:`corner_points`): the larger of the two decides. This, not the
+   trust estimate, because the trust figure (:mod:`ettcli.uncertainty.trust`) is an RMS over the
+   distribution: a box could meet it on average and miss TOL at its corners, while TOL here
+   is a promise at every point of every box (the test checks random points of every box
+   against direct integration);
+3. a box whose estimate exceeds the tolerance (``TOL x`` the output's std, from the exact moments
+   of the single map at the nominal point, or ``TOL`` in the output's units with
+   ``mode: absolute``) is halved along the latent coordinate that contributes most to the
+   top-order terms (``sum_a a_v |p_a| h^a``), breadth first, lowest index on ties: deterministic;
+4. a box at ``max_depth`` still above the tolerance, more than ``max_boxes`` boxes, or a box
+   centre or corner whose trajectory misses the event is an error naming the box.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+
+import numpy as np
+
+from ..algebra.polynomial import basis
+from ..errors import InputError, NumericalError
+from ..uncertainty.distributions import InputModel, input_model
+from .piecewise import Box, PiecewiseMap, box_error, default_k_sigma, describe_box, tail_mass
+
+__all__ = ["split_expand"]
+
+log = logging.getLogger("ett")
+
+
+# --------------------------------------------------------------------------- splitting
+def _latents(model: InputModel, where: str, k_sigma: float):
+    kinds, lo, hi = [], [], []
+    for l in model.latents:
+        if l.kind == "uniform":
+            kinds.append("uniform")
+            lo.append(l.low)
+            hi.append(l.high)
+        elif l.kind == "normal":
+            kinds.append("normal")
+            lo.append(-k_sigma)
+            hi.append(k_sigma)
+        else:
+            raise InputError(l.where, "a distribution given only by its raw moments has no domain to split; give it "
+                                      "as normal or uniform, or expand without `split` / settings.splitting")
+    return kinds, np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)
+
+
+def split_expand(system, cache=None, progress=None, method: str | None = None, tolerance: float | None = None,
+                 where: str = "settings.splitting.tolerance") -> PiecewiseMap:
+    """Expand ``system``'s case as a piecewise map meeting ``tolerance`` (default: the setting)."""
+    from ..engine.expansion import _provenance, expand_problem
+    from ..model.problem import problem_from_case
+    from ..montecarlo.simulate import simulate
+    from ..uncertainty.moments import moments
+
+    case = system.case
+    c = case.model
+    s = case.settings.splitting
+    tol = s.tolerance if tolerance is None else tolerance
+    if tol is None or not (tol > 0 and math.isfinite(tol)):
+        raise InputError(where, f"got {tol!r}; give a positive tolerance, e.g. `split` 0.01")
+    if c.controls or c.boundary_conditions is not None:
+        raise InputError(where, "splitting applies to cases without controls or boundary_conditions (their segment "
+                                "structure may change across a box); expand this case without `split`")
+    if not c.uncertainty:
+        raise InputError(where, "splitting needs the case's 'uncertainty:' (it splits the input domain); add one, "
+                                "e.g. uncertainty: {x: {distribution: uniform, half_width: 0.1}}")
+    method = method or case.settings.engine.jets
+    variables = list(c.expansion.variables)
+    model = input_model(c.uncertainty, variables, case.at("uncertainty"))
+    n_normal = sum(l.kind == "normal" for l in model.latents)
+    k_sigma = float(s.k_sigma) if s.k_sigma is not None else default_k_sigma(n_normal)
+    kinds, lo0, hi0 = _latents(model, case.at("uncertainty"), k_sigma)
+    normal = np.asarray(kinds) == "normal"
+    problem0 = problem_from_case(system)
+    nominal = problem0.nominal_inputs(system)
+    b = basis(len(variables), problem0.order)
+    labels = [l.label for l in model.latents]
+
+    def expand_box(box: Box) -> None:
+        d_b = model.c + model.A @ box.centre
+        prob = _problem_at(system, problem0, nominal + d_b)
+        t = time.perf_counter()
+        try:
+            coeffs, attrs = expand_problem(system, prob, cache, None, method)
+        except NumericalError as exc:
+            raise NumericalError(f"{where}: the sub-domain {describe_box(box, labels, kinds)} cannot be expanded at "
+                                 f"its centre ({_point_text(variables, nominal + d_b)}): {exc}; the uncertainty "
+                                 "reaches where the map is not defined: shrink it (or its k_sigma)") from None
+        box.nominal_inputs = nominal + d_b
+        box.coefficients = coeffs
+        box.attrs = {"t_event": attrs.get("t_event"), "grazing_cosine": attrs.get("grazing_cosine")}
+        if not np.all(np.isfinite(coeffs)):
+            raise NumericalError(f"{where}: the map of {describe_box(box, labels, kinds)} is not finite")
+        box.estimate, _, _ = box_error(coeffs, b, model.A, box.half)
+        # the error measured by direct integration at the box's corners (where a truncated
+        # series is worst): the larger of the two decides
+        zc = corner_points(box)
+        dc = model.c[None, :] + zc @ model.A.T
+        ref, hit = simulate(system, problem0, dc, cache=cache, batch=4, threads=1)
+        if not hit.all():
+            j = int(np.flatnonzero(~hit)[0])
+            raise NumericalError(f"{where}: at a corner of the sub-domain {describe_box(box, labels, kinds)} "
+                                 f"({_point_text(variables, nominal + dc[j])}) the trajectory misses the event "
+                                 "before event.t_max; the uncertainty reaches where the map is not defined: shrink "
+                                 "it (or its k_sigma), or raise event.t_max")
+        shift = box.nominal_inputs - nominal
+        measured = np.abs(b.evaluate(coeffs, dc - shift[None, :]) - ref).max(axis=0)
+        box.attrs["corner_error"] = measured.tolist()
+        box.estimate = np.maximum(box.estimate, measured)
+        box.attrs["seconds"] = time.perf_counter() - t  # expansion, error estimate and corner checks
+
+    t0 = time.perf_counter()
+    root = Box(lo0.copy(), hi0.copy(), 0, "r", open_lo=normal.copy(), open_hi=normal.copy())
+    expand_box(root)
+    coeffs_root, root_attrs = expand_problem(system, problem0, cache, None, method)  # cached: attrs of the nominal
+    mom = moments(coeffs_root, b, model, max_moment=2)
+    std = np.asarray(mom["std"])
+    if s.mode == "relative":
+        tol_abs = np.where(std > 0, tol * std, np.inf)  # a constant output (std 0) has nothing to resolve
+    else:
+        tol_abs = np.full(len(std), float(tol))
+    pinned = set(root_attrs.get("pinned_outputs") or [])
+    tol_abs = np.where([o in pinned for o in problem0.outputs], np.inf, tol_abs)
+    done, todo = [], [root]
+    while todo:
+        box = todo.pop(0)
+        ratio = box.estimate / tol_abs
+        if np.all(ratio <= 1.0):
+            done.append(box)
+            continue
+        worst = int(np.argmax(ratio))
+        if box.depth >= s.max_depth:
+            raise NumericalError(
+                f"{where}: {describe_box(box, labels, kinds)} reached max_depth {s.max_depth} with an estimated error "
+                f"of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, above the tolerance "
+                f"{tol_abs[worst]:.3g} ({_tol_text(s.mode, tol)}); raise settings.splitting.max_depth, loosen the "
+                "tolerance, raise expansion.order or shrink the uncertainty")
+        if len(done) + len(todo) + 2 > s.max_boxes:
+            raise NumericalError(
+                f"{where}: more than max_boxes {s.max_boxes} sub-domains are needed ({describe_box(box, labels, kinds)} "
+                f"still has an estimated error of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, "
+                f"above {tol_abs[worst]:.3g}); raise settings.splitting.max_boxes or loosen the tolerance")
+        _, _, contrib = box_error(box.coefficients, b, model.A, box.half)
+        v = int(np.argmax(contrib[worst]))
+        mid = box.centre[v]
+        for side in (0, 1):
+            lo, hi = box.lo.copy(), box.hi.copy()
+            olo, ohi = box.open_lo.copy(), box.open_hi.copy()
+            if side == 0:
+                hi[v], ohi[v] = mid, False
+            else:
+                lo[v], olo[v] = mid, False
+            child = Box(lo, hi, box.depth + 1, (box.label if box.depth else "") + str(side), open_lo=olo, open_hi=ohi)
+            expand_box(child)
+            todo.append(child)
+        log.debug("split %s along %s", box.label, labels[v])
+    seconds = [bx.attrs["seconds"] for bx in done]
+    attrs = {**_provenance(system, "taylor-coefficients"), "t0": problem0.t0, **root_attrs}
+    if c.is_event:
+        attrs["event_expression"] = c.event.expression
+        attrs["event_direction"] = c.event.direction
+    attrs["splitting"] = {
+        "tolerance": float(tol), "mode": s.mode, "tolerance_absolute": [float(x) for x in tol_abs],
+        "output_std": std.tolist(), "criterion": "top-order sup bound over the box, geometric extrapolation",
+        "k_sigma": k_sigma, "tail_mass": tail_mass(k_sigma, n_normal), "max_depth": s.max_depth,
+        "max_boxes": s.max_boxes, "boxes": len(done), "depth": max(bx.depth for bx in done),
+        "seconds": time.perf_counter() - t0, "seconds_per_box": seconds}
+    attrs.pop("timings", None)
+    log.info("split into %d boxes (depth %d) meeting %s", len(done), attrs["splitting"]["depth"], _tol_text(s.mode, tol))
+    done.sort(key=lambda bx: bx.label)
+    return PiecewiseMap("event" if c.is_event else "time", problem0.order, variables, list(problem0.outputs),
+                        nominal, coeffs_root[:, 0].copy(), labels, kinds, model.A, model.c, k_sigma, done,
+                        c.uncertainty, attrs)
+
+
+#: Up to this many latent coordinates every corner of a box is checked (2^q points); above it
+#: the 2q face centres and the two extreme corners.
+MAX_CORNER_DIMS = 6
+
+
+def corner_points(box: Box) -> np.ndarray:
+    """The latent points where a box's map is checked by direct integration (finite part)."""
+    q = len(box.lo)
+    if q <= MAX_CORNER_DIMS:
+        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * q, indexing="ij")).reshape(q, -1).T
+    else:
+        signs = np.vstack([np.eye(q), -np.eye(q), np.ones((1, q)), -np.ones((1, q))])
+    return box.centre[None, :] + signs * box.half[None, :]
+
+
+def _tol_text(mode: str, tol: float) -> str:
+    return f"{tol:g} x each output's std" if mode == "relative" else f"{tol:g} absolute"
+
+
+def _point_text(names, values) -> str:
+    return ", ".join(f"{n} = {v:.9g}" for n, v in zip(names, values))
+
+
+def _problem_at(system, problem, inputs: np.ndarray):
+    """The same problem at a new nominal point ``inputs`` (values of the expansion variables)."""
+    x0 = np.array(problem.x0, dtype=np.float64, copy=True)
+    pars = np.array(problem.pars, dtype=np.float64, copy=True)
+    for name, v in zip(problem.variables, inputs):
+        if name in system.state_names:
+            x0[system.state_names.index(name)] = v
+        else:
+            pars[system.par_names.index(name)] = v
+    return dataclasses.replace(problem, x0=x0, pars=pars)
+
+

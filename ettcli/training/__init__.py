@@ -1,0 +1,1 @@
+"""Training networks in the dynamics: one loop for trajectory fitting and behavioural cloning."""

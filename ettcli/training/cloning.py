@@ -1,0 +1,183 @@
+"""Behavioural cloning of a network from (input -> output) pairs, with torch.
+
+The network is the torch twin of the case's (:class:`~ettcli.training.torchnet.TorchNetwork`: the
+same SIREN convention and input normalisation), initialised as the paper's Methods say
+(:func:`~ettcli.model.networks.siren_init`) and trained with Adam on the mean squared error in
+float32 (the weights are written in float64). The input normalisation must be in the case
+(``input_bounds``, the [min, max] of each input over the training set): it is part of the
+network's structure; if it is missing ett says which bounds the data span.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import logging
+import time
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..errors import InputError
+from ..figures import cloning_fit
+from ..model.networks import heyoka_parameters, siren_init
+from .data import load_cloning
+from .loop import HistoryJournal, resume_from, run_epochs, spec_hash, write_outputs, write_summary
+
+log = logging.getLogger("ett")
+
+
+def _torch_checkpoint(path):
+    """A cloning checkpoint (torch, data only); an unreadable or crafted file is an error at ``resume``."""
+    import torch
+
+    try:  # data only: weights_only refuses every pickled object but tensors and plain containers
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds (UnpicklingError, RuntimeError, EOFError)
+        raise InputError("resume", f"{path} is not a checkpoint ett wrote ({type(exc).__name__}: "
+                                   f"{' '.join(str(exc).split())[:200]}); delete it and run without "
+                                   "resuming") from None
+
+
+def validation_split(rng, n: int, fraction: float, groups=None):
+    """(validation, training) row indices: a random ``fraction`` of the rows, or with ``groups``
+    a random ``fraction`` of the groups (whole arcs held out: the validation error is then that
+    on arcs the network never saw, not on neighbours of training points)."""
+    if groups is None:
+        perm = rng.permutation(n)
+        n_val = int(round(fraction * n))
+        return perm[:n_val], perm[n_val:]
+    ids = np.unique(groups)
+    held = rng.permutation(ids)[: int(round(fraction * len(ids)))]
+    mask = np.isin(groups, held)
+    return np.flatnonzero(mask), rng.permutation(np.flatnonzero(~mask))
+
+
+@contextlib.contextmanager
+def _one_torch_thread():
+    """Torch's intra-op threads off while cloning, restored after.
+
+    A G&CNET's layers are tiny (32 wide, batches of ~1,000): a step is microseconds of work per
+    operation, and splitting it over OpenMP threads only adds synchronisation. On a loaded
+    machine it is far worse: threads spin-waiting for a core held by another process made an
+    epoch of the drone case (61k pairs, 2,788 parameters) 7.5 s with 2 threads against 0.27 s
+    with 1, and an Adam step of the comet's 2,500-parameter SIREN at batch 256 82 ms against 3.8 ms
+    (tests/test_train.py checks the loss history does not depend on the ambient count).
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
+    """Cloning mode: the torch twin of the case's network, Adam on the mean squared error
+    (on one torch thread: see :func:`_one_torch_thread`)."""
+    with _one_torch_thread():
+        return _train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
+
+
+def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
+    import torch
+
+    from .torchnet import TorchNetwork  # imports torch: only when cloning
+
+    c = case.model
+    net = c.networks[spec.network]
+    data = spec.data_model(case.at("training"))
+    if data.generator is not None:  # generated pairs (any generator kind): made first when the file is missing
+        from ..generators.dispatch import ensure_generated
+
+        ensure_generated(case, data, case.at("training.data"), progress, network=spec.network)
+    X, Y, groups = load_cloning(case.resolve(data.file), data, len(net.inputs), net.outputs, case.at("training.data"),
+                                with_groups=True)
+    lo, hi = X.min(axis=0), X.max(axis=0)
+    if net.input_bounds is None:
+        bounds = ", ".join(f"[{a:.6g}, {b:.6g}]" for a, b in zip(lo, hi))
+        raise InputError(case.at(f"networks.{spec.network}.input_bounds"),
+                         f"missing: the paper normalises each input's training range to [-1, 1]; the data span "
+                         f"input_bounds: [{bounds}]")
+    seed = case.settings.seed if spec.seed is None else spec.seed
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    val, tr = validation_split(rng, len(X), spec.validation_fraction, groups)
+    if len(tr) == 0:
+        raise InputError(case.at("training.validation_fraction"), "leaves no training sample; lower it")
+    layers = siren_init(net, rng)
+    W, b = layers[-1]
+    layers[-1] = (W * spec.init_scale, b * spec.init_scale)
+    model = TorchNetwork(net, layers, dtype=torch.float32)
+    opt = torch.optim.Adam(model.parameters(), lr=spec.learning_rate)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=spec.lr_decay)
+    Xt = torch.tensor(X, dtype=torch.float32)
+    Yt = torch.tensor(Y, dtype=torch.float32)
+    history: list = []
+    start = 0
+    expected = spec_hash(case.sha256, spec)
+    ckpt = paths["checkpoint"].with_suffix(".pt")
+    journal = HistoryJournal(ckpt)
+    if not resume:
+        journal.reset()
+    else:
+        st, history = resume_from(ckpt, _torch_checkpoint, expected, journal)
+        model.load_state_dict(st["model"])
+        opt.load_state_dict(st["opt"])
+        sched.load_state_dict(st["sched"])
+        start = st["epoch"]
+        rng.bit_generator.state = st["rng"]
+        torch.set_rng_state(st["torch_rng"])
+
+    def snapshot(epoch):
+        """Everything a resumed run needs, as of the end of ``epoch``. The history is append-only:
+        its length stands for it (deep-copying it every epoch made each epoch slower than the last)."""
+        return copy.deepcopy({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+                              "epoch": epoch, "history_rows": len(history), "rng": rng.bit_generator.state,
+                              "torch_rng": torch.get_rng_state(), "spec_hash": expected})
+
+    def checkpoint(state):
+        journal.sync(history, state["history_rows"])  # first the rows, then the checkpoint naming them
+        with atomic_path(ckpt, force=True) as tmp:
+            torch.save(state, tmp)
+
+    def mse(sel):
+        if len(sel) == 0:
+            return float("nan")
+        with torch.no_grad():
+            return float(torch.mean((model(Xt[sel]) - Yt[sel]) ** 2))
+
+    bs = min(spec.batch_size, len(tr))
+
+    def epoch_step(epoch):
+        order = torch.as_tensor(rng.permutation(tr))
+        for s in range(0, len(order), bs):
+            sel = order[s : s + bs]
+            opt.zero_grad()
+            loss = torch.mean((model(Xt[sel]) - Yt[sel]) ** 2)
+            loss.backward()
+            opt.step()
+        sched.step()
+
+    t0 = time.perf_counter()
+    run_epochs(label="cloning", epochs=spec.epochs, start=start, history=history, epoch_step=epoch_step,
+               losses=lambda: (mse(tr), mse(val)), snapshot=snapshot, save=checkpoint,
+               checkpoint_every=spec.checkpoint_every, progress=progress, loss_name="mse", checkpoint_path=ckpt)
+    layers = model.get_layers()
+    result = {"mode": "cloning", "epochs": spec.epochs, "seed": seed, "samples": int(len(tr)),
+              "validation_samples": int(len(val)), "final_loss": history[-1][1], "final_validation_loss": history[-1][2],
+              "seconds": time.perf_counter() - t0, "data_input_range": [lo.tolist(), hi.tolist()]}
+    if groups is not None:  # which groups (arcs) were held out, for closed-loop checks on unseen arcs
+        result["validation_groups"] = sorted(int(g) for g in np.unique(groups[val]))
+    write_outputs(case, paths, net, heyoka_parameters(net, layers), history, result)
+    sel = val if len(val) else tr[: min(len(tr), 20000)]
+    with torch.no_grad():
+        pred = model(Xt[sel]).double().numpy()
+    result["figure"] = cloning_fit(Y[sel], pred, history, paths["figure"], c.name)
+    write_summary(paths, result)
+    if ckpt.is_file():
+        ckpt.unlink()
+    journal.reset()
+    return result

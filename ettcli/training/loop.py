@@ -1,0 +1,179 @@
+"""The training loop shared by trajectory and cloning modes (``ett train``).
+
+One implementation of what both modes need around their own optimisation step: the spec
+hash that ties a checkpoint to its case and training block, the append-only history
+journal (a checkpoint costs O(rows since the last one)), resuming (missing checkpoint,
+foreign checkpoint, older checkpoints with the history inside), the epoch loop with its
+progress bar, divergence (one error type, :class:`~ettcli.errors.TrainingDiverged`),
+periodic checkpoints, a checkpoint of the last completed epoch on interrupt, and the
+outputs (weights, CSV log, JSON summary).
+
+Error locations are neutral (``resume``, ``training.learning_rate``); the CLI maps
+``resume`` to its flag.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..errors import InputError, TrainingDiverged
+from ..jsonout import dumps
+from ..model.networks import layers_from_heyoka, save_weights
+from ..progress import bar
+from ..version import __version__
+
+__all__ = ["HistoryJournal", "spec_hash", "resume_from", "run_epochs", "write_outputs", "write_summary",
+           "check_finite_parameters"]
+
+log = logging.getLogger("ett")
+
+
+def spec_hash(case_sha256: str, spec) -> str:
+    """The hash a checkpoint carries: the case text's and the training block's (a checkpoint of
+    another case or block is refused on resume)."""
+    return hashlib.sha256(json.dumps([case_sha256, spec.model_dump(mode="json")], sort_keys=True).encode()).hexdigest()
+
+
+class HistoryJournal:
+    """The training history of a checkpoint, kept append-only beside it (``<checkpoint>.history``).
+
+    Rows are ``[epoch, loss, validation_loss, seconds]`` as raw little-endian float64. A
+    checkpoint records how many rows it covers; :meth:`sync` appends only the rows since the
+    last checkpoint, so a checkpoint costs O(rows since the last one) instead of rewriting the
+    whole history (which made every checkpoint, and so the run, slower as it went on). The
+    journal is appended *before* the checkpoint is replaced, so a crash between the two leaves
+    extra rows, which :meth:`load` drops.
+    """
+
+    WIDTH = 4
+
+    def __init__(self, checkpoint: Path):
+        self.path = checkpoint.with_name(checkpoint.name + ".history")
+        self.written = 0
+
+    def reset(self) -> None:
+        """Start an empty journal (a fresh run)."""
+        self.path.unlink(missing_ok=True)
+        self.written = 0
+
+    def sync(self, history: list, n: int) -> None:
+        """Make the journal hold exactly the first ``n`` rows of ``history`` (appending the new ones)."""
+        if n > self.written:
+            rows = np.asarray(history[self.written:n], dtype="<f8").reshape(-1, self.WIDTH)
+            self.path.parent.mkdir(parents=True, exist_ok=True)  # as the checkpoint's atomic write does
+            with self.path.open("ab") as fh:
+                fh.write(rows.tobytes())
+            self.written = n
+
+    def load(self, n: int, where: str) -> list:
+        """The first ``n`` rows (epochs as ints); the journal is cut back to them."""
+        try:
+            data = np.fromfile(self.path, dtype="<f8") if n else np.zeros(0)
+        except OSError as exc:
+            raise InputError(where, f"the checkpoint's history {self.path} cannot be read ({exc.strerror or exc}); "
+                                    "delete the checkpoint and run without `resume`") from None
+        if data.size < n * self.WIDTH:
+            raise InputError(where, f"the checkpoint's history {self.path} holds {data.size // self.WIDTH} of its "
+                                    f"{n} epochs; delete the checkpoint and run without `resume`")
+        with self.path.open("ab") as fh:
+            fh.truncate(n * self.WIDTH * 8)
+        self.written = n
+        return [[int(r[0]), *map(float, r[1:])] for r in data[: n * self.WIDTH].reshape(n, self.WIDTH)]
+
+
+def resume_from(ckpt: Path, load: Callable[[Path], dict], expected_hash: str, journal: HistoryJournal) -> tuple[dict, list]:
+    """Load the checkpoint ``ckpt`` of an interrupted run: ``(state, history)``.
+
+    ``load`` reads the mode's checkpoint format (raising :class:`InputError` at ``resume`` for
+    a file it cannot read). Refused: no checkpoint, a checkpoint of another case or training
+    block (spec hash). The history comes from the journal (or, for an older ett's checkpoint,
+    from inside it; the journal is then restarted).
+    """
+    if not ckpt.is_file():
+        raise InputError("resume", f"no checkpoint {ckpt} to resume from; run without `resume`")
+    state = load(ckpt)
+    if not isinstance(state, dict) or state.get("spec_hash") != expected_hash:
+        raise InputError("resume", f"{ckpt} belongs to another case or training block; delete it or run without "
+                                   "`resume`")
+    if "history" in state:  # a checkpoint of an older ett, with the history inside
+        history = [list(r) for r in state["history"]]
+        journal.reset()
+    else:
+        history = journal.load(int(state["history_rows"]), "resume")
+    return state, history
+
+
+def check_finite_parameters(values, epoch: int) -> None:
+    """Raise :class:`TrainingDiverged` when an optimisation step produced non-finite parameters."""
+    if not np.all(np.isfinite(values)):
+        raise TrainingDiverged(f"training.learning_rate: the training diverged at epoch {epoch} (non-finite "
+                               "parameters); lower learning_rate")
+
+
+def run_epochs(*, label: str, epochs: int, start: int, history: list, epoch_step: Callable[[int], None],
+               losses: Callable[[], tuple[float, float]], snapshot: Callable[[int], dict],
+               save: Callable[[dict], None], checkpoint_every: int, progress=None, loss_name: str = "loss",
+               checkpoint_path: Path | None = None) -> None:
+    """The epoch loop of both training modes.
+
+    For each epoch after ``start``: ``epoch_step(epoch)`` (the mode's optimisation over one
+    pass of the data), then ``losses()`` (training, validation) appended to ``history`` as
+    ``[epoch, loss, validation_loss, seconds]``; a non-finite training loss is
+    :class:`TrainingDiverged`; every ``checkpoint_every`` epochs ``save(snapshot(epoch))``.
+    On Ctrl-C the snapshot of the last completed epoch is saved (so a resumed run continues
+    exactly) and the interrupt re-raised.
+    """
+    t_start = time.perf_counter()
+    last = snapshot(start)
+    try:
+        with bar(progress, label, epochs) as advance:
+            advance(start)
+            for epoch in range(start + 1, epochs + 1):
+                epoch_step(epoch)
+                loss, val = losses()
+                history.append([epoch, loss, val, time.perf_counter() - t_start])
+                if not np.isfinite(loss):
+                    raise TrainingDiverged(f"training.learning_rate: the training diverged at epoch {epoch} "
+                                           f"({loss_name} {loss!r}); lower learning_rate")
+                advance(1, f"{loss_name} {loss:.4g}")
+                last = snapshot(epoch)
+                if epoch % checkpoint_every == 0:
+                    save(last)
+                    log.debug("epoch %d: %s %.6g%s", epoch, loss_name, loss,
+                              f" (validation {val:.6g})" if np.isfinite(val) else "")
+    except KeyboardInterrupt:
+        save(last)  # the last completed epoch: resumes exactly
+        log.warning("interrupted: checkpoint saved in %s; continue it with `resume`", checkpoint_path)
+        raise
+
+
+def write_outputs(case, paths, net_spec, block_hy, history, result) -> None:
+    """The trained weights (when a network is trained) and the CSV training log, atomically."""
+    if net_spec is not None:
+        layers = layers_from_heyoka(net_spec, block_hy)
+        save_weights(paths["weights"], layers, attrs={
+            "trained_by": f"ett train ({result['mode']})", "ettcli_version": __version__, "case_name": case.name,
+            "case_sha256": case.sha256, "seed": result["seed"], "epochs": result["epochs"],
+            "final_loss": float(result["final_loss"])})
+        result["weights"] = str(paths["weights"])
+    with atomic_path(paths["log"], force=True) as tmp:
+        with tmp.open("w") as fh:
+            fh.write("epoch,loss,validation_loss,seconds\n")
+            for row in history:
+                fh.write(",".join(f"{v:.10g}" for v in row) + "\n")
+    result["log"] = str(paths["log"])
+
+
+def write_summary(paths, result) -> None:
+    """The JSON summary of a training run, atomically."""
+    with atomic_path(paths["summary"], force=True) as tmp:
+        tmp.write_text(dumps(result))
+    result["summary"] = str(paths["summary"])

@@ -1,0 +1,234 @@
+"""``ett train``: fit a case's network (and chosen physical parameters) to data.
+
+* ``trajectory`` mode: observed time series; the loss over consecutive observations with
+  gradients from heyoka (:mod:`ettcli.training.sensitivities`), Adam in numpy.
+* ``cloning`` mode: behavioural cloning of (state -> control) pairs with torch
+  (:mod:`ettcli.training.cloning`).
+
+Both are seeded, show a progress bar with the loss, checkpoint every
+``checkpoint_every`` epochs (and on Ctrl-C) so a resumed run continues an interrupted one
+exactly, write the weights where the case's network points (never overwriting without
+``force``), a CSV training log and a PNG of the fit beside them.
+
+An epoch costs the same at epoch 20,000 as at epoch 1: the in-memory history is only
+appended to, a checkpoint names how many of its rows it covers, and the rows themselves go
+to an append-only journal beside the checkpoint (:class:`HistoryJournal`); the full history
+is written once, to the log, at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path, check_writable
+from ..engine.cache import IntegratorCache
+from ..errors import InputError
+from ..figures import trajectory_fit
+from ..io.case import LoadedCase, training_spec
+from ..io.case_system import build_system
+from ..model.networks import heyoka_parameters, parameter_scales, siren_init
+from .cloning import train_cloning
+from .data import load_arcs, pairs
+from .loop import HistoryJournal, check_finite_parameters, resume_from, run_epochs, spec_hash
+from .loop import write_outputs as _write_outputs
+from .loop import write_summary as _write_summary
+from .optim import Adam
+from .sensitivities import TrajectoryLoss
+
+__all__ = ["train", "output_paths", "HistoryJournal"]
+
+log = logging.getLogger("ett")
+
+
+def output_paths(case: LoadedCase, spec) -> dict:
+    net = case.model.networks[spec.network] if spec.network else None
+    if net is not None and net.weights is None:
+        raise InputError(case.at(f"networks.{spec.network}.weights"), "missing: set the file the trained weights "
+                                                                      "are written to, e.g. weights/u.h5")
+    if net is not None:
+        w = case.resolve(net.weights)
+        if w.suffix.lower() not in (".h5", ".hdf5"):
+            raise InputError(case.at(f"networks.{spec.network}.weights"), f"{net.weights!r}: ett train writes "
+                                                                          "HDF5 weights; use a .h5 path")
+        base = w
+    else:
+        base = case.directory / f"{case.name}.parameters"
+    return {"weights": base if net is not None else None, "log": base.with_name(base.name + ".log.csv"),
+            "figure": base.with_name(base.name + ".fit.png"), "checkpoint": base.with_name(base.name + ".ckpt.h5"),
+            "summary": base.with_name(base.name + ".train.json")}
+
+
+def _spec_hash(case: LoadedCase, spec) -> str:
+    """The checkpoint's tie to its case and training block (:func:`ettcli.training.loop.spec_hash`)."""
+    return spec_hash(case.sha256, spec)
+
+
+def _save_checkpoint(path: Path, payload: dict) -> None:
+    import h5py
+
+    with atomic_path(path, force=True) as tmp:
+        with h5py.File(tmp, "w") as f:
+            for k, v in payload.items():
+                if isinstance(v, (dict, list, str)):
+                    f.attrs[k] = json.dumps(v)
+                else:
+                    f.create_dataset(k, data=np.asarray(v))
+
+
+def _load_checkpoint(path: Path) -> dict:
+    """A trajectory-mode checkpoint (HDF5) as a dict; an unreadable file is an error at ``resume``."""
+    import h5py
+
+    out = {}
+    try:
+        with h5py.File(path, "r") as f:
+            for k, v in f.attrs.items():
+                out[k] = json.loads(v)
+            for k in f:
+                out[k] = f[k][()]
+    except (OSError, ValueError) as exc:
+        raise InputError("resume", f"{path} is not a checkpoint ett wrote ({type(exc).__name__}); delete it and run "
+                                   "without resuming") from None
+    return out
+
+
+def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progress=None,
+          cache: IntegratorCache | None = None, epochs: int | None = None) -> dict:
+    """Train ``case``'s network (and chosen parameters) in its training mode; the summary dict."""
+    spec = training_spec(case)
+    if epochs is not None:
+        spec.epochs = epochs
+    paths = output_paths(case, spec)
+    for key in ("weights", "log", "figure", "summary"):
+        if paths[key] is not None and not resume:
+            check_writable(paths[key], force)
+    if spec.mode == "cloning":
+        return train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
+    return _train_trajectory(case, spec, paths, resume=resume, progress=progress, cache=cache)
+
+
+def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
+    """Trajectory mode: Adam on the loss over observation pairs, gradients from heyoka."""
+    c = case.model
+    cache = cache or IntegratorCache(enabled=False)
+    seed = case.settings.seed if spec.seed is None else spec.seed
+    rng = np.random.default_rng(seed)
+    data = spec.data_model(case.at("training"))
+    system = build_system(case, need_weights=False)
+    arcs = load_arcs(case.resolve(data.file), data, list(c.state), case.at("training.data"))
+    held = set(data.held_out)
+    train_arcs = [a for i, a in enumerate(arcs) if i not in held]
+    if not train_arcs:
+        raise InputError(case.at("training.data.held_out"), "holds out every arc; keep at least one for training")
+    t0, x0, t1, x1 = pairs(train_arcs)
+    n_pairs = len(t0)
+    perm = rng.permutation(n_pairs)
+    n_val = int(round(spec.validation_fraction * n_pairs))
+    val, tr = perm[:n_val], perm[n_val:]
+    if len(tr) == 0:
+        raise InputError(case.at("training.validation_fraction"), "leaves no training pair; lower it")
+    # the trainable vector: the network's weights in file units, then physical parameters
+    net_spec = c.networks[spec.network] if spec.network else None
+    idx, scales = [], []
+    if net_spec is not None:
+        off = system.par_names.index(f"{spec.network}.0")
+        idx += list(range(off, off + net_spec.n_parameters))
+        scales.append(parameter_scales(net_spec))
+        layers = siren_init(net_spec, rng)
+        W, b = layers[-1]
+        layers[-1] = (W * spec.init_scale, b * spec.init_scale)
+        theta_net = heyoka_parameters(net_spec, layers) / parameter_scales(net_spec)
+    else:
+        theta_net = np.zeros(0)
+    phys = [system.par_names.index(p) for p in spec.parameters]
+    idx += phys
+    scales.append(np.ones(len(phys)))
+    scale_vec = np.concatenate(scales)
+    theta = np.r_[theta_net, system.par_values[phys]]
+    loss_scale = np.array([(spec.loss_scale or {}).get(s, 1.0) for s in c.state])
+    tol = spec.tolerance or case.settings.integrator.tolerance
+    engine, method = TrajectoryLoss(system, idx, loss_scale, tol, cache, spec.gradient)
+    log.info("training %d parameters on %d observation pairs (%d validation) with %s gradients", len(theta),
+             len(tr), len(val), method)
+
+    opt = Adam(len(theta), spec.learning_rate)
+    start_epoch = 0
+    history = []
+    expected = _spec_hash(case, spec)
+    journal = HistoryJournal(paths["checkpoint"])
+    if not resume:
+        journal.reset()
+    else:
+        ck, history = resume_from(paths["checkpoint"], _load_checkpoint, expected, journal)
+        theta = np.asarray(ck["theta"])
+        opt.load({"m": ck["adam_m"], "v": ck["adam_v"], "t": int(ck["adam_t"]), "lr": float(ck["lr"])})
+        start_epoch = int(ck["epoch"])
+        rng.bit_generator.state = ck["rng"]
+        log.info("resuming from epoch %d", start_epoch)
+
+    def full_pars(th):
+        p = system.par_values.copy()
+        p[idx] = th * scale_vec
+        return p
+
+    def mean_loss(th, sel):
+        if len(sel) == 0:
+            return float("nan")
+        return engine.loss(full_pars(th), t0[sel], x0[sel], t1[sel], x1[sel]) / len(sel)
+
+    def snapshot(epoch):
+        """Everything a resumed run needs, as of the end of ``epoch``. The history is append-only:
+        its length stands for it (copying it every epoch made each epoch slower than the last)."""
+        return {"theta": theta.copy(), "adam_m": opt.m.copy(), "adam_v": opt.v.copy(), "adam_t": opt.t,
+                "lr": opt.lr, "epoch": epoch, "history_rows": len(history),
+                "rng": rng.bit_generator.state, "spec_hash": expected}
+
+    def save(state):
+        journal.sync(history, state["history_rows"])  # first the rows, then the checkpoint naming them
+        _save_checkpoint(paths["checkpoint"], state)
+
+    bs = min(spec.batch_size, len(tr))
+
+    def epoch_step(epoch):
+        nonlocal theta
+        order = rng.permutation(tr)
+        for s in range(0, len(order), bs):
+            sel = order[s : s + bs]
+            loss, grad = engine.value_and_grad(full_pars(theta), t0[sel], x0[sel], t1[sel], x1[sel])
+            theta = opt.step(theta, grad * scale_vec / len(sel))
+            check_finite_parameters(theta, epoch)
+        opt.lr *= spec.lr_decay
+
+    t_start = time.perf_counter()
+    run_epochs(label="training", epochs=spec.epochs, start=start_epoch, history=history, epoch_step=epoch_step,
+               losses=lambda: (mean_loss(theta, tr), mean_loss(theta, val)), snapshot=snapshot, save=save,
+               checkpoint_every=spec.checkpoint_every, progress=progress, loss_name="loss",
+               checkpoint_path=paths["checkpoint"])
+    result = {
+        "mode": "trajectory",
+        "gradient": method,
+        "epochs": spec.epochs,
+        "seed": seed,
+        "pairs": int(len(tr)),
+        "validation_pairs": int(len(val)),
+        "final_loss": history[-1][1] if history else mean_loss(theta, tr),
+        "final_validation_loss": history[-1][2] if history else mean_loss(theta, val),
+        "parameters": {p: float(theta[len(theta_net) + i]) for i, p in enumerate(spec.parameters)},
+        "held_out_arcs": sorted(held),
+        "seconds": time.perf_counter() - t_start,
+    }
+    _write_outputs(case, paths, net_spec, theta[: len(theta_net)] * scale_vec[: len(theta_net)]
+                   if net_spec is not None else None, history, result)
+    pars = full_pars(theta)
+    files = [trajectory_fit(system, pars, arcs, held, history, paths["figure"], c.name)]
+    result["figure"] = files[0]
+    _write_summary(paths, result)
+    if paths["checkpoint"].is_file():
+        paths["checkpoint"].unlink()
+    journal.reset()
+    return result

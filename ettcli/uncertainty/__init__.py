@@ -1,0 +1,1 @@
+"""Statistics of a map: distributions, exact moments, probabilities, quantiles, trust."""

@@ -1,0 +1,238 @@
+"""``ett propagate``: exact moments, sampled probabilities and quantiles, and the trust report.
+
+Expressions of the outputs (of probabilities and quantiles) name outputs directly (``x``,
+``t``) and their nominal values as ``nominal.<output>`` (``nominal.x``); a probability takes a
+comparison (``sqrt(vx**2 + vy**2) < 0.23``, chained as in ``0 < t < 5``, combined with
+``and``/``or``/``not`` or ``&``/``|``).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from ..engine.ettmap import EttMap
+from ..errors import InputError, NonFiniteValues
+from ..model.expressions import parse
+from .distributions import InputModel, input_model
+from .moments import moments
+from .statistics import quantiles_with_ci, samples_to_bound, wilson_interval
+from .trust import trust_estimate
+
+__all__ = ["propagate", "OutputExpressions", "sample_outputs", "summarize_samples", "point_results"]
+
+log = logging.getLogger("ett")
+
+
+class OutputExpressions:
+    """Resolve output names and ``nominal.<output>`` for expressions evaluated on samples."""
+
+    def __init__(self, ett: EttMap, values: np.ndarray):
+        self.table = {o: values[:, i] for i, o in enumerate(ett.outputs)}
+        self.table.update({f"nominal.{o}": float(v) for o, v in zip(ett.outputs, ett.nominal_outputs)})
+        self.known = list(ett.outputs) + [f"nominal.{o}" for o in ett.outputs]
+
+    def __call__(self, name):
+        return self.table[name]
+
+    def evaluate(self, text: str, where: str, boolean: bool) -> np.ndarray:
+        expr = parse(text, where, logic=boolean, dotted=True)
+        val = np.asarray(expr.evaluate(self, backend="numpy"))
+        n = len(next(iter(self.table.values())))
+        if boolean and val.dtype != bool:
+            raise InputError(where, f"{text!r} is not a condition; write a comparison such as 'x < 0.2'")
+        if not boolean and val.dtype == bool:
+            raise InputError(where, f"{text!r} is a condition; `quantiles` takes a numeric expression")
+        return np.broadcast_to(val, (n,))
+
+
+def check_expressions(ett: EttMap, probs, quants) -> None:
+    """Parse and resolve every expression on a dummy sample before any expensive work."""
+    resolver = OutputExpressions(ett, np.zeros((1, len(ett.outputs))))
+    with np.errstate(all="ignore"):
+        for p in probs:
+            resolver.evaluate(p, "prob", True)
+        for q in quants:
+            resolver.evaluate(q, "quantiles", False)
+
+
+def point_results(ett: EttMap, points: list[np.ndarray]) -> list[dict]:
+    res = []
+    for d in points:
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused just below
+            v = ett.evaluate(d[None])[0]
+        if not np.all(np.isfinite(v)):
+            raise NonFiniteValues(f"`at` {','.join(f'{k}={x:g}' for k, x in zip(ett.variables, d))}: the map is not "
+                                  "finite there (overflow far from the nominal point); give a smaller deviation")
+        res.append({"deviation": dict(zip(ett.variables, d.tolist())), "outputs": v.tolist(),
+                    "change": (v - ett.nominal_outputs).tolist()})
+    return res
+
+
+def sample_outputs(ett: EttMap, model: InputModel, n: int, seed: int, where: str = "samples"):
+    """Draw ``n`` inputs (seeded) and evaluate the map: ``(z, d, outputs)``."""
+    model.require_sampling("`prob`/`quantiles` (exact moments need no samples: drop them)")
+    rng = np.random.default_rng(seed)
+    z, d = model.sample(rng, n)
+    return z, d, ett.evaluate(d)
+
+
+def _numeric_parts(node) -> list:
+    """The numeric operands of a condition's AST (what its comparisons compare), or the node itself."""
+    import ast
+
+    if isinstance(node, ast.Compare):
+        return [node.left, *node.comparators]
+    if isinstance(node, ast.BoolOp):
+        return [p for v in node.values for p in _numeric_parts(v)]
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
+        return _numeric_parts(node.operand)
+    if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.BitAnd, ast.BitOr, ast.BitXor)):
+        return _numeric_parts(node.left) + _numeric_parts(node.right)
+    return [node]
+
+
+def invalid_samples(res: "OutputExpressions", text: str, where: str, boolean: bool) -> np.ndarray:
+    """Mask of the samples where ``text`` (or, for a condition, any quantity it compares) is NaN or inf.
+
+    A comparison with NaN is False, so without this a sqrt of a negative would count silently
+    as "condition not met"; a NaN would also poison a quantile.
+    """
+    import ast
+
+    from ..model.expressions import Expression
+
+    expr = parse(text, where, logic=boolean, dotted=True)
+    n = len(next(iter(res.table.values())))
+    bad = np.zeros(n, dtype=bool)
+    for node in _numeric_parts(expr.tree.body):
+        sub = Expression(ast.unparse(node), ast.Expression(body=node), where, False, True)
+        val = np.asarray(sub.evaluate(res, backend="numpy"))
+        if val.dtype != bool:
+            bad |= np.broadcast_to(~np.isfinite(val), (n,))
+    return bad
+
+
+def _refuse_invalid(bad: np.ndarray, text: str, flag: str, what: str) -> None:
+    k = int(np.count_nonzero(bad))
+    if k:
+        raise NonFiniteValues(f"{flag} {text!r}: the expression is NaN or inf at {k} of {len(bad)} samples "
+                              f"({100.0 * k / len(bad):.3g}%; e.g. sqrt or log of a negative, a division by zero), "
+                              f"so {what} over the samples would be wrong; restrict it to where it is defined "
+                              "(an added condition, or e.g. sqrt(x**2) for |x|) or shrink the uncertainty")
+
+
+def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
+                      warn_unbounded: bool = True) -> tuple[list, list]:
+    """Probabilities (Wilson 95% intervals) and quantiles (exact order-statistic 95% intervals) of
+    the expressions over the sampled outputs ``values``; a quantile interval that the sample cannot
+    bound on one side (an extreme level, too few samples) is warned about unless ``warn_unbounded``
+    is false.
+
+    An expression that is NaN or inf at any sample is an error (:class:`NonFiniteValues`,
+    exit 3) naming the count: no number is reported from samples where it is undefined.
+    """
+    res = OutputExpressions(ett, values)
+    n = len(values)
+    out_p, out_q = [], []
+    with np.errstate(all="ignore"):
+        for text in probs:
+            mask = res.evaluate(text, "prob", True)
+            _refuse_invalid(invalid_samples(res, text, "prob", True), text, "`prob`", "a probability")
+            k = int(np.count_nonzero(mask))
+            out_p.append({"expr": text, "p": k / n, "ci95": list(wilson_interval(k, n)), "samples": n})
+        for text in quants:
+            vals = res.evaluate(text, "quantiles", False)
+            _refuse_invalid(~np.isfinite(vals), text, "`quantiles`", "a quantile")
+            qs, cis = quantiles_with_ci(vals, levels)
+            for lev, ci in zip(levels, cis):
+                if warn_unbounded and not all(np.isfinite(ci)):
+                    log.warning("quantile %g of %s: %d samples cannot bound its 95%% interval on the %s side "
+                                "(reported as %s); at least %d samples can (`samples`)", lev, text, n,
+                                "lower" if not np.isfinite(ci[0]) else "upper",
+                                "-inf" if not np.isfinite(ci[0]) else "inf", samples_to_bound(lev))
+            out_q.append({"expr": text, "levels": list(levels), "values": qs, "ci95": cis, "samples": n})
+    return out_p, out_q
+
+
+def check_moments(ett: EttMap, mom: dict) -> None:
+    """Every computed moment must be finite (:class:`NonFiniteValues`, exit 3, naming the output).
+
+    Skewness and kurtosis are undefined (reported as null / '-') where the std is 0: a
+    constant output; that is not an error.
+    """
+    std = np.asarray(mom["std"])
+    checks = [("mean", mom["mean"]), ("std", std), ("covariance", np.diagonal(mom["covariance"])),
+              ("covariance", np.max(np.abs(mom["covariance"]), axis=1))]
+    checks += [(f"central moment {r}", mom["central"][:, r]) for r in range(mom["central"].shape[1])]
+    checks += [(f"raw moment {r}", mom["raw"][:, r]) for r in range(mom["raw"].shape[1])]
+    # skewness needs moments up to 3, kurtosis up to 4 (else they are not computed: NaN)
+    checks += [(k, np.where(std > 0, mom[k], 0.0)) for k, r in (("skewness", 3), ("kurtosis", 4))
+               if mom["central"].shape[1] > r]
+    for what, vals in checks:
+        bad = np.flatnonzero(~np.isfinite(np.asarray(vals, dtype=np.float64)))
+        if bad.size:
+            o = ett.outputs[int(bad[0])]
+            raise NonFiniteValues(f"output {o}: the {what} of the map came out {float(np.asarray(vals)[bad[0]])!r} "
+                                  "(overflow: coefficients or uncertainty too large for double precision); "
+                                  "shrink the uncertainty or lower `max_moment`")
+
+
+def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(), quants=(),
+              levels=(0.1, 0.5, 0.9), samples: int = 1_000_000, seed: int = 0, trust_warn: float = 1e-2,
+              progress=None, at=()) -> dict:
+    """Everything ``ett propagate`` reports, as a JSON-able dict, for a single map (a piecewise
+    map: :func:`ettcli.splitting.split.propagate_piecewise`, which builds on this module)."""
+    import contextlib
+
+    model = input_model(uncertainty, list(ett.variables), where)
+    check_expressions(ett, probs, quants)
+    stage = progress.stage if progress is not None else (lambda text: contextlib.nullcontext())
+    import dataclasses
+
+    pinned = ett.pinned
+    coeffs = ett.with_pinned_exact()  # a pinned output is a constant: value, 0 variance, exactly
+    if pinned:
+        ett = dataclasses.replace(ett, coefficients=coeffs)
+    with stage("exact moments"), np.errstate(over="ignore", invalid="ignore"):  # overflow: check_moments
+        mom = moments(coeffs, ett.basis, model, max_moment=max_moment)
+        check_moments(ett, mom)
+        trust = trust_estimate(coeffs, ett.basis, model, mom["std"])
+    for o, rel, conv in zip(ett.outputs, trust["relative_to_std"], trust["converging"]):
+        if o in pinned:
+            continue
+        if conv is False:
+            log.warning("output %s: the map's orders do not decrease over this uncertainty (rate >= 1): the "
+                        "truncated map is not trustworthy here; shrink the uncertainty or raise the order (docs/trust.md)", o)
+        elif rel is not None and np.isfinite(rel) and rel > trust_warn:
+            log.warning("output %s: estimated truncation error is %.2g of its std (above %.2g); validate with "
+                        "'ett validate' or raise the order (docs/trust.md)", o, rel, trust_warn)
+    result = {
+        "kind": ett.kind,
+        "order": ett.order,
+        "case_name": ett.attrs.get("case_name", ""),
+        "variables": list(ett.variables),
+        "outputs": list(ett.outputs),
+        "uncertainty": {k: v.model_dump(exclude_none=True) for k, v in uncertainty.items()},
+        "nominal": ett.nominal_outputs.tolist(),
+        "pinned": dict(pinned),
+        "mean": mom["mean"].tolist(),
+        "std": mom["std"].tolist(),
+        "covariance": mom["covariance"].tolist(),
+        "skewness": mom["skewness"].tolist(),
+        "kurtosis": mom["kurtosis"].tolist(),
+        "central_moments": {str(r): mom["central"][:, r].tolist() for r in range(2, max_moment + 1)},
+        "raw_moments": {str(r): mom["raw"][:, r].tolist() for r in range(1, max_moment + 1)},
+        "trust": trust,
+        "probabilities": [],
+        "quantiles": [],
+        "at": point_results(ett, list(at)),
+    }
+    if probs or quants:
+        with stage(f"sampling the map ({samples} samples)"):
+            _, _, values = sample_outputs(ett, model, samples, seed)
+            result["probabilities"], result["quantiles"] = summarize_samples(ett, values, probs, quants, levels)
+        result["samples"] = samples
+        result["seed"] = seed
+    return result
