@@ -64,6 +64,19 @@ def _write_metadata(f, attrs: dict) -> None:
         meta.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
 
 
+def _read_uncertainty_and_attrs(f, where: str) -> tuple[dict | None, dict]:
+    """What both kinds share on reading: ``/uncertainty`` (validated, or None) and the root and
+    ``/metadata`` attributes as one dict (strings decoded)."""
+    unc = None
+    if "uncertainty" in f:
+        raw = f["uncertainty"][()]
+        unc = validate_uncertainty(json.loads(raw.decode() if isinstance(raw, bytes) else raw), f"{where}: /uncertainty")
+    attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+    for k, v in f["metadata"].attrs.items() if "metadata" in f else ():
+        attrs[k] = v.decode() if isinstance(v, bytes) else v
+    return unc, attrs
+
+
 def _write(f, m: EttMap, extra: dict | None = None) -> None:
     import h5py
 
@@ -268,15 +281,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
             nin = _real(f["nominal/inputs"][()], "/nominal/inputs", where)
             nout = _real(f["nominal/outputs"][()], "/nominal/outputs", where)
             kind = str(f.attrs["kind"])
-            unc = None
-            if "uncertainty" in f:
-                raw = f["uncertainty"][()]
-                unc = validate_uncertainty(json.loads(raw.decode() if isinstance(raw, bytes) else raw),
-                                           f"{where}: /uncertainty")
-            attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-            if "metadata" in f:
-                for k, v in f["metadata"].attrs.items():
-                    attrs[k] = v.decode() if isinstance(v, bytes) else v
+            unc, attrs = _read_uncertainty_and_attrs(f, where)
             extra = {}
             for name in ("case",):
                 if name in f:
@@ -396,14 +401,7 @@ def _read_piecewise(f, where: str):
         est = bx["estimated_error"][()].astype(np.float64)
         nin = f["nominal/inputs"][()].astype(np.float64)
         nout = f["nominal/outputs"][()].astype(np.float64)
-        unc = None
-        if "uncertainty" in f:
-            raw = f["uncertainty"][()]
-            unc = validate_uncertainty(json.loads(raw.decode() if isinstance(raw, bytes) else raw),
-                                       f"{where}: /uncertainty")
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-        for k, v in f["metadata"].attrs.items() if "metadata" in f else ():
-            attrs[k] = v.decode() if isinstance(v, bytes) else v
+        unc, attrs = _read_uncertainty_and_attrs(f, where)
         for k in ("splitting", "pinned_outputs"):
             if isinstance(attrs.get(k), str):
                 attrs[k] = json.loads(attrs[k])

@@ -12,7 +12,7 @@ from ..algebra.polynomial import Basis, basis
 from ..engine.ettmap import EttMap
 from ..errors import InputError
 from ..uncertainty.distributions import InputModel, input_model
-from ..uncertainty.moments import _moment_of, higher_central_moments, to_latent
+from ..uncertainty.moments import _moment_of, higher_central_moments, raw_and_shape, to_latent
 
 #: Default K: the smallest multiple of 0.1 with a neglected normal tail mass at most this.
 TAIL_TARGET = 1e-10
@@ -350,12 +350,7 @@ def piecewise_moments(pm: PiecewiseMap, max_moment: int = 4) -> dict:
     std = np.sqrt(var)
     if max_moment >= 2:
         central[:, 2] = var
-    raw = np.zeros((n_out, max_moment + 1))
-    for r in range(max_moment + 1):
-        raw[:, r] = sum(math.comb(r, j) * mean ** (r - j) * central[:, j] for j in range(r + 1))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        skew = np.where(std > 0, central[:, 3] / std ** 3, np.nan) if max_moment >= 3 else np.full(n_out, np.nan)
-        kurt = np.where(std > 0, central[:, 4] / std ** 4, np.nan) if max_moment >= 4 else np.full(n_out, np.nan)
+    raw, skew, kurt = raw_and_shape(mean, std, central, max_moment)
     return {"mean": mean, "covariance": cov, "std": std, "skewness": skew, "kurtosis": kurt, "central": central,
             "raw": raw, "box_weights": [p[0] for p in per]}
 

@@ -128,13 +128,21 @@ def moments(coeffs: np.ndarray, b: Basis, model: InputModel, max_moment: int = 4
         nz = np.flatnonzero(Q)
         for r, v in higher_central_moments(ex[nz], Q[nz], table, max_moment).items():
             central[o, r] = v
+    raw, skew, kurt = raw_and_shape(mean, std, central, max_moment)
+    return MomentResult(mean=mean, covariance=cov, std=std, skewness=skew, kurtosis=kurt, central=central, raw=raw)
+
+
+def raw_and_shape(mean: np.ndarray, std: np.ndarray, central: np.ndarray, max_moment: int):
+    """``(raw, skewness, kurtosis)`` from the central moments ``central`` (n_out, max_moment + 1)
+    (binomial expansion about ``mean``; NaN shape where ``std`` is 0 or the order was not asked)."""
+    n_out = len(mean)
     raw = np.zeros((n_out, max_moment + 1))
     for r in range(max_moment + 1):
         raw[:, r] = sum(math.comb(r, j) * mean ** (r - j) * central[:, j] for j in range(r + 1))
     with np.errstate(divide="ignore", invalid="ignore"):
         skew = np.where(std > 0, central[:, 3] / std**3, np.nan) if max_moment >= 3 else np.full(n_out, np.nan)
         kurt = np.where(std > 0, central[:, 4] / std**4, np.nan) if max_moment >= 4 else np.full(n_out, np.nan)
-    return MomentResult(mean=mean, covariance=cov, std=std, skewness=skew, kurtosis=kurt, central=central, raw=raw)
+    return raw, skew, kurt
 
 
 def higher_central_moments(eq: np.ndarray, cq: np.ndarray, table: np.ndarray, max_moment: int) -> dict:
