@@ -42,17 +42,9 @@ def _train(model, X, Y, *, epochs, lr, decay, batch, rng, Xv=None, Yv=None):
 
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=decay)
+    _train_with(model, opt, sched, X, Y, epochs=epochs, batch=batch, rng=rng)
     Xt = torch.tensor(X, dtype=torch.float32)
     Yt = torch.tensor(Y, dtype=torch.float32)
-    for _ in range(epochs):
-        order = torch.as_tensor(rng.permutation(len(X)))
-        for s in range(0, len(X), batch):
-            sel = order[s:s + batch]
-            opt.zero_grad()
-            loss = torch.mean((model(Xt[sel]) - Yt[sel]) ** 2)
-            loss.backward()
-            opt.step()
-        sched.step()
     with torch.no_grad():
         tr = float(torch.mean((model(Xt) - Yt) ** 2))
         va = float("nan") if Xv is None else float(torch.mean((model(torch.tensor(Xv, dtype=torch.float32))
