@@ -641,8 +641,8 @@ def generate(
     """Generate cloning data for 'ett train': optimal control (collocation, BGOE) or a sampled target."""
     reporter = _setup(quiet)
     from ..errors import InputError
+    from ..generators.dispatch import KINDS, check_generator
     from ..generators.dispatch import generate as run
-    from ..generators.dispatch import generator_kind
     from ..io.case import load_case
     from ..io.config import CloningData, validate_model
 
@@ -653,23 +653,10 @@ def generate(
         if isinstance(training.get("data"), dict) and "generate" in training["data"]:
             validate_model(CloningData, training["data"], data_where)  # the rename error
         raise InputError(case.at("training.data.generator"), "missing: 'ett generate' needs a training.data.generator "
-                                                             "block (kind: collocation or bgoe); see docs/case-format.md")
+                                                             f"block (kind: {', '.join(KINDS)}); see docs/case-format.md")
     block = training["data"]["generator"]
     where = case.at("training.data.generator")
-    kind = generator_kind(block, where)
-    if kind == "collocation":  # validated before anything is solved
-        from ..generators.collocation import collocation_spec, load_casadi
-
-        collocation_spec(case)
-        load_casadi(where)
-    elif kind == "bgoe":
-        from ..generators.bgoe import BgoeSpec, build_problem
-
-        build_problem(case, validate_model(BgoeSpec, block, where), where)
-    else:
-        from ..generators.sampled import sampled_spec
-
-        sampled_spec(block, where)
+    kind = check_generator(case, block, where)  # before anything is solved or sampled
     if trajectories is not None and trajectories < 1:
         raise InputError("trajectories", f"got {trajectories}; give a positive number")
     if output is None:

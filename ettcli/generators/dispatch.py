@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ..errors import InputError
 
-__all__ = ["KINDS", "generator_kind", "ensure_generated", "generate"]
+__all__ = ["KINDS", "generator_kind", "check_generator", "ensure_generated", "generate"]
 
 #: the generator kinds and what they are
 KINDS = {"collocation": "direct optimal control (Hermite-Simpson collocation, IPOPT)",
@@ -37,6 +37,29 @@ def generator_kind(block, where: str) -> str:
         raise InputError(f"{where}.kind", f"missing: say which generator makes the data: {kinds}")
     if kind not in KINDS:
         raise InputError(f"{where}.kind", f"unknown generator {kind!r}; the kinds are {kinds}")
+    return kind
+
+
+def check_generator(case, block, where: str) -> str:
+    """Validate a ``generator`` block for its kind before any work (the spec against the
+    case's names; for collocation, that CasADi is installed); returns the kind. The BGOE
+    problem itself (its symbolic state-costate system, costly for a large field) is built once,
+    by the generator."""
+    kind = generator_kind(block, where)
+    if kind == "collocation":
+        from .collocation import collocation_spec, load_casadi
+
+        collocation_spec(case, where)
+        load_casadi(where)
+    elif kind == "bgoe":
+        from ..io.config import validate_model
+        from .bgoe import BgoeSpec
+
+        validate_model(BgoeSpec, block, where)
+    else:
+        from .sampled import sampled_spec
+
+        sampled_spec(block, where)
     return kind
 
 
