@@ -14,7 +14,8 @@ FIX = ["--cache-dir", "ETT_CACHE_DIR"]
 
 # (case settings, command, exit code, words)
 ROWS = [
-    ({"cache": {"directory": "/tmp/ett-evil"}}, "expand", 2, ["settings.cache.directory", "'/tmp/ett-evil'", *FIX]),
+    # an absolute directory a case file might choose (never created: the key is refused first)
+    ({"cache": {"directory": "/srv/untrusted-cache"}}, "expand", 2, ["settings.cache.directory", "'/srv/untrusted-cache'", *FIX]),
     ({"cache": {"directory": "cache"}}, "expand", 2, ["settings.cache.directory", "'cache'", *FIX]),
     ({"cache": {"directory": "~/.cache/ett"}}, "expand", 2, ["settings.cache.directory", *FIX]),
     ({"cache": {"directory": 5}}, "expand", 2, ["settings.cache.directory", "5", *FIX]),
