@@ -32,11 +32,13 @@ def _check():
 
 
 def test_cloned_closed_loop_lands_from_held_out_starts_fast():
-    """Three held-out starts (about 15 s, most of it compiling the field and the network)."""
+    """The first six held-out starts (about 10 s, most of it compiling the field and the network).
+    Two of the 23 hover above the gate past t_max (README), arcs 271 and 565 among these six: the
+    flights are deterministic, so the other four must reach it."""
     g = _check()
     ids, starts = g.read_starts()
-    r = g.fly(starts[:3])
-    assert r["reached_gate"] == 3, r
+    r = g.fly(starts[:6])
+    assert r["reached_gate"] >= 4, r
     assert r["miss_max_m"] < MISS_M and r["speed_max_m_s"] < SPEED_M_S, r
 
 
@@ -67,7 +69,8 @@ def test_network_maps_outputs_to_a_unit_direction_and_a_throttle():
     a = 0.05 * u / (starts[:, 6] * np.sqrt(np.sum(out[:, 1:4] ** 2, axis=1) + 1e-3))
     mdot = -0.05 * u / (300.0 * 9.80665)
     cf = hy.cfunc(system.rhs, vars=system.state_vars, compact_mode=True)
-    rhs = cf(np.ascontiguousarray(starts.T), pars=np.repeat(system.par_values[:, None], len(starts), 1)).T
+    pars = system.par_values[:cf.nparams]  # the event's altitude network's weights come after the rhs's
+    rhs = cf(np.ascontiguousarray(starts.T), pars=np.repeat(pars[:, None], len(starts), 1)).T
     np.testing.assert_allclose(rhs[:, 6], mdot, rtol=1e-12)  # the mass flow is the throttle's
     # the thrust acceleration: v' minus the mascon sum (numpy) and the frame's terms
     M = np.loadtxt(CASE / "shape" / "mascons.csv", delimiter=",", skiprows=1)

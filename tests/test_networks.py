@@ -87,6 +87,30 @@ def test_wrong_layer_count_and_missing_file(tmp_path):
         load_weights(sp, tmp_path / "w.txt", "w")
 
 
+def test_weights_trained_with_other_normalisation_or_omega0_are_refused(tmp_path):
+    """A file written with ``network_attrs`` pins its input_bounds, activation and omega0: the same
+    layers read under another normalisation are another function, so the case must match."""
+    from ettcli.model.networks import network_attrs
+
+    sp = spec()
+    layers = siren_init(sp, np.random.default_rng(1))
+    save_weights(tmp_path / "w.h5", layers, attrs=network_attrs(sp))
+    load_weights(sp, tmp_path / "w.h5", "case.yaml networks.u.weights")  # the training spec: accepted
+    wider = spec(input_bounds=[[-1, 2], [0, 5], [-3, 9]])
+    with pytest.raises(InputError, match=r"^case.yaml networks.u.input_bounds: .*trained with input_bounds "
+                                         r"\[\[-1.0, 2.0\], \[0.0, 5.0\], \[-3.0, -1.0\]\], the case has .*-3.0, 9.0"):
+        load_weights(wider, tmp_path / "w.h5", "case.yaml networks.u.weights")
+    with pytest.raises(InputError, match=r"networks.u.omega0: .*trained with omega0 30.0, the case has 3.0"):
+        load_weights(spec(omega0=3.0), tmp_path / "w.h5", "case.yaml networks.u.weights")
+    with pytest.raises(InputError, match=r"networks.u.activation: .*trained with activation sin, the case has tanh"):
+        load_weights(spec(activation="tanh", omega0=None), tmp_path / "w.h5", "case.yaml networks.u.weights")
+    with pytest.raises(InputError, match=r"trained with input_bounds .*the case has null"):
+        load_weights(spec(input_bounds=None), tmp_path / "w.h5", "case.yaml networks.u.weights")
+    # files without the attributes (written by hand or other tools) are read as they are
+    save_weights(tmp_path / "plain.h5", layers)
+    load_weights(wider, tmp_path / "plain.h5", "case.yaml networks.u.weights")
+
+
 def test_siren_init_bounds():
     sp = spec(hidden=[64, 64])
     layers = siren_init(sp, np.random.default_rng(0))

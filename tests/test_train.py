@@ -111,6 +111,8 @@ def test_cloning_reproduces_a_known_feedback_law(tmp_path):
     c = load_case(p)
     spec = c.model.networks["u"]
     layers = load_weights(spec, tmp_path / "u.h5", "u")
+    with h5py.File(tmp_path / "u.h5") as f:  # the file pins the normalisation it was trained under
+        assert json.loads(f.attrs["input_bounds"]) == [[-1.0, 1.0], [-1.0, 1.0]] and f.attrs["omega0"] == 3.0
     Xt = rng.uniform(-1, 1, size=(500, 2))
     net = TorchNetwork(spec, layers)
     pred = net(torch.tensor(Xt)).detach().numpy()

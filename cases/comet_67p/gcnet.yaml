@@ -42,7 +42,7 @@ networks:
     outputs: 4
     activation: sin
     omega0: 30
-    input_bounds: [[-2100, 1000], [-3400, -650], [480, 2520], [-1.1, 1.0], [-0.7, 1.1], [-1.0, 0.3], [99.5, 100.0]]  # the BGOE data's range, rounded out
+    input_bounds: [[-2100, 1000], [-3400, -650], [480, 2520], [-1.1, 1.0], [-0.7, 1.1], [-1.0, 0.3], [90.0, 100.0]]  # the BGOE data's range, rounded out; mass over 10 kg, not the data's 0.5 (README: the ETT's mass terms)
     weights: weights/gc.h5
 dynamics:
   x: vx

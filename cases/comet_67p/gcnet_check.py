@@ -84,6 +84,7 @@ def touchdown_problem(tmp: Path, nominal: np.ndarray):
     data["name"] = "comet_67p_touchdown"
     data["gravity"]["file"] = str(HERE / data["gravity"]["file"])
     data["networks"]["gc"]["weights"] = str(HERE / data["networks"]["gc"]["weights"])
+    data["networks"].pop("h", None)  # the 250 m manifold: the touchdown gate does not use it
     data["event"] = {"expression": f"height - {GATE}", "direction": "decreasing", "t_max": 6000.0}
     data["expansion"] = {"variables": STATES, "order": 1}
     data["initial_state"] = dict(zip(STATES, map(float, nominal)))

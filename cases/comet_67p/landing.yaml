@@ -4,11 +4,11 @@
 # The network's 4 outputs are mapped to the control as
 #   throttle  u = 1 / (1 + exp(-gc[0]))          (gc[0] was cloned on the logit of BGOE's u*)
 #   direction i = gc[1:4] / |gc[1:4]|             (cloned on BGOE's unit i* = -lambda_v/|lambda_v|)
-# Event: the lander descends through 250 m above the site's tangent plane (an analytic
-# stand-in for the neural 250 m altitude manifold of item 5). Its initial state is the first
+# Event: the lander descends through 250 m above the comet's surface - the zero of the altitude
+# network h (manifold.yaml, item 5: fitted to the mesh's signed distance). Its initial state is the first
 # point of BGOE arc 678 (held out of training; held_out_starts.csv), 3000 s before touchdown.
 name: comet_67p_landing
-description: G&CNET-guided descent onto 67P's head lobe; event at 250 m above the landing site.
+description: G&CNET-guided descent onto 67P's head lobe; event at 250 m above the surface (a neural manifold).
 units: {t: s, x: m, y: m, z: m, vx: m/s, vy: m/s, vz: m/s, m: kg}
 state: [x, y, z, vx, vy, vz, m]
 parameters:
@@ -22,7 +22,6 @@ parameters:
   nx: -0.2791
   ny: -0.4385
   nz: 0.8543
-  h_event: 250.0               # m above the site's tangent plane
 gravity:
   kind: mascons
   file: shape/mascons.csv
@@ -36,8 +35,16 @@ networks:
     outputs: 4
     activation: sin
     omega0: 30
-    input_bounds: [[-2100, 1000], [-3400, -650], [480, 2520], [-1.1, 1.0], [-0.7, 1.1], [-1.0, 0.3], [99.5, 100.0]]
+    input_bounds: [[-2100, 1000], [-3400, -650], [480, 2520], [-1.1, 1.0], [-0.7, 1.1], [-1.0, 0.3], [90.0, 100.0]]
     weights: weights/gc.h5
+  h:                           # the neural 250 m altitude manifold (manifold.yaml, item 5):
+    inputs: [x, y, z]          # (signed distance to the mesh - 250 m) / 1 km
+    hidden: [32, 32]
+    outputs: 1
+    activation: sin
+    omega0: 3
+    input_bounds: [[-1700, 100], [-3100, -1400], [600, 3100]]
+    weights: weights/altitude.h5
 definitions:
   height: nx*(x - xt) + ny*(y - yt) + nz*(z - zt)
   thr: 1/(1 + exp(-gc[0]))
@@ -54,15 +61,13 @@ dynamics:
 initial_state: {x: -634.0413169215095, y: -2697.193746780644, z: 2222.924427448321, vx: -0.13528946572771672,
                 vy: 0.6812250121791258, vz: -0.8110259497422478, m: 99.83833933457137}
 event:
-  expression: height - h_event
+  expression: h[0]             # the network's zero: 250 m above the irregular surface, descending
   direction: decreasing
   t_max: 6000.0
-expansion: {variables: [x, y, z, m], order: 3}   # README: order 4 failed the directional self-check on m
+expansion: {variables: [x, y, z, m], order: 4}
 outputs: [x, y, z, vx, vy, vz, m, t]
 uncertainty:
   x: {distribution: uniform, half_width: 25.0}
   y: {distribution: uniform, half_width: 25.0}
   z: {distribution: uniform, half_width: 25.0}
   m: {distribution: uniform, half_width: 0.1}
-settings:
-  engine: {jets: multivariate}   # README: the directional engine's self-check refused orders 3 and 4 here

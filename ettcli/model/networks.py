@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["layer_shapes", "load_weights", "save_weights", "heyoka_parameters", "network_expression",
+__all__ = ["layer_shapes", "load_weights", "save_weights", "network_attrs", "heyoka_parameters", "network_expression",
            "numpy_forward", "siren_init", "parameter_scales", "layers_from_heyoka"]
 
 if TYPE_CHECKING:  # the spec is a case-file model; the weights code only reads its attributes
@@ -107,8 +107,10 @@ def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.nda
                         pair.append(_real_array(ds[()], where, f"{path}: dataset {name}"))
                     layers.append(tuple(pair))
                     i += 1
+                trained_with = {k: f.attrs[k] for k in _TRAINED_WITH if k in f.attrs}
         except OSError as exc:
             raise InputError(where, f"{path} is not a readable HDF5 file ({exc})") from None
+        _check_trained_with(spec, trained_with, where, path)
         if not layers:
             raise InputError(where, f"{path} has no datasets W0, b0, ...; write one dataset pair per layer")
     elif suffix in (".pt", ".pth"):
@@ -141,6 +143,42 @@ def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.nda
         raise InputError(where, f"weights file {str(path)!r} has suffix {suffix!r}; use .h5 (datasets W0, b0, ...) "
                                 "or .pt (a torch state_dict)")
     return _check_layers(spec, layers, where, str(path))
+
+
+#: What a weights file written by ``ett train`` records of the network it was trained as: the
+#: layers alone do not say how the inputs were normalised or scaled, and the same weights read
+#: with other ``input_bounds`` or another ``omega0`` are silently another function.
+_TRAINED_WITH = ("input_bounds", "activation", "omega0")
+
+
+def network_attrs(spec: NetworkSpec) -> dict:
+    """The HDF5 attributes that pin the weights to ``spec``'s normalisation and activation."""
+    import json
+
+    bounds = None if spec.input_bounds is None else [[float(a), float(b)] for a, b in spec.input_bounds]
+    return {"input_bounds": json.dumps(bounds), "activation": spec.activation,
+            "omega0": float(spec.omega0) if spec.activation == "sin" else float("nan")}
+
+
+def _check_trained_with(spec: NetworkSpec, recorded: dict, where: str, path: Path) -> None:
+    """Refuse weights whose recorded normalisation or activation is not ``spec``'s (files without
+    the attributes - written by hand or by other tools - are taken as they are)."""
+    if not recorded:
+        return
+    expected = network_attrs(spec)
+    for key, value in recorded.items():
+        value = value.decode() if isinstance(value, bytes) else value
+        if key == "omega0":
+            if spec.activation != "sin" or not np.isfinite(float(value)):
+                continue
+            same = np.isclose(float(value), expected[key], rtol=1e-12, atol=0.0)
+        else:
+            same = str(value) == expected[key]
+        if not same:
+            shown = {"input_bounds": "input_bounds", "activation": "activation", "omega0": "omega0"}[key]
+            raise InputError(f"{where.rsplit('.', 1)[0]}.{shown}" if where.endswith(".weights") else where,
+                             f"{path} was trained with {key} {value}, the case has {expected[key]}; use the "
+                             f"training case's {key} (the weights are another function under any other)")
 
 
 def save_weights(path: Path, layers, attrs: dict | None = None) -> None:

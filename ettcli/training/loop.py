@@ -26,7 +26,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import InputError, TrainingDiverged
 from ..jsonout import dumps
-from ..model.networks import layers_from_heyoka, save_weights
+from ..model.networks import layers_from_heyoka, network_attrs, save_weights
 from ..progress import bar
 from ..version import __version__
 
@@ -162,7 +162,7 @@ def write_outputs(case, paths, net_spec, block_hy, history, result) -> None:
         save_weights(paths["weights"], layers, attrs={
             "trained_by": f"ett train ({result['mode']})", "ettcli_version": __version__, "case_name": case.name,
             "case_sha256": case.sha256, "seed": result["seed"], "epochs": result["epochs"],
-            "final_loss": float(result["final_loss"])})
+            "final_loss": float(result["final_loss"]), **network_attrs(net_spec)})
         result["weights"] = str(paths["weights"])
     with atomic_path(paths["log"], force=True) as tmp:
         with tmp.open("w") as fh:
