@@ -154,6 +154,30 @@ def test_generated_file_chunked_seeded_with_provenance(toy, tmp_path):
         assert "log-barrier" in fa.attrs["homotopy"]
 
 
+def test_generated_file_is_the_same_for_any_thread_count_and_wave(toy, tmp_path):
+    """The executor runs chunks of draws on threads, a wave at a time: one thread with waves of
+    one chunk, and two threads with one wave of every chunk, write the same datasets bit for bit
+    (a chunk's result depends on its index alone), and the arcs are the first ``arcs`` draws
+    with a root of H(tf) = 0, numbered 0..arcs-1 in draw order."""
+    from ettcli.montecarlo.executor import LocalExecutor
+
+    case, spec, _ = toy
+    spec = spec.model_copy(update={"arcs": 9})
+    with LocalExecutor(threads=1) as one, LocalExecutor(threads=2) as two:
+        a = generate(case, spec, tmp_path / "a.h5", chunk_arcs=2, executor=one, wave_chunks=1)
+        b = generate(case, spec, tmp_path / "b.h5", chunk_arcs=2, executor=two, wave_chunks=8)
+    assert a["arcs"] == b["arcs"] == 9 and a["pairs"] == b["pairs"] and a["rejected"] == b["rejected"]
+    assert b["executor"] == "2 local thread(s)"
+    with h5py.File(tmp_path / "a.h5") as fa, h5py.File(tmp_path / "b.h5") as fb:
+        for name in ("inputs", "outputs", "costates", "arc", "t"):
+            assert np.array_equal(fa[name][:], fb[name][:]), name
+        assert list(np.unique(fa["arc"][:])) == list(range(9)) and np.all(np.diff(fa["arc"][:]) >= 0)
+        # every arc's first pair is its final time's state: the target
+        first = np.r_[0, np.flatnonzero(np.diff(fa["arc"][:])) + 1]
+        np.testing.assert_allclose(fa["inputs"][first, :6], [[TARGET[k] for k in ("x", "y", "z", "vx", "vy", "vz")]]
+                                   * len(first), rtol=0, atol=0)
+
+
 def _train_case(tmp_path, generator_edit=None):
     """The toy problem as a cloning case whose training data come from the BGOE generator."""
     import yaml

@@ -86,14 +86,14 @@ def test_network_maps_outputs_to_a_unit_direction_and_a_throttle():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known defect (cases/comet_67p/README.md, Missing): the order-3 map's mass "
-                                       "terms are wrong, so propagate's probability is not the Monte Carlo's; "
-                                       "strict, so that fixing the map turns this into a failure to un-mark")
 def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(tmp_path):
-    """The requirement |v_rel| <= 0.5 m/s at 250 m: ``propagate``'s probability (the order-4
-    map, 200,000 samples, seed 1) lies within the 99.9% Wilson interval of a Monte Carlo of
-    the full closed loop on other draws (``validate``, 1,000 samples, seed 2), and so does the
-    map's 99% quantile of |v_rel| within the Monte Carlo's 99.9% order-statistic interval."""
+    """The requirement |v_rel| <= 0.5 m/s at the neural 250 m manifold: ``propagate``'s
+    probability (the order-4 map, 200,000 samples, seed 1) lies within the 99.9% Wilson interval
+    of a Monte Carlo of the full closed loop on other draws (``validate``, 1,000 samples, seed 2),
+    and so does the map's 99% quantile of |v_rel| within the Monte Carlo's 99.9% order-statistic
+    interval. Every draw meets the requirement (both P are 1), so that comparison alone could not
+    fail; P(|v_rel| <= 0.43 m/s), near the median (measured: map 0.625, MC 0.624), is the sharp
+    one."""
     import json
 
     from typer.testing import CliRunner
@@ -107,10 +107,11 @@ def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(
     r = runner.invoke(app, ["expand", str(CASE / "landing.yaml"), "-o", str(ett), "-q"])
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["propagate", str(ett), "--samples", "200000", "--seed", "1", "--json", "-q",
-                            "--prob", f"{v_rel} <= 0.5", "--quantiles", v_rel, "--levels", "0.99"])
+                            "--prob", f"{v_rel} <= 0.5", "--prob", f"{v_rel} <= 0.43", "--quantiles", v_rel,
+                            "--levels", "0.99"])
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout)
-    p_ett = res["probabilities"][0]["p"]
+    p_ett, p_mid = (p["p"] for p in res["probabilities"])
     q_ett = res["quantiles"][0]["values"][0]
     samples = tmp_path / "mc.h5"
     r = runner.invoke(app, ["validate", str(CASE / "landing.yaml"), str(ett), "-n", "1000", "--seed", "2", "-q",
@@ -126,6 +127,9 @@ def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(
     n, k = len(v), int(np.sum(v <= 0.5))
     lo, hi = wilson_interval(k, n, z=3.29)  # 99.9%: two checks at 95% would fail one in ten by chance
     assert lo <= p_ett <= hi, (p_ett, k, n, lo, hi)
+    k_mid = int(np.sum(v <= 0.43))
+    lo, hi = wilson_interval(k_mid, n, z=3.29)
+    assert 0.2 < k_mid / n < 0.8 and lo <= p_mid <= hi, (p_mid, k_mid, n, lo, hi)
     vs = np.sort(v)
     a, b = order_statistic_ranks(n, 0.99, alpha=1e-3)
     assert (a < 1 or vs[a - 1] <= q_ett) and (b > n or q_ett <= vs[b - 1]), (q_ett, a, b, vs[-15:])

@@ -64,6 +64,20 @@ def test_wilson_intervals_cover_the_true_probability_95_percent(replicates):
         assert abs(est.mean() - p) < 4 * math.sqrt(p * (1 - p) / (N * R)), (expr, est.mean(), p)
 
 
+@pytest.mark.parametrize("n", [1, 7, 1000, 200_000])
+@pytest.mark.parametrize("z", [1.959963984540054, 3.29])
+def test_wilson_interval_holds_an_observed_proportion_of_0_or_1_exactly(n, z):
+    """All successes: the upper end is 1.0 exactly, not the formula's rounded 1 - 1e-16 (which
+    put an observed P = 1 outside its own interval); none: the lower end is 0.0. The other
+    end is the closed form n / (n + z^2) (and z^2 / (n + z^2)), Wilson's at p = 1 (p = 0)."""
+    from ettcli.uncertainty.statistics import wilson_interval
+
+    lo, hi = wilson_interval(n, n, z=z)
+    assert hi == 1.0 and lo == pytest.approx(n / (n + z * z), rel=1e-14)
+    lo, hi = wilson_interval(0, n, z=z)
+    assert lo == 0.0 and hi == pytest.approx(z * z / (n + z * z), rel=1e-14)
+
+
 def test_quantile_intervals_cover_the_true_quantile_95_percent(replicates):
     rows = [r["quantiles"][0] for r in replicates]
     levels = rows[0]["levels"]

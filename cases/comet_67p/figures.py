@@ -2,10 +2,11 @@
 SAMPLES.h5 OUT.png``, SAMPLES.h5 from ``ett validate cases/comet_67p/landing.yaml ETT.h5
 --save-samples SAMPLES.h5``.
 
-Left: the nominal G&CNET descent over the 67P mesh in the body frame, the 250 m event plane
-about the site. Middle and right: the Monte Carlo's event points on that plane (the plane's
-coordinates, metres from the nominal event point), coloured by the density of the points
-(a Gaussian kernel estimate) and by the relative velocity |v| there (m/s).
+Left: the nominal G&CNET descent over the 67P mesh in the body frame, and the Monte Carlo's
+event points on the neural 250 m altitude manifold. Middle and right: those event points seen
+along the site's normal (coordinates on the site's tangent plane, metres from the nominal event
+point; the manifold patch they cover is within a few metres of flat), coloured by the density
+of the points (a Gaussian kernel estimate) and by the relative velocity |v| there (m/s).
 """
 
 from __future__ import annotations
@@ -68,30 +69,35 @@ def main(argv=None) -> None:
     sol = ta.propagate_grid(np.linspace(0.0, float(nominal[outs.index("t")]), 300))[-1]
     mesh = load_mesh(HERE / "shape" / "vertices.csv", HERE / "shape" / "triangles.csv")
 
-    fig = plt.figure(figsize=(16, 5))
+    fig = plt.figure(figsize=(19, 5.5))
     ax = fig.add_subplot(131, projection="3d")
     ax.plot_trisurf(*mesh.vertices.T, triangles=mesh.triangles, color="0.7", alpha=0.35, lw=0.1, edgecolor="0.5")
     ax.plot(*sol[:, :3].T, color="tab:blue", lw=2, label="nominal G&CNET descent")
     ax.plot(*sol[0, :3], "ko", label="start (BGOE arc 678, held out)")
     ax.plot(*TARGET, "r*", ms=10, label="landing site")
+    ax.scatter(*mc[:, ix].T, s=1, color="tab:orange", label="event points (250 m manifold)")
     ax.set_box_aspect((1, 1, 1))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     ax.legend(fontsize=7, loc="upper left")
-    ax.set_title("67P body frame: the descent to the 250 m event plane", fontsize=9)
+    ax.set_title("67P body frame: the descent to the neural 250 m manifold", fontsize=9)
+    fig.subplots_adjust(wspace=0.5)
     for k, (c, lab, cmap) in enumerate([(dens, "density of event points [1/m^2]", "viridis"),
                                         (speed, "relative velocity |v| at 250 m [m/s]", "jet")]):
         ax = fig.add_subplot(132 + k)
         order = np.argsort(c)
         sc = ax.scatter(p[order, 0], p[order, 1], c=c[order], s=3, cmap=cmap)
         ax.set_aspect("equal")
-        ax.set_xlabel("along e1 on the event plane [m]")
+        ax.set_xlabel("along e1 (site's tangent plane) [m]")
         ax.set_ylabel("along e2 [m]")
         fig.colorbar(sc, ax=ax, shrink=0.8, label=lab)
         ax.set_title(f"{len(p)} Monte Carlo event points (+-25 m, +-0.1 kg)", fontsize=9)
+    from ettcli.atomic import atomic_path
+
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(a.out, dpi=110, bbox_inches="tight")
+    with atomic_path(a.out, force=True) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
     plt.close(fig)
     print(f"wrote {a.out}")
 

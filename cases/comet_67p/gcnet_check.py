@@ -138,26 +138,6 @@ def fly(starts: np.ndarray) -> dict:
             "start_distance_median_m": float(np.median(np.linalg.norm(starts[:, :3] - TARGET, axis=1)))}
 
 
-def monte_carlo(n: int = 1000, seed: int = 7, threads: int = 1) -> dict:
-    """The certificate by Monte Carlo alone (no ETT): ``n`` closed-loop flights of
-    landing.yaml from its start with x, y, z uniform +-25 m and m +-0.1 kg (numpy's generator
-    with ``seed``: the three positions, then the mass), |v_rel| at the 250 m event."""
-    import ettcli
-
-    from ettcli.uncertainty.statistics import wilson_interval
-
-    pb = ettcli.load_problem(HERE / "landing.yaml")
-    rng = np.random.default_rng(seed)
-    d = np.c_[rng.uniform(-25, 25, (n, 3)), rng.uniform(-0.1, 0.1, n)]
-    out, hit = ettcli.simulate(pb, d, threads=threads)
-    o = pb.outputs
-    v = np.linalg.norm(out[:, [o.index(c) for c in ("vx", "vy", "vz")]], axis=1)[hit]
-    k = int(np.sum(v <= 0.5))
-    return {"samples": n, "seed": seed, "reached": int(hit.sum()), "p_le_0.5": k / len(v),
-            "p_le_0.5_ci95": list(wilson_interval(k, len(v))), "v_rel_median": float(np.quantile(v, 0.5)),
-            "v_rel_q99": float(np.quantile(v, 0.99)), "v_rel_max": float(v.max())}
-
-
 STARTS = HERE / "held_out_starts.csv"
 
 
@@ -184,15 +164,12 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
     ap.add_argument("--limit", type=int, default=None, help="at most this many closed-loop starts")
-    ap.add_argument("--mc", type=int, default=0, help="also the certificate by Monte Carlo alone: this many flights")
     ap.add_argument("--write-starts", action="store_true", help="also write held_out_starts.csv (the test's starts)")
     a = ap.parse_args(argv)
     arcs = held_out_arcs()
     if a.write_starts:
         write_starts(arcs)
     res = {"validation": validation_errors(arcs), "closed_loop": closed_loop(arcs, a.limit)}
-    if a.mc:
-        res["monte_carlo"] = monte_carlo(a.mc)
     from ettcli.atomic import atomic_path
 
     with atomic_path(a.out, force=True) as tmp:

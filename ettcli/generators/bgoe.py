@@ -270,66 +270,119 @@ def spec_json(spec: BgoeSpec) -> str:
     return json.dumps(spec.model_dump(mode="json"), sort_keys=True)
 
 
+class _ArcChunks:
+    """BGOE as a job of :mod:`ettcli.montecarlo.executor`. Item ``c`` is the chunk of final
+    conditions ``c * size .. (c + 1) * size - 1`` (draw ``j`` from its own generator ``(seed,
+    j)``), integrated together in heyoka batches; its result is ``(ok, parts)``: which draws had a
+    root of H(tf) = 0, and the pairs of each of those arcs. A chunk's result depends only on
+    its index - not on the executor, the thread count or what ran before - because its draws, its
+    bisection (vectorised over the chunk) and its batches' lanes are the same wherever it runs."""
+
+    def __init__(self, prob: BgoeProblem, ta, size: int):
+        self.prob, self.ta, self.size = prob, ta, size
+        self.key = "bgoe:" + spec_json(prob.spec)
+
+    def setup(self, first: bool):
+        """This thread's integrator: the job's own for the first local thread, else a copy."""
+        import copy
+
+        return self.ta if first else copy.deepcopy(self.ta)
+
+    def run(self, ta, c: int):
+        prob, spec = self.prob, self.prob.spec
+        start = c * self.size
+        Yf = final_conditions(prob, [np.random.default_rng((spec.seed, start + j)) for j in range(self.size)],
+                              self.size)
+        ok = np.all(np.isfinite(Yf), axis=1)
+        if not ok.any():
+            return ok, []
+        t, Y = integrate_arcs(prob, Yf[ok], ta)
+        return ok, [arc_pairs(prob, t, Y[a]) for a in range(int(ok.sum()))]
+
+
 def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = False,
-             chunk_arcs: int = 64) -> dict:
-    """Generate ``spec.arcs`` arcs and write their pairs to ``out`` in chunks of
-    ``chunk_arcs`` arcs; returns a summary (pairs, arcs, rejected final conditions, seconds,
-    pairs per second)."""
+             chunk_arcs: int = 64, executor=None, wave_chunks: int | None = None) -> dict:
+    """Generate ``spec.arcs`` arcs and write their pairs to ``out``; returns a summary (pairs,
+    arcs, rejected final conditions, seconds, pairs per second, the executor).
+
+    The arcs are the first ``spec.arcs`` draws (in draw order) that have a root of H(tf) = 0.
+    Draws go in chunks of ``chunk_arcs`` (:class:`_ArcChunks`) to ``executor`` (default: a
+    :class:`~ettcli.montecarlo.executor.LocalExecutor` on every core), ``wave_chunks`` chunks at
+    a time (default: four per thread); each wave is written before the next is started, so
+    memory holds one wave's pairs, however many are generated. The file is the same, byte for
+    byte, for any executor, thread count and wave size (chunk ``c``'s result depends on ``c``
+    alone); ``chunk_arcs`` groups the draws' bisection and heyoka's batch lanes, which moves
+    the last bits (1e-13)."""
     import h5py
 
+    from ..montecarlo.executor import LocalExecutor
     from ..progress import bar
 
     out = Path(out)
     prob = build_problem(case, spec)
-    ta = batch_integrator(prob)
+    job = _ArcChunks(prob, batch_integrator(prob), chunk_arcs)
+    owned = executor is None
+    executor = LocalExecutor() if owned else executor
+    wave = wave_chunks or 4 * getattr(executor, "threads", 2)
     n = prob.n
     n_dir = len(spec.direction)
-    total, done, rejected, drawn, t0 = 0, 0, 0, 0, time.perf_counter()
-    with atomic_path(out, force) as tmp, h5py.File(tmp, "w") as f:
-        ds = {
-            "inputs": f.create_dataset("inputs", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
-            "outputs": f.create_dataset("outputs", (0, 1 + n_dir), maxshape=(None, 1 + n_dir), chunks=(4096, 1 + n_dir),
-                                        dtype="f8"),
-            "costates": f.create_dataset("costates", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
-            "arc": f.create_dataset("arc", (0,), maxshape=(None,), chunks=(4096,), dtype="i8"),
-            "t": f.create_dataset("t", (0,), maxshape=(None,), chunks=(4096,), dtype="f8"),
-        }
-        with bar(progress, "BGOE arcs", spec.arcs) as advance:
-            while done < spec.arcs:
-                k = min(chunk_arcs, spec.arcs - done)
-                # arc j's final conditions come from its own generator (seed, j): chunking does not matter
-                Yf = final_conditions(prob, [np.random.default_rng((spec.seed, drawn + j)) for j in range(k)], k)
-                drawn += k
-                okf = np.all(np.isfinite(Yf), axis=1)
-                rejected += int((~okf).sum())
-                Yf = Yf[okf]
-                if len(Yf) == 0:
+    total, done, rejected, next_chunk, t0 = 0, 0, 0, 0, time.perf_counter()
+    try:
+        with atomic_path(out, force) as tmp, h5py.File(tmp, "w") as f:
+            ds = {
+                "inputs": f.create_dataset("inputs", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
+                "outputs": f.create_dataset("outputs", (0, 1 + n_dir), maxshape=(None, 1 + n_dir),
+                                            chunks=(4096, 1 + n_dir), dtype="f8"),
+                "costates": f.create_dataset("costates", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
+                "arc": f.create_dataset("arc", (0,), maxshape=(None,), chunks=(4096,), dtype="i8"),
+                "t": f.create_dataset("t", (0,), maxshape=(None,), chunks=(4096,), dtype="f8"),
+            }
+            with bar(progress, "BGOE arcs", spec.arcs) as advance:
+                while done < spec.arcs:
+                    need = -(-(spec.arcs - done) // chunk_arcs)  # chunks, if no draw is rejected
+                    items = list(range(next_chunk, next_chunk + min(need, wave)))
+                    next_chunk += len(items)
+                    parts, before = [], done
+                    for ok, arcs in executor.map(job, items):
+                        it = iter(arcs)
+                        for good in ok:
+                            if done == spec.arcs:
+                                break
+                            if good:
+                                parts.append(next(it))
+                                done += 1
+                            else:
+                                rejected += 1
                     if rejected > 100 * spec.arcs:
-                        raise InputError(case.at("training.data.generator.scale_max"), f"{rejected} final conditions without a root of "
-                                                                    "H(tf) = 0; widen scale_max or change costate_std")
-                    continue
-                t, Y = integrate_arcs(prob, Yf, ta)
-                parts = [arc_pairs(prob, t, Y[a]) for a in range(len(Yf))]
-                cols = [np.concatenate([p[j] for p in parts]) for j in range(4)]
-                arc_ids = np.concatenate([np.full(len(p[3]), done + a) for a, p in enumerate(parts)])
-                m = len(arc_ids)
-                for name, arr in zip(("inputs", "outputs", "costates", "t"), cols):
-                    ds[name].resize(total + m, axis=0)
-                    ds[name][total:] = arr
-                ds["arc"].resize(total + m, axis=0)
-                ds["arc"][total:] = arc_ids
-                total += m
-                done += len(Yf)
-                advance(len(Yf))
-        seconds = time.perf_counter() - t0
-        f.attrs["generator"] = "bgoe"
-        f.attrs["case_name"] = case.name
-        f.attrs["case_sha256"] = case.sha256
-        f.attrs["spec"] = spec_json(spec)
-        f.attrs["seed"] = spec.seed
-        f.attrs["homotopy"] = "log-barrier: q (u - eps log(u (1 - u)))"
-        f.attrs["input_names"] = json.dumps(prob.state_names)
-        f.attrs["output_names"] = json.dumps([spec.throttle, *spec.direction])
-        f.attrs["rejected_final_conditions"] = rejected
+                        raise InputError(case.at("training.data.generator.scale_max"),
+                                         f"{rejected} final conditions without a root of H(tf) = 0; widen "
+                                         "scale_max or change costate_std")
+                    if not parts:
+                        continue
+                    cols = [np.concatenate([p[j] for p in parts]) for j in range(4)]
+                    arc_ids = np.concatenate([np.full(len(p[3]), before + a) for a, p in enumerate(parts)])
+                    m = len(arc_ids)
+                    for name, arr in zip(("inputs", "outputs", "costates", "t"), cols):
+                        ds[name].resize(total + m, axis=0)
+                        ds[name][total:] = arr
+                    ds["arc"].resize(total + m, axis=0)
+                    ds["arc"][total:] = arc_ids
+                    total += m
+                    advance(done - before)
+            seconds = time.perf_counter() - t0
+            f.attrs["generator"] = "bgoe"
+            f.attrs["case_name"] = case.name
+            f.attrs["case_sha256"] = case.sha256
+            f.attrs["spec"] = spec_json(spec)
+            f.attrs["seed"] = spec.seed
+            f.attrs["chunk_arcs"] = chunk_arcs
+            f.attrs["homotopy"] = "log-barrier: q (u - eps log(u (1 - u)))"
+            f.attrs["input_names"] = json.dumps(prob.state_names)
+            f.attrs["output_names"] = json.dumps([spec.throttle, *spec.direction])
+            f.attrs["rejected_final_conditions"] = rejected
+    finally:
+        if owned:
+            executor.close()
     return {"pairs": total, "arcs": done, "rejected": rejected, "seconds": seconds,
-            "pairs_per_second": total / seconds if seconds > 0 else float("nan")}
+            "pairs_per_second": total / seconds if seconds > 0 else float("nan"),
+            "executor": executor.description}

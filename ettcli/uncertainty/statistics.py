@@ -11,14 +11,20 @@ Z95 = 1.959963984540054
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """The 95% Wilson score interval of a binomial proportion."""
+    """The Wilson score interval of a binomial proportion (95% for the default ``z``).
+
+    At ``successes = n`` its upper end is 1 and at ``successes = 0`` its lower end is 0 exactly
+    (algebraically; the formula's rounding gives 1 - 1e-16, which would exclude an observed
+    proportion of 1 from its own interval)."""
     if n == 0:
         return (math.nan, math.nan)
     p = successes / n
     den = 1.0 + z * z / n
     center = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, center - half), min(1.0, center + half))
+    lo = 0.0 if successes <= 0 else max(0.0, center - half)
+    hi = 1.0 if successes >= n else min(1.0, center + half)
+    return (lo, hi)
 
 
 def _binomial_cdf_window(n: int, q: float) -> tuple[int, np.ndarray, np.ndarray]:
