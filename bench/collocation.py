@@ -9,7 +9,11 @@ printed too. The NLP build (once per process) is timed apart. Also printed: the 
 rate (every problem from the straight-line guess, no continuation) on the first
 ``--cold`` problems, the failure count and the IPOPT iterations.
 
-Usage: ``python bench/collocation.py [--trajectories 100] [--cold 10] [--seed 1]``
+With ``--workers N``, also ``solve_many`` (the continuation chain in pieces of 50, as
+``ett generate`` solves it) in this process and on a Dask LocalCluster of N processes (``ett
+generate --workers N``): wall-clock times, the speed-up, and whether the solutions are identical.
+
+Usage: ``python bench/collocation.py [--trajectories 100] [--cold 10] [--seed 1] [--workers 2]``
 Goal (issue 14): >= 2 solved trajectories per second per core.
 """
 
@@ -32,6 +36,7 @@ def main() -> None:
     ap.add_argument("--trajectories", type=int, default=100)
     ap.add_argument("--cold", type=int, default=10)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=0, help="also time the chain's pieces on N Dask processes")
     args = ap.parse_args()
 
     from ettcli import load_case
@@ -75,6 +80,22 @@ def main() -> None:
     print(f"  {len(kept) / cpu:.2f} solved trajectories per second per core (CPU time; goal >= 2); "
           f"{len(kept) / wall:.2f} per second wall clock")
     print(f"cold starts: {cold_ok} of {len(cold)} solved, {cold_ok / cold_cpu:.2f} per second per core")
+    if args.workers:
+        from ettcli.montecarlo.executor import DaskExecutor
+
+        w0 = time.perf_counter()
+        serial = C.solve_many(case, spec, x0s)
+        t_serial = time.perf_counter() - w0
+        with DaskExecutor(workers=args.workers) as ex:
+            ex.client.wait_for_workers(args.workers)
+            w0 = time.perf_counter()
+            par = C.solve_many(case, spec, x0s, executor=ex)
+            t_par = time.perf_counter() - w0
+        same = len(serial.solutions) == len(par.solutions) and all(
+            (a.x == b.x).all() and (a.u == b.u).all() for a, b in zip(serial.solutions, par.solutions))
+        print(f"pieces of {C.CHAIN_PIECE}: in this process {t_serial:.2f} s wall ({len(serial.solutions) / t_serial:.2f} "
+              f"solved per second); on {args.workers} Dask processes {t_par:.2f} s ({len(par.solutions) / t_par:.2f} "
+              f"per second; each builds its NLP); speed-up {t_serial / t_par:.2f}; identical solutions: {same}")
 
 
 if __name__ == "__main__":

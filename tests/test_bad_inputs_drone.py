@@ -74,6 +74,8 @@ ROWS = [  # (case edit, extra flags, exit code, words)
     (("definitions.dw1", "(wc1 - w1)/tau*t"), [], 2, ["definitions.dw1", "depends on t"]),
     (None, ["-n", "0"], 2, ["--trajectories", "got 0", "positive"]),
     (None, ["-n", "-3"], 2, ["--trajectories", "got -3"]),
+    (None, ["--threads", "2"], 2, ["--threads", "got 2", "holds Python's lock", "--workers"]),
+    (None, ["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], 2, ["--scheduler", "--workers", "give one"]),
 ]
 
 

@@ -223,10 +223,10 @@ def test_ett_generate_runs_the_bgoe_generator_too(tmp_path):
     from cli_harness import run
 
     p = _train_case(tmp_path)
-    r = run("generate", p, "-o", tmp_path / "cli.h5", "-n", 3, "--seed", 5, "--json", "-q")
+    r = run("generate", p, "-o", tmp_path / "cli.h5", "-n", 3, "--seed", 5, "--json", "-q", "--threads", 2)
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
-    assert summary["kind"] == "bgoe" and summary["arcs"] == 3
+    assert summary["kind"] == "bgoe" and summary["arcs"] == 3 and summary["executor"] == "2 local thread(s)"
     from ettcli.generators.bgoe import BgoeSpec, generate
     from ettcli.io.config import validate_model
 

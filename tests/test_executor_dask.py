@@ -268,3 +268,60 @@ def test_a_ctrl_c_between_thread_starts_leaves_no_thread_running(monkeypatch):
         LocalExecutor(threads=2).map(SlowJob(), list(range(8)))
     assert len(started) == 2
     assert not started[0].is_alive()  # joined before the interrupt was re-raised
+
+
+def test_collocation_pieces_on_two_worker_processes_are_the_serial_solutions(dask_executor, tmp_path, monkeypatch):
+    """CasADi holds the GIL while IPOPT solves, so ``ett generate``'s collocation runs in
+    parallel only on processes: the continuation chain's pieces (here of 2, patched from 50;
+    cut by the client) solved on the 2-worker cluster give the same solutions, bit for bit and
+    in the same order, as the serial chain, and the same HDF5 datasets."""
+    import h5py
+
+    pytest.importorskip("casadi")
+    from ettcli.generators import collocation as C
+    from ettcli.io.case import load_case
+    from conftest import CASES
+
+    monkeypatch.setattr(C, "CHAIN_PIECE", 2)
+    case = load_case(CASES / "drone_racing" / "case.yaml")
+    serial = C.generate(case, tmp_path / "serial.h5", trajectories=5, seed=3)
+    dask = C.generate(case, tmp_path / "dask.h5", trajectories=5, seed=3, executor=dask_executor)
+    assert len(serial.solutions) == len(dask.solutions) == 5
+    for a, b in zip(serial.solutions, dask.solutions):
+        assert np.array_equal(a.x0, b.x0) and np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    with h5py.File(tmp_path / "serial.h5") as fs, h5py.File(tmp_path / "dask.h5") as fd:
+        for name in ("inputs", "outputs", "t", "trajectory"):
+            assert np.array_equal(fs[name][()], fd[name][()]), name
+
+
+def test_bgoe_on_two_worker_processes_writes_the_local_file(dask_executor, tmp_path):
+    """BGOE's chunks of draws (its Pontryagin system and batch integrator go to the workers
+    once, in the job) give the same datasets on the 2-process cluster as on local threads."""
+    import h5py
+
+    from ettcli.generators.bgoe import BgoeSpec, generate
+    from ettcli.io.case import load_case
+
+    (tmp_path / "m.csv").write_text("x,y,z,GM\n0.3,0,0,0.5\n-0.3,0.1,0,0.4\n")
+    case_yaml = {"name": "bgoe_dask", "state": ["x", "y", "z", "vx", "vy", "vz", "m"],
+                 "parameters": {"w": 0.5, "Tmax": 1.0, "c": 2.0, "u": 0.0, "ix": 0.0, "iy": 0.0, "iz": 1.0},
+                 "gravity": {"kind": "mascons", "file": "m.csv", "position": ["x", "y", "z"],
+                             "acceleration": ["gx", "gy", "gz"]},
+                 "dynamics": {"x": "vx", "y": "vy", "z": "vz", "vx": "gx + 2*w*vy + w**2*x + Tmax*u*ix/m",
+                              "vy": "gy - 2*w*vx + w**2*y + Tmax*u*iy/m", "vz": "gz + Tmax*u*iz/m",
+                              "m": "-Tmax*u/c"},
+                 "initial_state": {"x": 0.0, "y": 0.0, "z": 1.2, "vx": 0.0, "vy": 0.0, "vz": 0.0, "m": 1.0},
+                 "event": {"time": 1.0}, "expansion": {"variables": ["x"], "order": 1}}
+    import yaml
+
+    (tmp_path / "case.yaml").write_text(yaml.safe_dump(case_yaml))
+    case = load_case(tmp_path / "case.yaml")
+    spec = BgoeSpec(throttle="u", direction=["ix", "iy", "iz"], mass="m", mass_flow="Tmax/c",
+                    target=dict(x=0.1, y=-0.2, z=1.2, vx=0.0, vy=0.0, vz=-0.05), final_mass=(0.5, 1.0),
+                    duration=1.5, points_per_arc=25, arcs=7, region="x**2 + y**2 + z**2 - 0.6**2", seed=3)
+    local = generate(case, spec, tmp_path / "local.h5", chunk_arcs=2)
+    dask = generate(case, spec, tmp_path / "dask.h5", chunk_arcs=2, executor=dask_executor)
+    assert local["arcs"] == dask["arcs"] == 7 and "Dask" in dask["executor"]
+    with h5py.File(tmp_path / "local.h5") as fl, h5py.File(tmp_path / "dask.h5") as fd:
+        for name in ("inputs", "outputs", "costates", "arc", "t"):
+            assert np.array_equal(fl[name][()], fd[name][()]), name

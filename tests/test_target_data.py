@@ -148,3 +148,8 @@ def test_ett_generate_samples_a_target_with_its_overrides(tmp_path):
         assert json.loads(f.attrs["spec"])["seed"] == 9 and f.attrs["generator"] == "function"
     assert len(Y) == 700
     np.testing.assert_allclose(Y, np.linalg.norm(X, axis=1) - 1.2, rtol=0, atol=1e-15)
+    # a sampled target runs in this process: an executor option is refused, not ignored
+    for flags in (["--workers", "2"], ["--threads", "2"]):
+        r = run("generate", p, "-o", tmp_path / "w.h5", "-n", 10, "-q", *flags)
+        assert r.exit_code == 2 and flags[0] in r.output and "only kind collocation and bgoe" in r.output, r.output
+        assert not (tmp_path / "w.h5").exists()

@@ -634,6 +634,13 @@ def generate(
                                                help="Override the generator's trajectories (kind: collocation), "
                                                     "arcs (bgoe) or points (surface_distance, function)."),
     seed: Optional[int] = SEED,
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="BGOE: threads (default: all cores)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Solve on the Dask cluster of this scheduler, "
+                                                                      "e.g. tcp://HOST:8786 (collocation, BGOE; "
+                                                                      "needs pip install 'ettcli\\[dask]')."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Solve on a Dask LocalCluster of N "
+                                                                         "processes on 127.0.0.1 (collocation: the "
+                                                                         "only way to solve in parallel; BGOE)."),
     force: bool = FORCE,
     json_out: bool = JSON,
     quiet: bool = QUIET,
@@ -664,8 +671,13 @@ def generate(
     from ..atomic import declare
 
     out = declare(output, force, "--output")  # checked before the work starts
-    r = run(case, block, out, where, count=trajectories, seed=seed, force=force, progress=reporter,
-            network=training.get("network"))
+    executor = _generate_executor(kind, scheduler, workers, threads)
+    try:
+        r = run(case, block, out, where, count=trajectories, seed=seed, force=force, progress=reporter,
+                network=training.get("network"), executor=executor)
+    finally:
+        if executor is not None:
+            executor.close()
     if kind in ("surface_distance", "function"):
         text = (f"{r['pairs']} points of the target ({r['drawn']} drawn) in {r['seconds']:.1f} s; wrote {r['file']}")
     elif kind == "collocation":
@@ -675,6 +687,25 @@ def generate(
         text = (f"{r['pairs']} pairs from {r['arcs']} arcs ({r['rejected']} final conditions rejected) in "
                 f"{r['seconds']:.1f} s ({r['pairs_per_second']:.0f} pairs per second); wrote {r['file']}")
     _write_stdout(_emit(r, json_out, None, lambda _: text))
+
+
+def _generate_executor(kind: str, scheduler: Optional[str], workers: Optional[int], threads: Optional[int]):
+    """The executor of ``ett generate``'s solves, refusing options a generator kind cannot use
+    (never silently ignored); None: the kind's default."""
+    from ..errors import InputError
+    from ..montecarlo.executor import make_executor
+
+    parallel = scheduler is not None or workers is not None
+    if kind not in ("collocation", "bgoe") and (parallel or threads is not None):
+        flag = "--threads" if threads is not None else ("--scheduler" if scheduler is not None else "--workers")
+        raise InputError(flag, f"generator kind {kind!r} samples its points in this process; drop {flag} "
+                               "(only kind collocation and bgoe run on an executor)")
+    if kind == "collocation" and threads is not None:
+        raise InputError("--threads", f"got {threads}: CasADi holds Python's lock while IPOPT solves, so threads "
+                                      "do not solve collocation problems in parallel; use --workers N (processes)")
+    if not parallel and threads is None:
+        return None
+    return make_executor(scheduler, workers, 1 if kind == "collocation" else threads, "--workers")
 
 
 def _print_version(value: bool) -> None:

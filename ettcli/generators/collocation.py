@@ -33,6 +33,7 @@ interior, ``time_weight = 0`` is the pure problem (tf then sits at its upper bou
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time as _time
 from dataclasses import dataclass, field
@@ -45,6 +46,8 @@ from pydantic import Field, field_validator, model_validator
 from ..errors import InputError, NumericalError
 from ..io.config import Strict, validate_model
 from ..model.expressions import parse
+
+log = logging.getLogger("ett")
 
 __all__ = ["CollocationSpec", "HermiteSimpson", "Solution", "collocation_spec", "generate", "load_casadi"]
 
@@ -266,6 +269,12 @@ class Solution:
 class HermiteSimpson:
     """The NLP of one case and specification, built once and solved for many initial states."""
 
+    @staticmethod
+    def state_scales(case, spec: CollocationSpec) -> np.ndarray:
+        """Each state's scale in the NLP (``spec.scales``, else max(1, |initial value|))."""
+        c = case.model
+        return np.array([spec.scales.get(s, max(1.0, abs(float(c.initial_state[s])))) for s in c.state])
+
     def __init__(self, case, spec: CollocationSpec):
         ca = load_casadi()
         self.case, self.spec = case, spec
@@ -275,7 +284,7 @@ class HermiteSimpson:
         n, m, N = len(self.states), len(self.controls), spec.intervals
         self.n, self.m, self.N = n, m, N
         self.f = casadi_dynamics(case, self.controls)
-        self.sx = np.array([spec.scales.get(s, max(1.0, abs(float(c.initial_state[s])))) for s in self.states])
+        self.sx = self.state_scales(case, spec)
         self.su = np.array([max(abs(lo), abs(hi)) for lo, hi in (spec.control_bounds[u] for u in self.controls)])
         # decision vector (scaled): tf / T, then X at 2N+1 points (node, midpoint, node, ...), then U
         self.T = spec.final_time.guess
@@ -431,32 +440,70 @@ class GenerateResult:
         return len(self.solutions) / self.seconds if self.seconds > 0 else math.inf
 
 
-def solve_many(case, spec: CollocationSpec, x0s: np.ndarray, progress=None) -> GenerateResult:
-    """Solve from every row of ``x0s`` in continuation order; keep the checked solutions."""
-    hs = HermiteSimpson(case, spec)
-    order = continuation_order(x0s, hs.sx)
-    kept, failed = [], []
-    warm = None
+#: Trajectories per continuation chain. The sampled starts' nearest-neighbour chain is cut into
+#: pieces of this many, each solved in chain order with warm starts (its first one cold), so the
+#: pieces are independent jobs: the data are the same, solve for solve, on any executor and any
+#: number of workers (one cold start per 50 costs ~3% of a warm-started chain's time).
+CHAIN_PIECE = 50
+
+
+class _ChainPieces:
+    """Collocation as a job of :mod:`ettcli.montecarlo.executor`: item ``(start, stop)`` is a
+    piece of the continuation chain ``order``; its result the piece's solutions (kept, failed)
+    in chain order. Each worker (thread or process) builds its own NLP (CasADi holds the GIL
+    while IPOPT runs, so only processes - a Dask cluster - solve in parallel)."""
+
+    def __init__(self, case, spec: CollocationSpec, x0s: np.ndarray, order: np.ndarray):
+        self.case, self.spec, self.x0s, self.order = case, spec, x0s, order
+        self.key = "collocation:" + spec_json(spec)
+
+    def setup(self, first: bool):
+        return HermiteSimpson(self.case, self.spec)
+
+    def run(self, hs, item):
+        start, stop = item
+        kept, failed, warm = [], [], None
+        for i in self.order[start:stop]:
+            s = hs.solve(self.x0s[i], warm)
+            if not s.ok and warm is not None:  # the neighbour's solution misled IPOPT: retry cold
+                s = hs.solve(self.x0s[i], None)
+            (kept if s.ok else failed).append(s)
+            if s.ok:
+                warm = s
+        return kept, failed
+
+
+def solve_many(case, spec: CollocationSpec, x0s: np.ndarray, progress=None, executor=None) -> GenerateResult:
+    """Solve from every row of ``x0s`` in continuation order, in pieces of :data:`CHAIN_PIECE`
+    (on ``executor``, default: this thread); keep the checked solutions. ``progress`` is a
+    :class:`~ettcli.progress.Reporter` (or None)."""
+    from ..montecarlo.executor import LocalExecutor
+
+    order = continuation_order(x0s, HermiteSimpson.state_scales(case, spec))
+    job = _ChainPieces(case, spec, x0s, order)
+    items = [(s, min(s + CHAIN_PIECE, len(order))) for s in range(0, len(order), CHAIN_PIECE)]
+    owned = executor is None
+    executor = LocalExecutor(threads=1) if owned else executor
     t0 = _time.perf_counter()
-    for count, i in enumerate(order):
-        s = hs.solve(x0s[i], warm)
-        if not s.ok and warm is not None:  # the neighbour's solution misled IPOPT: retry cold
-            s = hs.solve(x0s[i], None)
-        (kept if s.ok else failed).append(s)
-        if s.ok:
-            warm = s
-        if progress is not None:
-            progress(count + 1, len(order), len(failed))
+    try:
+        results = executor.map(job, items, progress, f"solving {len(order)} optimal-control problems")
+    finally:
+        if owned:
+            executor.close()
+    kept = [s for r in results for s in r[0]]
+    failed = [s for r in results for s in r[1]]
     return GenerateResult(kept, failed, _time.perf_counter() - t0)
 
 
 def generate(case, out: Path | str, *, trajectories: int | None = None, seed: int | None = None,
-             force: bool = False, progress=None) -> GenerateResult:
+             force: bool = False, progress=None, executor=None) -> GenerateResult:
     """Generate the case's cloning data by collocation and write them to ``out`` (HDF5).
 
     ``trajectories`` and ``seed`` override the specification's; ``progress`` is a
-    :class:`~ettcli.progress.Reporter` (or None). Raises :class:`NumericalError` (nothing
-    written) if no problem could be solved.
+    :class:`~ettcli.progress.Reporter` (or None); ``executor`` solves the continuation chain's
+    pieces (default: one after the other in this thread; a Dask executor in parallel: the
+    file's solutions are the same). Raises :class:`NumericalError` (nothing written) if no
+    problem could be solved.
     """
     from ..atomic import atomic_path, check_writable
 
@@ -468,10 +515,9 @@ def generate(case, out: Path | str, *, trajectories: int | None = None, seed: in
         raise InputError("trajectories", f"got {n}; give a positive number of trajectories")
     seed = seed if seed is not None else (spec.seed if spec.seed is not None else case.settings.seed)
     x0s = sample_initial_states(case, spec, n, seed)
-    from ..progress import bar
-
-    with bar(progress, f"solving {n} optimal-control problems", n) as advance:
-        res = solve_many(case, spec, x0s, lambda i, total, failed: advance(1, f"({failed} failed)"))
+    res = solve_many(case, spec, x0s, progress, executor)
+    if res.failures:
+        log.info("%d of %d optimal-control problems failed and were dropped", len(res.failures), n)
     if not res.solutions:
         reasons = sorted({f.reason for f in res.failures})
         raise NumericalError(f"{case.at('training.data.generator')}: none of the {n} problems was solved "

@@ -113,10 +113,12 @@ def _file_spec(path: Path) -> str | None:
 
 
 def generate(case, block: dict, out: Path, where: str, *, count: int | None = None, seed: int | None = None,
-             force: bool = False, progress=None, network: str | None = None) -> dict:
+             force: bool = False, progress=None, network: str | None = None, executor=None) -> dict:
     """Run the generator ``block`` of ``case`` into ``out``; ``count`` overrides its number of
     trajectories (collocation), arcs (bgoe) or points (sampled targets), ``seed`` its seed.
-    Returns a summary with ``kind``, ``file``, ``seconds`` and the kind's own counts."""
+    ``executor`` (:mod:`ettcli.montecarlo.executor`) solves a collocation or BGOE generator's
+    problems (None: the kind's default; the sampled kinds take none). Returns a summary with
+    ``kind``, ``file``, ``seconds`` and the kind's own counts."""
     kind = generator_kind(block, where)
     if kind in ("surface_distance", "function"):
         from .sampled import generate as run
@@ -124,6 +126,9 @@ def generate(case, block: dict, out: Path, where: str, *, count: int | None = No
 
         if count is not None and count < 1:
             raise InputError("trajectories", f"got {count}; give a positive number of points")
+        if executor is not None:
+            raise InputError("executor", f"generator kind {kind!r} samples its points in this process and takes "
+                                         "no executor; give none")
         spec = sampled_spec(block, where)
         update = {k: v for k, v in (("points", count), ("seed", seed)) if v is not None}
         spec = spec.model_copy(update=update) if update else spec
@@ -140,12 +145,13 @@ def generate(case, block: dict, out: Path, where: str, *, count: int | None = No
         spec = validate_model(BgoeSpec, block, where)
         update = {k: v for k, v in (("arcs", count), ("seed", seed)) if v is not None}
         spec = spec.model_copy(update=update) if update else spec
-        res = run(case, spec, out, progress=progress, force=force)
+        res = run(case, spec, out, progress=progress, force=force, executor=executor)
         return {"kind": kind, "file": str(out), **res}
     from .collocation import generate as run
 
-    res = run(case, out, trajectories=count, seed=seed, force=force, progress=progress)
+    res = run(case, out, trajectories=count, seed=seed, force=force, progress=progress, executor=executor)
     n = len(res.solutions) + len(res.failures)
     return {"kind": kind, "file": str(res.path), "requested": n, "solved": len(res.solutions),
             "failed": len(res.failures), "failure_reasons": sorted({f.reason for f in res.failures}),
-            "seconds": res.seconds, "trajectories_per_second": res.rate}
+            "seconds": res.seconds, "trajectories_per_second": res.rate,
+            "executor": executor.description if executor is not None else "this process (one chain at a time)"}
