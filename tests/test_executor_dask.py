@@ -258,6 +258,8 @@ def test_a_ctrl_c_between_thread_starts_leaves_no_thread_running(monkeypatch):
     real_start = threading.Thread.start
 
     def start(self):
+        if getattr(getattr(self, "_target", None), "__name__", "") != "work":
+            return real_start(self)  # another thread (a Dask nanny's of the module's cluster): not ours
         started.append(self)
         if len(started) == 2:
             raise KeyboardInterrupt
