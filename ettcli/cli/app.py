@@ -724,6 +724,9 @@ def _root(version: bool = typer.Option(False, "--version", help="Print the versi
 
 
 def main() -> None:  # console script
+    from .startup import install
+
+    install()  # heyoka without its sympy import: ~0.4 s off every command's start (startup.py)
     app()
 
 
