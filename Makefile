@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.ett-installed
 RESULTS ?= results
 
-.PHONY: install test test-all demo binary-asteroid comet drone trust-table bench bench-scaling clean
+.PHONY: install test test-all demo binary-asteroid comet drone trust-table bench bench-comet bench-scaling clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -53,6 +53,12 @@ bench: $(STAMP)
 	$(BIN)/python bench/collocation.py
 	$(BIN)/python bench/drone_expand.py
 	$(BIN)/python bench/train_hamiltonian.py
+
+## bench-comet: the comet landing's cold and warm expand against its DA peer (bench/results/comet_expand.md;
+## ~30 minutes at order 4; BENCH_COMET_ARGS=--smoke: order 2 in the 262-mascon field, ~1 minute)
+bench-comet: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[bench]'
+	$(BIN)/python bench/comet_expand.py $(BENCH_COMET_ARGS)
 
 ## bench-scaling: expand over m, k in {2, 4, 6, 8} against DA (README's scaling table; 30-60 minutes)
 bench-scaling: $(STAMP)
