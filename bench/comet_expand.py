@@ -288,12 +288,39 @@ def spawn(variant: str, case: str, cache: str, out: str, tol: float = TOL) -> di
     t = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
     wall = time.perf_counter() - t
-    if p.returncode != 0:
-        raise SystemExit(f"{variant} failed:\n{p.stderr[-3000:]}")
+    if p.returncode != 0:  # reported in the table (its last line) rather than losing the other variants
+        print(f"{variant} failed:\n{p.stderr[-3000:]}", file=sys.stderr)
+        last = (p.stderr.strip().splitlines() or [f"exit {p.returncode}"])[-1]
+        return {"variant": variant, "failed": last[-300:], "process_wall": wall}
     line = next(ln for ln in p.stdout.splitlines() if ln.startswith("BENCH "))
     res = json.loads(line[6:])
     res["process_wall"] = wall
     return res
+
+
+def direct_errors(case_path: str, maps: dict, fracs=(0.1, 1.0), n: int = 8, seed: int = 7) -> dict:
+    """The independent reference: ``n`` seeded initial states drawn uniformly in ``frac`` times
+    the case's uncertainty box (x, y, z +-25 m, m +-0.1 kg), each integrated to the event by
+    ``ettcli.simulate`` (heyoka, the full system); per map and fraction the max error of the
+    position (m) and of the event time (s)."""
+    import ettcli
+
+    pb = ettcli.build_system(ettcli.load_case(case_path)).problem
+    hw = np.array([pb.uncertainty[v].half_width for v in pb.variables])
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(-1.0, 1.0, (n, len(hw)))
+    out = {}
+    for frac in fracs:
+        d = u * hw * frac
+        ref, hit = ettcli.simulate(pb, d)
+        if not hit.all():
+            raise SystemExit(f"direct integration missed the event at {int((~hit).sum())} of {n} points")
+        pos = [pb.outputs.index(o) for o in ("x", "y", "z")]
+        ti = pb.outputs.index("t")
+        for v, c in maps.items():
+            val = c.evaluate(d)
+            out[(v, frac)] = (float(np.abs(val[:, pos] - ref[:, pos]).max()), float(np.abs(val[:, ti] - ref[:, ti]).max()))
+    return out
 
 
 def _commit() -> str:
@@ -309,29 +336,39 @@ def rel_diff(a: np.ndarray, ref: np.ndarray) -> float:
     return float(np.max(np.abs(a - ref).max(axis=1) / np.abs(ref).max(axis=1)))
 
 
-def table(results: list[dict], maps: dict, header: str) -> str:
+def table(results: list[dict], maps: dict, header: str, direct: dict) -> str:
     base = next(r for r in results if r["variant"] == "dace")["process_wall"]
-    ref = maps["ett-cold"]
+    ref = maps.get("ett-cold")
     cols = ["nominal", "build", "integrate", "invert", "peak_mb", "process_wall"]
-    lines = [header, "", "| variant | " + " | ".join(cols) + " | ratio to DA | map diff vs ett-cold |",
-             "|---" * (len(cols) + 3) + "|"]
+    fracs = sorted({f for _, f in direct})
+    dcols = [f"pos / t error vs direct, {f:g} box" for f in fracs]
+    lines = [header, "", "| variant | " + " | ".join(cols) + " | ratio to DA | map diff vs ett-cold | " + " | ".join(dcols)
+             + " |", "|---" * (len(cols) + 3 + len(dcols)) + "|"]
     for r in results:
         v = r["variant"]
+        if "failed" in r:
+            lines.append(f"| {v} | failed after {r['process_wall']:.0f} s: {r['failed']} |")
+            continue
         if v.startswith("dace"):
             vals = [r["nominal"], r["build"], r["integrate"], r["invert"]]
         else:  # ett's stages (expansion.py): event = the nominal event, expand_event + invert = the event map
             vals = [r.get("event"), r.get("build"), r.get("integrate"), r.get("expand_event", 0.0) + r.get("invert", 0.0)]
         vals += [r["peak_mb"], r["process_wall"]]
         cells = [f"{x:.2f}" if isinstance(x, (int, float)) else "-" for x in vals]
-        diff = "- (another point)" if v == "ett-warm" else f"{rel_diff(maps[v], ref):.1e}"
+        diff = "- (another point)" if v == "ett-warm" else f"{rel_diff(maps[v], ref):.1e}" if ref is not None else "-"
         name = f"{v} (tol {r['tol']:g})" if v.startswith("dace") else v
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {base / r['process_wall']:.2f}x | {diff} |")
+        errs = [f"{direct[(v, f)][0]:.1e} m / {direct[(v, f)][1]:.1e} s" if (v, f) in direct else "-" for f in fracs]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {base / r['process_wall']:.2f}x | {diff} | "
+                     + " | ".join(errs) + " |")
     lines += ["", "Times in s, peak RSS in MiB, measured in this run, each variant in a fresh process. Ratio to DA = "
               "DA's process wall time / the variant's (> 1: faster than DA). Map diff = max over outputs of "
               "max |coefficient - ett-cold's| / max |ett-cold's coefficient of that output|. nominal = finding the "
               "nominal event (DA: T0 by ett's find_event, as bench/expand.py); build = ett's variational system "
               "(formulated and compiled cold, read from the cache warm), DA's setup; integrate = the flow; invert = "
-              "the event's expansion and inversion."]
+              "the event's expansion and inversion. Error vs direct = max over 8 seeded initial states, uniform in "
+              "the fraction shown of the case's uncertainty box (x, y, z +-25 m, m +-0.1 kg), of |map - direct "
+              "integration to the event| (ettcli.simulate: heyoka, the full system) in position (m) and event time (s); "
+              "ett-warm's map is of another point and weights, not checked."]
     return "\n".join(lines)
 
 
@@ -368,18 +405,26 @@ def main() -> None:
             print(json.dumps(estimate(case, order)))
             return
         cache = os.path.join(tmp, "cache")
-        results, maps = [], {}
+        results, maps, ettmaps = [], {}, {}
         for v in args.variants.split(","):
             print(f"running {v} ...", file=sys.stderr, flush=True)
             out = os.path.join(tmp, f"{v}.h5")
+            if v == "ett-warm" and "ett-cold" not in maps:
+                results.append({"variant": v, "failed": "not run: ett-cold did not fill the cache", "process_wall": 0.0})
+                continue
             results.append(spawn(v, case, cache, out, args.tol))
-            maps[v] = read_ett(out).coefficients
+            if "failed" in results[-1]:
+                continue
+            ettmaps[v] = read_ett(out)
+            maps[v] = ettmaps[v].coefficients
             print(f"  {v}: {results[-1]['process_wall']:.1f} s", file=sys.stderr, flush=True)
+        print("direct integration of displaced initial states ...", file=sys.stderr, flush=True)
+        direct = direct_errors(case, {v: mp for v, mp in ettmaps.items() if v != "ett-warm"})
         if args.keep:
             import shutil
 
             os.makedirs(args.keep, exist_ok=True)
-            for f in [case] + [os.path.join(tmp, f"{v}.h5") for v in maps]:
+            for f in [case] + [os.path.join(tmp, f"{v}.h5") for v in maps]:  # noqa: B007
                 shutil.copy(f, args.keep)
     import daceypy
     import heyoka
@@ -393,14 +438,14 @@ def main() -> None:
               f"cases/comet_67p/landing.yaml at order {order} in (x, y, z, m), field {mascons} "
               f"({len(np.loadtxt(CASE.parent / mascons, delimiter=',', skiprows=1))} mascons); DA tolerance {args.tol:g} "
               f"(abs and rel; dace-tight: a tenth of it); DA right-hand sides (RK78, 13 per step): "
-              + ", ".join(f"{r['variant']} {r['rhs_evals']}" for r in results if r["variant"].startswith("dace"))
-              + f"; h at the DA nominal event {dace['g_nominal']:.1e} km before inversion. "
+              + ", ".join(f"{r['variant']} {r.get('rhs_evals', '-')}" for r in results if r["variant"].startswith("dace"))
+              + f"; h at the DA nominal event {dace.get('g_nominal', float('nan')):.1e} km before inversion. "
               "Issue 13 item 7's goal: ett-cold faster than DA (ratio > 1), ett-warm >= 5x.\n"
               f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, commit {_commit()}, "
               f"ett {ett_version}, heyoka {heyoka.__version__}, daceypy {getattr(daceypy, '__version__', '?')}, "
               f"python {platform.python_version()}, load average at the end {os.getloadavg()[0]:.2f} "
               f"({os.cpu_count()} cores, shared).")
-    text = table(results, maps, header)
+    text = table(results, maps, header, direct)
     print(text)
     results_path.parent.mkdir(parents=True, exist_ok=True)
     from ettcli.atomic import write_bytes_atomic

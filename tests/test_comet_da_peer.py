@@ -72,7 +72,7 @@ def test_order2_da_map_converges_to_etts(tmp_path):
     1e-14 agrees with ett's to 5e-10 of each output's largest coefficient (measured 9.0e-11),
     and at the bench's 1e-13 to 3e-8 (measured 1.0e-8; 1e-15 gives 1.8e-11): the difference is
     the DA integrator's error - its RK78 step control sees only the constant parts - not ett's.
-    ~1.5 min."""
+    ~50 s."""
     from ettcli import build_system, load_case
     from ettcli.engine.cache import IntegratorCache
     from ettcli.engine.expansion import expand
