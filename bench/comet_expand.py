@@ -20,7 +20,7 @@ find heyoka's in-process JIT cache warm; peak RSS is per process):
                 and new weights (x1.01, both networks): bench/expand.py's ``run_ett``.
 
 Printed and written to bench/results/comet_expand.md: build / integrate / invert times, peak
-RSS, process wall time, the ratio to DA's process wall time measured in this same run, and
+RSS, process wall and CPU times, their ratios to DA's measured in this same run, and
 each map's max coefficient difference from ett-cold's relative to the largest coefficient of
 that output (the worst output).
 
@@ -38,6 +38,7 @@ import json
 import math
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
@@ -285,20 +286,28 @@ def child(args) -> None:
 
 def spawn(variant: str, case: str, cache: str, out: str, tol: float = TOL) -> dict:
     cmd = [sys.executable, __file__, "--child", variant, "--case", case, "--cache", cache, "--out", out, "--tol", repr(tol)]
+    load = os.getloadavg()[0]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
     wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)  # the child's CPU time (all its threads)
     if p.returncode != 0:  # reported in the table (its last line) rather than losing the other variants
         print(f"{variant} failed:\n{p.stderr[-3000:]}", file=sys.stderr)
         last = (p.stderr.strip().splitlines() or [f"exit {p.returncode}"])[-1]
-        return {"variant": variant, "failed": last[-300:], "process_wall": wall}
+        return {"variant": variant, "failed": last[-300:], "process_wall": wall, "cpu": cpu, "load": load}
     line = next(ln for ln in p.stdout.splitlines() if ln.startswith("BENCH "))
     res = json.loads(line[6:])
-    res["process_wall"] = wall
+    res.update(process_wall=wall, cpu=cpu, load=load)
     return res
 
 
-def direct_errors(case_path: str, maps: dict, fracs=(0.1, 1.0), n: int = 8, seed: int = 7) -> dict:
+SLOPE_FRACS = (0.05, 0.1, 0.2, 0.4)  # the box fractions of the convergence slope (k+1 expected)
+SHOWN_FRACS = (0.1, 1.0)
+
+
+def direct_errors(case_path: str, maps: dict, fracs=SLOPE_FRACS + (1.0,), n: int = 8, seed: int = 7) -> dict:
     """The independent reference: ``n`` seeded initial states drawn uniformly in ``frac`` times
     the case's uncertainty box (x, y, z +-25 m, m +-0.1 kg), each integrated to the event by
     ``ettcli.simulate`` (heyoka, the full system); per map and fraction the max error of the
@@ -323,6 +332,10 @@ def direct_errors(case_path: str, maps: dict, fracs=(0.1, 1.0), n: int = 8, seed
     return out
 
 
+def _slope(errors) -> float:
+    return float(np.polyfit(np.log(SLOPE_FRACS), np.log(errors), 1)[0])
+
+
 def _commit() -> str:
     try:
         return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -337,13 +350,14 @@ def rel_diff(a: np.ndarray, ref: np.ndarray) -> float:
 
 
 def table(results: list[dict], maps: dict, header: str, direct: dict) -> str:
-    base = next(r for r in results if r["variant"] == "dace")["process_wall"]
+    dace = next(r for r in results if r["variant"] == "dace")
+    base, base_cpu = dace["process_wall"], dace["cpu"]
     ref = maps.get("ett-cold")
-    cols = ["nominal", "build", "integrate", "invert", "peak_mb", "process_wall"]
-    fracs = sorted({f for _, f in direct})
-    dcols = [f"pos / t error vs direct, {f:g} box" for f in fracs]
-    lines = [header, "", "| variant | " + " | ".join(cols) + " | ratio to DA | map diff vs ett-cold | " + " | ".join(dcols)
-             + " |", "|---" * (len(cols) + 3 + len(dcols)) + "|"]
+    cols = ["nominal", "build", "integrate", "invert", "peak_mb", "process_wall", "process_cpu", "load"]
+    fracs = SHOWN_FRACS
+    dcols = [f"pos / t error vs direct, {f:g} box" for f in fracs] + ["slope of pos error"]
+    lines = [header, "", "| variant | " + " | ".join(cols) + " | wall / DA's | cpu / DA's | map diff vs ett-cold | " + " | ".join(dcols)
+             + " |", "|---" * (len(cols) + 4 + len(dcols)) + "|"]
     for r in results:
         v = r["variant"]
         if "failed" in r:
@@ -353,22 +367,26 @@ def table(results: list[dict], maps: dict, header: str, direct: dict) -> str:
             vals = [r["nominal"], r["build"], r["integrate"], r["invert"]]
         else:  # ett's stages (expansion.py): event = the nominal event, expand_event + invert = the event map
             vals = [r.get("event"), r.get("build"), r.get("integrate"), r.get("expand_event", 0.0) + r.get("invert", 0.0)]
-        vals += [r["peak_mb"], r["process_wall"]]
+        vals += [r["peak_mb"], r["process_wall"], r["cpu"], r["load"]]
         cells = [f"{x:.2f}" if isinstance(x, (int, float)) else "-" for x in vals]
         diff = "- (another point)" if v == "ett-warm" else f"{rel_diff(maps[v], ref):.1e}" if ref is not None else "-"
         name = f"{v} (tol {r['tol']:g})" if v.startswith("dace") else v
         errs = [f"{direct[(v, f)][0]:.1e} m / {direct[(v, f)][1]:.1e} s" if (v, f) in direct else "-" for f in fracs]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {base / r['process_wall']:.2f}x | {diff} | "
+        errs.append(f"{_slope([direct[(v, f)][0] for f in SLOPE_FRACS]):.2f}" if (v, SLOPE_FRACS[0]) in direct else "-")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {r['process_wall'] / base:.2f} | {r['cpu'] / base_cpu:.2f} | {diff} | "
                      + " | ".join(errs) + " |")
-    lines += ["", "Times in s, peak RSS in MiB, measured in this run, each variant in a fresh process. Ratio to DA = "
-              "DA's process wall time / the variant's (> 1: faster than DA). Map diff = max over outputs of "
+    lines += ["", "Times in s, peak RSS in MiB, measured in this run, each variant in a fresh process; process_cpu = "
+              "its user + system CPU time (all threads), load = the 1-minute load average when it started (the "
+              "machine is shared: wall times grow with the load, CPU times much less). wall (cpu) / "
+              "DA's = the variant's process wall (CPU) time over DA's at tolerance 1e-13 (< 1: faster than DA). Map diff = max over outputs of "
               "max |coefficient - ett-cold's| / max |ett-cold's coefficient of that output|. nominal = finding the "
               "nominal event (DA: T0 by ett's find_event, as bench/expand.py); build = ett's variational system "
               "(formulated and compiled cold, read from the cache warm), DA's setup; integrate = the flow; invert = "
               "the event's expansion and inversion. Error vs direct = max over 8 seeded initial states, uniform in "
               "the fraction shown of the case's uncertainty box (x, y, z +-25 m, m +-0.1 kg), of |map - direct "
               "integration to the event| (ettcli.simulate: heyoka, the full system) in position (m) and event time (s); "
-              "ett-warm's map is of another point and weights, not checked."]
+              f"slope = least-squares slope of log(position error) against log(fraction) over {SLOPE_FRACS} "
+              "(an order-k map's truncation error: k+1); ett-warm's map is of another point and weights, not checked."]
     return "\n".join(lines)
 
 
@@ -440,7 +458,7 @@ def main() -> None:
               f"(abs and rel; dace-tight: a tenth of it); DA right-hand sides (RK78, 13 per step): "
               + ", ".join(f"{r['variant']} {r.get('rhs_evals', '-')}" for r in results if r["variant"].startswith("dace"))
               + f"; h at the DA nominal event {dace.get('g_nominal', float('nan')):.1e} km before inversion. "
-              "Issue 13 item 7's goal: ett-cold faster than DA (ratio > 1), ett-warm >= 5x.\n"
+              "Issue 13 item 7's goal: ett-cold faster than DA (wall / DA's < 1), ett-warm >= 5x faster (<= 0.2).\n"
               f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, commit {_commit()}, "
               f"ett {ett_version}, heyoka {heyoka.__version__}, daceypy {getattr(daceypy, '__version__', '?')}, "
               f"python {platform.python_version()}, load average at the end {os.getloadavg()[0]:.2f} "
