@@ -68,7 +68,10 @@ def event_taylor(system: System, expression, expanded: list[str], order: int, ca
                 exprs.append(e)
                 targets.append(b.index(a))
                 inv.append(1.0 / b.factorials[b.index(a)])
-        cf = hy.cfunc(exprs, vars=list(system.state_vars) + [tv])
+        # compact mode: the derivatives of a network in the event are large expressions, evaluated
+        # once per expansion; compiled without it they took 166 s at order 4 (the comet's altitude
+        # network, 35 derivatives), in compact mode 10 s (order 6, 84 derivatives: 40 s)
+        cf = hy.cfunc(exprs, vars=list(system.state_vars) + [tv], compact_mode=True)
         return EventTaylor(args=args, cfunc=cf, targets=np.array(targets), inv_fact=np.array(inv), order=order)
 
     obj, _ = cache.get(key, build)
