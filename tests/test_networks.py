@@ -117,3 +117,36 @@ def test_siren_init_bounds():
     assert np.abs(layers[0][0]).max() <= 1 / 3  # U(-1/n, 1/n), n = 3 inputs
     assert np.abs(layers[1][0]).max() <= np.sqrt(6 / 64) / 30
     assert np.abs(layers[1][0]).max() > 0.9 * np.sqrt(6 / 64) / 30  # drawn over the whole range
+
+
+@pytest.mark.parametrize("hi,warned", [(1.0, True), (2.0, False)])
+def test_expand_warns_when_the_nominal_trajectory_leaves_a_networks_input_bounds(tmp_path, hi, warned):
+    """x' = 1 + 1e-3 u(x) from x = 0.5 to the event x = 1.2 (t ~ 0.7): with input_bounds [0, 1]
+    the network is evaluated up to x = 1.2, 20% of its range beyond its bounds, and ``ett
+    expand`` says so on stderr (a warning: the map is still written, and is the same); with
+    [0, 2] it stays inside and nothing is said."""
+    import yaml
+
+    from cli_harness import run
+
+    sp = NetworkSpec.model_validate(dict(inputs=["x"], hidden=[4], outputs=1, activation="tanh",
+                                         input_bounds=[[0.0, hi]]))
+    save_weights(tmp_path / "u.h5", siren_init(sp, np.random.default_rng(2)))
+    case = {"name": "excursion", "state": ["x"], "parameters": {},
+            "networks": {"u": {"inputs": ["x"], "hidden": [4], "outputs": 1, "activation": "tanh",
+                               "input_bounds": [[0.0, hi]], "weights": "u.h5"}},
+            "dynamics": {"x": "1 + 1e-3*u[0]"}, "initial_state": {"x": 0.5},
+            "event": {"expression": "x - 1.2", "direction": "increasing", "t_max": 5.0},
+            "expansion": {"variables": ["x"], "order": 2}}
+    (tmp_path / "case.yaml").write_text(yaml.safe_dump(case))
+    r = run("expand", tmp_path / "case.yaml", "-o", tmp_path / "m.h5", "-q")
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "m.h5").exists()
+    said = "outside its input_bounds" in r.stderr
+    assert said == warned, r.stderr
+    if warned:
+        import re
+
+        m = re.search(r"network 'u': input 'x' reaches 1\.2 at t = ([0-9.]+) on the nominal trajectory, outside its "
+                      r"input_bounds \[0, 1\] by 20% of the range", r.stderr)
+        assert m and abs(float(m.group(1)) - 0.7) < 2e-3, r.stderr  # the event: x = 1.2 at t = 0.7 / (1 + 1e-3 u)

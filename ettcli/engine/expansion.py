@@ -36,7 +36,7 @@ from ..version import __version__
 from .cache import IntegratorCache
 from .ettmap import EttMap
 from .event_function import event_taylor, substitution_rows
-from .integrators import VarIntegrator, find_event, reset, variational_integrator
+from .integrators import VarIntegrator, find_event, network_input_excursions, reset, variational_integrator
 from .jets import DirectionalFlow, directional_integrator
 
 __all__ = ["expand", "expand_problem", "GRAZING_COSINE", "DOUBLE_ROOT"]
@@ -339,7 +339,10 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
 
     if problem.is_event:
         with stage("event", "finding the nominal event"):
-            t_event, _ = find_event(system, problem, cache)
+            record: list = []
+            t_event, _ = find_event(system, problem, cache, record=record if system.network_inputs else None)
+        for text in network_input_excursions(system, problem, record):
+            log.warning("%s", text)
     else:
         t_event = float(problem.t_final)
     with stage("build", f"building the order-{k} variational system in {m} variables ({method})"):

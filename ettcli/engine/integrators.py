@@ -22,7 +22,8 @@ from ..errors import EventAtStart, EventNotReached, NonFiniteValues
 from ..model.system import System
 from .cache import IntegratorCache
 
-__all__ = ["VarIntegrator", "variational_integrator", "event_integrator", "find_event", "reset", "integrator_kwargs"]
+__all__ = ["VarIntegrator", "variational_integrator", "event_integrator", "find_event", "reset", "integrator_kwargs",
+           "network_input_excursions"]
 
 DIRECTIONS = {"increasing": "positive", "decreasing": "negative", "any": "any"}
 
@@ -116,14 +117,24 @@ def event_integrator(system: System, event, cache: IntegratorCache):
     return cache.get(key, build)
 
 
-def find_event(system: System, problem, cache: IntegratorCache) -> tuple[float, np.ndarray]:
-    """Integrate the problem's nominal trajectory to its event; return ``(t_event, state)``."""
+def find_event(system: System, problem, cache: IntegratorCache, record: list | None = None) -> tuple[float, np.ndarray]:
+    """Integrate the problem's nominal trajectory to its event; return ``(t_event, state)``.
+    ``record``: a list that receives ``(t, state)`` at t0 and at the end of every step."""
     import heyoka as hy
 
     ev = problem.event
     ta, _ = event_integrator(system, ev, cache)
     reset(ta, problem.t0, problem.x0, problem.pars)
-    outcome = ta.propagate_until(ev.t_max)[0]
+    kw = {}
+    if record is not None:
+        record.append((float(ta.time), ta.state.copy()))
+
+        def keep(t) -> bool:
+            record.append((float(t.time), t.state.copy()))
+            return True
+
+        kw["callback"] = keep
+    outcome = ta.propagate_until(ev.t_max, **kw)[0]
     if outcome == hy.taylor_outcome.err_nf_state or not np.all(np.isfinite(ta.state)):
         raise NonFiniteValues(f"{problem.where_dynamics} the nominal trajectory became non-finite at "
                               f"t = {ta.time:.17g} before the event; check the dynamics and initial_state")
@@ -135,6 +146,8 @@ def find_event(system: System, problem, cache: IntegratorCache) -> tuple[float, 
             f"{ev.t_max} (value at t_max: {final:.6g}; a trajectory that only touches the manifold is not a "
             "crossing); increase event.t_max, or check direction and initial_state")
     t_event = float(ta.time)
+    if record is not None and record[-1][0] != t_event:
+        record.append((t_event, ta.state.copy()))
     if abs(t_event - problem.t0) <= AT_T0 * max(1.0, abs(problem.t0)):
         cf = hy.cfunc([ev.expression], system.state_vars)
         g0 = float(cf(problem.x0, pars=problem.pars[: cf.nparams], time=problem.t0)[0])
@@ -144,3 +157,35 @@ def find_event(system: System, problem, cache: IntegratorCache) -> tuple[float, 
             "is not a smooth function of the inputs (deviations to one side have crossed before t0); move "
             "initial_state off the manifold or shift the event")
     return t_event, ta.state.copy()
+
+
+def network_input_excursions(system: System, problem, record: list) -> list[str]:
+    """For each network of ``system.network_inputs``, the worst excursion of its inputs beyond
+    their ``input_bounds`` along the recorded nominal trajectory ``[(t, state), ...]``, as a
+    sentence (empty: every input stayed within its bounds, to 1e-9 of the range)."""
+    import heyoka as hy
+
+    if not system.network_inputs or not record:
+        return []
+    times = np.array([t for t, _ in record])
+    states = np.array([x for _, x in record]).T  # (n_states, n_points)
+    out = []
+    for net in system.network_inputs:
+        cf = hy.cfunc(net.expressions, system.state_vars, compact_mode=True)
+        kw = {"pars": np.repeat(np.asarray(problem.pars)[: cf.nparams, None], len(times), 1)} if cf.nparams else {}
+        vals = cf(np.ascontiguousarray(states), time=times, **kw) if cf.is_time_dependent else \
+            cf(np.ascontiguousarray(states), **kw)
+        worst = None
+        for i, (lo, hi) in enumerate(net.bounds):
+            v = vals[i]
+            excess = np.maximum(lo - v, v - hi) / (hi - lo)  # > 0 outside, in units of the range
+            j = int(np.argmax(excess))
+            if excess[j] > 1e-9 and (worst is None or excess[j] > worst[0]):
+                worst = (float(excess[j]), i, float(v[j]), float(times[j]), lo, hi)
+        if worst is not None:
+            ex, i, v, t, lo, hi = worst
+            out.append(f"network {net.name!r}: input {net.labels[i]!r} reaches {v:.6g} at t = {t:.6g} on the nominal "
+                       f"trajectory, outside its input_bounds [{lo:g}, {hi:g}] by {100 * ex:.3g}% of the range: the "
+                       "network is evaluated beyond the range it was normalised over (its training data's, by "
+                       "convention), where its outputs are an extrapolation")
+    return out

@@ -11,7 +11,7 @@ from ..model.expressions import parse
 from ..model.networks import _check_layers, file_sha256, heyoka_parameters, load_weights, network_expression
 from ..model.options import IntegratorOptions
 from ..model.problem import Boundary, Event, Problem, Segmented, SwitchEvent
-from ..model.system import Control, System, depends_on_time
+from ..model.system import Control, NetworkInputs, System, depends_on_time
 
 if TYPE_CHECKING:
     from .case import LoadedCase
@@ -27,6 +27,7 @@ class _Resolver:
         self.values = {**state_vars, **{n: hy.par[i] for n, i in par_index.items()}, "t": hy.time}
         self.net_offsets = net_offsets
         self.net_outputs: dict[str, list] = {}
+        self.net_inputs: dict[str, list] = {}  # the input expressions of every network used
         self.in_progress: list[str] = []
         c = case.model
         self.known = sorted(list(state_vars) + list(par_index) + list(c.definitions) + ["t", "pi"]) + \
@@ -91,6 +92,7 @@ class _Resolver:
             ins = [self.expression(parse(e, self.case.at(f"networks.{name}.inputs[{i}]")))
                    for i, e in enumerate(spec.inputs)]
             self.net_outputs[name] = network_expression(spec, ins, self.net_offsets[name])
+            self.net_inputs[name] = ins
             self.in_progress.pop()
         return self.net_outputs[name][index]
 
@@ -185,11 +187,15 @@ def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights:
         if not (hy.get_variables(event) or depends_on_time(event)):
             raise InputError(case.at("event.expression"), f"{c.event.expression!r} depends on no state and not on "
                                                           "t; an event must change along the trajectory")
+    net_inputs = [NetworkInputs(n, list(c.networks[n].inputs), res.net_inputs[n],
+                                [tuple(map(float, b)) for b in c.networks[n].input_bounds])
+                  for n in c.networks if n in res.net_inputs and c.networks[n].input_bounds is not None]
     system = System(state_names=list(c.state), state_vars=svars, rhs=rhs, par_names=par_names,
                     par_values=np.array(par_values, dtype=np.float64), event=event, weights_sha256=wsha,
                     data_sha256=dict(res.data_sha256), controls=controls, conditions=conditions, hamiltonian=hamiltonian, resolver=res,
                     x0=np.array([c.initial_state[s] for s in c.state], dtype=np.float64), t0=float(c.t0),
-                    options=IntegratorOptions.from_settings(case.settings.integrator), case=case)
+                    options=IntegratorOptions.from_settings(case.settings.integrator), case=case,
+                    network_inputs=net_inputs)
     system.problem = case_problem(case, system)
     return system
 

@@ -20,7 +20,7 @@ from .problem import Problem
 if TYPE_CHECKING:
     from ..io.case import LoadedCase
 
-__all__ = ["System"]
+__all__ = ["NetworkInputs", "System"]
 
 
 @dataclass
@@ -32,6 +32,17 @@ class Control:
     switching: object  # heyoka expression S
     when_positive: object  # heyoka expressions of the values (parameters only)
     when_negative: object
+
+
+@dataclass
+class NetworkInputs:
+    """A network's inputs as heyoka expressions, with the ``[min, max]`` each was normalised over
+    (``input_bounds``: by convention its training data's range)."""
+
+    name: str
+    labels: list[str]  # the inputs as written (e.g. the case's expressions)
+    expressions: list
+    bounds: list[tuple[float, float]]
 
 
 @dataclass
@@ -78,6 +89,9 @@ class System:
     options: IntegratorOptions = field(default_factory=IntegratorOptions)
     problem: Problem | None = None
     case: "LoadedCase | None" = None
+    #: the networks (with input_bounds) the right-hand side or the event uses: their inputs are
+    #: checked against the bounds along the nominal trajectory (a warning, not an error)
+    network_inputs: list[NetworkInputs] = field(default_factory=list)
 
     @property
     def n_states(self) -> int:
