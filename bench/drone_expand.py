@@ -420,6 +420,27 @@ def table(results: list, maps: dict, errors: dict, outputs: list, order: int, no
     return "\n".join(lines) + "\n"
 
 
+def provenance(case_path: str, results: list) -> str:
+    """Versions, file hashes, date and the children's raw results (JSON), for the results file."""
+    import hashlib
+    from importlib.metadata import version
+
+    def sha(p):
+        return hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16]
+
+    from ettcli import load_case
+
+    case = load_case(case_path)
+    spec = case.model.networks["N"]
+    vers = ", ".join(f"{n} {version(n)}" for n in ("ettcli", "heyoka", "daceypy", "numpy"))
+    lines = ["", f"Provenance: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; Python "
+             f"{platform.python_version()}, {vers}; {Path(case_path).name} sha256 {sha(case_path)}..., "
+             f"{spec.weights} sha256 {sha(case.resolve(spec.weights))}...; accuracy starts seed 11.", "",
+             "Raw results of the children (JSON, times in s):", "", "```"]
+    lines += [json.dumps(r, sort_keys=True) for r in results]
+    return "\n".join(lines + ["```", ""])
+
+
 def _write(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
@@ -515,7 +536,7 @@ def main() -> None:
                  f"{time.perf_counter() - t_start:.0f} s. Peak RSS goal < 4096 MiB. DA tolerance {DA_TOL:g} "
                  "(absolute and relative), RK78.")
     text = "# bench/drone_expand.py" + (" --smoke" if args.smoke else "") + "\n\n" + \
-        table(results, maps, errors, outputs, order, "\n\n".join(notes))
+        table(results, maps, errors, outputs, order, "\n\n".join(notes)) + provenance(args.case, results)
     print(text)
     _write(Path(args.output) if args.output else RESULTS / ("drone_expand_smoke.md" if args.smoke else "drone_expand.md"),
            text)
