@@ -178,6 +178,30 @@ def test_generated_file_is_the_same_for_any_thread_count_and_wave(toy, tmp_path)
                                    * len(first), rtol=0, atol=0)
 
 
+def test_generate_reports_every_kept_arc_to_its_progress_bar(toy, tmp_path):
+    """The progress bar's advances add up to the arcs written, one wave at a time (waves of one
+    chunk of 2 arcs: 5 advances for 9 arcs), under the label "BGOE arcs" and its total."""
+    import contextlib
+
+    from ettcli.montecarlo.executor import LocalExecutor
+
+    calls = []
+
+    class Reporter:
+        @contextlib.contextmanager
+        def bar(self, text, total):
+            calls.append(("bar", text, total))
+            yield lambda n=1, info=None: calls.append(("advance", n))
+
+    case, spec, _ = toy
+    spec = spec.model_copy(update={"arcs": 9})
+    with LocalExecutor(threads=1) as one:
+        r = generate(case, spec, tmp_path / "p.h5", chunk_arcs=2, executor=one, wave_chunks=1, progress=Reporter())
+    assert calls[0] == ("bar", "BGOE arcs", 9)
+    steps = [c[1] for c in calls[1:]]
+    assert sum(steps) == r["arcs"] == 9 and steps == [2, 2, 2, 2, 1], steps
+
+
 def _train_case(tmp_path, generator_edit=None):
     """The toy problem as a cloning case whose training data come from the BGOE generator."""
     import yaml
