@@ -58,6 +58,8 @@ CASE = ROOT / "cases" / "drone_racing" / "gate.yaml"
 RESULTS = ROOT / "bench" / "results"
 sys.path.insert(0, str(ROOT / "bench"))
 
+from expand import weighted_matvec  # noqa: E402  (the DA peers' one network matvec)
+
 #: DA integrator tolerance, absolute and relative (bench/expand.py's)
 DA_TOL = 1e-13
 #: DA against ett at order 2, relative to each output's largest coefficient: DA's RK78 at 1e-13
@@ -110,9 +112,9 @@ class BebopPeer:
             W, b = self.last
             return W @ z + b
         for W, b in self.hidden:
-            z = array([u.sin() for u in _weighted_matvec(W, z, b)])
+            z = array([u.sin() for u in weighted_matvec(W, z, b)])
         W, b = self.last
-        return _weighted_matvec(W, z, b)
+        return weighted_matvec(W, z, b)
 
     def rhs(self, s) -> list:
         """ds/dt at the state ``s`` (16 numbers in STATE's order), as a list of 16."""
@@ -163,20 +165,6 @@ class BebopPeer:
                 (My - (Ix - Iz) * p * r) / Iy,
                 (Mz - (Iy - Ix) * p * q) / Iz,
                 dw1, dw2, dw3, dw4]
-
-
-def _weighted_matvec(W: np.ndarray, z, b: np.ndarray) -> list:
-    """[sum_j W[i, j] z[j] + b[i] for each row i] by DACE's daceWeightedSum (c = a*x + b*y)."""
-    from daceypy import DA, core
-
-    out = []
-    for i in range(W.shape[0]):
-        acc, tmp = DA(float(b[i])), DA()
-        for wij, zj in zip(W[i].tolist(), z):
-            core.WeightedSum(acc, 1.0, zj, wij, tmp)
-            acc, tmp = tmp, acc
-        out.append(acc)
-    return out
 
 
 def load_peer(case_path, order: int | None = None, matvec: str = "weighted"):

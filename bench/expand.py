@@ -97,6 +97,22 @@ def run_ett(case_path: str, cache_dir: str, variant: str, out: str, variables=No
 
 
 # --------------------------------------------------------------------------- the DA peer
+def weighted_matvec(W: np.ndarray, z, b: np.ndarray) -> list:
+    """[sum_j W[i, j] z[j] + b[i] for each row i] by DACE's daceWeightedSum (c = a*x + b*y): 2.2x
+    faster than a numpy matmul of daceypy objects on the drone case (bench/drone_expand.py's dace
+    against dace-matmul), so the DA peers' network layers use it: the baseline is the faster program."""
+    from daceypy import DA, core
+
+    out = []
+    for i in range(W.shape[0]):
+        acc, tmp = DA(float(b[i])), DA()
+        for wij, zj in zip(W[i].tolist(), z):
+            core.WeightedSum(acc, 1.0, zj, wij, tmp)
+            acc, tmp = tmp, acc
+        out.append(acc)
+    return out
+
+
 def run_dace(case_path: str, out: str, tol: float = 1e-13, variables=None, order=None) -> dict:
     """Differential algebra on the same case (hand-written for siren_lander3d's dynamics).
 
@@ -139,27 +155,12 @@ def run_dace(case_path: str, out: str, tol: float = 1e-13, variables=None, order
     DA.setEps(1e-40)
     p = {n: (DA(names.index(n) + 1) + v if n in names else v) for n, v in c.parameters.items()}
 
-    from daceypy import core
-
-    def matvec(W, z, b):
-        """[sum_j W[i, j] z[j] + b[i]] by DACE's weighted sum (c = a*x + b*y): 2.2x faster than a
-        numpy matmul of daceypy objects on the drone case (bench/drone_expand.py's dace vs
-        dace-matmul), so the baseline is the faster DA program."""
-        out = []
-        for i in range(W.shape[0]):
-            acc, tmp = DA(float(b[i])), DA()
-            for wij, zj in zip(W[i].tolist(), z):
-                core.WeightedSum(acc, 1.0, zj, wij, tmp)
-                acc, tmp = tmp, acc
-            out.append(acc)
-        return out
-
     def net(state):
         z = [state[i] * a_in[i] + c_in[i] for i in range(len(state))]
         for W, b in layers[:-1]:
-            z = [v.sin() for v in matvec(w0 * W, z, b)]
+            z = [v.sin() for v in weighted_matvec(w0 * W, z, b)]
         W, b = layers[-1]
-        return array(matvec(W, z, b))
+        return array(weighted_matvec(W, z, b))
 
     class Loop(daceypy.integrator_optimized):
         def __init__(self):

@@ -341,7 +341,7 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         with stage("event", "finding the nominal event"):
             record: list = []
             t_event, _ = find_event(system, problem, cache, record=record if system.network_inputs else None)
-        for text in network_input_excursions(system, problem, record):
+        for text in network_input_excursions(system, problem, record, cache):
             log.warning("%s", text)
     else:
         t_event = float(problem.t_final)

@@ -159,10 +159,12 @@ def find_event(system: System, problem, cache: IntegratorCache, record: list | N
     return t_event, ta.state.copy()
 
 
-def network_input_excursions(system: System, problem, record: list) -> list[str]:
+def network_input_excursions(system: System, problem, record: list, cache: IntegratorCache) -> list[str]:
     """For each network of ``system.network_inputs``, the worst excursion of its inputs beyond
     their ``input_bounds`` along the recorded nominal trajectory ``[(t, state), ...]``, as a
-    sentence (empty: every input stayed within its bounds, to 1e-9 of the range)."""
+    sentence (empty: every input stayed within its bounds, to 1e-9 of the range). The inputs'
+    compiled function is cached by structure, like the integrators: a warm expansion does not
+    compile it again."""
     import heyoka as hy
 
     if not system.network_inputs or not record:
@@ -171,7 +173,8 @@ def network_input_excursions(system: System, problem, record: list) -> list[str]
     states = np.array([x for _, x in record]).T  # (n_states, n_points)
     out = []
     for net in system.network_inputs:
-        cf = hy.cfunc(net.expressions, system.state_vars, compact_mode=True)
+        key = system.structure_key("network-inputs", net.name, [str(e) for e in net.expressions])
+        cf, _ = cache.get(key, lambda: hy.cfunc(net.expressions, system.state_vars, compact_mode=True))
         kw = {"pars": np.repeat(np.asarray(problem.pars)[: cf.nparams, None], len(times), 1)} if cf.nparams else {}
         vals = cf(np.ascontiguousarray(states), time=times, **kw) if cf.is_time_dependent else \
             cf(np.ascontiguousarray(states), **kw)

@@ -321,68 +321,63 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
     out = Path(out)
     prob = build_problem(case, spec)
     job = _ArcChunks(prob, batch_integrator(prob), chunk_arcs)
-    owned = executor is None
-    executor = LocalExecutor() if owned else executor
+    executor = executor or LocalExecutor()
     wave = wave_chunks or 4 * getattr(executor, "threads", 2)
     n = prob.n
     n_dir = len(spec.direction)
     total, done, rejected, next_chunk, t0 = 0, 0, 0, 0, time.perf_counter()
-    try:
-        with atomic_path(out, force) as tmp, h5py.File(tmp, "w") as f:
-            ds = {
-                "inputs": f.create_dataset("inputs", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
-                "outputs": f.create_dataset("outputs", (0, 1 + n_dir), maxshape=(None, 1 + n_dir),
-                                            chunks=(4096, 1 + n_dir), dtype="f8"),
-                "costates": f.create_dataset("costates", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
-                "arc": f.create_dataset("arc", (0,), maxshape=(None,), chunks=(4096,), dtype="i8"),
-                "t": f.create_dataset("t", (0,), maxshape=(None,), chunks=(4096,), dtype="f8"),
-            }
-            with bar(progress, "BGOE arcs", spec.arcs) as advance:
-                while done < spec.arcs:
-                    need = -(-(spec.arcs - done) // chunk_arcs)  # chunks, if no draw is rejected
-                    items = list(range(next_chunk, next_chunk + min(need, wave)))
-                    next_chunk += len(items)
-                    parts, before = [], done
-                    for ok, arcs in executor.map(job, items):
-                        it = iter(arcs)
-                        for good in ok:
-                            if done == spec.arcs:
-                                break
-                            if good:
-                                parts.append(next(it))
-                                done += 1
-                            else:
-                                rejected += 1
-                    if rejected > 100 * spec.arcs:
-                        raise InputError(case.at("training.data.generator.scale_max"),
-                                         f"{rejected} final conditions without a root of H(tf) = 0; widen "
-                                         "scale_max or change costate_std")
-                    if not parts:
-                        continue
-                    cols = [np.concatenate([p[j] for p in parts]) for j in range(4)]
-                    arc_ids = np.concatenate([np.full(len(p[3]), before + a) for a, p in enumerate(parts)])
-                    m = len(arc_ids)
-                    for name, arr in zip(("inputs", "outputs", "costates", "t"), cols):
-                        ds[name].resize(total + m, axis=0)
-                        ds[name][total:] = arr
-                    ds["arc"].resize(total + m, axis=0)
-                    ds["arc"][total:] = arc_ids
-                    total += m
-                    advance(done - before)
-            seconds = time.perf_counter() - t0
-            f.attrs["generator"] = "bgoe"
-            f.attrs["case_name"] = case.name
-            f.attrs["case_sha256"] = case.sha256
-            f.attrs["spec"] = spec_json(spec)
-            f.attrs["seed"] = spec.seed
-            f.attrs["chunk_arcs"] = chunk_arcs
-            f.attrs["homotopy"] = "log-barrier: q (u - eps log(u (1 - u)))"
-            f.attrs["input_names"] = json.dumps(prob.state_names)
-            f.attrs["output_names"] = json.dumps([spec.throttle, *spec.direction])
-            f.attrs["rejected_final_conditions"] = rejected
-    finally:
-        if owned:
-            executor.close()
+    with atomic_path(out, force) as tmp, h5py.File(tmp, "w") as f:
+        ds = {
+            "inputs": f.create_dataset("inputs", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
+            "outputs": f.create_dataset("outputs", (0, 1 + n_dir), maxshape=(None, 1 + n_dir),
+                                        chunks=(4096, 1 + n_dir), dtype="f8"),
+            "costates": f.create_dataset("costates", (0, n), maxshape=(None, n), chunks=(4096, n), dtype="f8"),
+            "arc": f.create_dataset("arc", (0,), maxshape=(None,), chunks=(4096,), dtype="i8"),
+            "t": f.create_dataset("t", (0,), maxshape=(None,), chunks=(4096,), dtype="f8"),
+        }
+        with bar(progress, "BGOE arcs", spec.arcs) as advance:
+            while done < spec.arcs:
+                need = -(-(spec.arcs - done) // chunk_arcs)  # chunks, if no draw is rejected
+                items = list(range(next_chunk, next_chunk + min(need, wave)))
+                next_chunk += len(items)
+                parts, before = [], done
+                for ok, arcs in executor.map(job, items):
+                    it = iter(arcs)
+                    for good in ok:
+                        if done == spec.arcs:
+                            break
+                        if good:
+                            parts.append(next(it))
+                            done += 1
+                        else:
+                            rejected += 1
+                if rejected > 100 * spec.arcs:
+                    raise InputError(case.at("training.data.generator.scale_max"),
+                                     f"{rejected} final conditions without a root of H(tf) = 0; widen "
+                                     "scale_max or change costate_std")
+                if not parts:
+                    continue
+                cols = [np.concatenate([p[j] for p in parts]) for j in range(4)]
+                arc_ids = np.concatenate([np.full(len(p[3]), before + a) for a, p in enumerate(parts)])
+                m = len(arc_ids)
+                for name, arr in zip(("inputs", "outputs", "costates", "t"), cols):
+                    ds[name].resize(total + m, axis=0)
+                    ds[name][total:] = arr
+                ds["arc"].resize(total + m, axis=0)
+                ds["arc"][total:] = arc_ids
+                total += m
+                advance(done - before)
+        seconds = time.perf_counter() - t0
+        f.attrs["generator"] = "bgoe"
+        f.attrs["case_name"] = case.name
+        f.attrs["case_sha256"] = case.sha256
+        f.attrs["spec"] = spec_json(spec)
+        f.attrs["seed"] = spec.seed
+        f.attrs["chunk_arcs"] = chunk_arcs
+        f.attrs["homotopy"] = "log-barrier: q (u - eps log(u (1 - u)))"
+        f.attrs["input_names"] = json.dumps(prob.state_names)
+        f.attrs["output_names"] = json.dumps([spec.throttle, *spec.direction])
+        f.attrs["rejected_final_conditions"] = rejected
     return {"pairs": total, "arcs": done, "rejected": rejected, "seconds": seconds,
             "pairs_per_second": total / seconds if seconds > 0 else float("nan"),
             "executor": executor.description}

@@ -482,14 +482,9 @@ def solve_many(case, spec: CollocationSpec, x0s: np.ndarray, progress=None, exec
     order = continuation_order(x0s, HermiteSimpson.state_scales(case, spec))
     job = _ChainPieces(case, spec, x0s, order)
     items = [(s, min(s + CHAIN_PIECE, len(order))) for s in range(0, len(order), CHAIN_PIECE)]
-    owned = executor is None
-    executor = LocalExecutor(threads=1) if owned else executor
+    executor = executor or LocalExecutor(threads=1)
     t0 = _time.perf_counter()
-    try:
-        results = executor.map(job, items, progress, f"solving {len(order)} optimal-control problems")
-    finally:
-        if owned:
-            executor.close()
+    results = executor.map(job, items, progress, f"solving {len(order)} optimal-control problems")
     kept = [s for r in results for s in r[0]]
     failed = [s for r in results for s in r[1]]
     return GenerateResult(kept, failed, _time.perf_counter() - t0)

@@ -175,8 +175,7 @@ def _check_trained_with(spec: NetworkSpec, recorded: dict, where: str, path: Pat
         else:
             same = str(value) == expected[key]
         if not same:
-            shown = {"input_bounds": "input_bounds", "activation": "activation", "omega0": "omega0"}[key]
-            raise InputError(f"{where.rsplit('.', 1)[0]}.{shown}" if where.endswith(".weights") else where,
+            raise InputError(f"{where.rsplit('.', 1)[0]}.{key}" if where.endswith(".weights") else where,
                              f"{path} was trained with {key} {value}, the case has {expected[key]}; use the "
                              f"training case's {key} (the weights are another function under any other)")
 
