@@ -47,8 +47,9 @@ def histograms(outputs, mc, ett, path: Path, force: bool, title: str) -> str:
         if not np.isfinite(lo) or hi <= lo:
             lo, hi = lo - 0.5, lo + 0.5
         bins = np.linspace(lo, hi, 60)
-        ax.hist(a, bins=bins, histtype="stepfilled", alpha=0.35, label="Monte Carlo", color="tab:blue")
-        ax.hist(b, bins=bins, histtype="step", lw=1.5, label="ETT", color="tab:red")
+        # densities: the map's draw is independent of the Monte Carlo's and larger
+        ax.hist(a, bins=bins, density=True, histtype="stepfilled", alpha=0.35, label="Monte Carlo", color="tab:blue")
+        ax.hist(b, bins=bins, density=True, histtype="step", lw=1.5, label="ETT", color="tab:red")
         ax.set_title(o)
         ax.ticklabel_format(useOffset=True, style="sci", scilimits=(-3, 4))
     for j in range(n, rows * cols):

@@ -184,3 +184,32 @@ def test_validate_standard_errors_match_the_spread_of_independent_runs(write_cas
         se = np.array([r[reported] for r in res])
         ratio = np.sqrt(np.mean(se**2, axis=0)) / values.std(axis=0, ddof=1)
         assert np.all((ratio > 0.75) & (ratio < 1.33)), (reported, ratio)
+
+
+def test_validate_compares_the_map_on_draws_independent_of_the_monte_carlos(write_case, tmp_path):
+    """``ett validate``'s map figures come from the map's own draw, not the Monte Carlo's: on a
+    linear system at a fixed time the order-1 map is exact, so on shared draws the two
+    probabilities would be equal for every seed (a comparison that cannot fail). Over 60 seeds
+    of 200 samples, P[x < nominal.x] (exactly 1/2 by symmetry) differs between them with the
+    spread of two independent estimates, sqrt(p (1 - p) (1/n + 1/N)) (60 replicates know that
+    spread to ~9%; the band [0.7, 1.4] is about +-4 of those), and the Monte Carlo's Wilson
+    interval holds the map's figure about 95% of the time (binomial(60, 0.95): >= 51 is 0.99)."""
+    case = write_case(harmonic(event={"time": 2.0}, expansion={"variables": ["x", "v"], "order": 1},
+                               uncertainty={"x": {"distribution": "normal", "std": 0.05},
+                                            "v": {"distribution": "uniform", "half_width": 0.1}}))
+    assert run("expand", case, "-o", tmp_path / "lin.h5", "-q").exit_code == 0
+    diffs, covered, sd = [], 0, None
+    for seed in range(60):
+        r = run("validate", case, tmp_path / "lin.h5", "-n", 200, "--seed", seed, "-q", "--json",
+                "--prob", "x < nominal.x")
+        assert r.exit_code == 0, r.output
+        out = json.loads(r.stdout)
+        assert max(out["max_abs_error"]) < 1e-12  # the map is exact: pointwise, map = full system
+        p = out["probabilities"][0]
+        diffs.append(p["mc"]["p"] - p["ett"]["p"])
+        covered += p["mc"]["ci95"][0] <= p["ett"]["p"] <= p["mc"]["ci95"][1]
+        sd = np.sqrt(0.25 * (1 / p["samples"] + 1 / p["ett_samples"]))
+        assert abs(p["ett"]["p"] - 0.5) < 4 * np.sqrt(0.25 / p["ett_samples"])
+    ratio = np.std(diffs, ddof=1) / sd
+    assert 0.7 < ratio < 1.4, (ratio, diffs)
+    assert covered >= 51, covered

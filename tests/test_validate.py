@@ -102,11 +102,18 @@ def test_validate_probabilities_quantiles_and_plots(files, tmp_path):
     for key in ("samples", "triggered", "outputs", "max_abs_error", "rms_error", "mc", "ett", "probabilities",
                 "quantiles", "plots"):
         assert key in out
+    # the map's figures come from its own draw, independent of the Monte Carlo's (a comparison on
+    # the same draws shares their sampling error); the two agree within their combined standard
+    # errors (3 sigma: a 0.3% chance of a false alarm for a correct map)
     p = out["probabilities"][0]
-    assert abs(p["mc"]["p"] - p["ett"]["p"]) < 0.01
+    assert p["samples"] == out["triggered"] and p["ett_samples"] == out["ett"]["samples"] >= 200_000
+    se = np.hypot(*[np.sqrt(x["p"] * (1 - x["p"]) / n) for x, n in ((p["mc"], p["samples"]),
+                                                                      (p["ett"], p["ett_samples"]))])
+    assert abs(p["mc"]["p"] - p["ett"]["p"]) < 3 * se, (p, se)
     q = out["quantiles"][0]
     for a, b, ci in zip(q["mc"], q["ett"], q["mc_ci95"]):
-        assert ci[0] <= b <= ci[1]
+        # the order-statistic 95% interval spans about +-1.96 standard errors of the quantile
+        assert abs(b - a) < 3 / 1.96 * max(ci[1] - a, a - ci[0]), (a, b, ci)
     for f in ("histograms.png", "event_states.png", "error_vs_distance.png"):
         assert (plots / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # plots are never overwritten silently, and the refusal comes before the Monte Carlo

@@ -89,10 +89,14 @@ def validate_table(r: dict) -> str:
     for o, v in r.get("pinned", {}).items():
         lines.append(f"  {o} is pinned by the event: {o} = {float(v)!r} (its errors are the Monte Carlo's "
                      "event location)")
-    for p in r.get("probabilities", []):
+    probs, quants = r.get("probabilities", []), r.get("quantiles", [])
+    if probs or quants:
+        n_ett = (probs or quants)[0].get("ett_samples")
+        lines.append(f"ETT figures below from the map's own {n_ett} samples, independent of the Monte Carlo's")
+    for p in probs:
         lines.append(f"P[{p['expr']}]: MC {p['mc']['p']:.6g} [{p['mc']['ci95'][0]:.6g}, {p['mc']['ci95'][1]:.6g}]"
                      f"   ETT {p['ett']['p']:.6g} [{p['ett']['ci95'][0]:.6g}, {p['ett']['ci95'][1]:.6g}]")
-    for q in r.get("quantiles", []):
+    for q in quants:
         lines.append(f"quantiles of {q['expr']}:")
         for lev, a, b, ci in zip(q["levels"], q["mc"], q["ett"], q["mc_ci95"]):
             lines.append(f"  {100 * lev:7.3f}%  MC {a:.6g} [{ci[0]:.6g}, {ci[1]:.6g}]   ETT {b:.6g}")

@@ -23,9 +23,26 @@ from ..uncertainty.trust import trust_estimate
 from .executor import LocalExecutor, chunk_bounds, chunk_seed
 from .simulate import simulate
 
-__all__ = ["check_compatible", "check_misses", "compare_samples", "validate"]
+__all__ = ["check_compatible", "check_misses", "compare_samples", "independent_draw", "validate"]
 
 log = logging.getLogger("ett")
+
+#: The map's sampled figures (probabilities, quantiles, sampled moments, histograms) come from
+#: its own draw of at least this many samples, independent of the Monte Carlo's: a comparison
+#: on the Monte Carlo's own draws shares their sampling error (common random numbers), so two
+#: figures agree far more closely than the Monte Carlo's interval says they can be known. The
+#: map is cheap to evaluate, so its draw is large and its figures nearly exact next to the
+#: Monte Carlo's interval. Pointwise errors (max / rms error, the error plot) stay paired.
+ETT_SAMPLES = 200_000
+
+#: The spawn key of that draw: ``SeedSequence(seed, spawn_key=(ETT_STREAM,))``, a stream the
+#: Monte Carlo's chunks (keys ``(k,)`` for chunk ``k``) never reach.
+ETT_STREAM = 2**63 - 1
+
+
+def independent_draw(model, seed: int, n: int):
+    """``(z, d)``: ``n`` samples of ``model`` independent of the Monte Carlo's draws of ``seed``."""
+    return model.sample(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(ETT_STREAM,))), n)
 
 
 def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
@@ -55,15 +72,26 @@ def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
 
 
 def compare_samples(m, mc_vals: np.ndarray, ett_vals: np.ndarray, probs, quants, levels) -> dict:
-    """``probabilities`` and ``quantiles`` of the expressions over the Monte Carlo's and the map's
-    outputs at the same samples (those that reached the event), side by side."""
-    n = len(mc_vals)
+    """``probabilities`` and ``quantiles`` of the expressions over the Monte Carlo's outputs (the
+    samples that reached the event) and the map's outputs ``ett_vals`` on its *own, independent*
+    draw (:func:`independent_draw`), side by side; ``samples`` and ``ett_samples`` count each."""
+    n, n_ett = len(mc_vals), len(ett_vals)
     p_mc, q_mc = summarize_samples(m, mc_vals, probs, quants, levels)
     p_ett, q_ett = summarize_samples(m, ett_vals, probs, quants, levels, warn_unbounded=False)
     return {"probabilities": [{"expr": a["expr"], "mc": {"p": a["p"], "ci95": a["ci95"]},
-                               "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n} for a, b in zip(p_mc, p_ett)],
+                               "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n, "ett_samples": n_ett}
+                              for a, b in zip(p_mc, p_ett)],
             "quantiles": [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
-                           "mc_ci95": a["ci95"], "samples": n} for a, b in zip(q_mc, q_ett)]}
+                           "mc_ci95": a["ci95"], "ett_ci95": b["ci95"], "samples": n, "ett_samples": n_ett}
+                          for a, b in zip(q_mc, q_ett)]}
+
+
+def check_finite_draw(what: str, vals: np.ndarray) -> None:
+    """The map's outputs on its independent draw must be finite (:class:`NonFiniteValues`)."""
+    bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=1)))
+    if bad:
+        raise NonFiniteValues(f"{what} outputs are NaN or inf at {bad} of its {len(vals)} independent samples "
+                              "(overflow far from the nominal point); shrink the uncertainty")
 
 
 def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
@@ -88,7 +116,9 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
                          "a switched or boundary-value case re-solves its boundary-value problem per sample, "
                          "which runs on this process only; drop the option to run it locally")
     z, d = draw_samples(model, seed, samples, chunk_size)
-    ett_vals = ett.evaluate(d)
+    ett_vals = ett.evaluate(d)  # at the Monte Carlo's points: the pointwise errors only
+    ett_ind = ett.evaluate(independent_draw(model, seed, max(samples, ETT_SAMPLES))[1])
+    check_finite_draw("the ETT", ett_ind)
 
     def reference(dev, prog, ex):
         if segmented:
@@ -114,7 +144,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     check_moments(ett, mom)
     trust = trust_estimate(coeffs, ett.basis, model, mom["std"])
     mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(ett.outputs))]
-    ett_sampled = [mean_std_se(ett_vals[hit, i]) for i in range(len(ett.outputs))]
+    ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(ett.outputs))]
     # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
     # spread of rounding only: a z-score there would compare rounding with rounding
     mean_z = [(float(mom["mean"][i]) - s["mean"]) / s["mean_se"]
@@ -131,13 +161,14 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         "rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist(),
         "mc": {k: [s[k] for s in mc_stats] for k in ("mean", "std", "mean_se", "std_se")},
         "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
-                "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled]},
+                "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled],
+                "samples": len(ett_ind)},
         "mean_z": mean_z,
         "pinned": ett.pinned,  # constant on the event: left out of the histograms and the state plot
         "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist()},
     }
     if probs or quants:
-        result.update(compare_samples(ett, mc_vals[hit], ett_vals[hit], probs, quants, levels))
+        result.update(compare_samples(ett, mc_vals[hit], ett_ind, probs, quants, levels))
     if samples_out is not None:
         save_samples(Path(samples_out), ett, d, mc_vals, ett_vals, hit, seed)
         result["samples_file"] = str(samples_out)
@@ -148,14 +179,14 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
                          "reference": r.tolist(), "reached": bool(k)} for p, r, k in zip(pts, ref, ok)]
     if plots_dir is not None:
         result["plots"] = make_plots(system, ett, model, d[hit], mc_vals[hit], ett_vals[hit], Path(plots_dir), force,
-                                     plot_axes)
+                                     plot_axes, ett_ind)
         if "t" in ett.outputs and ett.kind == "event":
             from .. import figures as _plots
 
             i = ett.outputs.index("t")
             m3 = moments(ett.coefficients[i : i + 1], ett.basis, model, max_moment=3)
             result["plots"].append(_plots.event_time(
-                mc_vals[hit, i], ett_vals[hit, i], {k: float(m3[k][0]) for k in ("mean", "std", "skewness")},
+                mc_vals[hit, i], ett_ind[:, i], {k: float(m3[k][0]) for k in ("mean", "std", "skewness")},
                 Path(plots_dir) / "event_time.png", force, f"{ett.attrs.get('case_name', '')}: time of the event",
                 units.get("t", "")))
     return result
@@ -254,15 +285,20 @@ def simulate_segmented(system: System, ett: EttMap, d: np.ndarray, cache, progre
 
 
 def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: bool,
-               plot_axes: list[str] | None = None) -> list[str]:
+               plot_axes: list[str] | None = None, ev_independent=None) -> list[str]:
+    """The validation figures: histograms of the Monte Carlo against the map on its independent
+    draw ``ev_independent`` (default ``ev``), the event states, the nominal trajectory, and the
+    map's pointwise error ``ev - mc`` at the Monte Carlo's points ``d`` against their distance."""
     from .. import figures as _plots
+
+    ev_hist = ev if ev_independent is None else ev_independent
 
     out.mkdir(parents=True, exist_ok=True)
     name = ett.attrs.get("case_name", "case")
     free = [i for i, o in enumerate(ett.outputs) if o not in ett.pinned] or list(range(len(ett.outputs)))
-    files = [_plots.histograms([ett.outputs[i] for i in free], mc[:, free], ev[:, free], out / "histograms.png", force,
-                               f"{name}: outputs at the {'event' if ett.kind == 'event' else 'final time'}, "
-                               f"Monte Carlo vs ETT ({len(mc)} samples)")]
+    files = [_plots.histograms([ett.outputs[i] for i in free], mc[:, free], ev_hist[:, free], out / "histograms.png",
+                               force, f"{name}: outputs at the {'event' if ett.kind == 'event' else 'final time'}, "
+                               f"Monte Carlo ({len(mc)} samples) vs ETT ({len(ev_hist)}, independent)")]
     if plot_axes:
         cols = [ett.outputs.index(a) for a in plot_axes]
     else:

@@ -80,7 +80,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     from ..errors import NonFiniteValues
     from ..model.problem import problem_from_case
     from ..montecarlo.simulate import simulate
-    from ..montecarlo.validate import compare_samples, save_samples
+    from ..montecarlo.validate import ETT_SAMPLES, check_finite_draw, compare_samples, independent_draw, save_samples
     from ..uncertainty.propagate import check_expressions
     from ..uncertainty.statistics import mean_std_se
 
@@ -90,7 +90,10 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     rng = np.random.default_rng(seed)
     z, d = model.sample(rng, samples)
     idx = pm.route(z)
-    ett_vals = pm.evaluate_routed(d, idx)
+    ett_vals = pm.evaluate_routed(d, idx)  # at the Monte Carlo's points: the pointwise errors only
+    z_ind, d_ind = independent_draw(model, seed, max(samples, ETT_SAMPLES))
+    ett_ind = pm.evaluate_routed(d_ind, pm.route(z_ind))  # the sampled figures (validate.ETT_SAMPLES)
+    check_finite_draw("the piecewise map's", ett_ind)
     problem = problem_from_case(system)
     problem.variables, problem.outputs = list(pm.variables), list(pm.outputs)
 
@@ -113,7 +116,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     mom = piecewise_moments(pmx, max_moment=2)
     trust = piecewise_trust(pmx, mom["std"])
     mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(pm.outputs))]
-    ett_sampled = [mean_std_se(ett_vals[hit, i]) for i in range(len(pm.outputs))]
+    ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(pm.outputs))]
     mean_z = [(float(mom["mean"][i]) - s["mean"]) / s["mean_se"]
               if s["std"] > 1e-14 * (1.0 + abs(s["mean"])) else float("nan") for i, s in enumerate(mc_stats)]
     tol = pm.attrs.get("splitting", {}).get("tolerance_absolute")
@@ -129,7 +132,8 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         "max_abs_error": abserr.max(axis=0).tolist(), "rms_error": np.sqrt(np.mean(err ** 2, axis=0)).tolist(),
         "mc": {k: [s[k] for s in mc_stats] for k in ("mean", "std", "mean_se", "std_se")},
         "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
-                "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled]},
+                "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled],
+                "samples": len(ett_ind)},
         "mean_z": mean_z, "pinned": pm.pinned,
         "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err ** 2, axis=0)).tolist()},
         "piecewise": {"boxes": len(pm.boxes), "k_sigma": pm.k_sigma, "tail_mass": pm.tail_mass,
@@ -141,7 +145,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         result["piecewise"]["max_abs_error_within_k_sigma"] = worst.tolist()
         result["piecewise"]["meets_tolerance"] = bool(np.all(worst <= np.asarray(tol)))
     if probs or quants:
-        result.update(compare_samples(pm, mc_vals[hit], ett_vals[hit], probs, quants, levels))
+        result.update(compare_samples(pm, mc_vals[hit], ett_ind, probs, quants, levels))
     if samples_out is not None:
         save_samples(Path(samples_out), pm, d, mc_vals, ett_vals, hit, seed)
         result["samples_file"] = str(samples_out)
@@ -162,8 +166,9 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         ratio = np.array([np.nan if np.all(np.isnan(r)) else np.nanmax(r) for r in ratio])  # nan: no sample in it
         result["plots"] = [boxes_figure(pm, ratio, out / "boxes.png", force,
                                         f"{name}: {len(pm.boxes)} boxes"),
-                           _plots.histograms(pm.outputs, mc_vals[hit], ett_vals[hit], out / "histograms.png", force,
-                                             f"{name}: Monte Carlo vs piecewise map")]
+                           _plots.histograms(pm.outputs, mc_vals[hit], ett_ind, out / "histograms.png", force,
+                                             f"{name}: Monte Carlo ({n_hit}) vs piecewise map ({len(ett_ind)}, "
+                                             "independent)")]
     return result
 
 
