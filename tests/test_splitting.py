@@ -102,6 +102,32 @@ def test_splitting_is_deterministic(pendulum):
         assert np.array_equal(a.coefficients, b.coefficients)
 
 
+def test_splitting_reports_every_sub_domain_expansion_to_its_progress_bar(pendulum):
+    """One bar for the whole split (no other live display inside it), advanced once per box
+    expanded: the root, then two per split; its total bounds that count (2 max_boxes - 1)."""
+    import contextlib
+
+    case, system, _, pm = pendulum
+    calls = []
+
+    class Reporter:
+        @contextlib.contextmanager
+        def bar(self, text, total):
+            calls.append(("bar", text, total))
+            yield lambda n=1, info=None: calls.append(("advance", n, info))
+
+        def stage(self, text):  # pragma: no cover - must not be called inside the bar
+            raise AssertionError("a stage inside the splitting bar")
+
+    again = split_expand(system, IntegratorCache(enabled=False), progress=Reporter())
+    assert [b.label for b in again.boxes] == [b.label for b in pm.boxes]
+    assert calls[0] == ("bar", "splitting: sub-domain expansions", 2 * case.settings.splitting.max_boxes - 1)
+    bars = [c for c in calls if c[0] == "bar"]
+    expanded = sum(c[1] for c in calls if c[0] == "advance")
+    assert len(bars) == 1 and expanded == 2 * len(pm.boxes) - 1, calls
+    assert calls[-1][2] == f"{len(pm.boxes)} accepted, 0 waiting", calls[-1]
+
+
 def test_boxes_tile_the_latent_domain(pendulum):
     pm = pendulum[3]
     w = piecewise_moments(pm, 2)["box_weights"]

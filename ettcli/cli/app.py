@@ -268,9 +268,9 @@ def expand(
         if formulation != "taylor":
             raise InputError("--formulation", "'rescaled' does not split; use 'taylor' with --split")
         from ..splitting.split import split_expand
-        with reporter.stage("expanding and splitting the uncertainty domain"):
-            ett = split_expand(system, cache, tolerance=split,
-                               where="--split" if split is not None else case.at("settings.splitting.tolerance"))
+        # its own bar (sub-domain expansions), so no stage spinner around it (one live display)
+        ett = split_expand(system, cache, progress=reporter, tolerance=split,
+                           where="--split" if split is not None else case.at("settings.splitting.tolerance"))
     elif formulation == "taylor":
         from ..api import expand as run
         ett = run(system, cache, progress=reporter)

@@ -43,6 +43,7 @@ import numpy as np
 
 from ..algebra.polynomial import basis
 from ..errors import InputError, NumericalError
+from ..progress import bar
 from ..uncertainty.distributions import InputModel, input_model
 from .piecewise import Box, PiecewiseMap, box_error, default_k_sigma, describe_box, tail_mass
 
@@ -147,38 +148,45 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
     pinned = set(root_attrs.get("pinned_outputs") or [])
     tol_abs = np.where([o in pinned for o in problem0.outputs], np.inf, tol_abs)
     done, todo = [], [root]
-    while todo:
-        box = todo.pop(0)
-        ratio = box.estimate / tol_abs
-        if np.all(ratio <= 1.0):
-            done.append(box)
-            continue
-        worst = int(np.argmax(ratio))
-        if box.depth >= s.max_depth:
-            raise NumericalError(
-                f"{where}: {describe_box(box, labels, kinds)} reached max_depth {s.max_depth} with an estimated error "
-                f"of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, above the tolerance "
-                f"{tol_abs[worst]:.3g} ({_tol_text(s.mode, tol)}); raise settings.splitting.max_depth, loosen the "
-                "tolerance, raise expansion.order or shrink the uncertainty")
-        if len(done) + len(todo) + 2 > s.max_boxes:
-            raise NumericalError(
-                f"{where}: more than max_boxes {s.max_boxes} sub-domains are needed ({describe_box(box, labels, kinds)} "
-                f"still has an estimated error of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, "
-                f"above {tol_abs[worst]:.3g}); raise settings.splitting.max_boxes or loosen the tolerance")
-        _, _, contrib = box_error(box.coefficients, b, model.A, box.half)
-        v = int(np.argmax(contrib[worst]))
-        mid = box.centre[v]
-        for side in (0, 1):
-            lo, hi = box.lo.copy(), box.hi.copy()
-            olo, ohi = box.open_lo.copy(), box.open_hi.copy()
-            if side == 0:
-                hi[v], ohi[v] = mid, False
-            else:
-                lo[v], olo[v] = mid, False
-            child = Box(lo, hi, box.depth + 1, (box.label if box.depth else "") + str(side), open_lo=olo, open_hi=ohi)
-            expand_box(child)
-            todo.append(child)
-        log.debug("split %s along %s", box.label, labels[v])
+    # the number of boxes is not known in advance: the bar counts the sub-domain expansions
+    # against the most there can be (each split adds two; max_boxes bounds the boxes), its text
+    # the boxes accepted and waiting and the depth reached
+    with bar(progress, "splitting: sub-domain expansions", 2 * s.max_boxes - 1) as advance:
+        advance(1)
+        while todo:
+            box = todo.pop(0)
+            ratio = box.estimate / tol_abs
+            if np.all(ratio <= 1.0):
+                done.append(box)
+                advance(0, f"{len(done)} accepted, {len(todo)} waiting")
+                continue
+            worst = int(np.argmax(ratio))
+            if box.depth >= s.max_depth:
+                raise NumericalError(
+                    f"{where}: {describe_box(box, labels, kinds)} reached max_depth {s.max_depth} with an estimated error "
+                    f"of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, above the tolerance "
+                    f"{tol_abs[worst]:.3g} ({_tol_text(s.mode, tol)}); raise settings.splitting.max_depth, loosen the "
+                    "tolerance, raise expansion.order or shrink the uncertainty")
+            if len(done) + len(todo) + 2 > s.max_boxes:
+                raise NumericalError(
+                    f"{where}: more than max_boxes {s.max_boxes} sub-domains are needed ({describe_box(box, labels, kinds)} "
+                    f"still has an estimated error of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, "
+                    f"above {tol_abs[worst]:.3g}); raise settings.splitting.max_boxes or loosen the tolerance")
+            _, _, contrib = box_error(box.coefficients, b, model.A, box.half)
+            v = int(np.argmax(contrib[worst]))
+            mid = box.centre[v]
+            for side in (0, 1):
+                lo, hi = box.lo.copy(), box.hi.copy()
+                olo, ohi = box.open_lo.copy(), box.open_hi.copy()
+                if side == 0:
+                    hi[v], ohi[v] = mid, False
+                else:
+                    lo[v], olo[v] = mid, False
+                child = Box(lo, hi, box.depth + 1, (box.label if box.depth else "") + str(side), open_lo=olo, open_hi=ohi)
+                expand_box(child)
+                todo.append(child)
+                advance(1, f"{len(done)} accepted, {len(todo)} waiting, depth {child.depth}")
+            log.debug("split %s along %s", box.label, labels[v])
     seconds = [bx.attrs["seconds"] for bx in done]
     attrs = {**_provenance(system, "taylor-coefficients"), "t0": problem0.t0, **root_attrs}
     if c.is_event:
@@ -191,7 +199,8 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         "max_boxes": s.max_boxes, "boxes": len(done), "depth": max(bx.depth for bx in done),
         "seconds": time.perf_counter() - t0, "seconds_per_box": seconds}
     attrs.pop("timings", None)
-    log.info("split into %d boxes (depth %d) meeting %s", len(done), attrs["splitting"]["depth"], _tol_text(s.mode, tol))
+    log.info("split into %d boxes (depth %d) meeting %s: %.2f s", len(done), attrs["splitting"]["depth"],
+             _tol_text(s.mode, tol), attrs["splitting"]["seconds"])
     done.sort(key=lambda bx: bx.label)
     return PiecewiseMap("event" if c.is_event else "time", problem0.order, variables, list(problem0.outputs),
                         nominal, coeffs_root[:, 0].copy(), labels, kinds, model.A, model.c, k_sigma, done,
