@@ -4,7 +4,10 @@
 # ETTs of the gate crossing -> P(within 10 cm of the centre) and distance quantiles -> Monte
 # Carlo of the full closed loop -> figures.
 # DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate), DAgger rounds on
-# the states the closed loop visits (cases/drone_racing/dagger.py); about 45 minutes on 2 cores.
+# the states the closed loop visits (cases/drone_racing/dagger.py; about 45 minutes on 2 cores),
+# then the closed-loop refinement (cases/drone_racing/finetune.py; about 20 minutes on one core).
+# DRONE_FINETUNE=1 remakes only the refinement, from the committed DAgger network
+# (cases/drone_racing/weights/gcnet_dagger.h5).
 # Over the full box the single order-4 map diverges (its trust column says so) and the Monte
 # Carlo's figures are the ones to read; step 5 is the box where the map holds.
 set -euo pipefail
@@ -20,7 +23,12 @@ if [ "${DRONE_TRAIN:-0}" = 1 ]; then
   python "$dr/dagger.py" --base "$out/dagger1.h5" --init-weights "$out/gcnet1.h5" --rounds 3 --epochs 100 \
     --seed 102 --out "$out/dagger2.h5" --weights-out "$out/gcnet2.h5" --force
   python "$dr/dagger.py" --base "$out/dagger2.h5" --init-weights "$out/gcnet2.h5" --rounds 3 --epochs 100 \
-    --seed 104 --keep-best --out "$out/dagger.h5" --weights-out "$out/gcnet.h5" --force
+    --seed 104 --keep-best --out "$out/dagger.h5" --weights-out "$out/gcnet_dagger.h5" --force
+fi
+if [ "${DRONE_TRAIN:-0}" = 1 ] || [ "${DRONE_FINETUNE:-0}" = 1 ]; then
+  base="$dr/weights/gcnet_dagger.h5"
+  [ "${DRONE_TRAIN:-0}" = 1 ] && base="$out/gcnet_dagger.h5"
+  python "$dr/finetune.py" --init-weights "$base" --out "$out/gcnet.h5" --log "$out/finetune.json" --force
   w="$out/gcnet.h5"
 fi
 # 1. 100 held-out energy-optimal trajectories (a seed no training data used), the network's

@@ -1,6 +1,6 @@
 """The drone-racing G&CNET (cases/drone_racing/weights/gcnet.h5) and the ETTs of its gate crossing.
 
-* the cloned network passes the gate from held-out initial states (fast: 40 flights of the
+* the network (cloned, DAgger, then refined in closed loop) passes the gate from held-out initial states (fast: 40 flights of the
   full closed loop, heyoka, from starts in the ETT box drawn with a seed no training used);
 * its command error on held-out energy-optimal trajectories (fast: 4 solved by collocation);
 * the ETT map of the 16-state closed loop against direct integration of displaced initial
@@ -33,14 +33,19 @@ def test_the_gcnet_passes_the_gate_from_held_out_starts(gate):
     case, system = gate
     res = fly(system, held_out_starts(system.x0, 40, 8), float(case.model.event.t_max), tol=1e-10)
     s = summary(res)
-    # the README's figures (500 flights, seed 8, by `make drone`): all 500 cross the plane,
-    # 97.8% inside the 1 m gate, median 8.2 cm, 90% within 24 cm; these 40 (the first 40 of
-    # those 500) measured 0 misses, 97.5% inside, median 9.6 cm, 90% 31 cm: the bounds are
-    # those of a 40-flight sample of that distribution
+    # the README's figures (500 flights, seed 8, by `make drone`): all 500 cross the plane, all
+    # within 10 cm, median 3.4 mm, 90% within 6.6 mm, max 1.4 cm; these 40 (the first 40 of
+    # those 500) measured median 3.6 mm, 90% 6.9 mm, max 1.3 cm: the bounds leave a 40-flight
+    # sample of that distribution room (~1.5x) and fail for the DAgger network before the
+    # closed-loop refinement (weights/gcnet_dagger.h5: median 9.6 cm on these 40)
     assert s["missed_plane"] == 0, s
-    assert s["inside_gate"] >= 0.9, s
-    assert s["median_distance_m"] < 0.12, s
-    assert s["q90_distance_m"] < 0.40, s
+    assert s["within_10cm"] == 1.0, s
+    assert s["median_distance_m"] < 0.006, s
+    assert s["q90_distance_m"] < 0.010, s
+    assert s["max_distance_m"] < 0.025, s
+    # the crossing velocity the optimal trajectories were solved for, (2, 0, 0) m/s: median
+    # error 0.033 m/s over the 500 (0.45 m/s before the refinement)
+    assert s["median_velocity_error"] < 0.06, s
 
 
 def test_the_gcnet_commands_match_held_out_optimal_trajectories(gate, tmp_path):
@@ -128,3 +133,39 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     # a 2 mm spread of the distance, shifting P by far less than the MC's se ~ 0.009)
     assert abs(p_map["p"] - p_mc) < 3 * se, (p_map, p_mc, se)
     assert 0.2 < p_mc < 0.8  # a probability that tests something
+
+
+def test_the_refinements_torch_closed_loop_is_the_case_model(gate):
+    """finetune.py trains on a torch closed loop written from the equations: its right-hand side
+    equals the independent numpy model (tests/drone_reference.py, with the network's commands)
+    at random states, and its RK4 flights (dt 0.02 s, the crossing interpolated inside the step)
+    cross the gate where heyoka's do, to within 1e-4 m and 1e-4 s (measured 2.8e-5 m, 3.0e-5 s:
+    the crossing's linear interpolation, O(dt^2); 8.9e-6 m at dt 0.01)."""
+    import torch
+
+    import drone_reference as R
+    from finetune import make_rhs, rollout
+
+    from ettcli.model.networks import load_weights
+    from ettcli.training.torchnet import TorchNetwork
+
+    case, system = gate
+    spec = case.model.networks["N"]
+    net = TorchNetwork(spec, load_weights(spec, DRONE / "weights" / "gcnet.h5", "weights"))
+    rhs = make_rhs(dict(zip(system.par_names, map(float, system.par_values))), net)
+    rng = np.random.default_rng(0)
+    S = np.tile(system.x0, (20, 1))
+    S[:, :6] += rng.uniform(-1, 1, (20, 6))
+    S[:, 6:12] += rng.uniform(-0.3, 0.3, (20, 6))
+    S[:, 12:] += rng.uniform(-400, 400, (20, 4))
+    with torch.no_grad():
+        d, u = rhs(torch.tensor(S))
+    ref = np.array([R.rhs(s, c) for s, c in zip(S, u.numpy())])
+    assert np.max(np.abs(d.numpy() - ref) / np.abs(ref).max(axis=0)) < 1e-12
+    X0 = held_out_starts(system.x0, 8, 123)
+    direct = fly(system, X0, float(case.model.event.t_max), tol=1e-13)
+    with torch.no_grad():
+        cs, ct, _, _, crossed, _ = rollout(rhs, torch.tensor(X0), 0.02, float(case.model.event.t_max))
+    assert bool(crossed.all())
+    assert np.abs(cs.numpy()[:, 1:3] - direct[:, 1:3]).max() < 1e-4
+    assert np.abs(ct.numpy() - direct[:, 16]).max() < 1e-4
