@@ -358,3 +358,34 @@ def test_absolute_mode_and_k_sigma_settings(tmp_path):
     j = pm.latent_labels.index("omega")  # the latent order follows the uncertainty mapping's
     assert min(b.lo[j] for b in pm.boxes) == -5.0 and max(b.hi[j] for b in pm.boxes) == 5.0
     assert all(np.all(b.estimate <= 5e-3) for b in pm.boxes)
+
+
+def test_splitting_outputs_setting_refines_for_the_named_outputs_only(tmp_path):
+    """``settings.splitting.outputs`` applies the tolerance to those outputs only: every box
+    meets it there, the others are carried unchecked (tolerance inf), the split needs fewer
+    boxes than for all outputs, and a name that is not an output is refused, by its YAML path."""
+    import yaml
+
+    from ettcli.errors import InputError
+
+    c = yaml.safe_load(CASE.read_text())
+    outs = c["outputs"]
+    c["settings"]["splitting"] = {"tolerance": 5e-3, "mode": "absolute", "k_sigma": 5.0, "max_depth": 10}
+    p = tmp_path / "all.yaml"
+    p.write_text(yaml.safe_dump(c))
+    every = split_expand(build_system(load_case(p)), IntegratorCache(enabled=False))
+    c["settings"]["splitting"]["outputs"] = [outs[0]]
+    p = tmp_path / "one.yaml"
+    p.write_text(yaml.safe_dump(c))
+    one = split_expand(build_system(load_case(p)), IntegratorCache(enabled=False))
+    sp = one.attrs["splitting"]
+    assert sp["tolerance_absolute"] == [5e-3, math.inf] and sp["outputs_checked"] == [outs[0]]
+    # omega alone needs 4 boxes, omega and t 10 (measured): t's tolerance drove the rest
+    assert len(one.boxes) < len(every.boxes)
+    assert all(b.estimate[0] <= 5e-3 for b in one.boxes)
+    c["settings"]["splitting"]["outputs"] = [outs[0], "nope"]
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump(c))
+    with pytest.raises(InputError) as e:
+        split_expand(build_system(load_case(p)), IntegratorCache(enabled=False))
+    assert "settings.splitting.outputs[1]" in str(e.value.where) + str(e.value) and "nope" in str(e.value)

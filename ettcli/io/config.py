@@ -112,6 +112,9 @@ class SplitSettings(Strict):
     max_depth: int = Field(12, ge=1, le=40)
     max_boxes: int = Field(256, ge=1)
     k_sigma: Optional[float] = Field(None, gt=0, le=40)  # null: the smallest K with tail mass <= 1e-10
+    # the outputs the tolerance applies to (null: all): a requirement on some outputs (the gate
+    # crossing point) need not refine the boxes for the others, which are carried along unchecked
+    outputs: Optional[list[str]] = Field(None, min_length=1)
 
 
 class ExecutorSettings(Strict):

@@ -135,6 +135,11 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         box.estimate = np.maximum(box.estimate, measured)
         box.attrs["seconds"] = time.perf_counter() - t  # expansion, error estimate and corner checks
 
+    for i, o in enumerate(s.outputs or []):
+        if o not in problem0.outputs:
+            raise InputError(case.at(f"settings.splitting.outputs[{i}]"),
+                             f"{o!r} is not an output of the case ({', '.join(problem0.outputs)}); name outputs "
+                             "from 'outputs:'")
     t0 = time.perf_counter()
     root = Box(lo0.copy(), hi0.copy(), 0, "r", open_lo=normal.copy(), open_hi=normal.copy())
     expand_box(root)
@@ -147,6 +152,8 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         tol_abs = np.full(len(std), float(tol))
     pinned = set(root_attrs.get("pinned_outputs") or [])
     tol_abs = np.where([o in pinned for o in problem0.outputs], np.inf, tol_abs)
+    if s.outputs is not None:  # checked before the root box's expansion, above
+        tol_abs = np.where([o in s.outputs for o in problem0.outputs], tol_abs, np.inf)
     done, todo = [], [root]
     # the number of boxes is not known in advance: the bar counts the sub-domain expansions
     # against the most there can be (each split adds two; max_boxes bounds the boxes), its text
@@ -196,7 +203,8 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         "tolerance": float(tol), "mode": s.mode, "tolerance_absolute": [float(x) for x in tol_abs],
         "output_std": std.tolist(), "criterion": "top-order sup bound over the box, geometric extrapolation",
         "k_sigma": k_sigma, "tail_mass": tail_mass(k_sigma, n_normal), "max_depth": s.max_depth,
-        "max_boxes": s.max_boxes, "boxes": len(done), "depth": max(bx.depth for bx in done),
+        "max_boxes": s.max_boxes, "outputs_checked": [o for o, t in zip(problem0.outputs, tol_abs) if np.isfinite(t)],
+        "boxes": len(done), "depth": max(bx.depth for bx in done),
         "seconds": time.perf_counter() - t0, "seconds_per_box": seconds}
     attrs.pop("timings", None)
     log.info("split into %d boxes (depth %d) meeting %s: %.2f s", len(done), attrs["splitting"]["depth"],
