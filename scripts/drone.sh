@@ -9,7 +9,7 @@
 # DRONE_FINETUNE=1 remakes only the refinement, from the committed DAgger network
 # (cases/drone_racing/weights/gcnet_dagger.h5).
 # Over the full box the single order-4 map diverges (its trust column says so) and the Monte
-# Carlo's figures are the ones to read; step 5 is the box where the map holds.
+# Carlo's figures are the ones to read; step 5 is the box where the single map holds.
 set -euo pipefail
 out="${1:-results}/drone_racing"
 mkdir -p "$out"
@@ -38,21 +38,24 @@ python "$dr/closed_loop.py" --weights "$w" --samples 500 --seed 8 --validation "
   --json-file "$out/closed_loop.json" | tee "$out/closed_loop.txt"
 # 2. the order-4 ETTs of the gate crossing in (x, y, z, vx, vy, vz) under +-0.5 m, +-1 m/s
 ett expand "$dr/gate.yaml" --weights "N=$w" -o "$out/ett.h5" --force
-# 3. P(distance to the centre < 10 cm) and the distance's quantiles, with the trust estimate
-ett propagate "$out/ett.h5" --prob "$dist < 0.1" --quantiles "$dist" --levels 0.5,0.9,0.99 \
+# 3. the single map over that box, with the trust estimate (which says it diverges there)
+ett propagate "$out/ett.h5" --prob "$dist < 0.1" --prob "$dist < 0.005" --quantiles "$dist" --levels 0.5,0.9,0.99 \
   --json-file "$out/propagate.json" --force | tee "$out/propagate.txt"
-# 4. the Monte Carlo of the full closed loop (independent samples), and the figures
-ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1" --quantiles "$dist" \
-  --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 --save-samples "$out/samples.h5" --force \
-  --json-file "$out/validate.json" | tee "$out/validate.txt"
-# 5. where the single order-4 map holds (5% of the box, cases/drone_racing/box_5pct.yaml):
-#    the distance's quantiles and P(distance < 6.66 cm, about its median) by the map, confirmed
+# 4. the Monte Carlo of the full closed loop over that box (its own draws): the figures to read
+#    there, since the single map diverges; piecewise maps (ett expand --split) were measured to
+#    need ~4^6 sub-domains on this closed loop (README.md) and are not run here
+ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1" --prob "$dist < 0.005" \
+  --quantiles "$dist" --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 \
+  --save-samples "$out/samples.h5" --force --json-file "$out/validate.json" | tee "$out/validate.txt"
+# 5. where the single order-4 map holds (10% of the box, cases/drone_racing/box_10pct.yaml):
+#    the distance's quantiles and P(distance < 2.34 mm, about its median) by the map, confirmed
 #    by the Monte Carlo of the full closed loop on independent samples
-ett propagate "$out/ett.h5" -u "$dr/box_5pct.yaml" --prob "$dist < 0.0666" --quantiles "$dist" \
-  --levels 0.1,0.5,0.9 --json-file "$out/propagate_5pct.json" --force | tee "$out/propagate_5pct.txt"
-ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_5pct.yaml" --weights "N=$w" --prob "$dist < 0.0666" \
+ett propagate "$out/ett.h5" -u "$dr/box_10pct.yaml" --prob "$dist < 0.00234" --quantiles "$dist" \
+  --levels 0.1,0.5,0.9 --json-file "$out/propagate_10pct.json" --force | tee "$out/propagate_10pct.txt"
+ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_10pct.yaml" --weights "N=$w" --prob "$dist < 0.00234" \
   --quantiles "$dist" --levels 0.1,0.5,0.9 --samples 10000 --seed 4343 --force \
-  --json-file "$out/validate_5pct.json" | tee "$out/validate_5pct.txt"
+  --json-file "$out/validate_10pct.json" | tee "$out/validate_10pct.txt"
 python "$dr/figures.py" "$out/samples.h5" "$out/plots" --weights "$w"
-echo "results in $out: closed_loop.{txt,json}, ett.h5, propagate.{txt,json}, validate.{txt,json}, samples.h5," >&2
+echo "results in $out: closed_loop.{txt,json}, ett.h5, propagate{,_10pct}.{txt,json}," >&2
+echo "  validate{,_10pct}.{txt,json}, samples.h5" >&2
 echo "  plots/: gate_crossings.png, trajectories.png" >&2

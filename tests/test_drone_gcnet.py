@@ -105,10 +105,10 @@ def test_the_gate_map_error_shrinks_like_s_to_the_5_at_order_4():
 
 @pytest.mark.slow
 def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carlo():
-    """On the box where the single order-4 map holds (box_5pct.yaml: 5% of the issue's box;
-    over the full box the map diverges and no map probability is reported): P(distance to the
-    gate centre < 6.66 cm, about the median) from the polynomial against 3,000 closed-loop
-    flights of the full system, independent samples (their own seed and draw)."""
+    """On the box where the single order-4 map holds (box_10pct.yaml: 10% of the issue's box;
+    over the full box the single map diverges and the piecewise map gives the probabilities):
+    P(distance to the gate centre < 2.34 mm, about the median) from the polynomial against
+    3,000 closed-loop flights of the full system, independent samples (their own seed and draw)."""
     import yaml
 
     from ettcli import probabilities
@@ -116,8 +116,8 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     case = load_case(DRONE / "gate.yaml")
     system = build_system(case)
     m = expand(system)
-    box = yaml.safe_load((DRONE / "box_5pct.yaml").read_text())
-    cond = "sqrt(y**2 + z**2) < 0.0666"
+    box = yaml.safe_load((DRONE / "box_10pct.yaml").read_text())
+    cond = "sqrt(y**2 + z**2) < 0.00234"
     p_map = probabilities(m, [cond], box, samples=400_000, seed=1)[0]
     hw = np.array([box[v]["half_width"] for v in ("x", "y", "z", "vx", "vy", "vz")])
     rng = np.random.default_rng(2024)
@@ -126,11 +126,11 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     X0[:, :6] += rng.uniform(-1.0, 1.0, (n, 6)) * hw
     res = fly(system, X0, float(case.model.event.t_max), tol=1e-12)
     assert np.all(np.isfinite(res[:, 0]))  # every flight of the small box crosses the plane
-    hits = np.hypot(res[:, 1], res[:, 2]) < 0.0666
+    hits = np.hypot(res[:, 1], res[:, 2]) < 0.00234
     p_mc = hits.mean()
     se = np.sqrt(p_mc * (1 - p_mc) / n + p_map["p"] * (1 - p_map["p"]) / p_map["samples"])
-    # both are estimates of one number (the map's truncation error is ~1e-4 m on y, z against
-    # a 2 mm spread of the distance, shifting P by far less than the MC's se ~ 0.009)
+    # both are estimates of one number (the map's truncation error on y, z is ~1e-6 m by its
+    # trust figure, against a 0.9 mm spread of the distance: far below the MC's se ~ 0.009)
     assert abs(p_map["p"] - p_mc) < 3 * se, (p_map, p_mc, se)
     assert 0.2 < p_mc < 0.8  # a probability that tests something
 

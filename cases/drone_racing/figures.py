@@ -60,28 +60,34 @@ def main() -> None:
     d = np.hypot(y, z)
     args.outdir.mkdir(parents=True, exist_ok=True)
 
-    fig, ax = plt.subplots(figsize=(6.5, 5.5))
-    lim = 0.75  # m: the gate and its surroundings; the few points beyond are counted in the title
-    near = (np.abs(y) < lim) & (np.abs(z) < lim)
-    rho = density(y[near], z[near])
-    order = np.argsort(rho)
-    sc = ax.scatter(y[near][order], -z[near][order], c=rho, cmap="jet", s=2)
-    sc.set_array(rho[order])
-    ax.set_xlim(-lim, lim)
-    ax.set_ylim(-lim, lim)
+    # left: the gate and its surroundings; right: a zoom on the crossings (the 99.9% quantile of
+    # the distance, x1.5), both coloured by the density of the crossing points
+    fig, (ax, axz) = plt.subplots(1, 2, figsize=(13, 5.5), layout="constrained")
+    lim = 0.75  # m; the few points beyond are counted in the title
+    zoom = max(1.5 * float(np.quantile(d, 0.999)), 1e-3)
     th = np.linspace(0, 2 * np.pi, 200)
-    ax.plot(0.1 * np.cos(th), 0.1 * np.sin(th), "k-", lw=1, label="10 cm from the centre")
     g = GATE_HALF
-    ax.plot([-g, g, g, -g, -g], [-g, -g, g, g, -g], color="0.3", lw=2, label="gate frame (1 m)")
-    ax.set_aspect("equal")
-    ax.set_xlabel("y [m]")
-    ax.set_ylabel("-z (up) [m]")
-    fig.colorbar(sc, ax=ax, label="points per histogram cell")
+    for a, L in ((ax, lim), (axz, zoom)):
+        near = (np.abs(y) < L) & (np.abs(z) < L)
+        rho = density(y[near], z[near])
+        order = np.argsort(rho)
+        sc = a.scatter(y[near][order], -z[near][order], c=rho[order], cmap="jet", s=2)
+        a.set_xlim(-L, L)
+        a.set_ylim(-L, L)
+        a.plot(0.1 * np.cos(th), 0.1 * np.sin(th), "k-", lw=1, label="10 cm from the centre")
+        a.plot([-g, g, g, -g, -g], [-g, -g, g, g, -g], color="0.3", lw=2, label="gate frame (1 m)")
+        a.set_aspect("equal")
+        a.set_xlabel("y [m]")
+        a.set_ylabel("-z (up) [m]")
+        fig.colorbar(sc, ax=a, label="points per histogram cell")
     ax.legend(fontsize=8, loc="upper right")
+    near = (np.abs(y) < lim) & (np.abs(z) < lim)
     ax.set_title(f"gate crossings of {len(d)} Monte Carlo flights (+-0.5 m, +-1 m/s)\n"
-                 f"P(within 10 cm) = {np.mean(d < 0.1):.3f}, median distance {np.median(d) * 100:.1f} cm\n"
+                 f"P(within 10 cm) = {np.mean(d < 0.1):.4f}, median distance {np.median(d) * 1000:.1f} mm\n"
                  f"{np.sum(~near)} beyond the {lim} m frame of this plot",
                  fontsize=9)
+    axz.set_title(f"zoom: +-{zoom * 1000:.0f} mm ({np.sum((np.abs(y) >= zoom) | (np.abs(z) >= zoom))} "
+                  "points beyond it)", fontsize=9)
     fig.savefig(args.outdir / "gate_crossings.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
 

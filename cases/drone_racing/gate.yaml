@@ -5,10 +5,11 @@
 # outputs are the commands in [-1, 1] (not clipped: the data span |u| <= 0.26).
 #
 # STATUS: weights/gcnet.h5 is trained: cloning, then DAgger rounds (dagger.py: OCP labels on the
-# states the closed loop visits), since cloning the optimal trajectories alone misses the gate
-# (README.md). Held out: 500 of 500 starts in the ETT box cross the plane, 97.8% inside the 1 m
-# gate, median 8.2 cm from the centre. The training block below is `ett train`'s plain
-# cloning (a 300-epoch run of it misses: 9 of 50 held-out starts), kept for comparison.
+# states the closed loop visits; that network is weights/gcnet_dagger.h5), then a closed-loop
+# refinement on the gate outcome (finetune.py), since cloning the optimal trajectories alone
+# misses the gate (README.md). Held out: 500 of 500 starts in the ETT box within 10 cm of the
+# centre, median 3.4 mm. The training block below is `ett train`'s plain cloning (a 300-epoch
+# run of it misses: 9 of 50 held-out starts), kept for comparison.
 # The event: crossing the gate plane x = gx (centre (0, 0, 0), normal +x) in +x.
 name: drone_racing_gate
 description: Bebop quadcopter closed by a cloned SIREN G&CNET, crossing a racing gate.
