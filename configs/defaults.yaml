@@ -44,6 +44,7 @@ splitting:               # automatic domain splitting (ett expand --split TOL; d
   max_depth: 12          # halvings of one box at most; a box there still above TOL is an error
   max_boxes: 256         # sub-domains at most
   k_sigma: null          # normal inputs are split over +-K sigma; null: smallest K with tail mass <= 1e-10
+  outputs: null          # the outputs TOL applies to (null: all); the others are carried, unchecked
 executor:                # where validate's Monte Carlo runs (--workers N / --scheduler ADDRESS override)
   workers: null          # null: local threads; N: a Dask LocalCluster of N processes on 127.0.0.1
                          # (needs pip install 'ettcli[dask]'); a scheduler address is a flag only
