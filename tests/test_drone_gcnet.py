@@ -169,3 +169,33 @@ def test_the_refinements_torch_closed_loop_is_the_case_model(gate):
     assert bool(crossed.all())
     assert np.abs(cs.numpy()[:, 1:3] - direct[:, 1:3]).max() < 1e-4
     assert np.abs(ct.numpy() - direct[:, 16]).max() < 1e-4
+
+
+def test_the_refinement_script_runs_and_writes_weights_ett_reads(tmp_path, monkeypatch):
+    """finetune.py end to end, one step of 4 flights (DRONE_FINETUNE=1 make drone runs 250 of
+    128): it refuses an existing output without --force, writes a weights file that carries the
+    normalisation attributes ett checks on load, and its step-0 monitor figures are the DAgger
+    network's (the network it starts from)."""
+    import json
+
+    import finetune
+
+    from ettcli.model.networks import load_weights
+
+    out, log = tmp_path / "w.h5", tmp_path / "log.json"
+    out.write_bytes(b"")
+    args = ["finetune.py", "--init-weights", str(DRONE / "weights" / "gcnet_dagger.h5"), "--out", str(out),
+            "--log", str(log), "--steps", "1", "--batch", "4", "--check", "1"]
+    monkeypatch.setattr(sys, "argv", args)
+    with pytest.raises(BaseException) as e:  # the refusal comes before any work
+        finetune.main()
+    assert "exists" in str(e.value) and "force" in str(e.value)
+    monkeypatch.setattr(sys, "argv", [*args, "--force"])
+    finetune.main()
+    case = load_case(DRONE / "gate.yaml")
+    layers = load_weights(case.model.networks["N"], out, "weights")  # attributes checked on load
+    assert len(layers) == 4
+    rows = json.loads(log.read_text())
+    assert rows[0]["step"] == 0 and rows[1]["step"] == 1 and np.isfinite(rows[1]["loss"])
+    # the DAgger network's figures on the monitor flights (seed 7; README: 64% within 10 cm)
+    assert abs(rows[0]["monitor"]["within_10cm"] - 0.64) < 1e-12

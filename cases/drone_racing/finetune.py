@@ -166,7 +166,7 @@ def main() -> None:
     start = TorchNetwork(spec, layers0, dtype=torch.float64)
     for p_ in start.parameters():
         p_.requires_grad_(False)
-    system = build_system(case)
+    system = build_system(case, weights={"N": layers0})  # the network trained from, not the case's
     P = dict(zip(system.par_names, map(float, system.par_values)))
     rhs = make_rhs(P, model)
 
@@ -220,7 +220,7 @@ def main() -> None:
         row = {"step": step, "loss": float(loss.detach()), "grad_norm": gn, "crossed": int(crossed.sum()),
                "median_cm": float(np.median(d) * 100) if len(d) else None,
                "within_10cm": float(np.mean(d < 0.1)) if len(d) else 0.0,
-               "energy": float(en.mean()), "anchor": float(an.mean()), "seconds": time.perf_counter() - tic}
+               "energy": float(en.detach().mean()), "anchor": float(an.detach().mean()), "seconds": time.perf_counter() - tic}
         print(json.dumps(row), flush=True)
         if step % args.check == 0 or step == args.steps:
             t = monitor(model.get_layers())
