@@ -327,9 +327,17 @@ def test_validate_on_the_split_and_the_single_map(pendulum, tmp_path):
     ps, p1 = tmp_path / "split.ett", tmp_path / "single.ett"
     write_ett(pm, ps, extra={"case/yaml": case.text})
     write_ett(single, p1, extra={"case/yaml": case.text})
-    r = run("validate", CASE, ps, "-n", "2000", "--json", "--plots", tmp_path / "plots", "-q")
+    r = run("validate", CASE, ps, "-n", "2000", "--json", "--plots", tmp_path / "plots", "-q",
+            "--prob", "omega < nominal.omega")
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout)
+    # the piecewise map's probability from its own draw (independent of the Monte Carlo's): the
+    # two agree within 3 combined standard errors
+    p = res["probabilities"][0]
+    assert p["samples"] == 2000 and p["ett_samples"] == res["ett"]["samples"] >= 200_000
+    se = np.hypot(*[np.sqrt(x["p"] * (1 - x["p"]) / n) for x, n in ((p["mc"], p["samples"]),
+                                                                      (p["ett"], p["ett_samples"]))])
+    assert 0.05 < p["mc"]["p"] < 0.95 and abs(p["mc"]["p"] - p["ett"]["p"]) < 3 * se, (p, se)
     pw = res["piecewise"]
     assert pw["meets_tolerance"] and sum(b["samples"] for b in pw["per_box"]) == res["triggered"] == 2000
     assert (tmp_path / "plots" / "boxes.png").stat().st_size > 10_000
