@@ -195,6 +195,15 @@ def test_the_refinement_script_runs_and_writes_weights_ett_reads(tmp_path, monke
     case = load_case(DRONE / "gate.yaml")
     layers = load_weights(case.model.networks["N"], out, "weights")  # attributes checked on load
     assert len(layers) == 4
+    # provenance without this machine's paths (the committed weights' too)
+    import h5py
+
+    for f in (out, DRONE / "weights" / "gcnet.h5"):
+        with h5py.File(f, "r") as h:
+            recorded = json.loads(h.attrs["args"])
+        assert recorded["case"] == "cases/drone_racing/gate.yaml", recorded
+        assert recorded["init_weights"] == "cases/drone_racing/weights/gcnet_dagger.h5", recorded
+        assert "out" not in recorded and "log" not in recorded
     rows = json.loads(log.read_text())
     assert rows[0]["step"] == 0 and rows[1]["step"] == 1 and np.isfinite(rows[1]["loss"])
     # the DAgger network's figures on the monitor flights (seed 7; README: 64% within 10 cm)

@@ -49,6 +49,17 @@ from closed_loop import BOX, fly, held_out_starts, summary  # noqa: E402
 V_GATE = (2.0, 0.0, 0.0)  # the crossing velocity the optimal trajectories were solved for (case.yaml)
 
 
+def _portable_args(args) -> dict:
+    """The command line as provenance, without this machine's paths: the input files relative to
+    the repository (or their names, outside it); where the outputs went is not recorded."""
+    root = HERE.parents[1]
+    out = {k: v for k, v in vars(args).items() if k not in ("out", "log", "force")}
+    for k in ("case", "init_weights"):
+        p = Path(out[k]).resolve()
+        out[k] = str(p.relative_to(root)) if p.is_relative_to(root) else p.name
+    return out
+
+
 def make_rhs(P: dict, net):
     """The 16-state Bebop closed loop in torch: ``rhs(s) -> (s', u)``, rows are flights."""
     import torch
@@ -233,7 +244,7 @@ def main() -> None:
           f"{-best[0][1]:.4f} m)", flush=True)
     save_weights(out, best[1], attrs={
         "trained_by": "cases/drone_racing/finetune.py (closed-loop refinement by differentiable simulation)",
-        "seed": args.seed, "kept_step": best[2], "args": json.dumps(vars(args), sort_keys=True),
+        "seed": args.seed, "kept_step": best[2], "args": json.dumps(_portable_args(args), sort_keys=True),
         "init_weights_sha256": hashlib.sha256(Path(args.init_weights).read_bytes()).hexdigest(),
         "case_sha256": case.sha256, **network_attrs(spec)})
     if args.log:
