@@ -23,7 +23,8 @@ from ..uncertainty.trust import trust_estimate
 from .executor import LocalExecutor, chunk_bounds, chunk_seed
 from .simulate import simulate
 
-__all__ = ["check_compatible", "check_misses", "compare_samples", "independent_draw", "validate"]
+__all__ = ["check_compatible", "check_misses", "compare_samples", "independent_draw", "map_on_independent_draw",
+           "validate"]
 
 log = logging.getLogger("ett")
 
@@ -43,6 +44,18 @@ ETT_STREAM = 2**63 - 1
 def independent_draw(model, seed: int, n: int):
     """``(z, d)``: ``n`` samples of ``model`` independent of the Monte Carlo's draws of ``seed``."""
     return model.sample(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(ETT_STREAM,))), n)
+
+
+def map_on_independent_draw(evaluate, model, seed: int, samples: int, what: str) -> np.ndarray:
+    """The map's outputs ``evaluate(z, d)`` on its own draw of ``max(samples, ETT_SAMPLES)``
+    (:func:`independent_draw`), which must be finite (:class:`NonFiniteValues` naming ``what``)."""
+    z, d = independent_draw(model, seed, max(samples, ETT_SAMPLES))
+    vals = evaluate(z, d)
+    bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=1)))
+    if bad:
+        raise NonFiniteValues(f"{what} outputs are NaN or inf at {bad} of its {len(vals)} independent samples "
+                              "(overflow far from the nominal point); shrink the uncertainty")
+    return vals
 
 
 def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
@@ -86,13 +99,6 @@ def compare_samples(m, mc_vals: np.ndarray, ett_vals: np.ndarray, probs, quants,
                           for a, b in zip(q_mc, q_ett)]}
 
 
-def check_finite_draw(what: str, vals: np.ndarray) -> None:
-    """The map's outputs on its independent draw must be finite (:class:`NonFiniteValues`)."""
-    bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=1)))
-    if bad:
-        raise NonFiniteValues(f"{what} outputs are NaN or inf at {bad} of its {len(vals)} independent samples "
-                              "(overflow far from the nominal point); shrink the uncertainty")
-
 
 def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
              probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache: IntegratorCache | None = None,
@@ -117,8 +123,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
                          "which runs on this process only; drop the option to run it locally")
     z, d = draw_samples(model, seed, samples, chunk_size)
     ett_vals = ett.evaluate(d)  # at the Monte Carlo's points: the pointwise errors only
-    ett_ind = ett.evaluate(independent_draw(model, seed, max(samples, ETT_SAMPLES))[1])
-    check_finite_draw("the ETT", ett_ind)
+    ett_ind = map_on_independent_draw(lambda _, di: ett.evaluate(di), model, seed, samples, "the ETT")
 
     def reference(dev, prog, ex):
         if segmented:

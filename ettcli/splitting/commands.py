@@ -80,7 +80,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     from ..errors import NonFiniteValues
     from ..model.problem import problem_from_case
     from ..montecarlo.simulate import simulate
-    from ..montecarlo.validate import ETT_SAMPLES, check_finite_draw, compare_samples, independent_draw, save_samples
+    from ..montecarlo.validate import compare_samples, map_on_independent_draw, save_samples
     from ..uncertainty.propagate import check_expressions
     from ..uncertainty.statistics import mean_std_se
 
@@ -91,9 +91,8 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     z, d = model.sample(rng, samples)
     idx = pm.route(z)
     ett_vals = pm.evaluate_routed(d, idx)  # at the Monte Carlo's points: the pointwise errors only
-    z_ind, d_ind = independent_draw(model, seed, max(samples, ETT_SAMPLES))
-    ett_ind = pm.evaluate_routed(d_ind, pm.route(z_ind))  # the sampled figures (validate.ETT_SAMPLES)
-    check_finite_draw("the piecewise map's", ett_ind)
+    ett_ind = map_on_independent_draw(lambda zi, di: pm.evaluate_routed(di, pm.route(zi)), model, seed, samples,
+                                      "the piecewise map's")  # the sampled figures
     problem = problem_from_case(system)
     problem.variables, problem.outputs = list(pm.variables), list(pm.outputs)
 
