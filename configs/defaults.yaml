@@ -18,6 +18,12 @@ engine:
   # threads integrating the directional engine's direction batches (independent: the
   # coefficients do not depend on it); null: every core this process may use
   threads: null
+  # how the directional engine integrates its jets:
+  #   extrapolation - every direction at once: Gragg-Bulirsch-Stoer extrapolation (order 16,
+  #                   row-wise relative tolerance max(integrator.tolerance, 1e-13)) of the jets'
+  #                   compiled right-hand side (faster: ettcli/engine/extrapolation.py)
+  #   taylor        - heyoka's Taylor method, direction batches of SIMD width
+  jet_integrator: extrapolation
 
 cache:
   enabled: true          # cache built integrators on disk, keyed on the system's structure

@@ -110,11 +110,11 @@ def test_an_error_in_a_worker_thread_reaches_the_caller(write_case, monkeypatch)
     real = _jets.DirectionalFlow._run_one
     on_worker = []
 
-    def failing(self, ta, bstate, t):
+    def failing(self, ta, cols, b, t):
         if threading.current_thread() is not threading.main_thread():
             on_worker.append(True)
             raise NumericalError("batch failed on a worker")
-        return real(self, ta, bstate, t)
+        return real(self, ta, cols, b, t)
 
     monkeypatch.setattr(_jets.DirectionalFlow, "_run_one", failing)
     with pytest.raises(NumericalError, match="batch failed on a worker"):

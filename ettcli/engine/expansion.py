@@ -291,8 +291,9 @@ def make_flow(system: System, problem, cache: IntegratorCache, method: str):
     if method == "multivariate":
         vi, source = variational_integrator(system, names, k, cache)
         return MultivariateFlow(system, vi, problem), vi, source
-    di, source = directional_integrator(system, names, k, cache, system.options.key(), system.options.kwargs())
-    return DirectionalFlow(system, di, problem, threads=problem.threads), di, source
+    di, source = directional_integrator(system, names, k, cache, system.options.key(), system.options.kwargs(),
+                                        integrator=problem.jet_integrator)
+    return DirectionalFlow(system, di, problem, threads=problem.threads, integrator=problem.jet_integrator), di, source
 
 
 def expand(system: System, cache: IntegratorCache | None = None, progress=None, method: str | None = None,
@@ -420,3 +421,8 @@ def _recovery_attrs(flow, attrs: dict) -> None:
         attrs["recovery_check"] = float(flow.recovery_check)
         attrs["recover_seconds"] = float(flow.recover_seconds)
         attrs["jet_formulation"] = flow.di.formulation
+        attrs["jet_integrator"] = flow.integrator
+        if flow.integrator == "extrapolation":
+            attrs["extrapolation_steps"] = int(flow.stats.steps)
+            attrs["extrapolation_rejected"] = int(flow.stats.rejected)
+            attrs["extrapolation_evaluations"] = int(flow.stats.evaluations)

@@ -15,9 +15,21 @@ homogeneous polynomials of degree ``k``, and overdetermined, full rank, for lowe
 Griewank, Utke & Walther, *Evaluating higher derivative tensors by forward propagation of
 univariate Taylor series*, Math. Comp. 69 (2000). Parameters enter the same way: the dynamics
 see ``p + s * w`` (``w`` the direction's parameter part, a runtime parameter), and the initial
-state ``x0 + s * v_x``. Directions run in heyoka's batch mode, SIMD-width at a time. Time Taylor
-coefficients at the final instant give the ``(d, dt)`` polynomials exactly as in the
-multivariate formulation.
+state ``x0 + s * v_x``. Time Taylor coefficients at the final instant give the ``(d, dt)``
+polynomials exactly as in the multivariate formulation.
+
+Integrating the jets (``settings.engine.jet_integrator``)
+---------------------------------------------------------
+``extrapolation`` (the default): every direction is a column of one array, integrated at once
+by Gragg-Bulirsch-Stoer extrapolation (:mod:`ettcli.engine.extrapolation`, row-wise relative
+error control at ``max(settings.integrator.tolerance, 1e-13)``) with the jets' right-hand side
+compiled by heyoka as a ``cfunc`` and evaluated on all columns in one call; a Taylor batch
+integrator of order ``>= k`` (:func:`tc_tolerance`) then gives the final time Taylor
+coefficients, exactly, in one zero-length step per batch. ``taylor``: heyoka's adaptive
+Taylor method at the case's tolerance, direction batches of SIMD width, each integrated alone.
+The two agree to ~1e-12 of each output's largest coefficient (``tests/test_extrapolation.py``);
+on the large networks the first integrates several times faster (its step costs one
+evaluation per substep, a Taylor step ``O(p^2)`` per product node at order ``p`` ~ 20).
 
 The jets' equations
 -------------------
@@ -80,12 +92,14 @@ batches of ``B`` lanes) on top of the lattice's ``ceil(C(m+k-1, k) / B)``.
 
 Threads
 -------
-The batches are independent, so :class:`DirectionalFlow` integrates them on
-``settings.engine.threads`` threads (default: every core the process may use), each with its
-own copy of the integrator (``copy.copy``: the compiled code is shared, ~10 ms a copy) and
-heyoka releasing the GIL while it integrates. Batch ``b`` goes to thread ``b mod T`` and is
-integrated alone from its own saved state, so the coefficients are bit-identical for every
-thread count (``tests/test_expand_speed.py``).
+``settings.engine.threads`` (default: every core the process may use). With ``extrapolation``
+it is heyoka's thread count while the jets integrate (``heyoka.set_nthreads``, restored after;
+the cfunc's evaluation is split over the columns); the final Taylor coefficients' batches, and
+with ``taylor`` the integration, run on that many Python threads, each with its own copy of the
+integrator (``copy.copy``: the compiled code is shared, ~10 ms a copy) and heyoka releasing the
+GIL. Batch ``b`` goes to thread ``b mod T`` and is computed alone from its own saved state, and
+a cfunc's evaluation is pointwise, so the coefficients are bit-identical for every thread count
+(``tests/test_expand_speed.py``).
 """
 
 from __future__ import annotations
@@ -104,6 +118,7 @@ from ..algebra.polynomial import basis
 from ..errors import NumericalError
 from ..model.system import System
 from .cache import IntegratorCache
+from .extrapolation import ExtrapolationStats, extrapolate
 
 __all__ = ["DirectionalIntegrator", "directional_integrator", "lattice", "recovery_matrices", "DirectionalFlow",
            "balanced_scales", "ruiz", "pilot_directions", "RECOVERY_TOLERANCE"]
@@ -222,7 +237,7 @@ def default_threads() -> int:
 
 @dataclass
 class DirectionalIntegrator:
-    ta: object  # heyoka taylor_adaptive_batch
+    ta: object  # heyoka taylor_adaptive_batch of the jets' ODE
     n_orig: int
     order: int
     names: list[str]
@@ -235,30 +250,59 @@ class DirectionalIntegrator:
     #: "series": the state holds the normalised jets (1/j!) d^j x/ds^j (:mod:`ettcli.engine.series_jets`);
     #: "variational": heyoka's var_ode_sys, the raw derivatives d^j x/ds^j
     formulation: str = "variational"
+    #: the jets' right-hand side as a heyoka compiled function of (state, pars, time), evaluated on
+    #: every direction at once by the extrapolation integrator (:mod:`ettcli.engine.extrapolation`)
+    rhs: object = None
 
     def jet_factor(self, j: int) -> float:
         """What turns the order-``j`` block of the state into the normalised jet."""
         return 1.0 if self.formulation == "series" else 1.0 / math.factorial(j)
 
 
+#: Evaluations per SIMD call of the jets' compiled right-hand side: 8 lanes evaluated the
+#: 462-direction SIREN jets 1.2-1.3x faster than heyoka's recommended width (4) on the
+#: development machine (AVX-512), with the same compile time.
+RHS_BATCH = 8
+#: How the directions' jets are integrated (``settings.engine.jet_integrator``).
+JET_INTEGRATORS = ("extrapolation", "taylor")
+
+
+def tc_tolerance(order: int) -> float:
+    """A tolerance at which heyoka's Taylor integrator has order ``>= order`` and little more.
+
+    The extrapolation path uses the Taylor integrator only for the time Taylor coefficients at
+    the final instant (``step(0, write_tc=True)``): exact whatever the tolerance, which only sets
+    the method's order (heyoka: about ``-ln(tol) / 2 + 1``) and with it the cost of a step,
+    ``O(order^2)`` per product node.
+    """
+    return min(0.1, 0.999 * math.exp(-2.0 * (order - 2)))
+
+
 def directional_integrator(system: System, names: list[str], order: int, cache: IntegratorCache,
                            options_key: tuple, kwargs: dict,
-                           formulation: str = "auto") -> tuple[DirectionalIntegrator, str]:
-    """The batch integrator of the jets along a direction, cached by structure.
+                           formulation: str = "auto",
+                           integrator: str = "extrapolation") -> tuple[DirectionalIntegrator, str]:
+    """The integrator of the jets along a direction, cached by structure.
 
     ``formulation``: ``series`` (truncated Taylor arithmetic in ``s``, :mod:`ettcli.engine.series_jets`),
     ``variational`` (heyoka's ``var_ode_sys`` in ``s``), or ``auto``: series when every operation
     of the right-hand side is supported, else variational (a function of the structure alone,
-    so it is part of the cache key's inputs, not of the key).
+    so it is part of the cache key's inputs, not of the key). ``integrator``: ``extrapolation``
+    builds the jets' right-hand side as a compiled function (``rhs``) and a Taylor batch
+    integrator of order ``>= order`` for the final time Taylor coefficients only
+    (:func:`tc_tolerance`); ``taylor`` builds the Taylor batch integrator at the case's tolerance.
     """
     import heyoka as hy
 
+    if integrator not in JET_INTEGRATORS:
+        raise ValueError(f"integrator must be one of {', '.join(JET_INTEGRATORS)} (got {integrator!r})")
     npar = len(system.par_values)
     par_names = [n for n in names if n not in system.state_names]
     s_index = npar
     w_index = {p: npar + 1 + i for i, p in enumerate(par_names)}
     batch = int(hy.recommended_simd_size())
-    key = system.structure_key("directional-v2", formulation, names, order, batch, options_key)
+    key = system.structure_key("directional-v3", formulation, integrator, names, order, batch, RHS_BATCH,
+                               options_key)
 
     def build():
         t = time.perf_counter()
@@ -279,15 +323,42 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
                     for p in par_names}
             ode = hy.var_ode_sys([(x, hy.subs(f, subs) if subs else f) for x, f in system.ode], [s], order=order)
         t1 = time.perf_counter()
-        ta = hy.taylor_adaptive_batch(ode, np.zeros((system.n_states * (1 if used == "variational" else order + 1),
-                                                     batch)), **kwargs)
+        kw = dict(kwargs)
+        state0 = np.zeros((system.n_states * (1 if used == "variational" else order + 1), batch))
+        rhs = None
+        if integrator == "extrapolation":
+            # two builds of one system, each mostly heyoka's decomposition and LLVM (the GIL
+            # released): the Taylor integrator on a second thread while this one compiles the cfunc
+            kw["tol"] = tc_tolerance(order)
+            built: dict = {}
+
+            def build_ta() -> None:
+                try:
+                    built["ta"] = hy.taylor_adaptive_batch(ode, state0, **kw)
+                except BaseException as exc:  # re-raised below, in the calling thread
+                    built["error"] = exc
+
+            worker = threading.Thread(target=build_ta, daemon=True)
+            worker.start()
+            try:
+                eqs = list(ode.sys) if used == "variational" else list(ode)
+                rhs = hy.cfunc([f for _, f in eqs], [x for x, _ in eqs], compact_mode=True, batch_size=RHS_BATCH)
+            finally:
+                worker.join()
+            if "error" in built:
+                raise built["error"]
+            ta = built["ta"]
+        else:
+            ta = hy.taylor_adaptive_batch(ode, state0, **kw)
+        if ta.order < order:  # the final time Taylor coefficients need powers 0..order
+            raise RuntimeError(f"heyoka's Taylor order {ta.order} at tolerance {kw['tol']:g} is below {order}")
         n = system.n_states
         slices = ([ta.get_vslice(order=j) for j in range(order + 1)] if used == "variational"
                   else [slice(j * n, (j + 1) * n) for j in range(order + 1)])
         return DirectionalIntegrator(ta=ta, n_orig=n, order=order, names=list(names),
                                      s_index=s_index, w_index=w_index, slices=slices, batch=batch,
                                      formulate_seconds=t1 - t, compile_seconds=time.perf_counter() - t1,
-                                     formulation=used)
+                                     formulation=used, rhs=rhs)
 
     return cache.get(key, build)
 
@@ -302,12 +373,19 @@ class DirectionalFlow:
     process may use, :func:`default_threads`); the coefficients do not depend on it.
     """
 
-    def __init__(self, system: System, di: DirectionalIntegrator, problem, threads: int | None = None):
+    def __init__(self, system: System, di: DirectionalIntegrator, problem, threads: int | None = None,
+                 integrator: str = "extrapolation"):
+        if integrator not in JET_INTEGRATORS:
+            raise ValueError(f"integrator must be one of {', '.join(JET_INTEGRATORS)} (got {integrator!r})")
         self.system = system
         self.threads = int(threads) if threads else default_threads()
         self._tas = [di.ta]
         self.problem = problem
         self.di = di
+        if (integrator == "extrapolation") != (di.rhs is not None):
+            raise ValueError(f"the integrator was built for {'extrapolation' if di.rhs is not None else 'taylor'}, "
+                             f"not {integrator!r}")
+        self.integrator = integrator
         m, k = len(di.names), di.order
         self.m, self.k = m, k
         self.dirs = lattice(m, k)  # in scaled variables d / scales
@@ -316,33 +394,29 @@ class DirectionalFlow:
         self.scales: np.ndarray | None = None
         self.recovery_check = 0.0
         self.recover_seconds = 0.0  # time spent in the recoveries and their self-checks
+        self.stats = ExtrapolationStats()  # the extrapolation integrator's steps and evaluations
         self.time = problem.t0
-        self._pilot = self._batches(self.pilot_dirs)
+        self._pilot = self._columns(self.pilot_dirs)
         self._lattice = None
 
-    def _batches(self, phys_dirs: np.ndarray) -> list:
+    def _columns(self, phys_dirs: np.ndarray) -> dict:
+        """The jets' initial states and parameters of ``phys_dirs``, one column per direction."""
         di, sysm, pb = self.di, self.system, self.problem
-        n, B = di.n_orig, di.batch
-        ta = di.ta
-        n_par = ta.pars.shape[0]
+        n, N = di.n_orig, len(phys_dirs)
+        n_par = di.ta.pars.shape[0]
         base = np.zeros(n_par)
         base[: min(n_par, len(pb.pars))] = pb.pars[:n_par]
-        out = []
-        for b in range(-(-len(phys_dirs) // B)):
-            idx = np.arange(b * B, (b + 1) * B) % len(phys_dirs)  # pad with repeats
-            v = phys_dirs[idx]  # (B, m)
-            st = np.zeros(ta.state.shape)
-            st[:n] = pb.x0[:, None]
-            first = np.zeros((n, B))
-            pars = np.repeat(base[:, None], B, axis=1)
-            for j, name in enumerate(di.names):
-                if name in sysm.state_names:
-                    first[sysm.state_names.index(name)] = v[:, j]
-                elif di.w_index[name] < n_par:
-                    pars[di.w_index[name]] = v[:, j]
-            st[di.slices[1]] = first
-            out.append([st, pars, np.full(B, pb.t0)])
-        return out
+        Y = np.zeros((di.ta.state.shape[0], N))
+        Y[:n] = pb.x0[:, None]
+        first = np.zeros((n, N))
+        P = np.repeat(base[:, None], N, axis=1)
+        for j, name in enumerate(di.names):
+            if name in sysm.state_names:
+                first[sysm.state_names.index(name)] = phys_dirs[:, j]
+            elif di.w_index[name] < n_par:
+                P[di.w_index[name]] = phys_dirs[:, j]
+        Y[di.slices[1]] = first
+        return {"Y": Y, "P": P, "t": float(pb.t0), "h": None}
 
     def _integrators(self, n: int) -> list:
         """``n`` independent integrators: the cached one, then shallow copies (heyoka copies the
@@ -351,33 +425,40 @@ class DirectionalFlow:
             self._tas.append(copy.copy(self.di.ta))
         return self._tas[:n]
 
-    def _run_one(self, ta, bstate: list, t: float) -> np.ndarray:
-        """Integrate one direction batch from its saved state to ``t``; save the new state, return tc."""
+    def _run_one(self, ta, cols: dict, b: int, t: float | None) -> np.ndarray:
+        """Batch ``b`` of ``cols`` (its lanes padded with repeats): integrated from ``cols['t']`` to
+        ``t`` by the Taylor method and saved back (``t`` None: not moved); returns its time
+        Taylor coefficients at the end, ``(n_eq, order + 1, lanes)``."""
         import heyoka as hy
 
-        st, pars, times = bstate
-        ta.state[:] = st
-        ta.pars[:] = pars
-        ta.set_time(times)
-        ta.propagate_until(t)
-        res = ta.propagate_res
-        if any(r[0] != hy.taylor_outcome.time_limit for r in res):
-            raise NumericalError(f"{self.problem.where_dynamics} the directional variational integration "
-                                 f"stopped before t = {t:.17g}: {[r[0] for r in res]}")
-        ta.step(max_delta_t=[0.0] * self.di.batch, write_tc=True)
-        bstate[0] = ta.state.copy()
-        bstate[2] = ta.time.copy()
+        B = self.di.batch
+        N = cols["Y"].shape[1]
+        idx = np.arange(b * B, (b + 1) * B) % N
+        ta.state[:] = cols["Y"][:, idx]
+        ta.pars[:] = cols["P"][:, idx]
+        ta.set_time(np.full(B, cols["t"]))
+        if t is not None:
+            ta.propagate_until(t)
+            res = ta.propagate_res
+            if any(r[0] != hy.taylor_outcome.time_limit for r in res):
+                raise NumericalError(f"{self.problem.where_dynamics} the directional variational integration "
+                                     f"stopped before t = {t:.17g}: {[r[0] for r in res]}")
+            keep = np.arange(b * B, (b + 1) * B) < N  # the padding lanes are repeats
+            cols["Y"][:, idx[keep]] = ta.state[:, keep]
+        ta.step(max_delta_t=[0.0] * B, write_tc=True)
         return ta.tc.copy()
 
-    def _run(self, batches: list, t: float, n_dirs: int) -> np.ndarray:
-        """Integrate every batch to ``t`` (independent: on ``self.threads`` threads, each with its
-        own integrator; heyoka releases the GIL while it integrates). The result does not depend on
-        the thread count: each batch is integrated alone, from its own saved state, by identical code."""
-        workers = max(1, min(self.threads, len(batches)))
-        tcs: list = [None] * len(batches)
+    def _batched(self, cols: dict, t: float | None) -> np.ndarray:
+        """Every batch of ``cols`` through :meth:`_run_one` on ``self.threads`` threads (each
+        with its own integrator; heyoka releases the GIL): ``(n_eq, order + 1, n_dirs)``. Each
+        batch is computed alone by identical code, so the result does not depend on the threads."""
+        N = cols["Y"].shape[1]
+        nb = -(-N // self.di.batch)
+        workers = max(1, min(self.threads, nb))
+        tcs: list = [None] * nb
         if workers == 1:
-            for i, bstate in enumerate(batches):
-                tcs[i] = self._run_one(self.di.ta, bstate, t)
+            for b in range(nb):
+                tcs[b] = self._run_one(self.di.ta, cols, b, t)
         else:
             tas = self._integrators(workers)
             errors: list[BaseException] = []
@@ -385,10 +466,10 @@ class DirectionalFlow:
 
             def work(w: int) -> None:
                 try:
-                    for i in range(w, len(batches), workers):
+                    for b in range(w, nb, workers):
                         if stop.is_set():
                             return
-                        tcs[i] = self._run_one(tas[w], batches[i], t)
+                        tcs[b] = self._run_one(tas[w], cols, b, t)
                 except BaseException as exc:  # re-raised in the calling thread (Ctrl-C there too)
                     errors.append(exc)
                     stop.set()
@@ -406,18 +487,60 @@ class DirectionalFlow:
                 raise
             if errors:
                 raise errors[0]
-        return np.concatenate(tcs, axis=2)[:, :, :n_dirs]  # (n_eq, order+1, n_dirs)
+        return np.concatenate(tcs, axis=2)[:, :, :N]
+
+    def _extrapolate(self, cols: dict, t: float) -> None:
+        """Every column of ``cols`` from ``cols['t']`` to ``t`` at once by extrapolation, the jets'
+        compiled right-hand side evaluated on all of them (heyoka's threads: ``self.threads``)."""
+        import heyoka as hy
+
+        rhs = self.di.rhs
+        P = np.ascontiguousarray(cols["P"][: rhs.nparams])
+        N = P.shape[1]
+        timed = bool(rhs.is_time_dependent)
+
+        def f(tt, Y):
+            out = np.empty_like(Y)
+            if timed:
+                rhs(Y, pars=P, outputs=out, time=np.full(N, tt))
+            else:
+                rhs(Y, pars=P, outputs=out)
+            return out
+
+        before = hy.get_nthreads()
+        if self.threads != before:
+            hy.set_nthreads(self.threads)
+        try:
+            Y, h, seen, st = extrapolate(f, cols["t"], t, np.ascontiguousarray(cols["Y"]),
+                                         self.system.options.tolerance, h=cols["h"], scale=cols.get("scale"),
+                                         where=f"{self.problem.where_dynamics} the directional jets")
+        finally:
+            if self.threads != before:
+                hy.set_nthreads(before)
+        self.stats.add(st)
+        cols["Y"], cols["h"], cols["scale"] = Y, h, seen
+
+    def _run(self, cols: dict, t: float) -> np.ndarray:
+        """Integrate ``cols`` to ``t``; its time Taylor coefficients there, ``(n_eq, order + 1, n_dirs)``."""
+        if self.integrator == "extrapolation":
+            self._extrapolate(cols, t)
+            tc = self._batched(cols, None)
+        else:
+            tc = self._batched(cols, t)
+        cols["t"] = float(t)
+        return tc
 
     def propagate_to(self, t: float) -> None:
-        self._tc_pilot = self._run(self._pilot, t, len(self.pilot_dirs))
+        self._tc_pilot = self._run(self._pilot, t)
         if self._lattice is None:
             if not np.all(np.isfinite(self._tc_pilot)):
                 self._tc = self._tc_pilot  # finite() reports it
                 self.time = t
                 return
             self.scales = balanced_scales(self._pure())
-            self._lattice = self._batches(self.dirs * self.scales[None, :])
-        self._tc = self._run(self._lattice, t, len(self.dirs))
+            self._lattice = self._columns(self.dirs * self.scales[None, :])
+            self._lattice["h"] = self._pilot["h"]  # a first step size for the lattice (both start at t0)
+        self._tc = self._run(self._lattice, t)
         self.time = t
 
     def _pure(self) -> np.ndarray:

@@ -233,6 +233,7 @@ def case_problem(case: LoadedCase, system: System) -> Problem:
     return Problem(t0=system.t0, x0=system.x0.copy(), pars=system.par_values.copy(),
                    variables=list(c.expansion.variables), order=c.expansion.order, outputs=case.outputs,
                    event=event, t_final=t_final, where_dynamics=case.at("dynamics"),
-                   method=case.settings.engine.jets, threads=case.settings.engine.threads, uncertainty=c.uncertainty,
+                   method=case.settings.engine.jets, threads=case.settings.engine.threads,
+                   jet_integrator=case.settings.engine.jet_integrator, uncertainty=c.uncertainty,
                    provenance={"case_name": case.name, "case_sha256": case.sha256}, segmented=segmented,
                    origin=case.where, system=system)

@@ -81,6 +81,7 @@ class CacheSettings(Strict):
 class EngineSettings(Strict):
     jets: Literal["directional", "multivariate"] = "directional"
     threads: Optional[int] = Field(None, ge=1, strict=True)  # directional batches in parallel; None: all cores
+    jet_integrator: Literal["extrapolation", "taylor"] = "extrapolation"  # how the directional jets are integrated
 
 
 class PropagateSettings(Strict):

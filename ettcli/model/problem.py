@@ -93,6 +93,8 @@ class Problem:
         outputs: the map's outputs (state names and ``"t"``).
         event: the :class:`Event`, or None with ``t_final`` (a fixed final time).
         method: ``"directional"`` or ``"multivariate"``; threads: the directional engine's threads (None: all cores).
+        jet_integrator: how the directional engine integrates its jets: ``"extrapolation"``
+            (all directions at once, :mod:`ettcli.engine.extrapolation`) or ``"taylor"`` (heyoka's batches).
         uncertainty: validated input distributions (stored in the ETT file), or None.
         provenance: ``case_name`` and ``case_sha256``, recorded in the ETT file.
         segmented: the :class:`Segmented` description of a switched / boundary-value problem.
@@ -118,6 +120,7 @@ class Problem:
     extra: dict = field(default_factory=dict)
     method: str = "directional"  # how the flow's expansion is computed: directional | multivariate
     threads: int | None = None  # threads for the directional batches (None: all cores; same bits for any)
+    jet_integrator: str = "extrapolation"  # the directional jets' integrator: extrapolation | taylor
     uncertainty: dict | None = None  # validated distributions, stored in the ETT file
     provenance: dict = field(default_factory=dict)  # case_name, case_sha256: recorded in the ETT file
     segmented: Segmented | None = None  # switched / boundary-value trajectories
