@@ -111,8 +111,15 @@ class Basis:
     # ------------------------------------------------------------------ algebra
     def _tables(self):
         if self._mul_tables is None:
+            # terms are sorted by degree: the partners of a degree-d term are the prefix of the
+            # terms of degree <= order - d (pairs listed directly: an n_terms^2 mask cost 2 s
+            # and 200 MB at 9 variables, order 6)
             deg = self.degrees
-            ii, jj = np.nonzero(deg[:, None] + deg[None, :] <= self.order)
+            ends = np.array([self.degree_slices[self.order - int(d)].stop for d in range(self.order + 1)])
+            counts = ends[deg]
+            ii = np.repeat(np.arange(self.n_terms), counts)
+            first = np.cumsum(counts) - counts
+            jj = np.arange(int(counts.sum())) - np.repeat(first, counts)
             tgt = self.index(self.exponents[ii] + self.exponents[jj])
             order = np.argsort(tgt, kind="stable")
             ii, jj, tgt = ii[order], jj[order], tgt[order]
