@@ -8,8 +8,9 @@ directions are the columns of one array, the right-hand side a heyoka compiled f
 (``cfunc``) evaluated on all columns at once (SIMD, and heyoka's own threads), and the
 integrator the extrapolated modified midpoint rule, whose step costs one evaluation per
 substep. On the 2,500-parameter SIREN closed loop at ``m = 6, k = 6`` (462 directions, two
-cores) the integration took 2.4 s against the Taylor batches' 5.9 s, the two maps agreeing to
-1e-12 of each output's largest coefficient (``bench/expand_scaling.py`` times the grid).
+cores) the integration took 2.8 s against the Taylor batches' 7.5 s (``bench/expand_scaling.py``,
+this code and the one before it), the two maps agreeing to 1e-12 of each output's largest
+coefficient.
 
 Method (Gragg 1965; Bulirsch & Stoer 1966; Hairer, Norsett & Wanner, *Solving Ordinary
 Differential Equations I*, 2nd ed., sec. II.9): over a step ``h``, the modified midpoint rule
@@ -24,9 +25,9 @@ Sequence: Bulirsch's ``n = 2, 4, 6, 8, 12, 16, 24`` (:data:`SEQUENCE`, ``K`` = :
 limits the jets' accuracy here: each ``T_{j,1}`` carries ``~n_j eps`` of the step's increment,
 and ``T_{K,K}`` combines them with weights whose ``sum |c_j| n_j`` is 136 for this sequence
 against 1,618 for the harmonic ``2, 4, .., 16`` (``K = 8``, also 73 evaluations). Measured on
-``kepler_sphere`` (order 4, 5 variables, against the multivariate engine): 5e-12 of an
-output's largest coefficient with this sequence (heyoka's Taylor batches: 4.7e-12), 2.6e-11
-with the harmonic one, at any tolerance from 1e-13 to 1e-14.
+``kepler_sphere`` (order 4, 5 variables, against the multivariate engine, tolerance 1e-13): 5e-12
+of an output's largest coefficient with this sequence (heyoka's Taylor batches: 4.7e-12),
+2.6e-11 with the harmonic one, which gave no better map at 1e-14 (2.0e-11): a rounding floor.
 
 Error control, row-wise and in the max norm: a step is accepted when, for every row ``r``
 (one state's jet of one order), ``max_c |e_rc| <= tol * S_r``, ``S_r`` the largest ``|y_rc|``
@@ -45,7 +46,7 @@ the number of threads: a compiled function's evaluation is pointwise.
 Tolerance: ``max(settings.integrator.tolerance, TOLERANCE_FLOOR)``. Below about ``1e-13`` the
 error estimate meets the tableau's rounding and the steps shrink without gain (on the SIREN
 closed loop at ``1e-15`` no step was accepted; on ``kepler_sphere`` 1e-14 gave no better map
-than 1e-13), so :data:`TOLERANCE_FLOOR` = 1e-13 is the smallest tolerance used.
+than 1e-13, above), so :data:`TOLERANCE_FLOOR` = 1e-13 is the smallest tolerance used.
 """
 
 from __future__ import annotations
@@ -83,7 +84,7 @@ class ExtrapolationStats:
 
 
 def extrapolate(rhs, t0: float, t1: float, y0: np.ndarray, tol: float, h: float | None = None,
-                scale: np.ndarray | None = None, columns: int | None = None,
+                scale: np.ndarray | None = None, columns: int = COLUMNS,
                 where: str = "the ODE") -> tuple[np.ndarray, float, np.ndarray, ExtrapolationStats]:
     """Integrate ``y' = rhs(t, y)`` from ``t0`` to ``t1`` (either direction) for every column of ``y0``.
 
@@ -93,7 +94,6 @@ def extrapolate(rhs, t0: float, t1: float, y0: np.ndarray, tol: float, h: float 
     this one continues; default: ``y0``'s). Returns ``(y(t1), the next step's size, the rows'
     largest magnitudes, counts)``; ``where`` names the system in errors.
     """
-    columns = columns or COLUMNS
     if not 2 <= columns <= len(SEQUENCE):
         raise ValueError(f"columns must be in 2..{len(SEQUENCE)} (got {columns})")
     tol = max(float(tol), TOLERANCE_FLOOR)

@@ -99,7 +99,6 @@ def compare_samples(m, mc_vals: np.ndarray, ett_vals: np.ndarray, probs, quants,
                           for a, b in zip(q_mc, q_ett)]}
 
 
-
 def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
              probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache: IntegratorCache | None = None,
              batch: int = 8, threads: int | None = None, progress=None, plots_dir: Path | None = None,
