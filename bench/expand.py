@@ -22,6 +22,7 @@ Usage: ``python bench/expand.py [--case cases/siren_lander3d/case.yaml]``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -38,6 +39,34 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _rss_mb() -> float:
+    """This process's resident memory now (Linux ``/proc/self/statm``), MiB."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+class _StageMemory:
+    """A progress reporter for ``expand`` that records the resident memory at the start and the end
+    of each of its stages: ``build_mb`` is the growth from the first stage's start (before anything
+    is compiled or loaded) to the end of the flow's build: the compiled builds of the run (the
+    nominal event's integrator, the jets' integrator and compiled right-hand side, with the
+    expressions heyoka keeps in them), built or loaded, plus whatever the compiler freed that the
+    allocator kept (resident memory is what the process holds, not what it uses)."""
+
+    def __init__(self):
+        self.marks: list[tuple[str, float, float]] = []
+
+    @contextlib.contextmanager
+    def stage(self, text: str):
+        start = _rss_mb()
+        yield
+        self.marks.append((text, start, _rss_mb()))
+
+    def build_mb(self) -> float | None:
+        ends = [end for text, _, end in self.marks if text.startswith("building")]
+        return ends[-1] - self.marks[0][1] if ends and self.marks else None
 
 
 # --------------------------------------------------------------------------- ett variants
@@ -85,8 +114,11 @@ def run_ett(case_path: str, cache_dir: str, variant: str, out: str, variables=No
     else:
         from ettcli.engine.expansion import expand
 
-        m = expand(system, cache, method="multivariate" if variant == "ett-mv-cold" else "directional")
+        memory = _StageMemory()
+        m = expand(system, cache, progress=memory,
+                   method="multivariate" if variant == "ett-mv-cold" else "directional")
         timings = dict(m.attrs["timings"])
+        timings["build_mb"] = memory.build_mb()
         timings["formulate"] = m.attrs.get("formulate_seconds", 0.0)
         timings["compile"] = m.attrs.get("compile_seconds", 0.0)
         timings["recover"] = m.attrs.get("recover_seconds", 0.0)

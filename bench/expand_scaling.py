@@ -172,7 +172,7 @@ def _write(path: str, text: str) -> None:
 
 
 HEADER = ("| m | k | DA | ett cold | cold/DA | ett warm | warm/DA | CPU: DA / cold / warm | cold/DA CPU | ett peak | "
-          "DA peak | cold split: formulate / "
+          "DA peak | ett builds | peak - (2 DA + builds) | cold split: formulate / "
           "compile / integrate / recover / invert / imports | warm split: load / integrate / imports | "
           "vs multivariate | vs DA |")
 
@@ -190,6 +190,11 @@ def _row(m, k, res, maps) -> str:
     ok = lambda r: isinstance(r, dict)  # noqa: E731
     ratio = lambda r: f"{r['process_wall'] / da['process_wall']:.2f}" if ok(r) and ok(da) else "-"  # noqa: E731
     peak = lambda r: f"{r['maxrss_mb']:.0f} MiB" if ok(r) else "-"  # noqa: E731
+    # issue 11's memory goal: ett's peak at most twice DA's plus the compiled code (the RSS growth
+    # over the builds, bench/expand.py's _StageMemory); negative: within it
+    builds = f"{cold['build_mb']:.0f} MiB" if ok(cold) and cold.get("build_mb") is not None else "-"
+    over = (f"{cold['maxrss_mb'] - 2 * da['maxrss_mb'] - cold['build_mb']:+.0f} MiB"
+            if ok(cold) and ok(da) and cold.get("build_mb") is not None else "-")
     if ok(cold):
         split = " / ".join(_fmt_t(cold.get(c)) for c in ("formulate", "compile", "integrate", "recover", "invert",
                                                          "imports"))
@@ -205,7 +210,7 @@ def _row(m, k, res, maps) -> str:
     cpu = " / ".join(f"{r['cpu']:.1f}" if ok(r) else "-" for r in (da, cold, warm))
     cpu_ratio = f"{cold['cpu'] / da['cpu']:.2f}" if ok(cold) and ok(da) else "-"
     return (f"| {m} | {k} | {_cell(da)} | {_cell(cold)} | {ratio(cold)} | {_cell(warm)} | {ratio(warm)} | "
-            f"{cpu} s | {cpu_ratio} | {peak(cold)} | {peak(da)} | {split} | {wsplit} | {vs_mv} | {vs_da} |")
+            f"{cpu} s | {cpu_ratio} | {peak(cold)} | {peak(da)} | {builds} | {over} | {split} | {wsplit} | {vs_mv} | {vs_da} |")
 
 
 def _table(rows, args, total, partial: bool = False) -> str:
