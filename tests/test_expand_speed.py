@@ -28,9 +28,9 @@ from ettcli.algebra.polynomial import basis
 ORDER = 6
 
 
-def _case(threads, write_case, name):
+def _case(threads, write_case, name, jet_integrator="extrapolation"):
     data = harmonic(expansion={"variables": ["x", "v", "k"], "order": ORDER}, outputs=["x", "t"],
-                    settings={"engine": {"threads": threads}})
+                    settings={"engine": {"threads": threads, "jet_integrator": jet_integrator}})
     return load_case(write_case(data, name))
 
 
@@ -40,9 +40,11 @@ def _expand(case, method="directional"):
 
 
 @pytest.mark.parametrize("threads", [2, 3])
-def test_threaded_batches_equal_one_thread_bit_for_bit_and_the_multivariate_engine(write_case, threads):
-    one = _expand(_case(1, write_case, "one.yaml"))
-    many = _expand(_case(threads, write_case, f"t{threads}.yaml"))
+@pytest.mark.parametrize("jet_integrator", ["extrapolation", "taylor"])
+def test_threaded_batches_equal_one_thread_bit_for_bit_and_the_multivariate_engine(write_case, threads,
+                                                                                  jet_integrator):
+    one = _expand(_case(1, write_case, "one.yaml", jet_integrator))
+    many = _expand(_case(threads, write_case, f"t{threads}.yaml", jet_integrator))
     # each batch is integrated alone from its own state by identical compiled code: the
     # thread that ran it cannot change a bit
     assert np.array_equal(one.coefficients, many.coefficients)
@@ -103,7 +105,9 @@ def test_warm_expand_writes_the_cold_file(write_case, tmp_path):
 
 def test_an_error_in_a_worker_thread_reaches_the_caller(write_case, monkeypatch):
     """A batch that fails on another thread (here: every batch not on the calling thread; with
-    2 threads the pilot's second batch is one) is re-raised by expand, in the caller."""
+    2 threads the pilot's second batch is one) is re-raised by expand, in the caller. Batches
+    are heyoka's Taylor integrators: ``jet_integrator: taylor`` (the extrapolation integrator
+    has none for this autonomous system, see ettcli/engine/time_jets.py)."""
     from ettcli import NumericalError
     from ettcli.engine import jets as _jets
 
@@ -118,5 +122,5 @@ def test_an_error_in_a_worker_thread_reaches_the_caller(write_case, monkeypatch)
 
     monkeypatch.setattr(_jets.DirectionalFlow, "_run_one", failing)
     with pytest.raises(NumericalError, match="batch failed on a worker"):
-        _expand(_case(2, write_case, "e.yaml"))
+        _expand(_case(2, write_case, "e.yaml", "taylor"))
     assert on_worker  # it really ran on a worker thread

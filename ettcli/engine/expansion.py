@@ -293,7 +293,14 @@ def make_flow(system: System, problem, cache: IntegratorCache, method: str):
         return MultivariateFlow(system, vi, problem), vi, source
     di, source = directional_integrator(system, names, k, cache, system.options.key(), system.options.kwargs(),
                                         integrator=problem.jet_integrator)
-    return DirectionalFlow(system, di, problem, threads=problem.threads, integrator=problem.jet_integrator), di, source
+
+    def taylor():  # the fallback source of the time coefficients (DirectionalFlow.state_time_polys)
+        return directional_integrator(system, names, k, cache, system.options.key(), system.options.kwargs(),
+                                      integrator="taylor")[0].ta
+
+    flow = DirectionalFlow(system, di, problem, threads=problem.threads, integrator=problem.jet_integrator,
+                           taylor=taylor)
+    return flow, di, source
 
 
 def expand(system: System, cache: IntegratorCache | None = None, progress=None, method: str | None = None,
@@ -422,6 +429,8 @@ def _recovery_attrs(flow, attrs: dict) -> None:
         attrs["recover_seconds"] = float(flow.recover_seconds)
         attrs["jet_formulation"] = flow.di.formulation
         attrs["jet_integrator"] = flow.integrator
+        attrs["time_coefficients"] = flow.time_coefficients_source
+        attrs["lines_check"] = float(flow.lines_check)
         if flow.integrator == "extrapolation":
             attrs["extrapolation_steps"] = int(flow.stats.steps)
             attrs["extrapolation_rejected"] = int(flow.stats.rejected)

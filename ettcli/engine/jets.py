@@ -23,9 +23,13 @@ Integrating the jets (``settings.engine.jet_integrator``)
 ``extrapolation`` (the default): every direction is a column of one array, integrated at once
 by Gragg-Bulirsch-Stoer extrapolation (:mod:`ettcli.engine.extrapolation`, row-wise relative
 error control at ``max(settings.integrator.tolerance, 1e-13)``) with the jets' right-hand side
-compiled by heyoka as a ``cfunc`` and evaluated on all columns in one call; a Taylor batch
-integrator of order ``>= k`` (:func:`tc_tolerance`) then gives the final time Taylor
-coefficients, exactly, in one zero-length step per batch. ``taylor``: heyoka's adaptive
+compiled by heyoka as a ``cfunc`` and evaluated on all columns in one call. The final time
+Taylor coefficients come from that right-hand side too, along lines in ``(s, t)``
+(:mod:`ettcli.engine.time_jets`; computed twice, at two time scales, and used only where the two
+agree to :data:`LINES_TOLERANCE`), for autonomous right-hand sides in the series formulation up
+to order :data:`LINES_MAX_ORDER`; otherwise, or when that check or the recovery's self-check
+fails, a Taylor batch integrator of order ``>= k`` (:func:`tc_tolerance`) gives them, exactly,
+in one zero-length step per batch. Without it the cache holds one compiled build, not two. ``taylor``: heyoka's adaptive
 Taylor method at the case's tolerance, direction batches of SIMD width, each integrated alone.
 The two agree to ~1e-12 of each output's largest coefficient (``tests/test_extrapolation.py``);
 on the large networks the first integrates several times faster (its step costs one
@@ -105,6 +109,7 @@ a cfunc's evaluation is pointwise, so the coefficients are bit-identical for eve
 from __future__ import annotations
 
 import copy
+import logging
 import functools
 import math
 import os
@@ -119,6 +124,9 @@ from ..errors import NumericalError
 from ..model.system import System
 from .cache import IntegratorCache
 from .extrapolation import ExtrapolationStats, extrapolate
+from .time_jets import balancing_time_scale, time_coefficients
+
+log = logging.getLogger("ett")
 
 __all__ = ["DirectionalIntegrator", "directional_integrator", "lattice", "recovery_matrices", "DirectionalFlow",
            "balanced_scales", "ruiz", "pilot_directions", "RECOVERY_TOLERANCE"]
@@ -264,7 +272,10 @@ def default_threads() -> int:
 
 @dataclass
 class DirectionalIntegrator:
-    ta: object  # heyoka taylor_adaptive_batch of the jets' ODE
+    #: heyoka taylor_adaptive_batch of the jets' ODE: the integrator (``taylor``), or the final time
+    #: Taylor coefficients' source (``extrapolation`` with a time-dependent or variational right-hand
+    #: side); None where those come from ``rhs`` alone (:mod:`ettcli.engine.time_jets`)
+    ta: object
     n_orig: int
     order: int
     names: list[str]
@@ -281,10 +292,31 @@ class DirectionalIntegrator:
     #: every direction at once by the extrapolation integrator (:mod:`ettcli.engine.extrapolation`)
     rhs: object = None
 
+    @property
+    def n_rows(self) -> int:
+        """Rows of the jets' state (``n (k + 1)`` in the series formulation)."""
+        return int(self.ta.state.shape[0]) if self.ta is not None else int(self.rhs.nvars)
+
+    @property
+    def n_pars(self) -> int:
+        """Runtime parameters of the jets' ODE (the system's, ``s``, the directions' components)."""
+        return int(self.ta.pars.shape[0]) if self.ta is not None else int(self.rhs.nparams)
+
     def jet_factor(self, j: int) -> float:
         """What turns the order-``j`` block of the state into the normalised jet."""
         return 1.0 if self.formulation == "series" else 1.0 / math.factorial(j)
 
+
+#: The time coefficients from lines (:mod:`ettcli.engine.time_jets`) are used when two time scales
+#: give each time power of each state to this fraction of its largest balanced term; else the
+#: Taylor integrator gives them. It is the recovery's bound (RECOVERY_TOLERANCE) over 10: the
+#: lines' error must not be what the recovery's self-check sees.
+LINES_TOLERANCE = 1e-11
+#: The highest order whose time coefficients come from lines by default. At order 8 the lines'
+#: two-scale check failed on siren_lander3d (1.4e-10 at m = 4, 6.1e-11 at m = 2, against the
+#: bound 1e-11): the time powers span more of the double range than the lines resolve, so above
+#: order 6 the Taylor integrator is built with the right-hand side, as before.
+LINES_MAX_ORDER = 6
 
 #: Evaluations per SIMD call of the jets' compiled right-hand side: 8 lanes evaluated the
 #: 462-direction SIREN jets 1.2-1.3x faster than heyoka's recommended width (4) on the
@@ -315,8 +347,10 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     ``variational`` (heyoka's ``var_ode_sys`` in ``s``), or ``auto``: series when every operation
     of the right-hand side is supported, else variational (a function of the structure alone,
     so it is part of the cache key's inputs, not of the key). ``integrator``: ``extrapolation``
-    builds the jets' right-hand side as a compiled function (``rhs``) and a Taylor batch
-    integrator of order ``>= order`` for the final time Taylor coefficients only
+    builds the jets' right-hand side as a compiled function (``rhs``); the final time Taylor
+    coefficients then come from it (:mod:`ettcli.engine.time_jets`: series formulation, autonomous
+    right-hand side, order ``<= LINES_MAX_ORDER``) or, otherwise, from a Taylor batch integrator of
+    order ``>= order``
     (:func:`tc_tolerance`); ``taylor`` builds the Taylor batch integrator at the case's tolerance.
     """
     import heyoka as hy
@@ -328,7 +362,7 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     s_index = npar
     w_index = {p: npar + 1 + i for i, p in enumerate(par_names)}
     batch = int(hy.recommended_simd_size())
-    key = system.structure_key("directional-v3", formulation, integrator, names, order, batch, RHS_BATCH,
+    key = system.structure_key("directional-v4", formulation, integrator, names, order, batch, RHS_BATCH,
                                options_key)
 
     def build():
@@ -353,9 +387,16 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
         kw = dict(kwargs)
         state0 = np.zeros((system.n_states * (1 if used == "variational" else order + 1), batch))
         rhs = None
-        if integrator == "extrapolation":
-            # two builds of one system, each mostly heyoka's decomposition and LLVM (the GIL
-            # released): the Taylor integrator on a second thread while this one compiles the cfunc
+        ta = None
+        if integrator == "extrapolation" and used == "series" and order <= LINES_MAX_ORDER:
+            eqs = list(ode)
+            rhs = hy.cfunc([f for _, f in eqs], [x for x, _ in eqs], compact_mode=True, batch_size=RHS_BATCH)
+            if rhs.is_time_dependent:  # time is a scalar input of the cfunc: time_jets cannot shift it
+                kw["tol"] = tc_tolerance(order)
+                ta = hy.taylor_adaptive_batch(ode, state0, **kw)
+        elif integrator == "extrapolation":
+            # two builds of one system, each mostly heyoka's decomposition and LLVM (partly
+            # without the GIL): the Taylor integrator on a second thread while this one compiles the cfunc
             kw["tol"] = tc_tolerance(order)
             built: dict = {}
 
@@ -377,7 +418,7 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
             ta = built["ta"]
         else:
             ta = hy.taylor_adaptive_batch(ode, state0, **kw)
-        if ta.order < order:  # the final time Taylor coefficients need powers 0..order
+        if ta is not None and ta.order < order:  # the final time Taylor coefficients need powers 0..order
             raise RuntimeError(f"heyoka's Taylor order {ta.order} at tolerance {kw['tol']:g} is below {order}")
         n = system.n_states
         slices = ([ta.get_vslice(order=j) for j in range(order + 1)] if used == "variational"
@@ -401,12 +442,21 @@ class DirectionalFlow:
     """
 
     def __init__(self, system: System, di: DirectionalIntegrator, problem, threads: int | None = None,
-                 integrator: str = "extrapolation"):
+                 integrator: str = "extrapolation", taylor=None):
         if integrator not in JET_INTEGRATORS:
             raise ValueError(f"integrator must be one of {', '.join(JET_INTEGRATORS)} (got {integrator!r})")
         self.system = system
         self.threads = int(threads) if threads else default_threads()
-        self._tas = [di.ta]
+        #: the Taylor batch integrator of the jets (the batches' and the time coefficients' source), or
+        #: None: the time coefficients come from ``di.rhs`` along lines (:mod:`ettcli.engine.time_jets`)
+        self._ta = di.ta
+        self._tas = [di.ta] if di.ta is not None else []
+        #: ``taylor()`` -> a Taylor batch integrator of the same jets, built or loaded only if the lines'
+        #: coefficients fail the self-check (then it replaces them)
+        self._taylor = taylor
+        #: where the final time Taylor coefficients came from: "taylor", "lines", "lines, then taylor"
+        self.time_coefficients_source = "taylor" if di.ta is not None else "lines"
+        self.lines_check = 0.0  # the lines' two-scale disagreement (relative), the largest seen
         self.problem = problem
         self.di = di
         if (integrator == "extrapolation") != (di.rhs is not None):
@@ -430,10 +480,10 @@ class DirectionalFlow:
         """The jets' initial states and parameters of ``phys_dirs``, one column per direction."""
         di, sysm, pb = self.di, self.system, self.problem
         n, N = di.n_orig, len(phys_dirs)
-        n_par = di.ta.pars.shape[0]
+        n_par = di.n_pars
         base = np.zeros(n_par)
         base[: min(n_par, len(pb.pars))] = pb.pars[:n_par]
-        Y = np.zeros((di.ta.state.shape[0], N))
+        Y = np.zeros((di.n_rows, N))
         Y[:n] = pb.x0[:, None]
         first = np.zeros((n, N))
         P = np.repeat(base[:, None], N, axis=1)
@@ -449,7 +499,7 @@ class DirectionalFlow:
         """``n`` independent integrators: the cached one, then shallow copies (heyoka copies the
         compiled code by reference: ~10 ms each), kept for the flow's later propagations."""
         while len(self._tas) < n:
-            self._tas.append(copy.copy(self.di.ta))
+            self._tas.append(copy.copy(self._ta))
         return self._tas[:n]
 
     def _run_one(self, ta, cols: dict, b: int, t: float | None) -> np.ndarray:
@@ -485,7 +535,7 @@ class DirectionalFlow:
         tcs: list = [None] * nb
         if workers == 1:
             for b in range(nb):
-                tcs[b] = self._run_one(self.di.ta, cols, b, t)
+                tcs[b] = self._run_one(self._ta, cols, b, t)
         else:
             tas = self._integrators(workers)
             errors: list[BaseException] = []
@@ -547,11 +597,67 @@ class DirectionalFlow:
         self.stats.add(st)
         cols["Y"], cols["h"], cols["scale"] = Y, h, seen
 
+    def _time_coefficients(self, cols: dict) -> np.ndarray | None:
+        """The columns' time Taylor coefficients at their instant from the compiled right-hand side
+        (:func:`~ettcli.engine.time_jets.time_coefficients`), ``(n_eq, order + 1, n_dirs)``, or None
+        when they are not accurate enough: computed twice, with the lines' time scale ``T`` and
+        ``2.5 T`` (different lines, different rounding), each time power of each state must agree to
+        :data:`LINES_TOLERANCE` of its own largest balanced term (floored at 1e-3 of the state's
+        largest balanced term of any power: a part that small is rounding of a vanishing one)."""
+        import heyoka as hy
+
+        rhs, di = self.di.rhs, self.di
+        P = np.ascontiguousarray(cols["P"][: rhs.nparams])
+        n, k = di.n_orig, di.order
+        scale = cols.get("scale")
+        row_scale = np.asarray(scale)[:n] if scale is not None else np.abs(cols["Y"][:n]).max(axis=1)
+        used: dict = {}
+
+        def time_scale(factor):
+            def fn(first_jets, velocity):
+                used["T"] = balancing_time_scale(first_jets, velocity, row_scale)
+                return factor * used["T"]
+            return fn
+
+        def F(Y, Pc):
+            Y = np.ascontiguousarray(Y)
+            out = np.empty_like(Y)
+            rhs(Y, pars=np.ascontiguousarray(Pc), outputs=out)
+            return out
+
+        rows = sorted(w for w in di.w_index.values() if w < rhs.nparams)
+        before = hy.get_nthreads()
+        if self.threads != before:
+            hy.set_nthreads(self.threads)
+        try:
+            a = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=time_scale(1.0))
+            if k < 2:  # no lines: exact recurrences
+                return a
+            b = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=time_scale(2.5))
+        finally:
+            if self.threads != before:
+                hy.set_nthreads(before)
+        T = used["T"]
+        N = a.shape[2]
+        A = a.reshape(k + 1, n, k + 1, N) * T[None, None, None, :] ** np.arange(k + 1)[None, None, :, None]
+        D = (b - a).reshape(k + 1, n, k + 1, N) * T[None, None, None, :] ** np.arange(k + 1)[None, None, :, None]
+        part = np.abs(A).max(axis=(0, 3))  # (n, power): each time power's largest balanced term
+        row = part.max(axis=1, keepdims=True)
+        dev = np.abs(D).max(axis=(0, 3))
+        bound = LINES_TOLERANCE * np.maximum(part, 1e-3 * row)
+        worst = float(np.max(np.where(bound > 0, dev / np.where(bound > 0, bound, 1.0), np.where(dev > 0, np.inf, 0))))
+        self.lines_check = max(self.lines_check, worst * LINES_TOLERANCE)
+        return a if worst <= 1.0 else None
+
     def _run(self, cols: dict, t: float) -> np.ndarray:
         """Integrate ``cols`` to ``t``; its time Taylor coefficients there, ``(n_eq, order + 1, n_dirs)``."""
         if self.integrator == "extrapolation":
             self._extrapolate(cols, t)
-            tc = self._batched(cols, None)
+            if self._ta is not None:
+                tc = self._batched(cols, None)
+            else:  # the jets alone; their time derivatives when state_time_polys asks for them
+                tc = np.zeros((cols["Y"].shape[0], self.k + 1, cols["Y"].shape[1]))
+                tc[:, 0, :] = cols["Y"]
         else:
             tc = self._batched(cols, t)
         cols["t"] = float(t)
@@ -591,7 +697,37 @@ class DirectionalFlow:
         return coeffs
 
     def state_time_polys(self) -> np.ndarray:
-        """States as polynomials in ``(d, dt)`` over ``basis(m + 1, k)``."""
+        """States as polynomials in ``(d, dt)`` over ``basis(m + 1, k)``.
+
+        Without a Taylor integrator the time coefficients come from lines
+        (:meth:`_time_coefficients`, computed here, when first needed); if they fail their own
+        two-scale check or the recovery's self-check, the Taylor integrator (``taylor``, built or
+        loaded then) gives them instead."""
+        if self._ta is None and self.integrator == "extrapolation":
+            tc, tc_pilot = self._time_coefficients(self._lattice), self._time_coefficients(self._pilot)
+            check = self.recovery_check
+            if tc is not None and tc_pilot is not None:
+                self._tc, self._tc_pilot = tc, tc_pilot
+                try:
+                    return self._state_time_polys()
+                except NumericalError:
+                    if self._taylor is None:
+                        raise
+            elif self._taylor is None:
+                raise NumericalError(f"{self.problem.where_dynamics} the jets' time coefficients from the compiled "
+                                     f"right-hand side disagree between two time scales by {self.lines_check:.2e} "
+                                     f"(bound {LINES_TOLERANCE:g}); expand with settings.engine.jet_integrator: taylor")
+            log.info("the jets' time coefficients from lines are not accurate enough here (%.1e); using their "
+                     "Taylor integrator", self.lines_check)
+            self.recovery_check = check
+            self._ta = self._taylor()
+            self._tas = [self._ta]
+            self.time_coefficients_source = "lines, then taylor"
+            self._tc = self._batched(self._lattice, None)
+            self._tc_pilot = self._batched(self._pilot, None)
+        return self._state_time_polys()
+
+    def _state_time_polys(self) -> np.ndarray:
         m, k = self.m, self.k
         t = time.perf_counter()
         big = basis(m + 1, k)

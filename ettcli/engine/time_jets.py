@@ -1,0 +1,137 @@
+"""The jets' time Taylor coefficients at one instant, from the jets' right-hand side alone.
+
+The event map needs, at the final instant, the bivariate Taylor coefficients
+
+    z(tau, s) = x(t + tau; x0 + s v) = sum_{i + j <= k} c_{i,j} tau^i s^j
+
+of every direction's trajectory (:meth:`~ettcli.engine.jets.DirectionalFlow.state_time_polys`):
+the jets ``c_{0,j}`` (the state of the jets' ODE) and their time derivatives. A Taylor
+integrator of the jets' ODE computes them in one zero-length step, but it is a second compiled
+build of a large system (on the SIREN closed loop at k = 6 it is as large as the compiled
+right-hand side: twice the compile time, the cache entry and its load). Here they come from the
+right-hand side ``F`` that the extrapolation integrator already evaluates: ``F`` maps the
+s-series of a state to the s-series of ``f`` of it (truncated Taylor arithmetic in ``s``,
+:mod:`ettcli.engine.series_jets`), and ``z' = f(z)`` gives, power by power in ``tau``,
+
+    c_{i+1, j} = g^{(i)}_{i, j} / (i + 1),    g^{(i)} = f(z^{(i)}),  z^{(i)} = sum_{i' <= i} c_{i',.} tau^i',
+
+(the ``tau^i`` coefficient of ``f`` of the truncated ``z^{(i)}`` is exact: it depends on the
+powers ``<= i`` only). The bivariate ``g^{(i)}`` is read from univariate evaluations along lines
+``s = sigma cos(theta)``, ``tau = sigma T sin(theta)``: ``F`` on the sigma-series of ``z^{(i)}``
+along a line returns, at sigma-power ``r``, the homogeneous part
+``sum_{i'} g_{i', r-i'} cos^{r-i'} (T sin)^{i'}``, and ``k`` lines ``theta_l = pi l / k``
+separate the ``r + 1 <= k`` unknowns of every degree ``r <= k - 1`` that is needed (the lattice
+trick of :mod:`ettcli.engine.jets` in the two variables ``(s, tau)``; these matrices have
+condition numbers 1 to 51 for ``k <= 8``). The expanded parameters' direction components scale
+with ``cos(theta)`` on a line (the dynamics see ``p + s w``). ``T``, per column, balances the two
+variables: the time shift that moves the state, row-normalised, as far as a unit step in ``s``.
+
+Cost: ``1 + (k - 1)^2`` evaluations of ``F`` per column (at k = 6, 26 against the ~3,000 of the
+integration). Exact in exact arithmetic; in floating point each coefficient carries the
+rounding of ``F`` times the lines' conditioning, like the directions' recovery. Needs an
+autonomous right-hand side (time enters ``f`` as a scalar, not as a series): for a
+time-dependent one the engine builds the Taylor integrator instead. ``tests/test_time_jets.py``
+checks this against a closed form (``x' = x^2``) and against heyoka's Taylor coefficients.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["time_coefficients", "line_matrices", "balancing_time_scale"]
+
+
+def line_matrices(k: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The lines' angles ``theta_l = pi l / k`` (``l = 0..k-1``) and, for each degree ``r <= k - 1``,
+    the left inverse of ``A_r[l, i] = cos^(r-i)(theta_l) sin^i(theta_l)`` (``k x (r + 1)``)."""
+    L = max(k, 1)
+    theta = np.pi * np.arange(L) / L
+    c, s = np.cos(theta), np.sin(theta)
+    inverses = []
+    for r in range(k):
+        i = np.arange(r + 1)
+        A = c[:, None] ** (r - i)[None, :] * s[:, None] ** i[None, :]
+        inverses.append(np.linalg.pinv(A))
+    return theta, inverses
+
+
+def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.ndarray, P: np.ndarray,
+                      direction_rows: list[int], n: int, k: int,
+                      row_scale: np.ndarray | None = None, time_scale: np.ndarray | None = None) -> np.ndarray:
+    """The time Taylor coefficients of the jets ``Y`` at their instant: ``(n (k+1), k+1, N)``.
+
+    ``F(Y, P)``: the jets' right-hand side on columns (``Y`` ``(n (k+1), N)``, rows ``j n + q``: the
+    ``s^j`` coefficient of state ``q``; ``P`` the columns' parameters), autonomous. ``direction_rows``:
+    the rows of ``P`` that hold expanded parameters' direction components. ``row_scale``: a scale of
+    each state row of order 0 (``(n,)``, e.g. the largest ``|x_q|`` seen), for the lines' balance;
+    default: the columns' own largest ``|x_q|``. Entry ``[j n + q, i, c]`` is ``c_{i,j}`` of state
+    ``q`` in column ``c`` for ``i + j <= k``, and 0 outside that triangle (never needed: a map of
+    order ``k`` uses ``tau^i s^j`` with ``i + j <= k`` only).
+
+    ``time_scale``: ``T`` per column (``(N,)``), or a function of the order-1 jets and the velocity
+    (both ``(n, N)``) that returns it; default :func:`balancing_time_scale`. The lines' rounding
+    is relative to the largest term ``|c_{i',j'}| T^i'`` of each degree: a time power much smaller
+    than the others in that measure is computed less accurately relative to itself, which the
+    caller checks (:meth:`~ettcli.engine.jets.DirectionalFlow._time_coefficients`: two time scales).
+    """
+    Y = np.asarray(Y, dtype=float)
+    N = Y.shape[1]
+    C = np.zeros((k + 1, k + 1, n, N))  # C[i, j]: the tau^i s^j coefficient
+    C[0] = Y.reshape(k + 1, n, N)
+    out = np.zeros((n * (k + 1), k + 1, N))
+    out[:, 0, :] = Y
+    if k == 0:
+        return out
+    F0 = np.asarray(F(Y, P)).reshape(k + 1, n, N)  # g_{0, j}: the theta = 0 line, for every i
+    C[1, :k] = F0[:k]
+    if k >= 2:
+        if time_scale is None:
+            T = balancing_time_scale(C[0, 1], C[1, 0],
+                                     row_scale if row_scale is not None else np.abs(C[0, 0]).max(axis=1))
+        elif callable(time_scale):
+            T = np.asarray(time_scale(C[0, 1], C[1, 0]), dtype=float)
+        else:
+            T = np.asarray(time_scale, dtype=float)
+        if T.shape != (N,) or not np.all(np.isfinite(T) & (T > 0)):
+            raise ValueError(f"time_scale must be {N} positive finite numbers")
+        theta, inverses = line_matrices(k)
+        cs, sn = np.cos(theta[1:]), np.sin(theta[1:])  # the lines other than theta = 0
+        Ln = len(cs)
+        P_lines = np.tile(np.asarray(P, dtype=float), (1, Ln))
+        for row in direction_rows:
+            P_lines[row] = (np.asarray(P, dtype=float)[row][None, :] * cs[:, None]).ravel()
+        for i in range(1, k):
+            # the sigma-series along each line of z^(i), the tau-powers <= i: W_r = sum c_{i', r-i'} cos^(r-i') (T sin)^i'
+            W = np.zeros((Ln, k + 1, n, N))
+            for ip in range(i + 1):
+                for j in range(k + 1 - ip):
+                    W[:, ip + j] += (C[ip, j][None, :, :] * (cs[:, None, None] ** j)
+                                     * (T[None, None, :] * sn[:, None, None]) ** ip)
+            cols = W.transpose(1, 2, 0, 3).reshape((k + 1) * n, Ln * N)
+            G = np.asarray(F(cols, P_lines)).reshape(k + 1, n, Ln, N).transpose(2, 0, 1, 3)  # (line, r, q, c)
+            vals = np.concatenate([F0[None], G], axis=0)  # (k lines, r, q, c)
+            for j in range(k - i):  # c_{i+1, j} for j <= k - i - 1: degree r = i + j <= k - 1
+                r = i + j
+                u_i = np.tensordot(inverses[r][i], vals[:, r], axes=(0, 0))  # g_{i, j} T^i, (q, c)
+                C[i + 1, j] = u_i / T[None, :] ** i / (i + 1)
+    for i in range(1, k + 1):
+        for j in range(k + 1 - i):
+            out[j * n:(j + 1) * n, i, :] = C[i, j]
+    return out
+
+
+def balancing_time_scale(first_jets: np.ndarray, velocity: np.ndarray, row_scale: np.ndarray) -> np.ndarray:
+    """``T`` per column: the time shift that moves the state, each row divided by ``row_scale``, as
+    far (2-norm) as a unit step in ``s`` does. ``first_jets``, ``velocity``: ``(n, N)``, the order-1
+    jets and ``f`` (the order-0 right-hand side). 1 where either vanishes."""
+    S = np.asarray(row_scale, dtype=float)
+    live = S > 0
+    w = np.where(live, 1.0 / np.where(live, S, 1.0), 0.0)[:, None]
+    num = np.linalg.norm(first_jets * w, axis=0)
+    den = np.linalg.norm(velocity * w, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        T = num / den
+    return np.where(np.isfinite(T) & (T > 0), T, 1.0)
+

@@ -1,0 +1,150 @@
+"""The jets' time Taylor coefficients from their right-hand side (:mod:`ettcli.engine.time_jets`).
+
+References independent of that module: the closed-form flow of ``x' = x^2`` (its bivariate
+Taylor coefficients written out here with numpy series products), and heyoka's Taylor
+integrator of the same jets' ODE (``step(0, write_tc=True)``: a different algorithm, heyoka's
+own recurrences), on a system with mixed units and an expanded parameter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ettcli import build_system, load_case
+from ettcli.engine.cache import IntegratorCache
+from ettcli.engine.expansion import expand
+from ettcli.engine.jets import DirectionalFlow, directional_integrator
+from ettcli.model.problem import problem_from_case
+from ettcli.engine.time_jets import line_matrices, time_coefficients
+
+
+def _series_mul(a: np.ndarray, b: np.ndarray, k: int) -> np.ndarray:
+    return np.array([sum(a[j] * b[i - j] for j in range(i + 1)) for i in range(k + 1)])
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 5, 8])
+def test_x_squared_against_its_closed_form(k):
+    # x' = x^2: x(t + tau; a) = a / (1 - a (t + tau)), whose tau^i coefficient is x(t; a)^(i + 1);
+    # a = x0 + s d, so c_{i,j} = [w(s)^(i+1)]_j with w(s) = x(t; x0 + s d). Three columns.
+    t = 0.4
+    cols = [(0.7, 0.3), (-0.2, 1.5), (1.1, -0.05)]
+    Y = np.zeros((k + 1, len(cols)))
+    expect = np.zeros((k + 1, k + 1, len(cols)))
+    for c, (x0, d) in enumerate(cols):
+        b0 = 1.0 - x0 * t
+        geo = np.array([(d * t / b0) ** n for n in range(k + 1)])
+        w = _series_mul(np.r_[x0, d, np.zeros(k - 1)], geo, k) / b0
+        Y[:, c] = w
+        p = np.r_[1.0, np.zeros(k)]
+        for i in range(k + 1):
+            p = _series_mul(p, w, k)
+            expect[:, i, c] = p
+
+    def F(Yc, P):  # the jets' right-hand side of x' = x^2: the series square
+        return np.stack([_series_mul(Yc[:, c], Yc[:, c], k) for c in range(Yc.shape[1])], axis=1)
+
+    tc = time_coefficients(F, Y, np.zeros((0, len(cols))), [], 1, k)
+    for i in range(k + 1):
+        for j in range(k + 1):
+            if i + j <= k:
+                # rounding of k-term series products, times the lines' conditioning (<= 51 for
+                # k <= 8): measured <= 4e-15 relative; 1e-13 leaves room, and a wrong recurrence
+                # or solve is off by O(1)
+                rel = np.abs(tc[j, i] - expect[j, i]) / np.abs(expect[j, i])
+                assert rel.max() < 1e-13, (k, i, j, rel)
+            else:
+                assert np.all(tc[j, i] == 0.0)  # outside the triangle: never used, zero
+
+
+def test_line_matrices_are_well_conditioned():
+    for k in range(1, 11):
+        theta, inverses = line_matrices(k)
+        assert len(theta) == k and len(inverses) == k
+        for r, Pinv in enumerate(inverses):
+            i = np.arange(r + 1)
+            A = np.cos(theta)[:, None] ** (r - i) * np.sin(theta)[:, None] ** i
+            assert np.allclose(Pinv @ A, np.eye(r + 1), atol=1e-12)
+            assert np.linalg.cond(A) < 200  # 181 at k = 10, r = 9; 51 at k = 8
+
+
+# mixed units (x ~ 1e3, v ~ 1e-2, a small dimensionless p), a nonlinear coupling, and an
+# expanded parameter p whose direction component the lines must scale with cos(theta)
+CASE = {
+    "name": "mixed",
+    "state": ["x", "v", "q"],
+    "parameters": {"p": 0.3, "c": 2.0e-5},
+    "dynamics": {"x": "v * 1e3", "v": "-c * x - p * sin(q) * v", "q": "0.1 + p * v * v * 1e2 - 0.05 * q**2"},
+    "initial_state": {"x": 1200.0, "v": 0.02, "q": 0.4},
+    "event": {"time": 3.0},
+    "expansion": {"variables": ["x", "v", "p"], "order": 6},
+}
+
+
+def _flows(write_case, order, data=CASE):
+    """The same problem's DirectionalFlow without a Taylor integrator (lines) and with one."""
+    system = build_system(load_case(write_case(data)))
+    pb = problem_from_case(system)
+    names = list(pb.variables)
+    cache = IntegratorCache(enabled=False)
+    kw = system.options.kwargs()
+    ex, _ = directional_integrator(system, names, order, cache, system.options.key(), kw, integrator="extrapolation")
+    ty, _ = directional_integrator(system, names, order, cache, system.options.key(), kw, integrator="taylor")
+    lines = DirectionalFlow(system, ex, pb, integrator="extrapolation")
+    taylor = DirectionalFlow(system, ty, pb, integrator="taylor")
+    return system, ex, lines, taylor
+
+
+@pytest.mark.parametrize("order", [2, 4, 6])
+def test_against_heyokas_taylor_coefficients_with_an_expanded_parameter(write_case, order):
+    system, ex, lines, taylor = _flows(write_case, order)
+    assert ex.ta is None and ex.rhs is not None  # autonomous, order <= 6: one compiled build
+    lines.propagate_to(3.0)
+    n, k = system.n_states, order
+    for cols in (lines._pilot, lines._lattice):  # the jets at t = 3, on the pilot's and the lattice's columns
+        tc = lines._time_coefficients(cols)
+        assert tc is not None  # the two-scale check passed
+        ref = taylor._batched(cols, None)  # heyoka's Taylor coefficients of the same jets
+        for i in range(1, k + 1):
+            for j in range(k + 1 - i):
+                blk = slice(j * n, (j + 1) * n)
+                size = np.abs(ref[blk, i]).max(axis=1, keepdims=True)  # per state, over the columns
+                err = np.abs(tc[blk, i] - ref[blk, i])
+                # each (time power, jet order) block of each state to 1e-11 of its largest value:
+                # what the two-scale check (bound 1e-11) lets through; measured 4e-16, 1.2e-14 and
+                # 1.8e-13 at orders 2, 4, 6; a dropped parameter scaling or a wrong line solve is O(1)
+                assert np.all(err <= 1e-11 * size), (order, i, j, (err / np.where(size > 0, size, 1)).max())
+
+
+def test_a_failed_two_scale_check_falls_back_to_the_taylor_integrator(write_case, monkeypatch):
+    from ettcli.engine import jets
+
+    data = {**CASE, "event": {"expression": "q - 0.5", "direction": "increasing", "t_max": 20.0},
+            "expansion": {"variables": ["x", "v", "p"], "order": 4}}
+    path = write_case(data)
+    ref = expand(build_system(load_case(path)), IntegratorCache(enabled=False), method="multivariate")
+    normal = expand(build_system(load_case(path)), IntegratorCache(enabled=False))
+    assert normal.attrs["time_coefficients"] == "lines" and normal.attrs["lines_check"] < jets.LINES_TOLERANCE
+    monkeypatch.setattr(jets, "LINES_TOLERANCE", 1e-30)  # no two computations agree to that
+    fell = expand(build_system(load_case(path)), IntegratorCache(enabled=False))
+    assert fell.attrs["time_coefficients"] == "lines, then taylor"
+    for m in (normal, fell):
+        rel = np.abs(m.coefficients - ref.coefficients).max(axis=1) / np.abs(ref.coefficients).max(axis=1)
+        assert rel.max() < 1e-10, rel  # the engine's promise for every coefficient
+
+
+def test_above_the_lines_order_the_taylor_integrator_is_built(write_case):
+    from ettcli.engine import jets
+
+    system = build_system(load_case(write_case(CASE)))
+    di, _ = directional_integrator(system, ["x", "v"], jets.LINES_MAX_ORDER + 1, IntegratorCache(enabled=False),
+                                   system.options.key(), system.options.kwargs(), integrator="extrapolation")
+    assert di.ta is not None and di.rhs is not None
+
+
+def test_a_time_dependent_right_hand_side_keeps_the_taylor_integrator(write_case):
+    data = {**CASE, "dynamics": {**CASE["dynamics"], "q": "0.1 + 0.01 * sin(t) - 0.05 * q**2"}}
+    system = build_system(load_case(write_case(data)))
+    di, _ = directional_integrator(system, ["x", "v", "p"], 3, IntegratorCache(enabled=False),
+                                   system.options.key(), system.options.kwargs(), integrator="extrapolation")
+    assert di.formulation == "series" and di.rhs.is_time_dependent and di.ta is not None
