@@ -29,8 +29,9 @@ Taylor coefficients come from that right-hand side too, along lines in ``(s, t)`
 agree to :data:`LINES_TOLERANCE`), for autonomous right-hand sides in the series formulation up
 to order :data:`LINES_MAX_ORDER`; otherwise, or when that check or the recovery's self-check
 fails, a Taylor batch integrator of order ``>= k`` (:func:`tc_tolerance`) gives them, exactly,
-in one zero-length step per batch. Without it the cache holds one compiled build, not two. ``taylor``: heyoka's adaptive
-Taylor method at the case's tolerance, direction batches of SIMD width, each integrated alone.
+in one zero-length step per batch. Without it the cache holds one compiled build, not two.
+``taylor``: heyoka's adaptive Taylor method at the case's tolerance, direction batches of SIMD
+width, each integrated alone.
 The two agree to ~1e-12 of each output's largest coefficient (``tests/test_extrapolation.py``);
 on the large networks the first integrates several times faster (its step costs one
 evaluation per substep, a Taylor step ``O(p^2)`` per product node at order ``p`` ~ 20).
@@ -109,8 +110,8 @@ a cfunc's evaluation is pointwise, so the coefficients are bit-identical for eve
 from __future__ import annotations
 
 import copy
-import logging
 import functools
+import logging
 import math
 import os
 import threading
@@ -602,8 +603,8 @@ class DirectionalFlow:
         (:func:`~ettcli.engine.time_jets.time_coefficients`), ``(n_eq, order + 1, n_dirs)``, or None
         when they are not accurate enough: computed twice, with the lines' time scale ``T`` and
         ``2.5 T`` (different lines, different rounding), each time power of each state must agree to
-        :data:`LINES_TOLERANCE` of its own largest balanced term (floored at 1e-3 of the state's
-        largest balanced term of any power: a part that small is rounding of a vanishing one)."""
+        :data:`LINES_TOLERANCE` of its own largest balanced term, floored at 1e-3 of the state's
+        largest balanced term of any power (a part that small moves the state by that little)."""
         import heyoka as hy
 
         rhs, di = self.di.rhs, self.di

@@ -59,7 +59,9 @@ def line_matrices(k: int) -> tuple[np.ndarray, list[np.ndarray]]:
 
 def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.ndarray, P: np.ndarray,
                       direction_rows: list[int], n: int, k: int,
-                      row_scale: np.ndarray | None = None, time_scale: np.ndarray | None = None) -> np.ndarray:
+                      row_scale: np.ndarray | None = None,
+                      time_scale: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+                      ) -> np.ndarray:
     """The time Taylor coefficients of the jets ``Y`` at their instant: ``(n (k+1), k+1, N)``.
 
     ``F(Y, P)``: the jets' right-hand side on columns (``Y`` ``(n (k+1), N)``, rows ``j n + q``: the
@@ -99,19 +101,25 @@ def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.n
         theta, inverses = line_matrices(k)
         cs, sn = np.cos(theta[1:]), np.sin(theta[1:])  # the lines other than theta = 0
         Ln = len(cs)
-        P_lines = np.tile(np.asarray(P, dtype=float), (1, Ln))
-        for row in direction_rows:
-            P_lines[row] = (np.asarray(P, dtype=float)[row][None, :] * cs[:, None]).ravel()
+        P = np.asarray(P, dtype=float)
+        # one line at a time, on one copy of the parameters (a network's weights are parameters:
+        # thousands of rows per column), its direction rows scaled by cos(theta) for each line
+        P_line = np.array(P, order="C")
+        rows = list(direction_rows)
         for i in range(1, k):
-            # the sigma-series along each line of z^(i), the tau-powers <= i: W_r = sum c_{i', r-i'} cos^(r-i') (T sin)^i'
+            # the sigma-series along each line of z^(i), tau-powers <= i:
+            # W_r = sum_i' c_{i', r-i'} cos^(r-i') (T sin)^i'
             W = np.zeros((Ln, k + 1, n, N))
             for ip in range(i + 1):
                 for j in range(k + 1 - ip):
                     W[:, ip + j] += (C[ip, j][None, :, :] * (cs[:, None, None] ** j)
                                      * (T[None, None, :] * sn[:, None, None]) ** ip)
-            cols = W.transpose(1, 2, 0, 3).reshape((k + 1) * n, Ln * N)
-            G = np.asarray(F(cols, P_lines)).reshape(k + 1, n, Ln, N).transpose(2, 0, 1, 3)  # (line, r, q, c)
-            vals = np.concatenate([F0[None], G], axis=0)  # (k lines, r, q, c)
+            vals = np.empty((Ln + 1, k + 1, n, N))  # (k lines, r, q, c): line 0 is theta = 0
+            vals[0] = F0
+            for line in range(Ln):
+                if rows:
+                    P_line[rows] = P[rows] * cs[line]
+                vals[line + 1] = np.asarray(F(W[line].reshape((k + 1) * n, N), P_line)).reshape(k + 1, n, N)
             for j in range(k - i):  # c_{i+1, j} for j <= k - i - 1: degree r = i + j <= k - 1
                 r = i + j
                 u_i = np.tensordot(inverses[r][i], vals[:, r], axes=(0, 0))  # g_{i, j} T^i, (q, c)
