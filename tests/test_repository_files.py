@@ -2,7 +2,8 @@
 
 An HDF5 attribute rewritten in place keeps its old value's bytes in the file's free space:
 ``cases/drone_racing/weights/gcnet.h5`` read back clean through h5py while its raw bytes still
-held ``/work/...`` and ``/tmp/...`` from the run that wrote it. So the raw bytes are scanned.
+held the absolute paths (its work and temporary directories) of the run that wrote it. So the
+raw bytes are scanned.
 """
 
 from __future__ import annotations

@@ -109,6 +109,7 @@ a cfunc's evaluation is pointwise, so the coefficients are bit-identical for eve
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import logging
@@ -567,11 +568,24 @@ class DirectionalFlow:
                 raise errors[0]
         return np.concatenate(tcs, axis=2)[:, :, :N]
 
+    @contextlib.contextmanager
+    def _heyoka_threads(self):
+        """heyoka's thread count set to ``self.threads`` while the compiled right-hand side runs
+        (process-global: restored after)."""
+        import heyoka as hy
+
+        before = hy.get_nthreads()
+        if self.threads != before:
+            hy.set_nthreads(self.threads)
+        try:
+            yield
+        finally:
+            if self.threads != before:
+                hy.set_nthreads(before)
+
     def _extrapolate(self, cols: dict, t: float) -> None:
         """Every column of ``cols`` from ``cols['t']`` to ``t`` at once by extrapolation, the jets'
         compiled right-hand side evaluated on all of them (heyoka's threads: ``self.threads``)."""
-        import heyoka as hy
-
         rhs = self.di.rhs
         P = np.ascontiguousarray(cols["P"][: rhs.nparams])
         N = P.shape[1]
@@ -585,16 +599,10 @@ class DirectionalFlow:
                 rhs(Y, pars=P, outputs=out)
             return out
 
-        before = hy.get_nthreads()
-        if self.threads != before:
-            hy.set_nthreads(self.threads)
-        try:
+        with self._heyoka_threads():
             Y, h, seen, st = extrapolate(f, cols["t"], t, np.ascontiguousarray(cols["Y"]),
                                          self.system.options.tolerance, h=cols["h"], scale=cols.get("scale"),
                                          where=f"{self.problem.where_dynamics} the directional jets")
-        finally:
-            if self.threads != before:
-                hy.set_nthreads(before)
         self.stats.add(st)
         cols["Y"], cols["h"], cols["scale"] = Y, h, seen
 
@@ -605,8 +613,6 @@ class DirectionalFlow:
         ``2.5 T`` (different lines, different rounding), each time power of each state must agree to
         :data:`LINES_TOLERANCE` of its own largest balanced term, floored at 1e-3 of the state's
         largest balanced term of any power (a part that small moves the state by that little)."""
-        import heyoka as hy
-
         rhs, di = self.di.rhs, self.di
         P = np.ascontiguousarray(cols["P"][: rhs.nparams])
         n, k = di.n_orig, di.order
@@ -627,17 +633,11 @@ class DirectionalFlow:
             return out
 
         rows = sorted(w for w in di.w_index.values() if w < rhs.nparams)
-        before = hy.get_nthreads()
-        if self.threads != before:
-            hy.set_nthreads(self.threads)
-        try:
+        with self._heyoka_threads():
             a = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=time_scale(1.0))
             if k < 2:  # no lines: exact recurrences
                 return a
             b = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=time_scale(2.5))
-        finally:
-            if self.threads != before:
-                hy.set_nthreads(before)
         T = used["T"]
         N = a.shape[2]
         A = a.reshape(k + 1, n, k + 1, N) * T[None, None, None, :] ** np.arange(k + 1)[None, None, :, None]

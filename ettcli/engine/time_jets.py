@@ -59,21 +59,19 @@ def line_matrices(k: int) -> tuple[np.ndarray, list[np.ndarray]]:
 
 def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.ndarray, P: np.ndarray,
                       direction_rows: list[int], n: int, k: int,
-                      row_scale: np.ndarray | None = None,
                       time_scale: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
                       ) -> np.ndarray:
     """The time Taylor coefficients of the jets ``Y`` at their instant: ``(n (k+1), k+1, N)``.
 
     ``F(Y, P)``: the jets' right-hand side on columns (``Y`` ``(n (k+1), N)``, rows ``j n + q``: the
     ``s^j`` coefficient of state ``q``; ``P`` the columns' parameters), autonomous. ``direction_rows``:
-    the rows of ``P`` that hold expanded parameters' direction components. ``row_scale``: a scale of
-    each state row of order 0 (``(n,)``, e.g. the largest ``|x_q|`` seen), for the lines' balance;
-    default: the columns' own largest ``|x_q|``. Entry ``[j n + q, i, c]`` is ``c_{i,j}`` of state
+    the rows of ``P`` that hold expanded parameters' direction components. Entry ``[j n + q, i, c]`` is ``c_{i,j}`` of state
     ``q`` in column ``c`` for ``i + j <= k``, and 0 outside that triangle (never needed: a map of
     order ``k`` uses ``tau^i s^j`` with ``i + j <= k`` only).
 
     ``time_scale``: ``T`` per column (``(N,)``), or a function of the order-1 jets and the velocity
-    (both ``(n, N)``) that returns it; default :func:`balancing_time_scale`. The lines' rounding
+    (both ``(n, N)``) that returns it; default :func:`balancing_time_scale` with the columns' own
+    largest ``|x_q|`` as the rows' scales. The lines' rounding
     is relative to the largest term ``|c_{i',j'}| T^i'`` of each degree: a time power much smaller
     than the others in that measure is computed less accurately relative to itself, which the
     caller checks (:meth:`~ettcli.engine.jets.DirectionalFlow._time_coefficients`: two time scales).
@@ -90,8 +88,7 @@ def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.n
     C[1, :k] = F0[:k]
     if k >= 2:
         if time_scale is None:
-            T = balancing_time_scale(C[0, 1], C[1, 0],
-                                     row_scale if row_scale is not None else np.abs(C[0, 0]).max(axis=1))
+            T = balancing_time_scale(C[0, 1], C[1, 0], np.abs(C[0, 0]).max(axis=1))
         elif callable(time_scale):
             T = np.asarray(time_scale(C[0, 1], C[1, 0]), dtype=float)
         else:
