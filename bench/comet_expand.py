@@ -50,7 +50,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
-from expand import _peak_mb, run_ett  # noqa: E402
+from expand import _cold_means_compiled, _peak_mb, run_ett  # noqa: E402
 
 CASE = ROOT / "cases" / "comet_67p" / "landing.yaml"
 FULL_MASCONS = "shape/mascons.csv"
@@ -277,6 +277,7 @@ def estimate(case_path: str, order: int) -> dict:
 # --------------------------------------------------------------------------- driver
 def child(args) -> None:
     if args.child in ("dace", "dace-tight"):
+        _cold_means_compiled()  # run_ett does it for ett's variants, after its timed imports
         res = run_dace(args.case, args.out, args.tol if args.child == "dace" else args.tol / 10)
         res["variant"] = args.child
     else:
@@ -458,7 +459,8 @@ def main() -> None:
               f"(abs and rel; dace-tight: a tenth of it); DA right-hand sides (RK78, 13 per step): "
               + ", ".join(f"{r['variant']} {r.get('rhs_evals', '-')}" for r in results if r["variant"].startswith("dace"))
               + f"; h at the DA nominal event {dace.get('g_nominal', float('nan')):.1e} km before inversion. "
-              "Issue 13 item 7's goal: ett-cold faster than DA (wall / DA's < 1), ett-warm >= 5x faster (<= 0.2).\n"
+              "Issue 13 item 7's goal: ett-cold faster than DA (wall / DA's < 1), ett-warm >= 5x faster (<= 0.2). "
+              "heyoka's own disk cache off in every child (cold = compiled; bench/expand.py _cold_means_compiled).\n"
               f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, commit {_commit()}, "
               f"ett {ett_version}, heyoka {heyoka.__version__}, daceypy {getattr(daceypy, '__version__', '?')}, "
               f"python {platform.python_version()}, load average at the end {os.getloadavg()[0]:.2f} "

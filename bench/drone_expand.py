@@ -284,6 +284,10 @@ def dace_rate(case_path: str, order: int, evals: int = 13) -> dict:
 
 # --------------------------------------------------------------------------- children
 def child(args) -> None:
+    if args.child.startswith("dace"):
+        from expand import _cold_means_compiled
+
+        _cold_means_compiled()  # as bench/expand.py's run_ett does for ett's variants
     if args.child in ("dace", "dace-matmul"):
         res = run_dace(args.case, args.out, args.order, matvec="weighted" if args.child == "dace" else "matmul")
     elif args.child == "dace-rate":
@@ -522,7 +526,8 @@ def main() -> None:
     notes.append(f"Load average (1, 5, 15 min): {load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f} at the start, "
                  f"{load1[0]:.2f} / {load1[1]:.2f} / {load1[2]:.2f} at the end; the whole run took "
                  f"{time.perf_counter() - t_start:.0f} s. Peak RSS goal < 4096 MiB. DA tolerance {DA_TOL:g} "
-                 "(absolute and relative), RK78.")
+                 "(absolute and relative), RK78. heyoka's own disk cache off in every child (cold = compiled; "
+                 "bench/expand.py _cold_means_compiled).")
     text = "# bench/drone_expand.py" + (" --smoke" if args.smoke else "") + "\n\n" + \
         table(results, maps, errors, outputs, order, "\n\n".join(notes)) + provenance(args.case, results)
     print(text)

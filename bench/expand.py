@@ -79,9 +79,23 @@ def _override(case, variables=None, order=None):
     return case
 
 
+def _cold_means_compiled() -> None:
+    """heyoka's own persistent compiled-code cache off in this child (as in the ``ett`` console
+    script): without this, a "cold" run fetches object code that earlier runs of the same
+    structure left in ``~/.cache/heyoka`` (measured at m = 2, k = 8 on siren_lander3d: the
+    jets' compilation 0.79 s fetched against 2.53 s compiled) and pays heyoka's whole-file
+    check of that cache at its first compilation (0.6 s for a 2.5 GB file). Every child of
+    every expand benchmark calls it, DA's too (its nominal event is heyoka's)."""
+    from ettcli.engine.cache import disable_heyoka_disk_cache
+
+    disable_heyoka_disk_cache()
+
+
 def run_ett(case_path: str, cache_dir: str, variant: str, out: str, variables=None, order=None) -> dict:
     t_all = time.perf_counter()
     import heyoka  # noqa: F401  (timed as the imports)
+
+    _cold_means_compiled()
 
     from ettcli import build_system, load_case
     from ettcli.engine.cache import IntegratorCache
@@ -154,6 +168,7 @@ def run_dace(case_path: str, out: str, tol: float = 1e-13, variables=None, order
     import daceypy
     from daceypy import DA, array
 
+    _cold_means_compiled()
     from ettcli import build_system, load_case
     from ettcli.engine.ettmap import EttMap
     from ettcli.io.ettfile import write_ett

@@ -12,6 +12,10 @@ fresh child process run in turn (never two at once):
 * ``mv``       ett's multivariate engine, empty cache: the accuracy reference (``--no-mv``
                skips it).
 
+Every child runs with heyoka's persistent compiled-code cache off (``bench/expand.py``'s
+``_cold_means_compiled``): "cold" means every build compiled in that process, not object code
+fetched from ``~/.cache/heyoka`` where an earlier run of the same structure left it.
+
 Per run: wall time of the child process, its CPU time (user + system, all its threads:
 on a loaded machine the steadier measure), its peak memory (``ru_maxrss`` of that child from
 ``os.wait4``) and the time split: ``imports`` (heyoka and ett), ``system`` (case and
@@ -221,7 +225,8 @@ def _table(rows, args, total, partial: bool = False) -> str:
                  f"times are process wall times (CPU: user + system time of the child, all threads), ratios against DA (daceypy RK78, tol 1e-13) in this same run; "
                  f"peak = ru_maxrss of the child; budget {args.budget:.0f} s per run ('> budget': stopped, 'skipped': "
                  f"a smaller point was over it); 'vs multivariate' / 'vs DA' = max |c - c_ref| / max |c_ref| of "
-                 f"ett cold's map. {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
+                 f"ett cold's map. heyoka's own disk cache off in every child (cold = compiled; bench/expand.py "
+                 f"_cold_means_compiled). {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
                  f"Python {platform.python_version()}; benchmark took {total / 60:.0f} min.")
     lines.append(f"Load average (1 min) of the machine: {LOAD[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at "
                  f"the end of this table.")

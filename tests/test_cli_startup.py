@@ -1,4 +1,5 @@
-"""The console script's start-up (ettcli/cli/startup.py): heyoka imported without sympy.
+"""The console script's start-up (ettcli/cli/startup.py): heyoka imported without sympy and
+without its persistent compiled-code cache.
 
 Each check runs in a fresh interpreter: the finder acts on a process's first ``import heyoka``.
 """
@@ -37,6 +38,28 @@ def test_heyoka_loads_without_sympy_and_sympy_stays_importable():
         "    assert sys.modules['sympy'] is sympy\n"
         "print('ok')\n")
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+def test_heyoka_disk_cache_is_off_in_the_console_script_only(tmp_path):
+    """With the finder installed, heyoka's persistent cache is off as soon as heyoka loads: a
+    compilation leaves no file in HEYOKA_CACHE_DIR (without the finder, the control, heyoka
+    writes its cache.db there - so the check can fail). Library processes keep heyoka's
+    setting."""
+    import os
+
+    code = ("import heyoka as hy\n"
+            "x = hy.make_vars('x')\n"
+            "hy.cfunc([x * x + 3.0], [x])\n"
+            "print(hy.llvm_state.get_diskcache_enabled())\n")
+    for installed, want_enabled in ((True, False), (False, True)):
+        d = tmp_path / f"heyoka-{installed}"
+        prefix = "from ettcli.cli.startup import install\ninstall()\n" if installed else ""
+        r = subprocess.run([sys.executable, "-c", prefix + code], capture_output=True, text=True, timeout=120,
+                           env={**os.environ, "HEYOKA_CACHE_DIR": str(d)})
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.strip() == str(want_enabled)
+        written = d.exists() and any(d.iterdir())
+        assert written == want_enabled, (installed, list(d.iterdir()) if d.exists() else None)
 
 
 def test_the_console_script_expands_as_the_library_does(tmp_path):

@@ -1,4 +1,4 @@
-"""The ``ett`` process's start-up cost: heyoka imported without sympy.
+"""The ``ett`` process's start-up cost: heyoka imported without sympy, its disk cache off.
 
 heyoka's extension module imports sympy while it initialises, if sympy is installed (torch
 installs it), for its optional ``to_sympy``/``from_sympy`` conversions, which ett never uses:
@@ -7,8 +7,11 @@ about 0.3-0.5 s of every command's start on the development machine (``python -X
 :class:`HeyokaWithoutSympy`, a meta-path finder that, on the first ``import heyoka`` of the
 process and only for its duration, makes ``import sympy`` fail, then restores it: sympy stays
 importable afterwards (by torch or anyone), and heyoka loads lazily as before (commands that
-never integrate never import it). Library users (``import ettcli``) are not affected: only
-:func:`ettcli.cli.app.main` installs it.
+never integrate never import it). As heyoka loads, the same hook switches off heyoka's own
+persistent compiled-code cache (:func:`ettcli.engine.cache.disable_heyoka_disk_cache`: object
+code loaded unauthenticated, and a whole-file check at each process's first compilation, 0.6 s
+on a 2.5 GB file; :mod:`ettcli.engine.cache` says why). Library users (``import ettcli``) are
+not affected: only :func:`ettcli.cli.app.main` installs it.
 """
 
 from __future__ import annotations
@@ -36,6 +39,9 @@ class _Loader(importlib.abc.Loader):
         finally:
             if blocked and "sympy" in sys.modules and sys.modules["sympy"] is None:
                 del sys.modules["sympy"]
+        from ..engine.cache import disable_heyoka_disk_cache
+
+        disable_heyoka_disk_cache()  # heyoka is in sys.modules now: this imports nothing new
 
 
 class HeyokaWithoutSympy(importlib.abc.MetaPathFinder):

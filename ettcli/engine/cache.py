@@ -46,6 +46,22 @@ What an attacker who can write the cache directory, but cannot read the key, can
 
 Nothing here protects against someone who can read the key file or write the user's
 config directory or ett's installation: they can already run code as the user.
+
+heyoka's own disk cache
+-----------------------
+heyoka (>= 7) keeps a second, persistent cache of its own: the object code of every function
+it compiles, in an SQLite file (``~/.cache/heyoka/cache.db`` or ``$HEYOKA_CACHE_DIR``, up to
+20 GiB by default), keyed by a hash of the code and loaded without authentication - code an
+attacker who can write that file could plant and this process would run. Opening it also
+costs: heyoka checks the whole file (``PRAGMA quick_check``) at a process's first compilation,
+0.63 s for a 2.47 GB file on the development machine against 0.02 s for an empty one, and the
+file only grows. So ett's command-line processes switch it off
+(:func:`disable_heyoka_disk_cache`, from :mod:`ettcli.cli.startup` as heyoka loads): the
+builds worth keeping are in the authenticated cache above, and a cold build is a real
+compilation. A library user's process keeps heyoka's setting (call
+:func:`disable_heyoka_disk_cache`, or heyoka's ``llvm_state.set_diskcache_enabled``, to
+change it). The benchmarks switch it off in every child process, so that "cold" means
+compiled, not fetched from heyoka's file (``bench/expand.py``).
 """
 
 from __future__ import annotations
@@ -152,6 +168,18 @@ def load_key(path: Path | None = None) -> bytes | None:
         log.warning("not using the integrator cache on disk: cannot read or create the cache key %s (%s)",
                     path, exc.strerror or exc)
     return None
+
+
+def disable_heyoka_disk_cache() -> bool:
+    """Switch heyoka's persistent compiled-code cache off in this process (module docstring,
+    "heyoka's own disk cache"); False if this heyoka has none (heyoka < 7). Imports heyoka."""
+    import heyoka as hy
+
+    state = getattr(hy, "llvm_state", None)
+    if state is None or not hasattr(state, "set_diskcache_enabled"):
+        return False
+    state.set_diskcache_enabled(False)
+    return True
 
 
 def _mac(key: bytes, name: str, payload) -> bytes:

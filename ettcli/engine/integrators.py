@@ -102,17 +102,28 @@ def reset(ta, t0: float, x0: np.ndarray, pars: np.ndarray, ic: np.ndarray | None
         ta.reset_cooldowns()
 
 
+#: LLVM optimisation level of the nominal event integrator. It integrates one trajectory per
+#: expansion (a few dozen steps), so its compilation, not its speed, is what costs: on
+#: siren_lander3d 0.09 s at level 0 against 0.44 s at heyoka's default 3, its propagation to
+#: the event 6 ms against 2 ms; on the drone's gate case 0.11 against 0.59 s, 14 against 5 ms
+#: (heyoka's disk cache off, the process's first LLVM use excluded). The method, order and
+#: tolerance are the same; the event time and state differ in rounding (4e-16 s and 1.3e-14 s
+#: of the event times there), as between any two valid compilations.
+EVENT_OPT_LEVEL = 0
+
+
 def event_integrator(system: System, event, cache: IntegratorCache):
     """The plain system with ``event`` (a :class:`~ettcli.model.problem.Event`) as a terminal event."""
     import heyoka as hy
 
     direction = getattr(hy.event_direction, DIRECTIONS[event.direction])
-    key = system.structure_key("event", str(event.expression), event.direction, _options_key(system))
+    key = system.structure_key("event", str(event.expression), event.direction, _options_key(system),
+                               f"opt{EVENT_OPT_LEVEL}")
 
     def build():
         return hy.taylor_adaptive(system.ode, np.zeros(system.n_states),
                                   t_events=[hy.t_event(event.expression, direction=direction)],
-                                  **integrator_kwargs(system))
+                                  opt_level=EVENT_OPT_LEVEL, **integrator_kwargs(system))
 
     return cache.get(key, build)
 

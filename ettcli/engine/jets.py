@@ -324,6 +324,12 @@ LINES_MAX_ORDER = 6
 #: 462-direction SIREN jets 1.2-1.3x faster than heyoka's recommended width (4) on the
 #: development machine (AVX-512), with the same compile time.
 RHS_BATCH = 8
+#: The jets' compiled right-hand side keeps heyoka's default LLVM optimisation (level 3). Level 0
+#: compiles it 3x faster (siren_lander3d's order-4 jets: 0.47 s against 1.40 s; order 8: 1.05
+#: against 2.34 s; heyoka's disk cache off) but evaluates it 30-40% slower, and that is paid by
+#: every warm expansion reusing the build - the sweeps and the domain splitting - to save once on
+#: the cold one. (The nominal event's integrator, which integrates one trajectory, is built at
+#: level 0: :data:`ettcli.engine.integrators.EVENT_OPT_LEVEL`.)
 #: How the directions' jets are integrated (``settings.engine.jet_integrator``).
 JET_INTEGRATORS = ("extrapolation", "taylor")
 
