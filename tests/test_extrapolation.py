@@ -119,6 +119,20 @@ def test_the_tolerance_floor():
     assert TOLERANCE_FLOOR == 1e-13 and _row_error(y, exact(2.0, y0)) < 1e-12 and st.steps < 100
 
 
+def test_a_last_step_cut_to_land_on_t1_does_not_shrink_the_next_step():
+    """y' = 1 (no error: every step grows the size 4x): a first step of 1 - 1e-6 is accepted, the
+    last one is cut to 1e-6 to land on t1 = 1. The size handed on is the controller's (>= the
+    uncut 4 (1 - 1e-6)), not 4e-6 (the cut's), and the counts record the first accepted step.
+    Without it a continuation, or the directional lattice that starts from the pilot's step,
+    began 1e-6 of its useful size (the engine measured 28 steps where 16 do)."""
+    h0 = 1.0 - 1e-6
+    y, h, _, st = extrapolate(lambda t, Y: np.ones_like(Y), 0.0, 1.0, np.zeros((1, 2)), 1e-10, h=h0)
+    np.testing.assert_allclose(y, 1.0, rtol=1e-15)
+    assert st.steps == 2 and st.rejected == 0
+    assert h >= 4 * h0 * (1 - 1e-12), h
+    assert st.first_step == h0
+
+
 # --------------------------------------------------------------------------- in the engine
 ROCKET = {
     "name": "rocket",

@@ -76,11 +76,13 @@ class ExtrapolationStats:
     steps: int = 0
     rejected: int = 0
     evaluations: int = 0
+    first_step: float = 0.0  # the size of the first accepted step (of the first call counted)
 
     def add(self, other: "ExtrapolationStats") -> None:
         self.steps += other.steps
         self.rejected += other.rejected
         self.evaluations += other.evaluations
+        self.first_step = self.first_step or other.first_step
 
 
 def extrapolate(rhs, t0: float, t1: float, y0: np.ndarray, tol: float, h: float | None = None,
@@ -92,7 +94,10 @@ def extrapolate(rhs, t0: float, t1: float, y0: np.ndarray, tol: float, h: float 
     relative tolerance (raised to :data:`TOLERANCE_FLOOR`); ``h``: the first step's size (default
     ``|t1 - t0| / 8``); ``scale``: each row's largest magnitude so far (from an earlier call that
     this one continues; default: ``y0``'s). Returns ``(y(t1), the next step's size, the rows'
-    largest magnitudes, counts)``; ``where`` names the system in errors.
+    largest magnitudes, counts)``; ``where`` names the system in errors. The next step's size is
+    the controller's, not shrunk by the last step's cut to land on ``t1`` (a last step of 1e-4
+    of the others would otherwise hand a continuation, or another set of columns, a first step
+    that tiny: measured on siren_lander3d at m = 4, k = 6, 28 steps for the lattice where 20 do).
     """
     if not 2 <= columns <= len(SEQUENCE):
         raise ValueError(f"columns must be in 2..{len(SEQUENCE)} (got {columns})")
@@ -118,6 +123,7 @@ def extrapolate(rhs, t0: float, t1: float, y0: np.ndarray, tol: float, h: float 
                                  f"t = {t0:.17g} and t = {t1:.17g} without reaching the end (stopped at t = {t:.17g})")
         last = abs(t1 - t) <= h * (1.0 + 1e-12)
         hs = (t1 - t) if last else sgn * h
+        free = h  # the controller's size, before a last step's cut to t1
         f0 = rhs(t, y)
         stats.evaluations += 1
         prev: list[np.ndarray] = []
@@ -145,7 +151,10 @@ def extrapolate(rhs, t0: float, t1: float, y0: np.ndarray, tol: float, h: float 
             y = new
             seen = size
             stats.steps += 1
+            stats.first_step = stats.first_step or abs(hs)
             h = abs(hs) * min(4.0, max(0.2, 0.9 * max(err, 1e-30) ** expo))
+            if last:  # cut to land on t1: the cut is no evidence for a smaller step
+                h = max(h, free)
             continue
         stats.rejected += 1
         h = abs(hs) * (0.2 if not np.isfinite(err) else max(0.2, 0.9 * err ** expo))

@@ -325,11 +325,13 @@ LINES_MAX_ORDER = 6
 #: development machine (AVX-512), with the same compile time.
 RHS_BATCH = 8
 #: The jets' compiled right-hand side keeps heyoka's default LLVM optimisation (level 3). Level 0
-#: compiles it 3x faster (siren_lander3d's order-4 jets: 0.47 s against 1.40 s; order 8: 1.05
-#: against 2.34 s; heyoka's disk cache off) but evaluates it 30-40% slower, and that is paid by
-#: every warm expansion reusing the build - the sweeps and the domain splitting - to save once on
-#: the cold one. (The nominal event's integrator, which integrates one trajectory, is built at
-#: level 0: :data:`ettcli.engine.integrators.EVENT_OPT_LEVEL`.)
+#: compiles it faster but integrates about 2x slower, paid by every warm expansion that reuses
+#: the build - the sweeps and the domain splitting - to save once on the cold one. Measured on
+#: siren_lander3d (in one process, heyoka's disk cache off, level 3 -> 0): m = 4, k = 4 compile
+#: 1.53 -> 0.43 s, integration 0.12 -> 0.22 s; m = 6, k = 6 1.92 -> 0.66 s, 2.1 -> 3.9 s; m = 8,
+#: k = 4 1.42 -> 0.45 s, 0.93 -> 1.79 s; m = 2, k = 8 2.47 -> 2.06 s, 0.19 -> 0.46 s. (The nominal
+#: event's integrator, which integrates one trajectory, is built at level 0:
+#: :data:`ettcli.engine.integrators.EVENT_OPT_LEVEL`.)
 #: How the directions' jets are integrated (``settings.engine.jet_integrator``).
 JET_INTEGRATORS = ("extrapolation", "taylor")
 
@@ -679,7 +681,10 @@ class DirectionalFlow:
                 return
             self.scales = balanced_scales(self._pure())
             self._lattice = self._columns(self.dirs * self.scales[None, :])
-            self._lattice["h"] = self._pilot["h"]  # a first step size for the lattice (both start at t0)
+            # the lattice starts at t0 as the pilot did: its first step, the pilot's first accepted
+            # one (the pilot's last size is one near t: at m = 6, k = 6 it cost the lattice two
+            # rejected steps of 73 evaluations each, 19 accepted either way)
+            self._lattice["h"] = self.stats.first_step or self._pilot["h"]
         self._tc = self._run(self._lattice, t)
         self.time = t
 
