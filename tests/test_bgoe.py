@@ -58,6 +58,88 @@ def _arcs(toy, n=8):
     return prob, t, Y
 
 
+def _one_arc_at_a_time(prob, Yf):
+    """The reference: each arc alone in heyoka's scalar integrator (no batch lanes), its grid by
+    heyoka's ``propagate_grid``, the region as a terminal event - independent of the batch
+    integrator and of the generator's stepping loop."""
+    import heyoka as hy
+
+    spec = prob.spec
+    kw = {}
+    if prob.region is not None:
+        kw["t_events"] = [hy.t_event(prob.region, direction=hy.event_direction.positive)]
+    ta = hy.taylor_adaptive(prob.ode, np.zeros(2 * prob.n), compact_mode=True, **kw)
+    ta.pars[:] = prob.par_values[:len(ta.pars)]
+    grid = np.linspace(0.0, -spec.duration, spec.points_per_arc)
+    out = np.full((len(Yf), len(grid), 2 * prob.n), np.nan)
+    for a, y in enumerate(Yf):
+        ta.time = 0.0
+        ta.state[:] = y
+        if ta.with_events:
+            ta.reset_cooldowns()
+        res = ta.propagate_grid(grid)
+        vals = res[-1] if isinstance(res, tuple) else res
+        out[a, :len(vals)] = vals
+    return grid, out
+
+
+@pytest.mark.parametrize("region", ["z - 0.7", None], ids=["region", "no-region"])
+def test_refilled_lanes_match_fixed_batches_and_do_not_depend_on_their_partners(toy, region):
+    """integrate_arcs refills a lane as soon as its arc ends. Against each arc integrated alone
+    (heyoka's scalar integrator and grid loop): the same arcs end after the same grid point
+    (the region's terminal event: z > 0.7 ends 4 of the 11 arcs early), and every value agrees
+    to 1e-12 of its state's scale (the same Taylor method at machine epsilon: measured 1.3e-16,
+    SIMD lanes against scalar code). In reverse order - other arcs in each batch and on each
+    lane, other refill times - every arc is the same bit for bit: a lane's arithmetic is its
+    own. 11 arcs over batches of 4. Without a region (no event) the dense output must still be
+    there. (heyoka's batch propagate_grid is no reference here: with a terminal event it cut
+    arcs 0 and 1 of this draw at grid points 7 and 4, well inside the region.)"""
+    case, spec, _ = toy
+    spec = spec.model_copy(update={"region": region})
+    prob = build_problem(case, spec)
+    Yf = final_conditions(prob, np.random.default_rng(5), 11)
+    assert np.all(np.isfinite(Yf))
+    t, Y = integrate_arcs(prob, Yf)
+    t0, Y0 = _one_arc_at_a_time(prob, Yf)
+    np.testing.assert_array_equal(t, t0)
+    ended = np.isnan(Y0[:, -1, 0])
+    if region is None:
+        assert not ended.any() and np.all(np.isfinite(Y))
+    else:
+        assert 0 < ended.sum() < len(Yf), "the check needs arcs that leave the region and arcs that do not"
+        # each ended arc stops where it leaves the region: integrated on without the region, its
+        # last kept grid point is inside and the next one outside (the event's direction checked
+        # without heyoka's event machinery)
+        _, Yfree = _one_arc_at_a_time(build_problem(case, spec.model_copy(update={"region": None})), Yf)
+        z = Yfree[:, :, prob.state_names.index("z")] - 0.7
+        kept = (~np.isnan(Y[:, :, 0])).sum(axis=1)
+        for a in np.flatnonzero(kept < len(t)):
+            assert np.all(z[a, :kept[a]] > 0) and z[a, kept[a]] <= 0, (a, kept[a], z[a])
+    np.testing.assert_array_equal(np.isnan(Y), np.isnan(Y0))
+    scale = np.nanmax(np.abs(Y0), axis=(0, 1))
+    err = np.nanmax(np.abs(Y - Y0), axis=(0, 1)) / scale
+    assert err.max() <= 1e-12, err
+    _, Yr = integrate_arcs(prob, Yf[::-1])
+    np.testing.assert_array_equal(Yr[::-1], Y)
+
+
+def test_scalar_and_batch_generation_write_the_same_pairs(toy, tmp_path):
+    """``batch: 1`` (one arc at a time in heyoka's scalar integrator) and ``batch: 4`` (SIMD
+    lanes, refilled) write the same arcs and pairs: equal counts and arc ids, values to 1e-12 of
+    each column's scale (measured 1e-16: the same Taylor steps, SIMD against scalar code)."""
+    case, spec, _ = toy
+    spec = spec.model_copy(update={"arcs": 9, "region": "z - 0.7"})
+    generate(case, spec.model_copy(update={"batch": 1}), tmp_path / "one.h5", chunk_arcs=4)
+    generate(case, spec.model_copy(update={"batch": 4}), tmp_path / "four.h5", chunk_arcs=4)
+    with h5py.File(tmp_path / "one.h5") as f1, h5py.File(tmp_path / "four.h5") as f4:
+        np.testing.assert_array_equal(f1["arc"][:], f4["arc"][:])
+        assert len(np.unique(f1["arc"][:])) == 9 and len(f1["arc"]) < 9 * spec.points_per_arc  # some arcs cut
+        for name in ("inputs", "outputs", "costates", "t"):
+            a, b = f1[name][:], f4[name][:]
+            scale = np.abs(a).max(axis=0)
+            assert np.all(np.abs(a - b).max(axis=0) <= 1e-12 * scale), name
+
+
 def test_hamiltonian_zero_at_tf_and_constant(toy):
     """H(tf) = 0 (solved by bisection to the last bit: 1e-14 of the largest term q) and H
     constant along each backward arc (an autonomous Hamiltonian system: a wrong costate

@@ -66,7 +66,10 @@ class BgoeSpec(Strict):
     region: Optional[str] = None  # expression > 0 inside the region of interest (None: everywhere)
     arcs: int = Field(100, ge=1)
     seed: int = 1
-    batch: int = Field(4, ge=1, le=64)  # heyoka batch size (arcs integrated together)
+    # arcs integrated together: > 1, heyoka's batch (SIMD) integrator, its lanes refilled as arcs
+    # end, stepped from Python (heyoka's step holds the GIL: threads do not add); 1, one arc at a
+    # time in heyoka's scalar integrator, whose propagation releases the GIL (threads do add)
+    batch: int = Field(4, ge=1, le=64)
     tolerance: Optional[float] = Field(None, gt=0, lt=1)  # integrator tolerance (default: machine epsilon)
 
 
@@ -215,8 +218,17 @@ def final_conditions(prob: BgoeProblem, rng, n: int) -> np.ndarray:
 
 
 def integrate_arcs(prob: BgoeProblem, Yf: np.ndarray, ta=None):
-    """Integrate the rows of Yf (k, 2n) backwards over ``duration`` in batches: returns the
-    grid times (p,) (tf = 0 first, then negative) and the state-costates (k, p, 2n)."""
+    """Integrate the rows of Yf (k, 2n) backwards over ``duration``: returns the grid times (p,)
+    (tf = 0 first, then negative) and the state-costates (k, p, 2n), NaN past an arc's end.
+
+    ``batch: 1``: each arc alone in heyoka's scalar integrator, by its grid propagation. Else the
+    heyoka batch integrator's lanes are **refilled**: a lane whose arc has ended (it left
+    the region - the terminal event -, reached ``-duration``, or failed) takes the next arc at
+    once, so no lane keeps integrating an arc that is over. A batch of fixed arcs ran as long
+    as its longest arc: on the comet case's arcs (median 100 s in the region, 27% the full
+    3,000 s) 41% of the lanes' work was useful. Each lane steps with its own step size and
+    its grid points come from heyoka's dense output of its own steps, so an arc does not
+    depend on the arcs that share the batch with it."""
     import heyoka as hy
 
     spec = prob.spec
@@ -224,32 +236,103 @@ def integrate_arcs(prob: BgoeProblem, Yf: np.ndarray, ta=None):
     if ta is None:
         ta = batch_integrator(prob)
     grid = np.linspace(0.0, -spec.duration, spec.points_per_arc)
-    out = np.full((len(Yf), len(grid), 2 * prob.n), np.nan)
-    for s in range(0, len(Yf), B):
-        rows = Yf[s:s + B]
-        k = len(rows)
-        st = np.repeat(rows[-1:], B, 0)
-        st[:k] = rows
-        ta.set_time(0.0)
-        ta.state[:] = st.T
-        res = ta.propagate_grid(np.repeat(grid[:, None], B, 1))
-        # a lane stopped by the region's terminal event has NaN after its stop: arc_pairs cuts there
-        failed = np.array([r[0] in (hy.taylor_outcome.err_nf_state, hy.taylor_outcome.step_limit)
-                           for r in ta.propagate_res])
-        Ys = np.transpose(res[-1] if isinstance(res, tuple) else res, (2, 0, 1))  # (B, p, 2n)
-        Ys[failed] = np.nan
-        out[s:s + k] = Ys[:k]
+    p = len(grid)
+    out = np.full((len(Yf), p, 2 * prob.n), np.nan)
+    if len(Yf) == 0:
+        return grid, out
+    if B == 1:  # one arc at a time: heyoka's grid propagation (without the GIL), up to the event
+        for a, y in enumerate(Yf):
+            ta.time = 0.0
+            ta.state[:] = y
+            if ta.with_events:
+                ta.reset_cooldowns()
+            res = ta.propagate_grid(grid)
+            if res[0] in (hy.taylor_outcome.err_nf_state, hy.taylor_outcome.step_limit):
+                continue  # failed: the arc stays NaN
+            vals = res[-1]
+            out[a, :len(vals)] = vals
+        return grid, out
+    t_end = -float(spec.duration)
+    bad = (hy.taylor_outcome.err_nf_state, hy.taylor_outcome.step_limit)
+    lane_arc = np.full(B, -1)  # the arc each lane integrates (-1: idle, its results ignored)
+    pending = np.zeros(B, dtype=np.int64)  # each lane's next grid index to fill
+    queue = iter(range(len(Yf)))
+    hi, lo = (np.array(a, dtype=np.float64) for a in ta.dtime)
+
+    def start(lane: int) -> None:
+        a = next(queue, -1)
+        lane_arc[lane] = a
+        ta.state[:, lane] = Yf[a if a >= 0 else len(Yf) - 1]  # an idle lane integrates a copy
+        hi[lane] = lo[lane] = 0.0
+        if a >= 0:
+            out[a, 0] = Yf[a]  # the grid's first point is tf itself
+            pending[lane] = 1
+
+    for lane in range(B):
+        start(lane)
+    ta.set_dtime(hi, lo)
+    events = bool(ta.with_events)  # a region is a terminal event; without one there is none
+    if events:
+        ta.reset_cooldowns()
+    while np.any(lane_arc >= 0):
+        ta.step(np.asarray(t_end - np.asarray(ta.time), dtype=np.float64), write_tc=True)  # dense output needs them
+        res = ta.step_res
+        now = np.array(ta.time, dtype=np.float64)
+        ended = np.zeros(B, dtype=bool)
+        reach = np.zeros(B, dtype=np.int64)  # grid points reached by each lane's step
+        for lane in range(B):
+            a = lane_arc[lane]
+            outcome = res[lane][0]
+            if outcome in bad:
+                ended[lane] = True
+                if a >= 0:
+                    out[a] = np.nan
+                continue
+            # heyoka's outcome for terminal event i is -(i + 1); its own outcomes are below -2^32
+            done = now[lane] <= t_end or -(1 << 32) < int(outcome) < 0
+            if a >= 0:
+                j = pending[lane]
+                stop = p if now[lane] <= t_end else int(np.searchsorted(-grid, -now[lane], side="right"))
+                reach[lane] = max(0, stop - j)
+            ended[lane] = done
+        for r in range(int(reach.max(initial=0))):
+            when = now.copy()
+            for lane in np.flatnonzero(reach > r):
+                when[lane] = grid[pending[lane] + r]
+            d = ta.update_d_output(when)
+            for lane in np.flatnonzero(reach > r):
+                out[lane_arc[lane], pending[lane] + r] = d[:, lane]
+        pending += reach
+        restart = np.flatnonzero(ended)
+        if len(restart):
+            hi, lo = (np.array(a, dtype=np.float64) for a in ta.dtime)
+            for lane in restart:
+                start(int(lane))
+            ta.set_dtime(hi, lo)
+            for lane in restart if events else ():
+                ta.reset_cooldowns(int(lane))
     return grid, out
 
 
 def batch_integrator(prob: BgoeProblem):
-    """A heyoka batch integrator of the state-costate system (compact mode)."""
+    """The state-costate system's heyoka integrator (compact mode): a batch integrator of
+    ``spec.batch`` lanes, or the scalar one for ``batch: 1``."""
     import heyoka as hy
 
     B = prob.spec.batch
     kw = {} if prob.spec.tolerance is None else {"tol": prob.spec.tolerance}
+    if B == 1:
+        if prob.region is not None:  # as below
+            kw["t_events"] = [hy.t_event(prob.region, direction=hy.event_direction.positive)]
+        ta = hy.taylor_adaptive(prob.ode, np.zeros(2 * prob.n), compact_mode=True, **kw)
+        ta.pars[:] = prob.par_values[:len(ta.pars)]
+        return ta
     if prob.region is not None:  # stop a lane when it leaves the region (e.g. before it dives through the body)
-        kw["t_events"] = [hy.t_event_batch(prob.region, direction=hy.event_direction.negative)]
+        # heyoka's direction is that of d(region)/dt: leaving the region while integrating
+        # backwards, the region's value falls as t falls, so it *rises* with t (positive). With
+        # 'negative' (until this was found) the event never fired: every arc was integrated over
+        # the whole duration and only cut afterwards, by arc_pairs
+        kw["t_events"] = [hy.t_event_batch(prob.region, direction=hy.event_direction.positive)]
     ta = hy.taylor_adaptive_batch(prob.ode, np.zeros((2 * prob.n, B)), compact_mode=True, **kw)
     ta.pars[:] = np.repeat(prob.par_values[:ta.pars.shape[0], None], B, 1)
     return ta
@@ -307,7 +390,8 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
 
     The arcs are the first ``spec.arcs`` draws (in draw order) that have a root of H(tf) = 0.
     Draws go in chunks of ``chunk_arcs`` (:class:`_ArcChunks`) to ``executor`` (default: a
-    :class:`~ettcli.montecarlo.executor.LocalExecutor` on every core), ``wave_chunks`` chunks at
+    :class:`~ettcli.montecarlo.executor.LocalExecutor` on every core for ``batch: 1``, on one
+    thread otherwise: see the ``batch`` option), ``wave_chunks`` chunks at
     a time (default: four per thread); each wave is written before the next is started, so
     memory holds one wave's pairs, however many are generated. The file is the same, byte for
     byte, for any executor, thread count and wave size (chunk ``c``'s result depends on ``c``
@@ -321,7 +405,10 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
     out = Path(out)
     prob = build_problem(case, spec)
     job = _ArcChunks(prob, batch_integrator(prob), chunk_arcs)
-    executor = executor or LocalExecutor()
+    # batch > 1 steps heyoka's batch integrator from Python, and its step holds the GIL: local
+    # threads would only take turns (measured on the comet case: 2 threads 0.72x of one), so its
+    # default is one thread; batch 1 propagates without the GIL and gets every core
+    executor = executor or LocalExecutor(threads=1 if spec.batch > 1 else None)
     wave = wave_chunks or 4 * getattr(executor, "threads", 2)
     n = prob.n
     n_dir = len(spec.direction)
