@@ -68,11 +68,13 @@ def test_da_right_hand_side_and_event_are_etts(peer_and_ett):
 
 @pytest.mark.slow
 def test_order2_da_map_converges_to_etts(tmp_path):
-    """Order 2 in the 262-mascon field (bench --smoke's configuration): the DA map at tolerance
-    1e-14 agrees with ett's to 5e-10 of each output's largest coefficient (measured 9.0e-11),
-    and at the bench's 1e-13 to 3e-8 (measured 1.0e-8; 1e-15 gives 1.8e-11): the difference is
-    the DA integrator's error - its RK78 step control sees only the constant parts - not ett's.
-    ~50 s."""
+    """Order 2 in the 262-mascon field (bench --smoke's configuration): ett's directional map
+    equals the multivariate engine's to 1e-12 of each output's largest coefficient (measured
+    3.5e-14), and the DA map converges to it as DA's tolerance tightens: 3e-8 at the bench's
+    1e-13 (measured 5.9e-9), 5e-10 at 1e-15 (measured 1.1e-10; 1e-14 gave 1.5e-9 with the
+    network of commit fcb4c2d's data, 9.0e-11 with the one before): the difference is the DA
+    integrator's error - its RK78 step control sees only the constant parts - not ett's.
+    ~2 min."""
     from ettcli import build_system, load_case
     from ettcli.engine.cache import IntegratorCache
     from ettcli.engine.expansion import expand
@@ -81,12 +83,14 @@ def test_order2_da_map_converges_to_etts(tmp_path):
     bench = _bench()
     case_path = bench.case_variant(str(tmp_path), 2, bench.SMOKE_MASCONS)
     ref = expand(build_system(load_case(case_path)), IntegratorCache(enabled=False)).coefficients
+    mv = expand(build_system(load_case(case_path)), IntegratorCache(enabled=False), method="multivariate").coefficients
+    assert bench.rel_diff(mv, ref) < 1e-12
     diffs = {}
-    for tol in (1e-13, 1e-14):
+    for tol in (1e-13, 1e-15):
         out = tmp_path / f"dace_{tol:g}.h5"
         res = bench.run_dace(case_path, str(out), tol)
         assert abs(res["g_nominal"]) < 1e-10  # the DA flight's nominal ends on h's zero (km)
         diffs[tol] = bench.rel_diff(read_ett(out).coefficients, ref)
-    assert diffs[1e-14] < 5e-10, diffs
+    assert diffs[1e-15] < 5e-10, diffs
     assert diffs[1e-13] < 3e-8, diffs
-    assert diffs[1e-14] < diffs[1e-13] / 10, diffs
+    assert diffs[1e-15] < diffs[1e-13] / 10, diffs

@@ -32,13 +32,13 @@ def _check():
 
 
 def test_cloned_closed_loop_lands_from_held_out_starts_fast():
-    """The first six held-out starts (about 10 s, most of it compiling the field and the network).
-    Two of the 23 hover above the gate past t_max (README), arcs 271 and 565 among these six: the
-    flights are deterministic, so the other four must reach it."""
+    """The first six held-out starts (about 10 s, most of it compiling the field and the network),
+    arcs 271 and 565 among them (from these two the network cloned from the data with 15 cut arcs
+    hovered above the gate past t_max): the flights are deterministic, so all six must reach it."""
     g = _check()
     ids, starts = g.read_starts()
     r = g.fly(starts[:6])
-    assert r["reached_gate"] >= 4, r
+    assert r["reached_gate"] == 6, r
     assert r["miss_max_m"] < MISS_M and r["speed_max_m_s"] < SPEED_M_S, r
 
 
@@ -47,7 +47,7 @@ def test_cloned_closed_loop_lands_from_all_held_out_starts():
     g = _check()
     ids, starts = g.read_starts()
     r = g.fly(starts)
-    assert r["starts"] == 23 and r["reached_gate"] >= 21, r
+    assert r["starts"] == 23 and r["reached_gate"] == 23, r
     assert r["miss_max_m"] < MISS_M and r["speed_max_m_s"] < SPEED_M_S, r
 
 
