@@ -240,20 +240,17 @@ def integrate_arcs(prob: BgoeProblem, Yf: np.ndarray, ta=None):
     out = np.full((len(Yf), p, 2 * prob.n), np.nan)
     if len(Yf) == 0:
         return grid, out
+    bad = (hy.taylor_outcome.err_nf_state, hy.taylor_outcome.step_limit)
     if B == 1:  # one arc at a time: heyoka's grid propagation (without the GIL), up to the event
+        from ..engine.integrators import reset
+
         for a, y in enumerate(Yf):
-            ta.time = 0.0
-            ta.state[:] = y
-            if ta.with_events:
-                ta.reset_cooldowns()
+            reset(ta, 0.0, y, prob.par_values)
             res = ta.propagate_grid(grid)
-            if res[0] in (hy.taylor_outcome.err_nf_state, hy.taylor_outcome.step_limit):
-                continue  # failed: the arc stays NaN
-            vals = res[-1]
-            out[a, :len(vals)] = vals
+            if res[0] not in bad:  # a failed arc stays NaN
+                out[a, :len(res[-1])] = res[-1]
         return grid, out
     t_end = -float(spec.duration)
-    bad = (hy.taylor_outcome.err_nf_state, hy.taylor_outcome.step_limit)
     lane_arc = np.full(B, -1)  # the arc each lane integrates (-1: idle, its results ignored)
     pending = np.zeros(B, dtype=np.int64)  # each lane's next grid index to fill
     queue = iter(range(len(Yf)))
@@ -321,18 +318,17 @@ def batch_integrator(prob: BgoeProblem):
 
     B = prob.spec.batch
     kw = {} if prob.spec.tolerance is None else {"tol": prob.spec.tolerance}
-    if B == 1:
-        if prob.region is not None:  # as below
-            kw["t_events"] = [hy.t_event(prob.region, direction=hy.event_direction.positive)]
-        ta = hy.taylor_adaptive(prob.ode, np.zeros(2 * prob.n), compact_mode=True, **kw)
-        ta.pars[:] = prob.par_values[:len(ta.pars)]
-        return ta
     if prob.region is not None:  # stop a lane when it leaves the region (e.g. before it dives through the body)
         # heyoka's direction is that of d(region)/dt: leaving the region while integrating
         # backwards, the region's value falls as t falls, so it *rises* with t (positive). With
         # 'negative' (until this was found) the event never fired: every arc was integrated over
         # the whole duration and only cut afterwards, by arc_pairs
-        kw["t_events"] = [hy.t_event_batch(prob.region, direction=hy.event_direction.positive)]
+        event = hy.t_event if B == 1 else hy.t_event_batch
+        kw["t_events"] = [event(prob.region, direction=hy.event_direction.positive)]
+    if B == 1:
+        ta = hy.taylor_adaptive(prob.ode, np.zeros(2 * prob.n), compact_mode=True, **kw)
+        ta.pars[:] = prob.par_values[:len(ta.pars)]
+        return ta
     ta = hy.taylor_adaptive_batch(prob.ode, np.zeros((2 * prob.n, B)), compact_mode=True, **kw)
     ta.pars[:] = np.repeat(prob.par_values[:ta.pars.shape[0], None], B, 1)
     return ta
