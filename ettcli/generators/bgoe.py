@@ -31,6 +31,7 @@ grid point of an arc, up to the first one that leaves the region of interest, is
 
 from __future__ import annotations
 
+import bisect
 import json
 import time
 from dataclasses import dataclass, field
@@ -271,43 +272,47 @@ def integrate_arcs(prob: BgoeProblem, Yf: np.ndarray, ta=None):
     events = bool(ta.with_events)  # a region is a terminal event; without one there is none
     if events:
         ta.reset_cooldowns()
-    while np.any(lane_arc >= 0):
-        ta.step(np.asarray(t_end - np.asarray(ta.time), dtype=np.float64), write_tc=True)  # dense output needs them
+    back = (-grid).tolist()  # increasing: bisect finds the grid points a step has passed
+    n2 = 2 * prob.n
+    while (lane_arc >= 0).any():
+        ta.step(t_end - np.asarray(ta.time), write_tc=True)  # dense output needs the coefficients
         res = ta.step_res
-        now = np.array(ta.time, dtype=np.float64)
-        ended = np.zeros(B, dtype=bool)
-        reach = np.zeros(B, dtype=np.int64)  # grid points reached by each lane's step
+        now = ta.time.tolist()
+        restart, fill = [], []  # lanes to refill; (lane, first grid index, past-the-last index)
         for lane in range(B):
-            a = lane_arc[lane]
-            outcome = res[lane][0]
-            if outcome in bad:
-                ended[lane] = True
+            o, a = res[lane][0], int(lane_arc[lane])
+            if o in bad:  # a failed arc is NaN throughout
                 if a >= 0:
                     out[a] = np.nan
+                restart.append(lane)
                 continue
+            finished = now[lane] <= t_end
             # heyoka's outcome for terminal event i is -(i + 1); its own outcomes are below -2^32
-            done = now[lane] <= t_end or -(1 << 32) < int(outcome) < 0
+            if finished or -(1 << 32) < int(o) < 0:
+                restart.append(lane)
             if a >= 0:
-                j = pending[lane]
-                stop = p if now[lane] <= t_end else int(np.searchsorted(-grid, -now[lane], side="right"))
-                reach[lane] = max(0, stop - j)
-            ended[lane] = done
-        for r in range(int(reach.max(initial=0))):
-            when = now.copy()
-            for lane in np.flatnonzero(reach > r):
-                when[lane] = grid[pending[lane] + r]
-            d = ta.update_d_output(when)
-            for lane in np.flatnonzero(reach > r):
-                out[lane_arc[lane], pending[lane] + r] = d[:, lane]
-        pending += reach
-        restart = np.flatnonzero(ended)
-        if len(restart):
+                j = int(pending[lane])
+                stop = p if finished else bisect.bisect_right(back, -now[lane])
+                if stop > j:
+                    fill.append((lane, j, stop))
+        if fill:
+            steps = max(stop - j for _, j, stop in fill)
+            when = np.repeat(np.asarray(now)[None], steps, 0)  # (steps, lanes); unused entries: any time
+            for lane, j, stop in fill:
+                when[:stop - j, lane] = grid[j:stop]
+            dense = np.empty((steps, n2, B))
+            for r in range(steps):
+                dense[r] = ta.update_d_output(when[r])
+            for lane, j, stop in fill:
+                out[lane_arc[lane], j:stop] = dense[:stop - j, :, lane]
+                pending[lane] = stop
+        if restart:
             hi, lo = (np.array(a, dtype=np.float64) for a in ta.dtime)
             for lane in restart:
-                start(int(lane))
+                start(lane)
             ta.set_dtime(hi, lo)
             for lane in restart if events else ():
-                ta.reset_cooldowns(int(lane))
+                ta.reset_cooldowns(lane)
     return grid, out
 
 
@@ -337,11 +342,24 @@ def batch_integrator(prob: BgoeProblem):
 def arc_pairs(prob: BgoeProblem, t: np.ndarray, Y: np.ndarray):
     """One arc (p, 2n) -> (inputs (k, n), outputs (k, 1 + dir), costates (k, n), t (k,)): its
     points from tf backwards up to the first one outside the region (or non-finite)."""
-    ev = prob.evaluate(np.nan_to_num(Y))
-    good = np.all(np.isfinite(Y), axis=1) & (ev[:, 1] > 0) & np.all(np.isfinite(ev), axis=1)
-    k = len(good) if good.all() else int(np.argmin(good))
+    return chunk_pairs(prob, t, Y[None])[0]
+
+
+def chunk_pairs(prob: BgoeProblem, t: np.ndarray, Y: np.ndarray) -> list:
+    """:func:`arc_pairs` of every arc of ``Y`` (arcs, p, 2n), with one evaluation of H, the region
+    and the controls over all the arcs' finite points (the points past an arc's end, NaN, are
+    not evaluated: on the comet case two thirds of the grid)."""
+    a, p, w = Y.shape
     n = prob.n
-    return Y[:k, :n], ev[:k, 2:], Y[:k, n:], t[:k]
+    flat = Y.reshape(a * p, w)
+    finite = np.all(np.isfinite(flat), axis=1)
+    ev = np.full((a * p, 2 + len(prob.controls)), np.nan)
+    if finite.any():
+        ev[finite] = prob.evaluate(flat[finite])
+    good = (finite & (ev[:, 1] > 0) & np.all(np.isfinite(ev), axis=1)).reshape(a, p)
+    ev = ev.reshape(a, p, -1)
+    ks = np.where(good.all(axis=1), p, np.argmin(good, axis=1))
+    return [(Y[j, :k, :n], ev[j, :k, 2:], Y[j, :k, n:], t[:k]) for j, k in enumerate(ks)]
 
 
 def spec_json(spec: BgoeSpec) -> str:
@@ -376,7 +394,7 @@ class _ArcChunks:
         if not ok.any():
             return ok, []
         t, Y = integrate_arcs(prob, Yf[ok], ta)
-        return ok, [arc_pairs(prob, t, Y[a]) for a in range(int(ok.sum()))]
+        return ok, chunk_pairs(prob, t, Y)
 
 
 def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = False,
