@@ -236,9 +236,9 @@ def test_generated_file_chunked_seeded_with_provenance(toy, tmp_path):
         assert "log-barrier" in fa.attrs["homotopy"]
 
 
-def test_generated_file_is_the_same_for_any_thread_count_and_wave(toy, tmp_path):
-    """The executor runs chunks of draws on threads, a wave at a time: one thread with waves of
-    one chunk, and two threads with one wave of every chunk, write the same datasets bit for bit
+def test_generated_file_is_the_same_for_any_thread_count_and_window(toy, tmp_path):
+    """The executor runs chunks of draws on threads, a window of them at a time: one thread with
+    a window of one chunk, and two threads with one window of every chunk, write the same datasets bit for bit
     (a chunk's result depends on its index alone), and the arcs are the first ``arcs`` draws
     with a root of H(tf) = 0, numbered 0..arcs-1 in draw order."""
     from ettcli.montecarlo.executor import LocalExecutor
@@ -246,8 +246,8 @@ def test_generated_file_is_the_same_for_any_thread_count_and_wave(toy, tmp_path)
     case, spec, _ = toy
     spec = spec.model_copy(update={"arcs": 9})
     with LocalExecutor(threads=1) as one, LocalExecutor(threads=2) as two:
-        a = generate(case, spec, tmp_path / "a.h5", chunk_arcs=2, executor=one, wave_chunks=1)
-        b = generate(case, spec, tmp_path / "b.h5", chunk_arcs=2, executor=two, wave_chunks=8)
+        a = generate(case, spec, tmp_path / "a.h5", chunk_arcs=2, executor=one, window_chunks=1)
+        b = generate(case, spec, tmp_path / "b.h5", chunk_arcs=2, executor=two, window_chunks=8)
     assert a["arcs"] == b["arcs"] == 9 and a["pairs"] == b["pairs"] and a["rejected"] == b["rejected"]
     assert b["executor"] == "2 local thread(s)"
     with h5py.File(tmp_path / "a.h5") as fa, h5py.File(tmp_path / "b.h5") as fb:
@@ -261,8 +261,8 @@ def test_generated_file_is_the_same_for_any_thread_count_and_wave(toy, tmp_path)
 
 
 def test_generate_reports_every_kept_arc_to_its_progress_bar(toy, tmp_path):
-    """The progress bar's advances add up to the arcs written, one wave at a time (waves of one
-    chunk of 2 arcs: 5 advances for 9 arcs), under the label "BGOE arcs" and its total."""
+    """The progress bar's advances add up to the arcs written, one chunk at a time (chunks of 2
+    arcs: 5 advances for 9 arcs), under the label "BGOE arcs" and its total."""
     import contextlib
 
     from ettcli.montecarlo.executor import LocalExecutor
@@ -278,7 +278,7 @@ def test_generate_reports_every_kept_arc_to_its_progress_bar(toy, tmp_path):
     case, spec, _ = toy
     spec = spec.model_copy(update={"arcs": 9})
     with LocalExecutor(threads=1) as one:
-        r = generate(case, spec, tmp_path / "p.h5", chunk_arcs=2, executor=one, wave_chunks=1, progress=Reporter())
+        r = generate(case, spec, tmp_path / "p.h5", chunk_arcs=2, executor=one, window_chunks=1, progress=Reporter())
     assert calls[0] == ("bar", "BGOE arcs", 9)
     steps = [c[1] for c in calls[1:]]
     assert sum(steps) == r["arcs"] == 9 and steps == [2, 2, 2, 2, 1], steps

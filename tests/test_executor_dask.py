@@ -296,9 +296,10 @@ def test_collocation_pieces_on_two_worker_processes_are_the_serial_solutions(das
             assert np.array_equal(fs[name][()], fd[name][()]), name
 
 
-def test_bgoe_on_two_worker_processes_writes_the_local_file(dask_executor, tmp_path):
+def test_bgoe_on_two_worker_processes_writes_the_local_file(dask_executor, tmp_path, monkeypatch):
     """BGOE's chunks of draws (its Pontryagin system and batch integrator go to the workers
-    once, in the job) give the same datasets on the 2-process cluster as on local threads."""
+    once, in the job: one plugin registration for 10 chunks, where the waves of 8 chunks
+    registered it twice) give the same datasets on the 2-process cluster as on local threads."""
     import h5py
 
     from ettcli.generators.bgoe import BgoeSpec, generate
@@ -320,10 +321,78 @@ def test_bgoe_on_two_worker_processes_writes_the_local_file(dask_executor, tmp_p
     case = load_case(tmp_path / "case.yaml")
     spec = BgoeSpec(throttle="u", direction=["ix", "iy", "iz"], mass="m", mass_flow="Tmax/c",
                     target=dict(x=0.1, y=-0.2, z=1.2, vx=0.0, vy=0.0, vz=-0.05), final_mass=(0.5, 1.0),
-                    duration=1.5, points_per_arc=25, arcs=7, region="x**2 + y**2 + z**2 - 0.6**2", seed=3)
-    local = generate(case, spec, tmp_path / "local.h5", chunk_arcs=2)
-    dask = generate(case, spec, tmp_path / "dask.h5", chunk_arcs=2, executor=dask_executor)
-    assert local["arcs"] == dask["arcs"] == 7 and "Dask" in dask["executor"]
+                    duration=1.5, points_per_arc=25, arcs=10, region="x**2 + y**2 + z**2 - 0.6**2", seed=3)
+    client = dask_executor.client
+    registered = []
+    real = client.register_plugin
+    monkeypatch.setattr(client, "register_plugin", lambda plugin, name=None: registered.append(name) or real(
+        plugin, name=name))
+    local = generate(case, spec, tmp_path / "local.h5", chunk_arcs=1)
+    dask = generate(case, spec, tmp_path / "dask.h5", chunk_arcs=1, executor=dask_executor)
+    assert local["arcs"] == dask["arcs"] == 10 and "Dask" in dask["executor"] and len(registered) == 1
     with h5py.File(tmp_path / "local.h5") as fl, h5py.File(tmp_path / "dask.h5") as fd:
         for name in ("inputs", "outputs", "costates", "arc", "t"):
             assert np.array_equal(fl[name][()], fd[name][()]), name
+
+
+def _square_job():
+    """A job whose result is its item squared; ``setups`` counts its working states (locally)."""
+    from types import SimpleNamespace
+
+    setups = []
+    job = SimpleNamespace(key="square", setup=lambda first: setups.append(first) or "state",
+                          run=lambda state, item: (state, item * item))
+    return job, setups
+
+
+def test_local_imap_reads_items_lazily_in_order_on_one_working_state():
+    """One thread: one working state (the job's own, first=True) for the whole stream, each
+    item taken only after the previous result is consumed; two threads: windows of map, the
+    same results in item order."""
+    job, setups = _square_job()
+    pulled = []
+
+    def items():
+        for i in range(7):
+            pulled.append(i)
+            yield i
+
+    stream = LocalExecutor(threads=1).imap(job, items())
+    assert next(stream) == ("state", 0) and pulled == [0]
+    assert next(stream) == ("state", 1) and pulled == [0, 1]
+    assert [r for _, r in stream] == [4, 9, 16, 25, 36] and setups == [True]
+    got = list(LocalExecutor(threads=2).imap(job, iter(range(11)), window=3))
+    assert [r for _, r in got] == [i * i for i in range(11)]
+
+
+def test_dask_imap_installs_the_job_once_keeps_a_window_in_flight_and_cancels_on_close(dask_executor, monkeypatch):
+    """The job goes to the workers once for the whole stream (one plugin registration, against
+    one per wave before: BGOE's 7 MB integrator shipped and unpickled at every wave); at most
+    ``window`` items are taken ahead of the consumer; results come in item order; closing the
+    stream early cancels what is in flight and removes the plugin."""
+    job, _ = _square_job()
+    client = dask_executor.client
+    registered = []
+    real = client.register_plugin
+    monkeypatch.setattr(client, "register_plugin", lambda plugin, name=None: registered.append(name) or real(
+        plugin, name=name))
+    pulled = []
+
+    def items():
+        for i in range(40):
+            pulled.append(i)
+            yield i
+
+    stream = dask_executor.imap(job, items(), window=3)
+    assert next(stream)[1] == 0 and len(pulled) <= 4  # 3 in flight, one more once the first was taken
+    assert [next(stream)[1] for _ in range(5)] == [1, 4, 9, 16, 25]
+    assert len(pulled) <= 6 + 3
+    stream.close()
+    assert len(registered) == 1
+    scheduler = dask_executor.cluster.scheduler
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(str(k).startswith("ett-") for k in scheduler.tasks):
+        time.sleep(0.1)
+    assert not [k for k in scheduler.tasks if str(k).startswith("ett-")]
+    assert not [n for n in scheduler.worker_plugins if n.startswith("ett-")]
+    assert [r for _, r in dask_executor.imap(job, range(9))] == [i * i for i in range(9)]

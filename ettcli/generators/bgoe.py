@@ -32,6 +32,7 @@ grid point of an arc, up to the first one that leaves the region of interest, is
 from __future__ import annotations
 
 import bisect
+import contextlib
 import json
 import time
 from dataclasses import dataclass, field
@@ -327,7 +328,7 @@ def batch_integrator(prob: BgoeProblem):
         # heyoka's direction is that of d(region)/dt: leaving the region while integrating
         # backwards, the region's value falls as t falls, so it *rises* with t (positive). With
         # 'negative' (until this was found) the event never fired: every arc was integrated over
-        # the whole duration and only cut afterwards, by arc_pairs
+        # the whole duration and only cut afterwards, by chunk_pairs
         event = hy.t_event if B == 1 else hy.t_event_batch
         kw["t_events"] = [event(prob.region, direction=hy.event_direction.positive)]
     if B == 1:
@@ -339,16 +340,14 @@ def batch_integrator(prob: BgoeProblem):
     return ta
 
 
-def arc_pairs(prob: BgoeProblem, t: np.ndarray, Y: np.ndarray):
-    """One arc (p, 2n) -> (inputs (k, n), outputs (k, 1 + dir), costates (k, n), t (k,)): its
-    points from tf backwards up to the first one outside the region (or non-finite)."""
-    return chunk_pairs(prob, t, Y[None])[0]
-
-
-def chunk_pairs(prob: BgoeProblem, t: np.ndarray, Y: np.ndarray) -> list:
-    """:func:`arc_pairs` of every arc of ``Y`` (arcs, p, 2n), with one evaluation of H, the region
-    and the controls over all the arcs' finite points (the points past an arc's end, NaN, are
-    not evaluated: on the comet case two thirds of the grid)."""
+def chunk_pairs(prob: BgoeProblem, t: np.ndarray, Y: np.ndarray):
+    """The pairs of the arcs ``Y`` (arcs, p, 2n): each arc's points from tf backwards up to the
+    first one outside the region (or non-finite). Returns ``(lengths, inputs, outputs,
+    costates, t)``: the number of points of each arc, then the points of every arc one after
+    the other (inputs (k, n), outputs (k, 1 + dir): u*, i*; costates (k, n); t (k,)) - a few
+    arrays per chunk, not a few per arc, which is what a Dask worker sends back. H, the region
+    and the controls are evaluated once over the finite points (the points past an arc's end,
+    NaN, are not evaluated: on the comet case two thirds of the grid)."""
     a, p, w = Y.shape
     n = prob.n
     flat = Y.reshape(a * p, w)
@@ -357,9 +356,9 @@ def chunk_pairs(prob: BgoeProblem, t: np.ndarray, Y: np.ndarray) -> list:
     if finite.any():
         ev[finite] = prob.evaluate(flat[finite])
     good = (finite & (ev[:, 1] > 0) & np.all(np.isfinite(ev), axis=1)).reshape(a, p)
-    ev = ev.reshape(a, p, -1)
-    ks = np.where(good.all(axis=1), p, np.argmin(good, axis=1))
-    return [(Y[j, :k, :n], ev[j, :k, 2:], Y[j, :k, n:], t[:k]) for j, k in enumerate(ks)]
+    lengths = np.where(good.all(axis=1), p, np.argmin(good, axis=1))
+    keep = (np.arange(p) < lengths[:, None]).ravel()  # arc by arc, each from tf backwards
+    return lengths, flat[keep, :n], ev[keep, 2:], flat[keep, n:], np.tile(t, a)[keep]
 
 
 def spec_json(spec: BgoeSpec) -> str:
@@ -373,7 +372,8 @@ class _ArcChunks:
     j)``), integrated together in heyoka batches; its result is ``(ok, parts)``: which draws had a
     root of H(tf) = 0, and the pairs of each of those arcs. A chunk's result depends only on
     its index - not on the executor, the thread count or what ran before - because its draws, its
-    bisection (vectorised over the chunk) and its batches' lanes are the same wherever it runs."""
+    bisection (vectorised over the chunk) and its batches' lanes are the same wherever it runs.
+    The pairs come as :func:`chunk_pairs` returns them."""
 
     def __init__(self, prob: BgoeProblem, ta, size: int):
         self.prob, self.ta, self.size = prob, ta, size
@@ -391,26 +391,36 @@ class _ArcChunks:
         Yf = final_conditions(prob, [np.random.default_rng((spec.seed, start + j)) for j in range(self.size)],
                               self.size)
         ok = np.all(np.isfinite(Yf), axis=1)
-        if not ok.any():
-            return ok, []
         t, Y = integrate_arcs(prob, Yf[ok], ta)
         return ok, chunk_pairs(prob, t, Y)
 
 
+def _append(ds: dict, pairs, arcs: int, first_arc: int, at: int) -> int:
+    """Append the pairs of the first ``arcs`` arcs of a chunk's ``pairs`` (:func:`chunk_pairs`),
+    numbered from ``first_arc``, to the datasets at row ``at``; returns the rows written."""
+    lengths = pairs[0][:arcs]
+    m = int(lengths.sum())
+    arc_ids = np.repeat(np.arange(first_arc, first_arc + arcs), lengths)
+    for name, arr in zip(("inputs", "outputs", "costates", "t", "arc"), [c[:m] for c in pairs[1:]] + [arc_ids]):
+        ds[name].resize(at + m, axis=0)
+        ds[name][at:] = arr
+    return m
+
+
 def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = False,
-             chunk_arcs: int = 64, executor=None, wave_chunks: int | None = None) -> dict:
+             chunk_arcs: int = 64, executor=None, window_chunks: int | None = None) -> dict:
     """Generate ``spec.arcs`` arcs and write their pairs to ``out``; returns a summary (pairs,
     arcs, rejected final conditions, seconds, pairs per second, the executor).
 
     The arcs are the first ``spec.arcs`` draws (in draw order) that have a root of H(tf) = 0.
     Draws go in chunks of ``chunk_arcs`` (:class:`_ArcChunks`) to ``executor`` (default: a
     :class:`~ettcli.montecarlo.executor.LocalExecutor` on every core for ``batch: 1``, on one
-    thread otherwise: see the ``batch`` option), ``wave_chunks`` chunks at
-    a time (default: four per thread); each wave is written before the next is started, so
-    memory holds one wave's pairs, however many are generated. The file is the same, byte for
-    byte, for any executor, thread count and wave size (chunk ``c``'s result depends on ``c``
-    alone); ``chunk_arcs`` groups the draws' bisection and heyoka's batch lanes, which moves
-    the last bits (1e-13)."""
+    thread otherwise: see the ``batch`` option), read back in chunk order through the executor's
+    ``imap`` with ``window_chunks`` chunks in flight (default: the executor's), and each chunk's
+    pairs are written before the next chunk's are taken, so memory holds a window's pairs,
+    however many are generated. The file is the same, byte for byte, for any executor, thread
+    count and window (chunk ``c``'s result depends on ``c`` alone); ``chunk_arcs`` groups the
+    draws' bisection and heyoka's batch lanes, which moves the last bits (1e-13)."""
     import h5py
 
     from ..montecarlo.executor import LocalExecutor
@@ -423,7 +433,6 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
     # threads would only take turns (measured on the comet case: 2 threads 0.72x of one), so its
     # default is one thread; batch 1 propagates without the GIL and gets every core
     executor = executor or LocalExecutor(threads=1 if spec.batch > 1 else None)
-    wave = wave_chunks or 4 * getattr(executor, "threads", 2)
     n = prob.n
     n_dir = len(spec.direction)
     total, done, rejected, next_chunk, t0 = 0, 0, 0, 0, time.perf_counter()
@@ -439,35 +448,25 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
         with bar(progress, "BGOE arcs", spec.arcs) as advance:
             while done < spec.arcs:
                 need = -(-(spec.arcs - done) // chunk_arcs)  # chunks, if no draw is rejected
-                items = list(range(next_chunk, next_chunk + min(need, wave)))
-                next_chunk += len(items)
-                parts, before = [], done
-                for ok, arcs in executor.map(job, items):
-                    it = iter(arcs)
-                    for good in ok:
+                items = range(next_chunk, next_chunk + need)
+                next_chunk += need
+                with contextlib.closing(executor.imap(job, items, window=window_chunks)) as results:
+                    for ok, pairs in results:
+                        # the chunk's draws in order, up to the arc that completes spec.arcs
+                        take = min(int(ok.sum()), spec.arcs - done)
+                        last = int(np.flatnonzero(ok)[take - 1]) if take else len(ok) - 1
+                        rejected += int((~ok[:last + 1]).sum())
+                        before = done
+                        done += take
+                        if rejected > 100 * spec.arcs:
+                            raise InputError(case.at("training.data.generator.scale_max"),
+                                             f"{rejected} final conditions without a root of H(tf) = 0; widen "
+                                             "scale_max or change costate_std")
+                        if take:
+                            total += _append(ds, pairs, take, before, total)
+                            advance(take)
                         if done == spec.arcs:
                             break
-                        if good:
-                            parts.append(next(it))
-                            done += 1
-                        else:
-                            rejected += 1
-                if rejected > 100 * spec.arcs:
-                    raise InputError(case.at("training.data.generator.scale_max"),
-                                     f"{rejected} final conditions without a root of H(tf) = 0; widen "
-                                     "scale_max or change costate_std")
-                if not parts:
-                    continue
-                cols = [np.concatenate([p[j] for p in parts]) for j in range(4)]
-                arc_ids = np.concatenate([np.full(len(p[3]), before + a) for a, p in enumerate(parts)])
-                m = len(arc_ids)
-                for name, arr in zip(("inputs", "outputs", "costates", "t"), cols):
-                    ds[name].resize(total + m, axis=0)
-                    ds[name][total:] = arr
-                ds["arc"].resize(total + m, axis=0)
-                ds["arc"][total:] = arc_ids
-                total += m
-                advance(done - before)
         seconds = time.perf_counter() - t0
         f.attrs["generator"] = "bgoe"
         f.attrs["case_name"] = case.name

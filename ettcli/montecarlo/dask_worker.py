@@ -47,7 +47,12 @@ def run_chunk(name: str, item):
     key = (name, threading.get_ident())
     state = _STATES.get(key)
     if state is None:
-        state = job.setup(False)
+        with _LOCK:
+            # the worker's first thread uses the job's own objects (this worker's unpickled copy,
+            # shared with no other thread); later threads get their own copies (job.setup(False))
+            first = not any(k[0] == name for k in _STATES)
+            _STATES[key] = None
+        state = job.setup(first)
         with _LOCK:
             _STATES[key] = state
     return job.run(state, item)

@@ -11,7 +11,10 @@ A *job* is an object with
   keep every core busy when there are fewer chunks than threads).
 
 :meth:`Executor.map` returns the results in item order, whatever ran where and in which
-order, so a reduction over them in that order is deterministic. Two executors:
+order, so a reduction over them in that order is deterministic; :meth:`Executor.imap` yields
+them in item order from a lazily read iterable of items, a bounded window of them in flight,
+for a consumer that writes each result before it takes the next (a generator whose number
+of items is not known in advance). Two executors:
 
 * :class:`LocalExecutor` (the default): threads of this process (heyoka releases the GIL),
   each with its own working state, pulling pieces from a shared queue.
@@ -30,13 +33,15 @@ child of ``SeedSequence(seed)``, so the same seed gives the same numbers on any 
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import logging
 import math
 import os
 import threading
 import time
 import uuid
-from typing import Any, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -163,6 +168,28 @@ class LocalExecutor:
         return [r[0] if len(r) == 1 else job.join(r) for r in results]
 
 
+    def imap(self, job, items: Iterable, window: int | None = None) -> Iterator:
+        """``job.run(state, item)`` for each item of ``items`` (any iterable, read lazily), yielded
+        in item order as they are done: for a consumer that writes each result before it
+        needs the next (memory holds about ``window`` results; default four per thread). One
+        thread runs the items one by one on one working state; more threads run windows of
+        ``window`` items with :meth:`map`."""
+        threads = self.threads
+        it = iter(items)
+        if threads == 1:
+            state = None
+            for item in it:
+                if state is None:
+                    state = job.setup(True)
+                yield job.run(state, item)
+            return
+        size = max(1, int(window or 4 * threads))
+        while True:
+            batch = list(itertools.islice(it, size))
+            if not batch:
+                return
+            yield from self.map(job, batch)
+
 def _join_all(workers: list[threading.Thread]) -> None:
     """Wait for every worker whose start() was called (each ends after its current piece), through further
     Ctrl-Cs: the process must not exit while a thread is inside heyoka (C++ aborts with
@@ -252,43 +279,87 @@ class DaskExecutor:
             if self.cluster is not None:
                 self.cluster.close()
 
-    def map(self, job, items: Sequence, progress=None, label: str = "working") -> list:
-        """``[job.run(state, item) for item in items]`` on the cluster, in item order."""
-        from distributed import as_completed
-        from distributed.scheduler import KilledWorker
-
-        n = len(items)
-        if n == 0:
-            return []
+    @contextlib.contextmanager
+    def _installed(self, job):
+        """``job`` installed on every worker (a worker plugin) for the duration; yields its name."""
         name = f"ett-{job.key[:16]}-{uuid.uuid4().hex[:12]}"
-        from .dask_worker import JobPlugin, run_chunk
+        from .dask_worker import JobPlugin
 
         self.client.register_plugin(JobPlugin(name, job), name=name)
-        futures = []
         try:
-            futures = [self.client.submit(run_chunk, name, item, key=f"{name}-chunk-{i}", pure=False)
-                       for i, item in enumerate(items)]
-            index = {f.key: i for i, f in enumerate(futures)}
-            results: list = [None] * n
-            with bar(progress, label, n) as advance:
-                for fut in as_completed(futures, loop=self.client.loop):
-                    try:
-                        results[index[fut.key]] = fut.result()
-                    except KilledWorker as exc:
-                        raise NumericalError(f"chunk {index[fut.key]} of {n} killed the Dask workers that ran it "
-                                             f"({exc}); a worker process died each time (out of memory?): give the "
-                                             "workers more memory or lower settings.validate.chunk_size") from None
-                    advance(1)
-            return results
-        except BaseException:  # Ctrl-C or an error: stop the rest, keep nothing
-            if futures:
-                self.client.cancel(futures, force=True)
-            raise
+            yield name
         finally:
             try:
                 self.client.unregister_worker_plugin(name)
             except Exception as exc:  # pragma: no cover - the cluster went away: nothing left to clean
                 log.debug("could not unregister %s: %s", name, exc)
+
+    @staticmethod
+    def _result(fut, i: int, n: int | str):
+        from distributed.scheduler import KilledWorker
+
+        try:
+            return fut.result()
+        except KilledWorker as exc:
+            raise NumericalError(f"chunk {i} of {n} killed the Dask workers that ran it ({exc}); a worker process "
+                                 "died each time (out of memory?): give the workers more memory or lower "
+                                 "settings.validate.chunk_size") from None
+
+    def map(self, job, items: Sequence, progress=None, label: str = "working") -> list:
+        """``[job.run(state, item) for item in items]`` on the cluster, in item order."""
+        from distributed import as_completed
+
+        from .dask_worker import run_chunk
+
+        n = len(items)
+        if n == 0:
+            return []
+        futures = []
+        with self._installed(job) as name:
+            try:
+                futures = [self.client.submit(run_chunk, name, item, key=f"{name}-chunk-{i}", pure=False)
+                           for i, item in enumerate(items)]
+                index = {f.key: i for i, f in enumerate(futures)}
+                results: list = [None] * n
+                with bar(progress, label, n) as advance:
+                    for fut in as_completed(futures, loop=self.client.loop):
+                        results[index[fut.key]] = self._result(fut, index[fut.key], n)
+                        advance(1)
+                return results
+            except BaseException:  # Ctrl-C or an error: stop the rest, keep nothing
+                if futures:
+                    self.client.cancel(futures, force=True)
+                raise
+
+    def imap(self, job, items: Iterable, window: int | None = None) -> Iterator:
+        """``job.run(state, item)`` for each item of ``items`` (any iterable, read lazily), yielded
+        in item order: the job is installed once, and ``window`` items (default: two per worker
+        thread, plus two) are in flight at any time, a new one submitted as each result is
+        taken, so the workers do not wait at the consumer's pace unless it falls ``window``
+        results behind. Closing the generator early cancels what is still in flight."""
+        from .dask_worker import run_chunk
+
+        if window is None:
+            window = 2 * sum(w.get("nthreads", 1) for w in self.client.scheduler_info().get("workers", {}).values()) + 2
+        it = enumerate(items)
+        pending: list = []
+        with self._installed(job) as name:
+            try:
+                while True:
+                    while len(pending) < max(1, int(window)):
+                        nxt = next(it, None)
+                        if nxt is None:
+                            break
+                        i, item = nxt
+                        pending.append((i, self.client.submit(run_chunk, name, item, key=f"{name}-chunk-{i}",
+                                                              pure=False)))
+                    if not pending:
+                        return
+                    i, fut = pending.pop(0)
+                    yield self._result(fut, i, "a stream")
+            finally:  # done, an error, Ctrl-C, or the consumer stopped early: drop what is in flight
+                if pending:
+                    self.client.cancel([f for _, f in pending], force=True)
 
 
 def make_executor(scheduler: str | None = None, workers: int | None = None, threads: int | None = None,
