@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _children import child_env, precompile  # bench/, beside this script
+
 ROOT = Path(__file__).resolve().parents[1]
 ETT = [sys.executable, "-m", "ettcli"]
 CASE = ROOT / "cases" / "siren_lander3d" / "case.yaml"
@@ -38,7 +40,7 @@ def _expand(order: int, out: Path, env: dict) -> tuple[float, float]:
 
 def _heyoka_import() -> float:
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import heyoka"], check=True)
+    subprocess.run([sys.executable, "-c", "import heyoka"], check=True, env=child_env())
     return time.perf_counter() - t
 
 
@@ -49,7 +51,8 @@ def main() -> None:
     a = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as d:
-        env = dict(os.environ, ETT_CACHE_DIR=str(Path(d) / "cache"))
+        precompile()
+        env = child_env(ETT_CACHE_DIR=str(Path(d) / "cache"))
         for k in [int(x) for x in a.orders.split(",")]:
             out = Path(d) / f"k{k}.h5"
             cold, _ = _expand(k, out, env)

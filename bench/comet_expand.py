@@ -50,6 +50,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
+from _children import child_env, precompile  # noqa: E402
 from expand import _cold_means_compiled, _peak_mb, run_ett  # noqa: E402
 
 CASE = ROOT / "cases" / "comet_67p" / "landing.yaml"
@@ -290,7 +291,7 @@ def spawn(variant: str, case: str, cache: str, out: str, tol: float = TOL) -> di
     load = os.getloadavg()[0]
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
+    p = subprocess.run(cmd, capture_output=True, text=True, env=child_env(PYTHONHASHSEED="0"))
     wall = time.perf_counter() - t
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)  # the child's CPU time (all its threads)
@@ -410,6 +411,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.child:
         return child(args)
+    precompile()
     order = args.order or (2 if args.smoke else 4)
     mascons = args.mascons or (SMOKE_MASCONS if args.smoke else FULL_MASCONS)
     full = order == 4 and mascons == FULL_MASCONS

@@ -58,6 +58,7 @@ CASE = ROOT / "cases" / "drone_racing" / "gate.yaml"
 RESULTS = ROOT / "bench" / "results"
 sys.path.insert(0, str(ROOT / "bench"))
 
+from _children import child_env, precompile  # noqa: E402
 from expand import weighted_matvec  # noqa: E402  (the DA peers' one network matvec)
 
 #: DA integrator tolerance, absolute and relative (bench/expand.py's)
@@ -307,7 +308,7 @@ def spawn(variant: str, order: int, case: str, cache: str, out: str) -> dict:
     print(f"running {variant} (order {order}, load {load:.2f}) ...", file=sys.stderr, flush=True)
     with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
         t = time.perf_counter()
-        p = subprocess.Popen(cmd, stdout=fo, stderr=fe, text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
+        p = subprocess.Popen(cmd, stdout=fo, stderr=fe, text=True, env=child_env(PYTHONHASHSEED="0"))
         _, status, ru = os.wait4(p.pid, 0)
         wall = time.perf_counter() - t
         fo.seek(0)
@@ -469,6 +470,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.child:
         return child(args)
+    precompile()
 
     from ettcli import load_case
 

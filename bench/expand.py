@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from _children import child_env, precompile  # bench/, beside this script
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -268,7 +270,7 @@ def child(args) -> None:
 def spawn(variant: str, case: str, cache: str, out: str) -> dict:
     cmd = [sys.executable, __file__, "--child", variant, "--case", case, "--cache", cache, "--out", out]
     t = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
+    p = subprocess.run(cmd, capture_output=True, text=True, env=child_env(PYTHONHASHSEED="0"))
     wall = time.perf_counter() - t
     if p.returncode != 0:
         raise SystemExit(f"{variant} failed:\n{p.stderr[-3000:]}")
@@ -288,6 +290,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.child:
         return child(args)
+    precompile()
 
     from ettcli.io.ettfile import read_ett
 

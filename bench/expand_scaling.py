@@ -47,6 +47,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from _children import child_env, precompile  # noqa: E402
+
 CASE = ROOT / "cases" / "siren_lander3d" / "case.yaml"
 EXPAND = ROOT / "bench" / "expand.py"
 VARIABLES = ["x", "y", "vx", "vy", "z", "vz", "kp", "kd"]
@@ -75,7 +79,7 @@ def spawn(variant: str, m: int, k: int, cache: str, out: str, budget: float) -> 
            "--out", out, "--case", str(CASE)]
     with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
         t = time.perf_counter()
-        p = subprocess.Popen(cmd, stdout=fo, stderr=fe, text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
+        p = subprocess.Popen(cmd, stdout=fo, stderr=fe, text=True, env=child_env(PYTHONHASHSEED="0"))
         while True:
             pid, status, ru = os.wait4(p.pid, os.WNOHANG)
             if pid:
@@ -124,6 +128,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.child:
         return child(args)
+    precompile()
     if not all(1 <= m <= len(VARIABLES) for m in args.m):
         raise SystemExit(f"--m: got {args.m}; each m must be 1..{len(VARIABLES)} (variables {', '.join(VARIABLES)})")
     if not all(k >= 1 for k in args.k):
