@@ -345,3 +345,38 @@ def test_ett_generate_runs_the_bgoe_generator_too(tmp_path):
         np.testing.assert_array_equal(a["inputs"][:], b["inputs"][:])
         np.testing.assert_array_equal(a["outputs"][:], b["outputs"][:])
         assert a.attrs["spec"] == b.attrs["spec"] and json.loads(a.attrs["spec"])["seed"] == 5
+
+
+def test_ett_train_refuses_pairs_made_from_another_version_of_the_case(tmp_path):
+    """The pairs depend on the dynamics, parameters and gravity file as much as on the generator
+    spec: after a parameter or a mascon's GM changes, `ett train` refuses the old file (exit 2,
+    naming training.data.file and 'stale'); an edit the pairs do not depend on (the epochs)
+    reuses it, untouched. The file records what it was made from: the case fingerprint, the
+    gravity file's SHA-256, ett's and heyoka's versions."""
+    import hashlib
+
+    import yaml
+    from cli_harness import run
+
+    p = _train_case(tmp_path)
+    assert run("train", p, "-q").exit_code == 0
+    pairs = tmp_path / "pairs.h5"
+    with h5py.File(pairs) as f:
+        made = json.loads(f.attrs["data_sha256"])
+        assert made["gravity.file"] == hashlib.sha256((tmp_path / "m.csv").read_bytes()).hexdigest()
+        assert f.attrs["ett_version"] and f.attrs["heyoka_version"] and len(f.attrs["case_fingerprint"]) == 64
+    stamp = pairs.stat().st_mtime_ns
+    c = yaml.safe_load(p.read_text())
+    c["training"]["epochs"] = 3
+    p.write_text(yaml.safe_dump(c))
+    assert run("train", p, "-q", "--force").exit_code == 0 and pairs.stat().st_mtime_ns == stamp
+    c["parameters"]["Tmax"] = 5.0
+    p.write_text(yaml.safe_dump(c))
+    r = run("train", p, "-q", "--force")
+    assert r.exit_code == 2 and "training.data.file" in r.output and "stale" in r.output, r.output
+    c["parameters"]["Tmax"] = 1.0
+    p.write_text(yaml.safe_dump(c))
+    (tmp_path / "m.csv").write_text("x,y,z,GM\n0.3,0,0,5.0\n-0.3,0.1,0,0.4\n")
+    r = run("train", p, "-q", "--force")
+    assert r.exit_code == 2 and "stale" in r.output, r.output
+    assert pairs.stat().st_mtime_ns == stamp

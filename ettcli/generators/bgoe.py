@@ -88,6 +88,7 @@ class BgoeProblem:
     region: object | None
     velocity: list[int] = field(default_factory=list)  # indices of the states whose rhs holds i
     h_free: object = None  # H(x, lambda; u, i) with u, i the case's parameters (for checks)
+    data_sha256: dict = field(default_factory=dict)  # the files the system was built from (gravity)
     _cf: object = None
 
     @property
@@ -167,7 +168,7 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     controls = [u_star, *i_star]
     prob = BgoeProblem(spec=spec, state_names=names, par_values=system.par_values.copy(),
                        ode=list(zip(list(x) + lam, rhs_x + rhs_l)), hamiltonian=H, controls=controls, region=region,
-                       velocity=velocity, h_free=H0)
+                       velocity=velocity, h_free=H0, data_sha256=dict(system.data_sha256))
     outs = [H, region if region is not None else hy.expression(1.0), *controls]
     prob._cf = hy.cfunc(outs, vars=list(x) + lam, compact_mode=True)
     return prob
@@ -422,9 +423,12 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
     count and window (chunk ``c``'s result depends on ``c`` alone); ``chunk_arcs`` groups the
     draws' bisection and heyoka's batch lanes, which moves the last bits (1e-13)."""
     import h5py
+    import heyoka as hy
 
     from ..montecarlo.executor import LocalExecutor
     from ..progress import bar
+    from ..version import __version__
+    from .fingerprint import case_fingerprint
 
     out = Path(out)
     prob = build_problem(case, spec)
@@ -471,6 +475,10 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
         f.attrs["generator"] = "bgoe"
         f.attrs["case_name"] = case.name
         f.attrs["case_sha256"] = case.sha256
+        f.attrs["case_fingerprint"] = case_fingerprint(case)
+        f.attrs["data_sha256"] = json.dumps(prob.data_sha256, sort_keys=True)
+        f.attrs["ett_version"] = __version__
+        f.attrs["heyoka_version"] = hy.__version__
         f.attrs["spec"] = spec_json(spec)
         f.attrs["seed"] = spec.seed
         f.attrs["chunk_arcs"] = chunk_arcs

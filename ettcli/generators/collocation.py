@@ -509,6 +509,7 @@ def generate(case, out: Path | str, *, trajectories: int | None = None, seed: in
     if n < 1:
         raise InputError("trajectories", f"got {n}; give a positive number of trajectories")
     seed = seed if seed is not None else (spec.seed if spec.seed is not None else case.settings.seed)
+    spec = spec.model_copy(update={"trajectories": n, "seed": seed})  # what the file holds (its 'spec')
     x0s = sample_initial_states(case, spec, n, seed)
     res = solve_many(case, spec, x0s, progress, executor)
     if res.failures:
@@ -529,6 +530,12 @@ def spec_json(spec: CollocationSpec) -> str:
     return json.dumps(spec.model_dump(), sort_keys=True)
 
 
+def effective_spec(case, spec: CollocationSpec) -> CollocationSpec:
+    """``spec`` with its seed resolved (``settings.seed`` where it gives none): the spec a file
+    generated from it holds."""
+    return spec if spec.seed is not None else spec.model_copy(update={"seed": case.settings.seed})
+
+
 def write_hdf5(path: Path, case, spec: CollocationSpec, res: GenerateResult, seed: int, requested: int) -> None:
     """Kept solutions as cloning pairs plus one group per trajectory, with provenance."""
     import json
@@ -536,6 +543,7 @@ def write_hdf5(path: Path, case, spec: CollocationSpec, res: GenerateResult, see
     import h5py
 
     from ..version import __version__
+    from .fingerprint import case_fingerprint
 
     ca = load_casadi()
     X = np.concatenate([s.x for s in res.solutions])
@@ -561,6 +569,7 @@ def write_hdf5(path: Path, case, spec: CollocationSpec, res: GenerateResult, see
         a["case_sha256"] = case.sha256
         a["generator"] = "ettcli.generators.collocation (Hermite-Simpson collocation, IPOPT)"
         a["spec"] = spec_json(spec)
+        a["case_fingerprint"] = case_fingerprint(case)
         a["seed"] = seed
         a["states"] = json.dumps(list(case.model.state))
         a["controls"] = json.dumps(list(spec.controls))

@@ -208,18 +208,20 @@ def generate(case, spec, out: Path, *, network: str | None = None, where: str = 
                 raise InputError(f"{where}.keep", f"kept {n} of {drawn} points drawn in the box; the target rarely "
                                                   "lies in 'keep' there: widen 'keep' or move the box")
     seconds = time.perf_counter() - t0
+    from ..version import __version__
+    from .fingerprint import case_fingerprint
+
     with atomic_path(Path(out), force) as tmp, h5py.File(tmp, "w") as h:
         h.create_dataset("inputs", data=X)
         h.create_dataset("outputs", data=Y[:, None])
         h.attrs["generator"] = spec.kind
         h.attrs["spec"] = stamp
+        h.attrs["case_fingerprint"] = case_fingerprint(case, network=name)
         h.attrs["seed"] = spec.seed
         h.attrs["case_name"] = case.name
         h.attrs["case_sha256"] = case.sha256
         h.attrs["network"] = name
         h.attrs["input_names"] = json.dumps(list(net.inputs))
         h.attrs["drawn"] = drawn
-        from ..version import __version__
-
         h.attrs["ett_version"] = __version__
     return {"pairs": int(n), "drawn": int(drawn), "seconds": seconds}
