@@ -240,3 +240,16 @@ def test_train_cli_refuses_to_overwrite_and_reports_bad_blocks(tmp_path):
     p.write_text(yaml.safe_dump(data))
     r = runner.invoke(app, ["train", str(p), "--force"])
     assert r.exit_code == 2 and "training.epochs" in r.stderr
+
+
+def test_a_non_finite_time_in_trajectory_data_is_a_one_line_error(tmp_path):
+    """An inf time passes 'times must increase' (inf > every finite time) and reached heyoka's
+    propagate_until as an internal error; it is an input error naming the row."""
+    p = fit_case(tmp_path, epochs=2)
+    lines = (tmp_path / "lv.csv").read_text().splitlines()
+    last = lines[-1].split(",")
+    last[0] = "inf"
+    (tmp_path / "lv.csv").write_text("\n".join(lines[:-1] + [",".join(last)]) + "\n")
+    r = runner.invoke(app, ["train", str(p), "-q"])
+    assert r.exit_code == 2 and "training.data.file" in r.stderr and "is not finite" in r.stderr, r.output
+    assert "Traceback" not in r.output

@@ -94,7 +94,8 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
 
         ensure_generated(case, data, case.at("training.data"), progress, network=spec.network)
     X, Y, groups = load_cloning(case.resolve(data.file), data, len(net.inputs), net.outputs, case.at("training.data"),
-                                with_groups=True)
+                                with_groups=True, inputs=list(net.inputs),
+                                inputs_where=case.at(f"networks.{spec.network}.inputs"))
     lo, hi = X.min(axis=0), X.max(axis=0)
     if net.input_bounds is None:
         bounds = ", ".join(f"[{a:.6g}, {b:.6g}]" for a, b in zip(lo, hi))

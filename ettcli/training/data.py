@@ -54,6 +54,10 @@ def load_arcs(path: Path, spec, states: list[str], where: str) -> list[Arc]:
     else:
         raise InputError(f"{where}.file", f"{str(path)!r}: use a .csv table or an .h5 file of arcs")
     for a in arcs:
+        if not np.all(np.isfinite(a.t)):
+            k = int(np.flatnonzero(~np.isfinite(a.t))[0])
+            raise InputError(f"{where}.file", f"arc {a.name!r}: time {a.t[k]} at row {k} is not finite; give "
+                                              "finite, increasing times")
         if len(a.t) < 2 or not np.all(np.diff(a.t) > 0):
             raise InputError(f"{where}.file", f"arc {a.name!r}: times must increase and have at least 2 points")
         if not np.all(np.isfinite(a.x)):
@@ -94,9 +98,16 @@ def pairs(arcs: list[Arc]):
     return np.concatenate(t0), np.concatenate(x0), np.concatenate(t1), np.concatenate(x1)
 
 
-def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_groups: bool = False):
+def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_groups: bool = False,
+                 inputs: list[str] | None = None, inputs_where: str = "networks.inputs"):
     """(X, Y) of a cloning file, or (X, Y, groups) with ``with_groups`` (groups None without
-    ``spec.groups``). ``spec.logit_outputs`` columns are returned as log(y / (1 - y))."""
+    ``spec.groups``). ``spec.logit_outputs`` columns are returned as log(y / (1 - y)).
+
+    ``inputs``: the network's input names. A file that names its input columns (the
+    generators do: ``input_names``, or collocation's ``states``) has them taken by name, in
+    the network's order - a network whose inputs are the states in another order gets the
+    right columns - and an input the file does not have is an error naming ``inputs_where``.
+    An empty file, or a non-finite value, is an error naming the dataset."""
     import h5py
 
     if not path.is_file():
@@ -108,6 +119,7 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
                     raise InputError(f"{where}", f"{path} has no dataset {k!r}")
             X = f[spec.inputs][()].astype(np.float64)
             Y = f[spec.outputs][()].astype(np.float64)
+            names = _column_names(f, spec.inputs)
             groups = None
             if getattr(spec, "groups", None) is not None:
                 if spec.groups not in f:
@@ -116,12 +128,29 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
                 groups = f[spec.groups][()]
     except OSError as exc:
         raise InputError(f"{where}.file", f"{path}: not an HDF5 file ({exc})") from None
+    if X.ndim == 2 and len(X) == 0:
+        raise InputError(f"{where}.file", f"{path}: dataset {spec.inputs!r} has no rows; nothing to train on "
+                                          "(regenerate the data, or name another file)")
+    if names is not None and inputs is not None and X.ndim == 2 and X.shape[1] == len(names):
+        missing = [q for q in inputs if q not in names]
+        if missing:
+            raise InputError(inputs_where, f"{missing} {'is' if len(missing) == 1 else 'are'} not among the data "
+                                           f"file's input columns {names} ({path}); name the network's inputs "
+                                           "from them, or generate data for these inputs")
+        X = X[:, [names.index(q) for q in inputs]]
     if X.ndim != 2 or X.shape[1] != n_in:
         raise InputError(f"{where}.inputs", f"dataset has shape {X.shape}, the network takes {n_in} inputs")
     if Y.ndim != 2 or Y.shape[1] != n_out or len(Y) != len(X):
         raise InputError(f"{where}.outputs", f"dataset has shape {Y.shape}, expected ({len(X)}, {n_out})")
     if groups is not None and groups.shape != (len(X),):
         raise InputError(f"{where}.groups", f"dataset has shape {groups.shape}, expected ({len(X)},)")
+    for key, A in ((spec.inputs, X), (spec.outputs, Y)):
+        bad = ~np.isfinite(A)
+        if bad.any():
+            row, col = (int(v) for v in np.argwhere(bad)[0])
+            raise InputError(f"{where}.file", f"{path}: dataset {key!r} has {int(bad.sum())} non-finite value(s) "
+                                              f"(first: row {row}, column {col}: {A[row, col]}); remove those rows "
+                                              "or regenerate the data")
     for k in getattr(spec, "logit_outputs", []):
         if not 0 <= k < n_out:
             raise InputError(f"{where}.logit_outputs", f"column {k} is not an output column (0..{n_out - 1})")
@@ -131,3 +160,24 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
                                                        f"[{col.min():.6g}, {col.max():.6g}]); a logit needs 0 < y < 1")
         Y[:, k] = np.log(col / (1.0 - col))
     return (X, Y, groups) if with_groups else (X, Y)
+
+
+def _column_names(f, dataset: str) -> list[str] | None:
+    """The input columns' names a generator stored with ``dataset`` (``input_names``, or the
+    collocation file's ``states``), or None."""
+    import json
+
+    if dataset != "inputs":
+        return None
+    for attr in ("input_names", "states"):
+        raw = f.attrs.get(attr)
+        if raw is None:
+            continue
+        try:
+            names = json.loads(raw)
+        except (TypeError, ValueError):
+            return None
+        if isinstance(names, list) and all(isinstance(q, str) for q in names):
+            return names
+    return None
+
