@@ -113,6 +113,24 @@ GEN_ROWS = [
     ("direction not in velocity equations", _gen_set("direction", ["ix", "iy", "w"]),
      ["training.data.generator.direction", "velocity equation"]),
     ("unknown kind", _gen_set("kind", "forward"), ["training.data.generator.kind"]),
+    # found by a review: each of these was accepted (or failed after the work, or as an internal error)
+    ("the mass in target", lambda g: g.update(target={**g["target"], "m": 1.0}), ["training.data.generator.target.m", "final_mass"]),
+    ("target key not a state", lambda g: g.update(target={**g["target"], "vxx": 1.0}), ["training.data.generator.target.vxx",
+                                                                        "'vxx' is not a state"]),
+    ("throttle is a direction", _gen_set("throttle", "ix"), ["training.data.generator.throttle", "direction"]),
+    ("the mass's rate without the throttle", _gen_set("throttle", "w"),
+     ["training.data.generator.mass", "does not depend on the throttle 'w'"]),
+    ("the mass a velocity", lambda g: g.update(mass="vz", target={**{k: v for k, v in g["target"].items() if k != "vz"},
+                                                                  "m": 1.0}),
+     ["training.data.generator.mass", "thrust direction"]),
+    ("mass flow negative", _gen_set("mass_flow", "-Tmax/c"), ["training.data.generator.mass_flow", "-0.5",
+                                                              "positive"]),
+    ("mass flow zero", _gen_set("mass_flow", "0"), ["training.data.generator.mass_flow", "positive"]),
+    ("region constant", _gen_set("region", "1"), ["training.data.generator.region", "does not depend on the state"]),
+    ("region excludes the target", _gen_set("region", "x - 100"), ["training.data.generator.region",
+                                                                  "outside the region"]),
+    ("seed negative", _gen_set("seed", -1), ["training.data.generator.seed", "-1"]),
+    ("seed beyond int64", _gen_set("seed", 2**70), ["training.data.generator.seed"]),
 ]
 
 
@@ -126,6 +144,25 @@ def test_bgoe_generator_bad_inputs(tmp_path, edit, words):
 
     p = _train_case(tmp_path, edit)
     assert_bad_input(["train", p, "-q"], 2, words, [tmp_path / "pairs.h5", tmp_path / "K.h5"])
+
+
+def test_a_bgoe_throttle_outside_the_dynamics_is_refused(tmp_path):
+    """A throttle parameter that no right-hand side contains gave ballistic arcs labelled as
+    optimal thrust (u* constant at the barrier's minimum), with exit 0."""
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_bgoe import _train_case
+
+    p = _train_case(tmp_path, _gen_set("throttle", "k"))
+    c = yaml.safe_load(p.read_text())
+    c["parameters"]["k"] = 0.0
+    p.write_text(yaml.safe_dump(c))
+    assert_bad_input(["train", p, "-q"], 2, ["training.data.generator.throttle", "'k' enters no right-hand side"],
+                     [tmp_path / "pairs.h5", tmp_path / "K.h5"])
 
 
 def test_bgoe_generator_refuses_a_file_made_otherwise(tmp_path):
@@ -161,3 +198,26 @@ def test_the_ett_file_records_the_mascon_files_hash(tmp_path):
     case2 = _case(other, mascons=MASCONS.replace("0.5\n-1.0", "0.25\n-1.0"))
     assert run("expand", case2, "-o", other / "m.h5").exit_code == 0
     assert json.loads(read_ett(other / "m.h5").attrs["data_sha256"])["gravity.file"] != want
+
+
+@pytest.mark.parametrize("edit,words", [
+    (lambda n: n.update(outputs=3), ["networks.K.outputs", "got 3", "4 output columns"]),
+    (lambda n: n.update(inputs=["x", "y", "z", "vx", "vy", "speed", "m"]), ["networks.K.inputs", "['speed']",
+                                                                            "not a state"]),
+], ids=["outputs", "inputs"])
+def test_a_network_that_cannot_take_the_bgoe_columns_is_refused_before_generating(tmp_path, edit, words):
+    """The generator's columns are known before any arc (the states; throttle and direction):
+    a mismatch is refused first, not after a whole generation (1,500 arcs on the comet)."""
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_bgoe import _train_case
+
+    p = _train_case(tmp_path)
+    c = yaml.safe_load(p.read_text())
+    edit(c["networks"]["K"])
+    p.write_text(yaml.safe_dump(c))
+    assert_bad_input(["train", p, "-q"], 2, words, [tmp_path / "pairs.h5", tmp_path / "K.h5"])

@@ -44,7 +44,7 @@ from pydantic import Field
 
 from ..atomic import atomic_path
 from ..errors import InputError
-from ..io.config import Strict
+from ..io.config import MAX_SEED, Strict
 from ..model.expressions import parse
 
 __all__ = ["BgoeSpec", "BgoeProblem", "build_problem", "generate", "spec_json"]
@@ -67,7 +67,7 @@ class BgoeSpec(Strict):
     scale_max: float = Field(1e6, gt=0)  # largest |lambda_v(tf)| searched for H(tf) = 0
     region: Optional[str] = None  # expression > 0 inside the region of interest (None: everywhere)
     arcs: int = Field(100, ge=1)
-    seed: int = 1
+    seed: int = Field(1, ge=0, le=MAX_SEED)
     # arcs integrated together: > 1, heyoka's batch (SIMD) integrator, its lanes refilled as arcs
     # end, stepped from Python (heyoka's step holds the GIL: threads do not add); 1, one arc at a
     # time in heyoka's scalar integrator, whose propagation releases the GIL (threads do add)
@@ -127,6 +127,16 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     if missing:
         raise _spec_error(case.at(f"{where}.target"), f"no target value for state(s) {missing}; give every state "
                                                        f"but the mass ({spec.mass})")
+    if spec.mass in spec.target:
+        raise _spec_error(case.at(f"{where}.target.{spec.mass}"), f"got {spec.target[spec.mass]!r} for the mass, whose "
+                                                                   "final value is drawn from final_mass; remove it")
+    extra = [s for s in spec.target if s not in names]
+    if extra:
+        raise _spec_error(case.at(f"{where}.target.{extra[0]}"), f"{extra[0]!r} is not a state; states are "
+                                                                  f"{', '.join(names)}")
+    if spec.throttle in spec.direction:
+        raise _spec_error(case.at(f"{where}.throttle"), f"{spec.throttle!r} is also a direction parameter; the "
+                                                         "throttle and the thrust direction are different parameters")
     if not (0 < spec.final_mass[0] <= spec.final_mass[1]):
         raise _spec_error(case.at(f"{where}.final_mass"), f"got {list(spec.final_mass)}; give [low, high] with "
                                                            "0 < low <= high")
@@ -144,10 +154,21 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     f = system.rhs
     dependent = lambda e, p: str(hy.diff(e, p)) not in ("0", "0.0000000000000000")  # noqa: E731
     velocity = [k for k, e in enumerate(f) if any(dependent(e, p) for p in i_par)]
+    im = names.index(spec.mass)
+    if im in velocity:
+        raise _spec_error(case.at(f"{where}.mass"), f"{spec.mass!r} is a state whose right-hand side holds the thrust "
+                                                     "direction (a velocity); name the mass")
     if len(velocity) != len(i_par):
         raise _spec_error(case.at(f"{where}.direction"), f"the direction parameters enter {len(velocity)} right-hand "
                                                           f"sides ({[names[k] for k in velocity]}); BGOE needs each to "
                                                           "enter one velocity equation as (k u) i")
+    if not any(dependent(e, u) for e in f):
+        raise _spec_error(case.at(f"{where}.throttle"), f"the parameter {spec.throttle!r} enters no right-hand side; "
+                                                         "name the throttle of the dynamics' thrust term")
+    if not dependent(f[im], u):
+        raise _spec_error(case.at(f"{where}.mass"), f"the right-hand side of {spec.mass!r} does not depend on the "
+                                                     f"throttle {spec.throttle!r}; name the mass, whose rate is the "
+                                                     "mass flow times the throttle")
     lam_f = hy.sum([l * e for l, e in zip(lam, f)])
     H0 = lam_f + q * (u - spec.epsilon * hy.log(u * (1.0 - u)))
     lv = [lam[k] for k in velocity]
@@ -165,6 +186,11 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     region = None
     if spec.region is not None:
         region = system.resolver.expression(parse(spec.region, case.at(f"{where}.region")))
+        if not hy.get_variables(region):
+            raise _spec_error(case.at(f"{where}.region"), f"{spec.region!r} does not depend on the state; give an "
+                                                           "expression of the state that is > 0 inside the region, or "
+                                                           "remove 'region'")
+    _check_at_target(system, spec, x, q, region, case, where)
     controls = [u_star, *i_star]
     prob = BgoeProblem(spec=spec, state_names=names, par_values=system.par_values.copy(),
                        ode=list(zip(list(x) + lam, rhs_x + rhs_l)), hamiltonian=H, controls=controls, region=region,
@@ -172,6 +198,27 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     outs = [H, region if region is not None else hy.expression(1.0), *controls]
     prob._cf = hy.cfunc(outs, vars=list(x) + lam, compact_mode=True)
     return prob
+
+
+def _check_at_target(system, spec: BgoeSpec, x: list, q, region, case, where: str) -> None:
+    """Before any arc: the mass flow is positive and finite, and the target lies in the region,
+    at the target with either end of the final-mass range (one small compiled function)."""
+    import heyoka as hy
+
+    names = system.state_names
+    outs = [q] + ([region] if region is not None else [])
+    cf = hy.cfunc(outs, vars=list(x))
+    Y = np.array([[spec.target[s] if s != spec.mass else m for s in names] for m in spec.final_mass]).T
+    kw = {"pars": np.repeat(system.par_values[:cf.nparams, None], Y.shape[1], 1)} if cf.nparams else {}
+    v = cf(np.ascontiguousarray(Y), **kw)
+    if not (np.all(np.isfinite(v[0])) and np.all(v[0] > 0)):
+        raise _spec_error(case.at(f"{where}.mass_flow"), f"{spec.mass_flow!r} is {v[0].min():.6g} at the target; the "
+                                                          "mass flow at full throttle (the cost rate) must be positive "
+                                                          "and finite")
+    if region is not None and not np.all(v[1] > 0):
+        raise _spec_error(case.at(f"{where}.region"), f"{spec.region!r} is {v[1].min():.6g} at the target (<= 0: "
+                                                       "outside the region), so no arc would have a pair; arcs start "
+                                                       "at the target: give a region that contains it")
 
 
 def final_conditions(prob: BgoeProblem, rng, n: int) -> np.ndarray:

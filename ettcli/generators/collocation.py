@@ -44,7 +44,7 @@ import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from ..errors import InputError, NumericalError
-from ..io.config import Strict, validate_model
+from ..io.config import MAX_SEED, Strict, validate_model
 from ..model.expressions import parse
 
 log = logging.getLogger("ett")
@@ -95,7 +95,7 @@ class CollocationSpec(Strict):
     time_weight: float = Field(0.0, ge=0)
     intervals: int = Field(30, ge=2, le=2000)
     trajectories: int = Field(100, ge=1)
-    seed: Optional[int] = None  # default: settings.seed
+    seed: Optional[int] = Field(None, ge=0, le=MAX_SEED)  # default: settings.seed
     chunk: int = Field(64, ge=1)  # HDF5 chunk length (rows)
     tolerance: float = Field(1e-8, gt=0, lt=1)  # IPOPT's tol
     defect_tolerance: float = Field(1e-6, gt=0, lt=1)  # largest accepted defect / state scale

@@ -20,7 +20,7 @@ from pathlib import Path
 from ..errors import InputError
 from .fingerprint import case_fingerprint
 
-__all__ = ["KINDS", "generator_kind", "check_generator", "ensure_generated", "generate"]
+__all__ = ["KINDS", "generator_kind", "check_generator", "check_network_columns", "ensure_generated", "generate"]
 
 #: the generator kinds and what they are
 KINDS = {"collocation": "direct optimal control (Hermite-Simpson collocation, IPOPT)",
@@ -63,6 +63,37 @@ def check_generator(case, block, where: str) -> str:
 
         sampled_spec(block, where)
     return kind
+
+
+def check_network_columns(case, block, network: str, where: str) -> None:
+    """Before any generation: the network being trained takes the columns an optimal-control
+    generator writes - inputs among the states (taken by name), and as many outputs as the
+    controls (collocation) or the throttle and direction (BGOE). The sampled kinds check their
+    network themselves."""
+    kind = generator_kind(block, where)
+    if kind not in ("bgoe", "collocation"):
+        return
+    net = case.model.networks[network]
+    states = list(case.model.state)
+    if kind == "bgoe":
+        from ..io.config import validate_model
+        from .bgoe import BgoeSpec
+
+        spec = validate_model(BgoeSpec, block, where)
+        n_out, what = 1 + len(spec.direction), f"the throttle and {len(spec.direction)} direction components"
+    else:
+        from .collocation import collocation_spec
+
+        spec = collocation_spec(case, where)
+        n_out, what = len(spec.controls), f"the controls {list(spec.controls)}"
+    if net.outputs != n_out:
+        raise InputError(case.at(f"networks.{network}.outputs"), f"got {net.outputs}; the {kind} generator writes "
+                                                                  f"{n_out} output columns ({what})")
+    others = [q for q in net.inputs if q not in states]
+    if others:
+        raise InputError(case.at(f"networks.{network}.inputs"), f"{others} {'is' if len(others) == 1 else 'are'} not "
+                                                                 f"a state; the {kind} generator's input columns are "
+                                                                 f"the states {states}")
 
 
 def ensure_generated(case, data, where: str, progress=None, network: str | None = None) -> None:

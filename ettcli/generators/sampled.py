@@ -38,7 +38,7 @@ from pydantic import Field
 
 from ..atomic import atomic_path
 from ..errors import InputError
-from ..io.config import Expr, Strict, validate_model
+from ..io.config import MAX_SEED, Expr, Strict, validate_model
 from ..model.expressions import parse
 
 __all__ = ["SurfaceDistanceSpec", "FunctionSpec", "sampled_spec", "spec_stamp", "generate", "signed_distance",
@@ -53,7 +53,7 @@ class _Sampled(Strict):
     box: Optional[list[tuple[float, float]]] = None  # [min, max] per network input (default: input_bounds)
     keep: Optional[tuple[float, float]] = None  # keep points whose (scaled) target lies in [lo, hi]
     scale: float = Field(1.0, gt=0)  # the target is divided by it
-    seed: int = Field(1, ge=0)
+    seed: int = Field(1, ge=0, le=MAX_SEED)
     chunk: int = Field(4096, ge=1)  # points drawn (and evaluated) per round
 
 

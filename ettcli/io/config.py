@@ -31,6 +31,9 @@ from pydantic import (
 
 from ..errors import InputError, fmt_value, raise_all
 
+#: the largest seed: files store seeds as HDF5 64-bit integers
+MAX_SEED = 2**63 - 1
+
 EPS = 2.220446049250313e-16
 
 
@@ -137,7 +140,7 @@ class ExecutorSettings(Strict):
 
 
 class Settings(Strict):
-    seed: int = Field(20240917, ge=0)  # numpy's generators take no negative seed
+    seed: int = Field(20240917, ge=0, le=MAX_SEED)  # numpy's generators take no negative seed; HDF5 stores int64
     integrator: IntegratorSettings = IntegratorSettings()
     cache: CacheSettings = CacheSettings()
     engine: EngineSettings = EngineSettings()
@@ -412,7 +415,7 @@ class TrainingSpec(Strict):
     learning_rate: float = Field(gt=0)
     lr_decay: float = Field(gt=0, le=1)  # multiplies the learning rate after every epoch
     validation_fraction: float = Field(ge=0, lt=1)
-    seed: Optional[int] = Field(None, ge=0)  # default: settings.seed
+    seed: Optional[int] = Field(None, ge=0, le=MAX_SEED)  # default: settings.seed
     gradient: Literal["auto", "forward", "adjoint"]
     tolerance: Optional[float] = Field(None, gt=0, lt=1)  # default: settings.integrator.tolerance
     checkpoint_every: int = Field(ge=1)

@@ -90,8 +90,9 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
     net = c.networks[spec.network]
     data = spec.data_model(case.at("training"))
     if data.generator is not None:  # generated pairs (any generator kind): made first when the file is missing
-        from ..generators.dispatch import ensure_generated
+        from ..generators.dispatch import check_network_columns, ensure_generated
 
+        check_network_columns(case, data.generator, spec.network, case.at("training.data.generator"))
         ensure_generated(case, data, case.at("training.data"), progress, network=spec.network)
     X, Y, groups = load_cloning(case.resolve(data.file), data, len(net.inputs), net.outputs, case.at("training.data"),
                                 with_groups=True, inputs=list(net.inputs),
