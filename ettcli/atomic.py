@@ -29,8 +29,8 @@ from pathlib import Path
 
 from .errors import EttError, OutputExists
 
-__all__ = ["OutputWriteError", "atomic_path", "begin", "check_writable", "declare", "declare_dir", "transaction",
-           "write_bytes_atomic", "written"]
+__all__ = ["OutputWriteError", "atomic_path", "begin", "check_writable", "declare", "declare_dir", "end", "note_input",
+           "transaction", "write_bytes_atomic", "written"]
 
 #: Exit code of a write that failed for lack of space or an I/O error (sysexits.h EX_IOERR);
 #: a path the user cannot write (read-only, no permission) is an input error (exit 2).
@@ -58,15 +58,39 @@ class _Session:
         self.staged: list[tuple[Path, Path]] = []  # (temporary, target)
         self.made: list[Path] = []  # directories created for staged outputs
         self.written: list[Path] = []  # declared outputs that are complete on disk
+        self.track_inputs = False  # a CLI command: outputs must not replace the files it reads
+        self.inputs: dict[str, str] = {}  # real path of each file read -> what it is
 
 
 _session = _Session()
 
 
 def begin() -> None:
-    """Forget the previous command's outputs (the CLI calls this as each command starts)."""
+    """Forget the previous command's outputs (the CLI calls this as each command starts), and
+    from now on refuse outputs that would replace a file the command reads (:func:`note_input`)."""
     global _session
     _session = _Session()
+    _session.track_inputs = True
+
+
+def end() -> None:
+    """The command is over: stop tracking its inputs (library calls after it track none)."""
+    _session.track_inputs = False
+    _session.inputs.clear()
+
+
+def note_input(path: Path, what: str) -> None:
+    """``path`` is read by this command (``what``: e.g. 'the case file'): in a CLI command no
+    output may replace it, even with ``--force`` (``ett generate CASE -o CASE --force`` wrote
+    HDF5 over the case). Outside a command (the library) nothing is tracked."""
+    if _session.track_inputs:
+        _session.inputs.setdefault(os.path.realpath(Path(path).expanduser()), what)
+
+
+def _check_not_an_input(path: Path, label: str) -> None:
+    what = _session.inputs.get(os.path.realpath(Path(path).expanduser())) if _session.track_inputs else None
+    if what is not None:
+        raise OutputExists(f"{label}: is {what}, which this command reads; choose another output path")
 
 
 def written() -> list[Path]:
@@ -102,6 +126,7 @@ def check_writable(path: Path, force: bool, flag: str = "`force`", option: str |
     if not os.access(anc, os.W_OK | os.X_OK):
         raise OutputExists(f"{label}: cannot write in directory {anc} (read-only or no permission); choose "
                            "another output path")
+    _check_not_an_input(path, label)
     if (path.exists() or path.is_symlink()) and not force:
         raise OutputExists(f"{label}: exists; pass {flag} to overwrite it, or choose another output path")
 
@@ -206,6 +231,7 @@ def atomic_path(path: Path, force: bool = False, flag: str = "`force`"):
         if staged:
             _session.staged.append((tmp, path))
             return
+        _check_not_an_input(path, _label(path))  # inputs read after the output was declared
         os.replace(tmp, path)
     except OSError as exc:
         discard()
@@ -235,6 +261,8 @@ def _commit() -> None:
     masked = threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask")
     if masked:  # a real Ctrl-C during the renames is delivered after them, with every output complete
         old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    for _, target in _session.staged:  # inputs read after the outputs were declared: nothing is renamed
+        _check_not_an_input(target, _label(target))
     try:
         while _session.staged:
             tmp, target = _session.staged[0]

@@ -247,3 +247,27 @@ def test_a_real_ctrl_c_during_the_monte_carlo_leaves_nothing(case_and_map, tmp_p
     assert p.returncode == 130, err
     assert err.strip().splitlines()[-1] == "ett: interrupted; no output was written"
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_no_output_replaces_a_file_the_command_reads_even_with_force(case_and_map, tmp_path):
+    """`ett generate CASE -o CASE --force` wrote HDF5 over the case file. An output that is (or
+    links to) one of the command's inputs - the case, the ETT file, the points, a weights or
+    data file read on the way - is refused, --force or not, and the input is left as it was."""
+    case, m = case_and_map
+    d = tmp_path / "w"
+    d.mkdir()
+    c, e = d / "case.yaml", d / "map.h5"
+    c.write_bytes(case.read_bytes())
+    e.write_bytes(m.read_bytes())
+    (d / "link.yaml").symlink_to(c)
+    (d / "p.csv").write_text("x,v\n0.001,0.0\n")
+    before = {p: p.read_bytes() for p in (c, e, d / "p.csv")}
+    for args, words in [
+        (["expand", c, "-o", c, "--force", "-q"], ["--output", "is the case file"]),
+        (["expand", c, "-o", d / "link.yaml", "--force", "-q"], ["--output", "is the case file"]),
+        (["propagate", e, "--json-file", e, "--force"], ["--json-file", "is the ETT file"]),
+        (["validate", c, e, "-n", 20, "--json-file", c, "--force", "-q"], ["--json-file", "is the case file"]),
+        (["eval", e, d / "p.csv", "-o", d / "p.csv", "--force"], ["--output", "is the POINTS file"]),
+    ]:
+        assert_one_line_error(run(*args), 2, *words)
+    assert {p: p.read_bytes() for p in before} == before

@@ -22,6 +22,7 @@ from typer._click import exceptions as _click_exc
 from typer.core import TyperGroup
 
 from ..errors import EttError
+from ..io.config import MAX_SEED
 
 
 def _flag_of(param) -> str:
@@ -151,6 +152,8 @@ def _boundary(fn):
             typer.echo(f"ett: internal error: {type(exc).__name__}: {' '.join(str(exc).split())} "
                        "(a bug in ett; rerun with ETT_DEBUG=1 for the traceback and report it)", err=True)
             raise typer.Exit(70) from None
+        finally:
+            _atomic.end()  # the library (and a test calling the CLI in-process) tracks no inputs
 
     return wrapper
 
@@ -242,7 +245,7 @@ def expand(
 ):
     """Compute the ETTs (or STTs, for a fixed final time) of CASE and write an ETT file."""
     reporter = _setup(quiet)
-    from ..atomic import declare
+    from ..atomic import declare, note_input
     from ..errors import InputError
     from ..io.case import load_case, override_weights
     from ..io.case_system import build_system
@@ -254,6 +257,7 @@ def expand(
         raise InputError("--split", f"got {split!r}; give a positive finite tolerance, e.g. --split 0.01")
     if split is not None and no_split:
         raise InputError("--no-split", "contradicts --split; give one of them")
+    note_input(case_file, "the case file")  # read below: refused as the output before any work
     if output != "-":
         declare(Path(output), force, "--output")
     case = load_case(case_file)
@@ -341,7 +345,7 @@ QUANT = typer.Option(None, "--quantiles", help="Quantiles of an expression of th
 LEVELS = typer.Option(None, "--levels", help="Quantile levels, comma-separated (default 0.1,0.5,0.9).")
 UNC = typer.Option(None, "--uncertainty", "-u", help="YAML file mapping variables to distributions (default: the "
                                                      "file's /uncertainty).")
-SEED = typer.Option(None, "--seed", min=0, help="Seed of the random draws (default: settings.seed).")
+SEED = typer.Option(None, "--seed", min=0, max=MAX_SEED, help="Seed of the random draws (default: settings.seed).")
 JSON = typer.Option(False, "--json", help="Print the results as JSON.")
 JSON_FILE = typer.Option(None, "--json-file", help="Also write the JSON results to this file (the table still "
                                                    "goes to stdout); an existing file needs --force.")
@@ -370,12 +374,16 @@ def propagate(
     """Exact moments of the outputs of an ETT file, probabilities and quantiles, and a trust report (the
     estimated truncation error of the map; what it means and when it fails: docs/trust.md)."""
     reporter = _setup(quiet)
-    from ..atomic import declare, transaction
+    from ..atomic import declare, note_input, transaction
     from ..io.ettfile import read_ett
     from ..uncertainty.propagate import propagate as run
     from .inputs import load_uncertainty, parse_at, parse_levels
     from .report import propagate_table
 
+    if file != "-":
+        note_input(Path(file), "the ETT file")  # read below: refused as an output before any work
+    if uncertainty is not None:
+        note_input(Path(uncertainty), "the --uncertainty file")
     if json_file is not None:
         declare(json_file, force, "--json-file")
     ett = read_ett(file, where="stdin" if file == "-" else file, piecewise=True)
@@ -592,11 +600,14 @@ def eval_(
     force: bool = FORCE,
 ):
     """Evaluate the map at deviation points from a file and write the outputs (same formats)."""
-    from ..atomic import declare, transaction
+    from ..atomic import declare, note_input, transaction
     from ..io.ettfile import read_ett
     from ..io.points import evaluate_points, output_format, read_points, values_bytes, write_values
 
     fmt = output_format(output)
+    for path, what in ((file, "the ETT file"), (points, "the POINTS file")):
+        if path != "-":
+            note_input(Path(path), what)  # read below: refused as the output before any work
     if output != "-":
         declare(Path(output), force, "--output")
     ett = read_ett(file, where="stdin" if file == "-" else file)

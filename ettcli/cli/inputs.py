@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ..atomic import note_input
 from ..engine.ettmap import EttMap
 from ..errors import EttError, InputError
 from ..io.case import DuplicateKey, duplicate_key_error, safe_load_unique
@@ -62,6 +63,7 @@ def load_uncertainty(ett: EttMap, path: str | None) -> tuple[dict, str]:
     if path is not None:
         p = Path(path)
         where = f"--uncertainty {p}:"
+        note_input(p, "the --uncertainty file")
         try:
             data = safe_load_unique(p.read_text())
         except FileNotFoundError:

@@ -16,6 +16,7 @@ from typing import Any
 
 import yaml
 
+from ..atomic import note_input
 from ..errors import InputError, fmt_value, raise_all
 from ..model.expressions import CONSTANTS, FUNCTIONS, parse
 from ..uncertainty.distributions import check_uncertainty_names  # noqa: F401 (re-exported: it lived here)
@@ -196,6 +197,7 @@ def load_case(path: str | Path) -> LoadedCase:
     path = Path(path)
     where = f"{path}:"
     text, data = _read_yaml(path, where.rstrip(":"))
+    note_input(path, "the case file")
     if not isinstance(data, dict):
         raise InputError(str(path), f"expected a mapping at the top level, got {fmt_value(data)}; "
                                     "see docs/case-format.md")

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..algebra.polynomial import basis
-from ..atomic import atomic_path
+from ..atomic import atomic_path, note_input
 from ..engine.ettmap import EttMap
 from ..errors import FileFormatError
 from .config import validate_uncertainty
@@ -237,6 +237,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
         p = Path(path)
         if not p.is_file():
             raise FileFormatError(f"{where}: file not found; give an ETT file written by 'ett expand'")
+        note_input(p, "the ETT file")
         src = p
     try:
         f = h5py.File(src, "r")

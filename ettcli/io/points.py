@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import note_input
 from ..engine.ettmap import EttMap
 from ..errors import InputError, NonFiniteValues
 
@@ -111,6 +112,7 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise InputError(where, "file not found; give a .csv, .npy or .h5 file of deviation points")
+    note_input(p, "the POINTS file")
     if fmt == "csv":
         try:
             text = p.read_text()

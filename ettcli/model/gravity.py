@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import note_input
 from ..errors import InputError
 
 __all__ = ["load_mascons", "mascon_expressions"]
@@ -25,6 +26,7 @@ def load_mascons(path: Path, where: str) -> tuple[np.ndarray, np.ndarray]:
     if not Path(path).is_file():
         raise InputError(where, f"file not found: {str(path)!r}; give a CSV with a header row and columns x, y, z, GM "
                                 "(cases/comet_67p/make_mascons.py writes one)")
+    note_input(path, f"the mascon file of {where}")
     import warnings
 
     try:

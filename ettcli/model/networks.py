@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..atomic import note_input
 from ..errors import InputError
 
 __all__ = ["layer_shapes", "load_weights", "save_weights", "network_attrs", "heyoka_parameters", "network_expression",
@@ -87,6 +88,7 @@ def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.nda
     if not path.is_file():
         raise InputError(where, f"weights file {str(path)!r} not found; train it with 'ett train' or fix the path "
                                 "(relative paths are relative to the case file)")
+    note_input(path, f"the weights file of {where}")
     suffix = path.suffix.lower()
     if suffix in (".h5", ".hdf5"):
         import h5py

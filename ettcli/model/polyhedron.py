@@ -54,6 +54,10 @@ class Mesh:
 
 def load_mesh(vertices_csv: str | Path, triangles_csv: str | Path) -> Mesh:
     """Read a mesh from two CSV files with a header row (x, y, z) and (i, j, k)."""
+    from ..atomic import note_input
+
+    note_input(vertices_csv, "a mesh's vertices file")
+    note_input(triangles_csv, "a mesh's triangles file")
     v = np.loadtxt(vertices_csv, delimiter=",", skiprows=1, dtype=np.float64)
     t = np.loadtxt(triangles_csv, delimiter=",", skiprows=1, dtype=np.int64)
     if v.ndim != 2 or v.shape[1] != 3 or t.ndim != 2 or t.shape[1] != 3:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import note_input
 from ..errors import InputError
 
 
@@ -22,6 +23,7 @@ def load_arcs(path: Path, spec, states: list[str], where: str) -> list[Arc]:
     HDF5: groups ``/arcs/<name>`` with a dataset ``t`` and one dataset per state."""
     if not path.is_file():
         raise InputError(f"{where}.file", f"{str(path)!r} not found (relative paths are relative to the case file)")
+    note_input(path, f"the training data file ({where}.file)")
     cols = spec.states or {s: s for s in states}
     missing = [s for s in states if s not in cols]
     if missing:
@@ -112,6 +114,7 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
 
     if not path.is_file():
         raise InputError(f"{where}.file", f"{str(path)!r} not found (relative paths are relative to the case file)")
+    note_input(path, f"the training data file ({where}.file)")
     try:
         with h5py.File(path, "r") as f:
             for k in (spec.inputs, spec.outputs):
