@@ -160,3 +160,16 @@ def test_ett_generate_samples_a_target_with_its_overrides(tmp_path):
         r = run("generate", p, "-o", tmp_path / "w.h5", "-n", 10, "-q", *flags)
         assert r.exit_code == 2 and flags[0] in r.output and "only kind collocation and bgoe" in r.output, r.output
         assert not (tmp_path / "w.h5").exists()
+
+
+def test_a_target_not_finite_in_the_box_is_one_line_without_numpys_warning(tmp_path):
+    """log(x) over a box with x <= 0: the one-line error, and no RuntimeWarning line from numpy
+    before it (the case's file and line leaked onto stderr)."""
+    import subprocess
+    import sys
+
+    p = _case(tmp_path, {**BALL_GEN, "expression": "log(x)"})
+    # a process of its own: in-process, pytest would catch the warning before stderr
+    r = subprocess.run([sys.executable, "-m", "ettcli", "generate", str(p), "-q"], capture_output=True, text=True)
+    assert r.returncode == 2 and "not finite" in r.stderr and "RuntimeWarning" not in r.stderr, r.stderr
+    assert len([l for l in r.stderr.splitlines() if l.strip()]) == 1, r.stderr

@@ -153,7 +153,8 @@ def target(case, spec, net, where: str):
             raise KeyError(name)
 
         resolve.known = known
-        out = expr.evaluate(resolve, None, backend="numpy")
+        with np.errstate(all="ignore"):  # a non-finite target is refused by the caller, with its count
+            out = expr.evaluate(resolve, None, backend="numpy")
         return np.broadcast_to(np.asarray(out, dtype=np.float64), (len(X),)) / spec.scale
 
     return f
