@@ -365,6 +365,12 @@ def test_ett_train_refuses_pairs_made_from_another_version_of_the_case(tmp_path)
         made = json.loads(f.attrs["data_sha256"])
         assert made["gravity.file"] == hashlib.sha256((tmp_path / "m.csv").read_bytes()).hexdigest()
         assert f.attrs["ett_version"] and f.attrs["heyoka_version"] and len(f.attrs["case_fingerprint"]) == 64
+    # and the trained network records the data it was trained on (the summary and the weights)
+    data_sha = hashlib.sha256(pairs.read_bytes()).hexdigest()
+    summary = json.loads((tmp_path / "K.h5.train.json").read_text())
+    assert summary["data_sha256"] == data_sha and summary["case_sha256"] and summary["ettcli_version"]
+    with h5py.File(tmp_path / "K.h5") as f:
+        assert f.attrs["data_sha256"] == data_sha and f.attrs["data_file"].endswith("pairs.h5")
     stamp = pairs.stat().st_mtime_ns
     c = yaml.safe_load(p.read_text())
     c["training"]["epochs"] = 3

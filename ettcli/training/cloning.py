@@ -173,7 +173,7 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
               "seconds": time.perf_counter() - t0, "data_input_range": [lo.tolist(), hi.tolist()]}
     if groups is not None:  # which groups (arcs) were held out, for closed-loop checks on unseen arcs
         result["validation_groups"] = sorted(int(g) for g in np.unique(groups[val]))
-    write_outputs(case, paths, net, heyoka_parameters(net, layers), history, result)
+    write_outputs(case, paths, net, heyoka_parameters(net, layers), history, result, data_path=case.resolve(data.file))
     sel = val if len(val) else tr[: min(len(tr), 20000)]
     with torch.no_grad():
         pred = model(Xt[sel]).double().numpy()

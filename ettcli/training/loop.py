@@ -155,20 +155,28 @@ def run_epochs(*, label: str, epochs: int, start: int, history: list, epoch_step
         raise
 
 
-def write_outputs(case, paths, net_spec, block_hy, history, result) -> None:
-    """The trained weights (when a network is trained) and the CSV training log, atomically."""
+def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: Path | None = None) -> None:
+    """The trained weights (when a network is trained) and the CSV training log, atomically;
+    ``result`` (the summary) gets the provenance the weights carry: ett's version, the case's
+    hash and the training data file with its SHA-256 (``data_path``)."""
+    from ..model.networks import file_sha256
+
+    result.update({"ettcli_version": __version__, "case_name": case.name, "case_sha256": case.sha256})
+    if data_path is not None:
+        result.update({"data_file": str(data_path), "data_sha256": file_sha256(data_path)})
     if net_spec is not None:
         layers = layers_from_heyoka(net_spec, block_hy)
+        data_attrs = {k: result[k] for k in ("data_file", "data_sha256") if k in result}
         save_weights(paths["weights"], layers, attrs={
             "trained_by": f"ett train ({result['mode']})", "ettcli_version": __version__, "case_name": case.name,
             "case_sha256": case.sha256, "seed": result["seed"], "epochs": result["epochs"],
-            "final_loss": float(result["final_loss"]), **network_attrs(net_spec)})
+            "final_loss": float(result["final_loss"]), **data_attrs, **network_attrs(net_spec)})
         result["weights"] = str(paths["weights"])
     with atomic_path(paths["log"], force=True) as tmp:
         with tmp.open("w") as fh:
             fh.write("epoch,loss,validation_loss,seconds\n")
-            for row in history:
-                fh.write(",".join(f"{v:.10g}" for v in row) + "\n")
+            for row in history:  # no validation set: an empty field, not 'nan'
+                fh.write(",".join(f"{v:.10g}" if np.isfinite(v) else "" for v in row) + "\n")
     result["log"] = str(paths["log"])
 
 

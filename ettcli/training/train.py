@@ -223,7 +223,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         "seconds": time.perf_counter() - t_start,
     }
     _write_outputs(case, paths, net_spec, theta[: len(theta_net)] * scale_vec[: len(theta_net)]
-                   if net_spec is not None else None, history, result)
+                   if net_spec is not None else None, history, result, data_path=case.resolve(data.file))
     pars = full_pars(theta)
     files = [trajectory_fit(system, pars, arcs, held, history, paths["figure"], c.name)]
     result["figure"] = files[0]
