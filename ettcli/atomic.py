@@ -81,8 +81,9 @@ def end() -> None:
 
 def note_input(path: Path, what: str) -> None:
     """``path`` is read by this command (``what``: e.g. 'the case file'): in a CLI command no
-    output may replace it, even with ``--force`` (``ett generate CASE -o CASE --force`` wrote
-    HDF5 over the case). Outside a command (the library) nothing is tracked."""
+    output may replace it, even where overwriting is allowed (``force``: generating data with
+    the case file as the output wrote HDF5 over the case). Outside a command (the library)
+    nothing is tracked."""
     if _session.track_inputs:
         _session.inputs.setdefault(os.path.realpath(Path(path).expanduser()), what)
 
