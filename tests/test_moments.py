@@ -160,3 +160,26 @@ def test_non_psd_covariance_is_rejected():
         unc = validate_uncertainty({"g": {"distribution": "mvnormal", "variables": ["a", "b"],
                                           "covariance": [[1.0, 2.0], [2.0, 1.0]]}}, "u")
         input_model(unc, ["a", "b"], "u")
+
+
+@pytest.mark.parametrize("c0,std", [(1e9, 1e-3), (7.6e5, 7e-3), (1.0, 1e-9), (0.0, 1e-9)])
+def test_variance_of_a_small_spread_about_a_large_value_is_exact(c0, std):
+    """p(d) = c0 + a d + b d^2 with d ~ N(0, s^2): var = a^2 s^2 + 2 b^2 s^4 (closed form).
+    The variance used to be E[p^2] - E[p]^2, which cancels catastrophically when c0^2 dwarfs
+    the variance (std printed 0 for x ~ 7.6e5 with std 7e-3, and for all stds below 1e-8):
+    it is now the second moment of the centred polynomial. Tolerance 1e-12 relative: rounding
+    of a handful of terms, no cancellation left."""
+    a, bq = 0.8, 0.3
+    b = basis(1, 2)
+    C = np.zeros((1, b.n_terms))
+    C[0, b.index(np.array([[0]]))[0]] = c0
+    C[0, b.index(np.array([[1]]))[0]] = a
+    C[0, b.index(np.array([[2]]))[0]] = bq
+    unc = validate_uncertainty({"d": {"distribution": "normal", "std": std}}, "u")
+    r = moments(C, b, input_model(unc, ["d"], "u"), max_moment=4)
+    var = a**2 * std**2 + 2 * bq**2 * std**4
+    assert r["std"][0] == pytest.approx(np.sqrt(var), rel=1e-12)
+    assert r["covariance"][0, 0] == pytest.approx(var, rel=1e-12)
+    assert r["mean"][0] == pytest.approx(c0 + bq * std**2, rel=1e-15, abs=1e-30)
+    # skewness of the closed form: (6 a^2 b s^4 + 8 b^3 s^6) / var^1.5
+    assert r["skewness"][0] == pytest.approx((6 * a**2 * bq * std**4 + 8 * bq**3 * std**6) / var**1.5, rel=1e-9)

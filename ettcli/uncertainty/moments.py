@@ -113,9 +113,17 @@ def moments(coeffs: np.ndarray, b: Basis, model: InputModel, max_moment: int = 4
     need = max(2, max_moment) * b.order
     table = model.raw_moment_table(need)
     ex = lb.exponents
-    mean = L @ _moment_of(ex, table)
-    second = L @ _moment_matrix(lb, table) @ L.T  # covariance through the moment matrix
-    cov = second - np.outer(mean, mean)
+    m1 = _moment_of(ex, table)
+    # the mean of the non-constant part (term 0 of the graded basis is the constant, E[z^0] = 1):
+    # E[p] = c0 + shift
+    shift = L[:, 1:] @ m1[1:]
+    mean = L[:, 0] + shift
+    # the covariance of the *centred* polynomial p - E[p] (its constant term is -shift), through
+    # the moment matrix: E[p p^T] - E[p] E[p]^T cancelled catastrophically when the spread is small
+    # next to the nominal value (std 0 for x ~ 7.6e5 with std 7e-3, found by a review)
+    Lc = L.copy()
+    Lc[:, 0] = -shift
+    cov = Lc @ _moment_matrix(lb, table) @ Lc.T
     cov = 0.5 * (cov + cov.T)
     var = np.clip(np.diag(cov), 0.0, None)
     std = np.sqrt(var)
@@ -123,8 +131,7 @@ def moments(coeffs: np.ndarray, b: Basis, model: InputModel, max_moment: int = 4
     central[:, 0] = 1.0
     central[:, 2] = var if max_moment >= 2 else 0.0
     for o in range(n_out):
-        Q = L[o].copy()
-        Q[0] -= mean[o]
+        Q = Lc[o].copy()
         nz = np.flatnonzero(Q)
         for r, v in higher_central_moments(ex[nz], Q[nz], table, max_moment).items():
             central[o, r] = v
