@@ -22,6 +22,7 @@ from ..atomic import atomic_path, note_input
 from ..engine.ettmap import EttMap
 from ..errors import FileFormatError
 from .config import validate_uncertainty
+from .hdf5_safety import check_self_contained, check_shape
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "write_ett", "read_ett", "ett_bytes"]
 
@@ -244,6 +245,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
     except OSError:
         raise FileFormatError(f"{where}: not an HDF5 file; give an ETT file written by 'ett expand'") from None
     with f:
+        check_self_contained(f, lambda text: f"{where}: {text}", FileFormatError)
         fmt = f.attrs.get("format")
         if fmt != FORMAT:
             raise FileFormatError(f"{where}: not an ETT file (root attribute format = {fmt!r}, expected 'ett'); "
@@ -270,6 +272,13 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
             if not 1 <= order <= 32:
                 raise FileFormatError(f"{where}: root attribute order = {order} is not an expansion order (1..32); "
                                       "rewrite the file with 'ett expand'")
+            _check_names(variables, "/variables", where)
+            _check_names(outputs, "/outputs", where)
+            # the datasets' shapes before anything is read (a declared 20,000 x 20,000 dataset reads 3 GB)
+            n_terms = _n_terms(len(variables), order, where)
+            shape_error = lambda text: f"{where}: {text}; rewrite the file with 'ett expand'"  # noqa: E731
+            check_shape(f["exponents"], (n_terms, len(variables)), shape_error, FileFormatError)
+            check_shape(f["coefficients"], (len(outputs), n_terms), shape_error, FileFormatError)
             raw_exps = np.asarray(f["exponents"][()])
             if raw_exps.dtype.kind not in "iu":  # a float (or other) dataset: exact integers only
                 ok = (raw_exps.dtype.kind == "f" and np.all(np.isfinite(raw_exps))
@@ -375,6 +384,55 @@ def _pinned_attr(raw, outputs: list[str], where: str) -> list[str]:
     return names
 
 
+#: the most terms an ETT file may declare (10^7: 80 MB per output at float64; ett's own maps
+#: have at most C(8 + 12, 12) = 125,970)
+MAX_TERMS = 10**7
+
+
+def _n_terms(n_vars: int, order: int, where: str) -> int:
+    """C(n_vars + order, order), refused above :data:`MAX_TERMS` (before any basis is built)."""
+    import math
+
+    n = math.comb(n_vars + order, order)
+    if n > MAX_TERMS:
+        raise FileFormatError(f"{where}: {n_vars} variables at order {order} would be {n:.3g} terms (more than "
+                              f"{MAX_TERMS:.0e}); not an ETT file ett writes: rewrite it with 'ett expand'")
+    return n
+
+
+def _check_names(names: list[str], dataset: str, where: str) -> None:
+    """Variable and output names are unique (an expression naming a repeated output would read
+    one of its columns silently)."""
+    seen = set()
+    for n in names:
+        if n in seen:
+            raise FileFormatError(f"{where}: {dataset} names {n!r} twice; each name must be unique: rewrite the "
+                                  "file with 'ett expand'")
+        seen.add(n)
+
+
+def _check_tiling(lo: np.ndarray, hi: np.ndarray, where: str, rewrite: str) -> None:
+    """The boxes (latent ``[lo, hi]``, (nb, q)) tile their hull: each is non-empty, no two
+    overlap, and their volumes add up to the hull's - so every point is in exactly one box
+    (boundaries aside). A file whose boxes overlap gave moments summed twice over the overlap."""
+    if np.any(hi <= lo):
+        i = int(np.flatnonzero(np.any(hi <= lo, axis=1))[0])
+        raise FileFormatError(f"{where}: box {i} is empty (latent_high <= latent_low); {rewrite}")
+    g_lo, g_hi = lo.min(axis=0), hi.max(axis=0)
+    scale = g_hi - g_lo
+    u_lo, u_hi = (lo - g_lo) / scale, (hi - g_lo) / scale  # the hull as the unit cube
+    tol = 1e-12
+    for i in range(len(lo) - 1):  # pairwise, vectorised over the later boxes
+        inner = np.minimum(u_hi[i], u_hi[i + 1:]) - np.maximum(u_lo[i], u_lo[i + 1:])
+        overlap = np.all(inner > tol, axis=1)
+        if overlap.any():
+            j = i + 1 + int(np.flatnonzero(overlap)[0])
+            raise FileFormatError(f"{where}: boxes {i} and {j} overlap (every point must lie in one box); {rewrite}")
+    covered = float(np.prod(u_hi - u_lo, axis=1).sum())
+    if abs(covered - 1.0) > 1e-9:
+        raise FileFormatError(f"{where}: the boxes cover {covered:.12g} of their hull, not all of it (a gap); {rewrite}")
+
+
 def _read_piecewise(f, where: str):
     """The :class:`~ettcli.splitting.split.PiecewiseMap` of an open version-2 piecewise file."""
     from ..splitting.piecewise import Box, PiecewiseMap
@@ -382,20 +440,36 @@ def _read_piecewise(f, where: str):
     def strs(ds):
         return [v.decode() if isinstance(v, bytes) else str(v) for v in ds[()]]
 
+    rewrite = "rewrite the file with 'ett expand `split`'"
     try:
         variables, outputs = strs(f["variables"]), strs(f["outputs"])
+        _check_names(variables, "/variables", where)
+        _check_names(outputs, "/outputs", where)
         order = int(f.attrs["order"])
+        if not 1 <= order <= 32:
+            raise FileFormatError(f"{where}: root attribute order = {order} is not an expansion order (1..32); "
+                                  f"{rewrite}")
+        n_terms = _n_terms(len(variables), order, where)
         kind = str(f.attrs["map_kind"])
-        exps = np.asarray(f["exponents"][()]).astype(np.int64)
         lat = f["latent"]
         labels, kinds = strs(lat["labels"]), strs(lat["kinds"])
+        bx = f["boxes"]
+        blabels = strs(bx["labels"])
+        nb, q, nv, no = len(blabels), len(kinds), len(variables), len(outputs)
+        # every dataset's shape before it is read (a declared 20,000 x 20,000 dataset reads 3 GB)
+        shape_error = lambda text: f"{where}: {text}; {rewrite}"  # noqa: E731
+        for ds, shape in ((f["exponents"], (n_terms, nv)), (lat["A"], (nv, q)), (lat["c"], (nv,)),
+                          (bx["depth"], (nb,)), (bx["latent_low"], (nb, q)), (bx["latent_high"], (nb, q)),
+                          (bx["open_low"], (nb, q)), (bx["open_high"], (nb, q)), (bx["nominal_inputs"], (nb, nv)),
+                          (bx["coefficients"], (nb, no, n_terms)), (bx["estimated_error"], (nb, no)),
+                          (f["nominal/inputs"], (nv,)), (f["nominal/outputs"], (no,))):
+            check_shape(ds, shape, shape_error, FileFormatError)
+        exps = np.asarray(f["exponents"][()]).astype(np.int64)
         A = lat["A"][()].astype(np.float64)
         c = lat["c"][()].astype(np.float64)
         k_sigma = float(lat.attrs["k_sigma"])
-        bx = f["boxes"]
-        blabels = strs(bx["labels"])
-        depth = bx["depth"][()]
-        lo, hi = bx["latent_low"][()], bx["latent_high"][()]
+        depth = bx["depth"][()].astype(np.int64)
+        lo, hi = bx["latent_low"][()].astype(np.float64), bx["latent_high"][()].astype(np.float64)
         olo, ohi = bx["open_low"][()].astype(bool), bx["open_high"][()].astype(bool)
         nin_b = bx["nominal_inputs"][()].astype(np.float64)
         coeffs = bx["coefficients"][()].astype(np.float64)
@@ -412,29 +486,26 @@ def _read_piecewise(f, where: str):
                 raw = f["case"][k][()]
                 extra[f"case/{k}"] = raw.decode() if isinstance(raw, bytes) else raw
         attrs["_extra"] = extra
-    except (KeyError, json.JSONDecodeError) as exc:
-        raise FileFormatError(f"{where}: malformed piecewise ETT file ({type(exc).__name__}: {exc}); rewrite it with "
-                              "'ett expand `split`'") from None
-    b = basis(len(variables), order)
-    nb, q, nv = len(blabels), len(kinds), len(variables)
-    shapes = {"/exponents": (exps.shape, b.exponents.shape), "/latent/A": (A.shape, (nv, q)),
-              "/boxes/coefficients": (coeffs.shape, (nb, len(outputs), b.n_terms)),
-              "/boxes/latent_low": (lo.shape, (nb, q)), "/boxes/latent_high": (hi.shape, (nb, q)),
-              "/boxes/nominal_inputs": (nin_b.shape, (nb, nv))}
-    for name, (got, want) in shapes.items():
-        if tuple(got) != tuple(want):
-            raise FileFormatError(f"{where}: {name} has shape {tuple(got)}, expected {tuple(want)}; rewrite the file "
-                                  "with 'ett expand `split`'")
+    except (KeyError, json.JSONDecodeError, ValueError, TypeError, AttributeError, OverflowError,
+            UnicodeDecodeError, RecursionError) as exc:
+        raise FileFormatError(f"{where}: malformed piecewise ETT file ({type(exc).__name__}: "
+                              f"{' '.join(str(exc).split())[:200]}); {rewrite}") from None
+    b = basis(nv, order)
     if not np.array_equal(exps, b.exponents):
-        raise FileFormatError(f"{where}: /exponents of a piecewise file must be in ett's graded order; rewrite the "
-                              "file with 'ett expand `split`'")
+        raise FileFormatError(f"{where}: /exponents of a piecewise file must be in ett's graded order; {rewrite}")
     if kind not in ("event", "time") or any(k not in ("normal", "uniform") for k in kinds):
-        raise FileFormatError(f"{where}: map_kind {kind!r} or latent kinds {kinds} not understood; rewrite the file "
-                              "with 'ett expand `split`'")
-    for name, arr in (("/boxes/coefficients", coeffs), ("/boxes/nominal_inputs", nin_b), ("/latent/A", A)):
+        raise FileFormatError(f"{where}: map_kind {kind!r} or latent kinds {kinds} not understood; {rewrite}")
+    for name, arr in (("/boxes/coefficients", coeffs), ("/boxes/nominal_inputs", nin_b), ("/latent/A", A),
+                      ("/latent/c", c), ("/nominal/inputs", nin), ("/nominal/outputs", nout),
+                      ("/boxes/latent_low", lo), ("/boxes/latent_high", hi)):
         if not np.all(np.isfinite(arr)):
             raise FileFormatError(f"{where}: {name} holds non-finite values; ett computes nothing from NaN or inf: "
-                                  "rewrite the file with 'ett expand `split`'")
+                                  f"{rewrite}")
+    if not (np.isfinite(k_sigma) and k_sigma > 0):
+        raise FileFormatError(f"{where}: /latent attribute k_sigma = {k_sigma!r}, expected a positive number; {rewrite}")
+    if nb == 0 or np.any(depth < 0) or np.any(est < 0) or np.any(np.isnan(est)):
+        raise FileFormatError(f"{where}: /boxes: no box, a negative depth or an invalid estimated_error; {rewrite}")
+    _check_tiling(lo, hi, where, rewrite)
     boxes = [Box(lo[i].astype(np.float64), hi[i].astype(np.float64), int(depth[i]), blabels[i], olo[i], ohi[i],
                  nin_b[i], coeffs[i], est[i]) for i in range(nb)]
     return PiecewiseMap(kind, order, variables, outputs, nin, nout, labels, kinds, A, c, k_sigma, boxes, unc, attrs)

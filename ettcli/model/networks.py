@@ -93,19 +93,31 @@ def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.nda
     if suffix in (".h5", ".hdf5"):
         import h5py
 
+        from ..io.hdf5_safety import check_self_contained, check_shape
+
+        shapes = layer_shapes(spec)
         try:
             with h5py.File(path, "r") as f:
+                check_self_contained(f, lambda text: f"{path}: {text}", lambda m: InputError(where, m))
                 layers = []
                 i = 0
                 while f"W{i}" in f:
                     if f"b{i}" not in f:
                         raise InputError(where, f"{path}: dataset W{i} has no matching b{i}")
+                    if i >= len(shapes):
+                        raise InputError(where, f"{path} has more than the {len(shapes)} layers of the network "
+                                                f"{len(spec.inputs)}->{spec.hidden}->{spec.outputs}; check 'hidden' or "
+                                                "retrain")
                     pair = []
-                    for name in (f"W{i}", f"b{i}"):
+                    for name, want in ((f"W{i}", shapes[i]), (f"b{i}", shapes[i][:1])):
                         ds = f[name]
                         if not isinstance(ds, h5py.Dataset):
                             raise InputError(where, f"{path}: {name} is a {type(ds).__name__}, not a dataset; write "
                                                     "one real-valued dataset per weight matrix and bias")
+                        # its shape before it is read (a declared 20,000 x 20,000 dataset reads 3 GB)
+                        check_shape(ds, want, lambda text: f"{path}: layer {i}: {text} (torch Linear layout (out, in)); "
+                                                           "check 'inputs', 'hidden' and 'outputs'",
+                                    lambda m: InputError(where, m), label=name)
                         pair.append(_real_array(ds[()], where, f"{path}: dataset {name}"))
                     layers.append(tuple(pair))
                     i += 1

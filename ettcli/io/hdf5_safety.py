@@ -1,0 +1,54 @@
+"""Reading HDF5 inputs as data: only what is inside the file, and no more than expected.
+
+An HDF5 file can make its reader read *other* files: an external link (``h5py.ExternalLink``)
+points at an object in another file, a virtual dataset maps its elements from other files,
+and a dataset with external storage keeps its raw bytes in any file named in the header (a
+weights file could read ``/etc/...`` as a weight matrix; the recorded SHA-256 of the weights
+file would not change when those bytes do). And a 17 KB file can declare a chunked dataset of
+20,000 x 20,000 with a fill value: reading it allocates 3.2 GB. Every HDF5 input of ett
+(weights, ETT files, points, cloning data) is therefore checked by :func:`check_self_contained`
+when opened, and each dataset's shape is checked *before* it is read (:func:`check_shape`).
+Soft links (within the file) are allowed.
+"""
+
+from __future__ import annotations
+
+__all__ = ["check_self_contained", "check_shape"]
+
+
+def check_self_contained(f, describe, error=ValueError) -> None:
+    """Raise ``error(describe(text))`` if ``f`` (an open h5py File) holds an external link, a
+    virtual dataset or a dataset stored outside the file."""
+    import h5py
+
+    def walk(group, prefix: str) -> None:
+        for name in group:
+            path = f"{prefix}/{name}"
+            link = group.get(name, getlink=True)
+            if isinstance(link, h5py.ExternalLink):
+                raise error(describe(f"{path} is an external link to {link.filename}:{link.path}; ett reads only "
+                                     "what is inside the file: copy the data into it"))
+            if isinstance(link, h5py.SoftLink):
+                continue  # within this file (and already visited, or visited where it points)
+            obj = group.get(name)
+            if isinstance(obj, h5py.Group):
+                walk(obj, path)
+            elif isinstance(obj, h5py.Dataset):
+                if obj.is_virtual:
+                    raise error(describe(f"{path} is a virtual dataset (its data live in other files); ett reads "
+                                         "only what is inside the file: write the data into it"))
+                if obj.external:
+                    raise error(describe(f"{path} keeps its data in an external file ({obj.external[0][0]}); ett "
+                                         "reads only what is inside the file: write the data into it"))
+
+    walk(f, "")
+
+
+def check_shape(ds, expected: tuple, describe, error=ValueError, label: str | None = None) -> None:
+    """Raise ``error(describe(text))`` unless dataset ``ds`` has shape ``expected`` (``None``
+    entries: any length) - before anything is read from it. ``label`` names the dataset in the
+    text (default: its HDF5 path)."""
+    got = tuple(ds.shape) if ds.shape is not None else ()
+    if len(got) != len(expected) or any(e is not None and g != e for g, e in zip(got, expected)):
+        want = "(" + ", ".join("N" if e is None else str(e) for e in expected) + ("," if len(expected) == 1 else "") + ")"
+        raise error(describe(f"{label or ds.name} has shape {got}, expected {want}"))
