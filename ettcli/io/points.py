@@ -143,13 +143,20 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
         except OSError:
             raise InputError(where, "is not an HDF5 file; write the points as dataset 'points'") from None
         with f:
+            from .hdf5_safety import check_self_contained, check_shape
+
+            check_self_contained(f, lambda text: text, lambda m: InputError(where, m))
             if "points" in f and not isinstance(f["points"], h5py.Dataset):
                 raise InputError(where, "/points is a group, not a dataset; store the points as a 2-D dataset "
                                         f"/points, shape (N, {len(variables)})")
             if "points" not in f:
                 raise InputError(where, f"has no dataset 'points' (it has: {', '.join(f) or 'nothing'}); store the "
                                         f"points as /points, shape (N, {len(variables)})")
-            raw = f["points"][()]
+            ds_points = f["points"]
+            if ds_points.ndim == 2:  # the columns before anything is read (rows are the user's)
+                check_shape(ds_points, (None, len(variables)), lambda text: text,
+                            lambda m: InputError(f"{where}: /points", m), label="/points")
+            raw = ds_points[()]
             names = None
             if "variables" in f:
                 ds = f["variables"]

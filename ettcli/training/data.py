@@ -41,7 +41,10 @@ def load_arcs(path: Path, spec, states: list[str], where: str) -> list[Arc]:
     elif path.suffix.lower() in (".h5", ".hdf5"):
         import h5py
 
+        from ..io.hdf5_safety import check_self_contained
+
         with h5py.File(path, "r") as f:
+            check_self_contained(f, lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m))
             if "arcs" not in f:
                 raise InputError(f"{where}.file", f"{path} has no group /arcs; write /arcs/<name>/t and one dataset "
                                                   "per state")
@@ -115,11 +118,17 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
     if not path.is_file():
         raise InputError(f"{where}.file", f"{str(path)!r} not found (relative paths are relative to the case file)")
     note_input(path, f"the training data file ({where}.file)")
+    from ..io.hdf5_safety import check_self_contained
+
     try:
         with h5py.File(path, "r") as f:
+            check_self_contained(f, lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m))
             for k in (spec.inputs, spec.outputs):
                 if k not in f:
                     raise InputError(f"{where}", f"{path} has no dataset {k!r}")
+                if not isinstance(f[k], h5py.Dataset) or f[k].ndim != 2:
+                    raise InputError(f"{where}.{'inputs' if k == spec.inputs else 'outputs'}",
+                                     f"{path}: {k!r} is not a 2-D dataset (rows of values)")
             X = f[spec.inputs][()].astype(np.float64)
             Y = f[spec.outputs][()].astype(np.float64)
             names = _column_names(f, spec.inputs)
