@@ -188,6 +188,34 @@ class OutputExists(EttError):
 
 
 def fmt_value(value, limit: int = 80) -> str:
-    """Echo a received value compactly for an error message."""
-    text = repr(value)
+    """Echo a received value compactly for an error message. A large nested value (a YAML
+    document's aliases can make one of billions of items) is shown by :mod:`reprlib`, which
+    stops after a few items per level, instead of ``repr`` of all of it."""
+    if _small(value):
+        text = repr(value)
+    else:
+        import reprlib
+
+        short = reprlib.Repr()
+        short.maxlevel, short.maxstring, short.maxother, short.maxlong = 3, limit, limit, limit
+        short.maxlist = short.maxtuple = short.maxdict = short.maxset = 6
+        text = short.repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _small(value, budget: int = 200) -> bool:
+    """Whether ``value`` has at most ``budget`` items in all (containers and their contents),
+    counted without visiting more than that."""
+    stack = [value]
+    seen = 0
+    while stack:
+        v = stack.pop()
+        seen += 1
+        if seen > budget:
+            return False
+        if isinstance(v, dict):
+            stack.extend(v.keys())
+            stack.extend(v.values())
+        elif isinstance(v, (list, tuple, set, frozenset)):
+            stack.extend(v)
+    return True

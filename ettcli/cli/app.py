@@ -300,16 +300,19 @@ def _file_settings(ett):
     """Settings for a command that reads an ETT file: defaults, then the embedded case's."""
     import yaml
 
-    from ..io.case import merge_settings
+    from ..errors import FileFormatError
+    from ..io.case import DuplicateKey, YamlLimit, merge_settings, safe_load_unique
 
     over = {}
     text = ett.attrs.get("_extra", {}).get("case/yaml")
     if text:
         try:
-            data = yaml.safe_load(text)
+            data = safe_load_unique(text)
             over = data.get("settings", {}) if isinstance(data, dict) else {}
-        except yaml.YAMLError:
+        except (yaml.YAMLError, DuplicateKey):
             over = {}
+        except YamlLimit as exc:
+            raise FileFormatError(f"the ETT file's embedded case (/case/yaml) is not accepted: {exc}") from None
     if isinstance(over, dict) and isinstance(over.get("cache"), dict):  # files from older ett: unused here, and
         over = {**over, "cache": {k: v for k, v in over["cache"].items() if k != "directory"}}  # no longer a setting
     return merge_settings(over, "/case/yaml: settings")

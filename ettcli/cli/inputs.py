@@ -18,7 +18,7 @@ import yaml
 from ..atomic import note_input
 from ..engine.ettmap import EttMap
 from ..errors import EttError, InputError
-from ..io.case import DuplicateKey, duplicate_key_error, safe_load_unique
+from ..io.case import DuplicateKey, YamlLimit, duplicate_key_error, safe_load_unique
 from ..io.config import validate_uncertainty
 
 __all__ = ["FLAGS", "to_flags", "error_line", "FlagNames", "load_uncertainty", "parse_at", "parse_levels"]
@@ -64,6 +64,9 @@ def load_uncertainty(ett: EttMap, path: str | None) -> tuple[dict, str]:
         p = Path(path)
         where = f"--uncertainty {p}:"
         note_input(p, "the --uncertainty file")
+        if p.exists() and not p.is_dir() and not p.is_file():  # a FIFO waits forever, /dev/zero never ends
+            raise InputError("--uncertainty", f"{str(p)!r} is not a regular file; give a YAML file mapping variables "
+                                              "to distributions")
         try:
             data = safe_load_unique(p.read_text())
         except FileNotFoundError:
@@ -75,6 +78,8 @@ def load_uncertainty(ett: EttMap, path: str | None) -> tuple[dict, str]:
                                               "give a YAML file mapping variables to distributions") from None
         except yaml.YAMLError as exc:
             raise InputError(where.rstrip(":"), f"not valid YAML ({getattr(exc, 'problem', exc)}); fix the syntax") from None
+        except YamlLimit as exc:
+            raise InputError(where.rstrip(":"), f"not accepted: {exc}") from None
         unc = validate_uncertainty(data, where)
         return unc, where
     if not ett.uncertainty:

@@ -65,15 +65,65 @@ def _check_unique(root) -> None:
             stack.extend((v, f"{path}[{i}]") for i, v in enumerate(node.value))
 
 
+#: The most nodes a YAML document may expand to, its aliases counted each time they are used
+#: (the largest shipped case has ~2,000): a 1.3 KB "billion laughs" file of nested aliases
+#: expanded to 3 GB while it was validated and echoed
+MAX_YAML_NODES = 100_000
+
+
+class YamlLimit(ValueError):
+    """A YAML document too large once its aliases are expanded, recursive, or nested too deeply."""
+
+
+def _expanded_size(root) -> int:
+    """The number of nodes of the document with every alias expanded, counted without expanding
+    them (each node's size once, memoised); :class:`YamlLimit` past :data:`MAX_YAML_NODES` or
+    for a node that contains itself."""
+    size: dict[int, int] = {}
+    stack = [(root, False)]
+    on_path: set[int] = set()
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        if done:
+            on_path.discard(key)
+            children = ([n for kv in node.value for n in kv] if isinstance(node, yaml.MappingNode)
+                        else list(node.value) if isinstance(node, yaml.SequenceNode) else [])
+            size[key] = 1 + sum(size[id(c)] for c in children)
+            if size[key] > MAX_YAML_NODES:
+                raise YamlLimit(f"its aliases expand it to more than {MAX_YAML_NODES:,} values (from line "
+                                f"{node.start_mark.line + 1}); write the values out, or use fewer nested aliases")
+            continue
+        if key in size:
+            continue
+        if key in on_path:
+            raise YamlLimit(f"an alias at line {node.start_mark.line + 1} contains itself (a recursive structure); "
+                            "ett reads plain data: remove the recursion")
+        on_path.add(key)
+        stack.append((node, True))
+        if isinstance(node, yaml.MappingNode):
+            stack.extend((n, False) for kv in node.value for n in kv if id(n) not in size)
+        elif isinstance(node, yaml.SequenceNode):
+            stack.extend((n, False) for n in node.value if id(n) not in size)
+    return size[id(root)]
+
+
 def safe_load_unique(text: str):
     """``yaml.safe_load(text)``, except that a mapping giving a key twice raises
-    :class:`DuplicateKey` (PyYAML would silently keep the last value)."""
+    :class:`DuplicateKey` (PyYAML would silently keep the last value), and a document that its
+    aliases expand past :data:`MAX_YAML_NODES` values, that contains itself, or that is nested
+    deeper than the parser's recursion allows raises :class:`YamlLimit`."""
     loader = yaml.SafeLoader(text)
     try:
-        node = loader.get_single_node()
+        try:
+            node = loader.get_single_node()
+        except RecursionError:
+            raise YamlLimit("it is nested too deeply to parse (hundreds of levels of brackets or indentation, or more); "
+                            "write plain data") from None
         if node is None:
             return None
         _check_unique(node)
+        _expanded_size(node)
         return loader.construct_document(node)
     finally:
         loader.dispose()
@@ -87,6 +137,8 @@ def duplicate_key_error(where: str, exc: DuplicateKey) -> InputError:
 
 
 def _read_yaml(path: Path, where: str) -> tuple[str, Any]:
+    if path.exists() and not path.is_dir() and not path.is_file():  # a FIFO waits forever, /dev/zero never ends
+        raise InputError(where, f"{str(path)!r} is not a regular file; give the case YAML file")
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
@@ -98,6 +150,8 @@ def _read_yaml(path: Path, where: str) -> tuple[str, Any]:
         data = safe_load_unique(text)
     except DuplicateKey as exc:
         raise duplicate_key_error(f"{where}:", exc) from None
+    except YamlLimit as exc:
+        raise InputError(where, f"not accepted: {exc}") from None
     except (UnicodeDecodeError, yaml.YAMLError) as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         at = f" at line {line + 1}" if line is not None else ""

@@ -44,8 +44,18 @@ class _Resolver:
         c = self.case.model
         if name in c.definitions:
             self._enter(name)
-            expr = parse(c.definitions[name], self.case.at(f"definitions.{name}"))
-            self.values[name] = self.expression(expr)
+            outermost = len(self.in_progress) == 1
+            try:
+                expr = parse(c.definitions[name], self.case.at(f"definitions.{name}"))
+                self.values[name] = self.expression(expr)
+            except RecursionError:
+                if not outermost:
+                    raise  # up to the first definition of the chain
+                del self.in_progress[:]
+                raise InputError(self.case.at(f"definitions.{name}"), "its definitions nest too deeply to resolve "
+                                                                     "(a chain of definitions each using the next, "
+                                                                     "some hundreds long); write the long chain as "
+                                                                     "fewer, larger expressions") from None
             self.in_progress.pop()
             return self.values[name]
         g = self.gravity

@@ -307,7 +307,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
                     "coefficients": f["boundary/coefficients"][()].astype(np.float64)}
         except KeyError as exc:
             raise FileFormatError(f"{where}: malformed ETT file (missing {exc}); rewrite it with 'ett expand'") from None
-        except (ValueError, TypeError, AttributeError, UnicodeDecodeError) as exc:  # a dataset of the wrong type
+        except (ValueError, TypeError, AttributeError, UnicodeDecodeError, RecursionError) as exc:  # wrong type
             raise FileFormatError(f"{where}: malformed ETT file ({type(exc).__name__}: {' '.join(str(exc).split())}); "
                                   "rewrite it with 'ett expand'") from None
     b = basis(len(variables), order)

@@ -143,7 +143,7 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
         except OSError:
             raise InputError(where, "is not an HDF5 file; write the points as dataset 'points'") from None
         with f:
-            from .hdf5_safety import check_self_contained, check_shape
+            from .hdf5_safety import check_self_contained
 
             check_self_contained(f, lambda text: text, lambda m: InputError(where, m))
             if "points" in f and not isinstance(f["points"], h5py.Dataset):
@@ -153,9 +153,9 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
                 raise InputError(where, f"has no dataset 'points' (it has: {', '.join(f) or 'nothing'}); store the "
                                         f"points as /points, shape (N, {len(variables)})")
             ds_points = f["points"]
-            if ds_points.ndim == 2:  # the columns before anything is read (rows are the user's)
-                check_shape(ds_points, (None, len(variables)), lambda text: text,
-                            lambda m: InputError(f"{where}: /points", m), label="/points")
+            if ds_points.ndim == 2 and ds_points.shape[1] != len(variables):  # before reading (rows are the user's)
+                raise InputError(f"{where}: /points", f"has {ds_points.shape[1]} columns, the map has "
+                                                      f"{len(variables)} variables ({', '.join(variables)})")
             raw = ds_points[()]
             names = None
             if "variables" in f:

@@ -533,9 +533,11 @@ class _Evaluator:
             b = self.visit(node.right)
             if isinstance(node.op, ast.Pow):
                 if self.backend == "heyoka":
-                    if isinstance(b, float):
-                        return _hy_pow(a, b)
-                    return a**b
+                    try:
+                        return _hy_pow(a, b) if isinstance(b, float) else a**b
+                    except (RuntimeError, OverflowError) as exc:  # e.g. x**1e20: heyoka's numeric conversion
+                        self.error(f"a power heyoka cannot form ({' '.join(str(exc).split())}: an exponent out of "
+                                   "range?); use a smaller exponent")
                 return np.power(a, b)
             return _LOGIC_BIN[type(node.op)](a, b)
         if isinstance(node, ast.UnaryOp):
