@@ -144,6 +144,10 @@ def declare(path: Path, force: bool, option: str, flag: str = "`force`") -> Path
     directories it needs that do not exist yet are removed again if the command fails."""
     path = Path(path)
     check_writable(path, force, flag, option)
+    real = os.path.realpath(_key(path))
+    for other, other_option in _session.outputs.items():  # one file, two outputs: one would be lost
+        if os.path.realpath(other) == real:
+            raise OutputExists(f"{option} {path}: is also {other_option} {other}; give each output its own path")
     _session.outputs[_key(path)] = option
     _note_missing(path.parent)
     return path

@@ -98,3 +98,70 @@ def test_an_echoed_value_is_bounded_however_large_the_value():
     for _ in range(8):
         v = [v] * 9
     assert len(fmt_value(v)) <= 80 and fmt_value([1, 2]) == "[1, 2]" and fmt_value({"b": 1, "a": 2}) == "{'b': 1, 'a': 2}"
+
+
+def test_two_outputs_of_one_command_cannot_share_a_path(tmp_path):
+    """validate --save-samples s.h5 --json-file s.h5 kept only the JSON, exit 0."""
+    from cli_harness import run
+
+    case = tmp_path / "case.yaml"
+    case.write_text(yaml.safe_dump(harmonic(uncertainty={"x": {"distribution": "normal", "std": 0.01}})))
+    assert run("expand", case, "-o", tmp_path / "m.h5", "-q").exit_code == 0
+    assert_bad_input(["validate", case, tmp_path / "m.h5", "-n", 20, "--save-samples", tmp_path / "s.h5",
+                      "--json-file", tmp_path / "s.h5"], 2, ["--json-file", "is also --save-samples"],
+                     [tmp_path / "s.h5"])
+
+
+def test_an_unwritable_cache_directory_warns_and_the_command_goes_on(tmp_path):
+    """--cache-dir /proc/self: the expansion was done, then the command failed without its output.
+    (A process of its own: in this one the integrator may come from the in-memory cache.)"""
+    import subprocess
+    import sys
+
+    case = tmp_path / "case.yaml"
+    case.write_text(yaml.safe_dump(harmonic()))
+    r = subprocess.run([sys.executable, "-m", "ettcli", "expand", str(case), "-o", str(tmp_path / "m.h5"),
+                        "--cache-dir", "/proc/self", "-q"], capture_output=True, text=True)
+    assert r.returncode == 0 and (tmp_path / "m.h5").is_file(), r.stderr
+    assert "could not write the integrator cache" in r.stderr
+
+
+def test_a_case_cannot_start_more_worker_processes_than_cores(tmp_path):
+    import os
+
+    case = tmp_path / "case.yaml"
+    case.write_text(yaml.safe_dump(harmonic(settings={"executor": {"workers": 100000}})))
+    (tmp_path / "m.h5").write_bytes(b"")
+    from cli_harness import run
+
+    c2 = tmp_path / "c2.yaml"
+    c2.write_text(yaml.safe_dump(harmonic(uncertainty={"x": {"distribution": "normal", "std": 0.01}})))
+    assert run("expand", c2, "-o", tmp_path / "m.h5", "-q", "--force").exit_code == 0
+    assert_bad_input(["validate", case, tmp_path / "m.h5", "-n", 20], 2,
+                     ["settings.executor.workers", "100000", f"{os.cpu_count()} core"])
+
+
+def test_input_bounds_of_an_overflowing_width_are_refused(tmp_path):
+    case = harmonic()
+    case["networks"] = {"u": {"inputs": ["x"], "hidden": [4], "outputs": 1, "activation": "tanh",
+                              "input_bounds": [[-1e308, 1e308]], "weights": "u.h5"}}
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(case))
+    assert_bad_input(["expand", p, "-o", tmp_path / "o.h5"], 2, ["input_bounds[0]", "width overflows"])
+
+
+def test_train_does_not_replace_an_interrupted_runs_checkpoint_without_force(tmp_path):
+    import sys
+    from pathlib import Path
+
+    from cli_harness import run
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_train import fit_case
+
+    p = fit_case(tmp_path, epochs=2)
+    ckpt = tmp_path / "fit.parameters.ckpt.h5"
+    ckpt.write_bytes(b"PRECIOUS")
+    assert_bad_input(["train", p, "-q"], 2, ["--resume", "--force", "interrupted run"])
+    assert ckpt.read_bytes() == b"PRECIOUS"
+    assert run("train", p, "-q", "--force").exit_code == 0

@@ -78,6 +78,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..atomic import atomic_path
+from ..errors import OutputExists
 
 log = logging.getLogger("ett")
 
@@ -276,9 +277,9 @@ class IntegratorCache:
                 with tmp.open("wb") as fh:  # the header, then the payload: no concatenated copy
                     fh.write(MAGIC + _mac(secret, key, payload))
                     fh.write(payload)
-        except OSError as exc:
+        except (OSError, OutputExists) as exc:  # OutputExists: the directory cannot be written (checked first)
             log.warning("could not write the integrator cache in %s (%s); continuing without it",
-                        self.directory, exc.strerror or exc)
+                        self.directory, getattr(exc, "strerror", None) or exc)
 
     def get(self, key: str, build: Callable[[], object]) -> tuple[object, str]:
         """Return ``(object, source)`` with ``source`` one of ``memory``, ``disk``, ``built``."""

@@ -180,6 +180,9 @@ class NetworkSpec(Strict):
             for i, (lo, hi) in enumerate(self.input_bounds):
                 if not hi > lo:
                     raise ValueError(f"input_bounds[{i}] = [{lo}, {hi}] needs min < max")
+                if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(hi - lo)):
+                    raise ValueError(f"input_bounds[{i}] = [{lo}, {hi}]: its width overflows (the input would be "
+                                     "scaled by 0); give finite bounds of a finite width")
         return self
 
     @property

@@ -373,5 +373,11 @@ def make_executor(scheduler: str | None = None, workers: int | None = None, thre
     if scheduler is not None:
         return DaskExecutor(scheduler=scheduler, threads=threads, where="scheduler")
     if workers is not None:
+        cores = os.cpu_count() or 1
+        if workers > cores:  # each is a Python process with its own copy of the job: a case could start 100,000
+            named = f"`{where}`" if where.isidentifier() else where
+            raise InputError(where, f"got {named} {workers}, more processes than this machine's {cores} core(s); a "
+                                    f"local cluster gains nothing past one per core: give at most {cores}, or use "
+                                    "`scheduler` for a bigger cluster")
         return DaskExecutor(workers=workers, threads=threads, where=where)
     return LocalExecutor(threads)

@@ -107,6 +107,11 @@ def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progre
     for key in ("weights", "log", "figure", "summary"):
         if paths[key] is not None and not resume:
             check_writable(paths[key], force)
+    # a run overwrites, then deletes, the checkpoint of an interrupted one: not without force
+    ckpt = paths["checkpoint"].with_suffix(".pt") if spec.mode == "cloning" else paths["checkpoint"]
+    if not resume and not force and ckpt.exists():
+        raise InputError("resume", f"{ckpt} is the checkpoint of an interrupted run; pass `resume` to continue it, "
+                                   "or `force` to start over (it is then replaced)")
     if spec.mode == "cloning":
         return train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
     return _train_trajectory(case, spec, paths, resume=resume, progress=progress, cache=cache)
