@@ -51,3 +51,30 @@ def test_bad_statistics_inputs(ett_file, tmp_path, row, code, words):
     if not isinstance(row, dict):  # propagate takes the same flags and says the same
         assert_bad_input(["propagate", ett_file, "-q", "--quantiles", "x", "--json-file", out, *flags], code,
                          words, outputs=[out])
+
+
+@pytest.mark.parametrize("args,words", [
+    (["propagate", "{f}", "--samples", str(10**20), "--prob", "x > 0"], ["--samples"]),
+    (["propagate", "{f}", "--at", "x=0.01,x=0.02"], ["--at", "x is given twice"]),
+    (["propagate", "{f}", "--at", ""], ["--at", "NAME=DEVIATION"]),
+], ids=["samples 1e20", "at repeated", "at empty"])
+def test_bad_propagate_flags_found_by_a_review(ett_file, args, words):
+    """--samples 1e20 was numpy's 'Maximum allowed dimension exceeded' (internal error);
+    --at x=1,x=2 silently evaluated at x+2; --at '' was the nominal point."""
+    assert_bad_input([a.format(f=ett_file) for a in args], 2, words)
+
+
+def test_a_quantile_estimate_stays_inside_its_own_interval_at_an_extreme_level():
+    """At level 1 - 1e-7 with 2,000 samples the lower rank is n: the interpolated estimate fell
+    below x_(n), outside [x_(n), inf); it is now clamped into the interval, and the level's label
+    keeps its digits (99.99999%, not 100.000%)."""
+    import numpy as np
+
+    from ettcli.cli.report import _level
+    from ettcli.uncertainty.statistics import quantiles_with_ci
+
+    v = np.random.default_rng(5).normal(size=2000)
+    for q in (1 - 1e-7, 1e-12, 0.5, 0.999):
+        (est,), ((lo, hi),) = quantiles_with_ci(v, [q])
+        assert lo <= est <= hi, (q, est, lo, hi)
+    assert _level(1 - 1e-7).strip() == "99.99999%" and _level(0.5).strip() == "50.000%"

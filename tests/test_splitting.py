@@ -397,3 +397,18 @@ def test_splitting_outputs_setting_refines_for_the_named_outputs_only(tmp_path):
     with pytest.raises(InputError) as e:
         split_expand(build_system(load_case(p)), IntegratorCache(enabled=False))
     assert "settings.splitting.outputs[1]" in str(e.value.where) + str(e.value) and "nope" in str(e.value)
+
+
+def test_an_at_point_beyond_a_uniform_inputs_range_is_marked_and_warned(caplog):
+    """propagate --at theta=5 on a map split over theta in [-0.8, 0.8] printed the extrapolated
+    nearest box's value without a word (found by a review): the point is marked outside the
+    domain, with a warning; a point inside is not."""
+    import logging
+
+    from ettcli.splitting.commands import _at_results
+
+    pm = _synthetic(["uniform", "normal"], np.eye(2), np.zeros(2), np.random.default_rng(2))
+    with caplog.at_level(logging.WARNING, logger="ett"):
+        inside, outside = _at_results(pm, [np.array([0.5, 0.0]), np.array([5.0, 0.0])])
+    assert not inside["outside_domain"] and outside["outside_domain"]
+    assert "outside the range of a" in caplog.text and "a=5" in caplog.text

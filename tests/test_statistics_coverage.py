@@ -141,8 +141,10 @@ def test_order_statistic_intervals_are_exact(n, q):
     assert 1 - below(u) + below(l) <= Fraction(1, 20)  # coverage >= 95% for every n and q
     rng = np.random.default_rng(n)
     vals, (ci,) = quantiles_with_ci(rng.permutation(n).astype(float), [float(qf)])
-    assert vals[0] == pytest.approx(float(qf) * (n - 1), abs=1e-12)  # numpy's linear interpolation
     assert ci[0] == (l - 1 if l >= 1 else -math.inf) and ci[1] == (u - 1 if u <= n else math.inf)
+    # numpy's linear interpolation, kept inside its own interval (at an extreme level with few
+    # samples it lies beyond the order statistic that bounds it)
+    assert vals[0] == pytest.approx(min(max(float(qf) * (n - 1), ci[0]), ci[1]), abs=1e-12)
     # a side is unbounded exactly when fewer samples than samples_to_bound are given
     if n >= samples_to_bound(float(qf)):
         assert math.isfinite(ci[0]) and math.isfinite(ci[1])

@@ -22,7 +22,7 @@ from typer._click import exceptions as _click_exc
 from typer.core import TyperGroup
 
 from ..errors import EttError
-from ..io.config import MAX_SEED
+from ..io.config import MAX_SAMPLES, MAX_SEED
 
 
 def _flag_of(param) -> str:
@@ -365,8 +365,9 @@ def propagate(
     prob: Optional[list[str]] = PROB,
     quantiles: Optional[list[str]] = QUANT,
     levels: Optional[str] = LEVELS,
-    samples: Optional[int] = typer.Option(None, "--samples", min=1, help="Samples of the polynomial for "
-                                                                        "--prob/--quantiles (default 1e6)."),
+    samples: Optional[int] = typer.Option(None, "--samples", min=1, max=MAX_SAMPLES,
+                                          help="Samples of the polynomial for --prob/--quantiles (default "
+                                               "1000000)."),
     seed: Optional[int] = SEED,
     at: Optional[list[str]] = AT,
     json_out: bool = JSON,
@@ -410,7 +411,7 @@ def validate(
     case_file: Path = typer.Argument(..., metavar="CASE", help="Case YAML file the ETT file was expanded from."),
     file: str = typer.Argument(..., metavar="FILE", help="ETT file, or '-' for stdin."),
     uncertainty: Optional[Path] = UNC,
-    samples: Optional[int] = typer.Option(None, "--samples", "-n", min=2,
+    samples: Optional[int] = typer.Option(None, "--samples", "-n", min=2, max=MAX_SAMPLES,
                                           help="Monte Carlo samples (default: settings.validate.samples)."),
     seed: Optional[int] = SEED,
     prob: Optional[list[str]] = PROB,

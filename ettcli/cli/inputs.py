@@ -93,6 +93,10 @@ def parse_at(items, variables: list[str]) -> list[np.ndarray]:
     out = []
     for item in items or []:
         d = np.zeros(len(variables))
+        if not item.strip():
+            raise InputError("--at", f"got {item!r}; write NAME=DEVIATION pairs, e.g. --at x=0.05,y=0.08 (the "
+                                     "nominal point is --at x=0)")
+        given: set[str] = set()
         for part in item.split(","):
             if not part.strip():
                 continue
@@ -101,6 +105,9 @@ def parse_at(items, variables: list[str]) -> list[np.ndarray]:
             name, val = (p.strip() for p in part.split("=", 1))
             if name not in variables:
                 raise InputError("--at", f"{name!r} is not a variable of the map ({', '.join(variables)})")
+            if name in given:
+                raise InputError("--at", f"got {item!r}: {name} is given twice; give each variable once")
+            given.add(name)
             try:
                 d[variables.index(name)] = float(val)
             except ValueError:

@@ -65,7 +65,7 @@ def propagate_table(r: dict, source: str) -> str:
     for q in r.get("quantiles", []):
         lines.append(f"quantiles of {q['expr']} ({q['samples']} samples):")
         for lev, v, ci in zip(q["levels"], q["values"], q["ci95"]):
-            lines.append(f"  {100 * lev:7.3f}%  {v:.6g}   95% CI [{ci[0]:.6g}, {ci[1]:.6g}]")
+            lines.append(f"  {_level(lev)}  {v:.6g}   95% CI [{ci[0]:.6g}, {ci[1]:.6g}]")
     return "\n".join(lines)
 
 
@@ -99,7 +99,7 @@ def validate_table(r: dict) -> str:
     for q in quants:
         lines.append(f"quantiles of {q['expr']}:")
         for lev, a, b, ci in zip(q["levels"], q["mc"], q["ett"], q["mc_ci95"]):
-            lines.append(f"  {100 * lev:7.3f}%  MC {a:.6g} [{ci[0]:.6g}, {ci[1]:.6g}]   ETT {b:.6g}")
+            lines.append(f"  {_level(lev)}  MC {a:.6g} [{ci[0]:.6g}, {ci[1]:.6g}]   ETT {b:.6g}")
     for a in r.get("at", []):
         dev = ", ".join(f"{k}{v:+g}" for k, v in a["deviation"].items())
         lines.append(f"at {dev}: " + ", ".join(f"{o}: ETT {e:.10g}, full system {f:.10g}" for o, e, f in
@@ -107,3 +107,12 @@ def validate_table(r: dict) -> str:
     for p in r.get("plots", []):
         lines.append(f"plot: {p}")
     return "\n".join(lines)
+
+
+def _level(lev: float) -> str:
+    """A quantile level as a percentage with the digits it needs: 99.99999%, not 100.000%."""
+    pct = 100 * lev
+    if abs(round(pct, 3) - pct) <= 1e-9 * max(pct, 1e-300):  # three decimals say it exactly
+        return f"{pct:7.3f}%"
+    return f"{pct:.10g}%".rjust(8)
+

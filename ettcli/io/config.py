@@ -33,6 +33,9 @@ from ..errors import InputError, fmt_value, raise_all
 
 #: the largest seed: files store seeds as HDF5 64-bit integers
 MAX_SEED = 2**63 - 1
+#: the most samples a command may be asked for (2^53: numpy's array dimensions stop short of
+#: 2^63, and an integer count stays exact in a float); memory runs out long before
+MAX_SAMPLES = 2**53
 
 EPS = 2.220446049250313e-16
 
@@ -88,13 +91,13 @@ class EngineSettings(Strict):
 
 
 class PropagateSettings(Strict):
-    samples: int = Field(1_000_000, ge=1)
+    samples: int = Field(1_000_000, ge=1, le=MAX_SAMPLES)
     max_moment: int = Field(4, ge=2, le=8)  # as the max_moment option: order 1 alone has no variance
     trust_warn: float = Field(1e-2, gt=0)
 
 
 class ValidateSettings(Strict):
-    samples: int = Field(10_000, ge=2)  # a standard deviation needs two
+    samples: int = Field(10_000, ge=2, le=MAX_SAMPLES)  # a standard deviation needs two
     batch_size: int = Field(8, ge=1, le=64)
     threads: Optional[int] = Field(None, ge=1)
     # samples per Monte Carlo chunk (a multiple of batch_size): each chunk has its own seed, so this

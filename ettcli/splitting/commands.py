@@ -45,7 +45,7 @@ def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_
         "central_moments": {str(r): mom["central"][:, r].tolist() for r in range(2, max_moment + 1)},
         "raw_moments": {str(r): mom["raw"][:, r].tolist() for r in range(1, max_moment + 1)},
         "trust": trust, "probabilities": [], "quantiles": [],
-        "at": point_results(pm, list(at)),
+        "at": _at_results(pm, list(at)),
         "piecewise": {"boxes": len(pm.boxes), "depth": max(b.depth for b in pm.boxes), "k_sigma": pm.k_sigma,
                       "tail_mass": pm.tail_mass, "tolerance": sp.get("tolerance"), "mode": sp.get("mode")},
     }
@@ -207,3 +207,26 @@ def boxes_figure(pm: PiecewiseMap, error_ratio: np.ndarray, path, force: bool, t
         fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label=label)
     fig.suptitle(title)
     return _save(fig, path, force)
+
+
+def _at_results(pm: PiecewiseMap, points: list) -> list[dict]:
+    """:func:`~ettcli.uncertainty.propagate.point_results` of a piecewise map, each point marked
+    ``outside_domain`` (and warned about) where it lies beyond a uniform input's range: the boxes
+    cover that range only, and the nearest box's map is extrapolated there."""
+    from ..uncertainty.propagate import point_results
+    from .piecewise import _domain_bounds
+
+    res = point_results(pm, points)
+    lo, hi = _domain_bounds(pm)
+    uniform = np.asarray(pm.latent_kinds) == "uniform"
+    for r, d in zip(res, points):
+        z = pm.latent_of(np.asarray(d)[None])[0]
+        span = np.maximum(hi - lo, 1e-300)
+        out = uniform & ((z < lo - 1e-12 * span) | (z > hi + 1e-12 * span))
+        r["outside_domain"] = bool(out.any())
+        if out.any():
+            names = ", ".join(np.asarray(pm.latent_labels)[out])
+            log.warning("`at` %s: outside the range of %s, which the boxes cover; the nearest box's map is "
+                        "extrapolated there", ",".join(f"{k}={x:g}" for k, x in zip(pm.variables, d)), names)
+    return res
+

@@ -80,11 +80,13 @@ def samples_to_bound(q: float, alpha: float = 0.05) -> int:
 def quantiles_with_ci(values: np.ndarray, levels) -> tuple[list[float], list[list[float]]]:
     """Sample quantiles and distribution-free 95% intervals from order statistics.
 
-    The point value is numpy's linear-interpolation quantile; the interval is
-    ``[x_(l), x_(u)]`` with the exact binomial ranks of :func:`order_statistic_ranks` (coverage at
-    least 95% for any continuous distribution and any sample size). A side that no order statistic
-    can bound (too few samples for an extreme level, see :func:`samples_to_bound`) is reported as
-    ``-inf`` / ``inf`` (``null`` in JSON), never as the sample's extreme value.
+    The point value is numpy's linear-interpolation quantile, kept inside its own interval
+    (at an extreme level the interpolation can fall below ``x_(l)`` when ``l = n``: found by a
+    review at level 1 - 1e-7 with 2,000 samples); the interval is ``[x_(l), x_(u)]`` with the
+    exact binomial ranks of :func:`order_statistic_ranks` (coverage at least 95% for any
+    continuous distribution and any sample size). A side that no order statistic can bound (too
+    few samples for an extreme level, see :func:`samples_to_bound`) is reported as ``-inf`` /
+    ``inf`` (``null`` in JSON), never as the sample's extreme value.
     """
     v = np.sort(np.asarray(values, dtype=np.float64))
     v = v[np.isfinite(v)]
@@ -95,9 +97,10 @@ def quantiles_with_ci(values: np.ndarray, levels) -> tuple[list[float], list[lis
             qs.append(math.nan)
             cis.append([math.nan, math.nan])
             continue
-        qs.append(float(np.quantile(v, q)))
         l, u = order_statistic_ranks(n, q)
-        cis.append([float(v[l - 1]) if l >= 1 else -math.inf, float(v[u - 1]) if u <= n else math.inf])
+        lo, hi = float(v[l - 1]) if l >= 1 else -math.inf, float(v[u - 1]) if u <= n else math.inf
+        qs.append(min(max(float(np.quantile(v, q)), lo), hi))
+        cis.append([lo, hi])
     return qs, cis
 
 
