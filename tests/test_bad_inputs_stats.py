@@ -78,3 +78,17 @@ def test_a_quantile_estimate_stays_inside_its_own_interval_at_an_extreme_level()
         (est,), ((lo, hi),) = quantiles_with_ci(v, [q])
         assert lo <= est <= hi, (q, est, lo, hi)
     assert _level(1 - 1e-7).strip() == "99.99999%" and _level(0.5).strip() == "50.000%"
+
+
+def test_erf_is_available_in_probabilities(ett_file):
+    """erf was listed among the known functions but refused in --prob ('not available here');
+    erf is increasing, so P[erf(x) > erf(c)] is P[x > c] on the same samples, exactly."""
+    import json
+    import math
+
+    c = 0.3
+    a = run("propagate", ett_file, "--prob", f"erf(x) > {math.erf(c)!r}", "--json")
+    b = run("propagate", ett_file, "--prob", f"x > {c!r}", "--json")
+    assert a.exit_code == 0 and b.exit_code == 0, a.output
+    pa, pb = (json.loads(r.stdout)["probabilities"][0]["p"] for r in (a, b))
+    assert pa == pb

@@ -236,6 +236,8 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
         src = io.BytesIO(data)
     else:
         p = Path(path)
+        if p.is_dir():
+            raise FileFormatError(f"{where}: is a directory; give an ETT file written by 'ett expand'")
         if not p.is_file():
             raise FileFormatError(f"{where}: file not found; give an ETT file written by 'ett expand'")
         note_input(p, "the ETT file")

@@ -143,7 +143,7 @@ FUNCTIONS: dict[str, tuple[int | tuple, Callable, Callable]] = {
     "log": (1, lambda a: _hy().log(a), np.log),
     "sqrt": (1, lambda a: _hy().sqrt(a), np.sqrt),
     "sigmoid": (1, lambda a: _hy().sigmoid(a), _np_sigmoid),
-    "erf": (1, lambda a: _hy().erf(a), None),
+    "erf": (1, lambda a: _hy().erf(a), lambda a: _np_erf(a)),
     "abs": (1, _hy_abs, np.abs),
     "min": (VARIADIC, _hy_min, _np_min),
     "max": (VARIADIC, _hy_max, _np_max),
@@ -156,6 +156,12 @@ def _fold_sigmoid(x):
         return 1.0 / (1.0 + np.exp(-x))
     e = np.exp(x)
     return e / (1.0 + e)
+
+
+def _np_erf(a):
+    """erf on arrays (numpy has none; math.erf element by element, exact to its last bit)."""
+    arr = np.asarray(a, dtype=np.float64)
+    return np.frompyfunc(math.erf, 1, 1)(arr).astype(np.float64) if arr.ndim else math.erf(float(arr))
 
 
 # constant folding uses the numpy functions, except where those are missing or overflow

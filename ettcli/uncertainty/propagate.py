@@ -118,7 +118,7 @@ def _refuse_invalid(bad: np.ndarray, text: str, flag: str, what: str) -> None:
     k = int(np.count_nonzero(bad))
     if k:
         raise NonFiniteValues(f"{flag} {text!r}: the expression is NaN or inf at {k} of {len(bad)} samples "
-                              f"({100.0 * k / len(bad):.3g}%; e.g. sqrt or log of a negative, a division by zero), "
+                              f"({_share(k, len(bad))}; e.g. sqrt or log of a negative, a division by zero), "
                               f"so {what} over the samples would be wrong; restrict it to where it is defined "
                               "(an added condition, or e.g. sqrt(x**2) for |x|) or shrink the uncertainty")
 
@@ -236,3 +236,13 @@ def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4
         result["samples"] = samples
         result["seed"] = seed
     return result
+
+
+def _share(k: int, n: int) -> str:
+    """``k`` of ``n`` as a percentage that says 100% (or 0%) only when it is: 99.9913%."""
+    pct = 100.0 * k / n
+    text = f"{pct:.3g}%"
+    if (text == "100%" and k < n) or (text == "0%" and k > 0):
+        text = f"{pct:.6g}%"
+    return text
+
