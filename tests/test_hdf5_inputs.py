@@ -1,5 +1,5 @@
 """HDF5 inputs are read as data inside the file, of the size their datasets should have
-(ettcli/io/hdf5_safety.py), and ETT files are checked before they are used. Each case here was
+(ettcli/hdf5_safety.py), and ETT files are checked before they are used. Each case here was
 found by a review: ett read another file's bytes (external link, virtual dataset, external
 storage), read a declared 3 GB dataset from a 17 KB file, built a basis of C(72, 32) terms, read
 the wrong column of a repeated output name, or summed a piecewise map's overlapping boxes twice."""

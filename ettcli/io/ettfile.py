@@ -22,7 +22,7 @@ from ..atomic import atomic_path, note_input
 from ..engine.ettmap import EttMap
 from ..errors import FileFormatError
 from .config import validate_uncertainty
-from .hdf5_safety import check_self_contained, check_shape
+from ..hdf5_safety import check_self_contained, check_shape
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "write_ett", "read_ett", "ett_bytes"]
 

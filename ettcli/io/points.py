@@ -143,7 +143,7 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
         except OSError:
             raise InputError(where, "is not an HDF5 file; write the points as dataset 'points'") from None
         with f:
-            from .hdf5_safety import check_self_contained
+            from ..hdf5_safety import check_self_contained
 
             check_self_contained(f, lambda text: text, lambda m: InputError(where, m))
             if "points" in f and not isinstance(f["points"], h5py.Dataset):

@@ -93,7 +93,7 @@ def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.nda
     if suffix in (".h5", ".hdf5"):
         import h5py
 
-        from ..io.hdf5_safety import check_self_contained, check_shape
+        from ..hdf5_safety import check_self_contained, check_shape
 
         shapes = layer_shapes(spec)
         try:

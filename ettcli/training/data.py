@@ -41,7 +41,7 @@ def load_arcs(path: Path, spec, states: list[str], where: str) -> list[Arc]:
     elif path.suffix.lower() in (".h5", ".hdf5"):
         import h5py
 
-        from ..io.hdf5_safety import check_self_contained
+        from ..hdf5_safety import check_self_contained
 
         with h5py.File(path, "r") as f:
             check_self_contained(f, lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m))
@@ -118,7 +118,7 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
     if not path.is_file():
         raise InputError(f"{where}.file", f"{str(path)!r} not found (relative paths are relative to the case file)")
     note_input(path, f"the training data file ({where}.file)")
-    from ..io.hdf5_safety import check_self_contained
+    from ..hdf5_safety import check_self_contained
 
     try:
         with h5py.File(path, "r") as f:

@@ -175,8 +175,8 @@ def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: P
     with atomic_path(paths["log"], force=True) as tmp:
         with tmp.open("w") as fh:
             fh.write("epoch,loss,validation_loss,seconds\n")
-            for row in history:  # no validation set: an empty field, not 'nan'
-                fh.write(",".join(f"{v:.10g}" if np.isfinite(v) else "" for v in row) + "\n")
+            for row in history:  # no validation set: validation_loss nan (numeric readers take it)
+                fh.write(",".join(f"{v:.10g}" for v in row) + "\n")
     result["log"] = str(paths["log"])
 
 
