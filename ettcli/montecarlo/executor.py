@@ -167,7 +167,6 @@ class LocalExecutor:
             raise errors[0]
         return [r[0] if len(r) == 1 else job.join(r) for r in results]
 
-
     def imap(self, job, items: Iterable, window: int | None = None) -> Iterator:
         """``job.run(state, item)`` for each item of ``items`` (any iterable, read lazily), yielded
         in item order as they are done: for a consumer that writes each result before it
@@ -189,6 +188,7 @@ class LocalExecutor:
             if not batch:
                 return
             yield from self.map(job, batch)
+
 
 def _join_all(workers: list[threading.Thread]) -> None:
     """Wait for every worker whose start() was called (each ends after its current piece), through further
