@@ -85,11 +85,11 @@ def note_input(path: Path, what: str) -> None:
     the case file as the output wrote HDF5 over the case). Outside a command (the library)
     nothing is tracked."""
     if _session.track_inputs:
-        _session.inputs.setdefault(os.path.realpath(Path(path).expanduser()), what)
+        _session.inputs.setdefault(_real(path), what)
 
 
 def _check_not_an_input(path: Path, label: str) -> None:
-    what = _session.inputs.get(os.path.realpath(Path(path).expanduser())) if _session.track_inputs else None
+    what = _session.inputs.get(_real(path)) if _session.track_inputs else None
     if what is not None:
         raise OutputExists(f"{label}: is {what}, which this command reads; choose another output path")
 
@@ -101,6 +101,11 @@ def written() -> list[Path]:
 
 def _key(path: Path) -> Path:
     return Path(os.path.abspath(Path(path).expanduser()))
+
+
+def _real(path: Path) -> str:
+    """The file ``path`` names, links followed: what two paths are compared by."""
+    return os.path.realpath(Path(path).expanduser())
 
 
 def _label(path: Path, option: str | None = None) -> str:
@@ -144,9 +149,9 @@ def declare(path: Path, force: bool, option: str, flag: str = "`force`") -> Path
     directories it needs that do not exist yet are removed again if the command fails."""
     path = Path(path)
     check_writable(path, force, flag, option)
-    real = os.path.realpath(_key(path))
+    real = _real(path)
     for other, other_option in _session.outputs.items():  # one file, two outputs: one would be lost
-        if os.path.realpath(other) == real:
+        if _real(other) == real:
             raise OutputExists(f"{option} {path}: is also {other_option} {other}; give each output its own path")
     _session.outputs[_key(path)] = option
     _note_missing(path.parent)
