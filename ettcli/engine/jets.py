@@ -332,6 +332,14 @@ RHS_BATCH = 8
 #: k = 4 1.42 -> 0.45 s, 0.93 -> 1.79 s; m = 2, k = 8 2.47 -> 2.06 s, 0.19 -> 0.46 s. (The nominal
 #: event's integrator, which integrates one trajectory, is built at level 0:
 #: :data:`ettcli.engine.integrators.EVENT_OPT_LEVEL`.)
+#: With extrapolation (``settings.engine.jet_integrator``), the jets' Taylor batch integrator
+#: (built above :data:`LINES_MAX_ORDER` or for a time-dependent right-hand side) never integrates:
+#: it takes one zero-length step per batch for the final time Taylor coefficients, so it is built
+#: at this level. Measured on siren_lander3d at m = 4, k = 8 (heyoka's disk cache off): its build
+#: 3.2-3.6 -> 0.8-1.7 s, on the second thread alongside the right-hand side's compilation (which
+#: it outlasted at level 3); the coefficients moved by 1e-18 of the largest (rounding). As a
+#: ``taylor`` jet integrator it integrates, and keeps heyoka's default level.
+TIME_COEFFICIENTS_OPT_LEVEL = 0
 #: How the directions' jets are integrated (``settings.engine.jet_integrator``).
 JET_INTEGRATORS = ("extrapolation", "taylor")
 
@@ -373,7 +381,7 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     w_index = {p: npar + 1 + i for i, p in enumerate(par_names)}
     batch = int(hy.recommended_simd_size())
     key = system.structure_key("directional-v4", formulation, integrator, names, order, batch, RHS_BATCH,
-                               options_key)
+                               options_key, f"tc-opt{TIME_COEFFICIENTS_OPT_LEVEL}")
 
     def build():
         t = time.perf_counter()
@@ -403,7 +411,7 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
             rhs = hy.cfunc([f for _, f in eqs], [x for x, _ in eqs], compact_mode=True, batch_size=RHS_BATCH)
             if rhs.is_time_dependent:  # time is a scalar input of the cfunc: time_jets cannot shift it
                 kw["tol"] = tc_tolerance(order)
-                ta = hy.taylor_adaptive_batch(ode, state0, **kw)
+                ta = hy.taylor_adaptive_batch(ode, state0, opt_level=TIME_COEFFICIENTS_OPT_LEVEL, **kw)
         elif integrator == "extrapolation":
             # two builds of one system, each mostly heyoka's decomposition and LLVM (partly
             # without the GIL): the Taylor integrator on a second thread while this one compiles the cfunc
@@ -412,7 +420,7 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
 
             def build_ta() -> None:
                 try:
-                    built["ta"] = hy.taylor_adaptive_batch(ode, state0, **kw)
+                    built["ta"] = hy.taylor_adaptive_batch(ode, state0, opt_level=TIME_COEFFICIENTS_OPT_LEVEL, **kw)
                 except BaseException as exc:  # re-raised below, in the calling thread
                     built["error"] = exc
 
