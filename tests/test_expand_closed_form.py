@@ -118,6 +118,44 @@ def test_kepler_formulations_agree(method):
     assert abs(a.nominal_outputs[-1] - 5.494381002478122) < 1e-12
 
 
+def growth(order: int = 4, **settings) -> dict:
+    """A time-dependent right-hand side with an event, in closed form: x' = a t x, y' = b t from
+    t0 = 0.7 to x = h give T = sqrt(t0^2 + 2 ln(h / x0) / a) and y(T) = y0 + b ln(h / x0) / a."""
+    case = {
+        "name": "growth", "state": ["x", "y"], "parameters": {"a": 0.8, "b": -0.6, "h": 2.0},
+        "dynamics": {"x": "a*t*x", "y": "b*t"}, "initial_state": {"x": 0.5, "y": 0.3}, "t0": 0.7,
+        "event": {"expression": "x - h", "direction": "increasing", "t_max": 10.0},
+        "expansion": {"variables": ["x", "y", "a", "b"], "order": order}, "outputs": ["y", "t"],
+    }
+    if settings:
+        case["settings"] = settings
+    return case
+
+
+def growth_reference(order: int) -> np.ndarray:
+    x, y, a, b = hy.make_vars("x", "y", "a", "b")
+    lg = hy.log(2.0 / x)
+    return taylor_of([y + b * lg / a, hy.sqrt(0.49 + 2.0 * lg / a)], [x, y, a, b], [0.5, 0.3, 0.8, -0.6], order)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("order", [2, 4, 7])
+def test_time_dependent_event_map_matches_closed_form(write_case, method, order):
+    """The time Taylor coefficients at the event of a right-hand side that depends on t must be
+    taken at the event time: the default engine once took them at the integration's start (its
+    time coefficients there came from a zero-length Taylor step that started from the columns'
+    old time), and its t and y were off by O(1) relative from order 2 on (order 1 was right:
+    nothing of degree 2 in (d, dt) enters). Orders 2, 4 and 7 (above LINES_MAX_ORDER) both ways."""
+    m = expand(build_system(load_case(write_case(growth(order)))), method=method)
+    assert_coeffs_close(m.coefficients, growth_reference(order), RTOL[method], order=order)
+
+
+def test_time_dependent_event_map_taylor_jets(write_case):
+    """The same with the directional jets integrated by heyoka's Taylor method."""
+    m = expand(build_system(load_case(write_case(growth(4, engine={"jet_integrator": "taylor"})))))
+    assert_coeffs_close(m.coefficients, growth_reference(4), RTOL["directional"])
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_event_only_parameter_expansion(write_case, method):
     """A parameter used only by the event (the landing altitude) can be expanded too:

@@ -670,6 +670,7 @@ class DirectionalFlow:
         """Integrate ``cols`` to ``t``; its time Taylor coefficients there, ``(n_eq, order + 1, n_dirs)``."""
         if self.integrator == "extrapolation":
             self._extrapolate(cols, t)
+            cols["t"] = float(t)  # the Taylor integrator's zero-length step below starts at the columns' time
             if self._ta is not None:
                 tc = self._batched(cols, None)
             else:  # the jets alone; their time derivatives when state_time_polys asks for them
