@@ -136,7 +136,8 @@ __all__ = ["DirectionalIntegrator", "directional_integrator", "lattice", "recove
 #: The self-check's bound: the recovered polynomial's homogeneous parts must reproduce the
 #: pilot's independent jets to this fraction of the output's largest coefficient (degrees
 #: >= 1). Balanced recoveries measure 1e-15..1e-13 here; the issue this fixed produced 1e-2
-#: and worse. 1e-10 is the accuracy ett promises for every coefficient of the file.
+#: and worse. 1e-10 is the accuracy ett promises for every coefficient of the flow; the event
+#: map's inversion adds the problem's conditioning on top (docs/ett-format.md).
 RECOVERY_TOLERANCE = 1e-10
 #: Random unit check directions in the pilot batch (at least; the batch's free lanes too).
 N_CHECK_DIRECTIONS = 2
