@@ -78,6 +78,7 @@ def test_validate_shipped_cases_errors_shrink_with_the_order(files, tmp_path, na
     # MC and ETT means agree within 4 MC standard errors (the map's bias is far smaller)
     z = [v for v in full["mean_z"] if v is not None]  # None: an output constant on the event (z = h)
     assert len(z) >= 4 and np.all(np.abs(z) < 4), full["mean_z"]
+    assert full["disagreements"] == [] and half["disagreements"] == []  # a correct map is confirmed
     # the same latent draws at half the size: the order-4 error shrinks by ~2^5 = 32; the
     # next neglected order bends the ratio by a few tens of percent
     ratio = np.array(full["max_abs_error"]) / np.array(half["max_abs_error"])
@@ -149,3 +150,62 @@ def test_time_maps_validate_too(write_case, tmp_path):
     out = json.loads(r.stdout)
     # linear dynamics in x, v: the STT map is exact up to rounding
     assert max(out["max_abs_error"][:2]) < 1e-13
+
+
+def _result(**over):
+    """A validate result with one output whose map and Monte Carlo agree (std 1, 10^4 samples)."""
+    r = {"outputs": ["a"], "pinned": {}, "mean_z": [0.3], "std_z": [-0.8], "rms_error": [1e-6],
+         "mc": {"mean": [2.0], "std": [1.0], "mean_se": [0.01], "std_se": [0.007]},
+         "ett": {"mean": [2.003], "std": [0.9944]}, "trust": {"estimated_truncation_rms": [1e-6]}}
+    r.update(over)
+    return r
+
+
+def test_disagreements_name_each_figure_beyond_its_limit():
+    from ettcli.montecarlo.validate import TRUST_LIMIT, Z_LIMIT, disagreements
+
+    assert disagreements(_result()) == []
+    # the mean: Z_LIMIT standard errors is the line
+    assert disagreements(_result(mean_z=[0.99 * Z_LIMIT])) == []
+    [line] = disagreements(_result(mean_z=[-1.01 * Z_LIMIT]))
+    assert line.startswith("output a: the map disagrees") and "mean 2.003" in line and "5.05 standard errors" in line
+    # the std, the same way
+    assert "its std 0.9944 is 6 standard errors" in disagreements(_result(std_z=[6.0]))[0]
+    # the measured RMS error against the trust estimate, above the floor only
+    tr = {"estimated_truncation_rms": [1e-4]}
+    assert disagreements(_result(rms_error=[0.99 * TRUST_LIMIT * 1e-4], trust=tr)) == []
+    assert "51 times its trust estimate" in disagreements(_result(rms_error=[51e-4], trust=tr))[0]
+    assert disagreements(_result(rms_error=[5e-7], trust={"estimated_truncation_rms": [1e-12]})) == []  # < floor
+    # NaN z (an output constant on the event) and pinned outputs are not compared
+    assert disagreements(_result(mean_z=[float("nan")], std_z=[float("nan")])) == []
+    assert disagreements(_result(mean_z=[9.0], pinned={"a": 2.0})) == []
+    # probabilities: the two-sample standard error
+    p = {"expr": "a < 2", "mc": {"p": 0.50}, "ett": {"p": 0.52}, "samples": 10_000, "ett_samples": 200_000}
+    assert disagreements(_result(probabilities=[p])) == []  # 3.9 se
+    p["ett"]["p"] = 0.53  # 5.9 se
+    assert disagreements(_result(probabilities=[p])) == ["P[a < 2]: the map's 0.53 and the Monte Carlo's 0.5 differ "
+                                                        "by 5.86 standard errors"]
+    q = {"expr": "a < 9", "mc": {"p": 1.0}, "ett": {"p": 1.0}, "samples": 100, "ett_samples": 1000}
+    assert disagreements(_result(probabilities=[q])) == []  # both certain: no standard error, no difference
+
+
+def test_validate_flags_a_wrong_map(files, tmp_path):
+    """A map with one coefficient off: validate says so, on stdout with the figures and once on stderr
+    (it exits 0: the Monte Carlo's figures are the result)."""
+    import h5py
+    import shutil
+
+    bad = tmp_path / "bad.h5"
+    shutil.copy(files["kepler_sphere"], bad)
+    with h5py.File(bad, "r+") as f:
+        c = f["coefficients"][...]
+        i = int(np.argmax(np.abs(c[:, 1:]).max(axis=1)))  # the output with the largest linear term
+        c[i, 1] *= 1.2  # its first linear coefficient 20% off
+        f["coefficients"][...] = c
+    r = run("validate", CASES / "kepler_sphere" / "case.yaml", bad, "-n", 2000, "--json")
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    assert any(line.startswith("output ") for line in res["disagreements"]), res["disagreements"]
+    assert "not confirmed over this uncertainty" in r.stderr
+    r = run("validate", CASES / "kepler_sphere" / "case.yaml", bad, "-n", 2000)
+    assert "DISAGREES: output" in r.stdout

@@ -73,13 +73,17 @@ def validate_table(r: dict) -> str:
     lines = [f"Monte Carlo of the full system: {r['samples']} samples (seed {r['seed']}), {r['triggered']} reached the "
              f"event, {r['missed']} missed it" + (" (excluded from the comparison)" if r["missed"] else ""),
              f"  {'output':10s} {'max|err|':>12s} {'rms err':>12s} {'est. trunc':>12s} {'MC mean':>12s} "
-             f"{'+-se':>10s} {'ETT mean':>12s} {'z':>6s} {'MC std':>12s} {'ETT std':>12s}"]
+             f"{'+-se':>10s} {'ETT mean':>12s} {'z':>6s} {'MC std':>12s} {'+-se':>10s} {'ETT std':>12s} {'z':>6s}"]
     for i, o in enumerate(r["outputs"]):
         lines.append(
             f"  {o:10s} {_g(r['max_abs_error'][i])} {_g(r['rms_error'][i])} "
             f"{_g(r['trust']['estimated_truncation_rms'][i])} {_g(r['mc']['mean'][i])} {_g(r['mc']['mean_se'][i], 10)} "
-            f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['ett']['std'][i])}")
-    lines.append("  z = (ETT mean - MC mean) / MC standard error; est. trunc = trust estimate of the RMS error (docs/trust.md)")
+            f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['mc']['std_se'][i], 10)} "
+            f"{_g(r['ett']['std'][i])} {_g(r['std_z'][i], 6)}")
+    lines.append("  z = (ETT - MC) / MC standard error, of the mean and of the std; est. trunc = trust estimate of the "
+                 "RMS error (docs/trust.md)")
+    for line in r.get("disagreements", []):
+        lines.append(f"  DISAGREES: {line}")
     pw = r.get("piecewise")
     if pw and pw.get("tolerance_absolute") is not None:  # a split map: its tolerance checked inside +-K sigma
         worst = ", ".join(f"{o} {e:.3g} (tol {t:.3g})" for o, e, t in

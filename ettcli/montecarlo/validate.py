@@ -23,8 +23,8 @@ from ..uncertainty.trust import trust_estimate
 from .executor import LocalExecutor, chunk_bounds, chunk_seed
 from .simulate import simulate
 
-__all__ = ["check_compatible", "check_misses", "compare_samples", "independent_draw", "map_on_independent_draw",
-           "validate"]
+__all__ = ["check_compatible", "check_misses", "compare_samples", "disagreements", "independent_draw",
+           "map_on_independent_draw", "validate"]
 
 log = logging.getLogger("ett")
 
@@ -82,6 +82,52 @@ def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
     if sha and sha != case.sha256:
         log.warning("%s was expanded from a different version of %s (case_sha256 differs); comparing anyway",
                     file_label, case.path)
+
+
+#: A figure of the map and the Monte Carlo's "disagree" when they differ by more than this many
+#: standard errors (the Monte Carlo's; for a probability, the two-sample one). Under a map whose
+#: error is below the Monte Carlo's resolution a |z| this large has probability ~6e-7 per figure,
+#: so a warning is a finding: the map differs from the full system by more than sampling
+#: explains (at 10^6 samples even a truncation error of a few per cent of a std does).
+Z_LIMIT = 5.0
+#: ... and the measured RMS error "exceeds" the trust estimate when it is more than this many
+#: times the estimate (docs/trust.md measured estimates down to 0.03 of the true error on valid
+#: maps near their radius of convergence: 33x) and above ERROR_FLOOR of the Monte Carlo's std
+#: (errors that small are the integrations' own, not the map's).
+TRUST_LIMIT = 50.0
+ERROR_FLOOR = 1e-6
+
+
+def disagreements(r: dict) -> list[str]:
+    """One line per figure where the map and the Monte Carlo of ``validate``'s result ``r``
+    disagree (see :data:`Z_LIMIT`, :data:`TRUST_LIMIT`): the numbers and what they mean."""
+    out = []
+    for i, o in enumerate(r["outputs"]):
+        if o in r.get("pinned", {}):
+            continue
+        mc_std, std, se = r["mc"]["std"][i], r["ett"]["std"][i], r["mc"]["std_se"][i]
+        found = []
+        z = r["mean_z"][i]
+        if np.isfinite(z) and abs(z) > Z_LIMIT:
+            found.append(f"its mean {r['ett']['mean'][i]:.6g} is {abs(z):.3g} standard errors from the Monte Carlo's "
+                         f"{r['mc']['mean'][i]:.6g}")
+        zs = r["std_z"][i]
+        if np.isfinite(zs) and abs(zs) > Z_LIMIT:
+            found.append(f"its std {std:.6g} is {abs(zs):.3g} standard errors from the Monte Carlo's {mc_std:.6g}")
+        rms, est = r["rms_error"][i], r["trust"]["estimated_truncation_rms"][i]
+        if np.isfinite(rms) and rms > ERROR_FLOOR * mc_std and np.isfinite(est) and rms > TRUST_LIMIT * est:
+            found.append(f"its measured RMS error {rms:.3g} is {rms / est if est > 0 else np.inf:.3g} times its trust "
+                         f"estimate {est:.3g}" + (f" ({rms / mc_std:.2%} of the output's std)" if mc_std > 0 else ""))
+        if found:
+            out.append(f"output {o}: the map disagrees with the Monte Carlo: " + "; ".join(found))
+    for p in r.get("probabilities", []):
+        a, b, n, m = p["mc"]["p"], p["ett"]["p"], p["samples"], p["ett_samples"]
+        pooled = (a * n + b * m) / (n + m)
+        se = np.sqrt(pooled * (1.0 - pooled) * (1.0 / n + 1.0 / m))
+        if (se > 0 and abs(a - b) > Z_LIMIT * se) or (se == 0 and a != b):
+            out.append(f"P[{p['expr']}]: the map's {b:.6g} and the Monte Carlo's {a:.6g} differ by "
+                       f"{abs(a - b) / se if se > 0 else np.inf:.3g} standard errors")
+    return out
 
 
 def compare_samples(m, mc_vals: np.ndarray, ett_vals: np.ndarray, probs, quants, levels) -> dict:
@@ -154,6 +200,9 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     mean_z = [(float(mom["mean"][i]) - s["mean"]) / s["mean_se"]
               if s["std"] > 1e-14 * (1.0 + abs(s["mean"])) else float("nan")
               for i, s in enumerate(mc_stats)]
+    std_z = [(float(mom["std"][i]) - s["std"]) / s["std_se"]
+             if s["std"] > 1e-14 * (1.0 + abs(s["mean"])) and s["std_se"] > 0 else float("nan")
+             for i, s in enumerate(mc_stats)]
     result = {
         "samples": samples,
         "triggered": n_hit,
@@ -168,11 +217,16 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
                 "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled],
                 "samples": len(ett_ind)},
         "mean_z": mean_z,
+        "std_z": std_z,
         "pinned": ett.pinned,  # constant on the event: left out of the histograms and the state plot
         "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist()},
     }
     if probs or quants:
         result.update(compare_samples(ett, mc_vals[hit], ett_ind, probs, quants, levels))
+    result["disagreements"] = disagreements(result)
+    if result["disagreements"]:
+        log.warning("the map disagrees with the Monte Carlo in %d figure(s) (listed with the results): "
+                    "it is not confirmed over this uncertainty", len(result["disagreements"]))
     if samples_out is not None:
         save_samples(Path(samples_out), ett, d, mc_vals, ett_vals, hit, seed)
         result["samples_file"] = str(samples_out)
