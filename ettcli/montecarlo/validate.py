@@ -24,7 +24,7 @@ from .executor import LocalExecutor, chunk_bounds, chunk_seed
 from .simulate import simulate
 
 __all__ = ["check_compatible", "check_misses", "compare_samples", "disagreements", "independent_draw",
-           "map_on_independent_draw", "validate"]
+           "map_on_independent_draw", "report_disagreements", "validate", "z_scores"]
 
 log = logging.getLogger("ett")
 
@@ -98,6 +98,19 @@ TRUST_LIMIT = 50.0
 ERROR_FLOOR = 1e-6
 
 
+def z_scores(mom: dict, mc_stats: list[dict]) -> tuple[list[float], list[float]]:
+    """``(mean_z, std_z)``: the map's exact mean and std minus the Monte Carlo's, in the Monte
+    Carlo's standard errors, per output. NaN for an output constant on the event (the event
+    coordinate itself): its Monte Carlo spread is rounding, and a z-score there would compare
+    rounding with rounding."""
+    mean_z, std_z = [], []
+    for i, s in enumerate(mc_stats):
+        spread = s["std"] > 1e-14 * (1.0 + abs(s["mean"]))
+        mean_z.append((float(mom["mean"][i]) - s["mean"]) / s["mean_se"] if spread else float("nan"))
+        std_z.append((float(mom["std"][i]) - s["std"]) / s["std_se"] if spread and s["std_se"] > 0 else float("nan"))
+    return mean_z, std_z
+
+
 def disagreements(r: dict) -> list[str]:
     """One line per figure where the map and the Monte Carlo of ``validate``'s result ``r``
     disagree (see :data:`Z_LIMIT`, :data:`TRUST_LIMIT`): the numbers and what they mean."""
@@ -128,6 +141,14 @@ def disagreements(r: dict) -> list[str]:
             out.append(f"P[{p['expr']}]: the map's {b:.6g} and the Monte Carlo's {a:.6g} differ by "
                        f"{abs(a - b) / se if se > 0 else np.inf:.3g} standard errors")
     return out
+
+
+def report_disagreements(result: dict) -> None:
+    """Store :func:`disagreements` in ``result`` and warn once on the log when there are any."""
+    result["disagreements"] = disagreements(result)
+    if result["disagreements"]:
+        log.warning("the map disagrees with the Monte Carlo in %d figure(s) (listed with the results): "
+                    "it is not confirmed over this uncertainty", len(result["disagreements"]))
 
 
 def compare_samples(m, mc_vals: np.ndarray, ett_vals: np.ndarray, probs, quants, levels) -> dict:
@@ -197,12 +218,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(ett.outputs))]
     # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
     # spread of rounding only: a z-score there would compare rounding with rounding
-    mean_z = [(float(mom["mean"][i]) - s["mean"]) / s["mean_se"]
-              if s["std"] > 1e-14 * (1.0 + abs(s["mean"])) else float("nan")
-              for i, s in enumerate(mc_stats)]
-    std_z = [(float(mom["std"][i]) - s["std"]) / s["std_se"]
-             if s["std"] > 1e-14 * (1.0 + abs(s["mean"])) and s["std_se"] > 0 else float("nan")
-             for i, s in enumerate(mc_stats)]
+    mean_z, std_z = z_scores(mom, mc_stats)
     result = {
         "samples": samples,
         "triggered": n_hit,
@@ -223,10 +239,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     }
     if probs or quants:
         result.update(compare_samples(ett, mc_vals[hit], ett_ind, probs, quants, levels))
-    result["disagreements"] = disagreements(result)
-    if result["disagreements"]:
-        log.warning("the map disagrees with the Monte Carlo in %d figure(s) (listed with the results): "
-                    "it is not confirmed over this uncertainty", len(result["disagreements"]))
+    report_disagreements(result)
     if samples_out is not None:
         save_samples(Path(samples_out), ett, d, mc_vals, ett_vals, hit, seed)
         result["samples_file"] = str(samples_out)

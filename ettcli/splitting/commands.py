@@ -80,7 +80,8 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     from ..errors import NonFiniteValues
     from ..model.problem import problem_from_case
     from ..montecarlo.simulate import simulate
-    from ..montecarlo.validate import compare_samples, map_on_independent_draw, save_samples
+    from ..montecarlo.validate import (compare_samples, map_on_independent_draw, report_disagreements, save_samples,
+                                       z_scores)
     from ..uncertainty.propagate import check_expressions
     from ..uncertainty.statistics import mean_std_se
 
@@ -116,8 +117,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     trust = piecewise_trust(pmx, mom["std"])
     mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(pm.outputs))]
     ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(pm.outputs))]
-    mean_z = [(float(mom["mean"][i]) - s["mean"]) / s["mean_se"]
-              if s["std"] > 1e-14 * (1.0 + abs(s["mean"])) else float("nan") for i, s in enumerate(mc_stats)]
+    mean_z, std_z = z_scores(mom, mc_stats)
     tol = pm.attrs.get("splitting", {}).get("tolerance_absolute")
     per_box, hit_idx, abserr = [], idx[hit], np.abs(err)
     for i, b in enumerate(pm.boxes):
@@ -133,7 +133,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
                 "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled],
                 "samples": len(ett_ind)},
-        "mean_z": mean_z, "pinned": pm.pinned,
+        "mean_z": mean_z, "std_z": std_z, "pinned": pm.pinned,
         "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err ** 2, axis=0)).tolist()},
         "piecewise": {"boxes": len(pm.boxes), "k_sigma": pm.k_sigma, "tail_mass": pm.tail_mass,
                       "tolerance_absolute": tol, "per_box": per_box},
@@ -145,6 +145,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         result["piecewise"]["meets_tolerance"] = bool(np.all(worst <= np.asarray(tol)))
     if probs or quants:
         result.update(compare_samples(pm, mc_vals[hit], ett_ind, probs, quants, levels))
+    report_disagreements(result)
     if samples_out is not None:
         save_samples(Path(samples_out), pm, d, mc_vals, ett_vals, hit, seed)
         result["samples_file"] = str(samples_out)
