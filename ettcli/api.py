@@ -397,9 +397,11 @@ def moments(ett: EttMap, uncertainty=None, max_moment: int = 4) -> dict:
     """Exact moments of every output of ``ett`` under an input uncertainty (no sampling).
 
     Args:
-        ett: the map (from :func:`ettcli.expand` or :func:`ettcli.read_ett`).
+        ett: the map (from :func:`ettcli.expand` or :func:`ettcli.read_ett`; a piecewise map
+            from ``read_ett(path, piecewise=True)`` too: its moments are sums over its boxes).
         uncertainty: ``{variable: {"distribution": ..., ...}}`` as in a case file; default
-            the map's own (from its problem or case).
+            the map's own (from its problem or case). A piecewise map takes only the
+            uncertainty it was split for.
         max_moment: the highest moment order, 2 to 8.
 
     Returns:
@@ -418,6 +420,15 @@ def moments(ett: EttMap, uncertainty=None, max_moment: int = 4) -> dict:
 
     if isinstance(max_moment, bool) or not isinstance(max_moment, (int, np.integer)) or not 2 <= max_moment <= 8:
         raise InputError("max_moment", f"got {max_moment!r}; give an integer from 2 to 8")
+    if getattr(ett, "piecewise", False):  # a split map: sums over its boxes, under the uncertainty it was split for
+        from .splitting.piecewise import piecewise_moments, same_uncertainty
+
+        if uncertainty is not None:
+            same_uncertainty(ett, _uncertainty(ett, uncertainty), "uncertainty")
+        with np.errstate(over="ignore", invalid="ignore"):
+            mom = piecewise_moments(ett.with_pinned_exact(), max_moment=int(max_moment))
+        check_moments(ett, mom)
+        return {k: v for k, v in mom.items() if k != "box_weights"}
     unc = _uncertainty(ett, uncertainty)
     model = input_model(unc, list(ett.variables), "uncertainty")
     with np.errstate(over="ignore", invalid="ignore"):

@@ -305,7 +305,7 @@ def _file_settings(ett):
 
     over = {}
     text = ett.attrs.get("_extra", {}).get("case/yaml")
-    if text:
+    if isinstance(text, str) and text:
         try:
             data = safe_load_unique(text)
             over = data.get("settings", {}) if isinstance(data, dict) else {}
@@ -313,7 +313,11 @@ def _file_settings(ett):
             over = {}
         except YamlLimit as exc:
             raise FileFormatError(f"the ETT file's embedded case (/case/yaml) is not accepted: {exc}") from None
-    if isinstance(over, dict) and isinstance(over.get("cache"), dict):  # files from older ett: unused here, and
+    if not isinstance(over, dict):  # provenance, not input: a malformed embedded case's settings are not used
+        log.warning("the ETT file's embedded case (/case/yaml) has settings that are not a mapping (%s); using the "
+                    "defaults", type(over).__name__)
+        over = {}
+    if isinstance(over.get("cache"), dict):  # files from older ett: unused here, and
         over = {**over, "cache": {k: v for k, v in over["cache"].items() if k != "directory"}}  # no longer a setting
     return merge_settings(over, "/case/yaml: settings")
 
@@ -394,7 +398,8 @@ def propagate(
     if getattr(ett, "piecewise", False):  # a split map: moments summed over its boxes
         from ..splitting.commands import propagate_piecewise as run
     settings = _file_settings(ett)
-    unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
+    unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty),
+                                  "stdin" if file == "-" else str(file))
     result = run(ett, unc, where, max_moment=max_moment or settings.propagate.max_moment, probs=prob or [],
                  quants=quantiles or [], levels=parse_levels(levels), samples=samples or settings.propagate.samples,
                  seed=settings.seed if seed is None else seed, trust_warn=settings.propagate.trust_warn,
@@ -469,7 +474,8 @@ def validate(
         declare_dir(plots, PIECEWISE_PLOTS if piecewise else ("histograms.png", "event_states.png",
                                                              "error_vs_distance.png", "trajectory.png",
                                                              "event_time.png"), force, "--plots")
-    unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty))
+    unc, where = load_uncertainty(ett, None if uncertainty is None else str(uncertainty),
+                                  "stdin" if file == "-" else str(file))
     s = case.settings
     with reporter.stage("loading the case and building the system"):
         system = build_system(case)

@@ -58,8 +58,9 @@ class FlagNames(logging.Filter):
         return True
 
 
-def load_uncertainty(ett: EttMap, path: str | None) -> tuple[dict, str]:
-    """The uncertainty to use: ``path`` (a YAML mapping) or the file's ``/uncertainty``."""
+def load_uncertainty(ett: EttMap, path: str | None, file_label: str = "the ETT file") -> tuple[dict, str]:
+    """The uncertainty to use: ``path`` (a YAML mapping) or the ETT file's ``/uncertainty``
+    (errors then name ``file_label``)."""
     if path is not None:
         p = Path(path)
         where = f"--uncertainty {p}:"
@@ -85,7 +86,7 @@ def load_uncertainty(ett: EttMap, path: str | None) -> tuple[dict, str]:
     if not ett.uncertainty:
         raise InputError("--uncertainty", "the ETT file carries no uncertainty (its case has no 'uncertainty:'); "
                                           "pass --uncertainty U.yaml, e.g. '{x: {distribution: normal, std: 0.01}}'")
-    return ett.uncertainty, "/uncertainty"
+    return ett.uncertainty, f"{file_label}: /uncertainty"
 
 
 def parse_at(items, variables: list[str]) -> list[np.ndarray]:

@@ -1,8 +1,8 @@
 """Reading and writing ETT files (HDF5, format versions 1 and 2; spec: ``docs/ett-format.md``).
 
-Every file is written as version 2: a single map has exactly the version-1 layout, and a
-piecewise map (``ett expand`` with a split tolerance, :class:`~ettcli.splitting.split.PiecewiseMap`) is the new
-``kind = "piecewise"``. Version-1 files read unchanged.
+A single map is written as version 1 (its layout has not changed since, so an older ett reads
+it); a piecewise map (``ett expand`` with a split tolerance, :class:`~ettcli.splitting.split.PiecewiseMap`)
+is version 2, ``kind = "piecewise"``. Files of both versions read unchanged.
 
 ``path`` may be ``"-"``: writing then goes to stdout, reading comes from stdin, so that
 ``ett expand case.yaml -o - | ett propagate -`` works in a pipe.
@@ -188,6 +188,74 @@ def _real(data, name: str, where: str) -> np.ndarray:
     return a.astype(np.float64)
 
 
+#: the most names a dataset of names may hold (ett's maps have at most tens)
+MAX_NAMES = 10_000
+#: the longest fixed-length string dataset read from ``/case`` (a larger declared size is skipped)
+MAX_CASE_BYTES = 16 * 2**20
+
+
+def _names(ds, dataset: str, where: str, rewrite: str) -> list[str]:
+    """A 1-D dataset of non-empty strings (shape and type checked before it is read)."""
+    import h5py
+
+    if not isinstance(ds, h5py.Dataset):
+        raise FileFormatError(f"{where}: {dataset} is not a dataset; {rewrite}")
+    if h5py.check_string_dtype(ds.dtype) is None:
+        raise FileFormatError(f"{where}: {dataset} must hold strings, got dtype {ds.dtype}; {rewrite}")
+    check_shape(ds, (None,), lambda text: f"{where}: {text} (a list of names); {rewrite}", FileFormatError, dataset)
+    if ds.shape[0] > MAX_NAMES:
+        raise FileFormatError(f"{where}: {dataset} declares {ds.shape[0]} names (at most {MAX_NAMES}); {rewrite}")
+    names = [v.decode() if isinstance(v, bytes) else str(v) for v in ds[()]]
+    if any(not n.strip() for n in names):
+        raise FileFormatError(f"{where}: {dataset} holds an empty name; {rewrite}")
+    return names
+
+
+def _int_exponents(raw: np.ndarray, where: str) -> np.ndarray:
+    """``/exponents`` as int64: integer dtypes, or floats that are exact integers."""
+    if raw.dtype.kind not in "iu":  # a float (or other) dataset: exact integers only
+        ok = raw.dtype.kind == "f" and np.all(np.isfinite(raw)) and np.all(raw == np.round(raw))
+        if not ok:
+            raise FileFormatError(f"{where}: /exponents must hold integers, got dtype {raw.dtype} with "
+                                  "non-integral or non-finite entries; rewrite the file with 'ett expand'")
+    return raw.astype(np.int64)
+
+
+def _case_group(f) -> dict:
+    """``/case``'s scalar string datasets (``{"case/yaml": text}``). Anything else there - a
+    group, an array, a number, a string declared larger than :data:`MAX_CASE_BYTES` - is an
+    optional addition this reader does not know, and is skipped (docs/ett-format.md, *Versioning*)."""
+    import h5py
+
+    extra = {}
+    g = f.get("case")
+    if not isinstance(g, h5py.Group):
+        return extra
+    for k in g:
+        ds = g.get(k)
+        if not isinstance(ds, h5py.Dataset) or ds.shape != () or h5py.check_string_dtype(ds.dtype) is None:
+            continue
+        if ds.dtype.itemsize > MAX_CASE_BYTES:
+            continue
+        raw = ds[()]
+        try:
+            extra[f"case/{k}"] = raw.decode() if isinstance(raw, bytes) else str(raw)
+        except UnicodeDecodeError:
+            continue
+    return extra
+
+
+def _pinned_constant_rows(coeffs: np.ndarray, outputs: list[str], pinned: list[str], where: str, what: str) -> None:
+    """A pinned output is constant on the event: its row's degree >= 1 coefficients are exactly 0
+    (ett writes them so; a file that names an output pinned and varies it contradicts itself)."""
+    for name in pinned:
+        row = coeffs[..., outputs.index(name), 1:]
+        if np.any(row != 0):
+            raise FileFormatError(f"{where}: /metadata pinned_outputs names {name!r}, but {what} give it nonzero "
+                                  "coefficients of degree >= 1 (a pinned output is constant on the event); fix or "
+                                  "delete the attribute")
+
+
 def _int_attr(attrs, name: str, where: str, default=None) -> int:
     """A root attribute that must be an integer (an int, or an integral float): else a FileFormatError."""
     if name not in attrs:
@@ -216,7 +284,8 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
         piecewise: accept a piecewise (version 2) map.
 
     Returns:
-        The :class:`~ettcli.EttMap`, with its uncertainty and provenance attributes.
+        The :class:`~ettcli.EttMap`, with its uncertainty and provenance attributes (a
+        ``PiecewiseMap`` for a piecewise file read with ``piecewise=True``).
 
     Raises:
         FileFormatError: not an ETT file, or of an unsupported format version.
@@ -252,7 +321,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
         if fmt != FORMAT:
             raise FileFormatError(f"{where}: not an ETT file (root attribute format = {fmt!r}, expected 'ett'); "
                                   "give a file written by 'ett expand'")
-        version = _int_attr(f.attrs, "format_version", where, -1)
+        version = _int_attr(f.attrs, "format_version", where)
         if version > FORMAT_VERSION:
             raise FileFormatError(f"{where}: ETT format version {version} is newer than this ett reads "
                                   f"({FORMAT_VERSION}); upgrade ettcli")
@@ -267,46 +336,41 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
                                       "this command reads single maps only: use 'ett propagate' on it, or expand "
                                       "the case without `split`")
             return _read_piecewise(f, where)
+        rewrite = "rewrite the file with 'ett expand'"
         try:
-            variables = [v.decode() if isinstance(v, bytes) else str(v) for v in f["variables"][()]]
-            outputs = [v.decode() if isinstance(v, bytes) else str(v) for v in f["outputs"][()]]
+            variables = _names(f["variables"], "/variables", where, rewrite)
+            outputs = _names(f["outputs"], "/outputs", where, rewrite)
             order = _int_attr(f.attrs, "order", where)
-            if not 1 <= order <= 32:
-                raise FileFormatError(f"{where}: root attribute order = {order} is not an expansion order (1..32); "
-                                      "rewrite the file with 'ett expand'")
+            if not 1 <= order <= MAX_ORDER:
+                raise FileFormatError(f"{where}: root attribute order = {order} is not an expansion order "
+                                      f"(1..{MAX_ORDER}); {rewrite}")
             _check_names(variables, "/variables", where)
             _check_names(outputs, "/outputs", where)
-            # the datasets' shapes before anything is read (a declared 20,000 x 20,000 dataset reads 3 GB)
+            # every dataset's shape before anything is read (a declared 20,000 x 20,000 dataset reads 3 GB)
             n_terms = _n_terms(len(variables), order, where)
-            shape_error = lambda text: f"{where}: {text}; rewrite the file with 'ett expand'"  # noqa: E731
+            shape_error = lambda text: f"{where}: {text}; {rewrite}"  # noqa: E731
             check_shape(f["exponents"], (n_terms, len(variables)), shape_error, FileFormatError)
             check_shape(f["coefficients"], (len(outputs), n_terms), shape_error, FileFormatError)
-            raw_exps = np.asarray(f["exponents"][()])
-            if raw_exps.dtype.kind not in "iu":  # a float (or other) dataset: exact integers only
-                ok = (raw_exps.dtype.kind == "f" and np.all(np.isfinite(raw_exps))
-                      and np.all(raw_exps == np.round(raw_exps)))
-                if not ok:
-                    raise FileFormatError(f"{where}: /exponents must hold integers, got dtype {raw_exps.dtype} with "
-                                          "non-integral or non-finite entries; rewrite the file with 'ett expand'")
-            exps = raw_exps.astype(np.int64)
+            check_shape(f["nominal/inputs"], (len(variables),), shape_error, FileFormatError)
+            check_shape(f["nominal/outputs"], (len(outputs),), shape_error, FileFormatError)
+            bnames = None
+            if "boundary" in f:
+                bnames = _names(f["boundary/outputs"], "/boundary/outputs", where, rewrite)
+                _check_names(bnames, "/boundary/outputs", where)
+                check_shape(f["boundary/coefficients"], (len(bnames), n_terms), shape_error, FileFormatError)
+            exps = _int_exponents(np.asarray(f["exponents"][()]), where)
             coeffs = _real(f["coefficients"][()], "/coefficients", where)
             nin = _real(f["nominal/inputs"][()], "/nominal/inputs", where)
             nout = _real(f["nominal/outputs"][()], "/nominal/outputs", where)
             kind = str(f.attrs["kind"])
             unc, attrs = _read_uncertainty_and_attrs(f, where)
-            extra = {}
-            for name in ("case",):
-                if name in f:
-                    for k in f[name]:
-                        raw = f[name][k][()]
-                        extra[f"{name}/{k}"] = raw.decode() if isinstance(raw, bytes) else raw
-            attrs["_extra"] = extra
+            attrs["_extra"] = _case_group(f)
             if "pinned_outputs" in attrs:
                 attrs["pinned_outputs"] = _pinned_attr(attrs["pinned_outputs"], outputs, where)
-            if "boundary" in f:
+            if bnames is not None:
                 attrs["boundary_solution"] = {
-                    "outputs": [v.decode() if isinstance(v, bytes) else str(v) for v in f["boundary/outputs"][()]],
-                    "coefficients": f["boundary/coefficients"][()].astype(np.float64)}
+                    "outputs": bnames, "coefficients": _real(f["boundary/coefficients"][()], "/boundary/coefficients",
+                                                             where)}
         except KeyError as exc:
             raise FileFormatError(f"{where}: malformed ETT file (missing {exc}); rewrite it with 'ett expand'") from None
         except (ValueError, TypeError, AttributeError, UnicodeDecodeError, RecursionError) as exc:  # wrong type
@@ -322,6 +386,11 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
         reordered = np.zeros_like(coeffs)
         reordered[:, idx] = coeffs
         coeffs = reordered
+        if "boundary_solution" in attrs:  # "the same variables and exponents as /coefficients"
+            bc = attrs["boundary_solution"]["coefficients"]
+            reordered = np.zeros_like(bc)
+            reordered[:, idx] = bc
+            attrs["boundary_solution"]["coefficients"] = reordered
     if coeffs.shape != (len(outputs), b.n_terms):
         raise FileFormatError(f"{where}: /coefficients has shape {coeffs.shape}, expected {(len(outputs), b.n_terms)}")
     if kind not in ("event", "time"):
@@ -338,8 +407,10 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
     _check_finite(nin[None, :], "/nominal/inputs", where, None, None, variables)
     _check_finite(nout[None, :], "/nominal/outputs", where, None, None, outputs)
     if "boundary_solution" in attrs:
-        bc = np.atleast_2d(attrs["boundary_solution"]["coefficients"])
-        _check_finite(bc.reshape(1, -1), "/boundary/coefficients", where)
+        bs = attrs["boundary_solution"]
+        _check_finite(bs["coefficients"], "/boundary/coefficients", where, bs["outputs"], b)
+    if "pinned_outputs" in attrs:
+        _pinned_constant_rows(coeffs, outputs, attrs["pinned_outputs"], where, "/coefficients")
     return EttMap(kind, order, variables, outputs, nin, nout, coeffs, unc, attrs)
 
 
@@ -386,6 +457,9 @@ def _pinned_attr(raw, outputs: list[str], where: str) -> list[str]:
     return names
 
 
+#: the highest order a file may declare (ett's engines reach ~12 in practice; the bound keeps a
+#: file from asking for bases of absurd size before MAX_TERMS is even computed)
+MAX_ORDER = 32
 #: the most terms an ETT file may declare (10^7: 80 MB per output at float64; ett's own maps
 #: have at most C(8 + 12, 12) = 125,970)
 MAX_TERMS = 10**7
@@ -435,59 +509,96 @@ def _check_tiling(lo: np.ndarray, hi: np.ndarray, where: str, rewrite: str) -> N
         raise FileFormatError(f"{where}: the boxes cover {covered:.12g} of their hull, not all of it (a gap); {rewrite}")
 
 
+def _integers(data, name: str, where: str) -> np.ndarray:
+    """A dataset of integers (integer dtype, or floats that are exact integers)."""
+    a = np.asarray(data)
+    if a.dtype.kind not in "iu" and not (a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a))):
+        raise FileFormatError(f"{where}: {name} must hold integers, got dtype {a.dtype}; rewrite the file with "
+                              "'ett expand `split`'")
+    return a.astype(np.int64)
+
+
+def _flags(data, name: str, where: str) -> np.ndarray:
+    """A dataset of 0/1 flags (int8 as ett writes them, or booleans)."""
+    a = np.asarray(data)
+    if a.dtype.kind not in "iub" or not np.all((a == 0) | (a == 1)):
+        raise FileFormatError(f"{where}: {name} must hold 0 or 1, got dtype {a.dtype}"
+                              + (f" with values {np.unique(a)[:5].tolist()}" if a.dtype.kind in "iuf" else "")
+                              + "; rewrite the file with 'ett expand `split`'")
+    return a.astype(bool)
+
+
+def _check_open_ends(lo, hi, olo, ohi, kinds: list[str], where: str, rewrite: str) -> None:
+    """Open ends extend the outermost boxes of a normal latent to -inf / +inf: a box may be open
+    only along a normal latent and only at the hull's own bound there (an inner box open at its
+    side would overlap the tail box: the tail probability counted twice), and every box at that
+    bound must be open (else a sample in the tail lies in no box)."""
+    normal = np.array([k == "normal" for k in kinds])
+    for flags, bound, hull, side in ((olo, lo, lo.min(axis=0), "low"), (ohi, hi, hi.max(axis=0), "high")):
+        at_hull = bound == hull[None, :]
+        bad = flags & ~(at_hull & normal[None, :])
+        if bad.any():
+            i, j = (int(v) for v in np.argwhere(bad)[0])
+            raise FileFormatError(f"{where}: box {i} is open_{side} along latent {j} ({kinds[j]}) but not at the "
+                                  f"boxes' outer {side} bound of a normal latent; {rewrite}")
+        missing = at_hull & normal[None, :] & ~flags
+        if missing.any():
+            i, j = (int(v) for v in np.argwhere(missing)[0])
+            raise FileFormatError(f"{where}: box {i} lies at the outer {side} bound of normal latent {j} but is not "
+                                  f"open_{side} there (the tail beyond it would lie in no box); {rewrite}")
+
+
 def _read_piecewise(f, where: str):
     """The :class:`~ettcli.splitting.split.PiecewiseMap` of an open version-2 piecewise file."""
     from ..splitting.piecewise import Box, PiecewiseMap
 
-    def strs(ds):
-        return [v.decode() if isinstance(v, bytes) else str(v) for v in ds[()]]
-
     rewrite = "rewrite the file with 'ett expand `split`'"
     try:
-        variables, outputs = strs(f["variables"]), strs(f["outputs"])
+        variables = _names(f["variables"], "/variables", where, rewrite)
+        outputs = _names(f["outputs"], "/outputs", where, rewrite)
         _check_names(variables, "/variables", where)
         _check_names(outputs, "/outputs", where)
-        order = int(f.attrs["order"])
-        if not 1 <= order <= 32:
-            raise FileFormatError(f"{where}: root attribute order = {order} is not an expansion order (1..32); "
-                                  f"{rewrite}")
+        order = _int_attr(f.attrs, "order", where)
+        if not 1 <= order <= MAX_ORDER:
+            raise FileFormatError(f"{where}: root attribute order = {order} is not an expansion order "
+                                  f"(1..{MAX_ORDER}); {rewrite}")
         n_terms = _n_terms(len(variables), order, where)
         kind = str(f.attrs["map_kind"])
         lat = f["latent"]
-        labels, kinds = strs(lat["labels"]), strs(lat["kinds"])
+        labels = _names(lat["labels"], "/latent/labels", where, rewrite)
+        kinds = _names(lat["kinds"], "/latent/kinds", where, rewrite)
         bx = f["boxes"]
-        blabels = strs(bx["labels"])
+        blabels = _names(bx["labels"], "/boxes/labels", where, rewrite)
         nb, q, nv, no = len(blabels), len(kinds), len(variables), len(outputs)
         # every dataset's shape before it is read (a declared 20,000 x 20,000 dataset reads 3 GB)
         shape_error = lambda text: f"{where}: {text}; {rewrite}"  # noqa: E731
         for ds, shape in ((f["exponents"], (n_terms, nv)), (lat["A"], (nv, q)), (lat["c"], (nv,)),
-                          (bx["depth"], (nb,)), (bx["latent_low"], (nb, q)), (bx["latent_high"], (nb, q)),
-                          (bx["open_low"], (nb, q)), (bx["open_high"], (nb, q)), (bx["nominal_inputs"], (nb, nv)),
-                          (bx["coefficients"], (nb, no, n_terms)), (bx["estimated_error"], (nb, no)),
-                          (f["nominal/inputs"], (nv,)), (f["nominal/outputs"], (no,))):
+                          (lat["labels"], (q,)), (bx["depth"], (nb,)), (bx["latent_low"], (nb, q)),
+                          (bx["latent_high"], (nb, q)), (bx["open_low"], (nb, q)), (bx["open_high"], (nb, q)),
+                          (bx["nominal_inputs"], (nb, nv)), (bx["coefficients"], (nb, no, n_terms)),
+                          (bx["estimated_error"], (nb, no)), (f["nominal/inputs"], (nv,)),
+                          (f["nominal/outputs"], (no,))):
             check_shape(ds, shape, shape_error, FileFormatError)
-        exps = np.asarray(f["exponents"][()]).astype(np.int64)
-        A = lat["A"][()].astype(np.float64)
-        c = lat["c"][()].astype(np.float64)
+        exps = _int_exponents(np.asarray(f["exponents"][()]), where)
+        A = _real(lat["A"][()], "/latent/A", where)
+        c = _real(lat["c"][()], "/latent/c", where)
         k_sigma = float(lat.attrs["k_sigma"])
-        depth = bx["depth"][()].astype(np.int64)
-        lo, hi = bx["latent_low"][()].astype(np.float64), bx["latent_high"][()].astype(np.float64)
-        olo, ohi = bx["open_low"][()].astype(bool), bx["open_high"][()].astype(bool)
-        nin_b = bx["nominal_inputs"][()].astype(np.float64)
-        coeffs = bx["coefficients"][()].astype(np.float64)
-        est = bx["estimated_error"][()].astype(np.float64)
-        nin = f["nominal/inputs"][()].astype(np.float64)
-        nout = f["nominal/outputs"][()].astype(np.float64)
+        depth = _integers(bx["depth"][()], "/boxes/depth", where)
+        lo, hi = _real(bx["latent_low"][()], "/boxes/latent_low", where), _real(bx["latent_high"][()],
+                                                                                "/boxes/latent_high", where)
+        olo, ohi = _flags(bx["open_low"][()], "/boxes/open_low", where), _flags(bx["open_high"][()],
+                                                                                 "/boxes/open_high", where)
+        nin_b = _real(bx["nominal_inputs"][()], "/boxes/nominal_inputs", where)
+        coeffs = _real(bx["coefficients"][()], "/boxes/coefficients", where)
+        est = _real(bx["estimated_error"][()], "/boxes/estimated_error", where)
+        nin = _real(f["nominal/inputs"][()], "/nominal/inputs", where)
+        nout = _real(f["nominal/outputs"][()], "/nominal/outputs", where)
         unc, attrs = _read_uncertainty_and_attrs(f, where)
-        for k in ("splitting", "pinned_outputs"):
-            if isinstance(attrs.get(k), str):
-                attrs[k] = json.loads(attrs[k])
-        extra = {}
-        if "case" in f:
-            for k in f["case"]:
-                raw = f["case"][k][()]
-                extra[f"case/{k}"] = raw.decode() if isinstance(raw, bytes) else raw
-        attrs["_extra"] = extra
+        if isinstance(attrs.get("splitting"), str):
+            attrs["splitting"] = json.loads(attrs["splitting"])
+        if "pinned_outputs" in attrs:
+            attrs["pinned_outputs"] = _pinned_attr(attrs["pinned_outputs"], outputs, where)
+        attrs["_extra"] = _case_group(f)
     except (KeyError, json.JSONDecodeError, ValueError, TypeError, AttributeError, OverflowError,
             UnicodeDecodeError, RecursionError) as exc:
         raise FileFormatError(f"{where}: malformed piecewise ETT file ({type(exc).__name__}: "
@@ -508,6 +619,9 @@ def _read_piecewise(f, where: str):
     if nb == 0 or np.any(depth < 0) or np.any(est < 0) or np.any(np.isnan(est)):
         raise FileFormatError(f"{where}: /boxes: no box, a negative depth or an invalid estimated_error; {rewrite}")
     _check_tiling(lo, hi, where, rewrite)
+    _check_open_ends(lo, hi, olo, ohi, kinds, where, rewrite)
+    if "pinned_outputs" in attrs:
+        _pinned_constant_rows(coeffs, outputs, attrs["pinned_outputs"], where, "/boxes/coefficients")
     boxes = [Box(lo[i].astype(np.float64), hi[i].astype(np.float64), int(depth[i]), blabels[i], olo[i], ohi[i],
                  nin_b[i], coeffs[i], est[i]) for i in range(nb)]
     return PiecewiseMap(kind, order, variables, outputs, nin, nout, labels, kinds, A, c, k_sigma, boxes, unc, attrs)
