@@ -32,9 +32,12 @@ interior, ``time_weight = 0`` is the pure problem (tf then sits at its upper bou
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
+import signal
+import threading
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -358,13 +361,16 @@ class HermiteSimpson:
         """Solve from ``x0`` (full state vector), warm-started from ``warm`` if given."""
         x0 = np.asarray(x0, dtype=np.float64)
         t0 = _time.perf_counter()
-        if warm is not None and warm.z is not None:
-            sol = self.warm_solver(x0=warm.z, p=x0, lbx=self.lbz, ubx=self.ubz, lbg=0, ubg=0,
-                                   lam_x0=warm.lam_x, lam_g0=warm.lam_g)
-            stats = self.warm_solver.stats()
-        else:
-            sol = self.solver(x0=self.initial_guess(x0), p=x0, lbx=self.lbz, ubx=self.ubz, lbg=0, ubg=0)
-            stats = self.solver.stats()
+        with _noticing_interrupts() as interrupted:
+            if warm is not None and warm.z is not None:
+                sol = self.warm_solver(x0=warm.z, p=x0, lbx=self.lbz, ubx=self.ubz, lbg=0, ubg=0,
+                                       lam_x0=warm.lam_x, lam_g0=warm.lam_g)
+                stats = self.warm_solver.stats()
+            else:
+                sol = self.solver(x0=self.initial_guess(x0), p=x0, lbx=self.lbz, ubx=self.ubz, lbg=0, ubg=0)
+                stats = self.solver.stats()
+        if interrupted.is_set():
+            raise KeyboardInterrupt
         seconds = _time.perf_counter() - t0
         z = np.asarray(sol["x"]).ravel()
         return self.check(x0, z, str(stats.get("return_status")), int(stats.get("iter_count", -1)), seconds,
@@ -393,6 +399,33 @@ class HermiteSimpson:
             reason = f"bound or final-condition violation {viol:.3g}"
         return Solution(x0, t, X, U, tf, cost, status, iterations, seconds, d, viol, not reason, reason, z,
                         lam_g, lam_x)
+
+
+@contextlib.contextmanager
+def _noticing_interrupts():
+    """A flag that Ctrl-C (SIGINT) sets while the block runs, besides raising KeyboardInterrupt as
+    before. CasADi catches that exception inside IPOPT and returns "NonIpopt_Exception_Thrown"
+    with a warning: the solve looked failed, the run went on (retrying the problem cold) and
+    wrote a file that depended on when the key was pressed. The caller raises KeyboardInterrupt
+    when the flag is set. Signal handlers belong to the main thread: elsewhere the flag stays clear."""
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def handler(signum, frame):
+        flag.set()
+        if callable(previous):
+            previous(signum, frame)
+        else:
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 # --------------------------------------------------------------------------- sampling + continuation
