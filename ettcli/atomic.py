@@ -30,7 +30,7 @@ from pathlib import Path
 from .errors import EttError, OutputExists
 
 __all__ = ["OutputWriteError", "atomic_path", "begin", "check_writable", "declare", "declare_dir", "end", "note_input",
-           "transaction", "write_bytes_atomic", "written"]
+           "transaction", "write_bytes_atomic", "write_stdout", "written"]
 
 #: Exit code of a write that failed for lack of space or an I/O error (sysexits.h EX_IOERR);
 #: a path the user cannot write (read-only, no permission) is an input error (exit 2).
@@ -46,6 +46,35 @@ class OutputWriteError(EttError, OSError):
 
     def __str__(self) -> str:
         return EttError.__str__(self)
+
+
+def write_stdout(data: bytes) -> None:
+    """All of ``data`` to stdout's binary layer, then flushed.
+
+    One ``write`` is not enough: with ``PYTHONUNBUFFERED=1`` (or ``python -u``, common in
+    containers and CI) ``sys.stdout.buffer`` is the raw file, whose ``write`` may take part of
+    the data and say so (a pipe took 65,536 of 20 MB and ett exited 0). A reader that closed the
+    pipe raises BrokenPipeError (the CLI exits 141); any other failure (a full disk behind a
+    redirection) is an :class:`OutputWriteError` (exit 74), not an internal error."""
+    import sys
+
+    out = sys.stdout.buffer
+    view = memoryview(data)
+    try:
+        while view:
+            n = out.write(view)
+            if n is None:  # a non-blocking stdout that is full: wait until it takes more
+                import select
+
+                select.select([], [out], [])
+                continue
+            view = view[n:]
+        out.flush()
+    except BrokenPipeError:
+        raise
+    except OSError as exc:
+        raise OutputWriteError(f"stdout: could not be written ({exc.strerror or exc}); free space where stdout "
+                               "goes, or write to a file with -o") from None
 
 
 class _Session:

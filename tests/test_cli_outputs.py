@@ -271,3 +271,50 @@ def test_no_output_replaces_a_file_the_command_reads_even_with_force(case_and_ma
     ]:
         assert_one_line_error(run(*args), 2, *words)
     assert {p: p.read_bytes() for p in before} == before
+
+
+class _RawStdout:
+    """stdout's binary layer as PYTHONUNBUFFERED=1 makes it: a raw file whose write may take
+    only part of the data (at most ``chunk`` bytes here) and says how much."""
+
+    def __init__(self, chunk=None, fail_after=None):
+        self.data, self.chunk, self.fail_after = bytearray(), chunk, fail_after
+
+    def write(self, b):
+        if self.fail_after is not None and len(self.data) >= self.fail_after:
+            raise OSError(28, "No space left on device")
+        n = len(b) if self.chunk is None else min(self.chunk, len(b))
+        self.data += bytes(b[:n])
+        return n
+
+    def flush(self):
+        pass
+
+
+def test_stdout_gets_every_byte_of_a_result_when_writes_are_partial(monkeypatch):
+    """One write() of 20 MB to a raw stdout took 65,536 bytes and ett exited 0 (a review)."""
+    import types
+
+    from ettcli.atomic import write_stdout
+
+    raw = _RawStdout(chunk=4096)
+    monkeypatch.setattr(sys, "stdout", types.SimpleNamespace(buffer=raw))
+    data = os.urandom(100_000)
+    write_stdout(data)
+    assert bytes(raw.data) == data
+
+
+def test_a_full_disk_behind_stdout_is_exit_74_not_an_internal_error(monkeypatch):
+    import types
+
+    from ettcli.atomic import OutputWriteError, write_stdout
+
+    monkeypatch.setattr(sys, "stdout", types.SimpleNamespace(buffer=_RawStdout(chunk=4096, fail_after=8192)))
+    with pytest.raises(OutputWriteError, match=r"stdout: could not be written \(No space left on device\)") as e:
+        write_stdout(b"x" * 100_000)
+    assert e.value.exit_code == 74
+
+
+def test_expand_refuses_to_write_binary_to_a_terminal(case_and_map, monkeypatch, tmp_path):
+    monkeypatch.setattr("ettcli.cli.app._stdout_is_terminal", lambda: True)
+    assert_one_line_error(run("expand", case_and_map[0], "-o", "-"), 2, "--output", "terminal", "ett propagate -")

@@ -260,6 +260,9 @@ def expand(
     note_input(case_file, "the case file")  # read below: refused as the output before any work
     if output != "-":
         declare(Path(output), force, "--output")
+    elif _stdout_is_terminal():
+        raise InputError("--output", "'-' writes the binary ETT file to stdout, which is a terminal; pipe it "
+                                     "(ett expand CASE -o - | ett propagate -) or give a file name")
     case = load_case(case_file)
     override_weights(case, weights)
     if order is not None:
@@ -335,14 +338,23 @@ def _emit(result: dict, json_out: bool, json_file: Optional[Path], table) -> str
     return text if json_out else table(result)
 
 
+def _stdout_is_terminal() -> bool:
+    try:
+        return os.isatty(sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):  # not a real file (tests)
+        return False
+
+
 def _write_stdout(data) -> None:
-    """Results to stdout (text gets a newline). A reader that closed the pipe early raises
-    BrokenPipeError, which the boundary turns into a quiet exit."""
+    """Results to stdout (text gets a newline), all of them (:func:`ettcli.atomic.write_stdout`).
+    A reader that closed the pipe early raises BrokenPipeError, which the boundary turns into a
+    quiet exit."""
+    from ..atomic import write_stdout
+
     if isinstance(data, str):
-        typer.echo(data)
-        return
-    sys.stdout.buffer.write(data)
-    sys.stdout.buffer.flush()
+        sys.stdout.flush()  # what the text layer holds goes first
+        data = (data + "\n").encode(getattr(sys.stdout, "encoding", None) or "utf-8", errors="replace")
+    write_stdout(data)
 
 
 PROB = typer.Option(None, "--prob", help="Probability of a condition on the outputs, e.g. "

@@ -172,8 +172,9 @@ def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | No
     """
     data = ett_bytes(m, extra)
     if str(path) == "-":
-        sys.stdout.buffer.write(data)
-        sys.stdout.buffer.flush()
+        from ..atomic import write_stdout
+
+        write_stdout(data)
         return
     with atomic_path(Path(path), force=force, flag=flag) as tmp:
         tmp.write_bytes(data)
