@@ -142,6 +142,23 @@ def _label(path: Path, option: str | None = None) -> str:
     return f"{option} {path}" if option else str(path)
 
 
+def _cannot_create_in(directory: Path) -> OSError | None:
+    """Why no file can be created in ``directory`` (None: one can): a probe file, made and
+    removed. ``os.access`` alone answers yes for root, and for file systems that refuse writes
+    for their own reasons (read-only mounts seen through permissions, NFS root squashing, ACLs,
+    sysfs): the output then failed only after the work (a review: a 10^6-sample Monte Carlo lost)."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=".ett-probe-", dir=directory)
+    except OSError as exc:
+        return exc
+    os.close(fd)
+    try:
+        os.unlink(name)
+    except OSError:
+        pass
+    return None
+
+
 def check_writable(path: Path, force: bool, flag: str = "`force`", option: str | None = None) -> None:
     """Refuse an output that cannot be written, before any work is done.
 
@@ -161,6 +178,13 @@ def check_writable(path: Path, force: bool, flag: str = "`force`", option: str |
     if not os.access(anc, os.W_OK | os.X_OK):
         raise OutputExists(f"{label}: cannot write in directory {anc} (read-only or no permission); choose "
                            "another output path")
+    refused = _cannot_create_in(anc)
+    if refused is not None:
+        code = refused.errno
+        fix = ("read-only file system; choose an output path on a writable disk" if code == errno.EROFS else
+               "permission denied; choose an output path you can write" if code in (errno.EACCES, errno.EPERM) else
+               f"{refused.strerror or refused}; choose another output path")
+        raise OutputExists(f"{label}: cannot write in directory {anc}: {fix}")
     _check_not_an_input(path, label)
     if (path.exists() or path.is_symlink()) and not force:
         raise OutputExists(f"{label}: exists; pass {flag} to overwrite it, or choose another output path")

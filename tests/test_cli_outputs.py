@@ -318,3 +318,20 @@ def test_a_full_disk_behind_stdout_is_exit_74_not_an_internal_error(monkeypatch)
 def test_expand_refuses_to_write_binary_to_a_terminal(case_and_map, monkeypatch, tmp_path):
     monkeypatch.setattr("ettcli.cli.app._stdout_is_terminal", lambda: True)
     assert_one_line_error(run("expand", case_and_map[0], "-o", "-"), 2, "--output", "terminal", "ett propagate -")
+
+
+def test_an_output_directory_that_refuses_files_is_found_before_the_work(case_and_map, monkeypatch, tmp_path):
+    """os.access says yes for root and for file systems that refuse writes for their own
+    reasons; validate then ran its whole Monte Carlo and failed at the end (--plots: an internal
+    error). Outputs are now probed by creating a file; here the file system refuses it."""
+    import ettcli.atomic as atomic
+
+    def refuse(*a, **k):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(atomic.tempfile, "mkstemp", refuse)
+    for flag, target in (("--plots", tmp_path / "figs"), ("--json-file", tmp_path / "r.json"),
+                         ("--save-samples", tmp_path / "s.h5")):
+        r = run("validate", *case_and_map, "-n", 100, flag, target)
+        line = assert_one_line_error(r, 2, flag, "cannot write in directory")
+        assert "Monte Carlo" not in r.stderr, line  # nothing ran

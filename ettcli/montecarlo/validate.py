@@ -364,7 +364,13 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
 
     ev_hist = ev if ev_independent is None else ev_independent
 
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # checked when declared; a file system can still refuse (it was an internal error)
+        from ..atomic import OutputWriteError
+
+        raise OutputWriteError(f"--plots {out}: could not create the directory ({exc.strerror or exc}); choose "
+                               "another directory", exit_code=2) from None
     name = ett.attrs.get("case_name", "case")
     free = [i for i, o in enumerate(ett.outputs) if o not in ett.pinned] or list(range(len(ett.outputs)))
     files = [_plots.histograms([ett.outputs[i] for i in free], mc[:, free], ev_hist[:, free], out / "histograms.png",
