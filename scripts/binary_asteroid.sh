@@ -14,7 +14,7 @@ ett train "$ba/learn.yaml" -o "$out/n_theta.h5" --force
 ett expand "$ba/land.yaml" --weights "N=$out/n_theta.h5" -o "$out/ett.h5" --force
 # 4. the landing dispersion under uniform +-3.5 m: quantiles of the distance to the nominal point
 ett propagate "$out/ett.h5" --quantiles "$dist" --levels 0.1,0.75,0.9,0.999 \
-  --json-file "$out/propagate.json" | tee "$out/propagate.txt"
+  --json-file "$out/propagate.json" --force | tee "$out/propagate.txt"
 # 5. the Monte Carlo of the full learned dynamics, and the figures
 ett validate "$ba/land.yaml" "$out/ett.h5" --weights "N=$out/n_theta.h5" --quantiles "$dist" \
   --levels 0.1,0.75,0.9,0.999 --plots "$out/plots" --save-samples "$out/samples.h5" --force \

@@ -9,7 +9,7 @@ ett train "$lv/learn.yaml" -o "$out/lv_net.h5" --force
 # 2. ETTs of the optimal start of the hunting season (time-optimal control on the learned model)
 ett expand "$lv/hunt.yaml" --weights "N=$out/lv_net.h5" -o "$out/ett.h5" --force
 # 3. exact moments of the start date under N(0, 30^2) hares, N(0, 20^2) lynx; +50 hares, +80 lynx
-ett propagate "$out/ett.h5" --at x=0.05,y=0.08 --json-file "$out/propagate.json" | tee "$out/propagate.txt"
+ett propagate "$out/ett.h5" --at x=0.05,y=0.08 --json-file "$out/propagate.json" --force | tee "$out/propagate.txt"
 # 4. Monte Carlo: the boundary-value problem re-solved for every sampled census
 ett validate "$lv/hunt.yaml" "$out/ett.h5" --weights "N=$out/lv_net.h5" --at x=0.05,y=0.08 \
   --plots "$out/plots" --force --json-file "$out/validate.json" | tee "$out/validate.txt"
