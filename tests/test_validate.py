@@ -209,3 +209,30 @@ def test_validate_flags_a_wrong_map(files, tmp_path):
     assert "not confirmed over this uncertainty" in r.stderr
     r = run("validate", CASES / "kepler_sphere" / "case.yaml", bad, "-n", 2000)
     assert "DISAGREES: output" in r.stdout
+
+
+def test_validate_refuses_a_map_expanded_with_other_weights(files, tmp_path):
+    """A map expanded with --weights u=other.h5 was 'validated' against the case's own network
+    (z = -16, exit 0; a review). The recorded SHA-256 of each network's weights must match the
+    weights the case (with its --weights) builds."""
+    import shutil
+
+    import h5py
+
+    from cli_harness import assert_one_line_error
+
+    case = CASES / "siren_lander" / "case.yaml"
+    other = tmp_path / "u_scaled.h5"
+    shutil.copy(CASES / "siren_lander" / "weights" / "u.h5", other)
+    with h5py.File(other, "r+") as f:
+        name = sorted(k for k in f.keys() if isinstance(f[k], h5py.Dataset))[0]
+        f[name][...] = f[name][...] * 1.01
+    m = tmp_path / "m.h5"
+    assert run("expand", case, "--weights", f"u={other}", "-o", m, "-q").exit_code == 0
+    r = run("validate", case, m, "-n", 100)
+    assert_one_line_error(r, 2, str(m), "other weights of network 'u'", "--weights u=FILE")
+    assert "Monte Carlo:" not in r.stderr  # refused before it
+    r = run("validate", case, m, "-n", 200, "--weights", f"u={other}", "--json", "-q")  # the same network: runs
+    assert r.exit_code == 0, r.output
+    prov = json.loads(r.stdout)["provenance"]
+    assert prov["case_matches_map"] and len(prov["ett_file_sha256"]) == 64 and prov["ettcli_version"]

@@ -417,6 +417,9 @@ def propagate(
                  seed=settings.seed if seed is None else seed, trust_warn=settings.propagate.trust_warn,
                  progress=reporter, at=parse_at(at, list(ett.variables)))
     result["file"] = file
+    from ..montecarlo.validate import provenance
+
+    result["provenance"] = provenance(None, ett, file)
     with transaction():
         text = _emit(result, json_out, json_file, lambda r: propagate_table(r, file))
     _write_stdout(text)
@@ -464,7 +467,7 @@ def validate(
     from ..io.case import load_case, override_weights
     from ..io.case_system import build_system
     from ..io.ettfile import read_ett
-    from ..montecarlo.validate import check_compatible
+    from ..montecarlo.validate import check_compatible, check_same_system, provenance
     from ..montecarlo.validate import validate as run
     from .inputs import load_uncertainty, parse_at, parse_levels
     from .report import validate_table
@@ -491,6 +494,7 @@ def validate(
     s = case.settings
     with reporter.stage("loading the case and building the system"):
         system = build_system(case)
+    check_same_system(system, ett, "stdin" if file == "-" else file, case)
     executor = _validate_executor(case, scheduler, workers, threads)  # before the work: a missing extra says so
     with executor, transaction():
         result = run(system, ett, unc, where, samples=samples or s.validate_.samples,
@@ -500,6 +504,7 @@ def validate(
                      plots_dir=plots, force=force, plot_axes=s.validate_.plot_axes,
                      at=parse_at(at, list(ett.variables)), samples_out=save_samples, executor=executor)
         result["file"] = file
+        result["provenance"] = provenance(case, ett, file)
         text = _emit(result, json_out, json_file, validate_table)
     _write_stdout(text)
     from ..montecarlo.validate import check_misses

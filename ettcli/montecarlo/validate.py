@@ -23,8 +23,8 @@ from ..uncertainty.trust import trust_estimate
 from .executor import LocalExecutor, chunk_bounds, chunk_seed
 from .simulate import simulate
 
-__all__ = ["check_compatible", "check_misses", "compare_samples", "disagreements", "independent_draw",
-           "map_on_independent_draw", "report_disagreements", "validate", "z_scores"]
+__all__ = ["check_compatible", "check_misses", "check_same_system", "compare_samples", "disagreements",
+           "independent_draw", "map_on_independent_draw", "provenance", "report_disagreements", "validate", "z_scores"]
 
 log = logging.getLogger("ett")
 
@@ -82,6 +82,68 @@ def check_compatible(case: LoadedCase, ett: EttMap, file_label: str) -> None:
     if sha and sha != case.sha256:
         log.warning("%s was expanded from a different version of %s (case_sha256 differs); comparing anyway",
                     file_label, case.path)
+
+
+def _recorded(ett, key: str) -> dict | None:
+    """A ``{name: sha256}`` attribute of the map (a JSON string in files, a dict in memory), or
+    None when the file predates it or it is malformed."""
+    import json
+
+    v = ett.attrs.get(key)
+    if isinstance(v, str):
+        try:
+            v = json.loads(v)
+        except json.JSONDecodeError:
+            return None
+    return v if isinstance(v, dict) and all(isinstance(x, str) for x in v.values()) else None
+
+
+def check_same_system(system: System, ett: EttMap, file_label: str, case: LoadedCase) -> None:
+    """The map must have been expanded with the networks' weights and the data files that this
+    case (with its ``--weights``) builds: against another network the Monte Carlo compares two
+    different systems, and the z-scores only measure how different (a review: a map of weights
+    x 1.01 'validated' with z = -16 and exit 0). Files that predate the record are not checked."""
+    for key, what, fix in (("weights_sha256", "weights of network", "pass --weights {name}=FILE as for 'ett expand', "
+                                                                    "or re-expand the case"),
+                           ("data_sha256", "data file", "re-expand the case with this file")):
+        rec = _recorded(ett, key)
+        if rec is None:
+            continue
+        now = getattr(system, key)
+        for name in sorted(set(rec) | set(now)):
+            a, b = rec.get(name), now.get(name)
+            if a is None or b is None or a == b:
+                continue  # a network given as arrays (no file) has no recorded hash
+            where = case.at(f"networks.{name}.weights") if key == "weights_sha256" else case.at(name)
+            raise InputError(file_label, f"was expanded with other {what} {name!r} (SHA-256 {a[:12]}... in the file, "
+                                         f"{b[:12]}... from {where}): a Monte Carlo of this case would check another "
+                                         f"system; " + fix.format(name=name))
+
+
+def provenance(case: LoadedCase | None, ett, file) -> dict:
+    """What a JSON result records of its inputs: versions, the map's case hash and, for
+    ``validate``, the case file's (they differ when the case changed after the expansion)."""
+    import hashlib
+    import platform
+
+    import heyoka
+
+    from ..version import __version__
+
+    out = {"ettcli_version": __version__, "heyoka_version": heyoka.__version__, "numpy_version": np.__version__,
+           "python_version": platform.python_version(), "ett_file": None if file == "-" else str(file),
+           "ett_file_sha256": None, "map_case_sha256": ett.attrs.get("case_sha256") or None}
+    if file != "-":
+        h = hashlib.sha256()
+        with open(file, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+        out["ett_file_sha256"] = h.hexdigest()
+    if case is not None:
+        out["case_file"] = str(case.path)
+        out["case_sha256"] = case.sha256
+        out["case_matches_map"] = out["map_case_sha256"] in (None, case.sha256)
+    return out
 
 
 #: A figure of the map and the Monte Carlo's "disagree" when they differ by more than this many
