@@ -37,6 +37,10 @@ ROWS = [
     (None, ["--workers", "2", "--scheduler", NOWHERE], False, 2, ["--scheduler", NOWHERE, "--workers 2", "give one"]),
     (None, ["--scheduler", NOWHERE, "--threads", "2"], False, 2, ["--threads", "got 2", "drop --threads"]),
     (None, ["--scheduler", NOWHERE], False, 2, ["--scheduler", NOWHERE, "could not connect", "tcp://HOST:8786"]),
+    # a malformed address: said at once (it waited 20 s for a connection, then printed a traceback)
+    (None, ["--scheduler", "foo"], False, 2, ["--scheduler", "'foo' is not a Dask scheduler address", "missing port"]),
+    (None, ["--scheduler", "tcp://host:bar"], False, 2, ["--scheduler", "not a Dask scheduler address"]),
+    (None, ["--scheduler", "tcp://:8786"], False, 2, ["--scheduler", "a host and a port"]),
     (None, ["--workers", "2"], True, 2, ["--workers", "optional extra 'dask'", "pip install 'ettcli[dask]'"]),
     (None, ["--scheduler", NOWHERE], True, 2, ["--scheduler", "pip install 'ettcli[dask]'"]),
     ({"executor": {"workers": 2}}, [], True, 2, ["settings.executor.workers", "pip install 'ettcli[dask]'"]),

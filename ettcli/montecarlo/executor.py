@@ -225,6 +225,22 @@ def _import_distributed(where: str):
     return distributed
 
 
+def _check_address(address: str, where: str) -> None:
+    """A scheduler address Dask can parse, with a host and a port for tcp and tls."""
+    from distributed.comm import parse_address
+    from distributed.comm.addressing import parse_host_port
+
+    try:
+        scheme, loc = parse_address(address)
+        if scheme in ("tcp", "tls"):
+            host, port = parse_host_port(loc)
+            if not host or not 0 < int(port) < 65536:
+                raise ValueError("a host and a port 1..65535 are needed")
+    except (ValueError, TypeError) as exc:
+        raise InputError(where, f"{address!r} is not a Dask scheduler address ({' '.join(str(exc).split())}); give "
+                                "one like tcp://HOST:8786") from None
+
+
 class DaskExecutor:
     """Chunks as futures on a ``distributed`` cluster: an existing scheduler at ``scheduler``,
     or a LocalCluster of ``workers`` processes (``threads`` each, default 1) on 127.0.0.1."""
@@ -235,6 +251,7 @@ class DaskExecutor:
         self.cluster = None
         self.where = where
         if scheduler is not None:
+            _check_address(scheduler, where)  # at once: a malformed address waited 20 s, then a traceback
             try:
                 self.client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT, set_as_default=False)
             except (OSError, TimeoutError, ValueError) as exc:
