@@ -258,7 +258,7 @@ def test_a_ctrl_c_between_thread_starts_leaves_no_thread_running(monkeypatch):
     real_start = threading.Thread.start
 
     def start(self):
-        if getattr(getattr(self, "_target", None), "__name__", "") != "work":
+        if getattr(getattr(self, "_target", None), "__module__", "") != "ettcli.workers":
             return real_start(self)  # another thread (a Dask nanny's of the module's cluster): not ours
         started.append(self)
         if len(started) == 2:
@@ -396,3 +396,33 @@ def test_dask_imap_installs_the_job_once_keeps_a_window_in_flight_and_cancels_on
     assert not [k for k in scheduler.tasks if str(k).startswith("ett-")]
     assert not [n for n in scheduler.worker_plugins if n.startswith("ett-")]
     assert [r for _, r in dask_executor.imap(job, range(9))] == [i * i for i in range(9)]
+
+
+def test_workers_are_waited_for_through_ctrl_c():
+    """A Ctrl-C while the caller waits: every worker has returned when KeyboardInterrupt reaches
+    the caller (ett must not exit while a thread is inside heyoka: 'terminate called', exit 134;
+    a review saw it in 1 of 10 Ctrl-Cs of validate, Thread.is_alive() having said a running
+    thread had stopped). The wait uses the workers' own flags, not is_alive()."""
+    import _thread
+    import threading
+    import time
+
+    from ettcli.workers import Workers
+
+    stop = threading.Event()
+    finished = []
+
+    def target(k):
+        for _ in range(40):  # pieces of 10 ms, the stop flag polled between them
+            if stop.is_set():
+                break
+            time.sleep(0.01)
+        time.sleep(0.05 * k)  # the last piece: returns a while after the stop
+        finished.append(k)
+
+    pool = Workers(target, range(3), stop)
+    pool.start()
+    threading.Timer(0.05, _thread.interrupt_main).start()
+    with pytest.raises(KeyboardInterrupt):
+        pool.wait()
+    assert stop.is_set() and sorted(finished) == [0, 1, 2]

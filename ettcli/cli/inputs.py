@@ -28,7 +28,7 @@ FLAGS = {
     "at": "--at", "cache_dir": "--cache-dir", "force": "--force", "json_file": "--json-file",
     "levels": "--levels", "max_moment": "--max-moment", "output": "--output", "prob": "--prob",
     "quantiles": "--quantiles", "resume": "--resume", "samples": "--samples", "save_samples": "--save-samples", "split": "--split", "no_split": "--no-split", "trajectories": "--trajectories", "workers": "--workers", "scheduler": "--scheduler",
-    "uncertainty": "--uncertainty", "weights": "--weights",
+    "uncertainty": "--uncertainty", "weights": "--weights", "plots": "--plots",
 }
 _INLINE = re.compile(r"`([a-z_]+)`")
 

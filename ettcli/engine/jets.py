@@ -121,6 +121,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..workers import Workers
 from ..algebra.polynomial import basis
 from ..errors import NumericalError
 from ..model.system import System
@@ -570,17 +571,10 @@ class DirectionalFlow:
                     errors.append(exc)
                     stop.set()
 
-            pool = [threading.Thread(target=work, args=(w,), daemon=True) for w in range(1, workers)]
-            for th in pool:
-                th.start()
-            work(0)  # the calling thread takes its share
-            try:
-                for th in pool:
-                    while th.is_alive():
-                        th.join(0.1)
-            except KeyboardInterrupt:  # the others stop after their current batch
-                stop.set()
-                raise
+            pool = Workers(work, range(1, workers), stop)  # waited for through Ctrl-C (ettcli/workers.py)
+            pool.start()
+            work(0)  # the calling thread takes its share (a Ctrl-C in it is re-raised below)
+            pool.wait()  # the others stop after their current batch
             if errors:
                 raise errors[0]
         return np.concatenate(tcs, axis=2)[:, :, :N]

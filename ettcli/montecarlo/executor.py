@@ -39,12 +39,12 @@ import logging
 import math
 import os
 import threading
-import time
 import uuid
 from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from ..workers import Workers
 from ..errors import InputError, NumericalError
 from ..progress import bar
 
@@ -150,19 +150,14 @@ class LocalExecutor:
             if threads == 1:
                 work(True)
             else:
-                workers = [threading.Thread(target=work, args=(k == 0,), daemon=True) for k in range(threads)]
-                launched: list[threading.Thread] = []
-                try:  # the starts too: a Ctrl-C between two starts must not leave the first one running
-                    for w in workers:
-                        launched.append(w)
-                        w.start()
-                    for w in workers:
-                        while w.is_alive():
-                            w.join(0.1)
-                except KeyboardInterrupt:
-                    stop.set()
-                    _join_all(launched)
-                    raise
+                pool = Workers(lambda k: work(k == 0), range(threads), stop)
+                try:
+                    pool.start()
+                    pool.wait()
+                finally:
+                    if pool.interrupted_again:
+                        log.warning("interrupted again while the Monte Carlo's threads finished their pieces; "
+                                    "they have now")
         if errors:
             raise errors[0]
         return [r[0] if len(r) == 1 else job.join(r) for r in results]
@@ -188,28 +183,6 @@ class LocalExecutor:
             if not batch:
                 return
             yield from self.map(job, batch)
-
-
-def _join_all(workers: list[threading.Thread]) -> None:
-    """Wait for every worker whose start() was called (each ends after its current piece), through further
-    Ctrl-Cs: the process must not exit while a thread is inside heyoka (C++ aborts with
-    'terminate called' instead of the exit code 130)."""
-    again = False
-    for w in workers:
-        # a start() that the Ctrl-C interrupted may still have spawned its thread: give it a
-        # moment to come up (it then sees the stop flag and returns at once)
-        for _ in range(100):
-            try:
-                while w.is_alive():
-                    w.join(0.1)
-                if w.ident is None:
-                    time.sleep(0.01)
-                    continue
-                break
-            except KeyboardInterrupt:
-                again = True
-    if again:
-        log.warning("interrupted again while the Monte Carlo's threads finished their pieces; they have now")
 
 
 # --------------------------------------------------------------------------- Dask

@@ -100,10 +100,10 @@ def _recorded(ett, key: str) -> dict | None:
 
 def check_same_system(system: System, ett: EttMap, file_label: str, case: LoadedCase) -> None:
     """The map must have been expanded with the networks' weights and the data files that this
-    case (with its ``--weights``) builds: against another network the Monte Carlo compares two
+    case (with its weights overrides) builds: against another network the Monte Carlo compares two
     different systems, and the z-scores only measure how different (a review: a map of weights
     x 1.01 'validated' with z = -16 and exit 0). Files that predate the record are not checked."""
-    for key, what, fix in (("weights_sha256", "weights of network", "pass --weights {name}=FILE as for 'ett expand', "
+    for key, what, fix in (("weights_sha256", "weights of network", "pass `weights` {name}=FILE as for 'ett expand', "
                                                                     "or re-expand the case"),
                            ("data_sha256", "data file", "re-expand the case with this file")):
         rec = _recorded(ett, key)
@@ -431,7 +431,7 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
     except OSError as exc:  # checked when declared; a file system can still refuse (it was an internal error)
         from ..atomic import OutputWriteError
 
-        raise OutputWriteError(f"--plots {out}: could not create the directory ({exc.strerror or exc}); choose "
+        raise OutputWriteError(f"`plots` {out}: could not create the directory ({exc.strerror or exc}); choose "
                                "another directory", exit_code=2) from None
     name = ett.attrs.get("case_name", "case")
     free = [i for i, o in enumerate(ett.outputs) if o not in ett.pinned] or list(range(len(ett.outputs)))
