@@ -249,6 +249,34 @@ def test_a_real_ctrl_c_during_the_monte_carlo_leaves_nothing(case_and_map, tmp_p
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
+def test_a_ctrl_c_with_dask_workers_is_one_line(case_and_map, tmp_path):
+    """With --workers, a terminal's Ctrl-C reaches the worker processes too, and each printed its
+    asyncio runner's tracebacks (~100 lines for two; a review): they now ignore SIGINT (Dask
+    preload), and the parent stops and closes the cluster. SIGINT (to the process group, as a
+    terminal sends it) 1 s into the Monte Carlo: exit 130, no traceback, nothing written."""
+    import signal
+    import time
+
+    pytest.importorskip("distributed")
+    case, m = case_and_map
+    out = tmp_path / "r.json"
+    p = subprocess.Popen([sys.executable, "-m", "ettcli", "validate", str(case), str(m), "-n", "4000000",
+                          "--workers", "2", "--json-file", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    seen = ""
+    while "Monte Carlo:" not in seen:  # the cluster is up and its workers are working
+        line = p.stderr.readline()
+        assert line, f"ett ended early: {seen}"
+        seen += line
+    time.sleep(1.0)
+    os.killpg(p.pid, signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "ett: interrupted; no output was written", err
+    assert not out.exists()
+
+
 def test_no_output_replaces_a_file_the_command_reads_even_with_force(case_and_map, tmp_path):
     """`ett generate CASE -o CASE --force` wrote HDF5 over the case file. An output that is (or
     links to) one of the command's inputs - the case, the ETT file, the points, a weights or

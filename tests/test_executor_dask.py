@@ -426,3 +426,17 @@ def test_workers_are_waited_for_through_ctrl_c():
     with pytest.raises(KeyboardInterrupt):
         pool.wait()
     assert stop.is_set() and sorted(finished) == [0, 1, 2]
+
+
+def test_ett_s_dask_worker_processes_leave_ctrl_c_to_the_parent():
+    """The preload of ett's LocalCluster workers: SIGINT ignored in the worker process."""
+    import signal
+
+    from ettcli.montecarlo.dask_worker import dask_setup
+
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        dask_setup(None)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)

@@ -13,11 +13,23 @@ from typing import Any
 
 from distributed import WorkerPlugin
 
-__all__ = ["JobPlugin", "run_chunk"]
+__all__ = ["JobPlugin", "dask_setup", "run_chunk"]
 
 _JOBS: dict[str, Any] = {}
 _STATES: dict[tuple[str, int], Any] = {}
 _LOCK = threading.Lock()
+
+
+def dask_setup(worker) -> None:
+    """Run in each worker process of ett's own LocalCluster as it starts (Dask's ``preload``):
+    Ctrl-C is the parent's to handle. A terminal sends SIGINT to every process of its group, and
+    each worker printed its asyncio runner's tracebacks (~100 lines for two workers; a review)
+    while the parent stopped the Monte Carlo and closed the cluster anyway. (A Ctrl-C in the
+    first second of a worker's start, before this runs, still reaches it.)"""
+    import signal
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class JobPlugin(WorkerPlugin):

@@ -240,13 +240,14 @@ class DaskExecutor:
             # next chunk without waiting for the scheduler (bench/montecarlo_dask.py: smaller gaps)
             import dask
 
+            # preload: the worker processes ignore Ctrl-C (dask_worker.dask_setup), which this process handles
             with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
-                self.cluster = distributed.LocalCluster(n_workers=int(workers),
+                self.cluster = distributed.LocalCluster(preload=["ettcli.montecarlo.dask_worker"],n_workers=int(workers),
                                                         threads_per_worker=int(threads or 1), processes=True,
                                                         host="127.0.0.1", dashboard_address=None,
                                                         scheduler_kwargs={"dashboard_address": "127.0.0.1:0",
                                                                           "dashboard": False},
-                                                        silence_logs=logging.ERROR)
+                                                        silence_logs=logging.CRITICAL)
             self.client = distributed.Client(self.cluster, set_as_default=False)
             self.label = f"a local Dask cluster of {workers} process(es)"
 
@@ -259,6 +260,11 @@ class DaskExecutor:
         return self
 
     def __exit__(self, *exc):
+        if exc[0] is not None and issubclass(exc[0], KeyboardInterrupt):
+            # the cluster is torn down mid-flight: its scheduler and comms log what was cut short
+            # (tracebacks at CRITICAL), which is no news to a user who pressed Ctrl-C
+            for name in ("distributed", "tornado", "asyncio"):
+                logging.getLogger(name).setLevel(logging.CRITICAL + 1)
         self.close()
 
     def close(self) -> None:
