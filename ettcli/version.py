@@ -1,3 +1,21 @@
 """The package version (a module of its own, so that any module can import it without a cycle)."""
 
 __version__ = "0.1.0"
+
+
+def derived_provenance(map_attrs: dict) -> dict:
+    """HDF5 attributes that tie a file derived from a map (the Monte Carlo's samples, ``ett
+    eval``'s values) to that map and to the software: the map's case name and hash, its creation
+    time and weights' hashes, and the versions and time of the derived file."""
+    import json
+    from datetime import datetime, timezone
+
+    import heyoka
+    import numpy
+
+    w = map_attrs.get("weights_sha256", {})
+    return {"case_name": str(map_attrs.get("case_name", "")), "case_sha256": str(map_attrs.get("case_sha256", "")),
+            "map_created": str(map_attrs.get("created", "")),
+            "weights_sha256": w if isinstance(w, str) else json.dumps(w, sort_keys=True),
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
+            "ettcli_version": __version__, "heyoka_version": heyoka.__version__, "numpy_version": numpy.__version__}

@@ -363,3 +363,21 @@ def test_an_output_directory_that_refuses_files_is_found_before_the_work(case_an
         r = run("validate", *case_and_map, "-n", 100, flag, target)
         line = assert_one_line_error(r, 2, flag, "cannot write in directory")
         assert "Monte Carlo" not in r.stderr, line  # nothing ran
+
+
+def test_files_derived_from_a_map_record_their_provenance(case_and_map, tmp_path):
+    """The samples file of validate had only case_name and seed, and eval's HDF5 output no
+    attribute at all (a review): both now tie themselves to the map and the software."""
+    case, m = case_and_map
+    with h5py.File(m) as f:
+        sha = f.attrs["case_sha256"]
+    (tmp_path / "p.csv").write_text("x,v,k\n0.001,0.0,0.0\n0.0,0.002,0.0\n")
+    assert run("eval", m, tmp_path / "p.csv", "-o", tmp_path / "o.h5").exit_code == 0
+    assert run("validate", case, m, "-n", 64, "--save-samples", tmp_path / "s.h5", "-q").exit_code == 0
+    for name, count in (("o.h5", ("points_count", 2)), ("s.h5", ("samples", 64))):
+        with h5py.File(tmp_path / name) as f:
+            a = dict(f.attrs)
+        assert a["case_sha256"] == sha and a[count[0]] == count[1], a
+        for key in ("case_name", "map_created", "weights_sha256", "created", "ettcli_version", "heyoka_version",
+                    "numpy_version"):
+            assert key in a, (name, key)

@@ -210,6 +210,8 @@ def values_bytes(fmt: str, ett: EttMap, points: np.ndarray, values: np.ndarray) 
         return bio.getvalue()
     import h5py
 
+    from ..version import derived_provenance
+
     bio = io.BytesIO()
     with h5py.File(bio, "w") as f:
         s = h5py.string_dtype()
@@ -217,7 +219,11 @@ def values_bytes(fmt: str, ett: EttMap, points: np.ndarray, values: np.ndarray) 
         f.create_dataset("outputs", data=np.array(list(ett.outputs), dtype=s))
         f.create_dataset("points", data=np.asarray(points, dtype=np.float64))
         f.create_dataset("variables", data=np.array(list(ett.variables), dtype=s))
+        f.attrs["points_count"] = len(points)
+        for key, value in derived_provenance(ett.attrs).items():
+            f.attrs[key] = value
     return bio.getvalue()
+
 
 
 def write_values(path: Path, data: bytes, force: bool) -> None:

@@ -372,6 +372,7 @@ def save_samples(path: Path, ett: EttMap, d, mc, ev, hit, seed: int) -> None:
     import h5py
 
     from ..atomic import atomic_path
+    from ..version import derived_provenance
 
     with atomic_path(path, force=True) as tmp:
         with h5py.File(tmp, "w") as f:
@@ -381,7 +382,10 @@ def save_samples(path: Path, ett: EttMap, d, mc, ev, hit, seed: int) -> None:
             f["deviations"], f["monte_carlo"], f["ett"], f["reached"] = d, mc, ev, hit
             f["nominal_inputs"], f["nominal_outputs"] = ett.nominal_inputs, ett.nominal_outputs
             f.attrs["seed"] = seed
-            f.attrs["case_name"] = str(ett.attrs.get("case_name", ""))
+            f.attrs["samples"] = len(d)
+            f.attrs["reached_count"] = int(np.count_nonzero(hit))
+            for key, value in derived_provenance(ett.attrs).items():
+                f.attrs[key] = value
 
 
 def simulate_segmented(system: System, ett: EttMap, d: np.ndarray, cache, progress):
