@@ -174,3 +174,31 @@ def test_train_output_under_a_file_is_refused_before_training(tmp_path):
     out = tmp_path / "afile" / "w.h5"
     learn = Path(__file__).resolve().parents[1] / "cases" / "lotka_volterra" / "learn.yaml"
     assert_bad_input(["train", learn, "-o", out], 2, ["--output", "is a file, not a directory"], [out])
+
+
+# ---- a review of the CLI: outputs whose name or form cannot hold what is written, repeated or empty items
+
+
+@pytest.mark.parametrize("args,words", [
+    (["generate", "{gen}", "-o", "-"], ["--output", "'-' is stdout", "HDF5"]),  # wrote a file named '-'
+    (["generate", "{gen}", "-o", "{d}/g.csv"], ["--output", "not .csv", ".h5"]),
+    (["expand", "{lv}", "-o", "{d}/k.yaml"], ["--output", "not .yaml", ".h5"]),
+    (["train", "{lv}", "-o", "{d}/w.csv"], ["--output", "not .csv"]),  # blamed networks.N.weights
+    (["propagate", "{map}", "--quantiles", "x", "--levels", "0.1,,0.9"], ["--levels", "empty item"]),
+    (["expand", "{lv}", "-o", "{d}/m.h5", "--weights", "N={w}", "--weights", "N={w}"], ["--weights", "given twice"]),
+    (["expand", "{lv}", "-o", "{d}/m.h5", "--weights", "N="], ["--weights", "no path"]),
+])
+def test_outputs_and_items_that_cannot_be_what_they_say(tmp_path, args, words):
+    from cli_harness import assert_one_line_error, run
+    from conftest import CASES
+
+    lv = CASES / "lotka_volterra" / "learn.yaml"
+    m = tmp_path / "k.h5"
+    assert run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", m, "-q").exit_code == 0
+    w = tmp_path / "w.h5"
+    w.write_bytes(b"")
+    fill = {"lv": str(lv), "d": str(tmp_path), "map": str(m), "w": str(w),
+            "gen": str(CASES / "drone_racing" / "case.yaml")}
+    r = run(*[a.format(**fill) for a in args])
+    assert_one_line_error(r, 2, *words)
+    assert not (tmp_path / "-").exists() and not (tmp_path / "g.csv").exists()

@@ -259,7 +259,10 @@ def expand(
         raise InputError("--no-split", "contradicts --split; give one of them")
     note_input(case_file, "the case file")  # read below: refused as the output before any work
     if output != "-":
+        from .inputs import check_hdf5_output
+
         declare(Path(output), force, "--output")
+        check_hdf5_output(output, "--output")
     elif _stdout_is_terminal():
         raise InputError("--output", "'-' writes the binary ETT file to stdout, which is a terminal; pipe it "
                                      "(ett expand CASE -o - | ett propagate -) or give a file name")
@@ -469,7 +472,7 @@ def validate(
     from ..io.ettfile import read_ett
     from ..montecarlo.validate import check_compatible, check_same_system, provenance
     from ..montecarlo.validate import validate as run
-    from .inputs import load_uncertainty, parse_at, parse_levels
+    from .inputs import check_hdf5_output, load_uncertainty, parse_at, parse_levels
     from .report import validate_table
 
     _check_argument_order(case_file, file)
@@ -483,6 +486,7 @@ def validate(
         from ..splitting.commands import validate_piecewise as run
     if save_samples is not None:
         declare(save_samples, force, "--save-samples")
+        check_hdf5_output(save_samples, "--save-samples")
     if json_file is not None:
         declare(json_file, force, "--json-file")
     if plots is not None:
@@ -589,6 +593,9 @@ def train(
             from ..errors import InputError
 
             raise InputError("--output", "this training fits physical parameters only; there are no weights to write")
+        from .inputs import check_hdf5_output
+
+        check_hdf5_output(output, "--output")
         if not resume:
             from ..atomic import declare
 
@@ -707,8 +714,10 @@ def generate(
     if output is None:
         output = case.resolve(validate_model(CloningData, training["data"], data_where).file)
     from ..atomic import declare
+    from .inputs import check_hdf5_output
 
     out = declare(output, force, "--output")  # checked before the work starts
+    check_hdf5_output(output, "--output")
     executor = _generate_executor(kind, scheduler, workers, threads)
     try:
         r = run(case, block, out, where, count=trajectories, seed=seed, force=force, progress=reporter,

@@ -21,7 +21,8 @@ from ..errors import EttError, InputError
 from ..io.case import DuplicateKey, YamlLimit, duplicate_key_error, safe_load_unique
 from ..io.config import validate_uncertainty
 
-__all__ = ["FLAGS", "to_flags", "error_line", "FlagNames", "load_uncertainty", "parse_at", "parse_levels"]
+__all__ = ["FLAGS", "to_flags", "error_line", "FlagNames", "check_hdf5_output", "load_uncertainty", "parse_at",
+           "parse_levels"]
 
 #: neutral locations of library errors -> the ``ett`` flags that set them
 FLAGS = {
@@ -120,12 +121,32 @@ def parse_at(items, variables: list[str]) -> list[np.ndarray]:
     return out
 
 
+#: Names that say a file is something other than HDF5: an HDF5 output under one of them would
+#: be misread by the next program (``ett generate -o g.csv`` wrote HDF5 there; a review).
+NOT_HDF5 = (".csv", ".json", ".yaml", ".yml", ".npy", ".npz", ".txt", ".png", ".pdf")
+
+
+def check_hdf5_output(path, option: str) -> None:
+    """An output that is written as HDF5: not '-' (only ``expand -o -`` writes to stdout) and
+    not under a text, NumPy or image file name."""
+    if str(path) == "-":
+        raise InputError(option, "'-' is stdout, but this output is an HDF5 file; give a file name, e.g. out.h5")
+    suffix = Path(str(path)).suffix.lower()
+    if suffix in NOT_HDF5:
+        raise InputError(option, f"{str(path)!r}: this output is an HDF5 file, not {suffix}; give a name ending in "
+                                 ".h5")
+
+
 def parse_levels(text: str | None) -> list[float]:
     """``--levels 0.1,0.5,0.9`` -> the quantile levels (default 0.1, 0.5, 0.9)."""
     if text is None:
         return [0.1, 0.5, 0.9]
+    parts = [x.strip() for x in text.split(",")]
+    if any(not x for x in parts):  # '0.1,,0.9' or a trailing comma: a level left out, said rather than skipped
+        raise InputError("--levels", f"got {text!r} with an empty item; give comma-separated probabilities, e.g. "
+                                     "0.1,0.75,0.9")
     try:
-        levels = [float(x) for x in text.split(",") if x.strip()]
+        levels = [float(x) for x in parts]
     except ValueError:
         raise InputError("--levels", f"got {text!r}; give comma-separated probabilities, e.g. 0.1,0.75,0.9") from None
     if not levels or any(not 0.0 < q < 1.0 for q in levels):

@@ -426,6 +426,7 @@ def _cross_check(case: LoadedCase) -> None:
 def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`weights`") -> None:
     """Point networks at other weights files: ``NAME=PATH`` items (relative to the working
     directory), as the CLI's weights option gives them. The case file is not touched."""
+    seen: dict[str, str] = {}
     for item in items or []:
         if "=" not in item:
             raise InputError(flag, f"got {item!r}; write NAME=PATH, e.g. {flag} u=results/u.h5")
@@ -434,6 +435,11 @@ def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`we
         if name not in case.model.networks:
             raise InputError(flag, f"{name!r} is not a network of {case.path}; networks are "
                                    f"{', '.join(case.model.networks) or '(none)'}")
+        if not path.strip():
+            raise InputError(flag, f"got {item!r} with no path; write NAME=PATH, e.g. {flag} {name}=results/{name}.h5")
+        if name in seen:  # the last one silently won
+            raise InputError(flag, f"network {name!r} given twice ({seen[name]!r} and {item!r}); give it once")
+        seen[name] = item
         case.model.networks[name].weights = str(Path(path).expanduser().resolve())
 
 

@@ -148,10 +148,11 @@ def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
             qs, cis = quantiles_with_ci(vals, levels)
             for lev, ci in zip(levels, cis):
                 if warn_unbounded and not all(np.isfinite(ci)):
-                    log.warning("quantile %g of %s: %d samples cannot bound its 95%% interval on the %s side "
-                                "(reported as %s); at least %d samples can (`samples`)", lev, text, n,
-                                "lower" if not np.isfinite(ci[0]) else "upper",
-                                "-inf" if not np.isfinite(ci[0]) else "inf", samples_to_bound(lev))
+                    lo, hi = not np.isfinite(ci[0]), not np.isfinite(ci[1])
+                    log.warning("quantile %g of %s: %d samples cannot bound its 95%% interval on the %s (reported "
+                                "as %s); at least %d samples can (`samples`)", lev, text, n,
+                                "lower and upper sides" if lo and hi else "lower side" if lo else "upper side",
+                                "[-inf, inf]" if lo and hi else "-inf" if lo else "inf", samples_to_bound(lev))
             out_q.append({"expr": text, "levels": list(levels), "values": qs, "ci95": cis, "samples": n})
     return out_p, out_q
 
