@@ -202,3 +202,27 @@ def test_outputs_and_items_that_cannot_be_what_they_say(tmp_path, args, words):
     r = run(*[a.format(**fill) for a in args])
     assert_one_line_error(r, 2, *words)
     assert not (tmp_path / "-").exists() and not (tmp_path / "g.csv").exists()
+
+
+@pytest.mark.parametrize("text,words", [
+    ("x: {distribution: normal, std: -1}\n", ["--uncertainty", "u.yaml: x.std:", "greater than 0"]),  # was 'u.yaml:.x.std'
+    ("", ["--uncertainty", "u.yaml: expected a mapping"]),  # was 'u.yaml::'
+])
+def test_uncertainty_file_locations_read_cleanly(tmp_path, text, words):
+    from cli_harness import assert_one_line_error, run
+    from conftest import CASES
+
+    m = tmp_path / "k.h5"
+    assert run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", m, "-q").exit_code == 0
+    (tmp_path / "u.yaml").write_text(text)
+    line = assert_one_line_error(run("propagate", m, "--uncertainty", tmp_path / "u.yaml"), 2, *words)
+    assert ":." not in line and "::" not in line
+
+
+def test_an_empty_condition_suggests_a_condition(tmp_path):
+    from cli_harness import assert_one_line_error, run
+    from conftest import CASES
+
+    m = tmp_path / "k.h5"
+    assert run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", m, "-q").exit_code == 0
+    assert_one_line_error(run("propagate", m, "--prob", ""), 2, "--prob", "empty condition", "<")

@@ -370,9 +370,11 @@ def validate_uncertainty(data: Any, where: str) -> dict[str, Distribution]:
     ``variables`` list names the variables.
     """
     if not isinstance(data, dict) or not data:
-        raise InputError(where, f"expected a mapping from variable names to distributions, got {fmt_value(data)}; "
-                                "e.g. {x: {distribution: normal, std: 0.01}}")
-    return dict(validate_model(UncertaintyMap, data, where, join=lambda w, k: f"{w}.{k}").root)
+        raise InputError(where.rstrip(":"), f"expected a mapping from variable names to distributions, got "
+                                            f"{fmt_value(data)}; e.g. {{x: {{distribution: normal, std: 0.01}}}}")
+    # a file's location ends in ':' ("--uncertainty u.yaml:"): its keys follow after a space, not a dot
+    return dict(validate_model(UncertaintyMap, data, where,
+                               join=lambda w, k: f"{w} {k}" if w.endswith(":") else f"{w}.{k}").root)
 
 
 # --------------------------------------------------------------------------- training

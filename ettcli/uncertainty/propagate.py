@@ -52,6 +52,8 @@ def check_expressions(ett: EttMap, probs, quants) -> None:
     resolver = OutputExpressions(ett, np.zeros((1, len(ett.outputs))))
     with np.errstate(all="ignore"):
         for p in probs:
+            if not str(p).strip():  # the parser's own hint is an expression, not a condition
+                raise InputError("prob", "empty condition; write one, e.g. 'sqrt(x**2 + y**2) < 0.1'")
             resolver.evaluate(p, "prob", True)
         for q in quants:
             resolver.evaluate(q, "quantiles", False)
