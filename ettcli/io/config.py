@@ -372,7 +372,7 @@ def validate_uncertainty(data: Any, where: str) -> dict[str, Distribution]:
     if not isinstance(data, dict) or not data:
         raise InputError(where.rstrip(":"), f"expected a mapping from variable names to distributions, got "
                                             f"{fmt_value(data)}; e.g. {{x: {{distribution: normal, std: 0.01}}}}")
-    # a file's location ends in ':' ("--uncertainty u.yaml:"): its keys follow after a space, not a dot
+    # a file's location ends in ':' ("uncertainty file u.yaml:"): its keys follow after a space, not a dot
     return dict(validate_model(UncertaintyMap, data, where,
                                join=lambda w, k: f"{w} {k}" if w.endswith(":") else f"{w}.{k}").root)
 
