@@ -412,3 +412,52 @@ def test_an_at_point_beyond_a_uniform_inputs_range_is_marked_and_warned(caplog):
         inside, outside = _at_results(pm, [np.array([0.5, 0.0]), np.array([5.0, 0.0])])
     assert not inside["outside_domain"] and outside["outside_domain"]
     assert "outside the range of a" in caplog.text and "a=5" in caplog.text
+
+
+def test_above_six_latents_every_corner_of_every_box_meets_the_tolerance(tmp_path):
+    """Above six latents not every corner is integrated: the face centres and the two extreme
+    corners missed this case's worst corners (the five weak parameters enter with alternating
+    signs, so the worst corners alternate too): 5 of 62 boxes were 1.03-1.08x over the
+    tolerance there, and the stored estimate was below the measured error in 51 (a review).
+    The corners where each box map's top-degree part is largest are checked now. Every one of
+    the 2^7 corners of every box, by direct integration, within the tolerance and the box's
+    stored estimate."""
+    import itertools
+
+    import yaml
+
+    from ettcli.montecarlo.simulate import simulate
+    from ettcli.model.problem import problem_from_case
+
+    case = {
+        "name": "pw7", "state": ["theta", "omega"],
+        "parameters": {"w2": 1.0, "a1": 0.0, "a2": 0.0, "a3": 0.0, "a4": 0.0, "a5": 0.0},
+        "dynamics": {"theta": "omega", "omega": "-(w2 + a1 - a2 + a3 - a4 + a5)*sin(theta)"},
+        "initial_state": {"theta": 1.4, "omega": 0.0},
+        "event": {"expression": "theta", "direction": "decreasing", "t_max": 20.0},
+        "expansion": {"variables": ["theta", "omega", "a1", "a2", "a3", "a4", "a5"], "order": 4},
+        "outputs": ["omega", "t"],
+        "uncertainty": {"theta": {"distribution": "uniform", "half_width": 0.7},
+                        "omega": {"distribution": "normal", "std": 0.1},
+                        **{f"a{i}": {"distribution": "uniform", "half_width": 0.04} for i in range(1, 6)}},
+        "settings": {"splitting": {"tolerance": 0.01, "mode": "relative", "max_depth": 16, "max_boxes": 300}},
+    }
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(case, sort_keys=False))
+    system = build_system(load_case(tmp_path / "c.yaml"))
+    pm = split_expand(system, IntegratorCache(enabled=False))
+    tol = np.asarray(pm.attrs["splitting"]["tolerance_absolute"], dtype=float)
+    signs = np.array(list(itertools.product([-1.0, 1.0], repeat=7)))
+    problem = problem_from_case(system)
+    worst = 0.0
+    for box in pm.boxes:
+        z = box.centre[None, :] + signs * box.half[None, :] * (1 - 1e-12)  # inside the box (finite part)
+        d = pm.c[None, :] + z @ pm.A.T
+        ref, hit = simulate(system, problem, d, batch=4, threads=1)
+        assert hit.all()
+        local = d - (box.nominal_inputs - pm.nominal_inputs)[None, :]
+        err = np.abs(pm.basis.evaluate(box.coefficients, local) - ref).max(axis=0)
+        # the integrations' own error (tolerance eps) and the ulps of the polynomial: 1e-12 of the output
+        assert np.all(err <= tol * (1 + 1e-9)), (box.label, err / tol)
+        assert np.all(err <= np.asarray(box.estimate) + 1e-12 * np.abs(ref).max(axis=0)), (box.label, err, box.estimate)
+        worst = max(worst, float((err / tol).max()))
+    assert worst > 0.5  # the check is not vacuous: some corner comes near the tolerance

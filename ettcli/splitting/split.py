@@ -120,7 +120,7 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         box.estimate, _, _ = box_error(coeffs, b, model.A, box.half)
         # the error measured by direct integration at the box's corners (where a truncated
         # series is worst): the larger of the two decides
-        zc = corner_points(box)
+        zc = corner_points(box, model.A, b)
         dc = model.c[None, :] + zc @ model.A.T
         ref, hit = simulate(system, problem0, dc, cache=cache, batch=4, threads=1)
         if not hit.all():
@@ -216,17 +216,44 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
 
 
 #: Up to this many latent coordinates every corner of a box is checked (2^q points); above it
-#: the 2q face centres and the two extreme corners.
+#: the 2q face centres, the two extreme corners, and the TOP_CORNERS corners where the box
+#: map's highest-degree part is largest (ranked over every corner up to RANKED_CORNER_DIMS
+#: latents, over CORNER_SAMPLE seeded random corners above).
 MAX_CORNER_DIMS = 6
+TOP_CORNERS = 16
+RANKED_CORNER_DIMS = 16
+CORNER_SAMPLE = 65536
 
 
-def corner_points(box: Box) -> np.ndarray:
-    """The latent points where a box's map is checked by direct integration (finite part)."""
+def _all_signs(q: int) -> np.ndarray:
+    return np.array(np.meshgrid(*[[-1.0, 1.0]] * q, indexing="ij")).reshape(q, -1).T
+
+
+def corner_points(box: Box, A: np.ndarray | None = None, b=None) -> np.ndarray:
+    """The latent points where a box's map is checked by direct integration (finite part).
+
+    Above MAX_CORNER_DIMS latents not every corner can be integrated. The face centres and the
+    two extreme corners missed the worst corner of a 7-latent case (signs alternating with the
+    parameters' signs in the dynamics: 5 of 62 boxes 1.03-1.08x over the tolerance; a review),
+    so the corners where the map's degree-k part (the last the series has, and the best guess
+    at the direction of the truncation error) is largest relative to its maximum, per output,
+    are checked too; with ``A`` (latent -> deviations) and the basis ``b`` of the box's
+    ``coefficients``."""
     q = len(box.lo)
     if q <= MAX_CORNER_DIMS:
-        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * q, indexing="ij")).reshape(q, -1).T
+        signs = _all_signs(q)
     else:
         signs = np.vstack([np.eye(q), -np.eye(q), np.ones((1, q)), -np.ones((1, q))])
+        if A is not None and b is not None and box.coefficients is not None:
+            cand = (_all_signs(q) if q <= RANKED_CORNER_DIMS else
+                    np.where(np.random.default_rng(20261217).random((CORNER_SAMPLE, q)) < 0.5, -1.0, 1.0))
+            top = np.zeros_like(box.coefficients)
+            sl = b.degree_slices[b.order]
+            top[:, sl] = box.coefficients[:, sl]
+            v = np.abs(b.evaluate(top, (cand * box.half[None, :]) @ A.T))  # (corners, outputs)
+            score = (v / np.maximum(v.max(axis=0, keepdims=True), np.finfo(float).tiny)).max(axis=1)
+            worst = cand[np.argsort(-score, kind="stable")[:TOP_CORNERS]]
+            signs = np.unique(np.vstack([signs, worst]), axis=0)
     return box.centre[None, :] + signs * box.half[None, :]
 
 
