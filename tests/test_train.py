@@ -253,3 +253,30 @@ def test_a_non_finite_time_in_trajectory_data_is_a_one_line_error(tmp_path):
     r = runner.invoke(app, ["train", str(p), "-q"])
     assert r.exit_code == 2 and "training.data.file" in r.stderr and "is not finite" in r.stderr, r.output
     assert "Traceback" not in r.output
+
+
+def test_physical_parameters_of_very_different_sizes_are_fitted_together(tmp_path):
+    """Physical parameters were optimised in absolute units: Adam's steps are ~learning_rate
+    per coordinate, so Lotka-Volterra in animals (a = 1.1 next to k = 2e-6) diverged at rates
+    1e-2 and 1e-4 and stalled at 1e-7 (a = 1.00002; a review). They are optimised relative to
+    their starting values now: the same fit as in units of 1e5 animals (where k = 0.2)."""
+    import heyoka as hy
+    import yaml
+
+    from ettcli import load_case
+    from ettcli.training.train import train
+
+    x, y = hy.make_vars("x", "y")
+    ta = hy.taylor_adaptive([(x, 1.1 * x - 2e-6 * x * y), (y, 1e-6 * x * y - 0.4 * y)], [1e5, 1e5])
+    t = np.linspace(0, 15, 31)
+    np.savetxt(tmp_path / "lv.csv", np.c_[t, ta.propagate_grid(t)[-1]], delimiter=",", header="t,x,y", comments="")
+    c = {"name": "fit", "state": ["x", "y"], "parameters": {"a": 1.0, "k": 2.2e-6, "c": 1e-6, "d": 0.4},
+         "dynamics": {"x": "a*x - k*x*y", "y": "c*x*y - d*y"}, "initial_state": {"x": 1e5, "y": 1e5},
+         "event": {"time": 1.0}, "expansion": {"variables": ["x"], "order": 1},
+         "training": {"mode": "trajectory", "parameters": ["a", "k"], "data": {"file": "lv.csv"},
+                      "epochs": 100, "batch_size": 10, "learning_rate": 1e-2, "loss_scale": {"x": 1e5, "y": 1e5}}}
+    (tmp_path / "fit.yaml").write_text(yaml.safe_dump(c))
+    r = train(load_case(tmp_path / "fit.yaml"), force=True)
+    # noise-free data from the true parameters: 100 epochs of Adam reach 9e-9 (a) and 1.5e-8 (k)
+    # relative here; 1e-6 leaves two orders of margin (the old code did not converge at all)
+    assert abs(r["parameters"]["a"] - 1.1) < 1e-6 * 1.1 and abs(r["parameters"]["k"] - 2e-6) < 1e-6 * 2e-6, r["parameters"]

@@ -65,14 +65,21 @@ def test_resume_refusals_name_the_neutral_option(tmp_path):
     from ettcli.cli.inputs import error_line
 
     j = HistoryJournal(tmp_path / "x.ckpt")
+    tie = {"spec_hash": "h", "data_sha256": "d" * 64, "epochs": 6}
     with pytest.raises(InputError) as info:
-        resume_from(tmp_path / "x.ckpt", lambda p: {}, "h", j)
+        resume_from(tmp_path / "x.ckpt", lambda p: {}, tie, j)
     assert info.value.where == "resume" and "--" not in str(info.value)
     assert error_line(info.value).startswith("--resume: no checkpoint")
     (tmp_path / "x.ckpt").write_text("x")
     with pytest.raises(InputError, match="another case or training block"):
-        resume_from(tmp_path / "x.ckpt", lambda p: {"spec_hash": "other"}, "h", j)
-    state, history = resume_from(tmp_path / "x.ckpt", lambda p: {"spec_hash": "h", "history": np.ones((2, 4))}, "h", j)
+        resume_from(tmp_path / "x.ckpt", lambda p: {"spec_hash": "other"}, tie, j)
+    # rewritten data: its epochs trained on the old data (a review: accepted, the new file's hash recorded)
+    with pytest.raises(InputError, match="the training data changed since"):
+        resume_from(tmp_path / "x.ckpt", lambda p: {**tie, "data_sha256": "e" * 64}, tie, j)
+    # another number of epochs: said as such (it read 'belongs to another case or training block')
+    with pytest.raises(InputError, match="is of a run of 6 epochs, this one asks for 8"):
+        resume_from(tmp_path / "x.ckpt", lambda p: tie, {**tie, "epochs": 8}, j)
+    state, history = resume_from(tmp_path / "x.ckpt", lambda p: {"spec_hash": "h", "history": np.ones((2, 4))}, tie, j)
     assert history == [[1.0] * 4] * 2  # an older ett's checkpoint: the history inside it
 
 

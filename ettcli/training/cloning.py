@@ -20,9 +20,9 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import InputError
 from ..figures import cloning_fit
-from ..model.networks import heyoka_parameters, siren_init
+from ..model.networks import file_sha256, heyoka_parameters, siren_init
 from .data import load_cloning
-from .loop import HistoryJournal, resume_from, run_epochs, spec_hash, write_outputs, write_summary
+from .loop import HistoryJournal, checkpoint_tie, resume_from, run_epochs, write_outputs, write_summary
 
 log = logging.getLogger("ett")
 
@@ -119,7 +119,7 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
     Yt = torch.tensor(Y, dtype=torch.float32)
     history: list = []
     start = 0
-    expected = spec_hash(case.sha256, spec)
+    expected = checkpoint_tie(case.sha256, spec, file_sha256(case.resolve(data.file)))
     ckpt = paths["checkpoint"].with_suffix(".pt")
     journal = HistoryJournal(ckpt)
     if not resume:
@@ -138,7 +138,7 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
         its length stands for it (deep-copying it every epoch made each epoch slower than the last)."""
         return copy.deepcopy({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
                               "epoch": epoch, "history_rows": len(history), "rng": rng.bit_generator.state,
-                              "torch_rng": torch.get_rng_state(), "spec_hash": expected})
+                              "torch_rng": torch.get_rng_state(), **expected})
 
     def checkpoint(state):
         journal.sync(history, state["history_rows"])  # first the rows, then the checkpoint naming them

@@ -30,16 +30,24 @@ from ..model.networks import layers_from_heyoka, network_attrs, save_weights
 from ..progress import bar
 from ..version import __version__
 
-__all__ = ["HistoryJournal", "spec_hash", "resume_from", "run_epochs", "write_outputs", "write_summary",
+__all__ = ["HistoryJournal", "checkpoint_tie", "spec_hash", "resume_from", "run_epochs", "write_outputs", "write_summary",
            "check_finite_parameters"]
 
 log = logging.getLogger("ett")
 
 
-def spec_hash(case_sha256: str, spec) -> str:
+def spec_hash(case_sha256: str, spec, *extra: str) -> str:
     """The hash a checkpoint carries: the case text's and the training block's (a checkpoint of
-    another case or block is refused on resume)."""
-    return hashlib.sha256(json.dumps([case_sha256, spec.model_dump(mode="json")], sort_keys=True).encode()).hexdigest()
+    another case or block is refused on resume), and ``extra`` strings (a format's version)."""
+    return hashlib.sha256(json.dumps([case_sha256, spec.model_dump(mode="json"), *extra],
+                                     sort_keys=True).encode()).hexdigest()
+
+
+def checkpoint_tie(case_sha256: str, spec, data_sha256: str, *extra: str) -> dict:
+    """What a checkpoint records of the run it belongs to, and :func:`resume_from` compares:
+    the spec hash, the training data file's SHA-256 (a resume on rewritten data trained its
+    first epochs on the old data and recorded the new file's hash; a review), and the epochs."""
+    return {"spec_hash": spec_hash(case_sha256, spec, *extra), "data_sha256": data_sha256, "epochs": int(spec.epochs)}
 
 
 class HistoryJournal:
@@ -89,18 +97,29 @@ class HistoryJournal:
         return [[int(r[0]), *map(float, r[1:])] for r in data[: n * self.WIDTH].reshape(n, self.WIDTH)]
 
 
-def resume_from(ckpt: Path, load: Callable[[Path], dict], expected_hash: str, journal: HistoryJournal) -> tuple[dict, list]:
+def resume_from(ckpt: Path, load: Callable[[Path], dict], expected: dict, journal: HistoryJournal) -> tuple[dict, list]:
     """Load the checkpoint ``ckpt`` of an interrupted run: ``(state, history)``.
 
     ``load`` reads the mode's checkpoint format (raising :class:`InputError` at ``resume`` for
-    a file it cannot read). Refused: no checkpoint, a checkpoint of another case or training
-    block (spec hash). The history comes from the journal (or, for an older ett's checkpoint,
-    from inside it; the journal is then restarted).
+    a file it cannot read). Refused, each with its own message: no checkpoint, other training
+    data, another number of epochs, another case or training block (``expected`` from
+    :func:`checkpoint_tie`). The history comes from the journal (or, for an older ett's
+    checkpoint, from inside it; the journal is then restarted).
     """
     if not ckpt.is_file():
         raise InputError("resume", f"no checkpoint {ckpt} to resume from; run without `resume`")
     state = load(ckpt)
-    if not isinstance(state, dict) or state.get("spec_hash") != expected_hash:
+    if not isinstance(state, dict):
+        state = {}
+    if state.get("data_sha256") not in (None, expected["data_sha256"]):
+        raise InputError("resume", f"the training data changed since {ckpt} was written (its SHA-256 was "
+                                   f"{str(state['data_sha256'])[:12]}..., now {expected['data_sha256'][:12]}...): its "
+                                   "epochs trained on the old data; run without `resume`")
+    if state.get("epochs") is not None and int(state["epochs"]) != expected["epochs"]:
+        raise InputError("resume", f"{ckpt} is of a run of {int(state['epochs'])} epochs, this one asks for "
+                                   f"{expected['epochs']} (training.epochs or its override): resume with "
+                                   f"{int(state['epochs'])}, or run without `resume`")
+    if state.get("spec_hash") != expected["spec_hash"]:
         raise InputError("resume", f"{ckpt} belongs to another case or training block; delete it or run without "
                                    "`resume`")
     if "history" in state:  # a checkpoint of an older ett, with the history inside

@@ -31,10 +31,10 @@ from ..errors import InputError
 from ..figures import trajectory_fit
 from ..io.case import LoadedCase, training_spec
 from ..io.case_system import build_system
-from ..model.networks import heyoka_parameters, parameter_scales, siren_init
+from ..model.networks import file_sha256, heyoka_parameters, parameter_scales, siren_init
 from .cloning import train_cloning
 from .data import load_arcs, pairs
-from .loop import HistoryJournal, check_finite_parameters, resume_from, run_epochs, spec_hash
+from .loop import HistoryJournal, check_finite_parameters, checkpoint_tie, resume_from, run_epochs
 from .loop import write_outputs as _write_outputs
 from .loop import write_summary as _write_summary
 from .optim import Adam
@@ -63,9 +63,10 @@ def output_paths(case: LoadedCase, spec) -> dict:
             "summary": base.with_name(base.name + ".train.json")}
 
 
-def _spec_hash(case: LoadedCase, spec) -> str:
-    """The checkpoint's tie to its case and training block (:func:`ettcli.training.loop.spec_hash`)."""
-    return spec_hash(case.sha256, spec)
+def _tie(case: LoadedCase, spec, data_path: Path) -> dict:
+    """The checkpoint's tie to its case, training block and data (:func:`ettcli.training.loop.checkpoint_tie`);
+    checkpoints of the era of physical parameters in absolute units differ."""
+    return checkpoint_tie(case.sha256, spec, file_sha256(data_path), "physical-parameters-relative")
 
 
 def _save_checkpoint(path: Path, payload: dict) -> None:
@@ -152,9 +153,14 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         theta_net = np.zeros(0)
     phys = [system.par_names.index(p) for p in spec.parameters]
     idx += phys
-    scales.append(np.ones(len(phys)))
+    # physical parameters are optimised relative to their starting values (p = theta * |p0|): Adam's
+    # steps are ~learning_rate per coordinate, so in absolute units a parameter of 2e-6 next to
+    # one of 1.1 could not be fitted at any rate (a review: diverged at 1e-2 and 1e-4, stalled at
+    # 1e-7); a parameter that starts at 0 keeps the unit scale
+    p0 = system.par_values[phys]
+    scales.append(np.where(p0 != 0.0, np.abs(p0), 1.0))
     scale_vec = np.concatenate(scales)
-    theta = np.r_[theta_net, system.par_values[phys]]
+    theta = np.r_[theta_net, p0 / scales[-1]]
     loss_scale = np.array([(spec.loss_scale or {}).get(s, 1.0) for s in c.state])
     tol = spec.tolerance or case.settings.integrator.tolerance
     engine, method = TrajectoryLoss(system, idx, loss_scale, tol, cache, spec.gradient)
@@ -164,7 +170,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     opt = Adam(len(theta), spec.learning_rate)
     start_epoch = 0
     history = []
-    expected = _spec_hash(case, spec)
+    expected = _tie(case, spec, case.resolve(data.file))
     journal = HistoryJournal(paths["checkpoint"])
     if not resume:
         journal.reset()
@@ -191,7 +197,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         its length stands for it (copying it every epoch made each epoch slower than the last)."""
         return {"theta": theta.copy(), "adam_m": opt.m.copy(), "adam_v": opt.v.copy(), "adam_t": opt.t,
                 "lr": opt.lr, "epoch": epoch, "history_rows": len(history),
-                "rng": rng.bit_generator.state, "spec_hash": expected}
+                "rng": rng.bit_generator.state, **expected}
 
     def save(state):
         journal.sync(history, state["history_rows"])  # first the rows, then the checkpoint naming them
@@ -223,7 +229,8 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         "validation_pairs": int(len(val)),
         "final_loss": history[-1][1] if history else mean_loss(theta, tr),
         "final_validation_loss": history[-1][2] if history else mean_loss(theta, val),
-        "parameters": {p: float(theta[len(theta_net) + i]) for i, p in enumerate(spec.parameters)},
+        "parameters": {p: float(theta[len(theta_net) + i] * scale_vec[len(theta_net) + i])
+                       for i, p in enumerate(spec.parameters)},
         "held_out_arcs": sorted(held),
         "seconds": time.perf_counter() - t_start,
     }
