@@ -280,3 +280,109 @@ def test_physical_parameters_of_very_different_sizes_are_fitted_together(tmp_pat
     # noise-free data from the true parameters: 100 epochs of Adam reach 9e-9 (a) and 1.5e-8 (k)
     # relative here; 1e-6 leaves two orders of margin (the old code did not converge at all)
     assert abs(r["parameters"]["a"] - 1.1) < 1e-6 * 1.1 and abs(r["parameters"]["k"] - 2e-6) < 1e-6 * 2e-6, r["parameters"]
+
+
+def _small_fit(tmp_path, **training):
+    """A two-state trajectory fit on one CSV arc (x' = -a x, y' = a x - b y)."""
+    import yaml
+
+    t = np.linspace(0, 2, 11)
+    x = np.exp(-0.5 * t)
+    y = 0.5 / 0.3 * (np.exp(-0.5 * t) - np.exp(-0.8 * t))
+    np.savetxt(tmp_path / "d.csv", np.c_[t, x, y], delimiter=",", header="t,x,y", comments="")
+    block = {"mode": "trajectory", "parameters": ["a"], "data": {"file": "d.csv"}, "epochs": 2, **training}
+    c = {"name": "small", "state": ["x", "y"], "parameters": {"a": 0.4, "b": 0.3},
+         "dynamics": {"x": "-a*x", "y": "a*x - b*y"}, "initial_state": {"x": 1.0, "y": 0.0},
+         "event": {"time": 1.0}, "expansion": {"variables": ["x"], "order": 1}, "training": block}
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(c, sort_keys=False))
+    return tmp_path / "c.yaml"
+
+
+@pytest.mark.parametrize("training,words", [
+    ({"data": {"file": "d.csv", "held_out": [5]}}, ["training.data.held_out[0]", "got 5", "arc indices 0..0"]),
+    ({"loss_scale": {"x": 0}}, ["training.loss_scale.x", "greater than 0"]),  # was 'diverged', exit 3
+    ({"parameters": ["a", "a"]}, ["training.parameters[1]", "listed twice"]),  # was an internal error
+    ({"data": {"file": "d.csv", "states": {"x": "x", "z": "y"}}}, ["training.data.states.z", "not a state"]),
+])
+def test_training_block_mistakes_found_by_a_review(tmp_path, training, words):
+    """Each was accepted silently or failed the wrong way (held_out: [5] of one arc held out
+    nothing and the summary said it had)."""
+    from cli_harness import assert_one_line_error, run
+
+    assert_one_line_error(run("train", _small_fit(tmp_path, **training), "--force"), 2, *words)
+
+
+def test_cloning_data_beyond_the_input_bounds_are_warned_about_and_a_validation_fraction_holds_out_a_group(
+        tmp_path, caplog):
+    import logging
+
+    import h5py
+    import yaml
+
+    from ettcli import load_case
+    from ettcli.training.cloning import validation_split
+    from ettcli.training.train import train
+
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-5, 5, (200, 2))
+    with h5py.File(tmp_path / "pairs.h5", "w") as f:
+        f["inputs"], f["outputs"] = X, np.c_[np.sin(X[:, 0]), X[:, 1]]
+    c = {"name": "cl", "state": ["x", "y"], "networks": {"u": {"inputs": ["x", "y"], "hidden": [4], "outputs": 2,
+         "activation": "tanh", "input_bounds": [[0, 0.5], [-5, 5]], "weights": "u.h5"}},
+         "dynamics": {"x": "u[0]", "y": "u[1]"}, "initial_state": {"x": 0.1, "y": 0.2}, "event": {"time": 1.0},
+         "expansion": {"variables": ["x"], "order": 1},
+         "training": {"mode": "cloning", "data": {"file": "pairs.h5"}, "epochs": 1, "batch_size": 64}}
+    (tmp_path / "cl.yaml").write_text(yaml.safe_dump(c))
+    with caplog.at_level(logging.WARNING, logger="ett"):
+        train(load_case(tmp_path / "cl.yaml"), force=True)
+    warned = [r.getMessage() for r in caplog.records if "beyond input_bounds" in r.getMessage()]
+    assert len(warned) == 1 and "the data's x spans" in warned[0], warned  # y's data fit its bounds: no word
+    # 0.2 of 2 groups rounded to none: a fraction asked for holds out one group
+    val, tr = validation_split(np.random.default_rng(1), 10, 0.2, groups=np.repeat([0, 1], 5))
+    assert len(val) == 5 and len(tr) == 5
+
+
+def test_the_adjoint_falls_back_to_forward_sensitivities_where_the_dynamics_contract(tmp_path, caplog):
+    """The adjoint rebuilds the state backward from Phi(t1), unstable where the flow contracts:
+    at a decay rate of 20 its gradient was 2.7e-5 off, at 40 the backward integration failed
+    ('lower learning_rate'; a review). Its rebuilt state must return to the pair's start, else
+    forward sensitivities take over; the gradient against central differences of the loss
+    (an independent heyoka integration at tolerance 1e-16)."""
+    import logging
+
+    import heyoka as hy
+    import yaml
+
+    from ettcli import build_system, load_case
+    from ettcli.engine.cache import IntegratorCache
+    from ettcli.training.sensitivities import AdjointSensitivity
+
+    t0, t1 = np.array([0.0, 0.3]), np.array([1.0, 2.0])
+    x0, x1 = np.array([[1.0, 1.0], [2.0, 0.5]]), np.array([[0.1, 0.6], [0.05, 0.4]])
+    X, Y = hy.make_vars("x", "y")
+    ta = hy.taylor_adaptive([(X, -hy.par[0] * X + hy.par[1] * Y), (Y, -hy.par[1] * X * Y)], [1.0, 1.0], tol=1e-16)
+
+    def loss(p):
+        ta.pars[:] = p
+        out = 0.0
+        for i in range(2):
+            ta.state[:], ta.time = x0[i], t0[i]
+            ta.propagate_until(t1[i])
+            out += float((ta.state - x1[i]) @ (ta.state - x1[i]))
+        return out
+
+    for a, falls_back in ((5.0, False), (40.0, True)):
+        c = {"name": "g", "state": ["x", "y"], "parameters": {"a": a, "b": 0.5},
+             "dynamics": {"x": "-a*x + b*y", "y": "-b*x*y"}, "initial_state": {"x": 1.0, "y": 1.0},
+             "event": {"time": 1.0}, "expansion": {"variables": ["x"], "order": 1}}
+        (tmp_path / "c.yaml").write_text(yaml.safe_dump(c))
+        s = build_system(load_case(tmp_path / "c.yaml"))
+        p = s.par_values.copy()
+        fd = np.array([(loss(p + 1e-6 * e) - loss(p - 1e-6 * e)) / 2e-6 for e in np.eye(2)])
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="ett"):
+            _, g = AdjointSensitivity(s, [0, 1], np.ones(2), 1e-15, IntegratorCache(enabled=False)).value_and_grad(
+                p, t0, x0, t1, x1)
+        assert any("using forward sensitivities" in r.getMessage() for r in caplog.records) == falls_back
+        # central differences at h = 1e-6: truncation ~h^2 |L'''| and rounding ~eps L / h: 1e-6 relative
+        np.testing.assert_allclose(g, fd, rtol=1e-6)

@@ -464,9 +464,16 @@ def training_spec(case: LoadedCase):
         if p not in c.parameters:
             raise InputError(case.at(f"training.parameters[{i}]"), f"{p!r} is not a physical parameter; parameters "
                                                                    f"are {', '.join(c.parameters)}")
+        if p in spec.parameters[:i]:  # heyoka's variational system refused the repeat: an internal error
+            raise InputError(case.at(f"training.parameters[{i}]"), f"{p!r} is listed twice; list each parameter once")
     if spec.mode == "cloning" and spec.parameters:
         raise InputError(case.at("training.parameters"), "cloning trains a network alone; remove 'parameters'")
     for k in spec.loss_scale or {}:
         if k not in c.state:
             raise InputError(case.at(f"training.loss_scale.{k}"), f"{k!r} is not a state")
+    states = spec.data.get("states") if spec.mode == "trajectory" and isinstance(spec.data, dict) else None
+    for k in states or {}:  # a key that is not a state was ignored
+        if k not in c.state:
+            raise InputError(case.at(f"training.data.states.{k}"), f"{k!r} is not a state; states are "
+                                                                   f"{', '.join(c.state)}")
     return spec

@@ -385,7 +385,7 @@ class TrajectoryData(Strict):
     time: str = "t"  # CSV column of the time
     states: Optional[dict[str, str]] = None  # state -> CSV column (default: the state's own name)
     time_offset: float = 0.0  # subtracted from the time column
-    held_out: list[int] = []  # HDF5 arcs kept out of training (for testing)
+    held_out: list[int] = []  # arcs kept out of training (for testing): indices in the natural order of their names
 
 
 class CloningData(Strict):
@@ -427,7 +427,7 @@ class TrainingSpec(Strict):
     gradient: Literal["auto", "forward", "adjoint"]
     tolerance: Optional[float] = Field(None, gt=0, lt=1)  # default: settings.integrator.tolerance
     checkpoint_every: int = Field(ge=1)
-    loss_scale: Optional[dict[str, float]] = None  # per-state divisor of the residuals
+    loss_scale: Optional[dict[str, Annotated[float, Field(gt=0)]]] = None  # per-state divisor of the residuals
     init_scale: float = Field(gt=0)  # multiplies the initial weights of the last layer
 
     def data_model(self, where: str):

@@ -39,6 +39,13 @@ def _torch_checkpoint(path):
                                    "resuming") from None
 
 
+#: Cloning data that reach beyond a network's input_bounds by more than this fraction of the
+#: bounds' half-width are warned about (the inputs are normalised over the bounds, so the network
+#: is then trained where its normalisation did not expect data: a review's [-5, 5] against
+#: bounds [0, 0.5] were inputs at -21..19 and trained without a word).
+OUTSIDE_BOUNDS = 0.05
+
+
 def validation_split(rng, n: int, fraction: float, groups=None):
     """(validation, training) row indices: a random ``fraction`` of the rows, or with ``groups``
     a random ``fraction`` of the groups (whole arcs held out: the validation error is then that
@@ -46,9 +53,14 @@ def validation_split(rng, n: int, fraction: float, groups=None):
     if groups is None:
         perm = rng.permutation(n)
         n_val = int(round(fraction * n))
+        if fraction > 0 and n_val == 0 and n >= 2:  # a validation fraction asked for holds out at least one row
+            n_val = 1
         return perm[:n_val], perm[n_val:]
     ids = np.unique(groups)
-    held = rng.permutation(ids)[: int(round(fraction * len(ids)))]
+    k = int(round(fraction * len(ids)))
+    if fraction > 0 and k == 0 and len(ids) >= 2:  # 0.2 of 2 groups rounded to none, silently (a review)
+        k = 1
+    held = rng.permutation(ids)[:k]
     mask = np.isin(groups, held)
     return np.flatnonzero(mask), rng.permutation(np.flatnonzero(~mask))
 
@@ -103,6 +115,14 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
         raise InputError(case.at(f"networks.{spec.network}.input_bounds"),
                          f"missing: the paper normalises each input's training range to [-1, 1]; the data span "
                          f"input_bounds: [{bounds}]")
+    b_lo, b_hi = np.array(net.input_bounds, dtype=np.float64).T
+    half = 0.5 * (b_hi - b_lo)
+    reach = np.maximum((b_lo - lo) / half, (hi - b_hi) / half)  # beyond the bounds, in units of the half-width
+    for i in np.flatnonzero(reach > OUTSIDE_BOUNDS):  # the network sees such inputs far outside [-1, 1]
+        log.warning("%s: the data's %s spans [%.6g, %.6g], beyond input_bounds [%.6g, %.6g] (normalised to [%.3g, "
+                    "%.3g] instead of [-1, 1]); set input_bounds to the data's range", case.at("training.data"),
+                    net.inputs[i], lo[i], hi[i], b_lo[i], b_hi[i], (lo[i] - b_lo[i]) / half[i] - 1,
+                    (hi[i] - b_lo[i]) / half[i] - 1)
     seed = case.settings.seed if spec.seed is None else spec.seed
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)

@@ -152,7 +152,18 @@ class AdjointSensitivity(_Base):
 
         self.ta = cache.get(key, build)[0]
 
+    #: The backward integration rebuilds the state from Phi(t1); where the flow contracts it is
+    #: unstable and the gradient degrades silently (a review: 2.7e-5 relative at a decay rate of
+    #: 20 over 1.7 time units, a failed integration at 40, while forward sensitivities held 1e-7).
+    #: The rebuilt state must return to the pair's start within this fraction of the state's
+    #: scale; else forward sensitivities take over (for this and every later gradient).
+    RECONSTRUCTION_TOLERANCE = 1e-8
+
     def value_and_grad(self, pars_full, t0, x0, t1, x1) -> tuple[float, np.ndarray]:
+        import heyoka as hy
+
+        if getattr(self, "_forward", None) is not None:
+            return self._forward.value_and_grad(pars_full, t0, x0, t1, x1)
         n, P = self.n, len(self.trainable)
         xf = self.predict(pars_full, t0, x0, t1)
         r = (xf - x1) / self.scale
@@ -167,9 +178,24 @@ class AdjointSensitivity(_Base):
             ta.state[:] = st
             ta.set_time(t1[idx].astype(np.float64))
             ta.propagate_until(t0[idx].astype(np.float64))
-            self._check(ta, "in an adjoint (backward) integration")
+            ok = all(res[0] == hy.taylor_outcome.time_limit for res in ta.propagate_res)
+            drift = (np.abs(ta.state[:n] - x0[idx].T) / np.maximum(np.abs(x0[idx].T), self.scale[:, None]))[:, valid]
+            if not ok or not np.all(drift <= self.RECONSTRUCTION_TOLERANCE):
+                return self._switch_to_forward(pars_full, t0, x0, t1, x1, drift if ok else None)
             grad += ta.state[2 * n :].sum(axis=1)
         return loss, grad
+
+    def _switch_to_forward(self, pars_full, t0, x0, t1, x1, drift):
+        import logging
+
+        why = ("failed" if drift is None else
+               f"returned {float(np.max(drift)):.2g} of the state's scale away from the start")
+        logging.getLogger("ett").warning(
+            "training.gradient: the adjoint's backward integration %s (the dynamics contract: rebuilding the state "
+            "backward amplifies its errors); using forward sensitivities from here on (training.gradient: forward "
+            "chooses them from the start)", why)
+        self._forward = ForwardSensitivity(self.system, self.trainable, self.scale, self.tol, self.cache)
+        return self._forward.value_and_grad(pars_full, t0, x0, t1, x1)
 
 
 def TrajectoryLoss(system, trainable, scale, tol, cache, method: str):

@@ -127,6 +127,12 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     data = spec.data_model(case.at("training"))
     system = build_system(case, need_weights=False)
     arcs = load_arcs(case.resolve(data.file), data, list(c.state), case.at("training.data"))
+    for j, i in enumerate(data.held_out):  # indices into the arcs in natural order of their names
+        if not 0 <= i < len(arcs):
+            shown = ", ".join(f"{k}: {a.name!r}" for k, a in enumerate(arcs[:5])) + (", ..." if len(arcs) > 5 else "")
+            raise InputError(case.at(f"training.data.held_out[{j}]"),
+                             f"got {i}; held_out lists arc indices 0..{len(arcs) - 1} in the natural order of their "
+                             f"names ({shown}); an index outside held out nothing")
     held = set(data.held_out)
     train_arcs = [a for i, a in enumerate(arcs) if i not in held]
     if not train_arcs:
@@ -232,6 +238,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         "parameters": {p: float(theta[len(theta_net) + i] * scale_vec[len(theta_net) + i])
                        for i, p in enumerate(spec.parameters)},
         "held_out_arcs": sorted(held),
+        "held_out_arc_names": [arcs[i].name for i in sorted(held)],
         "seconds": time.perf_counter() - t_start,
     }
     _write_outputs(case, paths, net_spec, theta[: len(theta_net)] * scale_vec[: len(theta_net)]
