@@ -386,3 +386,17 @@ def test_the_adjoint_falls_back_to_forward_sensitivities_where_the_dynamics_cont
         assert any("using forward sensitivities" in r.getMessage() for r in caplog.records) == falls_back
         # central differences at h = 1e-6: truncation ~h^2 |L'''| and rounding ~eps L / h: 1e-6 relative
         np.testing.assert_allclose(g, fd, rtol=1e-6)
+
+
+@pytest.mark.parametrize("text,words", [
+    ("t,x,y\n0,1,0\n1,0.6,0.2,9\n", ["data row 2 has 4 values for 3 columns"]),  # numpy's 'inhomogeneous shape'
+    ("t,x,x\n0,1,0\n1,0.6,0.2\n", ["names column 'x' twice"]),  # the last column was kept silently
+    ("t,x,y\n0,1,0\n1,nan,0.2\n", ["data row 2, column 'x' is not finite"]),  # 'arc: non-finite observations'
+    ("t,x,y\n0,1,0\n1,abc,0.2\n", ["data row 2, column 'x': 'abc' is not a number"]),
+])
+def test_csv_mistakes_name_their_row_and_column(tmp_path, text, words):
+    from cli_harness import assert_one_line_error, run
+
+    case = _small_fit(tmp_path)
+    (tmp_path / "d.csv").write_text(text)
+    assert_one_line_error(run("train", case, "--force"), 2, "training.data.file", *words)

@@ -79,13 +79,37 @@ def read_csv(path: Path, where: str) -> dict[str, np.ndarray]:
     if len(rows) < 2:
         raise InputError(where, f"{path}: expected a header row and data rows")
     header = [h.strip() for h in rows[0]]
-    try:
-        data = np.array([[float(v) for v in r] for r in rows[1:]], dtype=np.float64)
-    except ValueError as exc:
-        raise InputError(where, f"{path}: not a numeric table ({exc})") from None
-    if data.shape[1] != len(header):
-        raise InputError(where, f"{path}: {data.shape[1]} values per row for {len(header)} columns")
+    seen = set()
+    for h in header:  # a repeated name kept its last column silently
+        if h in seen:
+            raise InputError(where, f"{path}: the header names column {h!r} twice; name each column once")
+        seen.add(h)
+    values = []
+    for k, r in enumerate(rows[1:], start=1):  # k: the data row (the header is row 0); rows name themselves
+        if len(r) != len(header):
+            raise InputError(where, f"{path}: data row {k} has {len(r)} values for {len(header)} columns "
+                                    f"({', '.join(header)})")
+        try:
+            values.append([float(v) for v in r])
+        except ValueError:
+            bad = next(i for i, v in enumerate(r) if not _is_float(v))
+            raise InputError(where, f"{path}: data row {k}, column {header[bad]!r}: {r[bad].strip()!r} is not a "
+                                    "number") from None
+    data = np.array(values, dtype=np.float64)
+    bad = np.argwhere(~np.isfinite(data))
+    if bad.size:
+        k, i = (int(v) for v in bad[0])
+        raise InputError(where, f"{path}: data row {k + 1}, column {header[i]!r} is not finite ({float(data[k, i])!r}; "
+                                f"{len(bad)} non-finite value(s) in all); give finite numbers")
     return {h: data[:, i] for i, h in enumerate(header)}
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _natural(s: str):
