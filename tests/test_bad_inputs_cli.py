@@ -226,3 +226,30 @@ def test_an_empty_condition_suggests_a_condition(tmp_path):
     m = tmp_path / "k.h5"
     assert run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", m, "-q").exit_code == 0
     assert_one_line_error(run("propagate", m, "--prob", ""), 2, "--prob", "empty condition", "<")
+
+
+@pytest.mark.parametrize("cmd", ["propagate", "validate"])
+def test_more_samples_than_memory_holds_are_refused_before_they_are_drawn(tmp_path, cmd):
+    """--samples 2^53 was accepted and ended in an out-of-memory exit 3 (a review)."""
+    from cli_harness import assert_one_line_error, run
+    from conftest import CASES
+
+    case = CASES / "kepler_sphere" / "case.yaml"
+    m = tmp_path / "k.h5"
+    assert run("expand", case, "-o", m, "-q").exit_code == 0
+    args = ["propagate", m, "--prob", "vx < 0"] if cmd == "propagate" else ["validate", case, m]
+    assert_one_line_error(run(*args, "--samples", 2**53), 2, "--samples", "GiB of memory", "give at most")
+
+
+def test_an_unusable_cache_directory_is_warned_about_once(tmp_path):
+    """It was said for every build of the command (three times for one expand)."""
+    from cli_harness import run
+    from conftest import CASES
+
+    from ettcli.engine.cache import clear_memory
+
+    clear_memory()  # builds kept in this process from other tests would not be stored again
+    (tmp_path / "file").write_text("")
+    r = run("expand", CASES / "kepler_sphere" / "case.yaml", "-o", tmp_path / "k.h5", "--cache-dir",
+            tmp_path / "file")
+    assert r.exit_code == 0 and r.stderr.count("could not write the integrator cache") == 1, r.stderr

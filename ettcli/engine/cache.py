@@ -206,6 +206,10 @@ def unseal(key: bytes, name: str, blob: bytes) -> memoryview | None:
     return payload if hmac.compare_digest(mac, _mac(key, name, payload)) else None
 
 
+#: cache directories already warned about in this process (see ``IntegratorCache._store``)
+_WARNED: set = set()
+
+
 class IntegratorCache:
     """``get(key, build)``: the cached object for ``key``, building (and storing) it if absent.
 
@@ -278,8 +282,10 @@ class IntegratorCache:
                     fh.write(MAGIC + _mac(secret, key, payload))
                     fh.write(payload)
         except (OSError, OutputExists) as exc:  # OutputExists: the directory cannot be written (checked first)
-            log.warning("could not write the integrator cache in %s (%s); continuing without it",
-                        self.directory, getattr(exc, "strerror", None) or exc)
+            if self.directory not in _WARNED:  # once per directory and process (it said so for every build)
+                _WARNED.add(self.directory)
+                log.warning("could not write the integrator cache in %s (%s); continuing without it",
+                            self.directory, getattr(exc, "strerror", None) or exc)
 
     def get(self, key: str, build: Callable[[], object]) -> tuple[object, str]:
         """Return ``(object, source)`` with ``source`` one of ``memory``, ``disk``, ``built``."""

@@ -18,7 +18,7 @@ from ..progress import bar
 from ..uncertainty.distributions import input_model
 from ..uncertainty.moments import moments
 from ..uncertainty.propagate import check_expressions, check_moments, summarize_samples
-from ..uncertainty.statistics import mean_std_se
+from ..uncertainty.statistics import check_sample_memory, mean_std_se
 from ..uncertainty.trust import trust_estimate
 from .executor import LocalExecutor, chunk_bounds, chunk_seed
 from .simulate import simulate
@@ -242,6 +242,8 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     model = input_model(uncertainty, list(ett.variables), where)
     check_expressions(ett, probs, quants)
     model.require_sampling("a Monte Carlo")
+    # z, d, the map's and the Monte Carlo's outputs, the reached flags: before any is drawn
+    check_sample_memory(samples, len(model.latents) + len(ett.variables) + 2 * len(ett.outputs) + 1)
     segmented = system.problem.segmented is not None
     units = system.case.model.units if system.case is not None else {}  # documentation only: axis labels
     chunk_size = check_chunking(system, batch, chunk_size)

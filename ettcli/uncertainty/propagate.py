@@ -17,7 +17,7 @@ from ..errors import InputError, NonFiniteValues
 from ..model.expressions import parse
 from .distributions import InputModel, input_model
 from .moments import moments
-from .statistics import quantiles_with_ci, samples_to_bound, wilson_interval
+from .statistics import check_sample_memory, quantiles_with_ci, samples_to_bound, wilson_interval
 from .trust import trust_estimate
 
 __all__ = ["propagate", "OutputExpressions", "sample_outputs", "summarize_samples", "point_results"]
@@ -75,6 +75,8 @@ def point_results(ett: EttMap, points: list[np.ndarray]) -> list[dict]:
 def sample_outputs(ett: EttMap, model: InputModel, n: int, seed: int, where: str = "samples"):
     """Draw ``n`` inputs (seeded) and evaluate the map: ``(z, d, outputs)``."""
     model.require_sampling("`prob`/`quantiles` (exact moments need no samples: drop them)")
+    # z, d, the outputs, and the expressions' values and sorts over them (about twice the outputs)
+    check_sample_memory(n, len(model.latents) + len(ett.variables) + 3 * len(ett.outputs) + 2, where)
     rng = np.random.default_rng(seed)
     z, d = model.sample(rng, n)
     return z, d, ett.evaluate(d)

@@ -120,3 +120,21 @@ def mean_std_se(values: np.ndarray) -> dict:
     var_s2 = max(m4 - (n - 3) / (n - 1) * var * var, 0.0) / n
     std_se = math.sqrt(var_s2) / (2 * std) if std > 0 else 0.0
     return {"mean": mean, "std": std, "mean_se": std / math.sqrt(n), "std_se": std_se, "n": n}
+
+
+def check_sample_memory(n: int, floats_per_sample: int, where: str = "samples") -> None:
+    """Refuse, before drawing them, ``n`` samples whose arrays (``floats_per_sample`` float64
+    each) would need more memory than the machine has: --samples 2^53 was accepted and ended in
+    an out-of-memory exit 3 after the work had started (a review)."""
+    import os
+
+    from ..errors import InputError
+
+    need = float(n) * floats_per_sample * 8.0
+    try:
+        have = float(os.sysconf("SC_PAGE_SIZE")) * float(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # not a POSIX system: nothing to compare with
+        return
+    if need > have:
+        raise InputError(where, f"got {n}: the samples would need about {need / 2**30:.3g} GiB of memory, more than this "
+                                f"machine's {have / 2**30:.3g} GiB; give at most {int(have / (floats_per_sample * 8.0)):d}")
