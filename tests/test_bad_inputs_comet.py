@@ -52,6 +52,8 @@ ROWS = [
     ("non-finite", None, "x,y,z,GM\n1,0,0,nan\n", 2, ["gravity.file", "row 2", "non-finite"]),
     ("GM not positive", None, "x,y,z,GM\n1,0,0,1\n2,0,0,-0.5\n", 2, ["gravity.file", "row 3", "GM = -0.5", "> 0"]),
     ("empty", None, "x,y,z,GM\n", 2, ["gravity.file", "0 rows"]),
+    # no header row: its first mascon was skipped as the header, silently (a review: 3.8% of the GM lost)
+    ("no header", None, "1,0,0,0.5\n-1,0,0,0.5\n", 2, ["gravity.file", "is numbers, not the header row", "x,y,z,GM"]),
     ("name clash", _set("gravity.acceleration", ["x", "gy", "gz"]), MASCONS, 2,
      ["gravity.acceleration[0]", "'x'", "already used"]),
     ("reserved name", _set("gravity.potential", "t"), MASCONS, 2, ["gravity.potential", "reserved"]),

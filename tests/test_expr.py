@@ -298,3 +298,28 @@ def test_prob_with_ampersand_and_chains_equals_the_and_form(tmp_path, write_case
     p = [q["p"] for q in json.loads(r.stdout)["probabilities"]]
     assert p[0] == p[1] and p[2] == p[3]
     assert 0.0 < p[0] < 1.0 and 0.0 < p[2] < 1.0  # not trivially equal
+
+
+def test_integer_powers_above_16_are_products_too():
+    """x**17 stayed heyoka's pow, whose Taylor recurrence divides by the base: x' = 1 + x**17
+    from 0 stopped with non-finite values (a review); by squaring it is products, and the
+    value is x's power to rounding."""
+    x = hy.make_vars("x")
+    for n in (17, 33, -20, 100):
+        ex = parse(f"x**{n}", "t").evaluate(resolver({"x": x}))
+        assert "pow" not in str(ex), n
+        v = hy.cfunc([ex], [x])(np.array([[1.03]]))[0, 0]
+        assert abs(v - 1.03**n) <= 1e-14 * abs(1.03**n), (n, v)
+    ta = hy.taylor_adaptive([(x, 1.0 + parse("x**17", "t").evaluate(resolver({"x": x})))], [0.0])
+    ta.propagate_until(0.5)
+    # x = t + t**18 / 18 + O(t**35): the next term is ~1e-11 at t = 0.5
+    assert abs(ta.state[0] - (0.5 + 0.5**18 / 18)) < 1e-10
+
+
+@pytest.mark.parametrize("text,ref", [("2**x", 2.0**0.7), ("pi**x", math.pi**0.7), ("(1+1)**(x*0.5)", 2.0**0.35),
+                                      ("x**2**x", 0.7**(2.0**0.7))])
+def test_a_number_to_the_power_of_an_expression(text, ref):
+    """It was an internal error (a float ** a heyoka expression; found by a review)."""
+    x = hy.make_vars("x")
+    ex = parse(text, "t").evaluate(resolver({"x": x}))
+    assert abs(hy.cfunc([ex], [x])(np.array([[0.7]]))[0, 0] - ref) <= 1e-15 * abs(ref)

@@ -150,3 +150,20 @@ def test_expand_warns_when_the_nominal_trajectory_leaves_a_networks_input_bounds
         m = re.search(r"network 'u': input 'x' reaches 1\.2 at t = ([0-9.]+) on the nominal trajectory, outside its "
                       r"input_bounds \[0, 1\] by 20% of the range", r.stderr)
         assert m and abs(float(m.group(1)) - 0.7) < 2e-3, r.stderr  # the event: x = 1.2 at t = 0.7 / (1 + 1e-3 u)
+
+
+def test_softplus_matches_torch_and_does_not_overflow():
+    """log(1 + exp(z)) overflowed to inf from z = 710 (a network extrapolating far outside its
+    input_bounds; a review) and differed from the softplus it was trained with (torch's: z
+    itself above 20). Pre-activations from -40 to 800, against torch's softplus in float64."""
+    sp = spec(activation="softplus", omega0=None, hidden=[1], inputs=["a"], input_bounds=[[-1, 1]], outputs=1)
+    layers = [(np.array([[1.0]]), np.array([0.0])), (np.array([[1.0]]), np.array([0.0]))]
+    a = hy.make_vars("a")
+    cf = hy.cfunc(network_expression(sp, [a], par_offset=0), [a])
+    z = np.array([-40.0, -5.0, 0.0, 5.0, 19.9, 20.1, 710.0, 800.0])
+    got = cf(z[None, :], pars=np.repeat(heyoka_parameters(sp, layers)[:, None], len(z), axis=1))[0]
+    ref = torch.nn.functional.softplus(torch.tensor(z, dtype=torch.float64)).numpy()
+    assert np.all(np.isfinite(got))
+    # absolute 2e-16: log(1 + exp(z)) rounds 1 + exp(z) (heyoka has no log1p), an ulp of O(1) values
+    np.testing.assert_allclose(got, ref, rtol=1e-15, atol=2e-16)
+    np.testing.assert_allclose(numpy_forward(sp, layers, z[:, None])[:, 0], ref, rtol=1e-15, atol=2e-16)

@@ -54,6 +54,11 @@ def _hx(v):
     return v if isinstance(v, hy.expression) else hy.expression(float(v))
 
 
+#: Integer powers up to this exponent become products (beyond it, heyoka's pow: an exponent
+#: that large only overflows anyway)
+MAX_PRODUCT_POWER = 1024
+
+
 def _hy_pow(base, exponent):
     """Powers for heyoka: integer exponents become products.
 
@@ -61,13 +66,22 @@ def _hy_pow(base, exponent):
     base is zero (e.g. ``x**3`` at ``x = 0``); products have no such singularity.
     """
     hy = _hy()
-    if isinstance(exponent, (int, float)) and float(exponent).is_integer() and abs(exponent) <= 16:
+    if isinstance(exponent, (int, float)) and float(exponent).is_integer() and abs(exponent) <= MAX_PRODUCT_POWER:
         n = int(exponent)
         if n == 0:
             return hy.expression(1.0)
-        prod = base
-        for _ in range(abs(n) - 1):
-            prod = prod * base
+        if abs(n) <= 16:  # a chain of products (as since the first release: the same bits)
+            prod = base
+            for _ in range(abs(n) - 1):
+                prod = prod * base
+        else:  # by squaring: x**17 stayed heyoka's pow and its Taylor recurrence divided by x = 0 (a review)
+            prod, sq, k = None, base, abs(n)
+            while k:
+                if k & 1:
+                    prod = sq if prod is None else prod * sq
+                k >>= 1
+                if k:
+                    sq = sq * sq
         return prod if n > 0 else 1.0 / prod
     if isinstance(exponent, (int, float)) and exponent == 0.5:
         return hy.sqrt(base)
@@ -540,7 +554,8 @@ class _Evaluator:
             if isinstance(node.op, ast.Pow):
                 if self.backend == "heyoka":
                     try:
-                        return _hy_pow(a, b) if isinstance(b, float) else a**b
+                        # a number to the power of an expression: heyoka's ** needs an expression base
+                        return _hy_pow(a, b) if isinstance(b, float) else _hx(a) ** b
                     except (RuntimeError, OverflowError) as exc:  # e.g. x**1e20: heyoka's numeric conversion
                         self.error(f"a power heyoka cannot form ({' '.join(str(exc).split())}: an exponent out of "
                                    "range?); use a smaller exponent")

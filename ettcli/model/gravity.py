@@ -29,6 +29,16 @@ def load_mascons(path: Path, where: str) -> tuple[np.ndarray, np.ndarray]:
     note_input(path, f"the mascon file of {where}")
     import warnings
 
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        first = fh.readline().strip()
+    try:
+        [float(v) for v in first.split(",")]
+        numeric = bool(first)
+    except ValueError:
+        numeric = False
+    if numeric:  # the header row is skipped: a file without one lost its first mascon silently (a review)
+        raise InputError(where, f"{str(path)!r}: the first row {first[:60]!r} is numbers, not the header row; add a "
+                                "header row 'x,y,z,GM' above the mascons")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # an empty file: reported below

@@ -241,7 +241,9 @@ def _activation(name: str):
         "sin": hy.sin,
         "tanh": hy.tanh,
         "sigmoid": hy.sigmoid,
-        "softplus": lambda z: hy.log(1.0 + hy.exp(z)),
+        # torch's Softplus (threshold 20): z itself above 20, where log(1 + exp(z)) overflowed to inf
+        # from z = 710 (a review); the two differ there by log1p(exp(-z)) < 2.1e-9
+        "softplus": lambda z: hy.select(hy.gt(z, 20.0), z, hy.log(1.0 + hy.exp(z))),
         "linear": lambda z: z,
     }[name]
 
@@ -269,7 +271,7 @@ _NP_ACT = {
     "sin": np.sin,
     "tanh": np.tanh,
     "sigmoid": lambda z: 1.0 / (1.0 + np.exp(-z)),
-    "softplus": lambda z: np.logaddexp(0.0, z),
+    "softplus": lambda z: np.where(z > 20.0, z, np.logaddexp(0.0, z)),
     "linear": lambda z: z,
 }
 
