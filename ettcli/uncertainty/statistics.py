@@ -124,7 +124,7 @@ def mean_std_se(values: np.ndarray) -> dict:
 
 def check_sample_memory(n: int, floats_per_sample: int, where: str = "samples") -> None:
     """Refuse, before drawing them, ``n`` samples whose arrays (``floats_per_sample`` float64
-    each) would need more memory than the machine has: --samples 2^53 was accepted and ended in
+    each) would need more memory than the machine has: ``samples`` of 2^53 were accepted and ended in
     an out-of-memory exit 3 after the work had started (a review)."""
     import os
 
