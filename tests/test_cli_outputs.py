@@ -199,8 +199,14 @@ def test_head_in_a_shell_pipe(tmp_path):
 
 # ---- out of memory: the fix fits the stage that ran out ----
 
-def test_too_many_samples_is_named_as_the_cause(case_and_map):
-    # 1e13 samples of 2 variables need 160 TB: numpy's allocation fails at once (a real MemoryError)
+def test_too_many_samples_is_named_as_the_cause(case_and_map, monkeypatch):
+    # 1e13 samples of 2 variables need 160 TB: refused before any is drawn (exit 2) ...
+    r = run("propagate", case_and_map[1], "-q", "--prob", "x < 0.7", "--samples", 10**13)
+    assert_one_line_error(r, 2, "--samples", "GiB of memory")
+    # ... and where the estimate passes but the allocation fails (a real MemoryError), the
+    # error still names the samples
+    monkeypatch.setattr("ettcli.uncertainty.propagate.check_sample_memory", lambda *a, **k: None)
+    monkeypatch.setattr("ettcli.montecarlo.validate.check_sample_memory", lambda *a, **k: None)
     r = run("propagate", case_and_map[1], "-q", "--prob", "x < 0.7", "--samples", 10**13)
     line = assert_one_line_error(r, 3, "out of memory", "while sampling", "--samples", "settings.propagate.samples")
     assert "order" not in line
