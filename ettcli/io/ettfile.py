@@ -212,16 +212,6 @@ def _names(ds, dataset: str, where: str, rewrite: str) -> list[str]:
     return names
 
 
-def _int_exponents(raw: np.ndarray, where: str) -> np.ndarray:
-    """``/exponents`` as int64: integer dtypes, or floats that are exact integers."""
-    if raw.dtype.kind not in "iu":  # a float (or other) dataset: exact integers only
-        ok = raw.dtype.kind == "f" and np.all(np.isfinite(raw)) and np.all(raw == np.round(raw))
-        if not ok:
-            raise FileFormatError(f"{where}: /exponents must hold integers, got dtype {raw.dtype} with "
-                                  "non-integral or non-finite entries; rewrite the file with 'ett expand'")
-    return raw.astype(np.int64)
-
-
 def _case_group(f) -> dict:
     """``/case``'s scalar string datasets (``{"case/yaml": text}``). Anything else there - a
     group, an array, a number, a string declared larger than :data:`MAX_CASE_BYTES` - is an
@@ -359,7 +349,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
                 bnames = _names(f["boundary/outputs"], "/boundary/outputs", where, rewrite)
                 _check_names(bnames, "/boundary/outputs", where)
                 check_shape(f["boundary/coefficients"], (len(bnames), n_terms), shape_error, FileFormatError)
-            exps = _int_exponents(np.asarray(f["exponents"][()]), where)
+            exps = _integers(f["exponents"][()], "/exponents", where, rewrite)
             coeffs = _real(f["coefficients"][()], "/coefficients", where)
             nin = _real(f["nominal/inputs"][()], "/nominal/inputs", where)
             nout = _real(f["nominal/outputs"][()], "/nominal/outputs", where)
@@ -379,9 +369,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
                                   "rewrite it with 'ett expand'") from None
     b = basis(len(variables), order)
     if exps.shape != b.exponents.shape or not np.array_equal(exps, b.exponents):
-        # a writer may order terms differently: reorder to ett's graded order
-        if exps.ndim != 2 or exps.shape[1] != len(variables) or exps.shape[0] != b.n_terms:
-            raise FileFormatError(f"{where}: /exponents has shape {exps.shape}, expected {b.exponents.shape}")
+        # a writer may order terms differently (the shape was checked before reading): reorder to ett's graded order
         _check_exponents(exps, order, where)
         idx = b.index(exps)
         reordered = np.zeros_like(coeffs)
@@ -392,18 +380,8 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
             reordered = np.zeros_like(bc)
             reordered[:, idx] = bc
             attrs["boundary_solution"]["coefficients"] = reordered
-    if coeffs.shape != (len(outputs), b.n_terms):
-        raise FileFormatError(f"{where}: /coefficients has shape {coeffs.shape}, expected {(len(outputs), b.n_terms)}")
     if kind not in ("event", "time"):
         raise FileFormatError(f"{where}: kind {kind!r} is neither 'event' nor 'time'")
-    nin = np.asarray(nin, dtype=np.float64).reshape(-1)
-    nout = np.asarray(nout, dtype=np.float64).reshape(-1)
-    if nin.shape != (len(variables),):
-        raise FileFormatError(f"{where}: /nominal/inputs has {nin.size} values for {len(variables)} variables; "
-                              "rewrite the file with 'ett expand'")
-    if nout.shape != (len(outputs),):
-        raise FileFormatError(f"{where}: /nominal/outputs has {nout.size} values for {len(outputs)} outputs; "
-                              "rewrite the file with 'ett expand'")
     _check_finite(coeffs, "/coefficients", where, outputs, b)
     _check_finite(nin[None, :], "/nominal/inputs", where, None, None, variables)
     _check_finite(nout[None, :], "/nominal/outputs", where, None, None, outputs)
@@ -510,12 +488,12 @@ def _check_tiling(lo: np.ndarray, hi: np.ndarray, where: str, rewrite: str) -> N
         raise FileFormatError(f"{where}: the boxes cover {covered:.12g} of their hull, not all of it (a gap); {rewrite}")
 
 
-def _integers(data, name: str, where: str) -> np.ndarray:
-    """A dataset of integers (integer dtype, or floats that are exact integers)."""
+def _integers(data, name: str, where: str, rewrite: str) -> np.ndarray:
+    """A dataset of integers as int64 (integer dtype, or floats that are exact integers)."""
     a = np.asarray(data)
     if a.dtype.kind not in "iu" and not (a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a))):
-        raise FileFormatError(f"{where}: {name} must hold integers, got dtype {a.dtype}; rewrite the file with "
-                              "'ett expand `split`'")
+        raise FileFormatError(f"{where}: {name} must hold integers, got dtype {a.dtype} with non-integral or "
+                              f"non-finite entries; {rewrite}")
     return a.astype(np.int64)
 
 
@@ -580,11 +558,11 @@ def _read_piecewise(f, where: str):
                           (bx["estimated_error"], (nb, no)), (f["nominal/inputs"], (nv,)),
                           (f["nominal/outputs"], (no,))):
             check_shape(ds, shape, shape_error, FileFormatError)
-        exps = _int_exponents(np.asarray(f["exponents"][()]), where)
+        exps = _integers(f["exponents"][()], "/exponents", where, rewrite)
         A = _real(lat["A"][()], "/latent/A", where)
         c = _real(lat["c"][()], "/latent/c", where)
         k_sigma = float(lat.attrs["k_sigma"])
-        depth = _integers(bx["depth"][()], "/boxes/depth", where)
+        depth = _integers(bx["depth"][()], "/boxes/depth", where, rewrite)
         lo, hi = _real(bx["latent_low"][()], "/boxes/latent_low", where), _real(bx["latent_high"][()],
                                                                                 "/boxes/latent_high", where)
         olo, ohi = _flags(bx["open_low"][()], "/boxes/open_low", where), _flags(bx["open_high"][()],
