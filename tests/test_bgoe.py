@@ -364,7 +364,7 @@ def test_ett_train_refuses_pairs_made_from_another_version_of_the_case(tmp_path)
     with h5py.File(pairs) as f:
         made = json.loads(f.attrs["data_sha256"])
         assert made["gravity.file"] == hashlib.sha256((tmp_path / "m.csv").read_bytes()).hexdigest()
-        assert f.attrs["ett_version"] and f.attrs["heyoka_version"] and len(f.attrs["case_fingerprint"]) == 64
+        assert f.attrs["ettcli_version"] and f.attrs["heyoka_version"] and f.attrs["numpy_version"] and len(f.attrs["case_fingerprint"]) == 64
     # and the trained network records the data it was trained on (the summary and the weights)
     data_sha = hashlib.sha256(pairs.read_bytes()).hexdigest()
     summary = json.loads((tmp_path / "K.h5.train.json").read_text())

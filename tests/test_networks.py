@@ -111,6 +111,23 @@ def test_weights_trained_with_other_normalisation_or_omega0_are_refused(tmp_path
     load_weights(wider, tmp_path / "plain.h5", "case.yaml networks.u.weights")
 
 
+def test_weights_of_a_non_siren_network_record_no_omega0(tmp_path):
+    """omega0 is a SIREN's alone: a tanh network's file records its bounds and activation, and no
+    omega0 (it held NaN, a number that means nothing); read under a SIREN spec it is refused by
+    its activation."""
+    import h5py
+
+    from ettcli.model.networks import network_attrs
+
+    sp = spec(activation="tanh", omega0=None)
+    save_weights(tmp_path / "w.h5", siren_init(spec(), np.random.default_rng(1)), attrs=network_attrs(sp))
+    with h5py.File(tmp_path / "w.h5") as f:
+        assert f.attrs["activation"] == "tanh" and "omega0" not in f.attrs
+    load_weights(sp, tmp_path / "w.h5", "case.yaml networks.u.weights")
+    with pytest.raises(InputError, match=r"networks.u.activation: .*trained with activation tanh, the case has sin"):
+        load_weights(spec(), tmp_path / "w.h5", "case.yaml networks.u.weights")
+
+
 def test_siren_init_bounds():
     sp = spec(hidden=[64, 64])
     layers = siren_init(sp, np.random.default_rng(0))

@@ -470,11 +470,10 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
     count and window (chunk ``c``'s result depends on ``c`` alone); ``chunk_arcs`` groups the
     draws' bisection and heyoka's batch lanes, which moves the last bits (1e-13)."""
     import h5py
-    import heyoka as hy
 
     from ..montecarlo.executor import LocalExecutor
     from ..progress import bar
-    from ..version import __version__
+    from ..version import software_versions
     from .fingerprint import case_fingerprint
 
     out = Path(out)
@@ -524,8 +523,7 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
         f.attrs["case_sha256"] = case.sha256
         f.attrs["case_fingerprint"] = case_fingerprint(case)
         f.attrs["data_sha256"] = json.dumps(prob.data_sha256, sort_keys=True)
-        f.attrs["ett_version"] = __version__
-        f.attrs["heyoka_version"] = hy.__version__
+        f.attrs.update(software_versions())
         f.attrs["spec"] = spec_json(spec)
         f.attrs["seed"] = spec.seed
         f.attrs["chunk_arcs"] = chunk_arcs

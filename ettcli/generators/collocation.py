@@ -575,7 +575,7 @@ def write_hdf5(path: Path, case, spec: CollocationSpec, res: GenerateResult, see
 
     import h5py
 
-    from ..version import __version__
+    from ..version import software_versions
     from .fingerprint import case_fingerprint
 
     ca = load_casadi()
@@ -611,7 +611,7 @@ def write_hdf5(path: Path, case, spec: CollocationSpec, res: GenerateResult, see
         a["failed"] = len(res.failures)
         a["failure_reasons"] = json.dumps(sorted({s.reason for s in res.failures}))
         a["seconds"] = res.seconds
-        a["ett_version"] = __version__
+        a.update(software_versions())
         a["casadi_version"] = ca.__version__
 
 

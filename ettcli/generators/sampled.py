@@ -209,7 +209,7 @@ def generate(case, spec, out: Path, *, network: str | None = None, where: str = 
                 raise InputError(f"{where}.keep", f"kept {n} of {drawn} points drawn in the box; the target rarely "
                                                   "lies in 'keep' there: widen 'keep' or move the box")
     seconds = time.perf_counter() - t0
-    from ..version import __version__
+    from ..version import software_versions
     from .fingerprint import case_fingerprint
 
     with atomic_path(Path(out), force) as tmp, h5py.File(tmp, "w") as h:
@@ -224,5 +224,5 @@ def generate(case, spec, out: Path, *, network: str | None = None, where: str = 
         h.attrs["network"] = name
         h.attrs["input_names"] = json.dumps(list(net.inputs))
         h.attrs["drawn"] = drawn
-        h.attrs["ett_version"] = __version__
+        h.attrs.update(software_versions())
     return {"pairs": int(n), "drawn": int(drawn), "seconds": seconds}

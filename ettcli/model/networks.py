@@ -170,8 +170,10 @@ def network_attrs(spec: NetworkSpec) -> dict:
     import json
 
     bounds = None if spec.input_bounds is None else [[float(a), float(b)] for a, b in spec.input_bounds]
-    return {"input_bounds": json.dumps(bounds), "activation": spec.activation,
-            "omega0": float(spec.omega0) if spec.activation == "sin" else float("nan")}
+    attrs = {"input_bounds": json.dumps(bounds), "activation": spec.activation}
+    if spec.activation == "sin":  # omega0 is a SIREN's alone (files before 0.1.0's last changes hold NaN for others)
+        attrs["omega0"] = float(spec.omega0)
+    return attrs
 
 
 def _check_trained_with(spec: NetworkSpec, recorded: dict, where: str, path: Path) -> None:
