@@ -92,6 +92,17 @@ def test_the_learned_model_reproduces_held_out_truth_arcs():
     # stated in learn.yaml: a median of 4 cm and at most 16 cm (the plain CR3BP: 85 cm, 8.8 m)
     assert np.median(errs["learned"]) < 0.06 and errs["learned"].max() < 0.25
     assert np.median(errs["cr3bp"]) > 10 * np.median(errs["learned"])
+    # make binary-asteroid's held_out.py (its own heyoka integrator at 1e-14, not the trainer's)
+    # gives the same per-arc errors: the two integrations differ by ~1e-9 m over an arc, the
+    # errors themselves are >= 1 cm, so 1e-6 m separates a wrong arc or model from rounding
+    sys.path.insert(0, str(BA))
+    try:
+        from held_out import held_out_errors
+    finally:
+        sys.path.remove(str(BA))
+    mine = held_out_errors()
+    for label in ("learned", "cr3bp"):
+        np.testing.assert_allclose(mine[label], errs[label], rtol=0, atol=1e-6)
 
 
 def test_ett_quantiles_agree_with_monte_carlo_quantiles_on_independent_samples(tmp_path):
