@@ -328,9 +328,21 @@ def test_validate_on_the_split_and_the_single_map(pendulum, tmp_path):
     write_ett(pm, ps, extra={"case/yaml": case.text})
     write_ett(single, p1, extra={"case/yaml": case.text})
     r = run("validate", CASE, ps, "-n", "2000", "--json", "--plots", tmp_path / "plots", "-q",
-            "--prob", "omega < nominal.omega")
+            "--prob", "omega < nominal.omega", "--save-samples", tmp_path / "s.h5")
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout)
+    # the Monte Carlo's draws are the single map's (chunk-seeded), not propagate's stream on the
+    # same seed: those would be the very samples of the figures validate is compared with
+    import h5py
+
+    from ettcli.montecarlo.validate import check_chunking, draw_samples
+
+    with h5py.File(tmp_path / "s.h5") as f:
+        dev = f["deviations"][()]
+    seed, model = case.settings.seed, pm.model()
+    chunk = check_chunking(build_system(case), case.settings.validate_.batch_size, None)
+    assert np.array_equal(dev, draw_samples(model, seed, 2000, chunk)[1])
+    assert not np.array_equal(dev, model.sample(np.random.default_rng(seed), 2000)[1])
     # the piecewise map's probability from its own draw (independent of the Monte Carlo's): the
     # two agree within 3 combined standard errors
     p = res["probabilities"][0]

@@ -176,6 +176,12 @@ def test_disagreements_name_each_figure_beyond_its_limit():
     assert disagreements(_result(rms_error=[0.99 * TRUST_LIMIT * 1e-4], trust=tr)) == []
     assert "51 times its trust estimate" in disagreements(_result(rms_error=[51e-4], trust=tr))[0]
     assert disagreements(_result(rms_error=[5e-7], trust={"estimated_truncation_rms": [1e-12]})) == []  # < floor
+    # an output the same for every sample (event t - 1.5: the Monte Carlo's std 3.6e-17 is
+    # rounding): its rounding-level error is no disagreement, a real error still is
+    const = dict(mean_z=[float("nan")], std_z=[float("nan")], trust={"estimated_truncation_rms": [0.0]},
+                 mc={"mean": [1.5], "std": [3.6e-17], "mean_se": [3.6e-19], "std_se": [2.5e-19]})
+    assert disagreements(_result(rms_error=[3.6e-17], **const)) == []
+    assert "inf times its trust estimate" in disagreements(_result(rms_error=[1e-9], **const))[0]
     # NaN z (an output constant on the event) and pinned outputs are not compared
     assert disagreements(_result(mean_z=[float("nan")], std_z=[float("nan")])) == []
     assert disagreements(_result(mean_z=[9.0], pinned={"a": 2.0})) == []
@@ -236,3 +242,34 @@ def test_validate_refuses_a_map_expanded_with_other_weights(files, tmp_path):
     assert r.exit_code == 0, r.output
     prov = json.loads(r.stdout)["provenance"]
     assert prov["case_matches_map"] and len(prov["ett_file_sha256"]) == 64 and prov["ettcli_version"]
+
+
+def test_samples_that_blow_up_are_counted_as_diverged_not_as_late(write_case, tmp_path):
+    """y' = y^2 from y0 ~ N(0.5, 0.3^2) to the event x = t = 1: y = y0 / (1 - y0 t) blows up at
+    t = 1/y0 < 1 for every y0 > 1 (P = 0.048). Those samples miss the event because the solution
+    ends, and raising t_max cannot help: validate counts them as diverged, says so, and the
+    missed ones are exactly the closed form's (y0 >= 1). A point given with `at` that diverges
+    is said to have missed the event, not printed as the number nan."""
+    import h5py
+
+    from cli_harness import run as run_cli
+
+    case = write_case({"name": "blow", "state": ["x", "y"], "dynamics": {"x": "1.0", "y": "y**2"},
+                       "initial_state": {"x": 0.0, "y": 0.5},
+                       "event": {"expression": "x - 1", "direction": "increasing", "t_max": 5.0},
+                       "expansion": {"variables": ["y"], "order": 4}, "outputs": ["y", "t"],
+                       "uncertainty": {"y": {"distribution": "normal", "std": 0.3}}})
+    ett = tmp_path / "blow.h5"
+    assert run_cli("expand", case, "-o", ett, "-q").exit_code == 0
+    r = run_cli("validate", case, ett, "-n", 1000, "--save-samples", tmp_path / "s.h5", "--at", "y=0.7", "-q")
+    assert r.exit_code == 3, r.output  # more misses than settings.validate.max_miss_fraction
+    with h5py.File(tmp_path / "s.h5") as f:
+        y0 = 0.5 + f["deviations"][:, 0]
+        reached = f["reached"][()]
+    assert np.array_equal(~reached, y0 >= 1.0) and 20 < np.count_nonzero(~reached) < 80
+    n = int(np.count_nonzero(~reached))
+    assert f"{n} missed it ({n} diverged)" in r.stdout
+    assert f"{n} of 1000 Monte Carlo samples" in r.stderr and "diverged before the event" in r.stderr
+    assert "raise event.t_max" not in r.stderr
+    assert "at y+0.7: y: ETT" in r.stdout and "the full system missed the event there" in r.stdout
+    assert "full system nan" not in r.stdout

@@ -443,8 +443,10 @@ def validate(
     plots: Optional[Path] = typer.Option(None, "--plots", help="Directory for PNG figures."),
     save_samples: Optional[Path] = typer.Option(None, "--save-samples", help="Write the samples (inputs, Monte Carlo "
                                                                              "and ETT outputs) to this HDF5 file."),
-    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Threads (default: all cores; with "
-                                                                        "--workers: threads per worker, default 1)."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Threads (default: the case's "
+                                                                        "settings.validate.threads, else all cores; "
+                                                                        "with --workers: threads per worker, "
+                                                                        "default 1)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run the Monte Carlo on the Dask cluster of "
                                                                       "this scheduler, e.g. tcp://HOST:8786 (needs "
                                                                       "pip install 'ettcli\\[dask]')."),
@@ -538,6 +540,9 @@ def _validate_executor(case, scheduler: Optional[str], workers: Optional[int], t
     if scheduler is not None and case.settings.validate_.threads is not None:
         log.warning("%s = %d does not apply with --scheduler: its workers have their own threads",
                     case.at("settings.validate.threads"), case.settings.validate_.threads)
+    if workers is not None and threads is None and case.settings.validate_.threads is not None:
+        log.warning("%s = %d does not apply with %s: each worker process runs --threads threads (default 1)",
+                    case.at("settings.validate.threads"), case.settings.validate_.threads, where)
     local_threads = threads or case.settings.validate_.threads
     return make_executor(scheduler, workers, threads if workers is not None else local_threads, where)
 

@@ -71,7 +71,8 @@ def propagate_table(r: dict, source: str) -> str:
 
 def validate_table(r: dict) -> str:
     lines = [f"Monte Carlo of the full system: {r['samples']} samples (seed {r['seed']}), {r['triggered']} reached the "
-             f"event, {r['missed']} missed it" + (" (excluded from the comparison)" if r["missed"] else ""),
+             f"event, {r['missed']} missed it" + (f" ({r['diverged']} diverged)" if r.get("diverged") else "")
+             + (" (excluded from the comparison)" if r["missed"] else ""),
              f"  {'output':10s} {'max|err|':>12s} {'rms err':>12s} {'est. trunc':>12s} {'MC mean':>12s} "
              f"{'+-se':>10s} {'ETT mean':>12s} {'z':>6s} {'MC std':>12s} {'+-se':>10s} {'ETT std':>12s} {'z':>6s}"]
     for i, o in enumerate(r["outputs"]):
@@ -106,6 +107,10 @@ def validate_table(r: dict) -> str:
             lines.append(f"  {_level(lev)}  MC {a:.6g} [{ci[0]:.6g}, {ci[1]:.6g}]   ETT {b:.6g}")
     for a in r.get("at", []):
         dev = ", ".join(f"{k}{v:+g}" for k, v in a["deviation"].items())
+        if not a.get("reached", True):
+            lines.append(f"at {dev}: " + ", ".join(f"{o}: ETT {e:.10g}" for o, e in zip(r["outputs"], a["ett"]))
+                         + "; the full system missed the event there")
+            continue
         lines.append(f"at {dev}: " + ", ".join(f"{o}: ETT {e:.10g}, full system {f:.10g}" for o, e, f in
                                                zip(r["outputs"], a["ett"], a["reference"])))
     for p in r.get("plots", []):

@@ -57,7 +57,9 @@ class _Plan:
 
 
 def _run_batch(ta, job: "_McJob", dev: np.ndarray):
-    """Integrate one batch of deviations ``dev`` (B, m). Returns (outputs (B, n_out), hit (B,))."""
+    """Integrate one batch of deviations ``dev`` (B, m). Returns (outputs (B, n_out), hit (B,),
+    diverged (B,)): ``diverged`` marks the lanes whose state stopped being finite (heyoka's
+    ``err_nf_state``: the solution blows up), which missed the event for that reason."""
     import heyoka as hy
 
     plan, t_end, is_event = job.plan, job.t_end, job.is_event
@@ -80,6 +82,7 @@ def _run_batch(ta, job: "_McJob", dev: np.ndarray):
     t_final = np.full(B, t_end)
     done = np.zeros(B, dtype=bool)
     hit = np.zeros(B, dtype=bool)
+    diverged = np.zeros(B, dtype=bool)
     out_state = np.full((job.n_states, B), np.nan)
     out_time = np.full(B, np.nan)
     for _ in range(100000):
@@ -96,7 +99,7 @@ def _run_batch(ta, job: "_McJob", dev: np.ndarray):
                 done[b] = True
                 hit[b] = not is_event
             elif oc == hy.taylor_outcome.err_nf_state:
-                done[b] = True
+                done[b], diverged[b] = True, True
             else:
                 continue
             out_state[:, b] = ta.state[: job.n_states, b]
@@ -108,7 +111,7 @@ def _run_batch(ta, job: "_McJob", dev: np.ndarray):
         raise NumericalError("a Monte Carlo batch did not finish after 100000 resumptions")
     outs = np.stack([out_time if i < 0 else out_state[i] for i in plan.out_idx], axis=1)
     outs[~hit] = np.nan
-    return outs, hit
+    return outs, hit, diverged
 
 
 class _McJob:
@@ -137,19 +140,20 @@ class _McJob:
         return self.ta if first else copy.deepcopy(self.ta)
 
     def run(self, ta, dev: np.ndarray):
-        """``(outputs (n, n_out), hit (n,))`` of the deviations ``dev`` (n, m), batch by batch;
-        a last partial batch is padded by repeating its last row."""
+        """``(outputs (n, n_out), hit (n,), diverged (n,))`` of the deviations ``dev`` (n, m), batch
+        by batch; a last partial batch is padded by repeating its last row."""
         n, B = len(dev), self.batch
         out = np.full((n, self.n_out), np.nan)
         hit = np.zeros(n, dtype=bool)
+        diverged = np.zeros(n, dtype=bool)
         for s in range(0, n, B):
             d = dev[s:s + B]
             k = len(d)
             if k < B:
                 d = np.vstack([d, np.repeat(d[-1:], B - k, axis=0)])
-            o, h = _run_batch(ta, self, d)
-            out[s:s + k], hit[s:s + k] = o[:k], h[:k]
-        return out, hit
+            o, h, v = _run_batch(ta, self, d)
+            out[s:s + k], hit[s:s + k], diverged[s:s + k] = o[:k], h[:k], v[:k]
+        return out, hit, diverged
 
     def split(self, dev: np.ndarray, parts: int) -> list[np.ndarray]:
         """``dev`` in at most ``parts`` pieces of whole batches (identical results when joined)."""
@@ -159,7 +163,7 @@ class _McJob:
 
     def join(self, results):
         """The pieces' results, concatenated in order."""
-        return np.concatenate([r[0] for r in results]), np.concatenate([r[1] for r in results])
+        return tuple(np.concatenate([r[i] for r in results]) for i in range(3))
 
 
 #: Samples per chunk when the caller gives none (settings.validate.chunk_size's default).
@@ -168,11 +172,12 @@ DEFAULT_CHUNK = 4096
 
 def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorCache | None = None,
              batch: int = 8, threads: int | None = None, progress=None, executor=None,
-             chunk_size: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+             chunk_size: int | None = None, diverged: bool = False):
     """Integrate the full system for each row of ``deviations`` (N, m) of ``problem.variables``.
 
     Returns ``(outputs (N, n_out), triggered (N,))`` for ``problem.outputs``; rows that missed
-    the event are NaN. The rows are cut into chunks of ``chunk_size`` samples (a multiple of
+    the event are NaN. ``diverged``: return a third array, ``(N,)``, True where a row missed it
+    because its solution blew up (the state stopped being finite) rather than by ``t_max``. The rows are cut into chunks of ``chunk_size`` samples (a multiple of
     ``batch``) run on ``executor`` (default: :class:`~ettcli.montecarlo.executor.LocalExecutor` with
     ``threads``); the result does not depend on the executor.
     """
@@ -188,7 +193,8 @@ def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorC
     plan = _Plan(system, variables, outputs)
     n = len(deviations)
     if n == 0:
-        return np.full((0, len(outputs)), np.nan), np.zeros(0, dtype=bool)
+        empty = (np.full((0, len(outputs)), np.nan), np.zeros(0, dtype=bool))
+        return (*empty, np.zeros(0, dtype=bool)) if diverged else empty
     proto = batch_integrator(system, problem.event, batch, cache)
     key = system.structure_key("mc-batch", batch, str(getattr(problem.event, "expression", None)),
                                getattr(problem.event, "direction", None), _options_key(system))
@@ -201,4 +207,6 @@ def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorC
     results = executor.map(job, items, progress, "Monte Carlo (chunks)")
     out = np.concatenate([r[0] for r in results])
     hit = np.concatenate([r[1] for r in results])
+    if diverged:
+        return out, hit, np.concatenate([r[2] for r in results])
     return out, hit

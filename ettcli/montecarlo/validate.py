@@ -158,6 +158,11 @@ Z_LIMIT = 5.0
 #: (errors that small are the integrations' own, not the map's).
 TRUST_LIMIT = 50.0
 ERROR_FLOOR = 1e-6
+#: ... and above this fraction of ``1 + |mean|``: on an output the same for every sample (the
+#: event's time when the event is ``t - T``) the Monte Carlo's std is itself rounding (3.6e-17
+#: measured), so ERROR_FLOOR times it floors nothing; double rounding of the map's and the
+#: integrations' values is ~1e-16 of the value, and 1e-13 leaves a factor of 1000 for it.
+ROUNDING_FLOOR = 1e-13
 
 
 def z_scores(mom: dict, mc_stats: list[dict]) -> tuple[list[float], list[float]]:
@@ -190,7 +195,8 @@ def disagreements(r: dict) -> list[str]:
         if np.isfinite(zs) and abs(zs) > Z_LIMIT:
             found.append(f"its std {std:.6g} is {abs(zs):.3g} standard errors from the Monte Carlo's {mc_std:.6g}")
         rms, est = r["rms_error"][i], r["trust"]["estimated_truncation_rms"][i]
-        if np.isfinite(rms) and rms > ERROR_FLOOR * mc_std and np.isfinite(est) and rms > TRUST_LIMIT * est:
+        floor = max(ERROR_FLOOR * mc_std, ROUNDING_FLOOR * (1.0 + abs(r["mc"]["mean"][i])))
+        if np.isfinite(rms) and rms > floor and np.isfinite(est) and rms > TRUST_LIMIT * est:
             found.append(f"its measured RMS error {rms:.3g} is {rms / est if est > 0 else np.inf:.3g} times its trust "
                          f"estimate {est:.3g}" + (f" ({rms / mc_std:.2%} of the output's std)" if mc_std > 0 else ""))
         if found:
@@ -257,13 +263,13 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
 
     def reference(dev, prog, ex):
         if segmented:
-            return simulate_segmented(system, ett, dev, cache, prog)
+            return (*simulate_segmented(system, ett, dev, cache, prog), np.zeros(len(dev), dtype=bool))
         problem = problem_from_case(system)
         problem.variables, problem.outputs = list(ett.variables), list(ett.outputs)
         return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog,
-                        executor=ex, chunk_size=chunk_size)
+                        executor=ex, chunk_size=chunk_size, diverged=True)
 
-    mc_vals, hit = reference(d, progress, executor)
+    mc_vals, hit, diverged = reference(d, progress, executor)
     n_hit = int(hit.sum())
     if n_hit == 0:
         raise InputError("samples", f"none of the {samples} samples reached the event before event.t_max; the "
@@ -287,6 +293,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         "samples": samples,
         "triggered": n_hit,
         "missed": samples - n_hit,
+        "diverged": int(np.count_nonzero(diverged)),
         "seed": seed,
         "outputs": list(ett.outputs),
         "variables": list(ett.variables),
@@ -309,7 +316,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         result["samples_file"] = str(samples_out)
     if at:
         pts = np.array(at)
-        ref, ok = reference(pts, None, None)  # a few points: on this process
+        ref, ok, _ = reference(pts, None, None)  # a few points: on this process
         result["at"] = [{"deviation": dict(zip(ett.variables, p.tolist())), "ett": ett.evaluate(p[None])[0].tolist(),
                          "reference": r.tolist(), "reached": bool(k)} for p, r, k in zip(pts, ref, ok)]
     if plots_dir is not None:
@@ -342,8 +349,10 @@ def check_chunking(system: System, batch: int, chunk_size: int | None) -> int:
 
 def draw_samples(model, seed: int, n: int, chunk_size: int) -> tuple[np.ndarray, np.ndarray]:
     """``(z, d)`` of ``n`` samples: chunk ``k`` (samples ``k*chunk_size`` on) drawn from
-    :func:`~ettcli.montecarlo.executor.chunk_seed` ``(seed, k)``, so a chunk's draws depend on the seed
-    and its index only (not on ``n``, nor on what runs it)."""
+    :func:`~ettcli.montecarlo.executor.chunk_seed` ``(seed, k)``, so a whole chunk's draws depend on
+    the seed and its index only, not on what runs it (nor on ``n``: a larger ``n`` keeps the whole
+    chunks of a smaller one; the last, partial chunk's draws depend on its length too, since the
+    variables are drawn one after the other)."""
     # allocated whole first: a sample count too large for memory fails at once (MemoryError,
     # named by the CLI), not after filling memory chunk by chunk
     z = np.empty((n, model.n_latent))
@@ -357,10 +366,15 @@ def check_misses(result: dict, max_fraction: float, where: str, kind: str = "eve
     """A :class:`NumericalError` (exit 3) when more than ``max_fraction`` of the Monte Carlo's
     samples missed the event: the comparison excludes them, so it describes a conditioned
     population, not the stated uncertainty. Called after the results are printed."""
-    n, missed = result["samples"], result["missed"]
+    n, missed, diverged = result["samples"], result["missed"], result.get("diverged", 0)
     if missed > max_fraction * n:
         what, fix = (("missed the event", "raise event.t_max") if kind == "event" else
                      ("did not reach the final time", "check the dynamics along the failed samples (`save_samples`)"))
+        if diverged == missed:  # every miss is a blow-up: no t_max would reach the event
+            what, fix = ("diverged before the event (their state stopped being finite)",
+                         "check the dynamics where they blow up (`save_samples`: reached is false there)")
+        elif diverged:
+            what += f" ({diverged} of them diverged: their state stopped being finite)"
         raise NumericalError(f"{missed} of {n} Monte Carlo samples ({missed / n:.3g}) {what}, more than "
                              f"{where} = {max_fraction:g}; the results above exclude them and describe only the "
                              f"samples that reached it: shrink the uncertainty or {fix}, or raise the setting if "
@@ -369,8 +383,9 @@ def check_misses(result: dict, max_fraction: float, where: str, kind: str = "eve
 
 def save_samples(path: Path, ett: EttMap, d, mc, ev, hit, seed: int) -> None:
     """The Monte Carlo's samples, for figures and further analysis (HDF5, atomic):
-    ``deviations`` (N, n_vars), ``monte_carlo`` and ``ett`` (N, n_out; NaN where missed),
-    ``reached`` (N,), with the variable and output names and the nominal values."""
+    ``deviations`` (N, n_vars), ``monte_carlo`` (N, n_out; NaN where the sample missed the event),
+    ``ett`` (N, n_out: the map at every sample, missed or not), ``reached`` (N,), with the
+    variable and output names and the nominal values."""
     import h5py
 
     from ..atomic import atomic_path
@@ -413,7 +428,7 @@ def simulate_segmented(system: System, ett: EttMap, d: np.ndarray, cache, progre
                 try:
                     out[i] = res.outputs(di, y)
                     hit[i] = True
-                except Exception as exc:  # a structure change (a switch appears or vanishes): a miss
+                except (NumericalError, InputError) as exc:  # a switch appears or vanishes: a miss
                     log.debug("sample %d: %s", i, exc)
             advance(1)
             if i == 9:

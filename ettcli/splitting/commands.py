@@ -50,7 +50,11 @@ def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_
                       "tail_mass": pm.tail_mass, "tolerance": sp.get("tolerance"), "mode": sp.get("mode")},
     }
     if probs or quants:
+        from ..uncertainty.statistics import check_sample_memory
+
         model = pm.model()
+        # z, d, the box index, the outputs and the expressions' values (as propagate's single map)
+        check_sample_memory(samples, len(model.latents) + len(pm.variables) + 3 * len(pm.outputs) + 3)
         with stage(f"sampling the piecewise map ({samples} samples)"):
             rng = np.random.default_rng(seed)
             z, d = model.sample(rng, samples)
@@ -70,26 +74,30 @@ PIECEWISE_PLOTS = ("boxes.png", "histograms.png")
 def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, *, samples: int, seed: int,
                        probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache=None, batch: int = 8, threads=None,
                        progress=None, plots_dir=None, force: bool = False, plot_axes=None, at=(),
-                       samples_out=None, executor=None) -> dict:
+                       samples_out=None, executor=None, chunk_size: int | None = None) -> dict:
     """``ett validate`` on a piecewise map: the Monte Carlo of the full system against the map
     routed box by box; the keys of :func:`ettcli.montecarlo.validate.validate` plus ``piecewise`` (per box:
     samples, measured max error, the splitting estimate, the tolerance). ``executor`` runs the
-    Monte Carlo (:mod:`ettcli.montecarlo.executor`; default local threads)."""
+    Monte Carlo (:mod:`ettcli.montecarlo.executor`; default local threads). The Monte Carlo's
+    samples are drawn chunk by chunk as the single map's (:func:`~ettcli.montecarlo.validate.draw_samples`):
+    not ``propagate``'s stream, which would share its draws with the figures it is compared to."""
     from pathlib import Path
 
     from ..errors import NonFiniteValues
     from ..model.problem import problem_from_case
     from ..montecarlo.simulate import simulate
-    from ..montecarlo.validate import (compare_samples, map_on_independent_draw, report_disagreements, save_samples,
-                                       z_scores)
+    from ..montecarlo.validate import (check_chunking, compare_samples, draw_samples, map_on_independent_draw,
+                                       report_disagreements, save_samples, z_scores)
     from ..uncertainty.propagate import check_expressions
-    from ..uncertainty.statistics import mean_std_se
+    from ..uncertainty.statistics import check_sample_memory, mean_std_se
 
     same_uncertainty(pm, uncertainty, where)
     check_expressions(pm, probs, quants)
     model = pm.model()
-    rng = np.random.default_rng(seed)
-    z, d = model.sample(rng, samples)
+    # z, d, the box index, the map's and the Monte Carlo's outputs, the reached flags
+    check_sample_memory(samples, len(model.latents) + len(pm.variables) + 2 * len(pm.outputs) + 2)
+    chunk_size = check_chunking(system, batch, chunk_size)
+    z, d = draw_samples(model, seed, samples, chunk_size)
     idx = pm.route(z)
     ett_vals = pm.evaluate_routed(d, idx)  # at the Monte Carlo's points: the pointwise errors only
     ett_ind = map_on_independent_draw(lambda zi, di: pm.evaluate_routed(di, pm.route(zi)), model, seed, samples,
@@ -99,9 +107,9 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
 
     def reference(dev, prog):
         return simulate(system, problem, dev, cache=cache, batch=batch, threads=threads, progress=prog,
-                        executor=executor)
+                        executor=executor, chunk_size=chunk_size, diverged=True)
 
-    mc_vals, hit = reference(d, progress)
+    mc_vals, hit, diverged = reference(d, progress)
     n_hit = int(hit.sum())
     if n_hit == 0:
         raise InputError("samples", f"none of the {samples} samples reached the event before event.t_max; the "
@@ -126,7 +134,8 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
                         "max_abs_error": abserr[sel].max(axis=0).tolist() if sel.any() else None,
                         "estimated_error": np.asarray(b.estimate).tolist()})
     result = {
-        "samples": samples, "triggered": n_hit, "missed": samples - n_hit, "seed": seed,
+        "samples": samples, "triggered": n_hit, "missed": samples - n_hit,
+        "diverged": int(np.count_nonzero(diverged)), "seed": seed,
         "outputs": list(pm.outputs), "variables": list(pm.variables),
         "max_abs_error": abserr.max(axis=0).tolist(), "rms_error": np.sqrt(np.mean(err ** 2, axis=0)).tolist(),
         "mc": {k: [s[k] for s in mc_stats] for k in ("mean", "std", "mean_se", "std_se")},
@@ -151,7 +160,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         result["samples_file"] = str(samples_out)
     if at:
         pts = np.array(at)
-        ref, ok = reference(pts, None)
+        ref, ok, _ = reference(pts, None)
         result["at"] = [{"deviation": dict(zip(pm.variables, p.tolist())), "ett": pm.evaluate(p[None])[0].tolist(),
                          "reference": r.tolist(), "reached": bool(k)} for p, r, k in zip(pts, ref, ok)]
     if plots_dir is not None:
