@@ -148,6 +148,70 @@ def test_bgoe_generator_bad_inputs(tmp_path, edit, words):
     assert_bad_input(["train", p, "-q"], 2, words, [tmp_path / "pairs.h5", tmp_path / "K.h5"])
 
 
+THRUST_ROWS = [
+    # found by a review: each generated 'optimal' pairs that were not (exit 0, no word)
+    ("thrust along the exhaust (-k u i): i* would maximise H", {"vx": "gx + 2*w*vy + w**2*x - Tmax*u*ix/m",
+                                                                  "vy": "gy - 2*w*vx + w**2*y - Tmax*u*iy/m",
+                                                                  "vz": "gz - Tmax*u*iz/m"},
+     ["training.data.generator.direction[0]", "is -1 at the target", "k > 0", "not the exhaust's"]),
+    ("throttle squared", {"vx": "gx + 2*w*vy + w**2*x + Tmax*u**2*ix/m"},
+     ["training.data.generator.throttle", "'vx' is not linear in the throttle 'u'"]),
+    ("one component scaled", {"vz": "gz + 2*Tmax*u*iz/m"},
+     ["training.data.generator.direction", "differ at the target", "one magnitude"]),
+    ("a direction entering two equations", {"vy": "gy - 2*w*vx + w**2*y + Tmax*u*iy/m + 0.1*ix"},
+     ["training.data.generator.direction[0]", "'ix' enters the right-hand sides of ['vx', 'vy']"]),
+    ("a direction squared", {"vz": "gz + Tmax*u*iz**2/m"},
+     ["training.data.generator.direction[2]", "not linear in the direction 'iz'"]),
+]
+
+
+@pytest.mark.parametrize("dynamics,words", [r[1:] for r in THRUST_ROWS], ids=[r[0] for r in THRUST_ROWS])
+def test_bgoe_refuses_a_thrust_its_closed_forms_do_not_minimise(tmp_path, dynamics, words):
+    """BGOE's controls are Pontryagin's closed forms for a thrust +(k u) i, linear in the
+    throttle u and the unit direction i, with k > 0: other dynamics are refused before any arc."""
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_bgoe import _train_case
+
+    p = _train_case(tmp_path)
+    c = yaml.safe_load(p.read_text())
+    c["dynamics"].update(dynamics)
+    p.write_text(yaml.safe_dump(c))
+    assert_bad_input(["train", p, "-q"], 2, words, [tmp_path / "pairs.h5", tmp_path / "K.h5"])
+
+
+def test_bgoe_pairs_each_direction_with_its_own_velocity_equation(tmp_path):
+    """direction listed as [iy, ix, iz]: i*_j is paired with the velocity equation direction[j]
+    enters (it was paired by state order: iy took -lambda_vx/|lambda_v|)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_bgoe import CASE, TARGET
+
+    import numpy as np
+
+    from ettcli.generators.bgoe import BgoeSpec, build_problem
+    from ettcli.io.case import load_case
+
+    (tmp_path / "case.yaml").write_text(CASE)
+    (tmp_path / "m.csv").write_text("x,y,z,GM\n0.3,0,0,0.5\n-0.3,0.1,0,0.4\n")
+    case = load_case(tmp_path / "case.yaml")
+    kw = dict(throttle="u", mass="m", mass_flow="Tmax/c", target=TARGET, final_mass=(0.5, 1.0), duration=1.5)
+    a = build_problem(case, BgoeSpec(direction=["ix", "iy", "iz"], **kw))
+    b = build_problem(case, BgoeSpec(direction=["iy", "ix", "iz"], **kw))
+    Y = np.random.default_rng(0).normal(size=(5, 14))
+    Y[:, 6] = 0.8  # the mass
+    ea, eb = a.evaluate(Y), b.evaluate(Y)
+    assert np.array_equal(ea[:, :3], eb[:, :3])  # H, region, u*
+    assert np.array_equal(eb[:, 3:], ea[:, [4, 3, 5]])  # i* in the spec's order
+    assert a.velocity == [3, 4, 5] and b.velocity == [4, 3, 5]
+
+
 def test_a_bgoe_throttle_outside_the_dynamics_is_refused(tmp_path):
     """A throttle parameter that no right-hand side contains gave ballistic arcs labelled as
     optimal thrust (u* constant at the barrier's minimum), with exit 0."""

@@ -140,6 +140,35 @@ def test_scalar_and_batch_generation_write_the_same_pairs(toy, tmp_path):
             assert np.all(np.abs(a - b).max(axis=0) <= 1e-12 * scale), name
 
 
+def test_an_arc_that_fails_keeps_the_points_it_passed(toy, tmp_path):
+    """A target 0.02 from a mascon, no region: most arcs, integrated backwards, fall into the
+    mascon and heyoka stops them (err_nf_state). Such an arc was written with no pair at all (a
+    file of 0 pairs from 40 arcs, exit 0); it now keeps the grid points before its failure, the
+    same in the scalar and the batch integrator, every one finite."""
+    case, spec, _ = toy
+    target = dict(x=0.3, y=0.0, z=0.02, vx=0.0, vy=0.0, vz=0.0)
+    spec = spec.model_copy(update={"arcs": 12, "region": None, "target": target, "duration": 5.0,
+                                   "points_per_arc": 50})
+    files = {}
+    for batch in (1, 4):
+        files[batch] = tmp_path / f"b{batch}.h5"
+        summary = generate(case, spec.model_copy(update={"batch": batch}), files[batch], chunk_arcs=4)
+        assert summary["arcs"] == 12 and summary["pairs"] >= 12
+    with h5py.File(files[1]) as f1, h5py.File(files[4]) as f4:
+        arc = f1["arc"][:]
+        np.testing.assert_array_equal(arc, f4["arc"][:])
+        assert sorted(np.unique(arc)) == list(range(12))  # every arc has its pairs
+        per_arc = np.bincount(arc)
+        assert (per_arc < spec.points_per_arc).sum() >= 6  # most arcs ended early, in the mascon
+        for name in ("inputs", "outputs", "costates", "t"):
+            a, b = f1[name][:], f4[name][:]
+            assert np.all(np.isfinite(a)) and np.all(np.isfinite(b)), name
+            scale = np.abs(a).max(axis=0)
+            # the same Taylor steps up to the failure (SIMD against scalar code); near the mascon
+            # the state is large and the rounding with it, hence 1e-9 of each column's scale
+            assert np.all(np.abs(a - b).max(axis=0) <= 1e-9 * scale), name
+
+
 def test_hamiltonian_zero_at_tf_and_constant(toy):
     """H(tf) = 0 (solved by bisection to the last bit: 1e-14 of the largest term q) and H
     constant along each backward arc (an autonomous Hamiltonian system: a wrong costate

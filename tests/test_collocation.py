@@ -122,6 +122,33 @@ def test_generate_writes_checked_trajectories_with_provenance(case, tmp_path):
     assert res.rate > 0
 
 
+def test_multistart_keeps_the_cheaper_of_the_warm_and_the_cold_solution(case, tmp_path):
+    """The NLP is not convex: a warm start from the chain's neighbour can end in a costlier
+    local optimum than the straight-line guess (a review found 5 of 20 drone problems 1.2-7.4%
+    costlier). With ``multistart`` (the default) every kept solution costs at most what a
+    cold solve from its own start costs, while the warm-started chain alone keeps costlier
+    ones on these 12 starts; the file is the same bytes when generated twice (no solve times
+    in it)."""
+    import hashlib
+
+    spec = C.collocation_spec(case)
+    x0s = C.sample_initial_states(case, spec, 12, 5)
+    both = C.solve_many(case, spec, x0s)
+    warm_only = C.solve_many(case, _spec(case, multistart=False), x0s)
+    hs = C.HermiteSimpson(case, spec)
+    cold = {tuple(x0): hs.solve(x0, None) for x0 in x0s}
+    assert len(both.solutions) == 12
+    # IPOPT's tol 1e-8 on costs ~1e-2: 1e-9 relative is the rounding between identical solves
+    for s in both.solutions:
+        c = cold[tuple(s.x0)]
+        assert not c.ok or s.cost <= c.cost * (1 + 1e-9), (s.cost, c.cost)
+    assert any(c.ok and s.cost > c.cost * (1 + 1e-6) for s in warm_only.solutions for c in [cold[tuple(s.x0)]])
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    for p in (a, b):
+        C.generate(case, p, trajectories=3, seed=11)
+    assert hashlib.sha256(a.read_bytes()).digest() == hashlib.sha256(b.read_bytes()).digest()
+
+
 def test_generate_counts_failures_and_writes_nothing_when_all_fail(case, tmp_path):
     """IPOPT capped at 3 iterations solves nothing: every failure is counted with its reason,
     and no file (nor a temporary one) is left."""

@@ -43,7 +43,7 @@ import numpy as np
 from pydantic import Field
 
 from ..atomic import atomic_path
-from ..errors import InputError
+from ..errors import InputError, NumericalError
 from ..io.config import MAX_SEED, Strict
 from ..model.expressions import parse
 
@@ -153,15 +153,20 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     q = system.resolver.expression(parse(spec.mass_flow, case.at(f"{where}.mass_flow")))
     f = system.rhs
     dependent = lambda e, p: str(hy.diff(e, p)) not in ("0", "0.0000000000000000")  # noqa: E731
-    velocity = [k for k, e in enumerate(f) if any(dependent(e, p) for p in i_par)]
     im = names.index(spec.mass)
-    if im in velocity:
+    entered = [k for k, e in enumerate(f) if any(dependent(e, p) for p in i_par)]
+    if im in entered:
         raise _spec_error(case.at(f"{where}.mass"), f"{spec.mass!r} is a state whose right-hand side holds the thrust "
                                                      "direction (a velocity); name the mass")
-    if len(velocity) != len(i_par):
-        raise _spec_error(case.at(f"{where}.direction"), f"the direction parameters enter {len(velocity)} right-hand "
-                                                          f"sides ({[names[k] for k in velocity]}); BGOE needs each to "
-                                                          "enter one velocity equation as (k u) i")
+    # velocity[j]: the one equation direction[j] enters (in the direction's order: i*_j pairs with it)
+    velocity = []
+    for j, p in enumerate(i_par):
+        eqs = [k for k, e in enumerate(f) if dependent(e, p)]
+        if len(eqs) != 1 or eqs[0] in velocity:
+            raise _spec_error(case.at(f"{where}.direction[{j}]"),
+                              f"{spec.direction[j]!r} enters the right-hand sides of {[names[k] for k in eqs]}; BGOE "
+                              "needs each direction component to enter one velocity equation of its own, as (k u) i")
+        velocity.append(eqs[0])
     if not any(dependent(e, u) for e in f):
         raise _spec_error(case.at(f"{where}.throttle"), f"the parameter {spec.throttle!r} enters no right-hand side; "
                                                          "name the throttle of the dynamics' thrust term")
@@ -169,6 +174,7 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
         raise _spec_error(case.at(f"{where}.mass"), f"the right-hand side of {spec.mass!r} does not depend on the "
                                                      f"throttle {spec.throttle!r}; name the mass, whose rate is the "
                                                      "mass flow times the throttle")
+    _check_thrust_form(system, spec, f, u, i_par, velocity, case, where)
     lam_f = hy.sum([l * e for l, e in zip(lam, f)])
     H0 = lam_f + q * (u - spec.epsilon * hy.log(u * (1.0 - u)))
     lv = [lam[k] for k in velocity]
@@ -198,6 +204,46 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     outs = [H, region if region is not None else hy.expression(1.0), *controls]
     prob._cf = hy.cfunc(outs, vars=list(x) + lam, compact_mode=True)
     return prob
+
+
+def _check_thrust_form(system, spec: BgoeSpec, f: list, u, i_par: list, velocity: list, case, where: str) -> None:
+    """The controls enter as Pontryagin's closed forms assume, or the spec is refused: every
+    right-hand side linear in the throttle and in the direction, and the velocity equations'
+    direction terms ``K i_j`` with one ``K = k u``, positive at the target (checked at either end
+    of the final-mass range, the throttle at 1/2). Otherwise ``i* = -lambda_v/|lambda_v|`` and
+    the throttle's closed form are not the minimiser of H: a thrust written as the exhaust's
+    direction (``- k u i``) would make ``i*`` maximise it, a throttle entering as ``u**2`` the
+    closed form wrong, with nothing else to notice."""
+    import heyoka as hy
+
+    zero = ("0", "0.0000000000000000")
+    for k, e in enumerate(f):
+        name = system.state_names[k]
+        if str(hy.diff(hy.diff(e, u), u)) not in zero:
+            raise _spec_error(case.at(f"{where}.throttle"), f"the right-hand side of {name!r} is not linear in the "
+                                                             f"throttle {spec.throttle!r}; BGOE's optimal throttle "
+                                                             "needs the thrust (k u) i and the mass flow q u")
+        for j, p in enumerate(i_par):
+            if any(str(hy.diff(hy.diff(e, p), r)) not in zero for r in i_par):
+                raise _spec_error(case.at(f"{where}.direction[{j}]"),
+                                  f"the right-hand side of {name!r} is not linear in the direction {spec.direction[j]!r}; "
+                                  "BGOE's optimal direction needs the thrust as (k u) i")
+    K = [hy.diff(f[velocity[j]], p) for j, p in enumerate(i_par)]
+    cf = hy.cfunc(K, vars=list(system.state_vars))
+    Y = np.array([[spec.target[s] if s != spec.mass else m for s in system.state_names] for m in spec.final_mass]).T
+    P = np.repeat(system.par_values[:, None], Y.shape[1], 1)
+    P[system.par_names.index(spec.throttle)] = 0.5
+    v = cf(np.ascontiguousarray(Y), **({"pars": np.ascontiguousarray(P[:cf.nparams])} if cf.nparams else {}))
+    if not (np.all(np.isfinite(v)) and np.all(v > 0)):
+        j = int(np.argmin(np.where(np.isfinite(v), v, -np.inf).min(axis=1)))
+        raise _spec_error(case.at(f"{where}.direction[{j}]"),
+                          f"the thrust's coefficient of {spec.direction[j]!r} is {v[j].min():.6g} at the target; "
+                          "BGOE's optimal direction -lambda_v/|lambda_v| needs the thrust +(k u) i with k > 0 (i the "
+                          "thrust's direction, not the exhaust's)")
+    if not np.allclose(v, v[:1], rtol=1e-12, atol=0.0):
+        raise _spec_error(case.at(f"{where}.direction"), f"the thrust's coefficients of {spec.direction} differ at the "
+                                                          f"target ({', '.join(f'{c:.6g}' for c in v[:, 0])}); BGOE "
+                                                          "needs one magnitude (k u) times the unit direction i")
 
 
 def _check_at_target(system, spec: BgoeSpec, x: list, q, region, case, where: str) -> None:
@@ -273,8 +319,9 @@ def integrate_arcs(prob: BgoeProblem, Yf: np.ndarray, ta=None):
 
     ``batch: 1``: each arc alone in heyoka's scalar integrator, by its grid propagation. Else the
     heyoka batch integrator's lanes are **refilled**: a lane whose arc has ended (it left
-    the region - the terminal event -, reached ``-duration``, or failed) takes the next arc at
-    once, so no lane keeps integrating an arc that is over. A batch of fixed arcs ran as long
+    the region - the terminal event -, reached ``-duration``, or failed: its state stopped
+    being finite, e.g. at a mascon, where the arc ends with the grid points it passed) takes
+    the next arc at once, so no lane keeps integrating an arc that is over. A batch of fixed arcs ran as long
     as its longest arc: on the comet case's arcs (median 100 s in the region, 27% the full
     3,000 s) 41% of the lanes' work was useful. Each lane steps with its own step size and
     its grid points come from heyoka's dense output of its own steps, so an arc does not
@@ -297,8 +344,11 @@ def integrate_arcs(prob: BgoeProblem, Yf: np.ndarray, ta=None):
         for a, y in enumerate(Yf):
             reset(ta, 0.0, y, prob.par_values)
             res = ta.propagate_grid(grid)
-            if res[0] not in bad:  # a failed arc stays NaN
-                out[a, :len(res[-1])] = res[-1]
+            rows = np.asarray(res[-1])
+            if res[0] in bad:  # a failed arc keeps the points it passed before the failure
+                finite = np.isfinite(rows).all(axis=1)
+                rows = rows[: int(np.argmin(finite)) if not finite.all() else len(rows)]
+            out[a, :len(rows)] = rows
         return grid, out
     t_end = -float(spec.duration)
     lane_arc = np.full(B, -1)  # the arc each lane integrates (-1: idle, its results ignored)
@@ -330,9 +380,7 @@ def integrate_arcs(prob: BgoeProblem, Yf: np.ndarray, ta=None):
         restart, fill = [], []  # lanes to refill; (lane, first grid index, past-the-last index)
         for lane in range(B):
             o, a = res[lane][0], int(lane_arc[lane])
-            if o in bad:  # a failed arc is NaN throughout
-                if a >= 0:
-                    out[a] = np.nan
+            if o in bad:  # a failed arc ends here: the points of its earlier steps stand
                 restart.append(lane)
                 continue
             finished = now[lane] <= t_end
@@ -518,6 +566,8 @@ def generate(case, spec: BgoeSpec, out: Path, *, progress=None, force: bool = Fa
                         if done == spec.arcs:
                             break
         seconds = time.perf_counter() - t0
+        if total == 0:  # every arc keeps its final point (in the region: checked), so this is a defect
+            raise NumericalError(f"BGOE wrote no pairs from {done} arcs; nothing was written to {out}")
         f.attrs["generator"] = "bgoe"
         f.attrs["case_name"] = case.name
         f.attrs["case_sha256"] = case.sha256

@@ -104,6 +104,10 @@ class CollocationSpec(Strict):
     defect_tolerance: float = Field(1e-6, gt=0, lt=1)  # largest accepted defect / state scale
     max_iterations: int = Field(1000, ge=1)
     scales: dict[str, float] = {}  # typical magnitude of a state (default max(1, |initial_state|))
+    # each problem also solved from the straight-line guess, the cheaper checked solution kept:
+    # the NLP is not convex, and a warm start from the chain's neighbour alone kept local optima
+    # up to 7.4% costlier than the cold start's (5 of 20 drone problems; 4 others the reverse)
+    multistart: bool = True
 
     @field_validator("method")
     @classmethod
@@ -497,9 +501,13 @@ class _ChainPieces:
         start, stop = item
         kept, failed, warm = [], [], None
         for i in self.order[start:stop]:
-            s = hs.solve(self.x0s[i], warm)
-            if not s.ok and warm is not None:  # the neighbour's solution misled IPOPT: retry cold
-                s = hs.solve(self.x0s[i], None)
+            s = hs.solve(self.x0s[i], warm) if warm is not None else None
+            if s is None or not s.ok or self.spec.multistart:
+                # the piece's first problem, a neighbour's solution that misled IPOPT, or the
+                # second start: the cheaper of the checked solutions is kept
+                cold = hs.solve(self.x0s[i], None)
+                if s is None or not s.ok or (cold.ok and cold.cost < s.cost):
+                    s = cold
             (kept if s.ok else failed).append(s)
             if s.ok:
                 warm = s
@@ -595,7 +603,9 @@ def write_hdf5(path: Path, case, spec: CollocationSpec, res: GenerateResult, see
             h.create_dataset("t", data=s.t)
             h.create_dataset("states", data=s.x)
             h.create_dataset("controls", data=s.u)
-            for k in ("tf", "cost", "max_defect", "max_violation", "iterations", "seconds"):
+            # no solve times: the same case and seed give the same bytes (training and validate
+            # tie weights to the data file's SHA-256); the times are in the command's summary
+            for k in ("tf", "cost", "max_defect", "max_violation", "iterations"):
                 h.attrs[k] = getattr(s, k)
         a = f.attrs
         a["case"] = case.name
@@ -610,7 +620,6 @@ def write_hdf5(path: Path, case, spec: CollocationSpec, res: GenerateResult, see
         a["solved"] = len(res.solutions)
         a["failed"] = len(res.failures)
         a["failure_reasons"] = json.dumps(sorted({s.reason for s in res.failures}))
-        a["seconds"] = res.seconds
         a.update(software_versions())
         a["casadi_version"] = ca.__version__
 
