@@ -183,3 +183,60 @@ def test_variance_of_a_small_spread_about_a_large_value_is_exact(c0, std):
     assert r["mean"][0] == pytest.approx(c0 + bq * std**2, rel=1e-15, abs=1e-30)
     # skewness of the closed form: (6 a^2 b s^4 + 8 b^3 s^6) / var^1.5
     assert r["skewness"][0] == pytest.approx((6 * a**2 * bq * std**4 + 8 * bq**3 * std**6) / var**1.5, rel=1e-9)
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e3, 1e4, 1e6])
+def test_a_uniform_far_from_zero_against_its_width_matches_quadrature(offset):
+    """U(offset w, (offset + 1) w) with the width w = 5e-7 (a review's U(0.005, 0.0050005) is
+    offset 1e4): the latent was U(low, high) itself, and the moment sums of its raw moments
+    cancelled (kurtosis 1.5e6 for 1.8 at offset 1e4, std 0 at 1e6). Against Gauss-Legendre
+    on the same order-4 map, to 1e-9 relative: the map's polynomial shifted to the interval's
+    centre loses about offset x eps of its coefficients (2e-10 at 1e6), nothing more."""
+    w = 5e-7
+    lo, hi = offset * w, (offset + 1.0) * w
+    C, b = random_map(2, seed=5)
+    C = C * (1.0 / hi) ** b.degrees[None, :] if offset else C / w ** b.degrees[None, :]  # O(1) per term
+    unc = validate_uncertainty({"a": {"distribution": "uniform", "low": lo, "high": hi},
+                                "b": {"distribution": "normal", "std": 0.1}}, "u")
+    r = moments(C, b, input_model(unc, ["a", "b"], "u"), max_moment=4)
+    mean, cov, central = quadrature_moments(C, b, [gauss_uniform(lo, hi), gauss_normal(0.0, 0.1)])
+    assert rel(r["mean"], mean) < 1e-9
+    assert rel(r["covariance"], cov) < 1e-9
+    for k in (3, 4):
+        assert rel(r["central"][:, k], central[k]) < 1e-9, k
+    np.testing.assert_allclose(r["kurtosis"], central[4] / np.diag(cov) ** 2, rtol=1e-6)
+
+
+@pytest.mark.parametrize("offset", [1e2, 1e4, 1e6])
+def test_the_identity_map_of_an_offset_uniform_has_the_uniforms_moments(offset):
+    """y = d, d ~ U(offset, offset + 1): std 1/sqrt(12), skewness 0, kurtosis 9/5 exactly (a
+    review's reproduction: kurtosis 1.58e6 at offset 1e4, std 0 at 1e6)."""
+    b = basis(1, 1)
+    C = np.zeros((1, b.n_terms))
+    C[0, b.index(np.array([[1]]))[0]] = 1.0
+    unc = validate_uncertainty({"d": {"distribution": "uniform", "low": offset, "high": offset + 1.0}}, "u")
+    r = moments(C, b, input_model(unc, ["d"], "u"), max_moment=4)
+    # 1e-12: the centred latent's moments are exact; only the mean carries offset's rounding
+    assert r["mean"][0] == pytest.approx(offset + 0.5, rel=1e-15)
+    assert r["std"][0] == pytest.approx(1 / np.sqrt(12), rel=1e-12)
+    assert abs(r["skewness"][0]) < 1e-12 and r["kurtosis"][0] == pytest.approx(1.8, rel=1e-12)
+
+
+def test_a_moments_distribution_far_from_zero_matches_its_direct_sum():
+    """The three-point law of the test above shifted by 1e3 of its spread: given as raw moments
+    about 0, it is centred before the moment sums (the shift goes into the affine map), so the
+    map's moments keep what the given raw moments hold."""
+    pts = 1e3 * 0.65 + np.array([-0.25, 0.05, 0.4])
+    prob = np.array([0.3, 0.5, 0.2])
+    raw = [float(prob @ pts**j) for j in range(1, 9)]  # order 2 x moment 4
+    b = basis(1, 2)
+    C = np.array([[0.3, 1.2, -0.7]])
+    unc = validate_uncertainty({"a": {"distribution": "moments", "raw": raw}}, "u")
+    r = moments(C, b, input_model(unc, ["a"], "u"), max_moment=4)
+    vals = b.evaluate(C, pts[:, None])[:, 0]
+    mean = prob @ vals
+    cen = vals - mean
+    # the raw moments up to 8 of a value ~650 hold ~16 digits of 650^8: their central parts lose
+    # about (650 / 0.25)^k eps, so the variance is good to ~1e-9, the 4th central moment to ~1e-2
+    assert r["mean"][0] == pytest.approx(mean, rel=1e-12)
+    assert r["covariance"][0, 0] == pytest.approx(prob @ cen**2, rel=1e-8)

@@ -7,7 +7,7 @@ import logging
 import numpy as np
 
 from ..errors import InputError
-from .piecewise import PiecewiseMap, piecewise_moments, piecewise_trust, same_uncertainty
+from .piecewise import PiecewiseMap, latent_offsets, piecewise_moments, piecewise_trust, same_uncertainty
 
 log = logging.getLogger("ett")
 
@@ -193,6 +193,7 @@ def boxes_figure(pm: PiecewiseMap, error_ratio: np.ndarray, path, force: bool, t
     plt = _mpl()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
     q = len(pm.latent_kinds)
+    off = latent_offsets(pm.latent_kinds, pm.A, pm.c)  # a uniform's axis in deviations
     depth = np.array([b.depth for b in pm.boxes], dtype=float)
     ok = np.isfinite(error_ratio) & (error_ratio > 0)
     err_norm = LogNorm(vmin=max(error_ratio[ok].min(), 1e-6), vmax=max(error_ratio[ok].max(), 1.0)) if ok.any() \
@@ -202,12 +203,12 @@ def boxes_figure(pm: PiecewiseMap, error_ratio: np.ndarray, path, force: bool, t
     for ax, values, cmap, norm, label in zip(axes, (depth, error_ratio), cmaps, norms,
                                              ("depth", "measured max error / tolerance")):
         for b, v in zip(pm.boxes, values):
-            x0, x1 = b.lo[0], b.hi[0]
-            y0, y1 = (b.lo[1], b.hi[1]) if q > 1 else (0.0, 1.0)
+            x0, x1 = b.lo[0] + off[0], b.hi[0] + off[0]
+            y0, y1 = (b.lo[1] + off[1], b.hi[1] + off[1]) if q > 1 else (0.0, 1.0)
             colour = cmap(norm(v)) if np.isfinite(v) and (label == "depth" or v > 0) else "0.8"
             ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, facecolor=colour, edgecolor="k", linewidth=0.4))
-        lo = np.array([min(b.lo[j] for b in pm.boxes) for j in range(q)])
-        hi = np.array([max(b.hi[j] for b in pm.boxes) for j in range(q)])
+        lo = np.array([min(b.lo[j] for b in pm.boxes) for j in range(q)]) + off
+        hi = np.array([max(b.hi[j] for b in pm.boxes) for j in range(q)]) + off
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim((lo[1], hi[1]) if q > 1 else (0, 1))
         unit = ["" if k == "uniform" else " (sigma)" for k in pm.latent_kinds]

@@ -208,16 +208,28 @@ class PiecewiseMap:
         return np.array(lows), np.array(highs)
 
     def describe_box(self, i: int) -> str:
-        return describe_box(self.boxes[i], self.latent_labels, self.latent_kinds)
+        return describe_box(self.boxes[i], self.latent_labels, self.latent_kinds,
+                            latent_offsets(self.latent_kinds, self.A, self.c))
 
 
-def describe_box(b: Box, labels, kinds) -> str:
+def latent_offsets(kinds, A: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Per latent, what turns its coordinate into its variable's deviation: ``c`` of the variable
+    for a uniform (``d = c + z``, centred: :mod:`ettcli.uncertainty.distributions`; 0 in files
+    written before the uniforms were centred), 0 for a standard normal (its coordinate is in sigma)."""
+    A = np.asarray(A, dtype=np.float64)
+    return np.array([float(A[:, j] @ np.asarray(c)) / float(A[:, j] @ A[:, j]) if k == "uniform" else 0.0
+                     for j, k in enumerate(kinds)])
+
+
+def describe_box(b: Box, labels, kinds, offsets=None) -> str:
     """``box 0110 (depth 4): deviation of theta in [-0.8, -0.4], omega's standard-normal coordinate
-    in [-inf, 0]``: the box's latent intervals."""
+    in [-inf, 0]``: the box's latent intervals (a uniform's as deviations: ``offsets``, see
+    :func:`latent_offsets`)."""
     parts = []
+    off = np.zeros(len(kinds)) if offsets is None else np.asarray(offsets, dtype=np.float64)
     for j, (lab, kind) in enumerate(zip(labels, kinds)):
-        lo = "-inf" if b.open_lo is not None and b.open_lo[j] else f"{b.lo[j]:.6g}"
-        hi = "inf" if b.open_hi is not None and b.open_hi[j] else f"{b.hi[j]:.6g}"
+        lo = "-inf" if b.open_lo is not None and b.open_lo[j] else f"{b.lo[j] + off[j]:.6g}"
+        hi = "inf" if b.open_hi is not None and b.open_hi[j] else f"{b.hi[j] + off[j]:.6g}"
         name = f"deviation of {lab}" if kind == "uniform" else f"{lab}'s standard-normal coordinate"
         parts.append(f"{name} in [{lo}, {hi}]")
     return f"box {b.label} (depth {b.depth}): " + ", ".join(parts)
@@ -404,10 +416,16 @@ def same_uncertainty(pm: PiecewiseMap, uncertainty: dict, where: str) -> None:
     another uncertainty (the CLI's uncertainty file) would route samples to the wrong boxes."""
     model = input_model(uncertainty, list(pm.variables), where)
     ok = (len(model.latents) == len(pm.latent_kinds) and [l.kind for l in model.latents] == pm.latent_kinds
-          and np.allclose(model.A, pm.A, rtol=1e-15, atol=0) and np.allclose(model.c, pm.c, rtol=1e-15, atol=0))
-    if ok:
+          and np.allclose(model.A, pm.A, rtol=1e-15, atol=0))
+    if ok:  # compared as deviations: a file split before the uniforms were centred has c = 0 there
         mine = pm.model()
-        ok = all(a.kind != "uniform" or (a.low == b.low and a.high == b.high) for a, b in zip(model.latents, mine.latents))
+        off_new, off_old = latent_offsets(pm.latent_kinds, model.A, model.c), latent_offsets(pm.latent_kinds, pm.A, pm.c)
+        uni = np.asarray(pm.latent_kinds) == "uniform"
+        shift = np.asarray(pm.A)[:, uni] @ (off_new - off_old)[uni] if uni.any() else 0.0
+        ok = np.allclose(model.c, pm.c + shift, rtol=1e-15, atol=0) and all(
+            a.kind != "uniform" or np.allclose([a.low + off_new[j], a.high + off_new[j]],
+                                               [b.low + off_old[j], b.high + off_old[j]], rtol=1e-15, atol=1e-300)
+            for j, (a, b) in enumerate(zip(model.latents, mine.latents)))
     if not ok:
         raise InputError(where.rstrip(":") or "uncertainty",
                          "differs from the uncertainty this piecewise map was split for (its boxes are in that "

@@ -45,7 +45,7 @@ from ..algebra.polynomial import basis
 from ..errors import InputError, NumericalError
 from ..progress import bar
 from ..uncertainty.distributions import InputModel, input_model
-from .piecewise import Box, PiecewiseMap, box_error, default_k_sigma, describe_box, tail_mass
+from .piecewise import Box, PiecewiseMap, box_error, default_k_sigma, describe_box, latent_offsets, tail_mass
 
 __all__ = ["split_expand"]
 
@@ -101,6 +101,7 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
     nominal = problem0.nominal_inputs(system)
     b = basis(len(variables), problem0.order)
     labels = [l.label for l in model.latents]
+    offsets = latent_offsets(kinds, model.A, model.c)
 
     def expand_box(box: Box) -> None:
         d_b = model.c + model.A @ box.centre
@@ -109,14 +110,14 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         try:
             coeffs, attrs = expand_problem(system, prob, cache, None, method)
         except NumericalError as exc:
-            raise NumericalError(f"{where}: the sub-domain {describe_box(box, labels, kinds)} cannot be expanded at "
+            raise NumericalError(f"{where}: the sub-domain {describe_box(box, labels, kinds, offsets)} cannot be expanded at "
                                  f"its centre ({_point_text(variables, nominal + d_b)}): {exc}; the uncertainty "
                                  "reaches where the map is not defined: shrink it (or its k_sigma)") from None
         box.nominal_inputs = nominal + d_b
         box.coefficients = coeffs
         box.attrs = {"t_event": attrs.get("t_event"), "grazing_cosine": attrs.get("grazing_cosine")}
         if not np.all(np.isfinite(coeffs)):
-            raise NumericalError(f"{where}: the map of {describe_box(box, labels, kinds)} is not finite")
+            raise NumericalError(f"{where}: the map of {describe_box(box, labels, kinds, offsets)} is not finite")
         box.estimate, _, _ = box_error(coeffs, b, model.A, box.half)
         # the error measured by direct integration at the box's corners (where a truncated
         # series is worst): the larger of the two decides
@@ -125,7 +126,7 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         ref, hit = simulate(system, problem0, dc, cache=cache, batch=4, threads=1)
         if not hit.all():
             j = int(np.flatnonzero(~hit)[0])
-            raise NumericalError(f"{where}: at a corner of the sub-domain {describe_box(box, labels, kinds)} "
+            raise NumericalError(f"{where}: at a corner of the sub-domain {describe_box(box, labels, kinds, offsets)} "
                                  f"({_point_text(variables, nominal + dc[j])}) the trajectory misses the event "
                                  "before event.t_max; the uncertainty reaches where the map is not defined: shrink "
                                  "it (or its k_sigma), or raise event.t_max")
@@ -170,13 +171,13 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
             worst = int(np.argmax(ratio))
             if box.depth >= s.max_depth:
                 raise NumericalError(
-                    f"{where}: {describe_box(box, labels, kinds)} reached max_depth {s.max_depth} with an estimated error "
+                    f"{where}: {describe_box(box, labels, kinds, offsets)} reached max_depth {s.max_depth} with an estimated error "
                     f"of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, above the tolerance "
                     f"{tol_abs[worst]:.3g} ({_tol_text(s.mode, tol)}); raise settings.splitting.max_depth, loosen the "
                     "tolerance, raise expansion.order or shrink the uncertainty")
             if len(done) + len(todo) + 2 > s.max_boxes:
                 raise NumericalError(
-                    f"{where}: more than max_boxes {s.max_boxes} sub-domains are needed ({describe_box(box, labels, kinds)} "
+                    f"{where}: more than max_boxes {s.max_boxes} sub-domains are needed ({describe_box(box, labels, kinds, offsets)} "
                     f"still has an estimated error of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, "
                     f"above {tol_abs[worst]:.3g}); raise settings.splitting.max_boxes or loosen the tolerance")
             _, _, contrib = box_error(box.coefficients, b, model.A, box.half)

@@ -5,11 +5,16 @@ variables ``z`` that are mutually independent, with known raw moments and (excep
 ``moments``) a sampler, plus an affine map ``d = c + A z`` to the map's deviations ``d``:
 
 * ``normal``: ``z ~ N(0, 1)``, ``d = mean + std z``;
-* ``uniform``: ``z ~ U(low, high)``, ``d = z``;
-* ``moments``: ``z`` with the given raw moments, ``d = z`` (cannot be sampled);
+* ``uniform``: ``z ~ U(-h, h)``, ``d = (low + high) / 2 + z``, ``h = (high - low) / 2``;
+* ``moments``: ``z`` with the central moments of the given raw ones, ``d = E[d] + z`` (cannot be
+  sampled);
 * ``mvnormal``: ``z ~ N(0, I)``, ``d = mean + L z`` with ``L L^T = covariance``.
 
 Expansion variables without a distribution are fixed at their nominal value (``d = 0``).
+Every latent is centred: the moment engine sums products of raw latent moments, and a latent
+far from 0 against its width (``U(0.005, 0.0050005)``: 1e4 widths off) makes those sums cancel
+catastrophically (a kurtosis of 1.5e6 for the exact 1.8 was measured before this was so); the
+offset goes into ``c``, where the polynomial's shift is exact.
 Because the map is a polynomial of degree ``k`` in ``d``, it is one of degree ``k`` in ``z``
 too, and expectations factor over the independent ``z``: the moment engine
 (:mod:`ettcli.uncertainty.moments`) works in latent space.
@@ -46,6 +51,18 @@ def uniform_raw_moments(nmax: int, lo: float, hi: float) -> np.ndarray:
     return np.array([(hi ** (j + 1) - lo ** (j + 1)) / ((j + 1) * (hi - lo)) for j in n])
 
 
+def central_from_raw(raw) -> tuple:
+    """``(0, E[(X - m)^2], ..., E[(X - m)^n])`` from ``raw = (E[X], ..., E[X^n])``, ``m = E[X]``:
+    the binomial sums ``sum_j C(n, j) E[X^j] (-m)^(n - j)``. (They cancel as much as the raw moments
+    are far from central ones: what the given digits do not hold, no later step can restore.)"""
+    from math import comb
+
+    r = [1.0] + [float(x) for x in raw]
+    m = r[1]
+    return tuple(0.0 if n == 1 else sum(comb(n, j) * r[j] * (-m) ** (n - j) for j in range(n + 1))
+                 for n in range(1, len(r)))
+
+
 @dataclass
 class Latent:
     """One independent latent variable."""
@@ -54,7 +71,7 @@ class Latent:
     kind: str  # "normal" (standard), "uniform", "moments"
     low: float = 0.0
     high: float = 0.0
-    raw: tuple = ()  # for "moments": E[z], E[z^2], ...
+    raw: tuple = ()  # for "moments": E[z], E[z^2], ... of the centred z (E[z] = 0)
     where: str = ""
 
     def raw_moments(self, nmax: int) -> np.ndarray:
@@ -146,14 +163,17 @@ def input_model(uncertainty: dict, variables: list[str], where: str) -> InputMod
             col = np.zeros(n)
             col[i] = 1.0
             lo, hi = dist.bounds
+            mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+            c[i] = mid
             cols.append(col)
-            latents.append(Latent(key, "uniform", low=lo, high=hi, where=path))
+            latents.append(Latent(key, "uniform", low=-half, high=half, where=path))
         elif kind == "moments":
             i = variables.index(key)
             col = np.zeros(n)
             col[i] = 1.0
+            c[i] = float(dist.raw[0])
             cols.append(col)
-            latents.append(Latent(key, "moments", raw=tuple(dist.raw), where=path))
+            latents.append(Latent(key, "moments", raw=central_from_raw(dist.raw), where=path))
         else:  # mvnormal
             cov = np.asarray(dist.covariance, dtype=np.float64)
             if not np.allclose(cov, cov.T, rtol=1e-12, atol=0.0):
