@@ -229,3 +229,18 @@ def test_validate_accepts_misses_up_to_the_stated_fraction(tmp_path):
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     assert out["missed"] > 0.01 * 64 and out["missed"] + out["triggered"] == 64
+
+
+def test_a_level_below_double_resolution_of_one_is_computed(tmp_path):
+    """--levels 1e-20: 1 - 1e-20 rounds to 1, and the samples needed to bound the quantile were
+    log(alpha/2) / log(1 - q) = x / 0, an internal error. It is computed; its interval's lower
+    side is unbounded and said to be, with the samples it would need (~3.7e20)."""
+    from cli_harness import run
+
+    r = run("propagate", _ett(tmp_path, "a.h5"), "--samples", 1000, "--quantiles", "x", "--levels", "1e-20", "--json")
+    assert r.exit_code == 0, r.output
+    import json
+
+    q = json.loads(r.stdout)["quantiles"][0]
+    assert q["ci95"][0][0] is None and "quantile 1e-20 of x" in r.stderr and "lower side" in r.stderr
+    assert "at least 3688879454113936" in r.stderr  # log(40) / 1e-20 = 3.6888794541139363e20

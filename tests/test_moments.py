@@ -240,3 +240,22 @@ def test_a_moments_distribution_far_from_zero_matches_its_direct_sum():
     # about (650 / 0.25)^k eps, so the variance is good to ~1e-9, the 4th central moment to ~1e-2
     assert r["mean"][0] == pytest.approx(mean, rel=1e-12)
     assert r["covariance"][0, 0] == pytest.approx(prob @ cen**2, rel=1e-8)
+
+
+def test_pairing_by_parity_class_equals_the_sum_over_every_pair():
+    """expectation_of_product pairs terms only within a parity class over the latents whose odd
+    moments vanish; against the plain double sum over every pair (written here), with one skewed
+    latent (odd moments nonzero: no class over it) among symmetric ones, to rounding."""
+    from ettcli.uncertainty.moments import expectation_of_product
+
+    rng = np.random.default_rng(4)
+    nmax = 9
+    table = np.stack([normal_raw_moments(nmax), uniform_raw_moments(nmax, -0.3, 0.3),
+                      np.array([0.2 ** j + (-0.1) ** j for j in range(nmax + 1)]) / 2,  # two-point, skewed
+                      normal_raw_moments(nmax, 0.0, 2.0)])
+    ea, eb = rng.integers(0, 4, size=(40, 4)), rng.integers(0, 4, size=(30, 4))
+    ea[:, :2] = np.minimum(ea[:, :2], 2)
+    ca, cb = rng.normal(size=40), rng.normal(size=30)
+    ref = sum(ca[i] * cb[j] * np.prod([table[v, ea[i, v] + eb[j, v]] for v in range(4)])
+              for i in range(40) for j in range(30))
+    assert expectation_of_product(ea, ca, eb, cb, table) == pytest.approx(ref, rel=1e-13, abs=1e-15)

@@ -152,3 +152,50 @@ def test_raw_moment_distributions_cannot_be_sampled(linear_file, tmp_path):
     r = run("propagate", linear_file, "--json", "-q", "--uncertainty", u)
     assert r.exit_code == 0, r.output  # exact moments need no samples
     one_line_error(run("propagate", linear_file, "--uncertainty", u, "--prob", "x < 0"), "cannot be sampled")
+
+
+def test_a_condition_guarded_where_it_is_undefined_is_computed():
+    """'y > 0 and sqrt(y) < 0.2': where y <= 0 the guard decides, and the sqrt's NaN there does
+    not matter (the refusal's advice; it was refused at every guarded sample whatever the
+    guard). The same for '&', and for 'or' with the guard True. An unguarded sqrt, or a guard
+    that does not decide (y > -1), is still refused."""
+    import numpy as np
+    import pytest
+
+    from ettcli.engine.ettmap import EttMap
+    from ettcli.errors import NonFiniteValues
+    from ettcli.uncertainty.propagate import summarize_samples
+
+    ett = EttMap("time", 1, ["a"], ["y"], np.zeros(1), np.zeros(1), np.array([[0.0, 1.0]]), None, {})
+    y = np.random.default_rng(1).normal(size=(4000, 1))
+    inside = float(np.mean((y[:, 0] > 0) & (y[:, 0] < 0.04)))
+    for text in ("y > 0 and sqrt(y) < 0.2", "(y > 0) & (sqrt(y) < 0.2)", "sqrt(y) < 0.2 and y > 0"):
+        [p], _ = summarize_samples(ett, y, [text], [], [])
+        assert p["p"] == inside, text
+    [p], _ = summarize_samples(ett, y, ["y <= 0 or sqrt(y) >= 0.2"], [], [])
+    assert p["p"] == 1.0 - inside
+    for text in ("sqrt(y) < 0.2", "y > -1 and sqrt(y) < 0.2", "y > 0 or sqrt(y) < 0.2"):
+        with pytest.raises(NonFiniteValues, match="NaN or inf at"):
+            summarize_samples(ett, y, [text], [], [])
+
+
+def test_an_order_1_map_says_it_has_no_trust_estimate(tmp_path):
+    """At order 1 the trust estimate has no lower order to compare with: '-' and a warning, not a
+    silent blank (a review found the pendulum's order-1 std of t 11% low with no word);
+    splitting, which needs the estimate, refuses order 1 before any work."""
+    import yaml
+
+    from cli_harness import assert_one_line_error, run
+
+    case = yaml.safe_load((CASES / "pendulum_wide" / "case.yaml").read_text())
+    case["expansion"]["order"] = 1
+    case.get("settings", {}).pop("splitting", None)
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump(case))
+    r = run("expand", p, "-o", tmp_path / "o.h5", "-q", "--no-split")
+    assert r.exit_code == 0, r.output
+    r = run("propagate", tmp_path / "o.h5")
+    assert r.exit_code == 0 and "order 1: the trust estimate" in r.stderr and "needs order >= 2" in r.stderr
+    r = run("expand", p, "-o", tmp_path / "s.h5", "--split", "0.01")
+    assert_one_line_error(r, 2, "expansion.order", "got 1", "needs order >= 2")
+    assert not (tmp_path / "s.h5").exists()

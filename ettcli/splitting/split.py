@@ -90,6 +90,10 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
     if not c.uncertainty:
         raise InputError(where, "splitting needs the case's 'uncertainty:' (it splits the input domain); add one, "
                                 "e.g. uncertainty: {x: {distribution: uniform, half_width: 0.1}}")
+    if c.expansion.order < 2:
+        raise InputError(case.at("expansion.order"), f"got {c.expansion.order}; splitting decides each box by its "
+                                                      "error estimate, which compares the sizes of the map's orders "
+                                                      "and needs order >= 2; expand to order 2 or more")
     method = method or case.settings.engine.jets
     variables = list(c.expansion.variables)
     model = input_model(c.uncertainty, variables, case.at("uncertainty"))

@@ -87,17 +87,34 @@ def expectation(exps: np.ndarray, coeffs: np.ndarray, table: np.ndarray) -> floa
 
 
 def expectation_of_product(ea, ca, eb, cb, table, chunk: int = 4_000_000, what: str = "") -> float:
-    """``E[A B]`` without forming the product polynomial: sum_ij a_i b_j E[z^(e_i + e_j)]."""
-    pairs = len(ea) * len(eb)
+    """``E[A B]`` without forming the product polynomial: sum_ij a_i b_j E[z^(e_i + e_j)].
+
+    A latent whose odd moments vanish (a standard normal, a centred uniform) makes every pair
+    with an odd sum of its exponents zero, so terms are paired only within the same parity class
+    over those latents: about ``2^q`` times fewer pairs for ``q`` of them (E[Q^2 Q^2] of an
+    order-4 map in 8 normals: 65 s -> 0.3 s, the same sum to rounding, measured by a review)."""
+    n = ea.shape[1]
+    odd = np.arange(table.shape[1]) % 2 == 1
+    sym = np.array([not np.any(table[v, odd]) for v in range(n)], dtype=bool)
+    if sym.any():
+        w = np.int64(1) << np.arange(int(sym.sum()), dtype=np.int64)
+        sa, sb = (ea[:, sym] % 2) @ w, (eb[:, sym] % 2) @ w
+        classes = [(sa == c, sb == c) for c in np.intersect1d(sa, sb)]
+    else:
+        classes = [(slice(None), slice(None))]
+    pairs = sum(int(np.count_nonzero(ia) if not isinstance(ia, slice) else len(ea))
+                * int(np.count_nonzero(ib) if not isinstance(ib, slice) else len(eb)) for ia, ib in classes)
     if pairs > MAX_PAIRS:
         raise InputError("max_moment", f"{what} needs {pairs:.2e} term pairs (over {MAX_PAIRS:.0e}); lower "
                                          "`max_moment` or the number of uncertain variables")
     total = 0.0
-    rows = max(1, chunk // max(1, len(eb)))
-    for s in range(0, len(ea), rows):
-        e = ea[s : s + rows, None, :] + eb[None, :, :]
-        mom = _moment_of(e.reshape(-1, ea.shape[1]), table).reshape(e.shape[:2])
-        total += float(ca[s : s + rows] @ mom @ cb)
+    for ia, ib in classes:
+        xa, ya, xb, yb = ea[ia], ca[ia], eb[ib], cb[ib]
+        rows = max(1, chunk // max(1, len(xb)))
+        for s in range(0, len(xa), rows):
+            e = xa[s : s + rows, None, :] + xb[None, :, :]
+            mom = _moment_of(e.reshape(-1, n), table).reshape(e.shape[:2])
+            total += float(ya[s : s + rows] @ mom @ yb)
     return total
 
 

@@ -109,13 +109,37 @@ def invalid_samples(res: "OutputExpressions", text: str, where: str, boolean: bo
 
     expr = parse(text, where, logic=boolean, dotted=True)
     n = len(next(iter(res.table.values())))
-    bad = np.zeros(n, dtype=bool)
-    for node in _numeric_parts(expr.tree.body):
+
+    def value(node) -> np.ndarray:
         sub = Expression(ast.unparse(node), ast.Expression(body=node), where, False, True)
-        val = np.asarray(sub.evaluate(res, backend="numpy"))
-        if val.dtype != bool:
-            bad |= np.broadcast_to(~np.isfinite(val), (n,))
-    return bad
+        return np.broadcast_to(np.asarray(sub.evaluate(res, backend="numpy")), (n,))
+
+    def undefined(node) -> np.ndarray:
+        # a conjunction (and, &) is defined where an operand is defined and False, whatever the
+        # others (a disjunction: defined and True): 'y > 0 and sqrt(y) < 0.2' is defined everywhere
+        conj = isinstance(node, ast.BoolOp) and isinstance(node.op, ast.And) or (
+            isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitAnd))
+        disj = isinstance(node, ast.BoolOp) and isinstance(node.op, ast.Or) or (
+            isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitOr))
+        if conj or disj:
+            parts = node.values if isinstance(node, ast.BoolOp) else [node.left, node.right]
+            bad, decided = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+            for part in parts:
+                b = undefined(part)
+                v = value(part).astype(bool)
+                bad |= b
+                decided |= ~b & (~v if conj else v)
+            return bad & ~decided
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
+            return undefined(node.operand)
+        bad = np.zeros(n, dtype=bool)
+        for part in _numeric_parts(node):
+            val = value(part)
+            if val.dtype != bool:
+                bad |= ~np.isfinite(val)
+        return bad
+
+    return undefined(expr.tree.body)
 
 
 def _refuse_invalid(bad: np.ndarray, text: str, flag: str, what: str) -> None:
@@ -124,7 +148,7 @@ def _refuse_invalid(bad: np.ndarray, text: str, flag: str, what: str) -> None:
         raise NonFiniteValues(f"{flag} {text!r}: the expression is NaN or inf at {k} of {len(bad)} samples "
                               f"({_share(k, len(bad))}; e.g. sqrt or log of a negative, a division by zero), "
                               f"so {what} over the samples would be wrong; restrict it to where it is defined "
-                              "(an added condition, or e.g. sqrt(x**2) for |x|) or shrink the uncertainty")
+                              "(e.g. 'y > 0 and sqrt(y) < 0.2', or sqrt(x**2) for |x|) or shrink the uncertainty")
 
 
 def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
@@ -153,7 +177,7 @@ def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
             for lev, ci in zip(levels, cis):
                 if warn_unbounded and not all(np.isfinite(ci)):
                     lo, hi = not np.isfinite(ci[0]), not np.isfinite(ci[1])
-                    log.warning("quantile %g of %s: %d samples cannot bound its 95%% interval on the %s (reported "
+                    log.warning("quantile %s of %s: %d samples cannot bound its 95%% interval on the %s (reported "
                                 "as %s); at least %d samples can (`samples`)", lev, text, n,
                                 "lower and upper sides" if lo and hi else "lower side" if lo else "upper side",
                                 "[-inf, inf]" if lo and hi else "-inf" if lo else "inf", samples_to_bound(lev))
@@ -204,6 +228,10 @@ def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4
         mom = moments(coeffs, ett.basis, model, max_moment=max_moment)
         check_moments(ett, mom)
         trust = trust_estimate(coeffs, ett.basis, model, mom["std"])
+    if ett.order < 2 and len(pinned) < len(ett.outputs):
+        log.warning("the map is of order %d: the trust estimate compares the sizes of its orders and needs order "
+                    ">= 2, so there is none (its column shows '-'); validate with 'ett validate' or expand to a "
+                    "higher order (docs/trust.md)", ett.order)
     for o, rel, conv in zip(ett.outputs, trust["relative_to_std"], trust["converging"]):
         if o in pinned:
             continue

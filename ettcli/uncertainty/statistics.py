@@ -73,8 +73,10 @@ def order_statistic_ranks(n: int, q: float, alpha: float = 0.05) -> tuple[int, i
 
 def samples_to_bound(q: float, alpha: float = 0.05) -> int:
     """The fewest samples whose order statistics bound the ``q`` quantile on both sides at
-    ``1 - alpha``: ``max(q, 1 - q)^n <= alpha/2`` (all samples on one side is then rare enough)."""
-    return int(math.ceil(math.log(alpha / 2) / math.log(max(q, 1.0 - q))))
+    ``1 - alpha``: ``max(q, 1 - q)^n <= alpha/2`` (all samples on one side is then rare enough).
+    ``log1p``: at a level below 1.1e-16, ``1 - q`` rounds to 1 and its log to 0 (a review's
+    level 1e-20 was a ZeroDivisionError)."""
+    return int(math.ceil(math.log(alpha / 2) / math.log1p(-min(q, 1.0 - q))))
 
 
 def quantiles_with_ci(values: np.ndarray, levels) -> tuple[list[float], list[list[float]]]:
