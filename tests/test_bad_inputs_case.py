@@ -242,3 +242,22 @@ def test_duplicate_key_in_an_uncertainty_file(tmp_path, write_case):
     u = tmp_path / "u.yaml"
     u.write_text("x: {distribution: normal, std: 0.01}\nx: {distribution: normal, std: 0.5}\n")
     assert_bad_input(["propagate", out, "-u", u], 2, ["--uncertainty", "u.yaml", "'x'", "twice", "lines 1 and 2"])
+
+
+@pytest.mark.parametrize("edit,words", [
+    # both were accepted and ignored (the switch was found at t = 3.55 past a t_max of 1)
+    (lambda c: c["event"].update(t_max=1.0), ["event.t_max", "got 1.0", "up to the final time", "remove it"]),
+    (lambda c: c["boundary_conditions"].update(t_max=5.0), ["boundary_conditions.t_max", "unknown key"]),
+])
+def test_a_t_max_that_boundary_conditions_would_ignore_is_refused(tmp_path, edit, words):
+    import yaml
+
+    from cli_harness import assert_one_line_error, run
+    from conftest import CASES
+
+    c = yaml.safe_load((CASES / "lv_classical" / "case.yaml").read_text())
+    edit(c)
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump(c))
+    assert_one_line_error(run("expand", p, "-o", tmp_path / "o.h5"), 2, *words)
+    assert not (tmp_path / "o.h5").exists()

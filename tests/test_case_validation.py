@@ -44,6 +44,12 @@ def test_valid_case_loads(write_case):
     (lambda c: c.update(state=["x", "t"], dynamics={"x": "t", "t": "1"}, initial_state={"x": 0, "t": 0}),
      ["state[1]", "'t' is reserved"]),
     (lambda c: c["dynamics"].update(v="-k*x +"), ["dynamics.v", "cannot parse"]),
+    # Python reads 'ｘ' (fullwidth) as 'x' in expressions: a state so named was silently x
+    (lambda c: c.update(state=["x", "v", "ｘ"], dynamics={**c["dynamics"], "ｘ": "ｘ"},
+                        initial_state={**c["initial_state"], "ｘ": 1.0}),
+     ["state[2]", "'ｘ' is written with compatibility characters", "name it 'x'"]),
+    (lambda c: c.update(definitions={"ｘ": "100*x"}), ["definitions.ｘ", "name it 'x'"]),
+    (lambda c: c.update(parameters={"µ": 1.0}), ["parameters.µ", "name it 'μ'"]),
     (lambda c: c.update(uncertainty={"q": {"distribution": "normal", "std": 1}}), ["uncertainty.q", "not an expansion variable"]),
     (lambda c: c.update(uncertainty={"x": {"distribution": "normal", "std": -1}}), ["uncertainty.x.std", "greater than 0"]),
     (lambda c: c.update(uncertainty={"x": {"distribution": "normal"}}), ["uncertainty.x.std", "missing"]),

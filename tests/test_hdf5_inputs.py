@@ -263,6 +263,22 @@ def test_a_pinned_output_that_varies_is_refused(tmp_path):
         read_ett(p)
 
 
+def test_nominal_outputs_that_are_not_the_constant_coefficients_are_refused(tmp_path):
+    """The spec says /nominal/outputs equals coefficients[:, 0]; both are read (nominal.<output>
+    and --at use the first, moments the second): a file where they differed gave P[y < nominal.y]
+    = 1 for a true 0.47. Another writer's rounding (1e-15 relative) is still read."""
+    p = _copy(DATA_V1, tmp_path / "t.h5")
+    with h5py.File(p, "a") as f:
+        nout = f["nominal/outputs"][()]
+        _replace(f, "nominal/outputs", nout * (1 + 1e-15))
+    read_ett(p)
+    with h5py.File(p, "a") as f:
+        nout[1] += 1.0
+        _replace(f, "nominal/outputs", nout)
+    with pytest.raises(FileFormatError, match=r"/nominal/outputs\[1\] .* but the constant coefficient"):
+        read_ett(p)
+
+
 def test_the_uncertainty_of_an_ett_file_is_named_with_the_file(ett_file, tmp_path):
     p = _copy(ett_file, tmp_path / "t.h5")
     with h5py.File(p, "a") as f:

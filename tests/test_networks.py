@@ -184,3 +184,29 @@ def test_softplus_matches_torch_and_does_not_overflow():
     # absolute 2e-16: log(1 + exp(z)) rounds 1 + exp(z) (heyoka has no log1p), an ulp of O(1) values
     np.testing.assert_allclose(got, ref, rtol=1e-15, atol=2e-16)
     np.testing.assert_allclose(numpy_forward(sp, layers, z[:, None])[:, 0], ref, rtol=1e-15, atol=2e-16)
+
+
+def test_every_committed_weights_file_records_what_it_was_trained_with():
+    """docs/case-format.md: a weights file records its input_bounds, activation (and omega0), so
+    that a case naming it under other settings is refused. Five committed files predated that
+    and were read under any settings (a review loaded the tanh LV network as sigmoid)."""
+    import glob
+
+    import h5py
+
+    from ettcli.io.case import load_case
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    checked = 0
+    for p in sorted(glob.glob(str(root / "cases" / "*" / "*.yaml"))):
+        if "networks:" not in open(p).read():  # uncertainty files, cases without networks
+            continue
+        case = load_case(p)
+        for name, sp in case.model.networks.items():
+            if not sp.weights:
+                continue
+            with h5py.File(case.resolve(sp.weights)) as f:
+                assert f.attrs.get("activation") == sp.activation, (p, name)
+            load_weights(sp, case.resolve(sp.weights), f"{p} networks.{name}.weights")  # its own settings: read
+            checked += 1
+    assert checked >= 8

@@ -9,6 +9,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import keyword
+import unicodedata
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -277,6 +278,11 @@ def _check_name(case: LoadedCase, key: str, name: str, taken: dict[str, str], ki
     if not name.isidentifier() or keyword.iskeyword(name):
         raise InputError(case.at(key), f"{name!r} is not a valid name; use letters, digits and '_', "
                                        "not starting with a digit")
+    folded = unicodedata.normalize("NFKC", name)
+    if folded != name:  # Python reads identifiers in expressions in this form: the name would be another's
+        raise InputError(case.at(key), f"{name!r} is written with compatibility characters (fullwidth, "
+                                       f"mathematical or the micro sign) that expressions read as {folded!r}; "
+                                       f"name it {folded!r}")
     if name in RESERVED:
         raise InputError(case.at(key), f"{name!r} is reserved (time 't', constants and function names); rename it")
     if name in taken:
@@ -318,6 +324,11 @@ def _cross_check(case: LoadedCase) -> None:
         from ..model.gravity import load_mascons
 
         load_mascons(case.resolve(g.file), case.at("gravity.file"))  # checked before any work
+    if c.boundary_conditions is not None and getattr(c.event, "switch", None) is not None \
+            and getattr(c.event, "t_max", None) is not None:
+        raise InputError(case.at("event.t_max"), f"got {c.event.t_max!r}; with boundary_conditions the switch is "
+                                                 "looked for up to the final time they solve for, and t_max would be "
+                                                 "ignored: remove it")
     states = list(c.state)
     if (c.dynamics is None) == (c.hamiltonian is None):
         raise InputError(case.at("dynamics"), "give either 'dynamics' (right-hand sides) or 'hamiltonian' "

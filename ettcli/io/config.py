@@ -225,7 +225,7 @@ class SwitchEventSpec(Strict):
 
     switch: str
     occurrence: int = Field(1, ge=1)
-    t_max: Optional[float] = None  # latest time to look for it (the final time, with boundary conditions)
+    t_max: Optional[float] = None  # latest time to look for it (without boundary conditions; with them: refused)
 
 
 class ControlSpec(Strict):
@@ -248,7 +248,6 @@ class BoundarySpec(Strict):
     conditions: list[Expr] = Field(min_length=1)
     tolerance: float = Field(1e-12, gt=0)
     max_iterations: int = Field(50, ge=1)
-    t_max: Optional[float] = None
 
 
 class ExpansionSpec(Strict):
