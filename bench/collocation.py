@@ -1,13 +1,17 @@
 """Benchmark: solved optimal trajectories per second per core of ``ett generate``
-(Hermite-Simpson collocation + IPOPT with continuation warm starts, ettcli/generators/collocation.py).
+(Hermite-Simpson collocation + IPOPT with continuation warm starts and, by default, a second
+cold start per problem: ``multistart``; ettcli/generators/collocation.py).
 
 On the drone-racing case's problem (16 states, 4 controls, 30 intervals: 1,221 NLP variables),
 from ``--trajectories`` initial states drawn in the case's box. One process, one thread
 (OMP_NUM_THREADS=1, set before CasADi loads): "per core" is the solved count over the
 process's CPU time, which does not depend on what else the machine runs; the wall-clock rate is
-printed too. The NLP build (once per process) is timed apart. Also printed: the cold-start
-rate (every problem from the straight-line guess, no continuation) on the first
-``--cold`` problems, the failure count and the IPOPT iterations.
+printed too. The NLP build (once per process) is timed apart. The headline is ``solve_many``
+with the case's specification, as ``ett generate`` solves (the chain in pieces of 50, each
+problem warm- and cold-started, the cheaper kept). Also printed: the warm-started chain alone
+(``multistart: false``), how often the cold start found the cheaper optimum, and the cold-start
+rate (every problem from the straight-line guess, no continuation) on the first ``--cold``
+problems, the failure count and the IPOPT iterations.
 
 With ``--workers N``, also ``solve_many`` (the continuation chain in pieces of 50, as
 ``ett generate`` solves it) in this process and on a Dask LocalCluster of N processes (``ett
@@ -50,6 +54,10 @@ def main() -> None:
     hs = C.HermiteSimpson(case, spec)
     build_cpu, build_wall = time.process_time() - c0, time.perf_counter() - w0
 
+    c0, w0 = time.process_time(), time.perf_counter()
+    generated = C.solve_many(case, spec, x0s)
+    gen_cpu, gen_wall = time.process_time() - c0, time.perf_counter() - w0
+
     order = C.continuation_order(x0s, hs.sx)
     kept, failed, its = [], 0, []
     c0, w0 = time.process_time(), time.perf_counter()
@@ -74,7 +82,19 @@ def main() -> None:
     print(f"case {case.name}: {hs.n} states, {hs.m} controls, {spec.intervals} intervals, "
           f"{len(hs.lbz)} NLP variables, {hs.ng} constraints")
     print(f"NLP build: {build_cpu:.2f} s CPU ({build_wall:.2f} s wall), once per process")
-    print(f"continuation: {len(kept)} solved, {failed} failed of {args.trajectories}; "
+    n_gen = len(generated.solutions)
+    print(f"ett generate (multistart {spec.multistart}): {n_gen} solved, {len(generated.failures)} failed of "
+          f"{args.trajectories}; {gen_cpu:.2f} s CPU, {gen_wall:.2f} s wall (its NLP build included)")
+    print(f"  {n_gen / gen_cpu:.2f} solved trajectories per second per core (CPU time; goal >= 2); "
+          f"{n_gen / gen_wall:.2f} per second wall clock")
+    warm_cost = {tuple(s.x0): s.cost for s in kept}
+    pairs = [(g.cost, warm_cost[tuple(g.x0)]) for g in generated.solutions if tuple(g.x0) in warm_cost]
+    cheaper = sum(a < b * (1 - 1e-6) for a, b in pairs)
+    dearer = sum(a > b * (1 + 1e-6) for a, b in pairs)
+    worst = max((b / a - 1 for a, b in pairs), default=0.0)
+    print(f"  against the warm-started chain alone: cheaper at {cheaper}, costlier at {dearer} of {len(pairs)} "
+          f"starts (the chain alone up to {worst:.1%} costlier)")
+    print(f"warm-started chain alone (multistart false): {len(kept)} solved, {failed} failed of {args.trajectories}; "
           f"{cpu:.2f} s CPU, {wall:.2f} s wall; IPOPT iterations median {statistics.median(its) if its else 0:g}, "
           f"max {max(its) if its else 0}")
     print(f"  {len(kept) / cpu:.2f} solved trajectories per second per core (CPU time; goal >= 2); "

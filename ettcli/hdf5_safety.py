@@ -13,7 +13,7 @@ Soft links (within the file) are allowed.
 
 from __future__ import annotations
 
-__all__ = ["check_self_contained", "check_shape"]
+__all__ = ["check_self_contained", "check_shape", "check_read_size"]
 
 
 def check_self_contained(f, describe, error=ValueError) -> None:
@@ -52,3 +52,21 @@ def check_shape(ds, expected: tuple, describe, error=ValueError, label: str | No
     if len(got) != len(expected) or any(e is not None and g != e for g, e in zip(got, expected)):
         want = "(" + ", ".join("N" if e is None else str(e) for e in expected) + ("," if len(expected) == 1 else "") + ")"
         raise error(describe(f"{label or ds.name} has shape {got}, expected {want}"))
+
+
+def check_read_size(ds, describe, error=ValueError, label: str | None = None) -> None:
+    """Raise ``error(describe(text))`` if reading dataset ``ds`` whole (as float64 at least)
+    would take more than half of this machine's memory - before it is read. For the inputs
+    whose rows are the user's (points, training data): a 1.4 KB file declaring (1e9, 3) with a
+    fill value grew ett to 12 GB before anything noticed (Linux overcommits: no MemoryError)."""
+    import os
+
+    need = float(ds.size or 0) * max(int(ds.dtype.itemsize), 8)
+    try:
+        have = float(os.sysconf("SC_PAGE_SIZE")) * float(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # not a POSIX system: nothing to compare with
+        return
+    if need > have / 2:
+        raise error(describe(f"{label or ds.name} declares shape {tuple(ds.shape)}: {need / 2**30:.3g} GiB to read, "
+                             f"more than half of this machine's {have / 2**30:.3g} GiB; split the data or check the "
+                             "file"))

@@ -263,3 +263,32 @@ def test_shipped_mascons_against_the_polyhedron(comet):
     assert e.max() < 2.5e-3
     assert np.sqrt(np.mean(e ** 2)) < 6e-4
     assert np.max(np.abs(Um - U) / U) < 5e-4
+
+
+def _tetra_files(tmp_path, triangles):
+    (tmp_path / "v.csv").write_text("x,y,z\n0,0,0\n1,0,0\n0,1,0\n0,0,1\n")
+    (tmp_path / "t.csv").write_text("i,j,k\n" + "".join(f"{a},{b},{c}\n" for a, b, c in triangles))
+    return tmp_path / "v.csv", tmp_path / "t.csv"
+
+
+OUTWARD = [(0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)]
+
+
+@pytest.mark.parametrize("triangles,words", [
+    ([(a, c, b) for a, b, c in OUTWARD], "wound inward"),  # every triangle reversed
+    (OUTWARD[:3], "not closed"),  # a face missing
+    ([OUTWARD[0], (0, 3, 1)] + OUTWARD[2:], "same direction"),  # one triangle reversed
+])
+def test_a_mesh_that_is_open_or_wound_inward_is_refused(tmp_path, triangles, words):
+    """The field and the signed distance assume a closed, outward mesh: an inverted tetrahedron
+    gave +0.577 at its centre for -0.577, an open one was accepted."""
+    load_mesh(*_tetra_files(tmp_path, OUTWARD))  # the outward tetrahedron is read
+    with pytest.raises(ValueError, match=words):
+        load_mesh(*_tetra_files(tmp_path, triangles))
+
+
+def test_a_mesh_file_that_is_not_a_regular_file_is_refused(tmp_path):
+    """vertices: /dev/zero made ett generate read forever."""
+    v, t = _tetra_files(tmp_path, OUTWARD)
+    with pytest.raises(ValueError, match="/dev/zero is not a regular file"):
+        load_mesh("/dev/zero", t)

@@ -418,7 +418,9 @@ def propagate(
     result = run(ett, unc, where, max_moment=max_moment or settings.propagate.max_moment, probs=prob or [],
                  quants=quantiles or [], levels=parse_levels(levels), samples=samples or settings.propagate.samples,
                  seed=settings.seed if seed is None else seed, trust_warn=settings.propagate.trust_warn,
-                 progress=reporter, at=parse_at(at, list(ett.variables)))
+                 progress=reporter, at=parse_at(at, list(ett.variables)),
+                 samples_where="samples" if samples else f"{'stdin' if file == '-' else file}: /case "
+                                                         "settings.propagate.samples")
     result["file"] = file
     from ..montecarlo.validate import provenance
 
@@ -508,7 +510,8 @@ def validate(
                      levels=parse_levels(levels), cache=_cache(case, cache_dir, no_cache),
                      batch=s.validate_.batch_size, threads=threads or s.validate_.threads, progress=reporter,
                      plots_dir=plots, force=force, plot_axes=s.validate_.plot_axes,
-                     at=parse_at(at, list(ett.variables)), samples_out=save_samples, executor=executor)
+                     at=parse_at(at, list(ett.variables)), samples_out=save_samples, executor=executor,
+                     samples_where="samples" if samples else case.at("settings.validate.samples"))
         result["file"] = file
         result["provenance"] = provenance(case, ett, file)
         text = _emit(result, json_out, json_file, validate_table)

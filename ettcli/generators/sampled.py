@@ -181,6 +181,9 @@ def generate(case, spec, out: Path, *, network: str | None = None, where: str = 
     for i, (lo, hi) in enumerate(box):
         if not hi > lo:
             raise InputError(f"{where}.box[{i}]", f"[{lo}, {hi}] needs min < max")
+        if not np.isfinite(float(hi) - float(lo)):
+            raise InputError(f"{where}.box[{i}]", f"[{lo}, {hi}]: its width is not a finite number; give a box "
+                                                  "the points can be drawn from uniformly")
     if spec.keep is not None and not spec.keep[1] > spec.keep[0]:
         raise InputError(f"{where}.keep", f"[{spec.keep[0]}, {spec.keep[1]}] needs low < high")
     lo, hi = np.array(box, dtype=np.float64).T

@@ -482,7 +482,7 @@ class Case(Strict):
     boundary_conditions: Optional[BoundarySpec] = None
     event: EventUnion
     expansion: ExpansionSpec
-    outputs: Optional[list[str]] = None
+    outputs: Optional[list[str]] = Field(None, min_length=1)
     uncertainty: Optional[dict[str, Distribution]] = None
     training: Optional[dict[str, Any]] = None  # validated by ettcli.io.case.training_spec
     settings: dict[str, Any] = {}

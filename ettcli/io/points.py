@@ -143,7 +143,7 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
         except OSError:
             raise InputError(where, "is not an HDF5 file; write the points as dataset 'points'") from None
         with f:
-            from ..hdf5_safety import check_self_contained
+            from ..hdf5_safety import check_read_size, check_self_contained
 
             check_self_contained(f, lambda text: text, lambda m: InputError(where, m))
             if "points" in f and not isinstance(f["points"], h5py.Dataset):
@@ -156,6 +156,7 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
             if ds_points.ndim == 2 and ds_points.shape[1] != len(variables):  # before reading (rows are the user's)
                 raise InputError(f"{where}: /points", f"has {ds_points.shape[1]} columns, the map has "
                                                       f"{len(variables)} variables ({', '.join(variables)})")
+            check_read_size(ds_points, lambda text: text, lambda m: InputError(f"{where}: /points", m), "it")
             raw = ds_points[()]
             names = None
             if "variables" in f:

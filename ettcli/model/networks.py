@@ -85,6 +85,9 @@ def _check_layers(spec: NetworkSpec, layers, where: str, source: str = ""):
 def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.ndarray, np.ndarray]]:
     """Read and check the layers ``[(W0, b0), (W1, b1), ...]`` of ``spec`` from ``path``."""
     path = Path(path)
+    if path.exists() and not path.is_file():
+        raise InputError(where, f"weights file {str(path)!r} is not a regular file (a directory or a device); give "
+                                "the HDF5 or torch file of the weights")
     if not path.is_file():
         raise InputError(where, f"weights file {str(path)!r} not found; train it with 'ett train' or fix the path "
                                 "(relative paths are relative to the case file)")

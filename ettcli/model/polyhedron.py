@@ -58,13 +58,46 @@ def load_mesh(vertices_csv: str | Path, triangles_csv: str | Path) -> Mesh:
 
     note_input(vertices_csv, "a mesh's vertices file")
     note_input(triangles_csv, "a mesh's triangles file")
+    for path in (vertices_csv, triangles_csv):
+        if not Path(path).is_file():  # /dev/zero or a FIFO would be read forever
+            raise ValueError(f"{path} is not a regular file")
     v = np.loadtxt(vertices_csv, delimiter=",", skiprows=1, dtype=np.float64)
     t = np.loadtxt(triangles_csv, delimiter=",", skiprows=1, dtype=np.int64)
     if v.ndim != 2 or v.shape[1] != 3 or t.ndim != 2 or t.shape[1] != 3:
         raise ValueError(f"a mesh needs (V, 3) vertices and (F, 3) triangles, got {v.shape} and {t.shape}")
     if t.min() < 0 or t.max() >= len(v):
         raise ValueError(f"triangle indices must lie in [0, {len(v) - 1}], got [{t.min()}, {t.max()}]")
-    return Mesh(v, t)
+    mesh = Mesh(v, t)
+    check_closed_outward(mesh)
+    return mesh
+
+
+def check_closed_outward(mesh: Mesh) -> None:
+    """A ValueError unless the mesh is closed and wound outward, as the polyhedron's field and
+    the signed distance assume: every edge shared by exactly two triangles that run it in
+    opposite directions, and a positive volume. An open mesh or one wound inward gave a field
+    and distances of the wrong sign with no word (a review's inverted tetrahedron: +0.577 at its
+    centre for the true -0.577)."""
+    t = mesh.triangles
+    directed = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    n = int(t.max()) + 1
+    key = directed[:, 0] * n + directed[:, 1]
+    uniq, count = np.unique(key, return_counts=True)
+    twice = uniq[count > 1]
+    if twice.size:
+        a, b = divmod(int(twice[0]), n)
+        raise ValueError(f"the edge {a} -> {b} is run in the same direction by {int(count[count > 1][0])} triangles: "
+                         "the mesh is not consistently wound (or not a closed 2-manifold)")
+    reverse = directed[:, 1] * n + directed[:, 0]
+    lone = ~np.isin(reverse, uniq)
+    if lone.any():
+        a, b = directed[int(np.argmax(lone))]
+        raise ValueError(f"the edge {a} -> {b} has no triangle on its other side ({int(lone.sum())} such edges): the "
+                         "mesh is not closed")
+    V = volume_properties(mesh)[0]
+    if not V > 0:
+        raise ValueError(f"the mesh's signed volume is {V:.6g}: its triangles are wound inward; reverse each "
+                         "triangle's vertex order (i, k, j)")
 
 
 def volume_properties(mesh: Mesh) -> tuple[float, np.ndarray, np.ndarray]:

@@ -238,8 +238,9 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
              probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache: IntegratorCache | None = None,
              batch: int = 8, threads: int | None = None, progress=None, plots_dir: Path | None = None,
              force: bool = False, plot_axes: list[str] | None = None, at=(), samples_out: Path | None = None,
-             executor=None, chunk_size: int | None = None) -> dict:
+             executor=None, chunk_size: int | None = None, samples_where: str = "samples") -> dict:
     """Monte Carlo of the full system against the ETT map ``ett``; the result's dictionary.
+    ``samples_where`` names where ``samples`` came from, for errors (a flag or a setting).
 
     The ``samples`` are cut into chunks of ``chunk_size`` (default settings.validate.chunk_size,
     a multiple of ``batch``) by sample index; chunk ``k`` is drawn from its own seed
@@ -249,7 +250,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     check_expressions(ett, probs, quants)
     model.require_sampling("a Monte Carlo")
     # z, d, the map's and the Monte Carlo's outputs, the reached flags: before any is drawn
-    check_sample_memory(samples, len(model.latents) + len(ett.variables) + 2 * len(ett.outputs) + 1)
+    check_sample_memory(samples, len(model.latents) + len(ett.variables) + 2 * len(ett.outputs) + 1, samples_where)
     segmented = system.problem.segmented is not None
     units = system.case.model.units if system.case is not None else {}  # documentation only: axis labels
     chunk_size = check_chunking(system, batch, chunk_size)

@@ -14,7 +14,7 @@ log = logging.getLogger("ett")
 
 def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(),
                         quants=(), levels=(0.1, 0.5, 0.9), samples: int = 1_000_000, seed: int = 0,
-                        trust_warn: float = 1e-2, progress=None, at=()) -> dict:
+                        trust_warn: float = 1e-2, progress=None, at=(), samples_where: str = "samples") -> dict:
     """``ett propagate`` on a piecewise map: exact moments summed over boxes, probabilities and
     quantiles from samples routed to their box, the trust figure per box and overall."""
     import contextlib
@@ -54,7 +54,7 @@ def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_
 
         model = pm.model()
         # z, d, the box index, the outputs and the expressions' values (as propagate's single map)
-        check_sample_memory(samples, len(model.latents) + len(pm.variables) + 3 * len(pm.outputs) + 3)
+        check_sample_memory(samples, len(model.latents) + len(pm.variables) + 3 * len(pm.outputs) + 3, samples_where)
         with stage(f"sampling the piecewise map ({samples} samples)"):
             rng = np.random.default_rng(seed)
             z, d = model.sample(rng, samples)
@@ -74,7 +74,8 @@ PIECEWISE_PLOTS = ("boxes.png", "histograms.png")
 def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, *, samples: int, seed: int,
                        probs=(), quants=(), levels=(0.1, 0.5, 0.9), cache=None, batch: int = 8, threads=None,
                        progress=None, plots_dir=None, force: bool = False, plot_axes=None, at=(),
-                       samples_out=None, executor=None, chunk_size: int | None = None) -> dict:
+                       samples_out=None, executor=None, chunk_size: int | None = None,
+                       samples_where: str = "samples") -> dict:
     """``ett validate`` on a piecewise map: the Monte Carlo of the full system against the map
     routed box by box; the keys of :func:`ettcli.montecarlo.validate.validate` plus ``piecewise`` (per box:
     samples, measured max error, the splitting estimate, the tolerance). ``executor`` runs the
@@ -95,7 +96,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     check_expressions(pm, probs, quants)
     model = pm.model()
     # z, d, the box index, the map's and the Monte Carlo's outputs, the reached flags
-    check_sample_memory(samples, len(model.latents) + len(pm.variables) + 2 * len(pm.outputs) + 2)
+    check_sample_memory(samples, len(model.latents) + len(pm.variables) + 2 * len(pm.outputs) + 2, samples_where)
     chunk_size = check_chunking(system, batch, chunk_size)
     z, d = draw_samples(model, seed, samples, chunk_size)
     idx = pm.route(z)

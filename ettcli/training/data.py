@@ -18,11 +18,18 @@ class Arc:
     x: np.ndarray  # (n, n_states), in the case's state order
 
 
+def _check_data_file(path: Path, where: str) -> None:
+    if path.exists() and not path.is_file():
+        raise InputError(f"{where}.file", f"{str(path)!r} is not a regular file (a directory or a device); give the "
+                                          "data file")
+    if not path.is_file():
+        raise InputError(f"{where}.file", f"{str(path)!r} not found (relative paths are relative to the case file)")
+
+
 def load_arcs(path: Path, spec, states: list[str], where: str) -> list[Arc]:
     """Arcs of observations of every state. CSV: one arc, columns named by ``spec.states``;
     HDF5: groups ``/arcs/<name>`` with a dataset ``t`` and one dataset per state."""
-    if not path.is_file():
-        raise InputError(f"{where}.file", f"{str(path)!r} not found (relative paths are relative to the case file)")
+    _check_data_file(path, where)
     note_input(path, f"the training data file ({where}.file)")
     cols = spec.states or {s: s for s in states}
     missing = [s for s in states if s not in cols]
@@ -41,21 +48,43 @@ def load_arcs(path: Path, spec, states: list[str], where: str) -> list[Arc]:
     elif path.suffix.lower() in (".h5", ".hdf5"):
         import h5py
 
-        from ..hdf5_safety import check_self_contained
+        from ..hdf5_safety import check_read_size, check_self_contained
 
-        with h5py.File(path, "r") as f:
+        try:
+            f = h5py.File(path, "r")
+        except OSError as exc:
+            raise InputError(f"{where}.file", f"{path}: not an HDF5 file ({' '.join(str(exc).split())[:120]})") from None
+        with f:
             check_self_contained(f, lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m))
-            if "arcs" not in f:
+            if not isinstance(f.get("arcs"), h5py.Group):
                 raise InputError(f"{where}.file", f"{path} has no group /arcs; write /arcs/<name>/t and one dataset "
                                                   "per state")
             arcs = []
             for name in sorted(f["arcs"], key=_natural):
                 g = f["arcs"][name]
+                if not isinstance(g, h5py.Group):
+                    raise InputError(f"{where}.file", f"{path}: /arcs/{name} is not a group; write /arcs/<name>/t "
+                                                      "and one dataset per state")
+                cols_here = {}
                 for key in ["t", *cols.values()]:
-                    if key not in g:
+                    ds = g.get(key)
+                    at = f"{path}: /arcs/{name}/{key}"
+                    if ds is None:
                         raise InputError(f"{where}.file", f"{path}: /arcs/{name} has no dataset {key!r}")
-                arcs.append(Arc(name, g["t"][()] - spec.time_offset,
-                                np.stack([g[cols[s]][()] for s in states], axis=1)))
+                    if not isinstance(ds, h5py.Dataset) or ds.ndim != 1 or ds.dtype.kind not in "fiu":
+                        what = "a group" if not isinstance(ds, h5py.Dataset) else f"{ds.ndim}-D of dtype {ds.dtype}"
+                        raise InputError(f"{where}.file", f"{at} is {what}; each must be a 1-D dataset of real "
+                                                          "numbers, one per observation")
+                    check_read_size(ds, lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m))
+                    if cols_here and len(ds) != len(cols_here["t"]):
+                        raise InputError(f"{where}.file", f"{at} has {len(ds)} values for {len(cols_here['t'])} times; "
+                                                          "give one value per observation time")
+                    cols_here[key] = ds[()].astype(np.float64)
+                arcs.append(Arc(name, cols_here["t"] - spec.time_offset,
+                                np.stack([cols_here[cols[s]] for s in states], axis=1)))
+            if not arcs:
+                raise InputError(f"{where}.file", f"{path}: /arcs holds no arc; write /arcs/<name>/t and one dataset "
+                                                  "per state")
     else:
         raise InputError(f"{where}.file", f"{str(path)!r}: use a .csv table or an .h5 file of arcs")
     for a in arcs:
@@ -74,8 +103,12 @@ def read_csv(path: Path, where: str) -> dict[str, np.ndarray]:
     """A numeric CSV table: '#' comment lines, one header row, then numbers."""
     import csv
 
-    with path.open(newline="", encoding="utf-8") as fh:
-        rows = [r for r in csv.reader(line for line in fh if line.strip() and not line.lstrip().startswith("#"))]
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = [r for r in csv.reader(line for line in fh if line.strip() and not line.lstrip().startswith("#"))]
+    except UnicodeDecodeError as exc:
+        raise InputError(where, f"{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}); "
+                                "save the table as UTF-8") from None
     if len(rows) < 2:
         raise InputError(where, f"{path}: expected a header row and data rows")
     header = [h.strip() for h in rows[0]]
@@ -139,10 +172,9 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
     An empty file, or a non-finite value, is an error naming the dataset."""
     import h5py
 
-    if not path.is_file():
-        raise InputError(f"{where}.file", f"{str(path)!r} not found (relative paths are relative to the case file)")
+    _check_data_file(path, where)
     note_input(path, f"the training data file ({where}.file)")
-    from ..hdf5_safety import check_self_contained
+    from ..hdf5_safety import check_read_size, check_self_contained
 
     try:
         with h5py.File(path, "r") as f:
@@ -153,6 +185,8 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
                 if not isinstance(f[k], h5py.Dataset) or f[k].ndim != 2:
                     raise InputError(f"{where}.{'inputs' if k == spec.inputs else 'outputs'}",
                                      f"{path}: {k!r} is not a 2-D dataset (rows of values)")
+            for k in (spec.inputs, spec.outputs):  # before reading: the rows are the user's
+                check_read_size(f[k], lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m))
             X = f[spec.inputs][()].astype(np.float64)
             Y = f[spec.outputs][()].astype(np.float64)
             names = _column_names(f, spec.inputs)
@@ -161,6 +195,9 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
                 if spec.groups not in f:
                     raise InputError(f"{where}.groups", f"{path} has no dataset {spec.groups!r}; name the dataset "
                                                         "of each row's group (BGOE writes 'arc') or remove 'groups'")
+                if not isinstance(f[spec.groups], h5py.Dataset) or f[spec.groups].shape != (len(X),):
+                    raise InputError(f"{where}.groups", f"{path}: {spec.groups!r} is not a dataset of shape "
+                                                        f"({len(X)},): one group per row")
                 groups = f[spec.groups][()]
     except OSError as exc:
         raise InputError(f"{where}.file", f"{path}: not an HDF5 file ({exc})") from None

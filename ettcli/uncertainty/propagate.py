@@ -210,9 +210,10 @@ def check_moments(ett: EttMap, mom: dict) -> None:
 
 def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(), quants=(),
               levels=(0.1, 0.5, 0.9), samples: int = 1_000_000, seed: int = 0, trust_warn: float = 1e-2,
-              progress=None, at=()) -> dict:
+              progress=None, at=(), samples_where: str = "samples") -> dict:
     """Everything ``ett propagate`` reports, as a JSON-able dict, for a single map (a piecewise
-    map: :func:`ettcli.splitting.split.propagate_piecewise`, which builds on this module)."""
+    map: :func:`ettcli.splitting.split.propagate_piecewise`, which builds on this module).
+    ``samples_where`` names where ``samples`` came from, for errors (a flag or a setting)."""
     import contextlib
 
     model = input_model(uncertainty, list(ett.variables), where)
@@ -264,7 +265,7 @@ def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4
     }
     if probs or quants:
         with stage(f"sampling the map ({samples} samples)"):
-            _, _, values = sample_outputs(ett, model, samples, seed)
+            _, _, values = sample_outputs(ett, model, samples, seed, samples_where)
             result["probabilities"], result["quantiles"] = summarize_samples(ett, values, probs, quants, levels)
         result["samples"] = samples
         result["seed"] = seed
