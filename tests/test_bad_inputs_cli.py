@@ -207,6 +207,8 @@ def test_outputs_and_items_that_cannot_be_what_they_say(tmp_path, args, words):
 @pytest.mark.parametrize("text,words", [
     ("x: {distribution: normal, std: -1}\n", ["--uncertainty", "u.yaml: x.std:", "greater than 0"]),  # was 'u.yaml:.x.std'
     ("", ["--uncertainty", "u.yaml: expected a mapping"]),  # was 'u.yaml::'
+    ("q: {distribution: normal, std: 1}\n", ["--uncertainty", "u.yaml: q:", "not an expansion variable"]),  # 'u.yaml:.q'
+    ("x: {distribution: moments, raw: [0.0, 1.0e-4]}\n", ["--uncertainty", "u.yaml: x:", "raw moments up to order 2"]),
 ])
 def test_uncertainty_file_locations_read_cleanly(tmp_path, text, words):
     from cli_harness import assert_one_line_error, run

@@ -142,6 +142,12 @@ class InputModel:
         return np.sqrt(var)
 
 
+def _at(where: str, key: str) -> str:
+    """``where`` joined with ``key``: a file's location ends in ':' (``--uncertainty u.yaml:``), its
+    keys follow after a space, as in :func:`ettcli.io.config.validate_uncertainty`."""
+    return f"{where} {key}" if where.endswith(":") else f"{where}.{key}"
+
+
 def input_model(uncertainty: dict, variables: list[str], where: str) -> InputModel:
     """Build the :class:`InputModel` of a validated uncertainty mapping over ``variables``."""
     check_uncertainty_names(uncertainty, variables, where)
@@ -150,7 +156,7 @@ def input_model(uncertainty: dict, variables: list[str], where: str) -> InputMod
     c = np.zeros(n)
     for key, dist in uncertainty.items():
         kind = dist.distribution
-        path = f"{where}.{key}"
+        path = _at(where, key)
         if kind == "normal":
             i = variables.index(key)
             col = np.zeros(n)
@@ -206,8 +212,8 @@ def check_uncertainty_names(unc: dict, variables: list[str], where: str) -> None
         names = list(dist.variables) if dist.distribution == "mvnormal" else [key]
         for n in names:
             if n not in variables:
-                raise InputError(f"{where}.{key}", f"{n!r} is not an expansion variable; the map's variables are "
+                raise InputError(_at(where, key), f"{n!r} is not an expansion variable; the map's variables are "
                                                    f"{', '.join(variables)}")
             if n in covered:
-                raise InputError(f"{where}.{key}", f"{n!r} already has a distribution (in {covered[n]!r})")
+                raise InputError(_at(where, key), f"{n!r} already has a distribution (in {covered[n]!r})")
             covered[n] = key
