@@ -162,7 +162,8 @@ ROWS = [
                                                  "x < 1 and 1/(t - t) > 0"], []), 3, ["NaN or inf at 100 of 100"]),
     ("quantile of a log of a negative", lambda t: (["propagate", _ett(t, "a.h5"), "--samples", 500, "--quantiles",
                                                     "log(x - nominal.x)"], []), 3, ["--quantiles", "NaN or inf at"]),
-    ("moments overflow", lambda t: (["propagate", _ett(t, "a.h5", _set("coefficients", lambda a: a * 1e300)),
+    ("moments overflow", lambda t: (["propagate", _ett(t, "a.h5", lambda f: (_set("coefficients", lambda a: a * 1e300)(f),
+                                                                               _set("nominal/outputs", lambda a: a * 1e300)(f))),
                                      "--max-moment", 4], []), 3, ["output", "overflow"]),
     ("--at overflows the map", lambda t: (["propagate", _ett(t, "a.h5"), "--at", "x=1e200"], []),
      3, ["--at x=1e+200", "not finite"]),
@@ -215,7 +216,8 @@ def test_the_base_file_of_the_table_is_valid(tmp_path):
 
     r = run("propagate", _ett(tmp_path, "a.h5"), "--samples", 100, "--prob", "v > 0.9", "--at", "x=0.01", "-q")
     assert r.exit_code == 0, r.output
-    r = run("propagate", _ett(tmp_path, "b.h5", _set("exponents", lambda a: a[::-1])), "-q")
+    r = run("propagate", _ett(tmp_path, "b.h5", lambda f: (_set("exponents", lambda a: a[::-1])(f),
+                                                           _set("coefficients", lambda a: a[:, ::-1])(f))), "-q")
     assert r.exit_code == 0, r.output  # a writer's own term order is fine; only repeats are refused
 
 

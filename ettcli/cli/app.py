@@ -687,7 +687,9 @@ def generate(
                                                help="Override the generator's trajectories (kind: collocation), "
                                                     "arcs (bgoe) or points (surface_distance, function)."),
     seed: Optional[int] = SEED,
-    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="BGOE: threads (default: all cores)."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="BGOE: threads (default: all cores with "
+                                                                        "batch 1; one otherwise, since heyoka's "
+                                                                        "batch step holds Python's lock)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Solve on the Dask cluster of this scheduler, "
                                                                       "e.g. tcp://HOST:8786 (collocation, BGOE; "
                                                                       "needs pip install 'ettcli\\[dask]')."),

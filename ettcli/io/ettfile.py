@@ -398,8 +398,8 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
     off = np.flatnonzero(np.abs(nout - c0) > 1e-12 * np.maximum(np.abs(c0), np.abs(nout)))
     if off.size:
         i = int(off[0])
-        raise FileFormatError(f"{where}: /nominal/outputs[{i}] ({outputs[i]}) is {nout[i]!r} but the constant "
-                              f"coefficient of that output is {c0[i]!r}; the format requires them equal (the map's "
+        raise FileFormatError(f"{where}: /nominal/outputs[{i}] ({outputs[i]}) is {float(nout[i])!r} but the constant "
+                              f"coefficient of that output is {float(c0[i])!r}; the format requires them equal (the map's "
                               "value at zero deviation): rewrite the file with 'ett expand' or fix its writer")
     return EttMap(kind, order, variables, outputs, nin, nout, coeffs, unc, attrs)
 

@@ -13,7 +13,7 @@ import logging
 import numpy as np
 
 from ..engine.ettmap import EttMap
-from ..errors import InputError, NonFiniteValues
+from ..errors import InputError, NonFiniteValues, NumericalError
 from ..model.expressions import parse
 from .distributions import InputModel, input_model
 from .moments import moments
@@ -199,6 +199,11 @@ def check_moments(ett: EttMap, mom: dict) -> None:
     # skewness needs moments up to 3, kurtosis up to 4 (else they are not computed: NaN)
     checks += [(k, np.where(std > 0, mom[k], 0.0)) for k, r in (("skewness", 3), ("kurtosis", 4))
                if mom["central"].shape[1] > r]
+    coeffs = getattr(ett, "coefficients", None)
+    if coeffs is not None and not np.all(np.isfinite(coeffs)):  # an in-memory map (files are checked on reading)
+        o = ett.outputs[int(np.flatnonzero(~np.isfinite(coeffs).all(axis=1))[0])]
+        raise NonFiniteValues(f"output {o}: the map's coefficients are not all finite; no moment is computed from "
+                              "NaN or inf: expand the map again")
     for what, vals in checks:
         bad = np.flatnonzero(~np.isfinite(np.asarray(vals, dtype=np.float64)))
         if bad.size:
@@ -206,6 +211,16 @@ def check_moments(ett: EttMap, mom: dict) -> None:
             raise NonFiniteValues(f"output {o}: the {what} of the map came out {float(np.asarray(vals)[bad[0]])!r} "
                                   "(overflow: coefficients or uncertainty too large for double precision); "
                                   "shrink the uncertainty or lower `max_moment`")
+    # no distribution has a kurtosis below 1 + skewness^2: such figures are rounding, not moments
+    # (uncentred inputs far from zero gave kurtosis -1416 before the latents were centred)
+    if mom["central"].shape[1] > 4:
+        sk, ku = np.asarray(mom["skewness"]), np.asarray(mom["kurtosis"])
+        off = np.flatnonzero((std > 0) & (ku < (1.0 + sk**2) * (1.0 - 1e-6)))
+        if off.size:
+            i = int(off[0])
+            raise NumericalError(f"output {ett.outputs[i]}: kurtosis {ku[i]:.6g} with skewness {sk[i]:.6g} is below "
+                                 "1 + skewness^2, which no distribution has: the moments lost their precision in "
+                                 "rounding; lower `max_moment` or give the uncertainty about a nearer centre")
 
 
 def propagate(ett: EttMap, uncertainty: dict, where: str, *, max_moment: int = 4, probs=(), quants=(),
