@@ -144,7 +144,7 @@ def test_readme_two_season_numbers_are_the_pipelines(seasons):
     for s in [f"{tf:.2f} years", f"{sw[0]:.2f} years", f"{sw[1]:.2f}", f"{sw[2]:.2f}"]:
         assert s in par, s
     assert f"{np.sqrt(6 / 1000):.2f}, sqrt(6/1000)" in par  # the standard error of a sample skewness
-    # the problem as the README states it: the target is the learned model's equilibrium
+    # the problem as the README states it: the target is within 0.1 thousand of the learned model's equilibrium
     system = seasons[1][0]
     val = dict(zip(system.par_names, system.par_values))
     assert f"({val['xt'] * 1000:,.0f} hares, {val['yt'] * 1000:,.0f} lynx), hunting at up to {val['umax']:g} per" in par

@@ -183,9 +183,14 @@ def test_invalid_samples_are_counted_exactly_and_refused():
     rng = np.random.default_rng(7)
     vals = m.evaluate(rng.normal(size=(5000, 1)))
     expected = int(np.count_nonzero(vals[:, 0] < 0))  # sqrt(a) is NaN exactly there
-    for probs, quants in ((["sqrt(a) < 1"], []), (["w > 0 and not sqrt(a) > 1"], []), ([], ["sqrt(a)"])):
+    for probs, quants in ((["sqrt(a) < 1"], []), ([], ["sqrt(a)"])):
         with pytest.raises(NonFiniteValues, match=f"at {expected} of 5000 samples"):
             summarize_samples(m, vals, probs, quants, [0.5])
+    # a conjunction is undefined only where its defined operands do not decide it (w > 0 there)
+    guarded = int(np.count_nonzero((vals[:, 0] < 0) & (vals[:, 1] > 0)))
+    assert 0 < guarded < expected
+    with pytest.raises(NonFiniteValues, match=f"at {guarded} of 5000 samples"):
+        summarize_samples(m, vals, ["w > 0 and not sqrt(a) > 1"], [], [0.5])
     bad_w = int(np.count_nonzero(vals[:, 1] <= 0))  # log(w): NaN below 0, -inf at 0
     with pytest.raises(NonFiniteValues, match=f"at {bad_w} of 5000"):
         summarize_samples(m, vals, ["log(w) < 0"], [], [0.5])

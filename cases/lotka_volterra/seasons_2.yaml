@@ -1,7 +1,7 @@
 # Step 2b of the Lotka-Volterra case: a time-optimal policy with two hunting seasons.
 # Steer the learned dynamics (learn.yaml) from the 1920 census (24,700 hares, 8,600 lynx) to
-# (xt, yt) = (47.3, 27.8) thousand: the model's own coexistence equilibrium, where x N1 = y N2 = 0
-# ((47.380, 27.746) for the committed network), to a tenth,
+# (xt, yt) = (47.3, 27.8) thousand, within 0.1 of the model's own coexistence equilibrium, where
+# x N1 = y N2 = 0 ((47.380, 27.746) for the committed network),
 # in minimum time, hunting hares at a rate u in [0, umax] per year:
 #     x' = x N1(x, y) - u x,    y' = y N2(x, y).
 # Why this target and bound: the census lies on a wide cycle about the equilibrium, and

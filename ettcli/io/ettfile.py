@@ -390,7 +390,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
         _check_finite(bs["coefficients"], "/boundary/coefficients", where, bs["outputs"], b)
     if "pinned_outputs" in attrs:
         _pinned_constant_rows(coeffs, outputs, attrs["pinned_outputs"], where, "/coefficients")
-    # the spec: /nominal/outputs equals coefficients[:, 0]. Both are read (nominal.<output>, --at
+    # the spec: /nominal/outputs equals coefficients[:, 0]. Both are read (nominal.<output>, `at`
     # and the nominal column use the first, moments the second): a file where they differ gave
     # P[y < nominal.y] = 1 for a true 0.47 (a review's hand-written file). ett writes them equal
     # bit for bit; another writer's rounding is allowed 1e-12 of the value

@@ -143,7 +143,7 @@ class InputModel:
 
 
 def _at(where: str, key: str) -> str:
-    """``where`` joined with ``key``: a file's location ends in ':' (``--uncertainty u.yaml:``), its
+    """``where`` joined with ``key``: a file's location ends in ':' (``uncertainty file u.yaml:``), its
     keys follow after a space, as in :func:`ettcli.io.config.validate_uncertainty`."""
     return f"{where} {key}" if where.endswith(":") else f"{where}.{key}"
 
