@@ -1,7 +1,7 @@
 # The comet-landing case's dynamics (issue 13, item 2): a ~100 kg lander in the rotating,
 # body-fixed frame of 67P/Churyumov-Gerasimenko. SI units throughout (m, s, kg).
 #   r' = v,  v' = g(r) - 2 w x v - w x (w x r) + (Tmax u / m) i,  m' = -Tmax u / (Isp g0)
-# with w = (0, 0, w) (rotation period 12.4043 h about z, the mesh's largest-inertia axis) and
+# with w = (0, 0, w) (rotation period 12.40396 h about z, the mesh's largest-inertia axis) and
 # g(r) the homogeneous body (GM = 666.2 m^3/s^2) as 2,973 mascons (shape/mascons.csv, made by
 # make_mascons.py; 0.21 % largest acceleration error 250 m - 5 km above the surface, see
 # README.md). The throttle u in [0, 1] and the unit thrust direction (ix, iy, iz) are
@@ -16,7 +16,7 @@ description: Lander in 67P's rotating frame (mascon gravity, thrust and mass); s
 units: {t: s, x: m, y: m, z: m, vx: m/s, vy: m/s, vz: m/s, m: kg}
 state: [x, y, z, vx, vy, vz, m]
 parameters:
-  w: 1.4070739290181356e-4     # 2 pi / (12.4043 h)
+  w: 1.4070739290181356e-4     # 2 pi / (12.40396 h): within 67P's measured 12.4043 +- 0.0007 h (README)
   Tmax: 2.0                    # N
   Isp: 300.0                   # s
   g0: 9.80665                  # m/s^2

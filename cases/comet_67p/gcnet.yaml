@@ -12,7 +12,7 @@ description: BGOE optimal examples (coarse field) and the cloned SIREN G&CNET of
 units: {t: s, x: m, y: m, z: m, vx: m/s, vy: m/s, vz: m/s, m: kg}
 state: [x, y, z, vx, vy, vz, m]
 parameters:
-  w: 1.4070739290181356e-4     # 2 pi / (12.4043 h)
+  w: 1.4070739290181356e-4     # 2 pi / (12.40396 h): within 67P's measured 12.4043 +- 0.0007 h (README)
   Tmax: 0.05                   # N (see README: why not 2 N)
   Isp: 300.0                   # s
   g0: 9.80665                  # m/s^2

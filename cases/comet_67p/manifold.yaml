@@ -17,7 +17,7 @@ description: Lander in 67P's rotating frame with fixed thrust; event where the f
 units: {t: s, x: m, y: m, z: m, vx: m/s, vy: m/s, vz: m/s, m: kg}
 state: [x, y, z, vx, vy, vz, m]
 parameters:
-  w: 1.4070739290181356e-4     # 2 pi / (12.4043 h)
+  w: 1.4070739290181356e-4     # 2 pi / (12.40396 h): within 67P's measured 12.4043 +- 0.0007 h (README)
   Tmax: 2.0                    # N
   Isp: 300.0                   # s
   g0: 9.80665                  # m/s^2
