@@ -19,6 +19,11 @@ if [ "${COMET_TRAIN:-1}" = "1" ]; then
   rm -f "$c/data/bgoe.h5"
   ett train "$c/gcnet.yaml" --force --json > "$out/train.json"
 fi
+if [ ! -f "$c/data/bgoe.h5" ]; then
+  # COMET_TRAIN=0 on a fresh clone: the BGOE data (not committed; step 3 reads its held-out
+  # arcs) made as step 2 makes them, the same bytes for the same seed
+  ett generate "$c/gcnet.yaml" -q
+fi
 # 3. validation error on the held-out arcs and closed-loop landings from their starts (2,973 mascons)
 python "$c/gcnet_check.py" "$out/gcnet_check.json" --write-starts
 # 4. order-4 ETTs of the state where the lander descends through the neural 250 m manifold,

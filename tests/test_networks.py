@@ -210,3 +210,7 @@ def test_every_committed_weights_file_records_what_it_was_trained_with():
             load_weights(sp, case.resolve(sp.weights), f"{p} networks.{name}.weights")  # its own settings: read
             checked += 1
     assert checked >= 8
+    # and the weights no case names (a script's intermediate network, e.g. the drone's DAgger one)
+    for w in sorted(glob.glob(str(root / "cases" / "*" / "weights" / "*.h5"))):
+        with h5py.File(w) as f:
+            assert "activation" in f.attrs and "input_bounds" in f.attrs, w

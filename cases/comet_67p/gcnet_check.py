@@ -131,11 +131,13 @@ def fly(starts: np.ndarray) -> dict:
     miss = np.linalg.norm(d - np.outer(d @ NORMAL, NORMAL), axis=1)  # lateral: from the site's normal line
     speed = np.linalg.norm(v, axis=1)
     ok = hit & np.isfinite(miss)
-    return {"starts": int(len(starts)), "gate_m": GATE, "reached_gate": int(ok.sum()),
-            "miss_median_m": float(np.median(miss[ok])), "miss_max_m": float(miss[ok].max()),
-            "speed_median_m_s": float(np.median(speed[ok])), "speed_max_m_s": float(speed[ok].max()),
-            "time_median_s": float(np.median(out[ok, names.index("t")])),
-            "start_distance_median_m": float(np.median(np.linalg.norm(starts[:, :3] - TARGET, axis=1)))}
+    res = {"starts": int(len(starts)), "gate_m": GATE, "reached_gate": int(ok.sum()),
+           "start_distance_median_m": float(np.median(np.linalg.norm(starts[:, :3] - TARGET, axis=1)))}
+    if ok.any():  # none reaching the gate is a result too (0 of N), not a crash
+        res.update({"miss_median_m": float(np.median(miss[ok])), "miss_max_m": float(miss[ok].max()),
+                    "speed_median_m_s": float(np.median(speed[ok])), "speed_max_m_s": float(speed[ok].max()),
+                    "time_median_s": float(np.median(out[ok, names.index("t")]))})
+    return res
 
 
 STARTS = HERE / "held_out_starts.csv"

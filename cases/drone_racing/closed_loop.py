@@ -6,7 +6,8 @@ heyoka (tolerance 1e-12) to the gate plane (x = gx crossed increasing) or to eve
 Printed: misses, the distance to the gate centre at the crossing (median, 90%, max), the
 fraction within 10 cm and inside the 1 m square gate, and the nominal flight's crossing.
 
-Usage: ``python cases/drone_racing/closed_loop.py [--samples 200] [--seed 7] [--weights W.h5]``
+Usage: ``python cases/drone_racing/closed_loop.py [--samples 200] [--seed 8] [--weights W.h5]``
+(seed 7 is the monitor flights' on which dagger.py and finetune.py select the network: refused)
 """
 
 from __future__ import annotations
@@ -107,11 +108,14 @@ def main() -> None:
     ap.add_argument("--case", default=str(HERE / "gate.yaml"))
     ap.add_argument("--weights", default=None, help="weights file (default: the case's)")
     ap.add_argument("--samples", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--seed", type=int, default=8, help="held-out starts' seed (not 7: the monitor flights')")
     ap.add_argument("--validation", default=None, help="held-out optimal trajectories (ett generate) to score "
                                                      "the network's commands on")
     ap.add_argument("--json-file", default=None)
     args = ap.parse_args()
+    if args.seed == 7:
+        ap.error("--seed 7 draws the monitor flights dagger.py and finetune.py select the network on: they are not "
+                 "held out; give another seed (make drone uses 8)")
 
     from ettcli import build_system, load_case
     from ettcli.model.networks import load_weights

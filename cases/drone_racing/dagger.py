@@ -201,8 +201,11 @@ def main() -> None:
             a["args"] = json.dumps(vars(args), sort_keys=True)
             a["rounds"] = json.dumps(log)
     if args.weights_out:
+        from ettcli.model.networks import network_attrs
+
+        # the normalisation and activation it was trained under, so a case naming it otherwise is refused
         save_weights(Path(args.weights_out), model.get_layers(), attrs={"trained_by": "cases/drone_racing/dagger.py",
-                                                                         "seed": args.seed})
+                                                                         "seed": args.seed, **network_attrs(net)})
     print(f"wrote {out}: {len(X)} pairs ({n_base} base)")
 
 
