@@ -4,14 +4,19 @@ The same problem for both: the pendulum ``theta'' = -sin(theta)`` from the box
 ``theta0 in 1.4 +- 0.8, omega0 in +-0.3`` (uniform) to the fixed time ``T``, order-4 maps, the
 same absolute tolerance on the truncation error of ``(theta, omega)`` at ``T``. daceypy's ADS
 splits during a Runge-Kutta 7(8) integration in differential algebra (Wittig et al. 2015); ett
-expands each box at its centre with heyoka's variational equations. Reported: sub-domains, wall
-time (ett: warm, the integrators already built, as for the second ``ett expand`` of a case; the
-first build is shown separately), and the max error against direct integration (heyoka at
-machine precision) at random points of every box. Also the cost of a sub-domain after the first
-against a warm single ``expand`` of the same case (the issue's goal: at most 1.2x).
+expands each box at its centre with its directional jets. Reported: sub-domains, wall time
+(ett cold: the first ``split_expand`` in a process with nothing built, heyoka's disk cache off;
+warm: again, the integrators built, as for the second ``ett expand`` of a case), and the max
+error against direct integration (heyoka at machine precision) at random points of every box.
+Also the cost of a sub-domain after the first against a warm single ``expand`` of the same
+case (the issue's goal: at most 1.2x). ett runs twice, with the default jet integrator
+(``settings.engine.jet_integrator: extrapolation``) and with ``taylor``: on this 2-state system
+the extrapolation integrator's per-call overhead dominates (a review measured the splitting
+2-5x slower since it became the default).
 
-Run: ``.venv/bin/python bench/splitting.py`` (needs ``pip install daceypy``; ~1 min).
-The numbers in README.md ("Domain splitting") come from this script.
+Run: ``.venv/bin/python bench/splitting.py [--output FILE]`` (needs ``pip install daceypy``;
+~2 min). The numbers in README.md ("Domain splitting") come from this script's last run,
+``bench/results/splitting.md``.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ BOX = {"theta": (1.4, 0.8), "omega": (0.0, 0.3)}
 POINTS_PER_BOX = 8
 
 
-def case_dict():
+def case_dict(jet_integrator=None):
     c = yaml.safe_load((ROOT / "cases" / "pendulum_wide" / "case.yaml").read_text())
     c = copy.deepcopy(c)
     c["name"] = "pendulum_wide_fixed_time"
@@ -43,6 +48,8 @@ def case_dict():
     c["expansion"]["order"] = ORDER
     c["uncertainty"] = {k: {"distribution": "uniform", "half_width": h} for k, (_, h) in BOX.items()}
     c["settings"] = {"splitting": {"tolerance": TOL, "mode": "absolute", "max_depth": 16, "max_boxes": 1024}}
+    if jet_integrator is not None:
+        c["settings"]["engine"] = {"jet_integrator": jet_integrator}
     return c
 
 
@@ -65,7 +72,7 @@ class Oracle:
         return np.array(out)
 
 
-def run_ett(oracle, rng):
+def run_ett(oracle, rng, jet_integrator=None):
     import tempfile
 
     from ettcli import build_system, load_case
@@ -76,10 +83,13 @@ def run_ett(oracle, rng):
 
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "case.yaml"
-        p.write_text(yaml.safe_dump(case_dict()))
+        p.write_text(yaml.safe_dump(case_dict(jet_integrator)))
         case = load_case(p)
     system = build_system(case)
     cache = IntegratorCache(enabled=False)  # in-memory: built once per process
+    t = time.perf_counter()
+    split_expand(system, cache)  # cold: every integrator built here, the corner checks' too
+    cold = time.perf_counter() - t
     t = time.perf_counter()
     expand_problem(system, problem_from_case(system), cache, None, "directional")
     first = time.perf_counter() - t
@@ -88,9 +98,6 @@ def run_ett(oracle, rng):
         t = time.perf_counter()
         expand_problem(system, problem_from_case(system), cache, None, "directional")
         warm.append(time.perf_counter() - t)
-    t = time.perf_counter()
-    split_expand(system, cache)  # cold: also builds the batch integrator of the corner checks
-    cold = time.perf_counter() - t
     t = time.perf_counter()
     pm = split_expand(system, cache)
     wall = time.perf_counter() - t
@@ -185,18 +192,37 @@ def run_daceypy(oracle, rng):
 
 
 def main():
+    import argparse
+    import os
+    import subprocess
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--output", type=Path, default=ROOT / "bench" / "results" / "splitting.md")
+    a = ap.parse_args()
+    from ettcli.engine.cache import disable_heyoka_disk_cache
+
+    disable_heyoka_disk_cache()  # cold means compiled here, not fetched from ~/.cache/heyoka
+    load = os.getloadavg()
     oracle = Oracle()
-    e = run_ett(oracle, np.random.default_rng(1))
+    runs = {v: run_ett(oracle, np.random.default_rng(1), v) for v in ("extrapolation", "taylor")}
     d = run_daceypy(oracle, np.random.default_rng(2))
-    print(f"pendulum to t = {T}, box theta0 1.4 +- 0.8, omega0 +- 0.3, order {ORDER}, tolerance {TOL:g} (absolute)")
-    print(f"  ett     : {e['boxes']:4d} boxes ({e['expansions']} expansions), {e['wall_s']:.3f} s warm "
-          f"({e['cold_s']:.2f} s cold, the corner checks' integrator built), max error {e['max_error']:.2e}")
-    print(f"  daceypy : {d['boxes']:4d} boxes, {d['wall_s']:.3f} s, max error {d['max_error']:.2e} "
-          f"({d['breached']} boxes at its split limit), daceypy {d['version']}")
-    print(f"  ratio daceypy / ett wall time: {d['wall_s'] / e['wall_s']:.1f}x warm, {d['wall_s'] / e['cold_s']:.1f}x cold")
-    print(f"  ett per sub-domain {1e3 * e['per_box_s']:.2f} ms vs a warm expand {1e3 * e['warm_expand_s']:.2f} ms "
-          f"({e['per_box_s'] / e['warm_expand_s']:.2f}x); of which error estimate + 4 corner checks "
-          f"{1e3 * e['extra_s']:.2f} ms ({(e['warm_expand_s'] + e['extra_s']) / e['warm_expand_s']:.2f}x an expand)")
+    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip() or "?"
+    lines = [f"pendulum to t = {T}, box theta0 1.4 +- 0.8, omega0 +- 0.3, order {ORDER}, tolerance {TOL:g} (absolute); "
+             f"commit {commit}, load average at the start {load[0]:.1f}"]
+    for v, e in runs.items():
+        lines.append(f"  ett ({v:13s}): {e['boxes']:4d} boxes ({e['expansions']} expansions), {e['wall_s']:.3f} s warm, "
+                     f"{e['cold_s']:.2f} s cold; max error {e['max_error']:.2e}; daceypy / ett "
+                     f"{d['wall_s'] / e['wall_s']:.1f}x warm, {d['wall_s'] / e['cold_s']:.1f}x cold; per sub-domain "
+                     f"{1e3 * e['per_box_s']:.2f} ms vs a warm expand {1e3 * e['warm_expand_s']:.2f} ms "
+                     f"({e['per_box_s'] / e['warm_expand_s']:.2f}x; error estimate + 4 corner checks "
+                     f"{1e3 * e['extra_s']:.2f} ms)")
+    lines.append(f"  daceypy {d['version']}: {d['boxes']:4d} boxes, {d['wall_s']:.3f} s, max error {d['max_error']:.2e} "
+                 f"({d['breached']} boxes at its split limit)")
+    text = "\n".join(lines)
+    print(text)
+    a.output.parent.mkdir(parents=True, exist_ok=True)
+    a.output.write_text("```\n" + text + "\n```\n")
 
 
 if __name__ == "__main__":
