@@ -54,19 +54,26 @@ def check_shape(ds, expected: tuple, describe, error=ValueError, label: str | No
         raise error(describe(f"{label or ds.name} has shape {got}, expected {want}"))
 
 
-def check_read_size(ds, describe, error=ValueError, label: str | None = None) -> None:
-    """Raise ``error(describe(text))`` if reading dataset ``ds`` whole (as float64 at least)
-    would take more than half of this machine's memory - before it is read. For the inputs
-    whose rows are the user's (points, training data): a 1.4 KB file declaring (1e9, 3) with a
-    fill value grew ett to 12 GB before anything noticed (Linux overcommits: no MemoryError)."""
+def check_read_size(ds, describe, error=ValueError, label: str | None = None, running: list | None = None,
+                    copies: int = 2) -> None:
+    """Raise ``error(describe(text))`` if reading dataset ``ds`` whole (as float64 at least, in
+    ``copies`` arrays: the read and its float64 copy) would take more than half of this
+    machine's memory - before it is read. ``running``, a one-element list, carries the bytes of
+    the datasets read before it by the same loader, which count too (two datasets of 10 GiB each
+    passed one at a time, a review found). For the inputs whose rows are the user's (points,
+    training data): a 1.4 KB file declaring (1e9, 3) with a fill value grew ett to 12 GB before
+    anything noticed (Linux overcommits: no MemoryError)."""
     import os
 
-    need = float(ds.size or 0) * max(int(ds.dtype.itemsize), 8)
+    need = float(ds.size or 0) * max(int(ds.dtype.itemsize), 8) * copies
+    total = need + (running[0] if running else 0.0)
+    if running is not None:
+        running[0] = total
     try:
         have = float(os.sysconf("SC_PAGE_SIZE")) * float(os.sysconf("SC_PHYS_PAGES"))
     except (ValueError, OSError, AttributeError):  # not a POSIX system: nothing to compare with
         return
-    if need > have / 2:
-        raise error(describe(f"{label or ds.name} declares shape {tuple(ds.shape)}: {need / 2**30:.3g} GiB to read, "
-                             f"more than half of this machine's {have / 2**30:.3g} GiB; split the data or check the "
-                             "file"))
+    if total > have / 2:
+        raise error(describe(f"{label or ds.name} declares shape {tuple(ds.shape)}: with what is read with it, "
+                             f"{total / 2**30:.3g} GiB, more than half of this machine's {have / 2**30:.3g} GiB; "
+                             "split the data or check the file"))

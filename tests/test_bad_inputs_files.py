@@ -122,3 +122,25 @@ def test_samples_from_a_setting_are_named_as_the_setting(tmp_path):
     r = run("validate", p, ett)
     assert_one_line_error(r, 2, "settings.validate.samples", "got 1000000000000")
     assert "--samples" not in r.stderr.split("GiB")[0]
+
+
+def test_datasets_each_under_the_limit_but_over_it_together_are_refused(tmp_path):
+    """inputs and outputs of 0.3 x the machine's memory each (with their float64 copies): each
+    passed a per-dataset check, together they were 90% of the memory (a review's 1.7 KB file)."""
+    import os
+
+    have = float(os.sysconf("SC_PAGE_SIZE")) * float(os.sysconf("SC_PHYS_PAGES"))
+    n = int(0.3 * have / 32)  # 2 columns x 8 bytes x 2 copies
+    case = {"name": "clone", "state": ["x", "v"], "parameters": {},
+            "networks": {"u": {"inputs": ["x", "v"], "hidden": [4], "outputs": 2, "input_bounds": [[-1, 1], [-1, 1]],
+                               "weights": "u.h5"}},
+            "dynamics": {"x": "v", "v": "u[0]"}, "initial_state": {"x": 0.5, "v": 0.0}, "event": {"time": 1.0},
+            "expansion": {"variables": ["x"], "order": 1},
+            "training": {"mode": "cloning", "data": {"file": "bc.h5"}, "epochs": 1}}
+    with h5py.File(tmp_path / "bc.h5", "w") as f:
+        for k in ("inputs", "outputs"):
+            f.create_dataset(k, shape=(n, 2), dtype="f8", chunks=(1024, 2), fillvalue=0.0)
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump(case))
+    assert_one_line_error(run("train", p), 2, "training.data.file", "with what is read with it")
+    assert not (tmp_path / "u.h5").exists()

@@ -47,7 +47,7 @@ def test_valid_case_loads(write_case):
     # Python reads 'ｘ' (fullwidth) as 'x' in expressions: a state so named was silently x
     (lambda c: c.update(state=["x", "v", "ｘ"], dynamics={**c["dynamics"], "ｘ": "ｘ"},
                         initial_state={**c["initial_state"], "ｘ": 1.0}),
-     ["state[2]", "'ｘ' is written with compatibility characters", "name it 'x'"]),
+     ["state[2]", "'ｘ' is not in the form expressions read names in", "name it 'x'"]),
     (lambda c: c.update(definitions={"ｘ": "100*x"}), ["definitions.ｘ", "name it 'x'"]),
     (lambda c: c.update(parameters={"µ": 1.0}), ["parameters.µ", "name it 'μ'"]),
     (lambda c: c.update(uncertainty={"q": {"distribution": "normal", "std": 1}}), ["uncertainty.q", "not an expansion variable"]),

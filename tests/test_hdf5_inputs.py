@@ -279,6 +279,17 @@ def test_nominal_outputs_that_are_not_the_constant_coefficients_are_refused(tmp_
         read_ett(p)
 
 
+def test_names_that_expressions_would_read_as_others_are_refused(tmp_path):
+    """An output named 'ｘ' (fullwidth) could not be named in `prob`, and beside a 'x' it read x's."""
+    p = _copy(DATA_V1, tmp_path / "t.h5")
+    with h5py.File(p, "a") as f:
+        names = [n.decode() if isinstance(n, bytes) else n for n in f["outputs"][()]]
+        names[0] = "ｘ"
+        _replace(f, "outputs", np.array(names, dtype=h5py.string_dtype()))
+    with pytest.raises(FileFormatError, match="holds 'ｘ', which expressions read as 'x'"):
+        read_ett(p)
+
+
 def test_the_uncertainty_of_an_ett_file_is_named_with_the_file(ett_file, tmp_path):
     p = _copy(ett_file, tmp_path / "t.h5")
     with h5py.File(p, "a") as f:

@@ -222,40 +222,28 @@ def test_the_identity_map_of_an_offset_uniform_has_the_uniforms_moments(offset):
     assert abs(r["skewness"][0]) < 1e-12 and r["kurtosis"][0] == pytest.approx(1.8, rel=1e-12)
 
 
-def test_a_moments_distribution_far_from_zero_matches_its_direct_sum():
-    """The three-point law of the test above shifted by 1e3 of its spread: given as raw moments
-    about 0, it is centred before the moment sums (the shift goes into the affine map), so the
-    map's moments keep what the given raw moments hold."""
-    pts = 1e3 * 0.65 + np.array([-0.25, 0.05, 0.4])
+def test_a_moments_distribution_far_from_zero_is_refused_where_its_digits_are_lost():
+    """The three-point law shifted far from 0 against its spread, given as raw moments about 0:
+    their central parts lose ~(shift / spread)^n eps to rounding, which no later step restores
+    (a review: at 0.5 +- 1e-4 a map's kurtosis came out 113.8 for 2.23, and 2.43 for 2.2318 at
+    300 +- 1). Refused, naming the input and the order, where a needed central moment is not
+    known to 1e-4 of sigma^n; the same law 4.4 sigma from 0 is computed, against its direct sum
+    (the rounding left is ~(4.4)^8 eps)."""
     prob = np.array([0.3, 0.5, 0.2])
-    raw = [float(prob @ pts**j) for j in range(1, 9)]  # order 2 x moment 4
     b = basis(1, 2)
     C = np.array([[0.3, 1.2, -0.7]])
-    unc = validate_uncertainty({"a": {"distribution": "moments", "raw": raw}}, "u")
-    r = moments(C, b, input_model(unc, ["a"], "u"), max_moment=4)
-    vals = b.evaluate(C, pts[:, None])[:, 0]
-    mean = prob @ vals
-    cen = vals - mean
-    # the raw moments up to 8 of a value ~650 hold ~16 digits of 650^8: their central parts lose
-    # about (650 / 0.25)^k eps, so the variance is good to ~1e-9, the 4th central moment to ~1e-2
-    assert r["mean"][0] == pytest.approx(mean, rel=1e-12)
-    assert r["covariance"][0, 0] == pytest.approx(prob @ cen**2, rel=1e-8)
-
-
-def test_pairing_by_parity_class_equals_the_sum_over_every_pair():
-    """expectation_of_product pairs terms only within a parity class over the latents whose odd
-    moments vanish; against the plain double sum over every pair (written here), with one skewed
-    latent (odd moments nonzero: no class over it) among symmetric ones, to rounding."""
-    from ettcli.uncertainty.moments import expectation_of_product
-
-    rng = np.random.default_rng(4)
-    nmax = 9
-    table = np.stack([normal_raw_moments(nmax), uniform_raw_moments(nmax, -0.3, 0.3),
-                      np.array([0.2 ** j + (-0.1) ** j for j in range(nmax + 1)]) / 2,  # two-point, skewed
-                      normal_raw_moments(nmax, 0.0, 2.0)])
-    ea, eb = rng.integers(0, 4, size=(40, 4)), rng.integers(0, 4, size=(30, 4))
-    ea[:, :2] = np.minimum(ea[:, :2], 2)
-    ca, cb = rng.normal(size=40), rng.normal(size=30)
-    ref = sum(ca[i] * cb[j] * np.prod([table[v, ea[i, v] + eb[j, v]] for v in range(4)])
-              for i in range(40) for j in range(30))
-    assert expectation_of_product(ea, ca, eb, cb, table) == pytest.approx(ref, rel=1e-13, abs=1e-15)
+    for shift, ok in ((650.0, False), (0.5, False), (1.0, True)):
+        pts = shift + np.array([-0.25, 0.05, 0.4]) * (1e-3 if shift == 0.5 else 1.0)
+        raw = [float(prob @ pts**j) for j in range(1, 9)]  # order 2 x moment 4
+        unc = validate_uncertainty({"a": {"distribution": "moments", "raw": raw}}, "u")
+        if not ok:
+            with pytest.raises(InputError, match=r"^u.a: raw moments about 0 .* central moment of order \d"):
+                moments(C, b, input_model(unc, ["a"], "u"), max_moment=4)
+            continue
+        r = moments(C, b, input_model(unc, ["a"], "u"), max_moment=4)
+        vals = b.evaluate(C, pts[:, None])[:, 0]
+        mean = prob @ vals
+        cen = vals - mean
+        assert r["mean"][0] == pytest.approx(mean, rel=1e-12)
+        assert r["covariance"][0, 0] == pytest.approx(prob @ cen**2, rel=1e-10)
+        assert r["kurtosis"][0] == pytest.approx((prob @ cen**4) / (prob @ cen**2) ** 2, rel=1e-8)

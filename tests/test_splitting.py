@@ -290,6 +290,33 @@ def test_version_1_file_reads_unchanged_with_the_piecewise_reader():
     assert np.array_equal(a.coefficients, b.coefficients) and a.variables == b.variables == ["x", "v", "k"]
 
 
+def test_a_piecewise_file_with_uncentred_uniform_latents_reads_as_it_was_written(tmp_path):
+    """tests/data/piecewise_v2_uncentred.h5 was split by ca71b3d, when a uniform latent was the
+    deviation itself (theta in [0.001, 1.0], c = 0). Read now, with the uniforms centred, it must
+    give the figures that code gave (mean, std: exact sums of the same boxes; the probability:
+    the same draws routed to the same boxes) - and not be refused: a review found files whose
+    low was under 1% of high refused as 'another uncertainty' (the centring's rounding, 1e-13
+    relative to a low of 1e-3, was held to 1e-15)."""
+    import json
+
+    from cli_harness import run
+
+    r = run("propagate", DATA / "piecewise_v2_uncentred.h5", "--prob", "t < 2.0", "--samples", 200000, "--json", "-q")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    # ca71b3d's own propagate of this file; 1e-12: the same box integrals summed in the same order
+    np.testing.assert_allclose(out["mean"], [-1.6133896345087517, 2.057823328847987], rtol=1e-12)
+    np.testing.assert_allclose(out["std"], [0.16705110229862016, 0.22058497625418683], rtol=1e-12)
+    assert out["probabilities"][0]["p"] == 0.449605
+    # and split again now from the same case: the same boxes, in centred coordinates, the same moments
+    r = run("expand", DATA / "pendulum_uniform_0.001_1.yaml", "-o", tmp_path / "new.h5", "-q")
+    assert r.exit_code == 0, r.output
+    r = run("propagate", tmp_path / "new.h5", "--json", "-q", "--samples", 1000)
+    new = json.loads(r.stdout)
+    np.testing.assert_allclose(new["mean"], out["mean"], rtol=1e-12)
+    np.testing.assert_allclose(new["std"], out["std"], rtol=1e-12)
+
+
 def test_propagate_on_the_split_map_through_the_cli(pendulum, tmp_path):
     import json
 

@@ -280,9 +280,9 @@ def _check_name(case: LoadedCase, key: str, name: str, taken: dict[str, str], ki
                                        "not starting with a digit")
     folded = unicodedata.normalize("NFKC", name)
     if folded != name:  # Python reads identifiers in expressions in this form: the name would be another's
-        raise InputError(case.at(key), f"{name!r} is written with compatibility characters (fullwidth, "
-                                       f"mathematical or the micro sign) that expressions read as {folded!r}; "
-                                       f"name it {folded!r}")
+        raise InputError(case.at(key), f"{name!r} is not in the form expressions read names in (Unicode NFKC: "
+                                       f"fullwidth, mathematical, the micro sign or a decomposed letter), they "
+                                       f"read it as {folded!r}; name it {folded!r}")
     if name in RESERVED:
         raise InputError(case.at(key), f"{name!r} is reserved (time 't', constants and function names); rename it")
     if name in taken:

@@ -209,6 +209,12 @@ def _names(ds, dataset: str, where: str, rewrite: str) -> list[str]:
     names = [v.decode() if isinstance(v, bytes) else str(v) for v in ds[()]]
     if any(not n.strip() for n in names):
         raise FileFormatError(f"{where}: {dataset} holds an empty name; {rewrite}")
+    import unicodedata
+
+    for n in names:  # expressions (nominal.<name>, `prob`) read names in this form: 'ｙ' would read y's
+        if unicodedata.normalize("NFKC", n) != n:
+            raise FileFormatError(f"{where}: {dataset} holds {n!r}, which expressions read as "
+                                  f"{unicodedata.normalize('NFKC', n)!r} (Unicode NFKC); {rewrite}")
     return names
 
 

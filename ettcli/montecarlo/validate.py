@@ -491,7 +491,7 @@ def make_plots(system: System, ett: EttMap, model, d, mc, ev, out: Path, force: 
                                                f"{name}: nominal trajectory", c.units))
     scale = model.scales()
     scale = np.where(scale > 0, scale, 1.0)
-    dist = np.linalg.norm((d - model.c[None, :]) / scale[None, :], axis=1)
+    dist = np.linalg.norm(d / scale[None, :], axis=1)  # from the expansion point (d = 0), where the map is exact
     sd = np.nanstd(mc, axis=0)
     sd = np.where(sd > 0, sd, 1.0)
     err = np.nanmax(np.abs(ev - mc) / sd[None, :], axis=1)

@@ -421,10 +421,14 @@ def same_uncertainty(pm: PiecewiseMap, uncertainty: dict, where: str) -> None:
         mine = pm.model()
         off_new, off_old = latent_offsets(pm.latent_kinds, model.A, model.c), latent_offsets(pm.latent_kinds, pm.A, pm.c)
         uni = np.asarray(pm.latent_kinds) == "uniform"
-        shift = np.asarray(pm.A)[:, uni] @ (off_new - off_old)[uni] if uni.any() else 0.0
-        ok = np.allclose(model.c, pm.c + shift, rtol=1e-15, atol=0) and all(
+        A = np.asarray(pm.A)
+        owned = (A[:, uni] != 0).any(axis=1) if uni.any() else np.zeros(len(pm.c), dtype=bool)
+        # a uniform's variable: its interval as deviations, to rounding of the centring (-h + mid
+        # rounds by ~1e-16 absolute: against a low of 1e-3 that is 1e-13 relative, a review found)
+        ok = np.array_equal(np.asarray(model.c)[~owned], np.asarray(pm.c)[~owned]) and all(
             a.kind != "uniform" or np.allclose([a.low + off_new[j], a.high + off_new[j]],
-                                               [b.low + off_old[j], b.high + off_old[j]], rtol=1e-15, atol=1e-300)
+                                               [b.low + off_old[j], b.high + off_old[j]], rtol=0,
+                                               atol=1e-12 * (b.high - b.low))
             for j, (a, b) in enumerate(zip(model.latents, mine.latents)))
     if not ok:
         raise InputError(where.rstrip(":") or "uncertainty",

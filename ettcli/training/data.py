@@ -60,6 +60,7 @@ def load_arcs(path: Path, spec, states: list[str], where: str) -> list[Arc]:
                 raise InputError(f"{where}.file", f"{path} has no group /arcs; write /arcs/<name>/t and one dataset "
                                                   "per state")
             arcs = []
+            running = [0.0]  # every arc's datasets together
             for name in sorted(f["arcs"], key=_natural):
                 g = f["arcs"][name]
                 if not isinstance(g, h5py.Group):
@@ -75,7 +76,8 @@ def load_arcs(path: Path, spec, states: list[str], where: str) -> list[Arc]:
                         what = "a group" if not isinstance(ds, h5py.Dataset) else f"{ds.ndim}-D of dtype {ds.dtype}"
                         raise InputError(f"{where}.file", f"{at} is {what}; each must be a 1-D dataset of real "
                                                           "numbers, one per observation")
-                    check_read_size(ds, lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m))
+                    check_read_size(ds, lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m),
+                                    running=running)
                     if cols_here and len(ds) != len(cols_here["t"]):
                         raise InputError(f"{where}.file", f"{at} has {len(ds)} values for {len(cols_here['t'])} times; "
                                                           "give one value per observation time")
@@ -185,8 +187,10 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
                 if not isinstance(f[k], h5py.Dataset) or f[k].ndim != 2:
                     raise InputError(f"{where}.{'inputs' if k == spec.inputs else 'outputs'}",
                                      f"{path}: {k!r} is not a 2-D dataset (rows of values)")
+            running = [0.0]
             for k in (spec.inputs, spec.outputs):  # before reading: the rows are the user's
-                check_read_size(f[k], lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m))
+                check_read_size(f[k], lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m),
+                                running=running)
             X = f[spec.inputs][()].astype(np.float64)
             Y = f[spec.outputs][()].astype(np.float64)
             names = _column_names(f, spec.inputs)

@@ -51,16 +51,31 @@ def uniform_raw_moments(nmax: int, lo: float, hi: float) -> np.ndarray:
     return np.array([(hi ** (j + 1) - lo ** (j + 1)) / ((j + 1) * (hi - lo)) for j in n])
 
 
-def central_from_raw(raw) -> tuple:
-    """``(0, E[(X - m)^2], ..., E[(X - m)^n])`` from ``raw = (E[X], ..., E[X^n])``, ``m = E[X]``:
-    the binomial sums ``sum_j C(n, j) E[X^j] (-m)^(n - j)``. (They cancel as much as the raw moments
-    are far from central ones: what the given digits do not hold, no later step can restore.)"""
+#: A central moment of order n computed from raw moments must be known to this fraction of
+#: sigma^n (its rounding bound, :func:`central_from_raw`), or the computation that needs it is
+#: refused.
+CENTRAL_PRECISION = 1e-4
+
+
+def central_from_raw(raw) -> tuple[tuple, tuple]:
+    """``((0, E[(X - m)^2], ..., E[(X - m)^n]), bounds)`` from ``raw = (E[X], ..., E[X^n])``,
+    ``m = E[X]``: the binomial sums ``sum_j C(n, j) E[X^j] (-m)^(n - j)``, and for each a bound on
+    its rounding, ``4 n eps sum_j C(n, j) |E[X^j]| |m|^(n - j)`` (each raw moment known to eps of
+    itself, the sum's own rounding). They cancel as much as the raw moments are far from central
+    ones: what the given digits do not hold, no later step can restore, so
+    :meth:`Latent.raw_moments` refuses a central moment not known to :data:`CENTRAL_PRECISION`
+    (a review: a three-point law at 0.5 +- 1e-4 gave a map's kurtosis 113.8 for 2.23)."""
     from math import comb
 
     r = [1.0] + [float(x) for x in raw]
     m = r[1]
-    return tuple(0.0 if n == 1 else sum(comb(n, j) * r[j] * (-m) ** (n - j) for j in range(n + 1))
-                 for n in range(1, len(r)))
+    eps = float(np.finfo(np.float64).eps)
+    vals, bounds = [], []
+    for n in range(1, len(r)):
+        terms = [comb(n, j) * r[j] * (-m) ** (n - j) for j in range(n + 1)]
+        vals.append(0.0 if n == 1 else float(sum(terms)))
+        bounds.append(0.0 if n == 1 else 4.0 * n * eps * float(sum(abs(t) for t in terms)))
+    return tuple(vals), tuple(bounds)
 
 
 @dataclass
@@ -73,6 +88,7 @@ class Latent:
     high: float = 0.0
     raw: tuple = ()  # for "moments": E[z], E[z^2], ... of the centred z (E[z] = 0)
     where: str = ""
+    raw_bound: tuple = ()  # for "moments": a bound on the rounding of each of ``raw``
 
     def raw_moments(self, nmax: int) -> np.ndarray:
         if self.kind == "normal":
@@ -84,6 +100,16 @@ class Latent:
             raise InputError(self.where, f"'moments' gives raw moments up to order {have}, but this computation "
                                          f"needs them up to order {nmax} (map order x moment order); give more "
                                          "raw moments or lower `max_moment`")
+        var = self.raw[1] if len(self.raw) > 1 else 0.0
+        for n in range(2, nmax + 1):
+            # against the spread's own scale sigma^n (an odd central moment of a symmetric law is 0)
+            mu, bound = self.raw[n - 1], self.raw_bound[n - 1] if self.raw_bound else 0.0
+            if bound > CENTRAL_PRECISION * max(var, 0.0) ** (n / 2) or (n % 2 == 0 and not mu > bound):
+                raise InputError(self.where, f"raw moments about 0 of a value this far from 0 against its spread "
+                                             f"lose its central moment of order {n} to rounding ({mu:.3g} +- "
+                                             f"{bound:.2g}), which this computation needs: give the raw moments of "
+                                             "the deviation from a nearer centre (move the case's nominal value "
+                                             "there), or lower `max_moment`")
         return np.r_[1.0, np.asarray(self.raw[:nmax], dtype=np.float64)]
 
     @property
@@ -179,7 +205,8 @@ def input_model(uncertainty: dict, variables: list[str], where: str) -> InputMod
             col[i] = 1.0
             c[i] = float(dist.raw[0])
             cols.append(col)
-            latents.append(Latent(key, "moments", raw=central_from_raw(dist.raw), where=path))
+            central, bound = central_from_raw(dist.raw)
+            latents.append(Latent(key, "moments", raw=central, raw_bound=bound, where=path))
         else:  # mvnormal
             cov = np.asarray(dist.covariance, dtype=np.float64)
             if not np.allclose(cov, cov.T, rtol=1e-12, atol=0.0):

@@ -96,14 +96,18 @@ def expectation_of_product(ea, ca, eb, cb, table, chunk: int = 4_000_000, what: 
     n = ea.shape[1]
     odd = np.arange(table.shape[1]) % 2 == 1
     sym = np.array([not np.any(table[v, odd]) for v in range(n)], dtype=bool)
-    if sym.any():
+    if sym.any():  # terms sorted by their parity code, each class a contiguous slice (linear, not a mask per class)
         w = np.int64(1) << np.arange(int(sym.sum()), dtype=np.int64)
         sa, sb = (ea[:, sym] % 2) @ w, (eb[:, sym] % 2) @ w
-        classes = [(sa == c, sb == c) for c in np.intersect1d(sa, sb)]
+        oa, ob = np.argsort(sa, kind="stable"), np.argsort(sb, kind="stable")
+        ea, ca, eb, cb, sa, sb = ea[oa], ca[oa], eb[ob], cb[ob], sa[oa], sb[ob]
+        ua, sa0, na = np.unique(sa, return_index=True, return_counts=True)
+        ub, sb0, nb = np.unique(sb, return_index=True, return_counts=True)
+        _, ia_, ib_ = np.intersect1d(ua, ub, return_indices=True)
+        classes = [(slice(sa0[i], sa0[i] + na[i]), slice(sb0[j], sb0[j] + nb[j])) for i, j in zip(ia_, ib_)]
     else:
-        classes = [(slice(None), slice(None))]
-    pairs = sum(int(np.count_nonzero(ia) if not isinstance(ia, slice) else len(ea))
-                * int(np.count_nonzero(ib) if not isinstance(ib, slice) else len(eb)) for ia, ib in classes)
+        classes = [(slice(0, len(ea)), slice(0, len(eb)))]
+    pairs = sum((ia.stop - ia.start) * (ib.stop - ib.start) for ia, ib in classes)
     if pairs > MAX_PAIRS:
         raise InputError("max_moment", f"{what} needs {pairs:.2e} term pairs (over {MAX_PAIRS:.0e}); lower "
                                          "`max_moment` or the number of uncertain variables")
