@@ -33,18 +33,24 @@ def test_points_declaring_more_than_the_memory_are_refused_before_reading(tmp_pa
     assert not out.exists()
 
 
-def test_cloning_data_declaring_more_than_the_memory_are_refused_before_reading(tmp_path):
+def _cloning_case(tmp_path, outputs: int):
+    """A cloning case of a 2-input network on tmp_path/bc.h5 (the caller writes the data)."""
     case = {"name": "clone", "state": ["x", "v"], "parameters": {},
-            "networks": {"u": {"inputs": ["x", "v"], "hidden": [4], "outputs": 1, "input_bounds": [[-1, 1], [-1, 1]],
-                               "weights": "u.h5"}},
+            "networks": {"u": {"inputs": ["x", "v"], "hidden": [4], "outputs": outputs,
+                               "input_bounds": [[-1, 1], [-1, 1]], "weights": "u.h5"}},
             "dynamics": {"x": "v", "v": "u[0]"}, "initial_state": {"x": 0.5, "v": 0.0}, "event": {"time": 1.0},
             "expansion": {"variables": ["x"], "order": 1},
             "training": {"mode": "cloning", "data": {"file": "bc.h5"}, "epochs": 1}}
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump(case))
+    return p
+
+
+def test_cloning_data_declaring_more_than_the_memory_are_refused_before_reading(tmp_path):
+    p = _cloning_case(tmp_path, 1)
     with h5py.File(tmp_path / "bc.h5", "w") as f:
         f.create_dataset("inputs", shape=(10**10, 2), dtype="f8", chunks=(1024, 2), fillvalue=0.0)
         f["outputs"] = np.zeros((10, 1))
-    p = tmp_path / "c.yaml"
-    p.write_text(yaml.safe_dump(case))
     assert_one_line_error(run("train", p), 2, "training.data.file", "declares shape (10000000000, 2)")
     assert not (tmp_path / "u.h5").exists()
 
@@ -131,16 +137,9 @@ def test_datasets_each_under_the_limit_but_over_it_together_are_refused(tmp_path
 
     have = float(os.sysconf("SC_PAGE_SIZE")) * float(os.sysconf("SC_PHYS_PAGES"))
     n = int(0.3 * have / 32)  # 2 columns x 8 bytes x 2 copies
-    case = {"name": "clone", "state": ["x", "v"], "parameters": {},
-            "networks": {"u": {"inputs": ["x", "v"], "hidden": [4], "outputs": 2, "input_bounds": [[-1, 1], [-1, 1]],
-                               "weights": "u.h5"}},
-            "dynamics": {"x": "v", "v": "u[0]"}, "initial_state": {"x": 0.5, "v": 0.0}, "event": {"time": 1.0},
-            "expansion": {"variables": ["x"], "order": 1},
-            "training": {"mode": "cloning", "data": {"file": "bc.h5"}, "epochs": 1}}
+    p = _cloning_case(tmp_path, 2)
     with h5py.File(tmp_path / "bc.h5", "w") as f:
         for k in ("inputs", "outputs"):
             f.create_dataset(k, shape=(n, 2), dtype="f8", chunks=(1024, 2), fillvalue=0.0)
-    p = tmp_path / "c.yaml"
-    p.write_text(yaml.safe_dump(case))
     assert_one_line_error(run("train", p), 2, "training.data.file", "with what is read with it")
     assert not (tmp_path / "u.h5").exists()
