@@ -199,3 +199,6 @@ def test_an_order_1_map_says_it_has_no_trust_estimate(tmp_path):
     r = run("expand", p, "-o", tmp_path / "s.h5", "--split", "0.01")
     assert_one_line_error(r, 2, "expansion.order", "got 1", "needs order >= 2")
     assert not (tmp_path / "s.h5").exists()
+    # the value from the flag is the flag's (the file's order is 4)
+    r = run("expand", CASES / "pendulum_wide" / "case.yaml", "-o", tmp_path / "s.h5", "--order", 1)
+    assert_one_line_error(r, 2, "--order", "got 1", "--no-split")

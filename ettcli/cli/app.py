@@ -277,6 +277,10 @@ def expand(
     if splitting:
         if formulation != "taylor":
             raise InputError("--formulation", "'rescaled' does not split; use 'taylor' with --split")
+        if order is not None and order < 2:  # the flag's value, not the file's (splitting refuses order 1)
+            raise InputError("--order", f"got {order}; splitting decides each box by its error estimate, which "
+                                        "compares the sizes of the map's orders and needs order >= 2; give "
+                                        "--order 2 or more, or --no-split")
         from ..splitting.split import split_expand
         # its own bar (sub-domain expansions), so no stage spinner around it (one live display)
         ett = split_expand(system, cache, progress=reporter, tolerance=split,
