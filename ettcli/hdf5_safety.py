@@ -63,15 +63,14 @@ def check_read_size(ds, describe, error=ValueError, label: str | None = None, ru
     passed one at a time, a review found). For the inputs whose rows are the user's (points,
     training data): a 1.4 KB file declaring (1e9, 3) with a fill value grew ett to 12 GB before
     anything noticed (Linux overcommits: no MemoryError)."""
-    import os
+    from .memory import physical_memory
 
     need = float(ds.size or 0) * max(int(ds.dtype.itemsize), 8) * copies
     total = need + (running[0] if running else 0.0)
     if running is not None:
         running[0] = total
-    try:
-        have = float(os.sysconf("SC_PAGE_SIZE")) * float(os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):  # not a POSIX system: nothing to compare with
+    have = physical_memory()
+    if have is None:  # not a POSIX system: nothing to compare with
         return
     if total > have / 2:
         raise error(describe(f"{label or ds.name} declares shape {tuple(ds.shape)}: with what is read with it, "

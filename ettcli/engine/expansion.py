@@ -32,7 +32,7 @@ from ..algebra.polynomial import basis
 from ..errors import DoubleRootEvent, GrazingEvent, NonFiniteValues, NumericalError
 from ..model.problem import Problem
 from ..model.system import System
-from ..version import __version__
+from ..version import software_versions
 from .cache import IntegratorCache
 from .ettmap import EttMap
 from .event_function import event_taylor, substitution_rows
@@ -122,8 +122,6 @@ def state_polynomials(vi: VarIntegrator, state: np.ndarray, order: int) -> np.nd
 def _provenance(system: System, formulation: str, problem: Problem | None = None) -> dict:
     """The provenance attributes of an ETT file: the problem's own (case name and hash), the
     versions, the formulation, the integrator tolerance and the hashes of the weights and data files."""
-    import heyoka as hy
-
     problem = problem if problem is not None else system.problem
     given = dict(problem.provenance) if problem is not None else {}
     return {
@@ -131,9 +129,7 @@ def _provenance(system: System, formulation: str, problem: Problem | None = None
         "case_sha256": given.pop("case_sha256", ""),
         **given,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
-        "ettcli_version": __version__,
-        "heyoka_version": hy.__version__,
-        "numpy_version": np.__version__,
+        **software_versions(),
         "formulation": formulation,
         "integrator_tolerance": system.options.tolerance,
         "weights_sha256": dict(system.weights_sha256),

@@ -102,6 +102,18 @@ class BgoeProblem:
         return self._cf(np.ascontiguousarray(Y.T), **kw).T
 
 
+def _is_zero(e) -> bool:
+    """Whether heyoka printed the (simplified) expression ``e`` as zero."""
+    return str(e) in ("0", "0.0000000000000000")
+
+
+def _target_states(system, spec: BgoeSpec) -> np.ndarray:
+    """The target state at either end of the final-mass range, ``(n_states, 2)``: where the
+    spec's checks evaluate the field, the mass flow and the thrust."""
+    return np.array([[spec.target[s] if s != spec.mass else m for s in system.state_names]
+                     for m in spec.final_mass]).T
+
+
 def _spec_error(where: str, msg: str):
     return InputError(where, msg)
 
@@ -152,7 +164,7 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     i_par = [hy.par[pars.index(d)] for d in spec.direction]
     q = system.resolver.expression(parse(spec.mass_flow, case.at(f"{where}.mass_flow")))
     f = system.rhs
-    dependent = lambda e, p: str(hy.diff(e, p)) not in ("0", "0.0000000000000000")  # noqa: E731
+    dependent = lambda e, p: not _is_zero(hy.diff(e, p))  # noqa: E731
     im = names.index(spec.mass)
     entered = [k for k, e in enumerate(f) if any(dependent(e, p) for p in i_par)]
     if im in entered:
@@ -216,21 +228,20 @@ def _check_thrust_form(system, spec: BgoeSpec, f: list, u, i_par: list, velocity
     closed form wrong, with nothing else to notice."""
     import heyoka as hy
 
-    zero = ("0", "0.0000000000000000")
     for k, e in enumerate(f):
         name = system.state_names[k]
-        if str(hy.diff(hy.diff(e, u), u)) not in zero:
+        if not _is_zero(hy.diff(hy.diff(e, u), u)):
             raise _spec_error(case.at(f"{where}.throttle"), f"the right-hand side of {name!r} is not linear in the "
                                                              f"throttle {spec.throttle!r}; BGOE's optimal throttle "
                                                              "needs the thrust (k u) i and the mass flow q u")
         for j, p in enumerate(i_par):
-            if any(str(hy.diff(hy.diff(e, p), r)) not in zero for r in i_par):
+            if any(not _is_zero(hy.diff(hy.diff(e, p), r)) for r in i_par):
                 raise _spec_error(case.at(f"{where}.direction[{j}]"),
                                   f"the right-hand side of {name!r} is not linear in the direction {spec.direction[j]!r}; "
                                   "BGOE's optimal direction needs the thrust as (k u) i")
     K = [hy.diff(f[velocity[j]], p) for j, p in enumerate(i_par)]
     cf = hy.cfunc(K, vars=list(system.state_vars))
-    Y = np.array([[spec.target[s] if s != spec.mass else m for s in system.state_names] for m in spec.final_mass]).T
+    Y = _target_states(system, spec)
     P = np.repeat(system.par_values[:, None], Y.shape[1], 1)
     P[system.par_names.index(spec.throttle)] = 0.5
     v = cf(np.ascontiguousarray(Y), **({"pars": np.ascontiguousarray(P[:cf.nparams])} if cf.nparams else {}))
@@ -251,10 +262,9 @@ def _check_at_target(system, spec: BgoeSpec, x: list, q, region, case, where: st
     at the target with either end of the final-mass range (one small compiled function)."""
     import heyoka as hy
 
-    names = system.state_names
     outs = [q] + ([region] if region is not None else [])
     cf = hy.cfunc(outs, vars=list(x))
-    Y = np.array([[spec.target[s] if s != spec.mass else m for s in names] for m in spec.final_mass]).T
+    Y = _target_states(system, spec)
     kw = {"pars": np.repeat(system.par_values[:cf.nparams, None], Y.shape[1], 1)} if cf.nparams else {}
     v = cf(np.ascontiguousarray(Y), **kw)
     if not (np.all(np.isfinite(v[0])) and np.all(v[0] > 0)):

@@ -212,9 +212,10 @@ def _names(ds, dataset: str, where: str, rewrite: str) -> list[str]:
     import unicodedata
 
     for n in names:  # expressions (nominal.<name>, `prob`) read names in this form: 'ｙ' would read y's
-        if unicodedata.normalize("NFKC", n) != n:
-            raise FileFormatError(f"{where}: {dataset} holds {n!r}, which expressions read as "
-                                  f"{unicodedata.normalize('NFKC', n)!r} (Unicode NFKC); {rewrite}")
+        folded = unicodedata.normalize("NFKC", n)
+        if folded != n:
+            raise FileFormatError(f"{where}: {dataset} holds {n!r}, which expressions read as {folded!r} (Unicode "
+                                  f"NFKC); {rewrite}")
     return names
 
 

@@ -126,12 +126,9 @@ def provenance(case: LoadedCase | None, ett, file) -> dict:
     import hashlib
     import platform
 
-    import heyoka
+    from ..version import software_versions
 
-    from ..version import __version__
-
-    out = {"ettcli_version": __version__, "heyoka_version": heyoka.__version__, "numpy_version": np.__version__,
-           "python_version": platform.python_version(), "ett_file": None if file == "-" else str(file),
+    out = {**software_versions(), "python_version": platform.python_version(), "ett_file": None if file == "-" else str(file),
            "ett_file_sha256": None, "map_case_sha256": ett.attrs.get("case_sha256") or None}
     if file != "-":
         h = hashlib.sha256()

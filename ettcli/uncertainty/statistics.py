@@ -128,14 +128,12 @@ def check_sample_memory(n: int, floats_per_sample: int, where: str = "samples") 
     """Refuse, before drawing them, ``n`` samples whose arrays (``floats_per_sample`` float64
     each) would need more memory than the machine has: ``samples`` of 2^53 were accepted and ended in
     an out-of-memory exit 3 after the work had started (a review)."""
-    import os
-
     from ..errors import InputError
+    from ..memory import physical_memory
 
     need = float(n) * floats_per_sample * 8.0
-    try:
-        have = float(os.sysconf("SC_PAGE_SIZE")) * float(os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):  # not a POSIX system: nothing to compare with
+    have = physical_memory()
+    if have is None:  # not a POSIX system: nothing to compare with
         return
     if need > have:
         raise InputError(where, f"got {n}: the samples would need about {need / 2**30:.3g} GiB of memory, more than this "
