@@ -49,9 +49,9 @@ def evaluate(system):
 
 
 def test_gravity_block_is_the_mascon_sum(evaluate):
-    """The case's gx, gy, gz, U (heyoka's model.mascon with the shipped mascons) against the
-    numpy sum at points 2-6 km from the centre: both sum the same 2,973 terms in double
-    precision, so 1e-13 relative."""
+    """The case's gx, gy, gz, U (ettcli.model.gravity's regrouped sums of the shipped mascons)
+    against the numpy sum at points 2-6 km from the centre: the same 2,973 terms in double
+    precision, the regrouping's rounding ~|r'|/|d| ulps (< 10 here), so 1e-13 relative."""
     rng = np.random.default_rng(5)
     d = rng.normal(size=(20, 3))
     p = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(2500, 6000, (20, 1))

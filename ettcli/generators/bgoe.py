@@ -199,7 +199,7 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     u_star = 2.0 * eps / (S + 2.0 * eps + hy.sqrt(S * S + 4.0 * eps * eps))
     sub = {**sub_i, u: u_star}
     rhs_x = [hy.subs(e, sub) for e in f]
-    rhs_l = [hy.subs(-hy.diff(H0, xi), sub) for xi in x]
+    rhs_l = [hy.subs(-e, sub) for e in _state_gradient(case, system, H0, lam, q, spec, x)]
     H = hy.subs(H0, sub)
     region = None
     if spec.region is not None:
@@ -216,6 +216,56 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     outs = [H, region if region is not None else hy.expression(1.0), *controls]
     prob._cf = hy.cfunc(outs, vars=list(x) + lam, compact_mode=True)
     return prob
+
+
+def _state_gradient(case, system, H0, lam: list, q, spec: BgoeSpec, x: list) -> list:
+    """``dH0/dx`` (one expression per state), u and i still free.
+
+    Without a mascon field in the dynamics: heyoka's symbolic differentiation of ``H0``. With
+    one: the chain rule through the field, its gravity-gradient term in closed form
+    (:func:`ettcli.model.gravity.mascon_hessian_product`), which has ~4x fewer products of
+    two series per mascon than differentiating the field's expressions (on the comet case's
+    262-mascon system, measured: bench/bgoe.py). The dynamics are rebuilt with the gravity
+    names as variables ``G`` (``f_G``); with ``H_G = lambda . f_G + q (u - eps log(u (1 - u)))``,
+
+        dH/dx_i = dH_G/dx_i + sum_d [psi^T dg/dp + (dH_G/dU) g]_d dp_d/dx_i,   psi = dH_G/dG,
+
+    then ``G`` is replaced by the field (``p``: the gravity block's position expressions;
+    ``dU/dp = g``)."""
+    import heyoka as hy
+
+    from ..io.case_system import build_system, gravity_symbol
+    from ..model.gravity import mascon_hessian_product
+
+    res = system.resolver
+    if res.gravity_field is None:
+        return [hy.diff(H0, xi) for xi in x]
+    sym = build_system(case, need_weights=bool(res.net_outputs), gravity_symbols=True)
+    g = case.model.gravity
+    names = list(g.acceleration) + ([g.potential] if g.potential is not None else [])
+    G = {n: hy.expression(gravity_symbol(n)) for n in names}
+    pos, gm, point = sym.resolver.gravity_field
+    u = hy.par[system.par_names.index(spec.throttle)]
+    H_G = hy.sum([l * e for l, e in zip(lam, sym.rhs)]) + q * (u - spec.epsilon * hy.log(u * (1.0 - u)))
+    psi = [hy.diff(H_G, G[n]) for n in g.acceleration]
+    grad_p = mascon_hessian_product(pos, gm, point, psi)
+    if g.potential is not None:
+        dU = hy.diff(H_G, G[g.potential])
+        if not _is_zero(dU):
+            grad_p = [grad_p[d] + dU * G[g.acceleration[d]] for d in range(3)]
+    back = {gravity_symbol(n): res.values[n] for n in names if n in res.values}
+    missing = [n for n in names if n not in res.values]
+    if missing:  # a name the rebuilt dynamics use but the system's do not: cannot happen (same case)
+        raise RuntimeError(f"gravity names {missing} resolved in one build of the dynamics only")
+    out = []
+    for xi in x:
+        terms = [hy.diff(H_G, xi)]
+        for d in range(3):
+            dp = hy.diff(point[d], xi)
+            if not _is_zero(dp):
+                terms.append(grad_p[d] * dp)
+        out.append(hy.subs(hy.sum(terms), back))
+    return out
 
 
 def _check_thrust_form(system, spec: BgoeSpec, f: list, u, i_par: list, velocity: list, case, where: str) -> None:

@@ -20,7 +20,8 @@ if TYPE_CHECKING:
 class _Resolver:
     """Name resolution for case expressions, with lazy definitions and networks."""
 
-    def __init__(self, case: LoadedCase, state_vars: dict, par_index: dict, net_offsets: dict):
+    def __init__(self, case: LoadedCase, state_vars: dict, par_index: dict, net_offsets: dict,
+                 gravity_symbols: bool = False):
         import heyoka as hy
 
         self.case = case
@@ -34,6 +35,9 @@ class _Resolver:
             [f"{n}[0..{s.outputs - 1}]" for n, s in c.networks.items()]
         self.networks = list(c.networks)
         self.gravity = c.gravity
+        self.gravity_symbols = gravity_symbols
+        #: (positions, GMs, point expressions) of the mascon field, once a dynamics uses it
+        self.gravity_field: tuple | None = None
         self.data_sha256: dict[str, str] = {}
         if self.gravity is not None:
             self.known += list(self.gravity.acceleration) + [self.gravity.potential] * (self.gravity.potential is not None)
@@ -75,6 +79,8 @@ class _Resolver:
 
     def _gravity(self):
         """Define the gravity block's names (heyoka mascon sums at its position expressions)."""
+        import heyoka as hy
+
         from ..model.gravity import load_mascons, mascon_expressions
 
         g = self.gravity
@@ -84,6 +90,11 @@ class _Resolver:
         path = self.case.resolve(g.file)
         pos, gm = load_mascons(path, self.case.at("gravity.file"))
         self.data_sha256["gravity.file"] = file_sha256(path)
+        self.gravity_field = (pos, gm, point)
+        if self.gravity_symbols:  # the names stay variables (gravity_symbol): the caller differentiates through them
+            names = list(g.acceleration) + [g.potential] * (g.potential is not None)
+            self.values.update((n, hy.expression(gravity_symbol(n))) for n in names)
+            return
         acc, U = mascon_expressions(pos, gm, point)
         self.values.update(zip(g.acceleration, acc))
         if g.potential is not None:
@@ -113,7 +124,14 @@ class _Resolver:
         return value if isinstance(value, hy.expression) else hy.expression(float(value))
 
 
-def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights: bool = True) -> System:
+def gravity_symbol(name: str) -> str:
+    """The heyoka variable that stands for the gravity name ``name`` in a system built with
+    ``gravity_symbols=True`` (a dot: no case name can be it)."""
+    return f"gravity.{name}"
+
+
+def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights: bool = True,
+                 gravity_symbols: bool = False) -> System:
     """Build the heyoka system of ``case``, with the problem it defines (``system.problem``).
 
     Args:
@@ -121,6 +139,10 @@ def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights:
         weights: maps network names to layer lists and overrides the files named by the case.
         need_weights: False: no weights are read and networks get zeros (only the structure
             is needed, e.g. to train it).
+        gravity_symbols: True: the gravity block's names stay the variables
+            :func:`gravity_symbol` in every expression, and ``system.resolver.gravity_field``
+            holds the field, for a caller that differentiates through the field in closed
+            form (BGOE's costate equations). Such a system is not for integration.
 
     Returns:
         The :class:`System`.
@@ -162,7 +184,7 @@ def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights:
         par_index[n] = len(par_names)
         par_names.append(n)
         par_values.append(0.0)
-    res = _Resolver(case, dict(zip(c.state, svars)), par_index, offsets)
+    res = _Resolver(case, dict(zip(c.state, svars)), par_index, offsets, gravity_symbols)
     hamiltonian = None
     if c.hamiltonian is not None:
         h = c.hamiltonian

@@ -4,8 +4,38 @@
 z, GM in the case's units) and defines, for the field point given by ``position`` (three
 expressions, usually the position states), the names listed in ``acceleration`` (the three
 components of g = grad U) and optionally ``potential`` (U = sum_k GM_k / |r - r_k| > 0).
-The expressions are heyoka's ``model.mascon`` (with no rotation: the frame's terms are
-written in the case's dynamics), so they are exactly the sums a mascon model integrates.
+The frame's terms (rotation) are written in the case's dynamics, not here.
+
+**The expressions, and why not heyoka's ``model.mascon``.** With ``d_k = p - r_k`` (the field
+point ``p`` relative to mascon ``k``), ``P_k = |d_k|^-3`` and mass-centred coordinates
+(``p' = p - c``, ``r'_k = r_k - c``, ``c`` the mascons' centre of mass):
+
+    g = sum_k GM_k (r_k - p) P_k = sum_k (GM_k r'_k) P_k - p' sum_k GM_k P_k
+
+which is the same sum, regrouped: per mascon one sum of squares and one power are the only
+operations between two series; the products by ``GM_k r'_k`` are products by numbers, and
+``p'`` multiplies one sum. In a Taylor integrator (and the directional jets) a product of two
+series costs ``O(p^2)`` at order ``p`` and a product by a number ``O(p)``: heyoka's
+``model.mascon`` form, ``GM_k (r_k - p) P_k`` component by component, has three more series
+products per mascon. The regrouping's rounding is that of the larger terms, about
+``|r'_k| / |d_k|`` times the sum's. Measured on the comet case's two fields (mascons within
+2.6 km of their centre) at 20,000 points 1.5-5 km from the centre and at least 150 m from
+every mascon, against a long-double sum: at most 43 ulps of the largest component (262
+mascons) and 11 (2,973), where heyoka's form has 4 and 2; the median is 0.6 ulp for both.
+That is 1e-14, against the field's own model error of ~1e-3 (case README);
+tests/test_mascon_closed_forms.py holds it to 1e-13.
+
+:func:`mascon_hessian_product` gives ``psi^T dg/dp`` (the gravity-gradient tensor, which is
+symmetric, times a vector of expressions) in closed form, for Pontryagin's costate equations
+(:mod:`ettcli.generators.bgoe`): with ``Q_k = |d_k|^-5`` and ``a_k = psi . (r_k - p)``,
+
+    psi^T dg/dp = -psi sum_k GM_k P_k + 3 [sum_k (GM_k r'_k) a_k Q_k - p' sum_k GM_k a_k Q_k]
+
+(from ``dg/dp = sum_k GM_k (3 Q_k (r_k - p)(r_k - p)^T - P_k I)``): one more power and one
+series product per mascon. Symbolic differentiation of heyoka's form gives ~13 series
+products per mascon instead: the comet case's 262-mascon BGOE system had 18 operations between
+two series per mascon (sums of squares and powers included) and has 4 (its Taylor
+decomposition: 789 powers and sums of squares and 3,963 products before, 789 and 300 now).
 """
 
 from __future__ import annotations
@@ -17,7 +47,7 @@ import numpy as np
 from ..atomic import note_input
 from ..errors import InputError
 
-__all__ = ["load_mascons", "mascon_expressions"]
+__all__ = ["load_mascons", "mascon_expressions", "mascon_hessian_product"]
 
 
 def load_mascons(path: Path, where: str) -> tuple[np.ndarray, np.ndarray]:
@@ -57,16 +87,45 @@ def load_mascons(path: Path, where: str) -> tuple[np.ndarray, np.ndarray]:
     return data[:, :3].copy(), data[:, 3].copy()
 
 
-def mascon_expressions(positions: np.ndarray, GMs: np.ndarray, point) -> tuple[list, object]:
-    """heyoka expressions ``([gx, gy, gz], U)`` of point masses at the field point ``point``
-    (three heyoka expressions): g = sum_k GM_k (r_k - r) / |r_k - r|^3, U = sum_k GM_k / |r - r_k|."""
+def _terms(positions: np.ndarray, GMs: np.ndarray, point):
+    """The shared pieces: ``(c, r', |d_k|^2 expressions, p')`` (see the module docstring)."""
     import heyoka as hy
 
-    x, y, z = hy.make_vars("x", "y", "z")
-    kw = dict(Gconst=1.0, masses=[float(m) for m in GMs], positions=np.asarray(positions, dtype=np.float64),
-              omega=[0.0, 0.0, 0.0])
-    rhs = dict((str(v), r) for v, r in hy.model.mascon(**kw))
-    sub = {"x": point[0], "y": point[1], "z": point[2]}
-    g = [hy.subs(rhs[k], sub) for k in ("vx", "vy", "vz")]
-    U = -hy.subs(hy.model.mascon_potential(**kw), sub)
+    pos = np.asarray(positions, dtype=np.float64)
+    gm = np.asarray(GMs, dtype=np.float64)
+    c = (gm[:, None] * pos).sum(axis=0) / gm.sum()
+    rel = pos - c
+    p = [hy.expression(e) if not isinstance(e, hy.expression) else e for e in point]
+    pc = [p[i] - float(c[i]) for i in range(3)]
+    # d_k from the *original* coordinates: p - r_k is exact to one rounding of each term
+    rho2 = [hy.sum([(p[i] - float(r[i])) ** 2 for i in range(3)]) for r in pos]
+    return gm, rel, rho2, pc
+
+
+def mascon_expressions(positions: np.ndarray, GMs: np.ndarray, point) -> tuple[list, object]:
+    """heyoka expressions ``([gx, gy, gz], U)`` of point masses at the field point ``point``
+    (three heyoka expressions): g = sum_k GM_k (r_k - p) / |r_k - p|^3, U = sum_k GM_k / |r_k - p|,
+    regrouped as the module docstring says."""
+    import heyoka as hy
+
+    gm, rel, rho2, pc = _terms(positions, GMs, point)
+    P = [r2 ** -1.5 for r2 in rho2]
+    S = hy.sum([float(m) * Pk for m, Pk in zip(gm, P)])
+    g = [hy.sum([float(m * r[i]) * Pk for m, r, Pk in zip(gm, rel, P)]) - pc[i] * S for i in range(3)]
+    U = hy.sum([float(m) * r2 ** -0.5 for m, r2 in zip(gm, rho2)])
     return g, U
+
+
+def mascon_hessian_product(positions: np.ndarray, GMs: np.ndarray, point, psi) -> list:
+    """``psi^T dg/dp`` (three heyoka expressions) for the field of :func:`mascon_expressions`
+    at ``point``, ``psi`` three expressions: the closed form of the module docstring."""
+    import heyoka as hy
+
+    gm, rel, rho2, pc = _terms(positions, GMs, point)
+    P = [r2 ** -1.5 for r2 in rho2]
+    S = hy.sum([float(m) * Pk for m, Pk in zip(gm, P)])
+    psi_p = hy.sum([psi[i] * pc[i] for i in range(3)])  # psi . p'
+    aQ = [(hy.sum([float(r[i]) * psi[i] for i in range(3)]) - psi_p) * r2 ** -2.5 for r, r2 in zip(rel, rho2)]
+    T = hy.sum([float(m) * q for m, q in zip(gm, aQ)])
+    return [-psi[i] * S + 3.0 * (hy.sum([float(m * r[i]) * q for m, r, q in zip(gm, rel, aQ)]) - pc[i] * T)
+            for i in range(3)]
