@@ -54,9 +54,9 @@ def compiled():
 
 def test_regrouped_field_against_a_long_double_sum(compiled):
     """g and U against the same sum in long double (an independent evaluation, 80-bit
-    here): the regrouping's rounding is ~|r'|/|d| ulps (module docstring: <= 43 ulps
-    measured at these points), so 1e-13 of the largest component holds it with a
-    margin of ~10x, and catches any wrong term (one mascon of 262 is ~1e-3 of g)."""
+    here): the regrouping's rounding is ~|r'|/|d| ulps (module docstring: <= 185 ulps,
+    3.9e-14, measured on 20,000 such points), so 1e-13 of the largest component holds it
+    with a margin of ~2.5x, and catches any wrong term (one mascon of 262 is ~1e-3 of g)."""
     pos, gm, f = compiled
     p = _points(pos, 400, 1)
     g, U, _, _ = f(p, np.zeros((len(p), 3)))
@@ -112,36 +112,61 @@ dynamics:
   x: vx
   y: vy
   z: vz
-  vx: gx + 2*w*vy + w**2*x + Tmax*u*ix/m
-  vy: gy - 2*w*vx + w**2*y + Tmax*u*iy/m
+  vx: GX + 2*w*vy + w**2*x + Tmax*u*ix/m
+  vy: GY - 2*w*vx + w**2*y + Tmax*u*iy/m
   vz: GZ + Tmax*u*iz/m
   m: -Tmax*u/c
 initial_state: {x: 0.0, y: 0.0, z: 1.2, vx: 0.0, vy: 0.0, vz: 0.0, m: 1.0}
 event: {time: 1.0}
 expansion: {variables: [x], order: 1}
 """
+HAMILTONIAN = """name: hamiltonian_toy
+state: [x, y, z, px, py, pz, m, pm]
+parameters: {Tmax: 1.0, c: 2.0, u: 0.0, ix: 0.0, iy: 0.0, iz: 1.0}
+gravity: {kind: mascons, file: m.csv, position: [x, y, z], acceleration: [gx, gy, gz], potential: U}
+hamiltonian:
+  coordinates: [x, y, z, m]
+  momenta: [px, py, pz, pm]
+  expression: 0.5*(px**2 + py**2 + pz**2) - U - Tmax*u*(ix*x + iy*y + iz*z) - Tmax*u*pm/c
+initial_state: {x: 0.0, y: 0.0, z: 1.2, px: 0.0, py: 0.0, pz: 0.0, m: 1.0, pm: 0.0}
+event: {time: 1.0}
+expansion: {variables: [x], order: 1}
+"""
+TARGET = dict(x=0.1, y=-0.2, z=1.2, vx=0.0, vy=0.0, vz=-0.05)
 
 
-@pytest.mark.parametrize("position, gz", [
-    ("x, y, z", "gz"),  # the comet case's form
-    ("2*x - 0.1, y + 0.3*z, z", "gz*(1 + k*gx) + k*U*z"),  # a non-identity position; g non-linear; U used
-], ids=["comet-form", "chain-rule"])
-def test_bgoe_costates_equal_plain_differentiation(tmp_path, position, gz):
-    """BGOE's costate equations with the closed-form field gradient equal heyoka's symbolic
-    differentiation of the same Hamiltonian (built from the same regrouped field: only the
-    differentiation differs), at random state-costates: to 1e-12 of each equation's largest
-    value (both are double sums of a few terms per mascon)."""
+def _case(position="x, y, z", gx="gx", gy="gy", gz="gz"):
+    return CASE.replace("POSITION", position).replace("GX", gx).replace("GY", gy).replace("GZ", gz)
+
+
+@pytest.mark.parametrize("text, mass_flow", [
+    (_case(), "Tmax/c"),  # the comet case's form
+    # a non-identity position; g non-linear; U used
+    (_case("2*x - 0.1, y + 0.3*z, z", gz="gz*(1 + k*gx) + k*U*z"), "Tmax/c"),
+    (_case(), "Tmax/c*(1 + 0.1*U)"),  # the field in the mass flow too
+    (_case(gx="0.0", gy="0.0", gz="0.0"), "Tmax/c*(1 + 0.1*U)"),  # the field in the mass flow only
+    # dynamics from a Hamiltonian with the potential in it (a review: the chain rule had dropped
+    # the field's gradient there, every costate of the position wrong)
+    (HAMILTONIAN, "Tmax/c"),
+], ids=["comet-form", "chain-rule", "mass-flow-too", "mass-flow-only", "hamiltonian"])
+def test_bgoe_costates_equal_plain_differentiation(tmp_path, text, mass_flow):
+    """BGOE's costate equations (with the closed-form field gradient where it applies) equal
+    heyoka's symbolic differentiation of the same Hamiltonian (built from the same regrouped
+    field: only the differentiation differs), at random state-costates: to 1e-12 of each
+    equation's largest value (both are double sums of a few terms per mascon)."""
     import heyoka as hy
 
     import ettcli.generators.bgoe as bgoe
     from ettcli.io.case import load_case
 
-    (tmp_path / "case.yaml").write_text(CASE.replace("POSITION", position).replace("GZ", gz))
+    (tmp_path / "case.yaml").write_text(text)
     (tmp_path / "m.csv").write_text("x,y,z,GM\n0.3,0,0,0.5\n-0.3,0.1,0,0.4\n0.0,-0.2,0.1,0.3\n")
     case = load_case(tmp_path / "case.yaml")
-    spec = bgoe.BgoeSpec(throttle="u", direction=["ix", "iy", "iz"], mass="m", mass_flow="Tmax/c",
-                         target=dict(x=0.1, y=-0.2, z=1.2, vx=0.0, vy=0.0, vz=-0.05), final_mass=(0.5, 1.0),
-                         duration=1.5, epsilon=0.1, points_per_arc=5, arcs=2, seed=3)
+    hamiltonian = text is HAMILTONIAN
+    target = dict(x=0.1, y=-0.2, z=1.2, px=0.0, py=0.0, pz=-0.05, pm=0.0) if hamiltonian else TARGET
+    spec = bgoe.BgoeSpec(throttle="u", direction=["ix", "iy", "iz"], mass="m", mass_flow=mass_flow,
+                         target=target, final_mass=(0.5, 1.0), duration=1.5, epsilon=0.1, points_per_arc=5,
+                         arcs=2, seed=3)
     prob = bgoe.build_problem(case, spec)
     n = prob.n
     names = list(case.model.parameters)  # the case's parameters are heyoka's par[0], par[1], ...
@@ -152,14 +177,17 @@ def test_bgoe_costates_equal_plain_differentiation(tmp_path, position, gz):
                   compact_mode=True)
     rng = np.random.default_rng(7)
     Y = np.column_stack([rng.uniform(-1.5, 1.5, (200, 3)) + [0, 0, 2.0], rng.normal(0, 0.3, (200, 3)),
-                         rng.uniform(0.6, 1.0, 200), rng.normal(0, 1.0, (200, 7))])
+                         rng.uniform(0.6, 1.0, 200)] + ([rng.normal(0, 0.3, 200)] if hamiltonian else [])
+                        + [rng.normal(0, 1.0, (200, n))])
     P = np.repeat(prob.par_values[:cf.nparams, None], len(Y), 1)
     out = cf(np.ascontiguousarray(Y.T), pars=P)
     lv = Y[:, [n + k for k in prob.velocity]]
-    P[names.index(spec.throttle)] = out[-1]
-    P[[names.index(d) for d in spec.direction]] = (-lv / np.linalg.norm(lv, axis=1, keepdims=True)).T
+    # (parameters past the last one the equations use are not the compiled function's)
+    for name, value in [(spec.throttle, out[-1])] + list(zip(spec.direction, -lv.T / np.linalg.norm(lv, axis=1))):
+        if names.index(name) < cf.nparams:
+            P[names.index(name)] = value
     got = out[:n]
     want = cf(np.ascontiguousarray(Y.T), pars=P)[n:2 * n]
     scale = np.abs(want).max(axis=1, keepdims=True)
-    assert np.all(scale > 0)
+    assert np.all(scale[:3] > 0)  # the position costates, where the field's gradient enters (a row that is 0 must stay 0)
     assert np.all(np.abs(got - want) <= 1e-12 * scale)

@@ -221,8 +221,9 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
 def _state_gradient(case, system, H0, lam: list, q, spec: BgoeSpec, x: list) -> list:
     """``dH0/dx`` (one expression per state), u and i still free.
 
-    Without a mascon field in the dynamics: heyoka's symbolic differentiation of ``H0``. With
-    one: the chain rule through the field, its gravity-gradient term in closed form
+    Without a mascon field in the dynamics (or with dynamics from a Hamiltonian, or rebuilt
+    dynamics that differ from the system's once the field is put back): heyoka's symbolic
+    differentiation of ``H0``. With one: the chain rule through the field, its gravity-gradient term in closed form
     (:func:`ettcli.model.gravity.mascon_hessian_product`), which has ~4x fewer products of
     two series per mascon than differentiating the field's expressions (on the comet case's
     262-mascon system, measured: bench/bgoe.py). The dynamics are rebuilt with the gravity
@@ -238,9 +239,12 @@ def _state_gradient(case, system, H0, lam: list, q, spec: BgoeSpec, x: list) -> 
     from ..model.gravity import mascon_hessian_product
 
     res = system.resolver
-    if res.gravity_field is None:
-        return [hy.diff(H0, xi) for xi in x]
+    plain = [hy.diff(H0, xi) for xi in x] if res.gravity_field is None or case.model.hamiltonian is not None else None
+    if plain is not None:  # no field; or dynamics from a Hamiltonian, differentiated with the field in it
+        return plain
     sym = build_system(case, need_weights=bool(res.net_outputs), gravity_symbols=True)
+    if sym.resolver.gravity_field is None:  # the field is used elsewhere (e.g. the mass flow), not in the dynamics
+        return [hy.diff(H0, xi) for xi in x]
     g = case.model.gravity
     names = list(g.acceleration) + ([g.potential] if g.potential is not None else [])
     G = {n: hy.expression(gravity_symbol(n)) for n in names}
@@ -253,10 +257,12 @@ def _state_gradient(case, system, H0, lam: list, q, spec: BgoeSpec, x: list) -> 
         dU = hy.diff(H_G, G[g.potential])
         if not _is_zero(dU):
             grad_p = [grad_p[d] + dU * G[g.acceleration[d]] for d in range(3)]
-    back = {gravity_symbol(n): res.values[n] for n in names if n in res.values}
-    missing = [n for n in names if n not in res.values]
-    if missing:  # a name the rebuilt dynamics use but the system's do not: cannot happen (same case)
-        raise RuntimeError(f"gravity names {missing} resolved in one build of the dynamics only")
+    back = {gravity_symbol(n): res.values[n] for n in names}
+    # the chain rule holds only if the rebuilt dynamics are the system's once the field is put
+    # back (a check, not an assumption: a form of the dynamics that is not written with the
+    # gravity names, as a Hamiltonian's derivatives are, would lose the field's gradient)
+    if any(hy.subs(a, back) != b for a, b in zip(sym.rhs, system.rhs)):  # heyoka compares the trees
+        return [hy.diff(H0, xi) for xi in x]
     out = []
     for xi in x:
         terms = [hy.diff(H_G, xi)]

@@ -36,7 +36,7 @@ class _Resolver:
         self.networks = list(c.networks)
         self.gravity = c.gravity
         self.gravity_symbols = gravity_symbols
-        #: (positions, GMs, point expressions) of the mascon field, once a dynamics uses it
+        #: (positions, GMs, point expressions) of the mascon field, once any expression resolved uses it
         self.gravity_field: tuple | None = None
         self.data_sha256: dict[str, str] = {}
         if self.gravity is not None:

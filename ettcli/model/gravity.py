@@ -17,13 +17,15 @@ operations between two series; the products by ``GM_k r'_k`` are products by num
 ``p'`` multiplies one sum. In a Taylor integrator (and the directional jets) a product of two
 series costs ``O(p^2)`` at order ``p`` and a product by a number ``O(p)``: heyoka's
 ``model.mascon`` form, ``GM_k (r_k - p) P_k`` component by component, has three more series
-products per mascon. The regrouping's rounding is that of the larger terms, about
-``|r'_k| / |d_k|`` times the sum's. Measured on the comet case's two fields (mascons within
-2.6 km of their centre) at 20,000 points 1.5-5 km from the centre and at least 150 m from
-every mascon, against a long-double sum: at most 43 ulps of the largest component (262
-mascons) and 11 (2,973), where heyoka's form has 4 and 2; the median is 0.6 ulp for both.
-That is 1e-14, against the field's own model error of ~1e-3 (case README);
-tests/test_mascon_closed_forms.py holds it to 1e-13.
+products per mascon. The regrouping's rounding is that of the larger terms: about
+``max_k |r'_k| / |d_k|`` times a few ulps of ``|g|``. Measured against a long-double sum (a
+review's protocol, the worst point confirmed with mpmath) at 20,000 points 1.5-5 km from the
+centre and at least 150 m from every mascon: at most 185 ulps of the largest component
+(3.9e-14) for the comet case's 262 mascons (185 at 150-200 m from a mascon, 45 at 200-300 m,
+7 beyond 500 m) and 21 for its 2,973, where heyoka's form has a few; the median is 0.6 ulp.
+The bound scales with the body: the same field scaled 20x (a 50 km body) reached 932 ulps
+(2.1e-13) at 150-200 m. That is far below any mascon model's own error (~1e-3 on the comet,
+case README); tests/test_mascon_closed_forms.py holds the 262-mascon field to 1e-13.
 
 :func:`mascon_hessian_product` gives ``psi^T dg/dp`` (the gravity-gradient tensor, which is
 symmetric, times a vector of expressions) in closed form, for Pontryagin's costate equations
