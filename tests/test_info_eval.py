@@ -134,3 +134,13 @@ def test_eval_to_stdout(tmp_path):
     rows = list(io.StringIO(r.stdout))
     assert rows[0].strip() == ",".join(m.outputs)
     assert np.array_equal(np.array([[float(c) for c in rows[1].split(",")]]), m.nominal_outputs[None])
+
+
+def test_info_and_eval_take_quiet_as_every_command_does(tmp_path):
+    """`-q` on every command, so that a pipeline can pass it to all of them (info and eval
+    refused it as an unknown option); stdout is the same with it."""
+    np.save(tmp_path / "p.npy", np.zeros((2, 3)))
+    for args in (("info", FIXTURE), ("eval", FIXTURE, tmp_path / "p.npy", "-o", "-")):
+        plain, quiet = run(*args), run(*args, "-q")
+        assert plain.exit_code == 0 and quiet.exit_code == 0, quiet.output
+        assert quiet.stdout == plain.stdout

@@ -184,3 +184,19 @@ def test_load_problem_is_the_case_problem():
     assert pb.event.text == case.model.event.expression
     assert pb.system.options.tolerance == case.settings.integrator.tolerance
     assert pb.provenance == {"case_name": case.name, "case_sha256": case.sha256}
+
+
+def test_an_order_0_map_is_refused_with_what_to_do():
+    """An order-0 map has no ETTs: `truncated(0)` and a hand-built order-0 EttMap used to give an
+    empty Jacobian and a numpy broadcast error in the moments; both now say what is wrong, as
+    does a coefficient array of the wrong shape."""
+    pb = make_problem(state=["x"], dynamics={"x": "-x"}, initial_state={"x": 1.0}, event={"time": 1.0},
+                      variables=["x"], order=2)
+    m = expand(pb)
+    assert m.truncated(1).jacobian().shape == (1, 1)
+    with pytest.raises(ValueError, match="order 0.*order 1 or more"):
+        m.truncated(0)
+    with pytest.raises(ValueError, match="integer >= 1, got 0"):
+        ettcli.EttMap("time", 0, ["x"], ["x"], np.zeros(1), np.zeros(1), np.zeros((1, 1)))
+    with pytest.raises(ValueError, match=r"shape \(1, 2\).*needs \(1, 3\)"):
+        ettcli.EttMap("time", 2, ["x"], ["x"], np.zeros(1), np.zeros(1), np.zeros((1, 2)))

@@ -623,12 +623,14 @@ def train(
 def info(
     file: str = typer.Argument(..., metavar="FILE", help="ETT file, or '-' for stdin."),
     json_out: bool = JSON,
+    quiet: bool = QUIET,
 ):
     """Print an ETT file's metadata: kind, order, variables, outputs, nominal values, provenance."""
     from ..io.ettfile import read_ett
     from ..jsonout import dumps
     from .info import file_info, info_table
 
+    _setup(quiet)
     where = "stdin" if file == "-" else file
     data = file_info(read_ett(file, where=where), where)
     _write_stdout(dumps(data) if json_out else info_table(data))
@@ -644,12 +646,14 @@ def eval_(
     output: str = typer.Option(..., "--output", "-o", help="Where the outputs go: .csv, .npy or .h5, or '-' for "
                                                           "CSV on stdout."),
     force: bool = FORCE,
+    quiet: bool = QUIET,
 ):
     """Evaluate the map at deviation points from a file and write the outputs (same formats)."""
     from ..atomic import declare, note_input, transaction
     from ..io.ettfile import read_ett
     from ..io.points import evaluate_points, output_format, read_points, values_bytes, write_values
 
+    _setup(quiet)
     fmt = output_format(output)
     for path, what in ((file, "the ETT file"), (points, "the POINTS file")):
         if path != "-":

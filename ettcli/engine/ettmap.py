@@ -58,6 +58,17 @@ class EttMap:
     uncertainty: dict | None = None  # validated distributions, JSON-able via model_dump
     attrs: dict = field(default_factory=dict)  # provenance and case metadata
 
+    def __post_init__(self):
+        if isinstance(self.order, bool) or not isinstance(self.order, (int, np.integer)) or self.order < 1:
+            raise ValueError(f"EttMap order must be an integer >= 1, got {self.order!r}: an order-0 map is the "
+                             "nominal outputs alone and has no ETTs; use order 1 or more")
+        n = basis(len(self.variables), int(self.order)).n_terms
+        shape = np.shape(self.coefficients)
+        if len(shape) != 2 or shape != (len(self.outputs), n):
+            raise ValueError(f"EttMap coefficients have shape {shape}; an order-{self.order} map of "
+                             f"{len(self.variables)} variable(s) and {len(self.outputs)} output(s) needs "
+                             f"({len(self.outputs)}, {n})")
+
     @property
     def basis(self) -> Basis:
         return basis(len(self.variables), self.order)
@@ -113,6 +124,9 @@ class EttMap:
         """The same map truncated at a lower ``order``."""
         if order > self.order:
             raise ValueError(f"cannot raise the order of a map from {self.order} to {order}")
+        if order < 1:
+            raise ValueError(f"cannot truncate a map to order {order}: an order-0 map is the nominal outputs "
+                             "alone and has no ETTs; truncate to order 1 or more")
         coeffs = self.basis.truncate_to(self.coefficients, basis(len(self.variables), order))
         return EttMap(self.kind, order, list(self.variables), list(self.outputs), self.nominal_inputs.copy(),
                       self.nominal_outputs.copy(), coeffs, self.uncertainty, dict(self.attrs))
