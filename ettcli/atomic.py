@@ -211,6 +211,11 @@ def declare(path: Path, force: bool, option: str, flag: str = "`force`") -> Path
     return path
 
 
+def is_declared(path: Path) -> bool:
+    """Whether ``path`` is already an output of this command (:func:`declare`)."""
+    return _key(Path(path)) in _session.outputs
+
+
 def declare_dir(path: Path, names, force: bool, option: str, flag: str = "`force`") -> Path:
     """Declare the files ``names`` in the output directory ``path``; a directory that the
     command creates is removed again if the command fails before committing."""

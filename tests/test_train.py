@@ -400,3 +400,25 @@ def test_csv_mistakes_name_their_row_and_column(tmp_path, text, words):
     case = _small_fit(tmp_path)
     (tmp_path / "d.csv").write_text(text)
     assert_one_line_error(run("train", case, "--force"), 2, "training.data.file", *words)
+
+
+def test_trajectory_training_refuses_a_network_the_dynamics_do_not_use(tmp_path):
+    """A review: a network only in the event has zero gradient, so Adam left its random start
+    and ett wrote it as trained. Named, it is refused; by default a fit of physical parameters
+    in such a case trains the parameters alone (the network was the only one, so the default)."""
+    import yaml
+
+    from cli_harness import assert_one_line_error, run
+
+    p = _small_fit(tmp_path)
+    c = yaml.safe_load(p.read_text())
+    c["networks"] = {"N": {"inputs": ["x"], "hidden": [4], "outputs": 1, "activation": "tanh", "weights": "n.h5"}}
+    c["event"] = {"expression": "x - 0.5 + 0.01*N[0]", "direction": "decreasing", "t_max": 5.0}
+    p.write_text(yaml.safe_dump(c, sort_keys=False))
+    r = run("train", p, "-q", "--json")
+    assert r.exit_code == 0, r.output
+    assert list(json.loads(r.stdout)["parameters"]) == ["a"] and not (tmp_path / "n.h5").exists()
+    c["training"]["network"] = "N"
+    p.write_text(yaml.safe_dump(c, sort_keys=False))
+    assert_one_line_error(run("train", p, "--force"), 2, "training.network", "not in the dynamics")
+    assert not (tmp_path / "n.h5").exists()

@@ -454,6 +454,16 @@ def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`we
         case.model.networks[name].weights = str(Path(path).expanduser().resolve())
 
 
+def _mentioned(network: str, c) -> bool:
+    """Whether the case's dynamics (its equations, Hamiltonian or definitions) write ``network[``."""
+    import re
+
+    texts = list((c.dynamics or {}).values()) + list((c.definitions or {}).values())
+    if c.hamiltonian is not None:
+        texts.append(c.hamiltonian.expression)
+    return any(re.search(rf"(?<![\w.]){re.escape(network)}\s*\[", str(t)) for t in texts)
+
+
 def training_spec(case: LoadedCase):
     """The case's ``training:`` block over the defaults, validated; InputError if absent."""
     from .config import TrainingSpec
@@ -468,6 +478,9 @@ def training_spec(case: LoadedCase):
         if len(nets) != 1 and spec.mode == "cloning" or not nets and not spec.parameters:
             raise InputError(case.at("training.network"), f"missing: name the network to train ({', '.join(nets)})")
         spec.network = nets[0] if len(nets) == 1 else None
+        if spec.network is not None and spec.mode == "trajectory" and spec.parameters and \
+                not _mentioned(spec.network, c):  # a physical-parameter fit in a case whose network is elsewhere (the event)
+            spec.network = None
     elif spec.network not in nets:
         raise InputError(case.at("training.network"), f"{spec.network!r} is not a network; networks are "
                                                       f"{', '.join(nets) or '(none)'}")
@@ -479,6 +492,11 @@ def training_spec(case: LoadedCase):
             raise InputError(case.at(f"training.parameters[{i}]"), f"{p!r} is listed twice; list each parameter once")
     if spec.mode == "cloning" and spec.parameters:
         raise InputError(case.at("training.parameters"), "cloning trains a network alone; remove 'parameters'")
+    for key in ("gradient", "tolerance", "loss_scale"):  # the case's own keys (the defaults hold every mode's)
+        if spec.mode == "cloning" and key in c.training:  # trained without a word (a review)
+            raise InputError(case.at(f"training.{key}"), f"is a trajectory-mode option (the integration of the "
+                                                         "observed arcs); cloning fits pairs and does not use it: "
+                                                         "remove it")
     for k in spec.loss_scale or {}:
         if k not in c.state:
             raise InputError(case.at(f"training.loss_scale.{k}"), f"{k!r} is not a state")

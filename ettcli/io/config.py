@@ -414,7 +414,7 @@ class TrainingSpec(Strict):
     (which holds every default: the numbers live in one place)."""
 
     mode: Literal["trajectory", "cloning"]
-    network: Optional[str] = None  # default: the case's only network
+    network: Optional[str] = None  # default: the case's only network (a trajectory fit of `parameters`: if the dynamics use it)
     parameters: list[str] = []  # physical parameters fitted too (trajectory mode)
     data: dict[str, Any]
     epochs: int = Field(ge=1)

@@ -22,7 +22,8 @@ from ..errors import InputError
 from ..figures import cloning_fit
 from ..model.networks import file_sha256, heyoka_parameters, siren_init
 from .data import load_cloning
-from .loop import HistoryJournal, checkpoint_tie, resume_from, run_epochs, write_outputs, write_summary
+from .loop import (HistoryJournal, checkpoint_tie, outputs_together, resume_from, run_epochs, write_outputs,
+                   write_summary)
 
 log = logging.getLogger("ett")
 
@@ -129,6 +130,17 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
     val, tr = validation_split(rng, len(X), spec.validation_fraction, groups)
     if len(tr) == 0:
         raise InputError(case.at("training.validation_fraction"), "leaves no training sample; lower it")
+    if groups is not None and spec.validation_fraction > 0:  # one group held out nothing, silently (a review)
+        n_groups, n_held = len(np.unique(groups)), len(np.unique(groups[val]))
+        if n_held == 0:
+            raise InputError(case.at("training.validation_fraction"),
+                             f"{spec.validation_fraction} holds out no group: the data have {n_groups} group(s) "
+                             f"({case.at('training.data.groups')}); give data with more groups, or set "
+                             "validation_fraction: 0 to train on every row")
+        if abs(n_held / n_groups - spec.validation_fraction) > 0.1:
+            log.warning("%s: holds out %d of %d groups (%.0f%% of them, not %.0f%%): whole groups are held out",
+                        case.at("training.validation_fraction"), n_held, n_groups, 100 * n_held / n_groups,
+                        100 * spec.validation_fraction)
     layers = siren_init(net, rng)
     W, b = layers[-1]
     layers[-1] = (W * spec.init_scale, b * spec.init_scale)
@@ -193,12 +205,14 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
               "seconds": time.perf_counter() - t0, "data_input_range": [lo.tolist(), hi.tolist()]}
     if groups is not None:  # which groups (arcs) were held out, for closed-loop checks on unseen arcs
         result["validation_groups"] = sorted(int(g) for g in np.unique(groups[val]))
-    write_outputs(case, paths, net, heyoka_parameters(net, layers), history, result, data_path=case.resolve(data.file))
-    sel = val if len(val) else tr[: min(len(tr), 20000)]
-    with torch.no_grad():
-        pred = model(Xt[sel]).double().numpy()
-    result["figure"] = cloning_fit(Y[sel], pred, history, paths["figure"], c.name)
-    write_summary(paths, result)
+    with outputs_together(paths):
+        write_outputs(case, paths, net, heyoka_parameters(net, layers), history, result,
+                      data_path=case.resolve(data.file))
+        sel = val if len(val) else tr[: min(len(tr), 20000)]
+        with torch.no_grad():
+            pred = model(Xt[sel]).double().numpy()
+        result["figure"] = cloning_fit(Y[sel], pred, history, paths["figure"], c.name)
+        write_summary(paths, result)
     if ckpt.is_file():
         ckpt.unlink()
     journal.reset()

@@ -187,6 +187,11 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
                 if not isinstance(f[k], h5py.Dataset) or f[k].ndim != 2:
                     raise InputError(f"{where}.{'inputs' if k == spec.inputs else 'outputs'}",
                                      f"{path}: {k!r} is not a 2-D dataset (rows of values)")
+            for k in (spec.inputs, spec.outputs):  # numbers only: strings made an internal error, complex lost its imaginary part
+                if f[k].dtype.kind not in "fiu":
+                    raise InputError(f"{where}.{'inputs' if k == spec.inputs else 'outputs'}",
+                                     f"{path}: {k!r} holds {f[k].dtype} values, not real numbers; write "
+                                     "floating-point (or integer) rows")
             running = [0.0]
             for k in (spec.inputs, spec.outputs):  # before reading: the rows are the user's
                 check_read_size(f[k], lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m),
@@ -202,6 +207,10 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
                 if not isinstance(f[spec.groups], h5py.Dataset) or f[spec.groups].shape != (len(X),):
                     raise InputError(f"{where}.groups", f"{path}: {spec.groups!r} is not a dataset of shape "
                                                         f"({len(X)},): one group per row")
+                if f[spec.groups].dtype.kind not in "iu":  # a float group 6.5 was reported as 6, NaN never held out
+                    raise InputError(f"{where}.groups", f"{path}: {spec.groups!r} holds {f[spec.groups].dtype} "
+                                                        "values; a group is an integer id per row (BGOE writes the "
+                                                        "arc number): write integers")
                 groups = f[spec.groups][()]
     except OSError as exc:
         raise InputError(f"{where}.file", f"{path}: not an HDF5 file ({exc})") from None
@@ -228,7 +237,12 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
             raise InputError(f"{where}.file", f"{path}: dataset {key!r} has {int(bad.sum())} non-finite value(s) "
                                               f"(first: row {row}, column {col}: {A[row, col]}); remove those rows "
                                               "or regenerate the data")
-    for k in getattr(spec, "logit_outputs", []):
+    logits = list(getattr(spec, "logit_outputs", []))
+    for k in logits:
+        if logits.count(k) > 1:  # the logit was applied twice, and the data blamed
+            raise InputError(f"{where}.logit_outputs", f"column {k} is listed {logits.count(k)} times; list each "
+                                                       "output column once")
+    for k in logits:
         if not 0 <= k < n_out:
             raise InputError(f"{where}.logit_outputs", f"column {k} is not an output column (0..{n_out - 1})")
         col = Y[:, k]

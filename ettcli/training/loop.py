@@ -14,6 +14,8 @@ Error locations are neutral (``resume``, ``training.learning_rate``); the CLI ma
 
 from __future__ import annotations
 
+import contextlib
+
 import hashlib
 import json
 import logging
@@ -30,7 +32,8 @@ from ..model.networks import layers_from_heyoka, network_attrs, save_weights
 from ..progress import bar
 from ..version import __version__
 
-__all__ = ["HistoryJournal", "checkpoint_tie", "spec_hash", "resume_from", "run_epochs", "write_outputs", "write_summary",
+__all__ = ["HistoryJournal", "checkpoint_tie", "spec_hash", "resume_from", "run_epochs", "outputs_together",
+           "write_outputs", "write_summary",
            "check_finite_parameters"]
 
 log = logging.getLogger("ett")
@@ -172,6 +175,22 @@ def run_epochs(*, label: str, epochs: int, start: int, history: list, epoch_step
         save(last)  # the last completed epoch: resumes exactly
         log.warning("interrupted: checkpoint saved in %s; continue it with `resume`", checkpoint_path)
         raise
+
+
+@contextlib.contextmanager
+def outputs_together(paths, force: bool = True):
+    """The weights, log, figure and summary written inside are committed together at the end
+    (:func:`ettcli.atomic.transaction`), or none of them on an error or interrupt (a Ctrl-C while
+    the figure rendered left the weights and log, and a rerun then needed `force`). The
+    checkpoint and the running journal are not part of it: they are written as training goes,
+    for `resume`. ``force``: they were checked writable when the run started."""
+    from ..atomic import declare, is_declared, transaction
+
+    for key in ("weights", "log", "figure", "summary"):
+        if paths.get(key) is not None and not is_declared(paths[key]):
+            declare(paths[key], force, f"the training {key}")
+    with transaction():
+        yield
 
 
 def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: Path | None = None) -> None:

@@ -34,7 +34,7 @@ from ..io.case_system import build_system
 from ..model.networks import file_sha256, heyoka_parameters, parameter_scales, siren_init
 from .cloning import train_cloning
 from .data import load_arcs, pairs
-from .loop import HistoryJournal, check_finite_parameters, checkpoint_tie, resume_from, run_epochs
+from .loop import HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from, run_epochs
 from .loop import write_outputs as _write_outputs
 from .loop import write_summary as _write_summary
 from .optim import Adam
@@ -118,6 +118,14 @@ def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progre
     return _train_trajectory(case, spec, paths, resume=resume, progress=progress, cache=cache)
 
 
+def _rhs_uses_parameters(system, indices) -> bool:
+    """Whether any right-hand side of ``system`` holds one of the heyoka parameters ``indices``."""
+    import heyoka as hy
+
+    wanted = {f"p{i}" for i in indices}
+    return any(str(p) in wanted for e in system.rhs for p in hy.get_params(e))
+
+
 def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     """Trajectory mode: Adam on the loss over observation pairs, gradients from heyoka."""
     c = case.model
@@ -141,6 +149,8 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     n_pairs = len(t0)
     perm = rng.permutation(n_pairs)
     n_val = int(round(spec.validation_fraction * n_pairs))
+    if spec.validation_fraction > 0 and n_val == 0 and n_pairs >= 2:  # as cloning does: 0.01 of 30 held out none
+        n_val = 1
     val, tr = perm[:n_val], perm[n_val:]
     if len(tr) == 0:
         raise InputError(case.at("training.validation_fraction"), "leaves no training pair; lower it")
@@ -149,6 +159,12 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     idx, scales = [], []
     if net_spec is not None:
         off = system.par_names.index(f"{spec.network}.0")
+        if not _rhs_uses_parameters(system, range(off, off + net_spec.n_parameters)):
+            # its gradient is zero: Adam left the random start, written as trained (a review)
+            raise InputError(case.at("training.network"), f"network {spec.network!r} is not in the dynamics, so "
+                                                          "fitting trajectories cannot train it; put it in the "
+                                                          "dynamics, train it in cloning mode, or set "
+                                                          "training.network to a network the dynamics use")
         idx += list(range(off, off + net_spec.n_parameters))
         scales.append(parameter_scales(net_spec))
         layers = siren_init(net_spec, rng)
@@ -241,12 +257,12 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         "held_out_arc_names": [arcs[i].name for i in sorted(held)],
         "seconds": time.perf_counter() - t_start,
     }
-    _write_outputs(case, paths, net_spec, theta[: len(theta_net)] * scale_vec[: len(theta_net)]
-                   if net_spec is not None else None, history, result, data_path=case.resolve(data.file))
-    pars = full_pars(theta)
-    files = [trajectory_fit(system, pars, arcs, held, history, paths["figure"], c.name)]
-    result["figure"] = files[0]
-    _write_summary(paths, result)
+    with outputs_together(paths):
+        _write_outputs(case, paths, net_spec, theta[: len(theta_net)] * scale_vec[: len(theta_net)]
+                       if net_spec is not None else None, history, result, data_path=case.resolve(data.file))
+        pars = full_pars(theta)
+        result["figure"] = trajectory_fit(system, pars, arcs, held, history, paths["figure"], c.name)
+        _write_summary(paths, result)
     if paths["checkpoint"].is_file():
         paths["checkpoint"].unlink()
     journal.reset()
