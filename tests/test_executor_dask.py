@@ -120,6 +120,17 @@ def test_the_local_cluster_listens_on_loopback_only(dask_executor):
     assert all(a.ip == "127.0.0.1" for _, a in listening), listening
 
 
+def test_no_gc_callback_in_this_process_can_swallow_a_ctrl_c(dask_executor):
+    """The local cluster's scheduler runs in this process and hooked a diagnosis into Python's gc
+    callbacks; a Ctrl-C landing while one ran became a KeyboardInterrupt that Python swallowed
+    ("Exception ignored in"), and `ett validate --workers 2` exited 0 (CI, once). The executor
+    removes it."""
+    import gc
+
+    assert dask_executor.cluster is not None
+    assert not [cb for cb in gc.callbacks if "distributed" in getattr(cb, "__module__", "") + repr(cb)], gc.callbacks
+
+
 def test_validate_on_two_worker_processes_gives_the_local_bytes(case_files, tmp_path):
     c, h5 = case_files
     args = ["validate", c, h5, "-n", 1000, "-q", "--json"]

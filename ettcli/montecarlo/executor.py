@@ -250,6 +250,13 @@ class DaskExecutor:
                                                         silence_logs=logging.CRITICAL)
             self.client = distributed.Client(self.cluster, set_as_default=False)
             self.label = f"a local Dask cluster of {workers} process(es)"
+            # the in-process scheduler hooks a diagnosis into Python's gc callbacks, and a Ctrl-C
+            # that lands while one runs becomes a KeyboardInterrupt that Python swallows
+            # ("Exception ignored in ... _gc_callback"): the run then went on to exit 0 (seen
+            # once in CI's test of Ctrl-C with --workers). ett does not use the diagnosis.
+            from distributed.gc import disable_gc_diagnosis
+
+            disable_gc_diagnosis(force=True)
 
     @property
     def description(self) -> str:
