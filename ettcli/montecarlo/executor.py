@@ -253,7 +253,7 @@ class DaskExecutor:
             # the in-process scheduler hooks a diagnosis into Python's gc callbacks, and a Ctrl-C
             # that lands while one runs becomes a KeyboardInterrupt that Python swallows
             # ("Exception ignored in ... _gc_callback"): the run then went on to exit 0 (seen
-            # once in CI's test of Ctrl-C with --workers). ett does not use the diagnosis.
+            # once in CI's test of a Ctrl-C with worker processes). ett does not use the diagnosis.
             from distributed.gc import disable_gc_diagnosis
 
             disable_gc_diagnosis(force=True)
