@@ -188,7 +188,7 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
                                                      "mass flow times the throttle")
     _check_thrust_form(system, spec, f, u, i_par, velocity, case, where)
     lam_f = hy.sum([l * e for l, e in zip(lam, f)])
-    H0 = lam_f + q * (u - spec.epsilon * hy.log(u * (1.0 - u)))
+    H0 = _hamiltonian(lam, f, q, u, spec.epsilon)
     lv = [lam[k] for k in velocity]
     norm = hy.sqrt(hy.sum([l * l for l in lv]))
     i_star = [-l / norm for l in lv]
@@ -218,6 +218,13 @@ def build_problem(case, spec: BgoeSpec, where: str = "training.data.generator") 
     return prob
 
 
+def _hamiltonian(lam: list, f: list, q, u, eps: float):
+    """``H = lambda . f + q (u - eps log(u (1 - u)))``: the barrier homotopy's Hamiltonian."""
+    import heyoka as hy
+
+    return hy.sum([l * e for l, e in zip(lam, f)]) + q * (u - eps * hy.log(u * (1.0 - u)))
+
+
 def _state_gradient(case, system, H0, lam: list, q, spec: BgoeSpec, x: list) -> list:
     """``dH0/dx`` (one expression per state), u and i still free.
 
@@ -239,30 +246,26 @@ def _state_gradient(case, system, H0, lam: list, q, spec: BgoeSpec, x: list) -> 
     from ..model.gravity import mascon_hessian_product
 
     res = system.resolver
-    plain = [hy.diff(H0, xi) for xi in x] if res.gravity_field is None or case.model.hamiltonian is not None else None
-    if plain is not None:  # no field; or dynamics from a Hamiltonian, differentiated with the field in it
-        return plain
+    if res.gravity_field is None or case.model.hamiltonian is not None:
+        return [hy.diff(H0, xi) for xi in x]  # no field; or dynamics from a Hamiltonian, with the field in it
     sym = build_system(case, need_weights=bool(res.net_outputs), gravity_symbols=True)
-    if sym.resolver.gravity_field is None:  # the field is used elsewhere (e.g. the mass flow), not in the dynamics
-        return [hy.diff(H0, xi) for xi in x]
     g = case.model.gravity
-    names = list(g.acceleration) + ([g.potential] if g.potential is not None else [])
-    G = {n: hy.expression(gravity_symbol(n)) for n in names}
+    back = {gravity_symbol(n): res.values[n] for n in g.names}
+    # the chain rule holds only if the rebuilt dynamics use the field and are the system's once it
+    # is put back (a check, not an assumption: a form of the dynamics not written with the
+    # gravity names, as a Hamiltonian's derivatives are, would lose the field's gradient); else
+    # the field is used elsewhere (e.g. the mass flow) or not in that form: plain differentiation
+    if sym.resolver.gravity_field is None or any(hy.subs(a, back) != b for a, b in zip(sym.rhs, system.rhs)):
+        return [hy.diff(H0, xi) for xi in x]
+    G = {n: hy.expression(gravity_symbol(n)) for n in g.names}
     pos, gm, point = sym.resolver.gravity_field
-    u = hy.par[system.par_names.index(spec.throttle)]
-    H_G = hy.sum([l * e for l, e in zip(lam, sym.rhs)]) + q * (u - spec.epsilon * hy.log(u * (1.0 - u)))
+    H_G = _hamiltonian(lam, sym.rhs, q, hy.par[system.par_names.index(spec.throttle)], spec.epsilon)
     psi = [hy.diff(H_G, G[n]) for n in g.acceleration]
     grad_p = mascon_hessian_product(pos, gm, point, psi)
     if g.potential is not None:
         dU = hy.diff(H_G, G[g.potential])
         if not _is_zero(dU):
             grad_p = [grad_p[d] + dU * G[g.acceleration[d]] for d in range(3)]
-    back = {gravity_symbol(n): res.values[n] for n in names}
-    # the chain rule holds only if the rebuilt dynamics are the system's once the field is put
-    # back (a check, not an assumption: a form of the dynamics that is not written with the
-    # gravity names, as a Hamiltonian's derivatives are, would lose the field's gradient)
-    if any(hy.subs(a, back) != b for a, b in zip(sym.rhs, system.rhs)):  # heyoka compares the trees
-        return [hy.diff(H0, xi) for xi in x]
     out = []
     for xi in x:
         terms = [hy.diff(H_G, xi)]

@@ -40,7 +40,7 @@ class _Resolver:
         self.gravity_field: tuple | None = None
         self.data_sha256: dict[str, str] = {}
         if self.gravity is not None:
-            self.known += list(self.gravity.acceleration) + [self.gravity.potential] * (self.gravity.potential is not None)
+            self.known += self.gravity.names
 
     def __call__(self, name: str):
         if name in self.values:
@@ -92,8 +92,7 @@ class _Resolver:
         self.data_sha256["gravity.file"] = file_sha256(path)
         self.gravity_field = (pos, gm, point)
         if self.gravity_symbols:  # the names stay variables (gravity_symbol): the caller differentiates through them
-            names = list(g.acceleration) + [g.potential] * (g.potential is not None)
-            self.values.update((n, hy.expression(gravity_symbol(n))) for n in names)
+            self.values.update((n, hy.expression(gravity_symbol(n))) for n in g.names)
             return
         acc, U = mascon_expressions(pos, gm, point)
         self.values.update(zip(g.acceleration, acc))

@@ -445,6 +445,11 @@ class GravitySpec(Strict):
     acceleration: list[str] = Field(min_length=3, max_length=3)  # names given to g = grad U
     potential: Optional[str] = None  # name given to U = sum GM_k / |r - r_k| (> 0)
 
+    @property
+    def names(self) -> list[str]:
+        """The names the block defines: the acceleration's three, then the potential's."""
+        return list(self.acceleration) + ([self.potential] if self.potential is not None else [])
+
 
 # --------------------------------------------------------------------------- case
 def _event_tag(v):

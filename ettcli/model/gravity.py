@@ -90,7 +90,7 @@ def load_mascons(path: Path, where: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _terms(positions: np.ndarray, GMs: np.ndarray, point):
-    """The shared pieces: ``(c, r', |d_k|^2 expressions, p')`` (see the module docstring)."""
+    """The shared pieces: ``(GM_k, r'_k, |d_k|^2, p', sum_k GM_k P_k)`` (see the module docstring)."""
     import heyoka as hy
 
     pos = np.asarray(positions, dtype=np.float64)
@@ -101,7 +101,8 @@ def _terms(positions: np.ndarray, GMs: np.ndarray, point):
     pc = [p[i] - float(c[i]) for i in range(3)]
     # d_k from the *original* coordinates: p - r_k is exact to one rounding of each term
     rho2 = [hy.sum([(p[i] - float(r[i])) ** 2 for i in range(3)]) for r in pos]
-    return gm, rel, rho2, pc
+    S = hy.sum([float(m) * r2 ** -1.5 for m, r2 in zip(gm, rho2)])  # sum_k GM_k P_k
+    return gm, rel, rho2, pc, S
 
 
 def mascon_expressions(positions: np.ndarray, GMs: np.ndarray, point) -> tuple[list, object]:
@@ -110,10 +111,8 @@ def mascon_expressions(positions: np.ndarray, GMs: np.ndarray, point) -> tuple[l
     regrouped as the module docstring says."""
     import heyoka as hy
 
-    gm, rel, rho2, pc = _terms(positions, GMs, point)
-    P = [r2 ** -1.5 for r2 in rho2]
-    S = hy.sum([float(m) * Pk for m, Pk in zip(gm, P)])
-    g = [hy.sum([float(m * r[i]) * Pk for m, r, Pk in zip(gm, rel, P)]) - pc[i] * S for i in range(3)]
+    gm, rel, rho2, pc, S = _terms(positions, GMs, point)
+    g = [hy.sum([float(m * r[i]) * r2 ** -1.5 for m, r, r2 in zip(gm, rel, rho2)]) - pc[i] * S for i in range(3)]
     U = hy.sum([float(m) * r2 ** -0.5 for m, r2 in zip(gm, rho2)])
     return g, U
 
@@ -123,9 +122,7 @@ def mascon_hessian_product(positions: np.ndarray, GMs: np.ndarray, point, psi) -
     at ``point``, ``psi`` three expressions: the closed form of the module docstring."""
     import heyoka as hy
 
-    gm, rel, rho2, pc = _terms(positions, GMs, point)
-    P = [r2 ** -1.5 for r2 in rho2]
-    S = hy.sum([float(m) * Pk for m, Pk in zip(gm, P)])
+    gm, rel, rho2, pc, S = _terms(positions, GMs, point)
     psi_p = hy.sum([psi[i] * pc[i] for i in range(3)])  # psi . p'
     aQ = [(hy.sum([float(r[i]) * psi[i] for i in range(3)]) - psi_p) * r2 ** -2.5 for r, r2 in zip(rel, rho2)]
     T = hy.sum([float(m) * q for m, q in zip(gm, aQ)])

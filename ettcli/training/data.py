@@ -184,14 +184,12 @@ def load_cloning(path: Path, spec, n_in: int, n_out: int, where: str, with_group
             for k in (spec.inputs, spec.outputs):
                 if k not in f:
                     raise InputError(f"{where}", f"{path} has no dataset {k!r}")
+                key = f"{where}.{'inputs' if k == spec.inputs else 'outputs'}"
                 if not isinstance(f[k], h5py.Dataset) or f[k].ndim != 2:
-                    raise InputError(f"{where}.{'inputs' if k == spec.inputs else 'outputs'}",
-                                     f"{path}: {k!r} is not a 2-D dataset (rows of values)")
-            for k in (spec.inputs, spec.outputs):  # numbers only: strings made an internal error, complex lost its imaginary part
-                if f[k].dtype.kind not in "fiu":
-                    raise InputError(f"{where}.{'inputs' if k == spec.inputs else 'outputs'}",
-                                     f"{path}: {k!r} holds {f[k].dtype} values, not real numbers; write "
-                                     "floating-point (or integer) rows")
+                    raise InputError(key, f"{path}: {k!r} is not a 2-D dataset (rows of values)")
+                if f[k].dtype.kind not in "fiu":  # strings were an internal error, complex lost its imaginary part
+                    raise InputError(key, f"{path}: {k!r} holds {f[k].dtype} values, not real numbers; write "
+                                          "floating-point (or integer) rows")
             running = [0.0]
             for k in (spec.inputs, spec.outputs):  # before reading: the rows are the user's
                 check_read_size(f[k], lambda text: f"{path}: {text}", lambda m: InputError(f"{where}.file", m),
