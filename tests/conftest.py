@@ -13,6 +13,12 @@ os.environ["ETT_CACHE_DIR"] = tempfile.mkdtemp(prefix="ett-test-cache-")
 # and never the user's cache key: a fresh one, created 0600 on first use
 os.environ["ETT_CACHE_KEY_FILE"] = str(Path(tempfile.mkdtemp(prefix="ett-test-key-")) / "cache.key")
 
+# torch's CPU kernels pinned as `ett train` pins them, before any test imports torch (else
+# every cloning test would train unpinned and be warned; ettcli/torch_kernels.py)
+from ettcli.torch_kernels import pin_torch_kernels  # noqa: E402  (imports neither torch nor heyoka)
+
+pin_torch_kernels()
+
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "cases"
 

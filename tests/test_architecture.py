@@ -32,7 +32,8 @@ MODULES = sorted(_dotted(p) for p in PKG.rglob("*.py") if "__pycache__" not in p
 #: a module of the same or a lower layer. ``splitting.piecewise`` (boxes and their exact moments)
 #: is plain statistics of maps, read by the ETT file reader: it sits with uncertainty.
 LAYERS = [
-    ("base", ["errors", "version", "progress", "atomic", "hdf5_safety", "jsonout", "figures", "workers", "memory"]),
+    ("base", ["errors", "version", "progress", "atomic", "hdf5_safety", "jsonout", "figures", "workers", "memory",
+              "torch_kernels"]),
     ("algebra", ["algebra"]),
     ("model", ["model"]),
     ("engine", ["engine"]),

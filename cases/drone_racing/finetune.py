@@ -41,6 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ettcli.torch_kernels import pin_torch_kernels
+
+pin_torch_kernels()  # torch's CPU kernels as `ett train` pins them, before torch is imported
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 

@@ -131,6 +131,9 @@ def load_weights(spec: NetworkSpec, path: Path, where: str) -> list[tuple[np.nda
         if not layers:
             raise InputError(where, f"{path} has no datasets W0, b0, ...; write one dataset pair per layer")
     elif suffix in (".pt", ".pth"):
+        from ..torch_kernels import pin_torch_kernels
+
+        pin_torch_kernels()  # before torch's first import: a later cloning run trains with the pinned kernels
         import torch
 
         try:

@@ -22,6 +22,7 @@ from ..errors import InputError
 from ..figures import cloning_fit
 from ..model.networks import file_sha256, heyoka_parameters, siren_init
 from .data import load_cloning
+from ..torch_kernels import pin_torch_kernels, torch_kernels
 from .loop import (HistoryJournal, checkpoint_tie, outputs_together, resume_from, run_epochs, write_outputs,
                    write_summary)
 
@@ -30,6 +31,7 @@ log = logging.getLogger("ett")
 
 def _torch_checkpoint(path):
     """A cloning checkpoint (torch, data only); an unreadable or crafted file is an error at ``resume``."""
+    pin_torch_kernels()
     import torch
 
     try:  # data only: weights_only refuses every pickled object but tensors and plain containers
@@ -89,7 +91,9 @@ def _one_torch_thread():
 
 def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     """Cloning mode: the torch twin of the case's network, Adam on the mean squared error
-    (on one torch thread: see :func:`_one_torch_thread`)."""
+    (on one torch thread: see :func:`_one_torch_thread`; with torch's CPU kernels pinned before
+    torch is imported: see :mod:`ettcli.torch_kernels`)."""
+    pin_torch_kernels()
     with _one_torch_thread():
         return _train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
 
@@ -202,7 +206,8 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
     layers = model.get_layers()
     result = {"mode": "cloning", "epochs": spec.epochs, "seed": seed, "samples": int(len(tr)),
               "validation_samples": int(len(val)), "final_loss": history[-1][1], "final_validation_loss": history[-1][2],
-              "seconds": time.perf_counter() - t0, "data_input_range": [lo.tolist(), hi.tolist()]}
+              "seconds": time.perf_counter() - t0, "data_input_range": [lo.tolist(), hi.tolist()],
+              "torch_kernels": torch_kernels()}
     if groups is not None:  # which groups (arcs) were held out, for closed-loop checks on unseen arcs
         result["validation_groups"] = sorted(int(g) for g in np.unique(groups[val]))
     with outputs_together(paths):

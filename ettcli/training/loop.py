@@ -208,7 +208,10 @@ def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: P
         save_weights(paths["weights"], layers, attrs={
             "trained_by": f"ett train ({result['mode']})", "ettcli_version": __version__, "case_name": case.name,
             "case_sha256": case.sha256, "seed": result["seed"], "epochs": result["epochs"],
-            "final_loss": float(result["final_loss"]), **data_attrs, **network_attrs(net_spec)})
+            "final_loss": float(result["final_loss"]), **data_attrs, **network_attrs(net_spec),
+            # the kernels torch trained with (ettcli.torch_kernels): what cross-machine reproducibility needs
+            **({"torch_kernels": json.dumps(result["torch_kernels"], sort_keys=True)} if "torch_kernels" in result
+               else {})})
         result["weights"] = str(paths["weights"])
     with atomic_path(paths["log"], force=True) as tmp:
         with tmp.open("w") as fh:
