@@ -3,8 +3,8 @@
 The closed loop starts from the first points of BGOE arcs that training held out
 (cases/comet_67p/held_out_starts.csv; the 23 that start >= 40 deg above the site's horizon)
 and must reach the landing gate 5 m above the site within the stated error. The bounds are
-the measured ones with a margin (README, results): lateral miss <= 37 m and speed <= 0.15 m/s
-over the 21 of 23 that reach the gate (2 hover above it past t_max = 6000 s).
+the measured ones with a margin (README, results): all 23 reach the gate, with lateral miss
+<= 29.9 m and speed <= 0.147 m/s (the committed network, trained with the pinned kernels).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "cases" / "comet_67p"
 
-MISS_M = 40.0  # lateral miss at the gate: measured <= 36.7 m on the 21 that reach it
-SPEED_M_S = 0.2  # speed at the gate: measured <= 0.153 m/s
+MISS_M = 40.0  # lateral miss at the gate: measured <= 29.9 m (<= 36.7 m for an earlier network)
+SPEED_M_S = 0.2  # speed at the gate: measured <= 0.147 m/s (<= 0.162 m/s for an earlier network)
 
 
 def _check():
@@ -92,7 +92,7 @@ def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(
     of a Monte Carlo of the full closed loop on other draws (``validate``, 1,000 samples, seed 2),
     and so does the map's 99% quantile of |v_rel| within the Monte Carlo's 99.9% order-statistic
     interval. Every draw meets the requirement (both P are 1), so that comparison alone could not
-    fail; P(|v_rel| <= 0.43 m/s), near the median (measured: map 0.625, MC 0.624), is the sharp
+    fail; P(|v_rel| <= 0.43 m/s), near the median (measured: map 0.684, MC 0.669), is the sharp
     one."""
     import json
 
@@ -133,3 +133,41 @@ def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(
     vs = np.sort(v)
     a, b = order_statistic_ranks(n, 0.99, alpha=1e-3)
     assert (a < 1 or vs[a - 1] <= q_ett) and (b > n or q_ett <= vs[b - 1]), (q_ett, a, b, vs[-15:])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case_file, weights", [("manifold.yaml", "altitude.h5"), ("gcnet.yaml", "gc.h5")])
+def test_retraining_reproduces_the_committed_networks_bit_for_bit(tmp_path, case_file, weights):
+    """What `make comet` on a fresh clone relies on to reproduce the README's table: the training
+    data regenerated from the seed are the committed networks' (their SHA-256, recorded in the
+    weights' summary), and `ett train` on them gives the committed weights, every bit. Torch's CPU
+    kernels are pinned (ettcli/torch_kernels.py), so this should hold on any x86-64 machine with
+    AVX2 and the pinned torch; before the pin, the G&CNET retrained on another machine differed
+    by up to 0.25 in its weights. A run on a machine other than the training one is the check
+    that the pin is enough (the networks were trained on a 2-core AMD EPYC, AVX2)."""
+    import hashlib
+    import json
+    import shutil
+    import subprocess
+
+    import h5py
+
+    summary = json.loads((CASE / "weights" / f"{weights}.train.json").read_text())
+    copy = tmp_path / "comet_67p"
+    shutil.copytree(CASE, copy, ignore=shutil.ignore_patterns("data", "weights", "__pycache__"))
+    (copy / "data").mkdir()
+    data = copy / "data" / Path(summary["data_file"]).name
+    ett = [sys.executable, "-m", "ettcli"]
+    subprocess.run(ett + ["generate", str(copy / case_file), "-o", str(data), "-q"], check=True, timeout=900)
+    assert hashlib.sha256(data.read_bytes()).hexdigest() == summary["data_sha256"], "the regenerated data differ"
+    out = tmp_path / weights
+    subprocess.run(ett + ["train", str(copy / case_file), "-o", str(out), "-q"], check=True, timeout=900)
+
+    def arrays(path):
+        with h5py.File(path) as f:
+            return {k: f[k][()] for k in f.keys()}
+
+    new, old = arrays(out), arrays(CASE / "weights" / weights)
+    assert new.keys() == old.keys()
+    for k in old:
+        np.testing.assert_array_equal(new[k], old[k], err_msg=k)
