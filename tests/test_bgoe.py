@@ -5,6 +5,7 @@ file (chunked, seeded, with provenance)."""
 from __future__ import annotations
 
 import json
+import math
 
 import h5py
 import numpy as np
@@ -415,3 +416,29 @@ def test_ett_train_refuses_pairs_made_from_another_version_of_the_case(tmp_path)
     r = run("train", p, "-q", "--force")
     assert r.exit_code == 2 and "stale" in r.output, r.output
     assert pairs.stat().st_mtime_ns == stamp
+
+
+def test_the_final_conditions_grid_is_the_c_librarys_on_every_cpu():
+    """final_conditions brackets H(tf) = 0 on a log grid made by log_grid (the C library's log10
+    and pow), not np.geomspace, whose kernels numpy picks by CPU: each grid point is within one
+    ulp of the exact value (long double), and where numpy's own float64 kernels are the C
+    library's (no AVX-512 dispatch) it is np.geomspace bit for bit, so the data made before did
+    not change."""
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    from ettcli.generators.bgoe import log_grid
+
+    rng = np.random.default_rng(0)
+    cases = [(1e-6, 1e6, 121)] + [(10 ** rng.uniform(-20, 0), 10 ** rng.uniform(0, 20), int(rng.integers(2, 300)))
+                                  for _ in range(300)]
+    avx512 = any(v for k, v in __cpu_features__.items() if k.startswith("AVX512"))
+    for lo, hi, n in cases:
+        g = log_grid(lo, hi, n)
+        assert g[0] == lo and g[-1] == hi and np.all(np.diff(g) > 0)
+        # the same float64 exponents (math.log10: the C library's, on every CPU), raised in long
+        # double: the C library's pow is within an ulp of that
+        y = np.linspace(math.log10(lo), math.log10(hi), n)
+        exact = (np.longdouble(10) ** y.astype(np.longdouble)).astype(float)
+        assert np.all(np.abs(g[1:-1] - exact[1:-1]) <= np.spacing(g[1:-1])), (lo, hi, n)
+        if not avx512:
+            np.testing.assert_array_equal(g, np.geomspace(lo, hi, n))

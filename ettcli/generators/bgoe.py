@@ -34,6 +34,7 @@ from __future__ import annotations
 import bisect
 import contextlib
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -336,6 +337,20 @@ def _check_at_target(system, spec: BgoeSpec, x: list, q, region, case, where: st
                                                        "at the target: give a region that contains it")
 
 
+def log_grid(lo: float, hi: float, num: int) -> np.ndarray:
+    """``np.geomspace(lo, hi, num)`` (``num >= 2``), with the C library's ``log10`` and ``pow``
+    (Python's floats) in place of numpy's ufuncs. numpy picks its float64 ``power`` and ``log10``
+    kernels by CPU (on AVX-512 machines its own, which round differently from the C library), and
+    a last-bit change of one bracket of :func:`final_conditions` moves the bisected root's last
+    bits, and through the backward integration the data, and through training the network: the
+    same seed must give the same file on any x86-64 machine. Bit-identical to ``np.geomspace``
+    where numpy uses the C library (tests/test_bgoe.py)."""
+    y = np.linspace(math.log10(lo), math.log10(hi), num)  # arithmetic only
+    g = np.array([10.0 ** v for v in y.tolist()])
+    g[0], g[-1] = lo, hi  # as np.geomspace: the ends exact
+    return g
+
+
 def final_conditions(prob: BgoeProblem, rng, n: int) -> np.ndarray:
     """(n, 2n) state-costates at tf: the target, a uniform final mass, lambda_m = 0,
     lambda_r ~ N(0, costate_std), lambda_v = s n (n uniform on the sphere) with H = 0 solved
@@ -355,7 +370,7 @@ def final_conditions(prob: BgoeProblem, rng, n: int) -> np.ndarray:
         Y[r, [N + k for k in others]] = g.normal(0.0, spec.costate_std, len(others))
         d[r] = g.normal(size=len(prob.velocity))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    grid = np.geomspace(spec.scale_max * 1e-12, spec.scale_max, 121)
+    grid = log_grid(spec.scale_max * 1e-12, spec.scale_max, 121)
     lv_cols = [N + k for k in prob.velocity]
     Z = np.repeat(Y, len(grid), 0)
     Z[:, lv_cols] = np.repeat(d, len(grid), 0) * np.tile(grid, n)[:, None]
