@@ -10,6 +10,7 @@ the measured ones with a margin (README, results): all 23 reach the gate, with l
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
@@ -135,16 +136,24 @@ def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(
     assert (a < 1 or vs[a - 1] <= q_ett) and (b > n or q_ett <= vs[b - 1]), (q_ett, a, b, vs[-15:])
 
 
+#: the libraries' CPU-dependent choices forced the other way, as another x86-64 CPU would make them:
+#: numpy without its AVX2 kernels, OpenBLAS's Sandy Bridge kernels, MKL capped at SSE4.2 (heyoka's
+#: JIT targets the host and cannot be steered; a run on another machine covers it)
+OTHER_CPU = {"NPY_DISABLE_CPU_FEATURES": "X86_V3", "OPENBLAS_CORETYPE": "Sandybridge", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"}
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize("cpu", ["native", "other-cpu"])
 @pytest.mark.parametrize("case_file, weights", [("manifold.yaml", "altitude.h5"), ("gcnet.yaml", "gc.h5")])
-def test_retraining_reproduces_the_committed_networks_bit_for_bit(tmp_path, case_file, weights):
+def test_retraining_reproduces_the_committed_networks_bit_for_bit(tmp_path, case_file, weights, cpu):
     """What `make comet` on a fresh clone relies on to reproduce the README's table: the training
     data regenerated from the seed are the committed networks' (their SHA-256, recorded in the
     weights' summary), and `ett train` on them gives the committed weights, every bit. Torch's CPU
     kernels are pinned (ettcli/torch_kernels.py), so this should hold on any x86-64 machine with
     AVX2 and the pinned torch; before the pin, the G&CNET retrained on another machine differed
-    by up to 0.25 in its weights. A run on a machine other than the training one is the check
-    that the pin is enough (the networks were trained on a 2-core AMD EPYC, AVX2)."""
+    by up to 0.25 in its weights. ``other-cpu`` runs both commands with the libraries' CPU
+    choices forced elsewhere (OTHER_CPU); a run on another machine is the full check (the
+    networks were trained on a 2-core AMD EPYC, AVX2)."""
     import hashlib
     import json
     import shutil
@@ -158,10 +167,11 @@ def test_retraining_reproduces_the_committed_networks_bit_for_bit(tmp_path, case
     (copy / "data").mkdir()
     data = copy / "data" / Path(summary["data_file"]).name
     ett = [sys.executable, "-m", "ettcli"]
-    subprocess.run(ett + ["generate", str(copy / case_file), "-o", str(data), "-q"], check=True, timeout=900)
+    env = {**os.environ, **(OTHER_CPU if cpu == "other-cpu" else {})}
+    subprocess.run(ett + ["generate", str(copy / case_file), "-o", str(data), "-q"], check=True, timeout=900, env=env)
     assert hashlib.sha256(data.read_bytes()).hexdigest() == summary["data_sha256"], "the regenerated data differ"
     out = tmp_path / weights
-    subprocess.run(ett + ["train", str(copy / case_file), "-o", str(out), "-q"], check=True, timeout=900)
+    subprocess.run(ett + ["train", str(copy / case_file), "-o", str(out), "-q"], check=True, timeout=900, env=env)
 
     def arrays(path):
         with h5py.File(path) as f:
