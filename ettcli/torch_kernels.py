@@ -8,22 +8,27 @@ Two of torch's choices depend on the machine it runs on, not on the code or the 
 
 * **ATen's CPU capability** (``DEFAULT``, ``AVX2``, ``AVX512``): torch compiles its elementwise
   kernels (the SIREN's ``sin``, Adam's update) once per instruction set and picks the widest the
-  CPU has. ``ATEN_CPU_CAPABILITY=avx2`` caps it at AVX2, which every x86-64 CPU since 2013-2015
-  has (on one without it torch falls back to a narrower set, and the record below says so).
+  CPU has. ``ATEN_CPU_CAPABILITY=avx2`` caps it at AVX2, which Intel's Core and Xeon CPUs have
+  since 2013 and AMD's since 2015 (not Intel's low-end Pentium, Celeron and Atom lines until
+  about 2020); on a CPU without it torch falls back to a narrower set, and the record says so.
 * **MKL's code path** for the matrix products: MKL dispatches on the CPU's make and model.
   ``MKL_CBWR=COMPATIBLE`` (MKL's "conditional numerical reproducibility") makes it take the same
   path on every Intel or AMD x86-64 CPU, for the same MKL version and thread count (cloning runs
   on one thread: :func:`ettcli.training.cloning._one_torch_thread`) and aligned arrays (torch
-  allocates tensors on 64-byte boundaries).
+  allocates tensors on 64-byte boundaries). A torch built without MKL ignores it (recorded:
+  ``mkl``).
 
-Both are read from the environment when torch first needs them, so they must be set before torch
-is imported: :func:`pin_torch_kernels` does that (leaving any value the environment already
-has: an explicit choice is the user's, and is recorded), and every module of ett that imports
-torch calls it first. A process that imported torch before ett could pin it trains unpinned;
-:func:`torch_kernels` records what was in use either way (weights and training summary carry it).
-Measured on the development machine (tests/test_torch_kernels.py): the capability and MKL's path
-each change the weights of a short cloning run, and the pins set by ett give the weights of a
-process started with them in its environment.
+Both are read from the environment when torch first needs them (ATen's at its first dispatched
+operation, MKL's at its first call), which ett cannot observe once torch is imported, so
+:func:`pin_torch_kernels` sets them only before torch's import (leaving any value the
+environment already has: an explicit choice is the user's, and is recorded), and every module
+of ett that imports torch calls it first. A process that imported torch before ett could pin
+it, without the pins in its environment, is warned and trains as the machine decides;
+:func:`torch_kernels` records what was in use either way (weights and training summary carry
+it). The values are compared as torch and MKL read them, case and all (``DEFAULT`` is not
+ATen's ``default``). Measured on the development machine (tests/test_torch_kernels.py): the
+capability and MKL's path each change the weights of a short cloning run, and the pins set by
+ett give the weights of a process started with them in its environment.
 
 Reproducible *across* machines therefore means: the same torch (and its MKL) version, x86-64 with
 AVX2, and the same training data (their SHA-256 is in the weights' provenance). Other
@@ -44,21 +49,24 @@ log = logging.getLogger("ett")
 PINS = {"ATEN_CPU_CAPABILITY": "avx2", "MKL_CBWR": "COMPATIBLE"}
 
 _warned = False
+_pinned_before_import = False  # a call of this process set (or found) the pins before torch's import
 
 
 def pin_torch_kernels() -> bool:
     """Set :data:`PINS` in the environment where it has no value, if torch is not imported yet.
 
-    Returns whether the kernels torch will use are the pinned ones: ``True`` when torch was not
-    imported yet (now it will read the pins), or when it was but the environment already held the
-    pinned values (set before the process started, or by an earlier call); ``False`` otherwise,
-    with one warning per process: the weights then depend on this machine's CPU."""
-    global _warned
+    Returns whether torch will use (or uses) the kernels ett chose: ``True`` when torch was not
+    imported yet (it will read the environment as left here: the pins, or the user's own values),
+    when an earlier call did that before torch's import, or when torch was imported first but the
+    environment held the pinned values exactly (set before the process started); ``False``
+    otherwise, with one warning per process: the weights then depend on this machine's CPU."""
+    global _warned, _pinned_before_import
     if "torch" not in sys.modules:
         for k, v in PINS.items():
             os.environ.setdefault(k, v)
+        _pinned_before_import = True
         return True
-    if all(os.environ.get(k, "").lower() == v.lower() for k, v in PINS.items()):
+    if _pinned_before_import or all(os.environ.get(k) == v for k, v in PINS.items()):
         return True
     if not _warned:
         _warned = True
@@ -70,9 +78,10 @@ def pin_torch_kernels() -> bool:
 
 def torch_kernels() -> dict:
     """What torch computes with, for the provenance of trained weights: its version, ATen's CPU
-    capability in use, and the two environment variables of :data:`PINS` as the process has them
-    (empty: unset, i.e. the machine decided)."""
+    capability in use, whether it computes with MKL (``MKL_CBWR`` means nothing otherwise), and the
+    two environment variables of :data:`PINS` as the process has them (empty: unset, i.e. the
+    machine decided)."""
     import torch
 
     return {"torch_version": torch.__version__, "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            **{k: os.environ.get(k, "") for k in PINS}}
+            "mkl": torch.backends.mkl.is_available(), **{k: os.environ.get(k, "") for k in PINS}}

@@ -421,17 +421,21 @@ def test_ett_train_refuses_pairs_made_from_another_version_of_the_case(tmp_path)
 def test_the_final_conditions_grid_is_the_c_librarys_on_every_cpu():
     """final_conditions brackets H(tf) = 0 on a log grid made by log_grid (the C library's log10
     and pow), not np.geomspace, whose kernels numpy picks by CPU: each grid point is within one
-    ulp of the exact value (long double), and where numpy's own float64 kernels are the C
-    library's (no AVX-512 dispatch) it is np.geomspace bit for bit, so the data made before did
+    ulp of the exact value (long double), and where numpy's float64 power and log10 kernels are the
+    C library's (its baseline, as on AVX2 machines) it is np.geomspace bit for bit, so the data made before did
     not change."""
-    from numpy._core._multiarray_umath import __cpu_features__
+    from numpy.lib.introspect import opt_func_info
 
     from ettcli.generators.bgoe import log_grid
+
+    # the kernels numpy runs here for float64 power and log10: "baseline" is the C library's
+    kernels = opt_func_info(func_name="^(power|log10)$", signature="float64")
+    c_library = all(str(info.get("current", "")).startswith("baseline")
+                    for sigs in kernels.values() for info in sigs.values())
 
     rng = np.random.default_rng(0)
     cases = [(1e-6, 1e6, 121)] + [(10 ** rng.uniform(-20, 0), 10 ** rng.uniform(0, 20), int(rng.integers(2, 300)))
                                   for _ in range(300)]
-    avx512 = any(v for k, v in __cpu_features__.items() if k.startswith("AVX512"))
     for lo, hi, n in cases:
         g = log_grid(lo, hi, n)
         assert g[0] == lo and g[-1] == hi and np.all(np.diff(g) > 0)
@@ -440,5 +444,5 @@ def test_the_final_conditions_grid_is_the_c_librarys_on_every_cpu():
         y = np.linspace(math.log10(lo), math.log10(hi), n)
         exact = (np.longdouble(10) ** y.astype(np.longdouble)).astype(float)
         assert np.all(np.abs(g[1:-1] - exact[1:-1]) <= np.spacing(g[1:-1])), (lo, hi, n)
-        if not avx512:
+        if c_library:
             np.testing.assert_array_equal(g, np.geomspace(lo, hi, n))

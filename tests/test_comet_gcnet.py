@@ -20,8 +20,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "cases" / "comet_67p"
 
-MISS_M = 40.0  # lateral miss at the gate: measured <= 29.9 m (<= 36.7 m for an earlier network)
-SPEED_M_S = 0.2  # speed at the gate: measured <= 0.147 m/s (<= 0.162 m/s for an earlier network)
+MISS_M = 40.0  # lateral miss at the gate: measured <= 29.9 m (31 m for the networks before the kernel pin)
+SPEED_M_S = 0.2  # speed at the gate: measured <= 0.147 m/s (0.162 m/s for the networks before the pin)
 
 
 def _check():
@@ -137,9 +137,10 @@ def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(
 
 
 #: the libraries' CPU-dependent choices forced the other way, as another x86-64 CPU would make them:
-#: numpy without its AVX2 kernels, OpenBLAS's Sandy Bridge kernels, MKL capped at SSE4.2 (heyoka's
-#: JIT targets the host and cannot be steered; a run on another machine covers it)
-OTHER_CPU = {"NPY_DISABLE_CPU_FEATURES": "X86_V3", "OPENBLAS_CORETYPE": "Sandybridge", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"}
+#: numpy without its AVX2 kernels, OpenBLAS's Sandy Bridge kernels (MKL's path is COMPATIBLE's
+#: whatever the CPU, and torch's capability is pinned; heyoka's JIT targets the host and cannot
+#: be steered: a run on another machine covers it)
+OTHER_CPU = {"NPY_DISABLE_CPU_FEATURES": "X86_V3", "OPENBLAS_CORETYPE": "Sandybridge"}
 
 
 @pytest.mark.slow

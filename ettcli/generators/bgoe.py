@@ -343,8 +343,9 @@ def log_grid(lo: float, hi: float, num: int) -> np.ndarray:
     kernels by CPU (on AVX-512 machines its own, which round differently from the C library), and
     a last-bit change of one bracket of :func:`final_conditions` moves the bisected root's last
     bits, and through the backward integration the data, and through training the network: the
-    same seed must give the same file on any x86-64 machine. Bit-identical to ``np.geomspace``
-    where numpy uses the C library (tests/test_bgoe.py)."""
+    same seed must give the same file on any x86-64 machine. (glibc's ``pow`` has variants too,
+    with and without FMA: the same on every CPU with FMA, which every AVX2 CPU has, for one glibc.)
+    Bit-identical to ``np.geomspace`` where numpy uses the C library (tests/test_bgoe.py)."""
     y = np.linspace(math.log10(lo), math.log10(hi), num)  # arithmetic only
     g = np.array([10.0 ** v for v in y.tolist()])
     g[0], g[-1] = lo, hi  # as np.geomspace: the ends exact
