@@ -48,3 +48,25 @@ def harmonic(**over) -> dict:
     }
     case.update(over)
     return case
+
+
+def tanh_cloning_case(tmp_path: Path, *, epochs: int, batch_size: int) -> Path:
+    """A small cloning case (SIREN 2 -> [32, 32] -> 1 on 3,000 seeded pairs of a tanh feedback
+    law, weights ``u.h5``, log ``u.h5.log.csv``) written to ``tmp_path``; returns its path."""
+    import h5py
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-1, 1, size=(3000, 2))
+    with h5py.File(tmp_path / "bc.h5", "w") as f:
+        f["inputs"], f["outputs"] = X, np.tanh(-1.5 * X[:, :1] - 0.8 * X[:, 1:])
+    case = {"name": "clone", "state": ["x", "v"], "parameters": {},
+            "networks": {"u": {"inputs": ["x", "v"], "hidden": [32, 32], "outputs": 1, "activation": "sin",
+                               "omega0": 3.0, "input_bounds": [[-1, 1], [-1, 1]], "weights": "u.h5"}},
+            "dynamics": {"x": "v", "v": "u[0]"}, "initial_state": {"x": 0.5, "v": 0.0}, "event": {"time": 1.0},
+            "expansion": {"variables": ["x"], "order": 1},
+            "training": {"mode": "cloning", "data": {"file": "bc.h5"}, "epochs": epochs, "batch_size": batch_size,
+                         "learning_rate": 3e-3, "validation_fraction": 0.2}}
+    p = tmp_path / "case.yaml"
+    p.write_text(yaml.safe_dump(case))
+    return p

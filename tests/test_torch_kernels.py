@@ -12,28 +12,10 @@ import subprocess
 import sys
 
 import h5py
-import numpy as np
 import pytest
-import yaml
 
+from conftest import tanh_cloning_case
 from ettcli import torch_kernels as K
-
-
-def _cloning_case(tmp_path):
-    rng = np.random.default_rng(3)
-    X = rng.uniform(-1, 1, size=(3000, 2))
-    with h5py.File(tmp_path / "bc.h5", "w") as f:
-        f["inputs"], f["outputs"] = X, np.tanh(-1.5 * X[:, :1] - 0.8 * X[:, 1:])
-    case = {"name": "clone", "state": ["x", "v"], "parameters": {},
-            "networks": {"u": {"inputs": ["x", "v"], "hidden": [32, 32], "outputs": 1, "activation": "sin",
-                               "omega0": 3.0, "input_bounds": [[-1, 1], [-1, 1]], "weights": "u.h5"}},
-            "dynamics": {"x": "v", "v": "u[0]"}, "initial_state": {"x": 0.5, "v": 0.0}, "event": {"time": 1.0},
-            "expansion": {"variables": ["x"], "order": 1},
-            "training": {"mode": "cloning", "data": {"file": "bc.h5"}, "epochs": 3, "batch_size": 256,
-                         "learning_rate": 3e-3, "validation_fraction": 0.2}}
-    p = tmp_path / "case.yaml"
-    p.write_text(yaml.safe_dump(case))
-    return p
 
 
 def _train(case, **env):
@@ -56,7 +38,7 @@ def test_ett_train_pins_the_kernels_that_change_the_weights(tmp_path):
     with open("/proc/cpuinfo") if os.path.exists("/proc/cpuinfo") else open(os.devnull) as fh:
         if " avx2" not in fh.read():
             pytest.skip("the pinned capability is AVX2; this CPU has not got it")
-    case = _cloning_case(tmp_path)
+    case = tanh_cloning_case(tmp_path, epochs=3, batch_size=256)
     pinned, summary, attr = _train(case)  # nothing in the environment: ett sets the pins
     assert summary == attr
     assert summary["torch_cpu_capability"] == "AVX2", summary

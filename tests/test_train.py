@@ -8,7 +8,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from conftest import CASES
+from conftest import CASES, tanh_cloning_case
 from ettcli import build_system, load_case
 from ettcli.engine.cache import IntegratorCache
 from ettcli.model.networks import load_weights
@@ -130,24 +130,11 @@ def test_cloning_runs_on_one_torch_thread_with_the_loss_history_of_the_threaded_
     the multi-threaded run gives: the same steps, only reductions summed in another order."""
     import contextlib
 
-    import h5py
     import torch
 
     import ettcli.training.cloning as C
 
-    rng = np.random.default_rng(3)
-    X = rng.uniform(-1, 1, size=(3000, 2))
-    with h5py.File(tmp_path / "bc.h5", "w") as f:
-        f["inputs"], f["outputs"] = X, np.tanh(-1.5 * X[:, :1] - 0.8 * X[:, 1:])
-    case = {"name": "clone", "state": ["x", "v"], "parameters": {},
-            "networks": {"u": {"inputs": ["x", "v"], "hidden": [32, 32], "outputs": 1, "activation": "sin",
-                               "omega0": 3.0, "input_bounds": [[-1, 1], [-1, 1]], "weights": "u.h5"}},
-            "dynamics": {"x": "v", "v": "u[0]"}, "initial_state": {"x": 0.5, "v": 0.0}, "event": {"time": 1.0},
-            "expansion": {"variables": ["x"], "order": 1},
-            "training": {"mode": "cloning", "data": {"file": "bc.h5"}, "epochs": 4, "batch_size": 1024,
-                         "learning_rate": 3e-3, "validation_fraction": 0.2}}
-    p = tmp_path / "case.yaml"
-    p.write_text(yaml.safe_dump(case))
+    p = tanh_cloning_case(tmp_path, epochs=4, batch_size=1024)
 
     def history():
         rows = [r.split(",") for r in (tmp_path / "u.h5.log.csv").read_text().splitlines()[1:]]
