@@ -455,13 +455,12 @@ def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`we
 
 
 def _mentioned(network: str, c) -> bool:
-    """Whether the case's dynamics (its equations, Hamiltonian or definitions) write ``network[``."""
-    import re
-
+    """Whether the case's dynamics (its equations, Hamiltonian or definitions) use ``network`` (the
+    parser's own reading of ``network[k]``; the texts parsed when the case was loaded)."""
     texts = list((c.dynamics or {}).values()) + list((c.definitions or {}).values())
     if c.hamiltonian is not None:
         texts.append(c.hamiltonian.expression)
-    return any(re.search(rf"(?<![\w.]){re.escape(network)}\s*\[", str(t)) for t in texts)
+    return any(network in parse(t, "dynamics").networks for t in texts)
 
 
 def training_spec(case: LoadedCase):

@@ -30,8 +30,8 @@ log = logging.getLogger("ett")
 
 
 def _torch_checkpoint(path):
-    """A cloning checkpoint (torch, data only); an unreadable or crafted file is an error at ``resume``."""
-    pin_torch_kernels()
+    """A cloning checkpoint (torch, data only); an unreadable or crafted file is an error at ``resume``.
+    Read inside :func:`train_cloning`, which pinned torch's kernels first."""
     import torch
 
     try:  # data only: weights_only refuses every pickled object but tensors and plain containers

@@ -15,7 +15,6 @@ Error locations are neutral (``resume``, ``training.learning_rate``); the CLI ma
 from __future__ import annotations
 
 import contextlib
-
 import hashlib
 import json
 import logging

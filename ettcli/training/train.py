@@ -32,7 +32,7 @@ from ..figures import trajectory_fit
 from ..io.case import LoadedCase, training_spec
 from ..io.case_system import build_system
 from ..model.networks import file_sha256, heyoka_parameters, parameter_scales, siren_init
-from .cloning import train_cloning
+from .cloning import train_cloning, validation_split
 from .data import load_arcs, pairs
 from .loop import HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from, run_epochs
 from .loop import write_outputs as _write_outputs
@@ -147,11 +147,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
         raise InputError(case.at("training.data.held_out"), "holds out every arc; keep at least one for training")
     t0, x0, t1, x1 = pairs(train_arcs)
     n_pairs = len(t0)
-    perm = rng.permutation(n_pairs)
-    n_val = int(round(spec.validation_fraction * n_pairs))
-    if spec.validation_fraction > 0 and n_val == 0 and n_pairs >= 2:  # as cloning does: 0.01 of 30 held out none
-        n_val = 1
-    val, tr = perm[:n_val], perm[n_val:]
+    val, tr = validation_split(rng, n_pairs, spec.validation_fraction)  # at least one pair when asked for
     if len(tr) == 0:
         raise InputError(case.at("training.validation_fraction"), "leaves no training pair; lower it")
     # the trainable vector: the network's weights in file units, then physical parameters
