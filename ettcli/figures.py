@@ -172,6 +172,34 @@ def cloning_fit(Y_true, Y_pred, history, path: Path, name: str) -> str:
     return _save(fig, path, True)
 
 
+def closed_loop_fit(history, monitors, kept_step: int, path: Path, name: str) -> str:
+    """Closed-loop training: the loss of each step's flights, and the monitor flights' success
+    fraction and mean terminal loss at each check, the kept network's step marked."""
+    plt = _mpl()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), squeeze=False)
+    h = np.asarray(history, dtype=float)
+    ax = axes[0][0]
+    if len(h):
+        ax.semilogy(h[:, 0], h[:, 1], lw=1)
+    ax.set_xlabel("step")
+    ax.set_title("loss of the step's flights")
+    ax = axes[0][1]
+    if monitors:
+        st = [m["step"] for m in monitors]
+        l1 = ax.plot(st, [m["success"] for m in monitors], "o-", label="success fraction (left)")
+        ax.set_ylim(-0.02, 1.02)
+        ax2 = ax.twinx()
+        l2 = ax2.semilogy(st, [m["terminal_loss"] for m in monitors], "s--", color="C1",
+                          label="mean terminal loss (right)")
+        ax2.set_ylabel("mean terminal loss")
+        l3 = [ax.axvline(kept_step, color="k", lw=0.8, ls=":", label="kept")]
+        ax.legend(handles=l1 + l2 + l3, fontsize=8, loc="center right")
+    ax.set_xlabel("step")
+    ax.set_title("monitor flights (heyoka)" if monitors else "no monitor flights")
+    fig.suptitle(f"{name}: closed-loop training (kept: step {kept_step})")
+    return _save(fig, path, True)
+
+
 def nominal_trajectory(system, problem, t_end: float, names, path: Path, force: bool, title: str,
                        units: dict | None = None) -> str:
     """The nominal trajectory of an unswitched case: the chosen states (3: a 3D path)."""

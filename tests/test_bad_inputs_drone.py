@@ -104,9 +104,10 @@ def test_the_old_generate_key_names_its_new_name(tmp_path, command):
     """``training.data.generate`` (before the two generators shared one key) is refused by both
     commands with the new spelling, before any work."""
     data = _renamed()
-    if command == "train":  # the closed loop (it has the network to train), with the old block
+    if command == "train":  # the closed loop (it has the network to train), cloning with the old block
         gate = yaml.safe_load((Path(__file__).resolve().parents[1] / "cases" / "drone_racing" / "gate.yaml").read_text())
-        gate["training"]["data"]["generate"] = data["training"]["data"]["generate"]
+        gate["training"] = {"mode": "cloning", "network": "N",
+                            "data": {"file": "data/optimal.h5", "generate": data["training"]["data"]["generate"]}}
         data = gate
     case = tmp_path / "case.yaml"
     case.write_text(yaml.safe_dump(data))

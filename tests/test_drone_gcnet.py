@@ -135,76 +135,45 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     assert 0.2 < p_mc < 0.8  # a probability that tests something
 
 
-def test_the_refinements_torch_closed_loop_is_the_case_model(gate):
-    """finetune.py trains on a torch closed loop written from the equations: its right-hand side
-    equals the independent numpy model (tests/drone_reference.py, with the network's commands)
-    at random states, and its RK4 flights (dt 0.02 s, the crossing interpolated inside the step)
-    cross the gate where heyoka's do, to within 1e-4 m and 1e-4 s (measured 2.8e-5 m, 3.0e-5 s:
-    the crossing's linear interpolation, O(dt^2); 8.9e-6 m at dt 0.01)."""
-    import torch
-
-    import drone_reference as R
-    from finetune import make_rhs, rollout
-
-    from ettcli.model.networks import load_weights
-    from ettcli.training.torchnet import TorchNetwork
-
-    case, system = gate
-    spec = case.model.networks["N"]
-    net = TorchNetwork(spec, load_weights(spec, DRONE / "weights" / "gcnet.h5", "weights"))
-    rhs = make_rhs(dict(zip(system.par_names, map(float, system.par_values))), net)
-    rng = np.random.default_rng(0)
-    S = np.tile(system.x0, (20, 1))
-    S[:, :6] += rng.uniform(-1, 1, (20, 6))
-    S[:, 6:12] += rng.uniform(-0.3, 0.3, (20, 6))
-    S[:, 12:] += rng.uniform(-400, 400, (20, 4))
-    with torch.no_grad():
-        d, u = rhs(torch.tensor(S))
-    ref = np.array([R.rhs(s, c) for s, c in zip(S, u.numpy())])
-    assert np.max(np.abs(d.numpy() - ref) / np.abs(ref).max(axis=0)) < 1e-12
-    X0 = held_out_starts(system.x0, 8, 123)
-    direct = fly(system, X0, float(case.model.event.t_max), tol=1e-13)
-    with torch.no_grad():
-        cs, ct, _, _, crossed, _ = rollout(rhs, torch.tensor(X0), 0.02, float(case.model.event.t_max))
-    assert bool(crossed.all())
-    assert np.abs(cs.numpy()[:, 1:3] - direct[:, 1:3]).max() < 1e-4
-    assert np.abs(ct.numpy() - direct[:, 16]).max() < 1e-4
-
-
-def test_the_refinement_script_runs_and_writes_weights_ett_reads(tmp_path, monkeypatch):
-    """finetune.py end to end, one step of 4 flights (DRONE_FINETUNE=1 make drone runs 250 of
-    128): it refuses an existing output without --force, writes a weights file that carries the
-    normalisation attributes ett checks on load, and its step-0 monitor figures are the DAgger
-    network's (the network it starts from)."""
+def test_ett_train_refines_the_dagger_network_in_closed_loop(tmp_path):
+    """gate.yaml's training block (closed_loop, from weights/gcnet_dagger.h5) end to end, one
+    step of 4 flights (`ett train gate.yaml` runs 250 of 128): it writes a weights file ett
+    reads, with its provenance, and its step-0 monitor figures are the DAgger network's on the
+    monitor's starts, flown here by closed_loop.py's own heyoka integration."""
     import json
 
-    import finetune
-
-    from ettcli.model.networks import load_weights
-
-    out, log = tmp_path / "w.h5", tmp_path / "log.json"
-    out.write_bytes(b"")
-    args = ["finetune.py", "--init-weights", str(DRONE / "weights" / "gcnet_dagger.h5"), "--out", str(out),
-            "--log", str(log), "--steps", "1", "--batch", "4", "--check", "1"]
-    monkeypatch.setattr(sys, "argv", args)
-    with pytest.raises(BaseException) as e:  # the refusal comes before any work
-        finetune.main()
-    assert "exists" in str(e.value) and "force" in str(e.value)
-    monkeypatch.setattr(sys, "argv", [*args, "--force"])
-    finetune.main()
-    case = load_case(DRONE / "gate.yaml")
-    layers = load_weights(case.model.networks["N"], out, "weights")  # attributes checked on load
-    assert len(layers) == 4
-    # provenance without this machine's paths (the committed weights' too)
     import h5py
+    import yaml
 
-    for f in (out, DRONE / "weights" / "gcnet.h5"):
-        with h5py.File(f, "r") as h:
-            recorded = json.loads(h.attrs["args"])
-        assert recorded["case"] == "cases/drone_racing/gate.yaml", recorded
-        assert recorded["init_weights"] == "cases/drone_racing/weights/gcnet_dagger.h5", recorded
-        assert "out" not in recorded and "log" not in recorded
-    rows = json.loads(log.read_text())
-    assert rows[0]["step"] == 0 and rows[1]["step"] == 1 and np.isfinite(rows[1]["loss"])
-    # the DAgger network's figures on the monitor flights (seed 7; README: 64% within 10 cm)
-    assert abs(rows[0]["monitor"]["within_10cm"] - 0.64) < 1e-12
+    from cli_harness import run
+    from ettcli.model.networks import file_sha256, load_weights
+    from ettcli.uncertainty.distributions import input_model
+
+    data = yaml.safe_load((DRONE / "gate.yaml").read_text())
+    data["training"]["batch_size"] = 4
+    data["training"]["closed_loop"]["monitor"].update(flights=12, every=1)
+    data["training"]["closed_loop"]["init_weights"] = str(DRONE / "weights" / "gcnet_dagger.h5")
+    data["networks"]["N"]["weights"] = str(tmp_path / "w.h5")
+    p = tmp_path / "gate.yaml"
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    r = run("train", p, "--epochs", "1", "-q", "--json")
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    assert res["rhs_agreement"] < 1e-13  # torch against heyoka at the states flown (measured 1.6e-14)
+    assert res["init_weights_sha256"] == file_sha256(DRONE / "weights" / "gcnet_dagger.h5")
+    case = load_case(p)
+    assert len(load_weights(case.model.networks["N"], tmp_path / "w.h5", "weights")) == 4
+    with h5py.File(tmp_path / "w.h5") as f:
+        assert f.attrs["trained_by"] == "ett train (closed_loop)" and int(f.attrs["epochs"]) == 1
+    # the monitor's starts, flown by closed_loop.py (heyoka's t_event, tolerance 1e-12)
+    d = input_model(case.model.uncertainty, list(case.model.expansion.variables), "u").sample(
+        np.random.default_rng(7), 12)[1]
+    dag = load_case(DRONE / "gate.yaml")
+    dag.model.networks["N"].weights = str(DRONE / "weights" / "gcnet_dagger.h5")
+    system = build_system(dag)
+    X0 = np.tile(system.x0, (12, 1))
+    X0[:, :6] += d
+    s = summary(fly(system, X0, float(case.model.event.t_max)))
+    m0 = res["monitor"][0]
+    assert m0["step"] == 0 and m0["missed"] == s["missed_plane"]
+    assert abs(m0["success"] - s["within_10cm"]) < 1e-12, (m0, s)

@@ -115,12 +115,26 @@ uncertainty:
   vx: {distribution: uniform, half_width: 1.0}
   vy: {distribution: uniform, half_width: 1.0}
   vz: {distribution: uniform, half_width: 1.0}
+# The last stage of weights/gcnet.h5 (README.md): closed-loop training from the DAgger network
+# (weights/gcnet_dagger.h5) on the gate outcome itself, by differentiable simulation of this
+# closed loop (`ett train gate.yaml`: about 30 minutes on one core).
 training:
-  mode: cloning
+  mode: closed_loop
   network: N
-  data: {file: data/optimal.h5}
-  epochs: 40
-  batch_size: 1024
-  learning_rate: 0.003
-  lr_decay: 0.99
-  validation_fraction: 0.1
+  epochs: 250                  # steps, each on batch_size new flights from the ETT box (uncertainty)
+  batch_size: 128
+  learning_rate: 1.0e-5
+  lr_decay: 1.0
+  seed: 77
+  checkpoint_every: 25
+  closed_loop:
+    init_weights: weights/gcnet_dagger.h5
+    step: 0.02                 # s, RK4 (the rotors' time constant is 0.06 s)
+    # the gate's 10 cm and the OCP's crossing velocity (2, 0, 0) m/s, per 1 m/s
+    terminal: "(y**2 + z**2)/0.1**2 + (vx - 2)**2 + vy**2 + vz**2"
+    running: "N[0]**2 + N[1]**2 + N[2]**2 + N[3]**2"   # the OCP's energy, integrated to the gate
+    anchor: {weight: 0.01, scale: 0.01}   # near the energy-optimal commands (0.01: a command error that matters)
+    lost: {penalty: 100, scale: 0.1}      # a flight short of the plane: pulled towards it, per 10 cm
+    stop: "abs(phi) > 1.4 or abs(theta) > 1.4"   # a tumble (rad; the Euler rates are singular at 90 deg pitch)
+    gradient_clip: 1.0
+    monitor: {flights: 100, seed: 7, every: 25, success: "sqrt(y**2 + z**2) < 0.1"}

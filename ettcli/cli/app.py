@@ -588,17 +588,32 @@ def train(
     epochs: Optional[int] = typer.Option(None, "--epochs", min=1, help="Override training.epochs."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Write the weights (and log, figure) here "
                                                                        "instead of the case's weights file."),
+    init_weights: Optional[Path] = typer.Option(None, "--init-weights", help="closed_loop mode: start from this "
+                                                                             "network instead of "
+                                                                             "training.closed_loop.init_weights."),
     json_out: bool = JSON,
     cache_dir: Optional[Path] = CACHE_DIR,
     no_cache: bool = NO_CACHE,
     quiet: bool = QUIET,
 ):
-    """Train the case's network (trajectory fitting or behavioural cloning) and write its weights."""
+    """Train the case's network (trajectory fitting, behavioural cloning or closed loop) and write its weights."""
     reporter = _setup(quiet)
     from ..io.case import load_case, override_weights, training_spec
     from ..training.train import train as run
 
     case = load_case(case_file)
+    if init_weights is not None:
+        from ..errors import InputError
+
+        mode = training_spec(case).mode
+        if mode != "closed_loop":
+            raise InputError("--init-weights", f"starts closed_loop training from a network; this case trains in "
+                                               f"{mode} mode (training.mode): remove the option")
+        path = init_weights.expanduser().resolve()
+        if not path.is_file():
+            raise InputError("--init-weights", f"{str(init_weights)!r}: no such file; give the weights file (.h5) "
+                                               "of the network to start from")
+        case.model.training["closed_loop"]["init_weights"] = str(path)
     if output is not None:
         net = training_spec(case).network
         if net is None:
@@ -679,6 +694,10 @@ def _train_table(result: dict) -> str:
                                                           result.get("validation_samples") else "")]
     for k, v in result.get("parameters", {}).items():
         lines.append(f"fitted parameter {k} = {v:.17g}")
+    if result.get("kept_monitor"):  # closed-loop mode: the network kept, by its monitor flights
+        m = result["kept_monitor"]
+        lines.append(f"kept the network of step {result['kept_step']}: monitor flights {m['flights']}, missed "
+                     f"{m['missed']}, success {m['success']:.4g}, mean terminal loss {m['terminal_loss']:.6g}")
     for k in ("weights", "log", "figure", "summary"):
         if result.get(k):
             lines.append(f"{k}: {result[k]}")

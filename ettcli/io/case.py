@@ -431,7 +431,11 @@ def _cross_check(case: LoadedCase) -> None:
     # drone case before its G&CNET exists: 'ett train' refuses it when it runs)
     if c.training is not None and (c.networks or not isinstance(c.training, dict)
                                    or c.training.get("mode") != "cloning"):
-        training_spec(case).data_model(case.at("training"))
+        spec = training_spec(case)
+        if spec.mode == "closed_loop":
+            spec.closed_loop_model(case.at("training"))
+        else:
+            spec.data_model(case.at("training"))
 
 
 def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`weights`") -> None:
@@ -474,7 +478,7 @@ def training_spec(case: LoadedCase):
     spec = validate_model(TrainingSpec, _deep_merge(dict(case.settings.training), c.training), case.at("training"))
     nets = list(c.networks)
     if spec.network is None:
-        if len(nets) != 1 and spec.mode == "cloning" or not nets and not spec.parameters:
+        if len(nets) != 1 and spec.mode in ("cloning", "closed_loop") or not nets and not spec.parameters:
             raise InputError(case.at("training.network"), f"missing: name the network to train ({', '.join(nets)})")
         spec.network = nets[0] if len(nets) == 1 else None
         if spec.network is not None and spec.mode == "trajectory" and spec.parameters and \
@@ -489,13 +493,20 @@ def training_spec(case: LoadedCase):
                                                                    f"are {', '.join(c.parameters)}")
         if p in spec.parameters[:i]:  # heyoka's variational system refused the repeat: an internal error
             raise InputError(case.at(f"training.parameters[{i}]"), f"{p!r} is listed twice; list each parameter once")
-    if spec.mode == "cloning" and spec.parameters:
-        raise InputError(case.at("training.parameters"), "cloning trains a network alone; remove 'parameters'")
+    if spec.mode in ("cloning", "closed_loop") and spec.parameters:
+        raise InputError(case.at("training.parameters"), f"{spec.mode} mode trains a network alone; remove "
+                                                         "'parameters'")
+    if spec.mode == "closed_loop" and spec.network is None:
+        raise InputError(case.at("training.network"), "missing: closed_loop mode trains a network; the case has none")
     for key in ("gradient", "tolerance", "loss_scale"):  # the case's own keys (the defaults hold every mode's)
-        if spec.mode == "cloning" and key in c.training:  # trained without a word (a review)
+        if spec.mode in ("cloning", "closed_loop") and key in c.training:  # trained without a word (a review)
+            what = "cloning fits pairs" if spec.mode == "cloning" else "closed_loop flies RK4 at closed_loop.step"
             raise InputError(case.at(f"training.{key}"), f"is a trajectory-mode option (the integration of the "
-                                                         "observed arcs); cloning fits pairs and does not use it: "
-                                                         "remove it")
+                                                         f"observed arcs); {what} and does not use it: remove it")
+    if spec.mode == "closed_loop" and "validation_fraction" in c.training:
+        raise InputError(case.at("training.validation_fraction"), "closed_loop mode holds out no data (its "
+                                                                  "held-out flights are closed_loop.monitor): "
+                                                                  "remove it")
     for k in spec.loss_scale or {}:
         if k not in c.state:
             raise InputError(case.at(f"training.loss_scale.{k}"), f"{k!r} is not a state")

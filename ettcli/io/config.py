@@ -409,14 +409,63 @@ class CloningData(Strict):
     logit_outputs: list[int] = []  # output columns in (0, 1) fitted as log(y / (1 - y)) (a throttle: sigmoid of the output)
 
 
+class AnchorSpec(Strict):
+    """Closed-loop training's pull towards the starting network: ``weight`` times the mean over a
+    flight's steps of mean((N(s) - N_start(s))^2) / ``scale``^2, on the states flown."""
+
+    weight: float = Field(gt=0)
+    scale: float = Field(gt=0)  # a difference of the network's outputs that matters
+
+
+class LostSpec(Strict):
+    """The loss of a flight that does not reach the event (stopped, or at ``event.t_max``):
+    ``penalty`` + (g / ``scale``)^2, g the event function at its last state (a pull towards it)."""
+
+    penalty: float = Field(100.0, ge=0)
+    scale: float = Field(1.0, gt=0)  # in the event function's units
+
+
+class MonitorSpec(Strict):
+    """Model selection on flights of the full system (heyoka, as ``validate`` flies them) every
+    ``every`` steps: the network kept is the one with the largest fraction of ``flights`` for which
+    ``success`` (a condition on the outputs, as in probabilities of ``ett propagate``) holds, less the fraction
+    that missed the event; ties go to the lower mean terminal loss."""
+
+    flights: int = Field(ge=1)
+    seed: int = Field(ge=0, le=MAX_SEED)
+    every: int = Field(ge=1)
+    success: str
+
+
+class ClosedLoopSpec(Strict):
+    """``training.closed_loop``: training a network on the outcome of the closed loop itself.
+
+    Each step flies ``batch_size`` starts drawn from the case's ``uncertainty`` with RK4 of step
+    ``step`` through the case's dynamics written in torch, finds each flight's event (linear
+    interpolation inside the crossing step, so that it is differentiable) and descends the mean of
+    ``terminal`` (an expression of the outputs at the event) + the integral of ``running`` (an
+    expression of the states, definitions and networks) to the event + the anchor."""
+
+    init_weights: Optional[str] = None  # the network trained from (default: the paper's SIREN initialisation)
+    step: float = Field(gt=0)  # RK4 step, in the case's time unit
+    terminal: str
+    running: Optional[str] = None
+    anchor: Optional[AnchorSpec] = None
+    lost: LostSpec = LostSpec()
+    stop: Optional[str] = None  # a condition on the states: a flight for which it holds is stopped, and lost
+    gradient_clip: Optional[float] = Field(None, gt=0)  # the gradient's largest norm
+    monitor: Optional[MonitorSpec] = None
+
+
 class TrainingSpec(Strict):
     """A case's ``training:`` block merged over ``configs/defaults.yaml``'s ``training:``
     (which holds every default: the numbers live in one place)."""
 
-    mode: Literal["trajectory", "cloning"]
+    mode: Literal["trajectory", "cloning", "closed_loop"]
     network: Optional[str] = None  # default: the case's only network (a trajectory fit of `parameters`: if the dynamics use it)
     parameters: list[str] = []  # physical parameters fitted too (trajectory mode)
-    data: dict[str, Any]
+    data: Optional[dict[str, Any]] = None  # trajectory and cloning modes: the data trained on
+    closed_loop: Optional[dict[str, Any]] = None  # closed_loop mode: ClosedLoopSpec
     epochs: int = Field(ge=1)
     batch_size: int = Field(ge=1)
     learning_rate: float = Field(gt=0)
@@ -429,9 +478,29 @@ class TrainingSpec(Strict):
     loss_scale: Optional[dict[str, Annotated[float, Field(gt=0)]]] = None  # per-state divisor of the residuals
     init_scale: float = Field(gt=0)  # multiplies the initial weights of the last layer
 
+    @model_validator(mode="after")
+    def _mode_keys(self):
+        if self.mode == "closed_loop":
+            if self.data is not None:
+                raise ValueError("closed_loop mode trains on flights of the case, not on data: remove 'data' (the "
+                                 "flights are set under 'closed_loop')")
+            if self.closed_loop is None:
+                raise ValueError("closed_loop mode needs a 'closed_loop' block (step, terminal, ...; see "
+                                 "docs/case-format.md)")
+        else:
+            if self.data is None:
+                raise ValueError(f"{self.mode} mode needs 'data' (the file trained on)")
+            if self.closed_loop is not None:
+                raise ValueError(f"'closed_loop' is closed_loop mode's block; {self.mode} mode does not use it: "
+                                 "remove it, or set mode: closed_loop")
+        return self
+
     def data_model(self, where: str):
         model = TrajectoryData if self.mode == "trajectory" else CloningData
         return validate_model(model, self.data, f"{where}.data")
+
+    def closed_loop_model(self, where: str) -> ClosedLoopSpec:
+        return validate_model(ClosedLoopSpec, self.closed_loop, f"{where}.closed_loop")
 
 
 # --------------------------------------------------------------------------- gravity

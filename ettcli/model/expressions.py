@@ -8,7 +8,8 @@ network); ``+ - * / **`` and unary ``-``/``+``; calls of the functions in
 
 An expression is parsed once into an :class:`Expression` and then *evaluated* with a
 backend: ``"heyoka"`` builds a heyoka expression (for dynamics, events, network inputs),
-``"numpy"`` computes on arrays (for probabilities and quantiles of outputs).
+``"numpy"`` computes on arrays (for probabilities and quantiles of outputs), ``"torch"`` on
+torch tensors, differentiably (the closed loop of ``ett train``'s closed-loop mode).
 
 Parsing also *folds constants*: every subexpression without names (``sqrt(2)``, ``2*pi``,
 ``exp(0)``) is computed once, in double precision, and an undefined or overflowing one
@@ -162,6 +163,38 @@ FUNCTIONS: dict[str, tuple[int | tuple, Callable, Callable]] = {
     "min": (VARIADIC, _hy_min, _np_min),
     "max": (VARIADIC, _hy_max, _np_max),
 }
+
+
+def _torch_function(name: str):
+    """The torch function of :data:`FUNCTIONS`' ``name`` (torch is imported only when used)."""
+    import torch
+
+    if name == "min":
+        return lambda *a: _reduce_pairs(torch.minimum, a)
+    if name == "max":
+        return lambda *a: _reduce_pairs(torch.maximum, a)
+    if name == "atan2":
+        return lambda a, b: torch.atan2(*_tensors(a, b))
+    fn = {"asin": torch.asin, "acos": torch.acos, "atan": torch.atan, "asinh": torch.asinh, "acosh": torch.acosh,
+          "atanh": torch.atanh, "abs": torch.abs, "erf": torch.special.erf}.get(name) or getattr(torch, name)
+    return lambda a: fn(_tensors(a)[0])
+
+
+def _tensors(*args):
+    """``args`` as torch tensors (a folded constant is a Python float; it takes the others' dtype)."""
+    import torch
+
+    ref = next((a for a in args if isinstance(a, torch.Tensor)), None)
+    dtype = ref.dtype if ref is not None else torch.float64
+    return [a if isinstance(a, torch.Tensor) else torch.as_tensor(a, dtype=dtype) for a in args]
+
+
+def _reduce_pairs(fn, args):
+    ts = _tensors(*args)
+    out = ts[0]
+    for b in ts[1:]:
+        out = fn(out, b)
+    return out
 
 
 def _fold_sigmoid(x):
@@ -520,7 +553,7 @@ class _Evaluator:
         self.resolve = resolve
         self.network = network
         self.backend = backend
-        if backend not in ("heyoka", "numpy"):
+        if backend not in ("heyoka", "numpy", "torch"):
             raise ValueError(f"unknown backend {backend!r}")
 
     def error(self, msg):
@@ -559,7 +592,13 @@ class _Evaluator:
                     except (RuntimeError, OverflowError) as exc:  # e.g. x**1e20: heyoka's numeric conversion
                         self.error(f"a power heyoka cannot form ({' '.join(str(exc).split())}: an exponent out of "
                                    "range?); use a smaller exponent")
+                if self.backend == "torch":
+                    return a**b  # a tensor or a float on either side (float ** tensor is torch's rpow)
                 return np.power(a, b)
+            if self.backend == "torch":
+                import torch
+
+                return (torch.logical_and if isinstance(node.op, ast.BitAnd) else torch.logical_or)(*_tensors(a, b))
             return _LOGIC_BIN[type(node.op)](a, b)
         if isinstance(node, ast.UnaryOp):
             v = self.visit(node.operand)
@@ -567,12 +606,18 @@ class _Evaluator:
                 return -v
             if isinstance(node.op, ast.UAdd):
                 return v
+            if self.backend == "torch":
+                import torch
+
+                return torch.logical_not(_tensors(v)[0])
             return np.logical_not(v)
         if isinstance(node, ast.Call):
             _, hyf, npf = FUNCTIONS[node.func.id]
             args = [self.visit(a) for a in node.args]
             if self.backend == "heyoka":
                 return hyf(*[_hx(a) for a in args])
+            if self.backend == "torch":
+                return _torch_function(node.func.id)(*args)
             if npf is None:
                 self.error(f"{node.func.id}() is not available here")
             return npf(*args)
@@ -590,12 +635,27 @@ class _Evaluator:
         if isinstance(node, ast.Compare):  # chained as in Python: 0 < x < 1 is (0 < x) & (x < 1)
             vals = [self.visit(node.left)] + [self.visit(c) for c in node.comparators]
             out = None
+            torch_ = self.backend == "torch"
             for op, a, b in zip(node.ops, vals, vals[1:]):
-                r = _CMP[type(op)](a, b)
-                out = r if out is None else np.logical_and(out, r)
+                if torch_:
+                    import torch
+
+                    r = getattr(torch, _CMP[type(op)].__name__)(*_tensors(a, b))  # less, less_equal, ...
+                    out = r if out is None else torch.logical_and(out, r)
+                else:
+                    r = _CMP[type(op)](a, b)
+                    out = r if out is None else np.logical_and(out, r)
             return out
         if isinstance(node, ast.BoolOp):
             vals = [self.visit(v) for v in node.values]
+            if self.backend == "torch":
+                import torch
+
+                op = torch.logical_and if isinstance(node.op, ast.And) else torch.logical_or
+                out = _tensors(vals[0])[0]
+                for v in vals[1:]:
+                    out = op(out, _tensors(v)[0])
+                return out
             op = np.logical_and if isinstance(node.op, ast.And) else np.logical_or
             out = vals[0]
             for v in vals[1:]:

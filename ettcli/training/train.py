@@ -4,8 +4,10 @@
   gradients from heyoka (:mod:`ettcli.training.sensitivities`), Adam in numpy.
 * ``cloning`` mode: behavioural cloning of (state -> control) pairs with torch
   (:mod:`ettcli.training.cloning`).
+* ``closed_loop`` mode: training on the closed loop's outcome at the event, by differentiable
+  simulation of the case's dynamics in torch (:mod:`ettcli.training.closed_loop`).
 
-Both are seeded, show a progress bar with the loss, checkpoint every
+All are seeded, show a progress bar with the loss, checkpoint every
 ``checkpoint_every`` epochs (and on Ctrl-C) so a resumed run continues an interrupted one
 exactly, write the weights where the case's network points (never overwriting without
 ``force``), a CSV training log and a PNG of the fit beside them.
@@ -109,12 +111,16 @@ def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progre
         if paths[key] is not None and not resume:
             check_writable(paths[key], force)
     # a run overwrites, then deletes, the checkpoint of an interrupted one: not without force
-    ckpt = paths["checkpoint"].with_suffix(".pt") if spec.mode == "cloning" else paths["checkpoint"]
+    ckpt = paths["checkpoint"].with_suffix(".pt") if spec.mode in ("cloning", "closed_loop") else paths["checkpoint"]
     if not resume and not force and ckpt.exists():
         raise InputError("resume", f"{ckpt} is the checkpoint of an interrupted run; pass `resume` to continue it, "
                                    "or `force` to start over (it is then replaced)")
     if spec.mode == "cloning":
         return train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
+    if spec.mode == "closed_loop":
+        from .closed_loop import train_closed_loop  # imports torch: only in this mode
+
+        return train_closed_loop(case, spec, paths, force=force, resume=resume, progress=progress)
     return _train_trajectory(case, spec, paths, resume=resume, progress=progress, cache=cache)
 
 

@@ -1,0 +1,410 @@
+"""Closed-loop training: a network trained on the outcome of the closed loop at the event.
+
+Cloning teaches a G&CNET the optimal *commands*; a requirement at the event (a gate's 10 cm, a
+landing's speed) is about the *outcome*, and small imitation errors can add up to a large
+spread there. This mode trains the network on that outcome itself, by differentiable
+simulation (back-propagation through time):
+
+1. each step draws ``batch_size`` starts from the case's ``uncertainty`` (its expansion
+   variables about the nominal point; other states at their nominal values);
+2. flies them with classical RK4 of fixed step ``closed_loop.step`` through the case's
+   dynamics written in torch (:mod:`ettcli.training.torch_system`; checked against heyoka's
+   right-hand side of the same case before the first step, to :data:`RHS_AGREEMENT`);
+3. finds each flight's event: the first step over which the event function crosses zero in
+   the event's direction, the crossing state by linear interpolation of the event function
+   inside that step (a function of the weights: differentiable), or the fixed final time;
+4. descends, with Adam, the mean over flights of ``terminal`` (an expression of the case's
+   outputs at the event) + the integral of ``running`` to the event (rectangle rule at each
+   step's start) + the anchor to the starting network, with a lost flight's loss instead of
+   ``terminal`` for flights that were stopped (``stop`` held, or the state stopped being
+   finite) or did not reach the event by ``event.t_max``.
+
+Every ``monitor.every`` steps the network flies ``monitor.flights`` starts of its own seed
+through the full system, integrated by heyoka as ``ett validate`` integrates it; the network
+kept is the best on those flights (:class:`~ettcli.io.config.MonitorSpec`), step 0 (the starting
+network) included. Figures to report come from other seeds.
+
+RK4 at a fixed step is the training's model of the flight, not the reference: its error
+against heyoka's integration is what the monitor flights measure, and ``step`` should be small
+against the system's fastest time scale.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..errors import InputError
+from ..figures import closed_loop_fit
+from ..model.expressions import parse
+from ..model.networks import file_sha256, heyoka_parameters, layers_from_heyoka, load_weights, siren_init
+from ..torch_kernels import pin_torch_kernels, torch_kernels
+from .cloning import _one_torch_thread, _torch_checkpoint
+from .loop import HistoryJournal, checkpoint_tie, outputs_together, resume_from, run_epochs, write_outputs, write_summary
+from .torch_system import RHS_AGREEMENT, TorchSystem, check_against_heyoka
+
+__all__ = ["train_closed_loop", "rollout"]
+
+log = logging.getLogger("ett")
+
+#: Starts and steps of the states the torch and heyoka right-hand sides are compared at, before
+#: training: 32 flights of the first kind the training flies, every 10th RK4 step of them.
+CHECK_FLIGHTS, CHECK_EVERY = 32, 10
+
+
+class _Names(dict):
+    """Values by name for an expression of the outputs (``known`` lists them in errors)."""
+
+    @property
+    def known(self):
+        return sorted(self)
+
+
+def rollout(tsys: TorchSystem, s0, pars: dict, *, t0: float, dt: float, t_end: float, fixed_time: bool,
+            running=None, stop=None, trained: str | None = None, anchor=None, record_every: int | None = None):
+    """Fly the rows of ``s0`` (n, n_states) with RK4 of step ``dt`` from ``t0``.
+
+    To the event of ``tsys`` (its expression crossing zero in its direction; with ``fixed_time``
+    to ``t_end`` exactly) or to ``t_end``. Returns a dict: ``state`` and ``time`` at the event
+    (rows that did not reach it: their last state, detached), ``reached`` (n,) bool, ``stopped``
+    (n,) bool, ``last`` (the last state), ``running`` (the integral of ``running`` to the event),
+    ``anchor`` (the sum over the flight's steps of mean((N - anchor(N))^2) for the network
+    ``trained``, divided by the number of steps flown), ``steps`` and, with ``record_every``,
+    ``visited`` (the states every that many steps, detached).
+    """
+    import torch
+
+    n = len(s0)
+    s, t = s0, float(t0)
+    zero = torch.zeros(n, dtype=s0.dtype)
+    done = torch.zeros(n, dtype=torch.bool)  # reached the event, or stopped
+    reached = torch.zeros(n, dtype=torch.bool)
+    stopped = torch.zeros(n, dtype=torch.bool)
+    cross_s, cross_t = s0.detach().clone(), torch.full((n,), float(t0), dtype=s0.dtype)
+    run_acc, anch_acc = zero, zero
+    visited = []
+    g0 = None if fixed_time else tsys.at(s, t, pars).column(tsys.event)
+    steps = max(1, math.ceil((t_end - t0) / dt - 1e-12))
+    k = 0
+    for k in range(steps):
+        h = min(dt, t_end - t) if fixed_time else dt
+        p1 = tsys.at(s, t, pars)
+        k1 = tsys.rhs(p1)
+        live = (~done).to(s0.dtype)
+        if running is not None:
+            run_acc = run_acc + live * h * p1.column(running)
+        if anchor is not None:
+            z = p1.net_in[trained]
+            anch_acc = anch_acc + live * torch.mean((p1.net_out[trained] - anchor(z).detach()) ** 2, 1)
+        if record_every and k % record_every == 0:
+            visited.append(s.detach()[~done])
+        k2 = tsys.rhs(tsys.at(s + 0.5 * h * k1, t + 0.5 * h, pars))
+        k3 = tsys.rhs(tsys.at(s + 0.5 * h * k2, t + 0.5 * h, pars))
+        k4 = tsys.rhs(tsys.at(s + h * k3, t + h, pars))
+        s1 = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t1 = t + h
+        if fixed_time:
+            new = ~done if k == steps - 1 else torch.zeros(n, dtype=torch.bool)
+            a = torch.ones(n, 1, dtype=s0.dtype)
+        else:
+            g1 = tsys.at(s1, t1, pars).column(tsys.event)
+            if tsys.direction == "increasing":
+                cross = (g0 < 0) & (g1 >= 0)
+            elif tsys.direction == "decreasing":
+                cross = (g0 > 0) & (g1 <= 0)
+            else:
+                cross = ((g0 < 0) & (g1 >= 0)) | ((g0 > 0) & (g1 <= 0))
+            new = ~done & cross
+            a = (-g0 / torch.where(new, g1 - g0, torch.ones_like(g0))).unsqueeze(1)
+        if new.any():
+            m = new.unsqueeze(1)
+            cross_s = torch.where(m, s + a * (s1 - s), cross_s)
+            cross_t = torch.where(new, t + a[:, 0] * h, cross_t)
+            reached = reached | new
+            done = done | new
+        bad = ~done & ~torch.isfinite(s1).all(1)
+        if stop is not None:
+            bad = bad | (~done & torch.nan_to_num(tsys.at(s1, t1, pars).column(stop), nan=1.0).bool())
+        if bad.any():  # stopped: kept (detached, finite) as their last state, and lost
+            m = bad.unsqueeze(1)
+            cross_s = torch.where(m, torch.nan_to_num(s.detach()), cross_s)
+            cross_t = torch.where(bad, torch.full_like(cross_t, t), cross_t)
+            stopped = stopped | bad
+            done = done | bad
+            s1 = torch.where(m, torch.nan_to_num(s.detach()), s1)
+        s, t = s1, t1
+        if not fixed_time:
+            g0 = g1
+        if bool(done.all()):
+            break
+    last = torch.where((~done).unsqueeze(1), s, cross_s)
+    steps_flown = k + 1
+    out = {"state": cross_s, "time": cross_t, "reached": reached, "stopped": stopped, "last": last,
+           "running": run_acc, "anchor": anch_acc / steps_flown, "steps": steps_flown}
+    if record_every:
+        out["visited"] = visited
+    return out
+
+
+def train_closed_loop(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
+    """Closed-loop mode (module docstring), on one torch thread in double precision, with torch's
+    CPU kernels pinned before torch is imported (:mod:`ettcli.torch_kernels`)."""
+    pin_torch_kernels()
+    with _one_torch_thread():
+        return _train(case, spec, paths, force=force, resume=resume, progress=progress)
+
+
+def _outputs_at(tsys, case, state, time_, pars, names):
+    """The case's outputs named in ``names`` at the event states: name -> (n,) tensor."""
+    out = _Names()
+    p = tsys.at(state, time_, pars)
+    for name in names:
+        out[name] = time_ if name == "t" else p.column(parse(name, case.at("outputs")))
+    return out
+
+
+def _check_names(expr, allowed: list[str], where: str, what: str) -> None:
+    for name in sorted(expr.names):
+        if name not in allowed and name != "pi":
+            raise InputError(where, f"{name!r} is not {what}; use {', '.join(allowed)}")
+
+
+def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
+    import torch
+
+    from ..io.case_system import build_system
+    from ..montecarlo.simulate import simulate
+    from ..uncertainty.distributions import input_model
+    from .torchnet import TorchNetwork
+
+    c = case.model
+    where = case.at("training.closed_loop")
+    cl = spec.closed_loop_model(case.at("training"))
+    net = c.networks[spec.network]
+    fixed_time = not hasattr(c.event, "expression")
+    # --- the expressions, checked before any work
+    outputs = list(case.outputs)
+    terminal = parse(cl.terminal, f"{where}.terminal")
+    _check_names(terminal, outputs, f"{where}.terminal", "an output of the case (the terminal loss is a function of "
+                                                         "the outputs at the event)")
+    if terminal.networks:
+        raise InputError(f"{where}.terminal", "uses a network; the terminal loss is a function of the outputs")
+    running = parse(cl.running, f"{where}.running") if cl.running is not None else None
+    stop = parse(cl.stop, f"{where}.stop", logic=True) if cl.stop is not None else None
+    success = None
+    if cl.monitor is not None:
+        success = parse(cl.monitor.success, f"{where}.monitor.success", logic=True)
+        _check_names(success, outputs, f"{where}.monitor.success", "an output of the case")
+    if cl.anchor is not None and cl.init_weights is None:
+        raise InputError(f"{where}.anchor", "anchors the network to the one it starts from, and there is none: set "
+                                            "closed_loop.init_weights, or remove the anchor")
+    if c.uncertainty is None:
+        raise InputError(case.at("uncertainty"), "missing: closed-loop training draws its starts from the case's "
+                                                 "uncertainty; give one for the expansion variables")
+    variables = list(c.expansion.variables)
+    model_in = input_model(c.uncertainty, variables, case.at("uncertainty"))
+    model_in.require_sampling("closed-loop training's starts")
+    seed = case.settings.seed if spec.seed is None else spec.seed
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    # --- the starting network, the heyoka system and its torch form
+    if cl.init_weights is not None:
+        init_path = case.resolve(cl.init_weights)
+        layers0 = load_weights(net, init_path, f"{where}.init_weights")
+        init_sha = file_sha256(init_path)
+    else:
+        init_path, init_sha = None, "siren-init"
+        layers0 = siren_init(net, rng)
+        W, b = layers0[-1]
+        layers0[-1] = (W * spec.init_scale, b * spec.init_scale)
+    system = build_system(case, weights={spec.network: layers0})
+    import heyoka as hy
+
+    off = system.par_names.index(f"{spec.network}.0")
+    wanted = {f"p{i}" for i in range(off, off + net.n_parameters)}
+    if not any(str(p) in wanted for e in system.rhs for p in hy.get_params(e)):
+        raise InputError(case.at("training.network"), f"network {spec.network!r} is not in the dynamics, so the "
+                                                      "closed loop's outcome does not depend on it; train a network "
+                                                      "the dynamics use")
+    model = TorchNetwork(net, layers0, dtype=torch.float64)
+    anchor_net = None
+    if cl.anchor is not None:
+        anchor_net = TorchNetwork(net, layers0, dtype=torch.float64)
+        for p_ in anchor_net.parameters():
+            p_.requires_grad_(False)
+    nets = {}
+    for name, other in c.networks.items():  # the other networks stay as the case's files give them
+        if name == spec.network:
+            nets[name] = model
+        else:
+            i0 = system.par_names.index(f"{name}.0")
+            fixed = TorchNetwork(other, layers_from_heyoka(other, system.par_values[i0:i0 + other.n_parameters]),
+                                 dtype=torch.float64)
+            for p_ in fixed.parameters():
+                p_.requires_grad_(False)
+            nets[name] = fixed
+    tsys = TorchSystem(case, nets)
+    x0 = torch.tensor(system.x0, dtype=torch.float64)
+    s_idx = [(j, c.state.index(v)) for j, v in enumerate(variables) if v in c.state]
+    p_idx = [(j, v) for j, v in enumerate(variables) if v in c.parameters]
+    t0 = float(c.t0)
+    t_end = float(c.event.time) if fixed_time else float(c.event.t_max)
+
+    def starts(d: np.ndarray):
+        s0 = x0.repeat(len(d), 1)
+        for j, i in s_idx:
+            s0[:, i] = s0[:, i] + torch.tensor(d[:, j])
+        pars = {v: tsys.pars[v] + torch.tensor(d[:, j]) for j, v in p_idx}
+        return s0, pars
+
+    def fly(d, **kw):
+        s0, pars = starts(d)
+        return rollout(tsys, s0, pars, t0=t0, dt=cl.step, t_end=t_end, fixed_time=fixed_time, running=running,
+                       stop=stop, trained=spec.network, anchor=anchor_net, **kw), pars
+
+    # --- the torch system against heyoka's, on states of the kind the training flies
+    with torch.no_grad():
+        chk, _ = fly(model_in.sample(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,))),
+                                     CHECK_FLIGHTS)[1], record_every=CHECK_EVERY)
+    S = torch.cat(chk["visited"]).numpy()
+    S = S[np.isfinite(S).all(1)]
+    rel = check_against_heyoka(tsys, system, S, t0)
+    log.info("torch closed loop vs heyoka's right-hand side at %d states: largest relative difference %.2e", len(S),
+             rel)
+    if not rel <= RHS_AGREEMENT:
+        raise InputError(where, f"the case's dynamics written in torch differ from heyoka's by {rel:.2e} (relative; "
+                                f"allowed {RHS_AGREEMENT:g}) at states the training flies: an expression torch "
+                                "evaluates differently; report it")
+    # --- monitor flights: the full system, integrated by heyoka as validate does
+    mon_d = None
+    if cl.monitor is not None:
+        mon_d = model_in.sample(np.random.default_rng(cl.monitor.seed), cl.monitor.flights)[1]
+
+    def monitor(layers) -> dict:
+        sysw = build_system(case, weights={spec.network: layers})
+        vals, hit = simulate(sysw, sysw.problem, mon_d)  # its problem: the parameters with these weights
+        cols = _Names({n: vals[:, i] for i, n in enumerate(sysw.problem.outputs)})
+        ok = np.asarray(success.evaluate(cols.__getitem__, backend="numpy"), dtype=bool) & hit
+        term = np.asarray(terminal.evaluate(cols.__getitem__, backend="numpy"), dtype=float)
+        term = term[hit] if np.ndim(term) else np.full(int(hit.sum()), float(term))
+        return {"flights": int(len(hit)), "missed": int(np.sum(~hit)), "success": float(np.mean(ok)),
+                "terminal_loss": float(np.mean(term)) if len(term) else float("inf")}
+
+    def score(m):
+        return (m["success"] - m["missed"] / m["flights"], -m["terminal_loss"])
+
+    # --- the optimisation, in the epoch loop of ett train (an epoch is one step)
+    opt = torch.optim.Adam(model.parameters(), lr=spec.learning_rate)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=spec.lr_decay)
+    history: list = []
+    monitors: list = []
+    best = {"score": None, "layers": None, "step": 0}
+    start = 0
+    expected = checkpoint_tie(case.sha256, spec, init_sha)
+    ckpt = paths["checkpoint"].with_suffix(".pt")
+    journal = HistoryJournal(ckpt)
+    if not resume:
+        journal.reset()
+        if cl.monitor is not None:
+            m0 = monitor(model.get_layers())
+            monitors.append({"step": 0, **m0})
+            best = {"score": score(m0), "layers": model.get_layers(), "step": 0}
+            log.info("step 0 (the starting network): monitor %s", m0)
+    else:
+        st, history = resume_from(ckpt, _torch_checkpoint, expected, journal)
+        model.load_state_dict(st["model"])
+        opt.load_state_dict(st["opt"])
+        sched.load_state_dict(st["sched"])
+        start = st["epoch"]
+        rng.bit_generator.state = st["rng"]
+        torch.set_rng_state(st["torch_rng"])
+        monitors = list(st["monitors"])
+        if st["best_layers"]:
+            best = {"score": tuple(st["best_score"]), "step": int(st["best_step"]),
+                    "layers": [(W.numpy().copy(), b.numpy().copy()) for W, b in st["best_layers"]]}
+
+    def snapshot(epoch):
+        bl = [(torch.tensor(W), torch.tensor(b)) for W, b in best["layers"]] if best["layers"] else []
+        return copy.deepcopy({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+                              "epoch": epoch, "history_rows": len(history), "rng": rng.bit_generator.state,
+                              "torch_rng": torch.get_rng_state(), "monitors": monitors, "best_layers": bl,
+                              "best_score": list(best["score"]) if best["score"] else [],
+                              "best_step": best["step"], **expected})
+
+    def checkpoint(state):
+        journal.sync(history, state["history_rows"])
+        with atomic_path(ckpt, force=True) as tmp:
+            torch.save(state, tmp)
+
+    last = {"loss": float("nan"), "monitor": float("nan")}
+    lost = cl.lost
+
+    def epoch_step(epoch):
+        _, d = model_in.sample(rng, spec.batch_size)
+        r, pars = fly(d)
+        n = spec.batch_size
+        loss_i = torch.zeros(n, dtype=torch.float64)
+        idx = torch.nonzero(r["reached"])[:, 0]
+        if len(idx):
+            sub = {k: v[idx] for k, v in pars.items()}
+            outs = _outputs_at(tsys, case, r["state"][idx], r["time"][idx], sub, sorted(terminal.names - {"pi"}))
+            term = terminal.evaluate(outs.__getitem__, backend="torch")
+            if not isinstance(term, torch.Tensor) or term.ndim == 0:
+                term = torch.full((len(idx),), float(term), dtype=torch.float64)
+            loss_i = loss_i.index_put((idx,), term)
+        miss = torch.nonzero(~r["reached"])[:, 0]
+        if len(miss):
+            pen = torch.full((len(miss),), float(lost.penalty), dtype=torch.float64)
+            if not fixed_time:
+                sub = {k: v[miss] for k, v in pars.items()}
+                g = tsys.at(r["last"][miss], t_end, sub).column(tsys.event)
+                pen = pen + torch.nan_to_num(g / lost.scale) ** 2
+            loss_i = loss_i.index_put((miss,), pen)
+        if running is not None:
+            loss_i = loss_i + r["running"]
+        if cl.anchor is not None:
+            loss_i = loss_i + cl.anchor.weight * r["anchor"] / cl.anchor.scale**2
+        loss = loss_i.mean()
+        opt.zero_grad()
+        loss.backward()
+        if cl.gradient_clip is not None:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cl.gradient_clip)
+        opt.step()
+        sched.step()
+        last["loss"] = float(loss.detach())
+        last["monitor"] = float("nan")
+        if cl.monitor is not None and (epoch % cl.monitor.every == 0 or epoch == spec.epochs):
+            m = monitor(model.get_layers())
+            monitors.append({"step": epoch, **m})
+            last["monitor"] = m["terminal_loss"]
+            if score(m) > best["score"]:
+                best.update(score=score(m), layers=model.get_layers(), step=epoch)
+            log.info("step %d: monitor %s", epoch, m)
+
+    t_start = time.perf_counter()
+    run_epochs(label="closed-loop training", epochs=spec.epochs, start=start, history=history,
+               epoch_step=epoch_step, losses=lambda: (last["loss"], last["monitor"]), snapshot=snapshot,
+               save=checkpoint, checkpoint_every=spec.checkpoint_every, progress=progress, loss_name="loss",
+               checkpoint_path=ckpt)
+    kept = best["layers"] if best["layers"] is not None else model.get_layers()
+    kept_step = best["step"] if best["layers"] is not None else spec.epochs
+    result = {"mode": "closed_loop", "epochs": spec.epochs, "seed": seed, "flights_per_step": spec.batch_size,
+              "step": cl.step, "final_loss": history[-1][1], "kept_step": kept_step,
+              "monitor": monitors, "rhs_agreement": rel, "seconds": time.perf_counter() - t_start,
+              "init_weights": None if init_path is None else str(init_path), "init_weights_sha256": init_sha,
+              "torch_kernels": torch_kernels()}
+    if monitors:
+        result["kept_monitor"] = next(m for m in monitors if m["step"] == kept_step)
+    with outputs_together(paths):
+        write_outputs(case, paths, net, heyoka_parameters(net, kept), history, result)
+        result["figure"] = closed_loop_fit(history, monitors, kept_step, paths["figure"], c.name)
+        write_summary(paths, result)
+    if ckpt.is_file():
+        ckpt.unlink()
+    journal.reset()
+    return result
