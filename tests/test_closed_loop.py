@@ -166,12 +166,101 @@ def test_the_crossing_time_is_the_chord_root_within_its_closed_form_bound(write_
         # measured 0.13-0.92 of the bound (the crossing's place in the step changes with dt)
         assert err <= bound * (1 + 1e-9) + 1e-15, (dt, err, bound)
         np.testing.assert_allclose(float(r["state"][0, 1]), v0 - g * float(r["time"][0]), rtol=0, atol=1e-12)
-    # a direction that never happens: no crossing, and the flight is reported as not reaching it
-    tsys_up = TorchSystem(load_case(write_case(_fall_case(event={"expression": "x - 3", "direction": "increasing",
-                                                                  "t_max": 2.0}))), {})
-    r = rollout(tsys_up, torch.tensor([[x0, v0]], dtype=torch.float64), {}, t0=0.0, dt=0.01, t_end=2.0,
+
+
+@pytest.mark.parametrize("direction, t_cross", [("increasing", None), ("decreasing", None), ("any", None)])
+def test_the_event_direction_picks_the_crossing(write_case, direction, t_cross):
+    """x - 1.1 on the fall from x = 1 at 2 m/s: crossed upwards at t_up and downwards at t_down
+    (closed forms); 'any' takes the first. A direction the flight never crosses in (x - 3
+    increasing: the top is at 1.204 m) reaches nothing."""
+    x0, v0, g = 1.0, 2.0, 9.81
+    disc = math.sqrt(v0**2 - 2 * g * (1.1 - x0))
+    t_up, t_down = (v0 - disc) / g, (v0 + disc) / g
+    want = {"increasing": t_up, "decreasing": t_down, "any": t_up}[direction]
+    tsys = TorchSystem(load_case(write_case(_fall_case(event={"expression": "x - 1.1", "direction": direction,
+                                                              "t_max": 5.0}))), {})
+    r = rollout(tsys, torch.tensor([[x0, v0]], dtype=torch.float64), {}, t0=0.0, dt=0.01, t_end=5.0,
+                fixed_time=False)
+    assert bool(r["reached"][0])
+    assert abs(float(r["time"][0]) - want) < 0.01**2 * g / (8 * (disc - g * 0.01)), (direction, float(r["time"][0]))
+    never = TorchSystem(load_case(write_case(_fall_case(event={"expression": "x - 3", "direction": "increasing",
+                                                               "t_max": 2.0}), "never.yaml")), {})
+    r = rollout(never, torch.tensor([[x0, v0]], dtype=torch.float64), {}, t0=0.0, dt=0.01, t_end=2.0,
                 fixed_time=False)
     assert not bool(r["reached"][0]) and not bool(r["stopped"][0])
+    assert abs(float(r["last_time"][0]) - 2.0) < 1e-12
+
+
+def test_the_last_step_ends_at_t_max_so_a_later_crossing_is_missed(write_case):
+    """The fall crosses x = 0 at 0.69929 s: with t_max 0.69 (not a multiple of the step) the
+    flight ends at 0.69 and has not reached it, as heyoka's monitor flights would count it."""
+    tsys = TorchSystem(load_case(write_case(_fall_case(event={"expression": "x", "direction": "decreasing",
+                                                              "t_max": 0.69}))), {})
+    r = rollout(tsys, torch.tensor([[1.0, 2.0]], dtype=torch.float64), {}, t0=0.0, dt=0.02, t_end=0.69,
+                fixed_time=False)
+    assert not bool(r["reached"][0]) and abs(float(r["last_time"][0]) - 0.69) < 1e-12
+
+
+def test_the_running_integral_ends_at_the_event_and_carries_its_time(write_case):
+    """running = 1 integrates to the event time itself, and its gradient in the weights is the
+    event time's (the crossing step counted to the crossing, not whole)."""
+    from ettcli.model.networks import siren_init
+
+    case = load_case(write_case(_controlled_case()))
+    spec = case.model.networks["u"]
+    layers = siren_init(spec, np.random.default_rng(0))
+    layers[-1] = (0.1 * layers[-1][0], 0.1 * layers[-1][1])
+    net = TorchNetwork(spec, layers)
+    tsys = TorchSystem(case, {"u": net})
+    s0 = torch.tensor([[0.05, 0.9], [-0.08, 1.15]], dtype=torch.float64)
+    r = rollout(tsys, s0, {}, t0=0.0, dt=0.05, t_end=10.0, fixed_time=False, running=parse("1 + 0*x", "r"))
+    np.testing.assert_allclose(r["running"].detach().numpy(), r["time"].detach().numpy(), rtol=0, atol=1e-14)
+    g_run = torch.autograd.grad(r["running"].sum(), net.linears[0].weight, retain_graph=True)[0]
+    g_t = torch.autograd.grad(r["time"].sum(), net.linears[0].weight)[0]
+    assert float(g_t.norm()) > 1e-3  # measured 9e-3: the weights move the event (a cut gradient gives 0)
+    np.testing.assert_allclose(g_run.numpy(), g_t.numpy(), rtol=1e-12, atol=1e-15)
+
+
+def test_the_anchor_of_a_flight_does_not_depend_on_its_batch(write_case):
+    """The anchor is a mean over the flight's own steps: a slow flight beside it changes nothing."""
+    from ettcli.model.networks import siren_init
+
+    case = load_case(write_case(_controlled_case()))
+    spec = case.model.networks["u"]
+    start = siren_init(spec, np.random.default_rng(0))
+    start[-1] = (0.1 * start[-1][0], 0.1 * start[-1][1])
+    moved = [(W + 0.01, b) for W, b in start]
+    tsys = TorchSystem(case, {"u": TorchNetwork(spec, moved)})
+    anchor = TorchNetwork(spec, start)
+    fast, slow = [0.05, 1.2], [0.0, 0.2]
+    kw = dict(t0=0.0, dt=0.05, t_end=10.0, fixed_time=False, trained="u", anchor=anchor)
+    alone = rollout(tsys, torch.tensor([fast], dtype=torch.float64), {}, **kw)
+    both = rollout(tsys, torch.tensor([fast, slow], dtype=torch.float64), {}, **kw)
+    assert both["steps"] > 2 * alone["steps"]
+    a_alone, a_both = float(alone["anchor"].detach()[0]), float(both["anchor"].detach()[0])
+    assert a_alone > 0
+    np.testing.assert_allclose(a_both, a_alone, rtol=1e-14)
+
+
+def test_nothing_past_a_flights_event_enters_its_loss_or_gradient(write_case):
+    """Dynamics undefined past the event (sqrt(1.5 - x), the event x = 1): a flight that has
+    crossed is frozen at its event, so its batch's loss and gradient stay finite."""
+    from ettcli.model.networks import siren_init
+
+    data = _controlled_case()
+    data["dynamics"]["v"] = "u[0] - 0.1*sqrt(1.5 - x)"
+    case = load_case(write_case(data))
+    spec = case.model.networks["u"]
+    layers = siren_init(spec, np.random.default_rng(0))
+    layers[-1] = (0.1 * layers[-1][0], 0.1 * layers[-1][1])
+    net = TorchNetwork(spec, layers)
+    tsys = TorchSystem(case, {"u": net})
+    s0 = torch.tensor([[0.1, 1.2], [-0.1, 0.8]], dtype=torch.float64)  # the fast one waits for the slow one
+    r = rollout(tsys, s0, {}, t0=0.0, dt=0.05, t_end=10.0, fixed_time=False, running=parse("u[0]**2", "r"))
+    assert bool(r["reached"].all())
+    loss = (r["state"][:, 1] ** 2 + r["running"]).sum()
+    loss.backward()
+    assert bool(torch.isfinite(loss)) and all(bool(torch.isfinite(p.grad).all()) for p in net.parameters())
 
 
 def test_a_fixed_time_flight_ends_exactly_at_the_time(write_case):
@@ -199,6 +288,8 @@ def _controlled_case(**training) -> dict:
             block["closed_loop"].update(v)
         else:
             block[k] = v
+    if "init_weights" in block["closed_loop"] and "init_scale" not in training:
+        del block["init_scale"]  # a start from a file: no random start to scale
     return {"name": "cart", "state": ["x", "v"], "parameters": {},
             "networks": {"u": {"inputs": ["x", "v"], "hidden": [8], "outputs": 1, "activation": "tanh",
                                "input_bounds": [[-0.5, 1.5], [0, 2]], "weights": "u.h5"}},
@@ -326,6 +417,12 @@ def _bad(write_case, tmp_path, case, words):
     ({"validation_fraction": 0.2}, ["training.validation_fraction", "closed_loop", "monitor"]),
     ({"gradient": "adjoint"}, ["training.gradient", "trajectory-mode"]),
     ({"data": {"file": "d.h5"}}, ["training", "remove 'data'"]),
+    ({"closed_loop": {"monitor": {"flights": 4, "seed": 1, "every": 2, "success": "v - 0.5"}}},
+     ["training.closed_loop.monitor.success", "not a condition"]),
+    ({"closed_loop": {"stop": "v - 3"}}, ["training.closed_loop.stop", "not a condition"]),
+    ({"closed_loop": {"running": "u[1]**2"}}, ["networks.u", "u[1]", "out of range"]),
+    ({"closed_loop": {"step": 20.0}}, ["training.closed_loop.step", "20", "not shorter"]),
+    ({"closed_loop": {"terminal": "sqrt(v - 1.5)"}}, ["training.closed_loop.terminal", "NaN or inf"]),
 ])
 def test_bad_closed_loop_blocks_are_one_line_errors(write_case, tmp_path, change, words):
     _bad(write_case, tmp_path, _controlled_case(**change), words)
@@ -339,6 +436,16 @@ def test_a_cloning_block_with_closed_loop_keys_and_cases_without_a_torch_form_ar
     del case["uncertainty"]
     _bad(write_case, tmp_path, case, ["uncertainty", "starts"])
     case = _controlled_case()
+    case["event"] = {"time": -1.0}
+    _bad(write_case, tmp_path, case, ["event.time", "-1", "not after t0"])
+    case = _controlled_case()
+    case["event"] = {"time": 2.0}
+    case["training"]["closed_loop"]["lost"] = {"penalty": 10.0, "scale": 0.5}
+    _bad(write_case, tmp_path, case, ["training.closed_loop.lost.scale", "fixed time"])
+    case = _controlled_case(init_scale=0.5)
+    case["training"]["closed_loop"]["init_weights"] = "start.h5"
+    _bad(write_case, tmp_path, case, ["training.init_scale", "init_weights"])
+    case = _controlled_case()
     case["dynamics"]["v"] = "-x"  # the network is in no equation: its weights cannot change the outcome
     _bad(write_case, tmp_path, case, ["training.network", "not in the dynamics"])
 
@@ -351,12 +458,17 @@ def test_init_weights_from_the_command_line(write_case, tmp_path):
     from cli_harness import run
     from ettcli.model.networks import file_sha256, save_weights, siren_init
 
-    p = write_case(_controlled_case(epochs=2, closed_loop={"monitor": {"flights": 4, "seed": 9, "every": 2,
-                                                                       "success": "abs(v - 0.5) < 0.1"}}))
+    data = _controlled_case(epochs=2, closed_loop={"monitor": {"flights": 4, "seed": 9, "every": 2,
+                                                               "success": "abs(v - 0.5) < 0.1"}})
+    del data["training"]["init_scale"]  # the start comes from the command line
+    p = write_case(data)
     spec = load_case(p).model.networks["u"]
     start = tmp_path / "start.h5"
     save_weights(start, siren_init(spec, np.random.default_rng(4)))
     assert_bad_input(["train", p, "-q", "--init-weights", tmp_path / "nope.h5"], 2, ["--init-weights", "nope.h5"],
+                     outputs=[tmp_path / "u.h5"])
+    (tmp_path / "notes.h5").write_text("not HDF5")
+    assert_bad_input(["train", p, "-q", "--init-weights", tmp_path / "notes.h5"], 2, ["--init-weights", "notes.h5"],
                      outputs=[tmp_path / "u.h5"])
     r = run("train", p, "-q", "--json", "--init-weights", start)
     assert r.exit_code == 0, r.output

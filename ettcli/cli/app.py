@@ -613,6 +613,10 @@ def train(
         if not path.is_file():
             raise InputError("--init-weights", f"{str(init_weights)!r}: no such file; give the weights file (.h5) "
                                                "of the network to start from")
+        from ..model.networks import load_weights
+
+        spec = training_spec(case)
+        load_weights(case.model.networks[spec.network], path, "--init-weights")  # its shapes, before any work
         case.model.training["closed_loop"]["init_weights"] = str(path)
     if output is not None:
         net = training_spec(case).network

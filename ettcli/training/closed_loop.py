@@ -39,13 +39,14 @@ import time
 import numpy as np
 
 from ..atomic import atomic_path
-from ..errors import InputError
+from ..errors import InputError, TrainingDiverged
 from ..figures import closed_loop_fit
 from ..model.expressions import parse
 from ..model.networks import file_sha256, heyoka_parameters, layers_from_heyoka, load_weights, siren_init
 from ..torch_kernels import pin_torch_kernels, torch_kernels
 from .cloning import _one_torch_thread, _torch_checkpoint
-from .loop import HistoryJournal, checkpoint_tie, outputs_together, resume_from, run_epochs, write_outputs, write_summary
+from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from, run_epochs,
+                   write_outputs, write_summary)
 from .torch_system import RHS_AGREEMENT, TorchSystem, check_against_heyoka
 
 __all__ = ["train_closed_loop", "rollout"]
@@ -67,15 +68,18 @@ class _Names(dict):
 
 def rollout(tsys: TorchSystem, s0, pars: dict, *, t0: float, dt: float, t_end: float, fixed_time: bool,
             running=None, stop=None, trained: str | None = None, anchor=None, record_every: int | None = None):
-    """Fly the rows of ``s0`` (n, n_states) with RK4 of step ``dt`` from ``t0``.
+    """Fly the rows of ``s0`` (n, n_states) with RK4 of step ``dt`` from ``t0`` to ``t_end``.
 
-    To the event of ``tsys`` (its expression crossing zero in its direction; with ``fixed_time``
-    to ``t_end`` exactly) or to ``t_end``. Returns a dict: ``state`` and ``time`` at the event
-    (rows that did not reach it: their last state, detached), ``reached`` (n,) bool, ``stopped``
-    (n,) bool, ``last`` (the last state), ``running`` (the integral of ``running`` to the event),
-    ``anchor`` (the sum over the flight's steps of mean((N - anchor(N))^2) for the network
-    ``trained``, divided by the number of steps flown), ``steps`` and, with ``record_every``,
-    ``visited`` (the states every that many steps, detached).
+    To the event of ``tsys`` (its expression crossing zero in its direction), or, with
+    ``fixed_time``, to ``t_end`` exactly; the last step is shortened to end at ``t_end`` either way.
+    A row that has reached its event or was stopped is frozen there (its state replaced by the
+    detached event state), so that nothing past its event is evaluated. Returns a dict: ``state``
+    and ``time`` at the event (a stopped row: its last finite state and time, detached),
+    ``reached`` and ``stopped`` (n,) bool, ``last`` and ``last_time`` (where each row ended),
+    ``running`` (the integral of ``running`` to the event: the rectangle rule at each step's start,
+    the crossing step counted to the crossing), ``anchor`` (the mean over the row's steps of
+    mean((N - anchor(N))^2) for the network ``trained``), ``steps`` and, with ``record_every``,
+    ``visited`` (the live states every that many steps, detached).
     """
     import torch
 
@@ -86,66 +90,81 @@ def rollout(tsys: TorchSystem, s0, pars: dict, *, t0: float, dt: float, t_end: f
     reached = torch.zeros(n, dtype=torch.bool)
     stopped = torch.zeros(n, dtype=torch.bool)
     cross_s, cross_t = s0.detach().clone(), torch.full((n,), float(t0), dtype=s0.dtype)
-    run_acc, anch_acc = zero, zero
+    run_acc, anch_acc, n_live = zero, zero, zero
     visited = []
     g0 = None if fixed_time else tsys.at(s, t, pars).column(tsys.event)
-    steps = max(1, math.ceil((t_end - t0) / dt - 1e-12))
+    steps = max(1, math.ceil((t_end - t0) / dt - 1e-9))
     k = 0
     for k in range(steps):
-        h = min(dt, t_end - t) if fixed_time else dt
+        h = min(dt, t_end - t)
+        live_b = ~done
+        live = live_b.to(s0.dtype)
         p1 = tsys.at(s, t, pars)
         k1 = tsys.rhs(p1)
-        live = (~done).to(s0.dtype)
+        run_k = None
         if running is not None:
-            run_acc = run_acc + live * h * p1.column(running)
+            run_k = torch.where(live_b, p1.column(running), zero)
+            run_acc = run_acc + h * run_k
         if anchor is not None:
             z = p1.net_in[trained]
-            anch_acc = anch_acc + live * torch.mean((p1.net_out[trained] - anchor(z).detach()) ** 2, 1)
+            anch_acc = anch_acc + torch.where(live_b, torch.mean((p1.net_out[trained] - anchor(z).detach()) ** 2, 1),
+                                              zero)
+            n_live = n_live + live
         if record_every and k % record_every == 0:
-            visited.append(s.detach()[~done])
+            visited.append(s.detach()[live_b])
         k2 = tsys.rhs(tsys.at(s + 0.5 * h * k1, t + 0.5 * h, pars))
         k3 = tsys.rhs(tsys.at(s + 0.5 * h * k2, t + 0.5 * h, pars))
         k4 = tsys.rhs(tsys.at(s + h * k3, t + h, pars))
         s1 = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         t1 = t + h
+        finite = torch.isfinite(s1).all(1)
         if fixed_time:
-            new = ~done if k == steps - 1 else torch.zeros(n, dtype=torch.bool)
-            a = torch.ones(n, 1, dtype=s0.dtype)
+            new = live_b & finite if k == steps - 1 else torch.zeros(n, dtype=torch.bool)
+            idx = torch.nonzero(new)[:, 0]
+            if len(idx):
+                cross_s = cross_s.index_put((idx,), s1[idx])
+                cross_t = cross_t.index_put((idx,), torch.full((len(idx),), t1, dtype=s0.dtype))
         else:
-            g1 = tsys.at(s1, t1, pars).column(tsys.event)
+            g1 = tsys.at(torch.where(finite.unsqueeze(1), s1, s.detach()), t1, pars).column(tsys.event)
             if tsys.direction == "increasing":
                 cross = (g0 < 0) & (g1 >= 0)
             elif tsys.direction == "decreasing":
                 cross = (g0 > 0) & (g1 <= 0)
             else:
                 cross = ((g0 < 0) & (g1 >= 0)) | ((g0 > 0) & (g1 <= 0))
-            new = ~done & cross
-            a = (-g0 / torch.where(new, g1 - g0, torch.ones_like(g0))).unsqueeze(1)
-        if new.any():
-            m = new.unsqueeze(1)
-            cross_s = torch.where(m, s + a * (s1 - s), cross_s)
-            cross_t = torch.where(new, t + a[:, 0] * h, cross_t)
-            reached = reached | new
-            done = done | new
-        bad = ~done & ~torch.isfinite(s1).all(1)
+            new = live_b & finite & cross
+            idx = torch.nonzero(new)[:, 0]
+            if len(idx):  # by index: the other rows (maybe NaN) stay out of the interpolation's graph
+                a = -g0[idx] / (g1[idx] - g0[idx])
+                cross_s = cross_s.index_put((idx,), s[idx] + a.unsqueeze(1) * (s1[idx] - s[idx]))
+                cross_t = cross_t.index_put((idx,), t + a * h)
+                if run_k is not None:  # the crossing step counts to the crossing only
+                    run_acc = run_acc.index_put((idx,), run_acc[idx] - (1.0 - a) * h * run_k[idx])
+        reached = reached | new
+        done = done | new
+        bad = ~done & ~finite
         if stop is not None:
-            bad = bad | (~done & torch.nan_to_num(tsys.at(s1, t1, pars).column(stop), nan=1.0).bool())
+            safe = torch.where(finite.unsqueeze(1), s1, s.detach())
+            bad = bad | (~done & tsys.at(safe, t1, pars).column(stop).bool())
         if bad.any():  # stopped: kept (detached, finite) as their last state, and lost
-            m = bad.unsqueeze(1)
-            cross_s = torch.where(m, torch.nan_to_num(s.detach()), cross_s)
-            cross_t = torch.where(bad, torch.full_like(cross_t, t), cross_t)
+            idx = torch.nonzero(bad)[:, 0]
+            last_ok = torch.where(finite.unsqueeze(1), s1, s).detach()
+            cross_s = cross_s.index_put((idx,), last_ok[idx])
+            t_last = torch.where(finite, torch.full_like(cross_t, t1), torch.full_like(cross_t, t))
+            cross_t = cross_t.index_put((idx,), t_last[idx])
             stopped = stopped | bad
             done = done | bad
-            s1 = torch.where(m, torch.nan_to_num(s.detach()), s1)
-        s, t = s1, t1
+        # frozen rows: the detached event (or stop) state, so nothing past it is evaluated
+        s = torch.where(done.unsqueeze(1), cross_s.detach(), s1)
+        t = t1
         if not fixed_time:
-            g0 = g1
+            g0 = torch.where(done, torch.ones_like(g1), g1)
         if bool(done.all()):
             break
-    last = torch.where((~done).unsqueeze(1), s, cross_s)
-    steps_flown = k + 1
+    last = torch.where(done.unsqueeze(1), cross_s, s)
+    last_time = torch.where(done, cross_t, torch.full_like(cross_t, t))
     out = {"state": cross_s, "time": cross_t, "reached": reached, "stopped": stopped, "last": last,
-           "running": run_acc, "anchor": anch_acc / steps_flown, "steps": steps_flown}
+           "last_time": last_time, "running": run_acc, "anchor": anch_acc / n_live.clamp(min=1.0), "steps": k + 1}
     if record_every:
         out["visited"] = visited
     return out
@@ -166,6 +185,27 @@ def _outputs_at(tsys, case, state, time_, pars, names):
     for name in names:
         out[name] = time_ if name == "t" else p.column(parse(name, case.at("outputs")))
     return out
+
+
+def _require_condition(expr, text: str, where: str) -> None:
+    """A condition (comparisons, and/or/not), not a number: ``x - 3`` would hold wherever x != 3."""
+    import ast
+
+    body = expr.tree.body
+    if not isinstance(body, (ast.Compare, ast.BoolOp)) and not (isinstance(body, ast.UnaryOp)
+                                                                 and isinstance(body.op, ast.Not)) \
+            and not (isinstance(body, ast.BinOp) and isinstance(body.op, (ast.BitAnd, ast.BitOr))):
+        raise InputError(where, f"{text!r} is not a condition; write a comparison such as 'abs(x) < 0.1'")
+
+
+def _require_finite(values, where: str, text: str, epoch: int, what: str) -> None:
+    """The loss term ``values`` must be finite for every flight (a NaN is not a loss)."""
+    import torch
+
+    bad = int((~torch.isfinite(values)).sum())
+    if bad:
+        raise InputError(where, f"{text!r} is NaN or inf for {bad} of {len(values)} flights {what} (step {epoch}); "
+                                "write a loss defined at every state the flights reach")
 
 
 def _check_names(expr, allowed: list[str], where: str, what: str) -> None:
@@ -200,9 +240,28 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     if cl.monitor is not None:
         success = parse(cl.monitor.success, f"{where}.monitor.success", logic=True)
         _check_names(success, outputs, f"{where}.monitor.success", "an output of the case")
+        _require_condition(success, cl.monitor.success, f"{where}.monitor.success")
+    if stop is not None:
+        _require_condition(stop, cl.stop, f"{where}.stop")
     if cl.anchor is not None and cl.init_weights is None:
         raise InputError(f"{where}.anchor", "anchors the network to the one it starts from, and there is none: set "
                                             "closed_loop.init_weights, or remove the anchor")
+    if cl.init_weights is not None and "init_scale" in c.training:
+        raise InputError(case.at("training.init_scale"), "scales a random start's last layer, and this run starts "
+                                                         "from closed_loop.init_weights: remove it")
+    own = c.training.get("closed_loop") or {}
+    if fixed_time and isinstance(own.get("lost"), dict) and "scale" in own["lost"]:
+        raise InputError(f"{where}.lost.scale", "scales the pull towards an event expression; this case's event is a "
+                                                "fixed time (a flight is lost only when stopped): remove it")
+    t0 = float(c.t0)
+    t_end = float(c.event.time) if fixed_time else float(c.event.t_max)
+    end_key = case.at("event.time" if fixed_time else "event.t_max")
+    if not t_end > t0:
+        raise InputError(end_key, f"{t_end:g} is not after t0 = {t0:g}; closed-loop training flies forward in time")
+    if not cl.step < t_end - t0:
+        raise InputError(f"{where}.step", f"{cl.step:g} is not shorter than the flight ({end_key.split()[-1]} - t0 = "
+                                          f"{t_end - t0:g}); choose a step small against the system's fastest time "
+                                          "scale")
     if c.uncertainty is None:
         raise InputError(case.at("uncertainty"), "missing: closed-loop training draws its starts from the case's "
                                                  "uncertainty; give one for the expansion variables")
@@ -252,8 +311,10 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     x0 = torch.tensor(system.x0, dtype=torch.float64)
     s_idx = [(j, c.state.index(v)) for j, v in enumerate(variables) if v in c.state]
     p_idx = [(j, v) for j, v in enumerate(variables) if v in c.parameters]
-    t0 = float(c.t0)
-    t_end = float(c.event.time) if fixed_time else float(c.event.t_max)
+    with torch.no_grad():  # the flight's expressions at the nominal point: a bad name or index before any work
+        p_nom = tsys.at(x0.unsqueeze(0), t0)
+        for expr in (e for e in (running, stop) if e is not None):
+            p_nom.column(expr)
 
     def starts(d: np.ndarray):
         s0 = x0.repeat(len(d), 1)
@@ -289,9 +350,15 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         sysw = build_system(case, weights={spec.network: layers})
         vals, hit = simulate(sysw, sysw.problem, mon_d)  # its problem: the parameters with these weights
         cols = _Names({n: vals[:, i] for i, n in enumerate(sysw.problem.outputs)})
-        ok = np.asarray(success.evaluate(cols.__getitem__, backend="numpy"), dtype=bool) & hit
-        term = np.asarray(terminal.evaluate(cols.__getitem__, backend="numpy"), dtype=float)
+        with np.errstate(all="ignore"):  # a miss's outputs are NaN; a NaN loss is refused below
+            ok = np.asarray(success.evaluate(cols.__getitem__, backend="numpy"), dtype=bool) & hit
+            term = np.asarray(terminal.evaluate(cols.__getitem__, backend="numpy"), dtype=float)
         term = term[hit] if np.ndim(term) else np.full(int(hit.sum()), float(term))
+        if not np.isfinite(term).all():
+            raise InputError(f"{where}.terminal", f"{cl.terminal!r} is NaN or inf for "
+                                                  f"{int(np.sum(~np.isfinite(term)))} of {len(term)} monitor flights "
+                                                  "at the event; write a loss defined at every state the flights "
+                                                  "reach")
         return {"flights": int(len(hit)), "missed": int(np.sum(~hit)), "success": float(np.mean(ok)),
                 "terminal_loss": float(np.mean(term)) if len(term) else float("inf")}
 
@@ -305,7 +372,8 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     monitors: list = []
     best = {"score": None, "layers": None, "step": 0}
     start = 0
-    expected = checkpoint_tie(case.sha256, spec, init_sha)
+    expected = {**checkpoint_tie(case.sha256, spec, init_sha),
+                "data_label": "the starting network (training.closed_loop.init_weights)"}
     ckpt = paths["checkpoint"].with_suffix(".pt")
     journal = HistoryJournal(ckpt)
     if not resume:
@@ -356,26 +424,36 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
             term = terminal.evaluate(outs.__getitem__, backend="torch")
             if not isinstance(term, torch.Tensor) or term.ndim == 0:
                 term = torch.full((len(idx),), float(term), dtype=torch.float64)
+            _require_finite(term, f"{where}.terminal", cl.terminal, epoch, "at the event")
             loss_i = loss_i.index_put((idx,), term)
         miss = torch.nonzero(~r["reached"])[:, 0]
         if len(miss):
             pen = torch.full((len(miss),), float(lost.penalty), dtype=torch.float64)
             if not fixed_time:
                 sub = {k: v[miss] for k, v in pars.items()}
-                g = tsys.at(r["last"][miss], t_end, sub).column(tsys.event)
+                g = tsys.at(r["last"][miss], r["last_time"][miss], sub).column(tsys.event)
                 pen = pen + torch.nan_to_num(g / lost.scale) ** 2
             loss_i = loss_i.index_put((miss,), pen)
         if running is not None:
+            _require_finite(r["running"], f"{where}.running", cl.running, epoch, "integrated along the flight")
             loss_i = loss_i + r["running"]
         if cl.anchor is not None:
             loss_i = loss_i + cl.anchor.weight * r["anchor"] / cl.anchor.scale**2
         loss = loss_i.mean()
         opt.zero_grad()
         loss.backward()
+        grads = [p_.grad for p_ in model.parameters() if p_.grad is not None]
+        if not all(bool(torch.isfinite(g_).all()) for g_ in grads):
+            n_stop = int(r["stopped"].sum())
+            raise TrainingDiverged(f"{where}: the gradient of step {epoch} is not finite: a flight's state became "
+                                   f"NaN or inf within a step ({n_stop} of {n} flights were stopped in this step's "
+                                   "batch), which poisons the gradient of the whole batch; add a `stop` condition "
+                                   "that ends a flight before it leaves the dynamics' domain, or shorten `step`")
         if cl.gradient_clip is not None:
             torch.nn.utils.clip_grad_norm_(model.parameters(), cl.gradient_clip)
         opt.step()
         sched.step()
+        check_finite_parameters(np.concatenate([p_.detach().numpy().ravel() for p_ in model.parameters()]), epoch)
         last["loss"] = float(loss.detach())
         last["monitor"] = float("nan")
         if cl.monitor is not None and (epoch % cl.monitor.every == 0 or epoch == spec.epochs):

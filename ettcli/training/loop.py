@@ -114,9 +114,10 @@ def resume_from(ckpt: Path, load: Callable[[Path], dict], expected: dict, journa
     if not isinstance(state, dict):
         state = {}
     if state.get("data_sha256") not in (None, expected["data_sha256"]):
-        raise InputError("resume", f"the training data changed since {ckpt} was written (its SHA-256 was "
+        label = expected.get("data_label", "the training data")  # closed-loop mode: the starting network
+        raise InputError("resume", f"{label} changed since {ckpt} was written (its SHA-256 was "
                                    f"{str(state['data_sha256'])[:12]}..., now {expected['data_sha256'][:12]}...): its "
-                                   "epochs trained on the old data; run without `resume`")
+                                   "epochs trained from the old one; run without `resume`")
     if state.get("epochs") is not None and int(state["epochs"]) != expected["epochs"]:
         raise InputError("resume", f"{ckpt} is of a run of {int(state['epochs'])} epochs, this one asks for "
                                    f"{expected['epochs']} (training.epochs or its override): resume with "

@@ -55,6 +55,10 @@ class _Point:
     def network(self, name: str, index: int):
         if name not in self.sys.networks:
             raise KeyError(name)
+        n_out = self.sys.n_outputs[name]
+        if not 0 <= index < n_out:
+            raise InputError(self.sys.where_networks[name], f"{name}[{index}] is out of range; the network has "
+                                                            f"{n_out} outputs ({name}[0]..{name}[{n_out - 1}])")
         if name not in self.net_out:
             import torch
 
@@ -111,6 +115,8 @@ class TorchSystem:
         self.networks = networks
         self.net_inputs = {n: [parse(e, case.at(f"networks.{n}.inputs[{i}]")) for i, e in enumerate(spec.inputs)]
                            for n, spec in c.networks.items()}
+        self.n_outputs = {n: spec.outputs for n, spec in c.networks.items()}
+        self.where_networks = {n: case.at(f"networks.{n}") for n in c.networks}
         self.event = parse(c.event.expression, case.at("event.expression")) if hasattr(c.event, "expression") else None
         self.direction = getattr(c.event, "direction", None)
         self.known = sorted(list(c.state) + list(c.parameters) + list(c.definitions) + ["t", "pi"])
