@@ -70,3 +70,21 @@ def tanh_cloning_case(tmp_path: Path, *, epochs: int, batch_size: int) -> Path:
     p = tmp_path / "case.yaml"
     p.write_text(yaml.safe_dump(case))
     return p
+
+
+def interrupt_adam(monkeypatch, at_call: int):
+    """Make torch's Adam raise KeyboardInterrupt at its ``at_call``-th step (a Ctrl-C mid-run);
+    returns the function that puts the real step back."""
+    import torch
+
+    orig = torch.optim.Adam.step
+    calls = {"n": 0}
+
+    def flaky(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == at_call:
+            raise KeyboardInterrupt
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", flaky)
+    return lambda: monkeypatch.setattr(torch.optim.Adam, "step", orig)

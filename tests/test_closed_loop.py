@@ -22,7 +22,7 @@ import pytest
 import yaml
 
 from cli_harness import assert_bad_input
-from conftest import CASES
+from conftest import CASES, interrupt_adam
 from ettcli import build_system, load_case
 from ettcli.model.expressions import FUNCTIONS, parse
 
@@ -378,19 +378,10 @@ def test_an_interrupted_closed_loop_run_resumes_to_the_same_weights(write_case, 
     ref = train(load_case(p), force=True)
     with h5py.File(tmp_path / "u.h5") as f:
         ref_w = [f[k][()] for k in sorted(f)]
-    calls = {"n": 0}
-    orig = torch.optim.Adam.step
-
-    def flaky(self, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == 5:  # during step 5, after the step-4 checkpoint
-            raise KeyboardInterrupt
-        return orig(self, *a, **k)
-
-    monkeypatch.setattr(torch.optim.Adam, "step", flaky)
+    restore = interrupt_adam(monkeypatch, 5)  # during step 5, after the step-4 checkpoint
     with pytest.raises(KeyboardInterrupt):
         train(load_case(p), force=True)
-    monkeypatch.setattr(torch.optim.Adam, "step", orig)
+    restore()
     res = train(load_case(p), force=True, resume=True)
     with h5py.File(tmp_path / "u.h5") as f:
         for a, b in zip(ref_w, [f[k][()] for k in sorted(f)]):

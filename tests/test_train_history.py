@@ -91,7 +91,7 @@ def test_an_interrupted_trajectory_run_resumes_to_the_same_log_and_summary(tmp_p
 
 
 def test_an_interrupted_cloning_run_resumes_to_the_same_weights_and_log(tmp_path, monkeypatch):
-    import torch
+    from conftest import interrupt_adam
 
     rng = np.random.default_rng(1)
     X = rng.uniform(-1, 1, size=(256, 2))
@@ -110,19 +110,10 @@ def test_an_interrupted_cloning_run_resumes_to_the_same_weights_and_log(tmp_path
     with h5py.File(tmp_path / "u.h5") as f:
         ref_w = f["W0"][()]
     ref_log = _log_without_seconds(tmp_path / "u.h5.log.csv")
-    calls = {"n": 0}
-    orig = torch.optim.Adam.step
-
-    def flaky(self, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == 3 * 6 + 2:  # 3 steps per epoch: during epoch 7, after the epoch-4 checkpoint
-            raise KeyboardInterrupt
-        return orig(self, *a, **k)
-
-    monkeypatch.setattr(torch.optim.Adam, "step", flaky)
+    restore = interrupt_adam(monkeypatch, 3 * 6 + 2)  # 3 steps per epoch: during epoch 7, after the epoch-4 checkpoint
     with pytest.raises(KeyboardInterrupt):
         train(load_case(p), force=True)
-    monkeypatch.setattr(torch.optim.Adam, "step", orig)
+    restore()
     assert HistoryJournal(tmp_path / "u.h5.ckpt.pt").path.stat().st_size == 6 * 4 * 8
     res = train(load_case(p), force=True, resume=True)
     with h5py.File(tmp_path / "u.h5") as f:

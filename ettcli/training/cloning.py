@@ -68,6 +68,28 @@ def validation_split(rng, n: int, fraction: float, groups=None):
     return np.flatnonzero(mask), rng.permutation(np.flatnonzero(~mask))
 
 
+def torch_state(epoch: int, model, opt, sched, rng, **extra) -> dict:
+    """A torch mode's checkpoint as of the end of ``epoch``: the model, optimiser, schedule and both
+    random generators (numpy's ``rng`` and torch's), with ``extra``, deep-copied."""
+    import torch
+
+    return copy.deepcopy({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+                          "epoch": epoch, "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                          **extra})
+
+
+def restore_torch_state(st: dict, model, opt, sched, rng) -> int:
+    """Load a :func:`torch_state` checkpoint into the run's objects; the epoch it ended."""
+    import torch
+
+    model.load_state_dict(st["model"])
+    opt.load_state_dict(st["opt"])
+    sched.load_state_dict(st["sched"])
+    rng.bit_generator.state = st["rng"]
+    torch.set_rng_state(st["torch_rng"])
+    return st["epoch"]
+
+
 @contextlib.contextmanager
 def _one_torch_thread():
     """Torch's intra-op threads off while cloning, restored after.
@@ -162,19 +184,12 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
         journal.reset()
     else:
         st, history = resume_from(ckpt, _torch_checkpoint, expected, journal)
-        model.load_state_dict(st["model"])
-        opt.load_state_dict(st["opt"])
-        sched.load_state_dict(st["sched"])
-        start = st["epoch"]
-        rng.bit_generator.state = st["rng"]
-        torch.set_rng_state(st["torch_rng"])
+        start = restore_torch_state(st, model, opt, sched, rng)
 
     def snapshot(epoch):
         """Everything a resumed run needs, as of the end of ``epoch``. The history is append-only:
         its length stands for it (deep-copying it every epoch made each epoch slower than the last)."""
-        return copy.deepcopy({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-                              "epoch": epoch, "history_rows": len(history), "rng": rng.bit_generator.state,
-                              "torch_rng": torch.get_rng_state(), **expected})
+        return torch_state(epoch, model, opt, sched, rng, history_rows=len(history), **expected)
 
     def checkpoint(state):
         journal.sync(history, state["history_rows"])  # first the rows, then the checkpoint naming them

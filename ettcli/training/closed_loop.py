@@ -31,7 +31,6 @@ against the system's fastest time scale.
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 import time
@@ -44,9 +43,9 @@ from ..figures import closed_loop_fit
 from ..model.expressions import parse
 from ..model.networks import file_sha256, heyoka_parameters, layers_from_heyoka, load_weights, siren_init
 from ..torch_kernels import pin_torch_kernels, torch_kernels
-from .cloning import _one_torch_thread, _torch_checkpoint
-from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from, run_epochs,
-                   write_outputs, write_summary)
+from .cloning import _one_torch_thread, _torch_checkpoint, restore_torch_state, torch_state
+from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from,
+                   rhs_uses_parameters, run_epochs, write_outputs, write_summary)
 from .torch_system import RHS_AGREEMENT, TorchSystem, check_against_heyoka
 
 __all__ = ["train_closed_loop", "rollout"]
@@ -282,11 +281,8 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         W, b = layers0[-1]
         layers0[-1] = (W * spec.init_scale, b * spec.init_scale)
     system = build_system(case, weights={spec.network: layers0})
-    import heyoka as hy
-
     off = system.par_names.index(f"{spec.network}.0")
-    wanted = {f"p{i}" for i in range(off, off + net.n_parameters)}
-    if not any(str(p) in wanted for e in system.rhs for p in hy.get_params(e)):
+    if not rhs_uses_parameters(system, range(off, off + net.n_parameters)):
         raise InputError(case.at("training.network"), f"network {spec.network!r} is not in the dynamics, so the "
                                                       "closed loop's outcome does not depend on it; train a network "
                                                       "the dynamics use")
@@ -385,12 +381,7 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
             log.info("step 0 (the starting network): monitor %s", m0)
     else:
         st, history = resume_from(ckpt, _torch_checkpoint, expected, journal)
-        model.load_state_dict(st["model"])
-        opt.load_state_dict(st["opt"])
-        sched.load_state_dict(st["sched"])
-        start = st["epoch"]
-        rng.bit_generator.state = st["rng"]
-        torch.set_rng_state(st["torch_rng"])
+        start = restore_torch_state(st, model, opt, sched, rng)
         monitors = list(st["monitors"])
         if st["best_layers"]:
             best = {"score": tuple(st["best_score"]), "step": int(st["best_step"]),
@@ -398,11 +389,9 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
 
     def snapshot(epoch):
         bl = [(torch.tensor(W), torch.tensor(b)) for W, b in best["layers"]] if best["layers"] else []
-        return copy.deepcopy({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-                              "epoch": epoch, "history_rows": len(history), "rng": rng.bit_generator.state,
-                              "torch_rng": torch.get_rng_state(), "monitors": monitors, "best_layers": bl,
-                              "best_score": list(best["score"]) if best["score"] else [],
-                              "best_step": best["step"], **expected})
+        return torch_state(epoch, model, opt, sched, rng, history_rows=len(history), monitors=monitors,
+                           best_layers=bl, best_score=list(best["score"]) if best["score"] else [],
+                           best_step=best["step"], **expected)
 
     def checkpoint(state):
         journal.sync(history, state["history_rows"])

@@ -33,7 +33,7 @@ from ..version import __version__
 
 __all__ = ["HistoryJournal", "checkpoint_tie", "spec_hash", "resume_from", "run_epochs", "outputs_together",
            "write_outputs", "write_summary",
-           "check_finite_parameters"]
+           "check_finite_parameters", "rhs_uses_parameters"]
 
 log = logging.getLogger("ett")
 
@@ -131,6 +131,15 @@ def resume_from(ckpt: Path, load: Callable[[Path], dict], expected: dict, journa
     else:
         history = journal.load(int(state["history_rows"]), "resume")
     return state, history
+
+
+def rhs_uses_parameters(system, indices) -> bool:
+    """Whether any right-hand side of ``system`` holds one of the heyoka parameters ``indices``
+    (a network whose weights are not among them cannot be trained through the dynamics)."""
+    import heyoka as hy
+
+    wanted = {f"p{i}" for i in indices}
+    return any(str(p) in wanted for e in system.rhs for p in hy.get_params(e))
 
 
 def check_finite_parameters(values, epoch: int) -> None:

@@ -36,7 +36,8 @@ from ..io.case_system import build_system
 from ..model.networks import file_sha256, heyoka_parameters, parameter_scales, siren_init
 from .cloning import train_cloning, validation_split
 from .data import load_arcs, pairs
-from .loop import HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from, run_epochs
+from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from,
+                   rhs_uses_parameters, run_epochs)
 from .loop import write_outputs as _write_outputs
 from .loop import write_summary as _write_summary
 from .optim import Adam
@@ -124,14 +125,6 @@ def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progre
     return _train_trajectory(case, spec, paths, resume=resume, progress=progress, cache=cache)
 
 
-def _rhs_uses_parameters(system, indices) -> bool:
-    """Whether any right-hand side of ``system`` holds one of the heyoka parameters ``indices``."""
-    import heyoka as hy
-
-    wanted = {f"p{i}" for i in indices}
-    return any(str(p) in wanted for e in system.rhs for p in hy.get_params(e))
-
-
 def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     """Trajectory mode: Adam on the loss over observation pairs, gradients from heyoka."""
     c = case.model
@@ -161,7 +154,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
     idx, scales = [], []
     if net_spec is not None:
         off = system.par_names.index(f"{spec.network}.0")
-        if not _rhs_uses_parameters(system, range(off, off + net_spec.n_parameters)):
+        if not rhs_uses_parameters(system, range(off, off + net_spec.n_parameters)):
             # its gradient is zero: Adam left the random start, written as trained (a review)
             raise InputError(case.at("training.network"), f"network {spec.network!r} is not in the dynamics, so "
                                                           "fitting trajectories cannot train it; put it in the "
