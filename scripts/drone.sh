@@ -5,9 +5,9 @@
 # Carlo of the full closed loop -> figures.
 # DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate), DAgger rounds on
 # the states the closed loop visits (cases/drone_racing/dagger.py; about 45 minutes on 2 cores),
-# then the closed-loop refinement (cases/drone_racing/finetune.py; about 20 minutes on one core).
-# DRONE_FINETUNE=1 remakes only the refinement, from the committed DAgger network
-# (cases/drone_racing/weights/gcnet_dagger.h5).
+# then closed-loop training on the gate outcome (ett train gate.yaml: training.mode closed_loop;
+# about 35 minutes on one core). DRONE_REFINE=1 remakes only the closed-loop training, from the
+# committed DAgger network (cases/drone_racing/weights/gcnet_dagger.h5).
 # Over the full box the single order-4 map diverges (its trust column says so) and the Monte
 # Carlo's figures are the ones to read; step 5 is the box where the single map holds.
 set -euo pipefail
@@ -25,10 +25,10 @@ if [ "${DRONE_TRAIN:-0}" = 1 ]; then
   python "$dr/dagger.py" --base "$out/dagger2.h5" --init-weights "$out/gcnet2.h5" --rounds 3 --epochs 100 \
     --seed 104 --keep-best --out "$out/dagger.h5" --weights-out "$out/gcnet_dagger.h5" --force
 fi
-if [ "${DRONE_TRAIN:-0}" = 1 ] || [ "${DRONE_FINETUNE:-0}" = 1 ]; then
+if [ "${DRONE_TRAIN:-0}" = 1 ] || [ "${DRONE_REFINE:-0}" = 1 ]; then
   base="$dr/weights/gcnet_dagger.h5"
   [ "${DRONE_TRAIN:-0}" = 1 ] && base="$out/gcnet_dagger.h5"
-  python "$dr/finetune.py" --init-weights "$base" --out "$out/gcnet.h5" --log "$out/finetune.json" --force
+  ett train "$dr/gate.yaml" --init-weights "$base" -o "$out/gcnet.h5" --force --json > "$out/train.json"
   w="$out/gcnet.h5"
 fi
 # 1. 100 held-out energy-optimal trajectories (a seed no training data used), the network's

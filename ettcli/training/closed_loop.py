@@ -12,14 +12,18 @@ simulation (back-propagation through time):
    right-hand side of the same case before the first step, to :data:`RHS_AGREEMENT`);
 3. finds each flight's event: the first step over which the event function crosses zero in
    the event's direction, the crossing state by linear interpolation of the event function
-   inside that step (a function of the weights: differentiable), or the fixed final time;
+   inside that step (a function of the weights: differentiable), or the fixed final time (the
+   last step is shortened to end at it, or at ``event.t_max``); a flight that has reached its
+   event is frozen there, so that nothing past its event is evaluated;
 4. descends, with Adam, the mean over flights of ``terminal`` (an expression of the case's
    outputs at the event) + the integral of ``running`` to the event (rectangle rule at each
-   step's start) + the anchor to the starting network, with a lost flight's loss instead of
+   step's start, the crossing step counted to the crossing) + the anchor to the starting
+   network (each flight's mean over its steps), with a lost flight's loss instead of
    ``terminal`` for flights that were stopped (``stop`` held, or the state stopped being
-   finite) or did not reach the event by ``event.t_max``.
+   finite) or did not reach the event by ``event.t_max``. A non-finite loss term is an error
+   naming it, a non-finite gradient or parameter stops the run.
 
-Every ``monitor.every`` steps the network flies ``monitor.flights`` starts of its own seed
+Before the first step, every ``monitor.every`` steps and after the last, the network flies ``monitor.flights`` starts of its own seed
 through the full system, integrated by heyoka as ``ett validate`` integrates it; the network
 kept is the best on those flights (:class:`~ettcli.io.config.MonitorSpec`), step 0 (the starting
 network) included. Figures to report come from other seeds.
