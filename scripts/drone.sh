@@ -48,11 +48,11 @@ ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1"
   --quantiles "$dist" --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 \
   --save-samples "$out/samples.h5" --force --json-file "$out/validate.json" | tee "$out/validate.txt"
 # 5. where the single order-4 map holds (10% of the box, cases/drone_racing/box_10pct.yaml):
-#    the distance's quantiles and P(distance < 2.34 mm, about its median) by the map, confirmed
+#    the distance's quantiles and P(distance < 2.94 mm, about its median) by the map, confirmed
 #    by the Monte Carlo of the full closed loop on independent samples
-ett propagate "$out/ett.h5" -u "$dr/box_10pct.yaml" --prob "$dist < 0.00234" --quantiles "$dist" \
+ett propagate "$out/ett.h5" -u "$dr/box_10pct.yaml" --prob "$dist < 0.00294" --quantiles "$dist" \
   --levels 0.1,0.5,0.9 --json-file "$out/propagate_10pct.json" --force | tee "$out/propagate_10pct.txt"
-ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_10pct.yaml" --weights "N=$w" --prob "$dist < 0.00234" \
+ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_10pct.yaml" --weights "N=$w" --prob "$dist < 0.00294" \
   --quantiles "$dist" --levels 0.1,0.5,0.9 --samples 10000 --seed 4343 --force \
   --json-file "$out/validate_10pct.json" | tee "$out/validate_10pct.txt"
 python "$dr/figures.py" "$out/samples.h5" "$out/plots" --weights "$w"

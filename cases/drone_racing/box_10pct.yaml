@@ -1,7 +1,8 @@
-# 10% of the issue's ETT box (+-5 cm, +-10 cm/s): the largest box of the tried scales (10%,
-# 25%, 50%, 100%) over which `ett propagate` rates every output of the order-4 gate map of the
-# committed G&CNET as converging (trust y 2.2e-3, z 5.0e-4, vx 1.1e-2, vy 3.7e-3, vz 4.9e-4,
-# t 1.6e-4 of a std; at 25% vx and vy diverge, at 100% every output: README.md).
+# 10% of the issue's ETT box (+-5 cm, +-10 cm/s), where the order-4 gate map of the committed
+# G&CNET holds: `validate`'s Monte Carlo confirms its moments (within 1.7 standard errors), its
+# probability and quantiles (README.md). The trust estimate rates y 1.2e-3, z 2.7e-3, vx 4.7e-3,
+# vy 3.3e-3, t 4.0e-4 of a std and vz `diverging` (conservative there: vz's measured rms error is
+# 0.1% of its std); at 7.5% every output converges, at 25% vy and vz diverge, at 100% every output.
 x: {distribution: uniform, half_width: 0.05}
 y: {distribution: uniform, half_width: 0.05}
 z: {distribution: uniform, half_width: 0.05}

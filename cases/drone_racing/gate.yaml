@@ -5,11 +5,11 @@
 # outputs are the commands in [-1, 1] (not clipped: the data span |u| <= 0.26).
 #
 # STATUS: weights/gcnet.h5 is trained: cloning, then DAgger rounds (dagger.py: OCP labels on the
-# states the closed loop visits; that network is weights/gcnet_dagger.h5), then a closed-loop
-# refinement on the gate outcome (finetune.py), since cloning the optimal trajectories alone
-# misses the gate (README.md). Held out: 500 of 500 starts in the ETT box within 10 cm of the
-# centre, median 3.4 mm. The training block below is `ett train`'s plain cloning (a 300-epoch
-# run of it misses: 9 of 50 held-out starts), kept for comparison.
+# states the closed loop visits; that network is weights/gcnet_dagger.h5), then closed-loop
+# training on the gate outcome (the training block below: `ett train gate.yaml`), since cloning
+# the optimal trajectories alone misses the gate (README.md: a 300-epoch plain cloning run
+# missed 9 of 50 held-out starts). Held out: 500 of 500 starts in the ETT box within 10 cm of
+# the centre, median 4.2 mm.
 # The event: crossing the gate plane x = gx (centre (0, 0, 0), normal +x) in +x.
 name: drone_racing_gate
 description: Bebop quadcopter closed by a cloned SIREN G&CNET, crossing a racing gate.
@@ -117,7 +117,7 @@ uncertainty:
   vz: {distribution: uniform, half_width: 1.0}
 # The last stage of weights/gcnet.h5 (README.md): closed-loop training from the DAgger network
 # (weights/gcnet_dagger.h5) on the gate outcome itself, by differentiable simulation of this
-# closed loop (`ett train gate.yaml`: about 30 minutes on one core).
+# closed loop (`ett train gate.yaml`: about 35-45 minutes on one core).
 training:
   mode: closed_loop
   network: N
