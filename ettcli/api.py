@@ -560,7 +560,7 @@ def simulate(problem: Problem, deviations, *, cache: IntegratorCache | None = No
 
 def train(case, *, force: bool = False, resume: bool = False, epochs: int | None = None,
           cache: IntegratorCache | None = None) -> dict:
-    """Train a case's network on its ``training:`` block (trajectory or cloning mode).
+    """Train a case's network on its ``training:`` block (trajectory, cloning or closed_loop mode).
 
     Args:
         case: the case file path, or a :class:`~ettcli.io.case.LoadedCase`.

@@ -1,6 +1,6 @@
-"""The training loop shared by trajectory and cloning modes (``ett train``).
+"""The training loop shared by the trajectory, cloning and closed-loop modes (``ett train``).
 
-One implementation of what both modes need around their own optimisation step: the spec
+One implementation of what every mode needs around its own optimisation step: the spec
 hash that ties a checkpoint to its case and training block, the append-only history
 journal (a checkpoint costs O(rows since the last one)), resuming (missing checkpoint,
 foreign checkpoint, older checkpoints with the history inside), the epoch loop with its
