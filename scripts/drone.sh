@@ -6,7 +6,7 @@
 # DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate), DAgger rounds on
 # the states the closed loop visits (cases/drone_racing/dagger.py; about 45 minutes on 2 cores),
 # then closed-loop training on the gate outcome (ett train gate.yaml: training.mode closed_loop;
-# about 35 minutes on one core). DRONE_REFINE=1 remakes only the closed-loop training, from the
+# about 40 minutes on one core). DRONE_REFINE=1 remakes only the closed-loop training, from the
 # committed DAgger network (cases/drone_racing/weights/gcnet_dagger.h5).
 # Over the full box the single order-4 map diverges (its trust column says so) and the Monte
 # Carlo's figures are the ones to read; step 5 is the box where the single map holds.
@@ -42,8 +42,8 @@ ett expand "$dr/gate.yaml" --weights "N=$w" -o "$out/ett.h5" --force
 ett propagate "$out/ett.h5" --prob "$dist < 0.1" --prob "$dist < 0.005" --quantiles "$dist" --levels 0.5,0.9,0.99 \
   --json-file "$out/propagate.json" --force | tee "$out/propagate.txt"
 # 4. the Monte Carlo of the full closed loop over that box (its own draws): the figures to read
-#    there, since the single map diverges; piecewise maps (ett expand --split) were measured to
-#    need ~4^6 sub-domains on this closed loop (README.md) and are not run here
+#    there, since the single map diverges; piecewise maps (ett expand --split) were measured, on
+#    the previous network, to need ~4^6 sub-domains (README.md) and are not run here
 ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1" --prob "$dist < 0.005" \
   --quantiles "$dist" --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 \
   --save-samples "$out/samples.h5" --force --json-file "$out/validate.json" | tee "$out/validate.txt"

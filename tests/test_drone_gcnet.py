@@ -1,6 +1,6 @@
 """The drone-racing G&CNET (cases/drone_racing/weights/gcnet.h5) and the ETTs of its gate crossing.
 
-* the network (cloned, DAgger, then refined in closed loop) passes the gate from held-out initial states (fast: 40 flights of the
+* the network (cloned, DAgger, then trained in closed loop by ett train) passes the gate from held-out initial states (fast: 40 flights of the
   full closed loop, heyoka, from starts in the ETT box drawn with a seed no training used);
 * its command error on held-out energy-optimal trajectories (fast: 4 solved by collocation);
 * the ETT map of the 16-state closed loop against direct integration of displaced initial
@@ -106,7 +106,7 @@ def test_the_gate_map_error_shrinks_like_s_to_the_5_at_order_4():
 @pytest.mark.slow
 def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carlo():
     """On the box where the single order-4 map holds (box_10pct.yaml: 10% of the issue's box;
-    over the full box the single map diverges and the piecewise map gives the probabilities):
+    over the full box the single map diverges and the Monte Carlo gives the probabilities):
     P(distance to the gate centre < 2.94 mm, about the median) from the polynomial against
     3,000 closed-loop flights of the full system, independent samples (their own seed and draw)."""
     import yaml

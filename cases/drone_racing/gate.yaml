@@ -1,7 +1,7 @@
 # The drone-racing case (issue 14), closed loop: the Bebop quadcopter of case.yaml (the same
 # model; units, frames and sources are documented there) with its commands u1..u4 given by
-# a G&CNET, a SIREN 16->[32,32,32]->4 (2,788 parameters) cloned by `ett train gate.yaml` from
-# the energy-optimal trajectories of `ett generate case.yaml` (data/optimal.h5). The network's
+# a G&CNET, a SIREN 16->[32,32,32]->4 (2,788 parameters) cloned from the energy-optimal
+# trajectories of `ett generate case.yaml` (data/optimal.h5). The network's
 # outputs are the commands in [-1, 1] (not clipped: the data span |u| <= 0.26).
 #
 # STATUS: weights/gcnet.h5 is trained: cloning, then DAgger rounds (dagger.py: OCP labels on the
@@ -117,7 +117,7 @@ uncertainty:
   vz: {distribution: uniform, half_width: 1.0}
 # The last stage of weights/gcnet.h5 (README.md): closed-loop training from the DAgger network
 # (weights/gcnet_dagger.h5) on the gate outcome itself, by differentiable simulation of this
-# closed loop (`ett train gate.yaml`: about 35-45 minutes on one core).
+# closed loop (`ett train gate.yaml`: about 40 minutes on one core).
 training:
   mode: closed_loop
   network: N
