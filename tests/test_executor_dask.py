@@ -424,7 +424,10 @@ def test_workers_are_waited_for_through_ctrl_c():
     finished = []
 
     def target(k):
-        for _ in range(40):  # pieces of 10 ms, the stop flag polled between them
+        # pieces of 10 ms, the stop flag polled between them, for up to 4 s: the Ctrl-C (at 0.05 s)
+        # must come while the caller waits; 0.4 s let the workers finish first on a loaded machine
+        # (the timer thread not scheduled in time: DID NOT RAISE, once, beside another pytest run)
+        for _ in range(400):
             if stop.is_set():
                 break
             time.sleep(0.01)
