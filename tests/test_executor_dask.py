@@ -434,11 +434,25 @@ def test_workers_are_waited_for_through_ctrl_c():
         time.sleep(0.05 * k)  # the last piece: returns a while after the stop
         finished.append(k)
 
-    pool = Workers(target, range(3), stop)
-    pool.start()
-    threading.Timer(0.05, _thread.interrupt_main).start()
-    with pytest.raises(KeyboardInterrupt):
-        pool.wait()
+    import signal
+    import warnings
+
+    # interrupt_main does nothing unless Python's own SIGINT handler is installed; in the full
+    # suite (two CI runs of 2026-12-17, not this file alone nor after every earlier file) it was
+    # not, and the test read "DID NOT RAISE": what replaced it is not found yet, so the handler
+    # found on entry is reported as a warning, and the test installs Python's for its duration
+    before = signal.getsignal(signal.SIGINT)
+    if before is not signal.default_int_handler:
+        warnings.warn(f"SIGINT handler on entry to the Ctrl-C test: {before!r} (not Python's default)")
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        pool = Workers(target, range(3), stop)
+        pool.start()
+        threading.Timer(0.05, _thread.interrupt_main).start()
+        with pytest.raises(KeyboardInterrupt):
+            pool.wait()
+    finally:
+        signal.signal(signal.SIGINT, before)
     assert stop.is_set() and sorted(finished) == [0, 1, 2]
 
 
