@@ -121,6 +121,8 @@ def rollout(tsys: TorchSystem, s0, pars: dict, *, t0: float, dt: float, t_end: f
         s1 = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         t1 = t + h
         finite = torch.isfinite(s1).all(1)
+        # the step's end (a non-finite row: its start, detached), where the event and the stop are read
+        p_end = tsys.at(torch.where(finite.unsqueeze(1), s1, s.detach()), t1, pars)
         if fixed_time:
             new = live_b & finite if k == steps - 1 else torch.zeros(n, dtype=torch.bool)
             idx = torch.nonzero(new)[:, 0]
@@ -128,7 +130,7 @@ def rollout(tsys: TorchSystem, s0, pars: dict, *, t0: float, dt: float, t_end: f
                 cross_s = cross_s.index_put((idx,), s1[idx])
                 cross_t = cross_t.index_put((idx,), torch.full((len(idx),), t1, dtype=s0.dtype))
         else:
-            g1 = tsys.at(torch.where(finite.unsqueeze(1), s1, s.detach()), t1, pars).column(tsys.event)
+            g1 = p_end.column(tsys.event)
             if tsys.direction == "increasing":
                 cross = (g0 < 0) & (g1 >= 0)
             elif tsys.direction == "decreasing":
@@ -147,8 +149,7 @@ def rollout(tsys: TorchSystem, s0, pars: dict, *, t0: float, dt: float, t_end: f
         done = done | new
         bad = ~done & ~finite
         if stop is not None:
-            safe = torch.where(finite.unsqueeze(1), s1, s.detach())
-            bad = bad | (~done & tsys.at(safe, t1, pars).column(stop).bool())
+            bad = bad | (~done & p_end.column(stop).bool())
         if bad.any():  # stopped: kept (detached, finite) as their last state, and lost
             idx = torch.nonzero(bad)[:, 0]
             last_ok = torch.where(finite.unsqueeze(1), s1, s).detach()
@@ -181,12 +182,13 @@ def train_closed_loop(case, spec, paths, *, force: bool, resume: bool, progress)
         return _train(case, spec, paths, force=force, resume=resume, progress=progress)
 
 
-def _outputs_at(tsys, case, state, time_, pars, names):
-    """The case's outputs named in ``names`` at the event states: name -> (n,) tensor."""
+def _outputs_at(tsys, state, time_, pars, outputs: dict):
+    """The case's outputs ``outputs`` (name -> parsed expression, None for ``t``) at the event
+    states: name -> (n,) tensor."""
     out = _Names()
     p = tsys.at(state, time_, pars)
-    for name in names:
-        out[name] = time_ if name == "t" else p.column(parse(name, case.at("outputs")))
+    for name, expr in outputs.items():
+        out[name] = time_ if expr is None else p.column(expr)
     return out
 
 
@@ -237,6 +239,8 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
                                                          "the outputs at the event)")
     if terminal.networks:
         raise InputError(f"{where}.terminal", "uses a network; the terminal loss is a function of the outputs")
+    terminal_outputs = {n: None if n == "t" else parse(n, case.at("outputs"))  # parsed once, read every step
+                        for n in sorted(terminal.names - {"pi"})}
     running = parse(cl.running, f"{where}.running") if cl.running is not None else None
     stop = parse(cl.stop, f"{where}.stop", logic=True) if cl.stop is not None else None
     success = None
@@ -413,7 +417,7 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         idx = torch.nonzero(r["reached"])[:, 0]
         if len(idx):
             sub = {k: v[idx] for k, v in pars.items()}
-            outs = _outputs_at(tsys, case, r["state"][idx], r["time"][idx], sub, sorted(terminal.names - {"pi"}))
+            outs = _outputs_at(tsys, r["state"][idx], r["time"][idx], sub, terminal_outputs)
             term = terminal.evaluate(outs.__getitem__, backend="torch")
             if not isinstance(term, torch.Tensor) or term.ndim == 0:
                 term = torch.full((len(idx),), float(term), dtype=torch.float64)
