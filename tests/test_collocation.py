@@ -209,6 +209,32 @@ def test_train_makes_a_missing_collocation_file_and_refuses_another_specs(tmp_pa
         ensure_generated(case, block, "training.data")
 
 
+def test_the_interrupt_flag_restores_the_handler_and_leaves_an_ignored_sigint_ignored():
+    """While the solves run, Ctrl-C sets the flag and raises (Python's handler chained) and the
+    handler before is back after; a process started with SIGINT ignored (a shell's background
+    job) keeps it ignored inside the block: ett does not make itself stoppable by a signal its
+    shell meant it to ignore."""
+    import signal
+
+    from ettcli.generators.collocation import _noticing_interrupts
+
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        with pytest.raises(KeyboardInterrupt):
+            with _noticing_interrupts() as flag:
+                assert signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+                signal.raise_signal(signal.SIGINT)
+        assert flag.is_set() and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with _noticing_interrupts() as flag:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            signal.raise_signal(signal.SIGINT)  # ignored: nothing raised, the flag clear
+        assert not flag.is_set() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
 def test_ctrl_c_inside_ipopt_stops_the_generation_and_writes_nothing(tmp_path):
     """CasADi catches Ctrl-C inside IPOPT (a warning, status NonIpopt_Exception_Thrown): the run
     counted the solve as failed, retried it cold, went on, exited 0 and wrote a file that

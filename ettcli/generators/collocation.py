@@ -411,12 +411,14 @@ def _noticing_interrupts():
     before. CasADi catches that exception inside IPOPT and returns "NonIpopt_Exception_Thrown"
     with a warning: the solve looked failed, the run went on (retrying the problem cold) and
     wrote a file that depended on when the key was pressed. The caller raises KeyboardInterrupt
-    when the flag is set. Signal handlers belong to the main thread: elsewhere the flag stays clear."""
+    when the flag is set. Signal handlers belong to the main thread: elsewhere the flag stays clear.
+    An ignored SIGINT (a background job of a shell inherits it so) stays ignored: the block does
+    not make such a process stoppable by a signal its shell meant it to ignore."""
     flag = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or previous is signal.SIG_IGN:
         yield flag
         return
-    previous = signal.getsignal(signal.SIGINT)
 
     def handler(signum, frame):
         flag.set()
