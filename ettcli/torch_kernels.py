@@ -14,7 +14,7 @@ Two of torch's choices depend on the machine it runs on, not on the code or the 
 * **MKL's code path** for the matrix products: MKL dispatches on the CPU's make and model.
   ``MKL_CBWR=COMPATIBLE`` (MKL's "conditional numerical reproducibility") makes it take the same
   path on every Intel or AMD x86-64 CPU, for the same MKL version and thread count (cloning runs
-  on one thread: :func:`ettcli.training.cloning._one_torch_thread`) and aligned arrays (torch
+  on one thread: :func:`ettcli.training.torch_run.one_torch_thread`) and aligned arrays (torch
   allocates tensors on 64-byte boundaries). A torch built without MKL ignores it (recorded:
   ``mkl``).
 

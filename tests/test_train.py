@@ -124,7 +124,7 @@ def test_cloning_reproduces_a_known_feedback_law(tmp_path):
     np.testing.assert_allclose(got, pred, rtol=0, atol=1e-13)
 
 
-def test_cloning_runs_on_one_torch_thread_with_the_loss_history_of_the_threaded_run(tmp_path, monkeypatch):
+def test_cloning_runs_onone_torch_thread_with_the_loss_history_of_the_threaded_run(tmp_path, monkeypatch):
     """Cloning sets torch to one intra-op thread (2 threads on a loaded 2-core machine made the
     drone case's epochs 28x slower) and restores the caller's count; the loss history is the one
     the multi-threaded run gives: the same steps, only reductions summed in another order."""
@@ -157,7 +157,7 @@ def test_cloning_runs_on_one_torch_thread_with_the_loss_history_of_the_threaded_
         torch.set_num_threads(1)
         train(load_case(p), force=True)
         np.testing.assert_array_equal(history(), one)  # independent of the caller's thread count
-        monkeypatch.setattr(C, "_one_torch_thread", contextlib.nullcontext)  # the old, threaded loop
+        monkeypatch.setattr(C, "one_torch_thread", contextlib.nullcontext)  # the old, threaded loop
         torch.set_num_threads(2)
         train(load_case(p), force=True)
         # float32 sums of ~2,400 squared errors in another order differ by a few ulps (1e-7

@@ -101,7 +101,7 @@ def main() -> None:
 
     from ettcli import build_system, load_case
     from ettcli.atomic import atomic_path, check_writable
-    from ettcli.training.cloning import _one_torch_thread
+    from ettcli.training.torch_run import one_torch_thread
     from ettcli.generators.collocation import collocation_spec, solve_many
     from ettcli.model.networks import save_weights, siren_init
     from ettcli.training.torchnet import TorchNetwork
@@ -123,7 +123,7 @@ def main() -> None:
     hi = np.array([spec.initial[s][1] for s in ocp_case.model.state[:6]])
     log = []
     best = (-np.inf, None, -1)
-    with _one_torch_thread():
+    with one_torch_thread():
         if args.init_weights:
             from ettcli.model.networks import load_weights
 

@@ -10,8 +10,6 @@ network's structure; if it is missing ett says which bounds the data span.
 
 from __future__ import annotations
 
-import contextlib
-import copy
 import logging
 import time
 
@@ -23,23 +21,11 @@ from ..figures import cloning_fit
 from ..model.networks import file_sha256, heyoka_parameters, siren_init
 from .data import load_cloning
 from ..torch_kernels import pin_torch_kernels, torch_kernels
+from .torch_run import one_torch_thread, read_torch_checkpoint, restore_torch_state, torch_state
 from .loop import (HistoryJournal, checkpoint_tie, outputs_together, resume_from, run_epochs, write_outputs,
                    write_summary)
 
 log = logging.getLogger("ett")
-
-
-def _torch_checkpoint(path):
-    """A cloning checkpoint (torch, data only); an unreadable or crafted file is an error at ``resume``.
-    Read inside :func:`train_cloning`, which pinned torch's kernels first."""
-    import torch
-
-    try:  # data only: weights_only refuses every pickled object but tensors and plain containers
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds (UnpicklingError, RuntimeError, EOFError)
-        raise InputError("resume", f"{path} is not a checkpoint ett wrote ({type(exc).__name__}: "
-                                   f"{' '.join(str(exc).split())[:200]}); delete it and run without "
-                                   "resuming") from None
 
 
 #: Cloning data that reach beyond a network's input_bounds by more than this fraction of the
@@ -68,55 +54,12 @@ def validation_split(rng, n: int, fraction: float, groups=None):
     return np.flatnonzero(mask), rng.permutation(np.flatnonzero(~mask))
 
 
-def torch_state(epoch: int, model, opt, sched, rng, **extra) -> dict:
-    """A torch mode's checkpoint as of the end of ``epoch``: the model, optimiser, schedule and both
-    random generators (numpy's ``rng`` and torch's), with ``extra``, deep-copied."""
-    import torch
-
-    return copy.deepcopy({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-                          "epoch": epoch, "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                          **extra})
-
-
-def restore_torch_state(st: dict, model, opt, sched, rng) -> int:
-    """Load a :func:`torch_state` checkpoint into the run's objects; the epoch it ended."""
-    import torch
-
-    model.load_state_dict(st["model"])
-    opt.load_state_dict(st["opt"])
-    sched.load_state_dict(st["sched"])
-    rng.bit_generator.state = st["rng"]
-    torch.set_rng_state(st["torch_rng"])
-    return st["epoch"]
-
-
-@contextlib.contextmanager
-def _one_torch_thread():
-    """Torch's intra-op threads off while cloning, restored after.
-
-    A G&CNET's layers are tiny (32 wide, batches of ~1,000): a step is microseconds of work per
-    operation, and splitting it over OpenMP threads only adds synchronisation. On a loaded
-    machine it is far worse: threads spin-waiting for a core held by another process made an
-    epoch of the drone case (61k pairs, 2,788 parameters) 7.5 s with 2 threads against 0.27 s
-    with 1, and an Adam step of the comet's 2,500-parameter SIREN at batch 256 82 ms against 3.8 ms
-    (tests/test_train.py checks the loss history does not depend on the ambient count).
-    """
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
 def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     """Cloning mode: the torch twin of the case's network, Adam on the mean squared error
-    (on one torch thread: see :func:`_one_torch_thread`; with torch's CPU kernels pinned before
+    (on one torch thread: see :func:`one_torch_thread`; with torch's CPU kernels pinned before
     torch is imported: see :mod:`ettcli.torch_kernels`)."""
     pin_torch_kernels()
-    with _one_torch_thread():
+    with one_torch_thread():
         return _train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
 
 
@@ -183,7 +126,7 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
     if not resume:
         journal.reset()
     else:
-        st, history = resume_from(ckpt, _torch_checkpoint, expected, journal)
+        st, history = resume_from(ckpt, read_torch_checkpoint, expected, journal)
         start = restore_torch_state(st, model, opt, sched, rng)
 
     def snapshot(epoch):

@@ -47,7 +47,7 @@ from ..figures import closed_loop_fit
 from ..model.expressions import parse
 from ..model.networks import file_sha256, heyoka_parameters, layers_from_heyoka, load_weights, siren_init
 from ..torch_kernels import pin_torch_kernels, torch_kernels
-from .cloning import _one_torch_thread, _torch_checkpoint, restore_torch_state, torch_state
+from .torch_run import one_torch_thread, read_torch_checkpoint, restore_torch_state, torch_state
 from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from,
                    rhs_uses_parameters, run_epochs, write_outputs, write_summary)
 from .torch_system import RHS_AGREEMENT, TorchSystem, check_against_heyoka
@@ -178,7 +178,7 @@ def train_closed_loop(case, spec, paths, *, force: bool, resume: bool, progress)
     """Closed-loop mode (module docstring), on one torch thread in double precision, with torch's
     CPU kernels pinned before torch is imported (:mod:`ettcli.torch_kernels`)."""
     pin_torch_kernels()
-    with _one_torch_thread():
+    with one_torch_thread():
         return _train(case, spec, paths, force=force, resume=resume, progress=progress)
 
 
@@ -388,7 +388,7 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
             best = {"score": score(m0), "layers": model.get_layers(), "step": 0}
             log.info("step 0 (the starting network): monitor %s", m0)
     else:
-        st, history = resume_from(ckpt, _torch_checkpoint, expected, journal)
+        st, history = resume_from(ckpt, read_torch_checkpoint, expected, journal)
         start = restore_torch_state(st, model, opt, sched, rng)
         monitors = list(st["monitors"])
         if st["best_layers"]:
