@@ -598,26 +598,12 @@ def train(
 ):
     """Train the case's network (trajectory fitting, behavioural cloning or closed loop) and write its weights."""
     reporter = _setup(quiet)
-    from ..io.case import load_case, override_weights, training_spec
+    from ..io.case import load_case, override_init_weights, override_weights, training_spec
     from ..training.train import train as run
 
     case = load_case(case_file)
     if init_weights is not None:
-        from ..errors import InputError
-
-        mode = training_spec(case).mode
-        if mode != "closed_loop":
-            raise InputError("--init-weights", f"starts closed_loop training from a network; this case trains in "
-                                               f"{mode} mode (training.mode): remove the option")
-        path = init_weights.expanduser().resolve()
-        if not path.is_file():
-            raise InputError("--init-weights", f"{str(init_weights)!r}: no such file; give the weights file (.h5) "
-                                               "of the network to start from")
-        from ..model.networks import load_weights
-
-        spec = training_spec(case)
-        load_weights(case.model.networks[spec.network], path, "--init-weights")  # its shapes, before any work
-        case.model.training["closed_loop"]["init_weights"] = str(path)
+        override_init_weights(case, init_weights, flag="--init-weights")
     if output is not None:
         net = training_spec(case).network
         if net is None:

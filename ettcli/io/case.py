@@ -458,6 +458,25 @@ def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`we
         case.model.networks[name].weights = str(Path(path).expanduser().resolve())
 
 
+def override_init_weights(case: LoadedCase, path, flag: str = "`init_weights`") -> None:
+    """Start a closed_loop training from the network in ``path`` (relative to the working
+    directory) instead of ``training.closed_loop.init_weights``; its shapes are checked against
+    the trained network's now, before any work. The case file is not touched."""
+    from ..model.networks import load_weights
+
+    spec = training_spec(case)
+    if spec.mode != "closed_loop":
+        raise InputError(flag, f"starts closed_loop training from a network; this case trains in "
+                               f"{spec.mode} mode (training.mode): remove the option")
+    given = Path(path)
+    resolved = given.expanduser().resolve()
+    if not resolved.is_file():
+        raise InputError(flag, f"{str(given)!r}: no such file; give the weights file (.h5) of the network to start "
+                               "from")
+    load_weights(case.model.networks[spec.network], resolved, flag)
+    case.model.training["closed_loop"]["init_weights"] = str(resolved)
+
+
 def _mentioned(network: str, c) -> bool:
     """Whether the case's dynamics (its equations, Hamiltonian or definitions) use ``network`` (the
     parser's own reading of ``network[k]``; the texts parsed when the case was loaded)."""
