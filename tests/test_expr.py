@@ -323,3 +323,14 @@ def test_a_number_to_the_power_of_an_expression(text, ref):
     x = hy.make_vars("x")
     ex = parse(text, "t").evaluate(resolver({"x": x}))
     assert abs(hy.cfunc([ex], [x])(np.array([[0.7]]))[0, 0] - ref) <= 1e-15 * abs(ref)
+
+
+@pytest.mark.parametrize("text, condition", [
+    ("x < 1", True), ("1 < 2", True), ("(x < 1) & (y > 2)", True), ("not x < 1", True),
+    ("abs(x) < 1 or y > 2", True), ("x - 3", False), ("sqrt(x**2 + y**2)", False), ("2", False)])
+def test_is_condition_is_the_one_rule_of_every_condition_key(text, condition):
+    """``Expression.is_condition``: what a `prob`, a monitor's success and a stop condition
+    accept (one rule, read from the tree; propagate checked the evaluated dtype before)."""
+    from ettcli.model.expressions import parse
+
+    assert parse(text, "prob", logic=True).is_condition is condition

@@ -286,6 +286,13 @@ class Expression:
     def networks(self) -> set[str]:
         return {n.id for n in ast.walk(self.tree) if getattr(n, "_ett_role", None) == "network"}
 
+    @property
+    def is_condition(self) -> bool:
+        """Whether the expression is a condition (a comparison, and/or/not, or ``&``/``|`` of
+        conditions) rather than a number: the one rule for every key and flag that takes a
+        condition (``x - 3`` as a condition would hold wherever x != 3)."""
+        return _is_condition(self.tree.body)
+
     def evaluate(self, resolve: Callable[[str], object], network: Callable[[str, int], object] | None = None,
                  backend: str = "heyoka"):
         """Evaluate with ``resolve(name)`` and ``network(name, index)`` supplying values.

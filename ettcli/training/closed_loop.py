@@ -194,12 +194,7 @@ def _outputs_at(tsys, state, time_, pars, outputs: dict):
 
 def _require_condition(expr, text: str, where: str) -> None:
     """A condition (comparisons, and/or/not), not a number: ``x - 3`` would hold wherever x != 3."""
-    import ast
-
-    body = expr.tree.body
-    if not isinstance(body, (ast.Compare, ast.BoolOp)) and not (isinstance(body, ast.UnaryOp)
-                                                                 and isinstance(body.op, ast.Not)) \
-            and not (isinstance(body, ast.BinOp) and isinstance(body.op, (ast.BitAnd, ast.BitOr))):
+    if not expr.is_condition:
         raise InputError(where, f"{text!r} is not a condition; write a comparison such as 'abs(x) < 0.1'")
 
 

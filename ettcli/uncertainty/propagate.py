@@ -37,14 +37,12 @@ class OutputExpressions:
         return self.table[name]
 
     def evaluate(self, text: str, where: str, boolean: bool) -> np.ndarray:
-        expr = parse(text, where, logic=boolean, dotted=True)
+        expr = parse(text, where, logic=boolean, dotted=True)  # without logic, it refuses conditions
+        if boolean and not expr.is_condition:
+            raise InputError(where, f"{text!r} is not a condition; write a comparison such as 'x < 0.2'")
         val = np.asarray(expr.evaluate(self, backend="numpy"))
         n = len(next(iter(self.table.values())))
-        if boolean and val.dtype != bool:
-            raise InputError(where, f"{text!r} is not a condition; write a comparison such as 'x < 0.2'")
-        if not boolean and val.dtype == bool:
-            raise InputError(where, f"{text!r} is a condition; `quantiles` takes a numeric expression")
-        return np.broadcast_to(val, (n,))
+        return np.broadcast_to(np.asarray(val, dtype=bool) if boolean else val, (n,))
 
 
 def check_expressions(ett: EttMap, probs, quants) -> None:
