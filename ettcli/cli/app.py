@@ -591,6 +591,9 @@ def train(
     init_weights: Optional[Path] = typer.Option(None, "--init-weights", help="closed_loop mode: start from this "
                                                                              "network instead of "
                                                                              "training.closed_loop.init_weights."),
+    training_file: Optional[Path] = typer.Option(None, "--training", help="Train with the training: block of this "
+                                                                          "YAML file instead of the case's (paths in "
+                                                                          "it relative to the case)."),
     json_out: bool = JSON,
     cache_dir: Optional[Path] = CACHE_DIR,
     no_cache: bool = NO_CACHE,
@@ -598,10 +601,12 @@ def train(
 ):
     """Train the case's network (trajectory fitting, behavioural cloning or closed loop) and write its weights."""
     reporter = _setup(quiet)
-    from ..io.case import load_case, override_init_weights, override_weights, training_spec
+    from ..io.case import load_case, override_init_weights, override_training, override_weights, training_spec
     from ..training.train import train as run
 
     case = load_case(case_file)
+    if training_file is not None:
+        override_training(case, training_file, flag="--training")
     if init_weights is not None:
         override_init_weights(case, init_weights, flag="--init-weights")
     if output is not None:

@@ -207,6 +207,9 @@ class LoadedCase:
     model: Case
     settings: Settings
     where: str = field(default="")
+    #: the file the ``training:`` block was read from instead of the case (:func:`override_training`), and its SHA-256
+    training_file: Path | None = None
+    training_sha256: str | None = None
 
     @property
     def name(self) -> str:
@@ -221,7 +224,10 @@ class LoadedCase:
         return p if p.is_absolute() else self.directory / p
 
     def at(self, key: str) -> str:
-        """The error location of a YAML path in this file."""
+        """The error location of a YAML path in this file (``training...`` in the training file
+        when the block came from one)."""
+        if self.training_file is not None and (key == "training" or key.startswith("training.")):
+            return f"{self.training_file}: {key}"
         return f"{self.where} {key}"
 
     @property
@@ -431,11 +437,7 @@ def _cross_check(case: LoadedCase) -> None:
     # drone case before its G&CNET exists: 'ett train' refuses it when it runs)
     if c.training is not None and (c.networks or not isinstance(c.training, dict)
                                    or c.training.get("mode") != "cloning"):
-        spec = training_spec(case)
-        if spec.mode == "closed_loop":
-            spec.closed_loop_model(case.at("training"))
-        else:
-            spec.data_model(case.at("training"))
+        _check_mode_blocks(case, training_spec(case))
 
 
 def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`weights`") -> None:
@@ -456,6 +458,35 @@ def override_weights(case: LoadedCase, items: list[str] | None, flag: str = "`we
             raise InputError(flag, f"network {name!r} given twice ({seen[name]!r} and {item!r}); give it once")
         seen[name] = item
         case.model.networks[name].weights = str(Path(path).expanduser().resolve())
+
+
+def override_training(case: LoadedCase, path, flag: str = "`training`") -> None:
+    """Train with the ``training:`` block of the YAML file ``path`` instead of the case's: a
+    second way to train the same case (the drone's DAgger stage beside its closed-loop one)
+    without a second copy of its model. Paths in the block are relative to the case file, as if
+    it were the case's own; its errors name the file, and the weights record it with its
+    SHA-256. The block is checked now, before any work. The case file is not touched."""
+    given = Path(path)
+    text, data = _read_yaml(given.expanduser(), flag)
+    note_input(given, "the training file")
+    if not isinstance(data, dict) or set(data) != {"training"} or not isinstance(data["training"], dict):
+        keys = sorted(data) if isinstance(data, dict) else fmt_value(data)
+        raise InputError(flag, f"{str(given)!r} holds {keys}; a training file holds one mapping, 'training:', as a "
+                               "case's training block (see docs/case-format.md)")
+    case.model.training = data["training"]
+    case.training_file = given
+    case.training_sha256 = hashlib.sha256(text.encode()).hexdigest()
+    _check_mode_blocks(case, training_spec(case))
+
+
+def _check_mode_blocks(case: LoadedCase, spec) -> None:
+    """The training mode's own blocks (data, closed_loop, dagger), validated."""
+    if spec.mode == "closed_loop":
+        spec.closed_loop_model(case.at("training"))
+    else:
+        spec.data_model(case.at("training"))
+    if spec.mode == "dagger":
+        spec.dagger_model(case.at("training"))
 
 
 def override_init_weights(case: LoadedCase, path, flag: str = "`init_weights`") -> None:
@@ -497,7 +528,7 @@ def training_spec(case: LoadedCase):
     spec = validate_model(TrainingSpec, _deep_merge(dict(case.settings.training), c.training), case.at("training"))
     nets = list(c.networks)
     if spec.network is None:
-        if len(nets) != 1 and spec.mode in ("cloning", "closed_loop") or not nets and not spec.parameters:
+        if len(nets) != 1 and spec.mode in ("cloning", "closed_loop", "dagger") or not nets and not spec.parameters:
             raise InputError(case.at("training.network"), f"missing: name the network to train ({', '.join(nets)})")
         spec.network = nets[0] if len(nets) == 1 else None
         if spec.network is not None and spec.mode == "trajectory" and spec.parameters and \
@@ -512,16 +543,21 @@ def training_spec(case: LoadedCase):
                                                                    f"are {', '.join(c.parameters)}")
         if p in spec.parameters[:i]:  # heyoka's variational system refused the repeat: an internal error
             raise InputError(case.at(f"training.parameters[{i}]"), f"{p!r} is listed twice; list each parameter once")
-    if spec.mode in ("cloning", "closed_loop") and spec.parameters:
+    if spec.mode in ("cloning", "closed_loop", "dagger") and spec.parameters:
         raise InputError(case.at("training.parameters"), f"{spec.mode} mode trains a network alone; remove "
                                                          "'parameters'")
-    if spec.mode == "closed_loop" and spec.network is None:
-        raise InputError(case.at("training.network"), "missing: closed_loop mode trains a network; the case has none")
+    if spec.mode in ("closed_loop", "dagger") and spec.network is None:
+        raise InputError(case.at("training.network"), f"missing: {spec.mode} mode trains a network; the case has none")
     for key in ("gradient", "tolerance", "loss_scale"):  # the case's own keys (the defaults hold every mode's)
-        if spec.mode in ("cloning", "closed_loop") and key in c.training:  # trained without a word (a review)
-            what = "cloning fits pairs" if spec.mode == "cloning" else "closed_loop flies RK4 at closed_loop.step"
+        if spec.mode in ("cloning", "closed_loop", "dagger") and key in c.training:  # trained without a word (a review)
+            what = {"cloning": "cloning fits pairs", "closed_loop": "closed_loop flies RK4 at closed_loop.step",
+                    "dagger": "dagger fits pairs and flies at dagger.tolerance"}[spec.mode]
             raise InputError(case.at(f"training.{key}"), f"is a trajectory-mode option (the integration of the "
                                                          f"observed arcs); {what} and does not use it: remove it")
+    if spec.mode == "dagger" and "validation_fraction" in c.training:
+        raise InputError(case.at("training.validation_fraction"), "dagger mode holds out no data (each round's "
+                                                                  "new labels are scored before it trains on them, "
+                                                                  "and its monitor flies the network): remove it")
     if spec.mode == "closed_loop" and "validation_fraction" in c.training:
         raise InputError(case.at("training.validation_fraction"), "closed_loop mode holds out no data (its "
                                                                   "held-out flights are closed_loop.monitor): "

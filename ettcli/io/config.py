@@ -457,15 +457,61 @@ class ClosedLoopSpec(Strict):
     monitor: Optional[MonitorSpec] = None
 
 
+class DaggerStage(Strict):
+    """One stage of ``training.dagger``: ``rounds`` rounds, with their own seed (numpy's and
+    torch's generators are seeded anew at each stage) and what the stage ends with."""
+
+    rounds: int = Field(ge=1)
+    epochs: Optional[int] = Field(None, ge=1)  # after each round's aggregation (default: training.epochs)
+    seed: Optional[int] = Field(None, ge=0, le=MAX_SEED)  # default: training.seed, then settings.seed
+    keep: Literal["last", "best"] = "last"  # best: the network that scored best on the monitor flights
+
+
+class DaggerMonitor(Strict):
+    """Flights of the full system (heyoka) that score a DAgger network before each round and
+    after the last: the fraction of ``flights`` for which ``success`` (a condition on the
+    outputs) holds, less the fraction that missed the event."""
+
+    flights: int = Field(ge=1)
+    seed: int = Field(ge=0, le=MAX_SEED)
+    success: str
+
+
+class DaggerSpec(Strict):
+    """``training.dagger``: DAgger (Ross, Gordon & Bagnell 2011) for a network closing the loop.
+
+    Each round flies the current network from ``flights`` starts drawn uniformly in the
+    ``initial`` box of ``labels_from``'s collocation generator (the box the optimal-control data
+    came from), records the state every ``record_every`` until the event, ``event.t_max`` or a
+    ``stop_events`` zero, keeps the recorded states where ``label_if`` holds, solves the
+    optimal-control problem of ``labels_from`` from ``labels`` of them, adds every node of the
+    solutions to the pairs and trains on the aggregate."""
+
+    labels_from: str  # the case (relative to this case) whose training.data.generator (collocation) labels states
+    init_weights: Optional[str] = None  # start from this network (default: the SIREN initialisation, then first_epochs)
+    first_epochs: int = Field(0, ge=0)  # epochs on the base pairs before the first round (not with init_weights)
+    first_learning_rate: Optional[float] = Field(None, gt=0)  # default: training.learning_rate
+    first_lr_decay: float = Field(1.0, gt=0, le=1)
+    flights: int = Field(ge=1)  # closed-loop flights per round
+    record_every: float = Field(gt=0)  # in the case's time unit
+    tolerance: float = Field(1e-10, gt=0, lt=1)  # heyoka's, for the recorded flights
+    labels: int = Field(ge=1)  # optimal-control problems solved per round (fewer if fewer states were kept)
+    label_if: Optional[str] = None  # a condition on the states and parameters: states the problem can start from
+    stop_events: list[str] = []  # expressions of the states: a flight stops where one crosses zero (a tumble)
+    stages: list[DaggerStage] = Field(min_length=1)
+    monitor: Optional[DaggerMonitor] = None
+
+
 class TrainingSpec(Strict):
     """A case's ``training:`` block merged over ``configs/defaults.yaml``'s ``training:``
     (which holds every default: the numbers live in one place)."""
 
-    mode: Literal["trajectory", "cloning", "closed_loop"]
+    mode: Literal["trajectory", "cloning", "closed_loop", "dagger"]
     network: Optional[str] = None  # default: the case's only network (a trajectory fit of `parameters`: if the dynamics use it)
     parameters: list[str] = []  # physical parameters fitted too (trajectory mode)
     data: Optional[dict[str, Any]] = None  # trajectory and cloning modes: the data trained on
     closed_loop: Optional[dict[str, Any]] = None  # closed_loop mode: ClosedLoopSpec
+    dagger: Optional[dict[str, Any]] = None  # dagger mode: DaggerSpec
     epochs: int = Field(ge=1)
     batch_size: int = Field(ge=1)
     learning_rate: float = Field(gt=0)
@@ -489,10 +535,17 @@ class TrainingSpec(Strict):
                                  "docs/case-format.md)")
         else:
             if self.data is None:
-                raise ValueError(f"{self.mode} mode needs 'data' (the file trained on)")
+                raise ValueError(f"{self.mode} mode needs 'data' (the file trained on)"
+                                 + (": the base pairs the rounds add to" if self.mode == "dagger" else ""))
             if self.closed_loop is not None:
                 raise ValueError(f"'closed_loop' is closed_loop mode's block; {self.mode} mode does not use it: "
                                  "remove it, or set mode: closed_loop")
+        if self.mode == "dagger" and self.dagger is None:
+            raise ValueError("dagger mode needs a 'dagger' block (labels_from, flights, record_every, labels, "
+                             "stages; see docs/case-format.md)")
+        if self.mode != "dagger" and self.dagger is not None:
+            raise ValueError(f"'dagger' is dagger mode's block; {self.mode} mode does not use it: remove it, or "
+                             "set mode: dagger")
         return self
 
     def data_model(self, where: str):
@@ -501,6 +554,9 @@ class TrainingSpec(Strict):
 
     def closed_loop_model(self, where: str) -> ClosedLoopSpec:
         return validate_model(ClosedLoopSpec, self.closed_loop, f"{where}.closed_loop")
+
+    def dagger_model(self, where: str) -> DaggerSpec:
+        return validate_model(DaggerSpec, self.dagger, f"{where}.dagger")
 
 
 # --------------------------------------------------------------------------- gravity

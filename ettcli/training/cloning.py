@@ -54,23 +54,11 @@ def validation_split(rng, n: int, fraction: float, groups=None):
     return np.flatnonzero(mask), rng.permutation(np.flatnonzero(~mask))
 
 
-def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
-    """Cloning mode: the torch twin of the case's network, Adam on the mean squared error
-    (on one torch thread: see :func:`one_torch_thread`; with torch's CPU kernels pinned before
-    torch is imported: see :mod:`ettcli.torch_kernels`)."""
-    pin_torch_kernels()
-    with one_torch_thread():
-        return _train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
-
-
-def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
-    import torch
-
-    from .torchnet import TorchNetwork  # imports torch: only when cloning
-
-    c = case.model
-    net = c.networks[spec.network]
-    data = spec.data_model(case.at("training"))
+def cloning_pairs(case, spec, data, progress=None):
+    """The (inputs, outputs, groups) pairs of ``training.data`` (made first by its generator when
+    the file is missing), columns by the network's input names; refused without the network's
+    ``input_bounds``, and a warning for data reaching beyond them."""
+    net = case.model.networks[spec.network]
     if data.generator is not None:  # generated pairs (any generator kind): made first when the file is missing
         from ..generators.dispatch import check_network_columns, ensure_generated
 
@@ -93,6 +81,28 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
                     "%.3g] instead of [-1, 1]); set input_bounds to the data's range", case.at("training.data"),
                     net.inputs[i], lo[i], hi[i], b_lo[i], b_hi[i], (lo[i] - b_lo[i]) / half[i] - 1,
                     (hi[i] - b_lo[i]) / half[i] - 1)
+    return X, Y, groups
+
+
+def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
+    """Cloning mode: the torch twin of the case's network, Adam on the mean squared error
+    (on one torch thread: see :func:`one_torch_thread`; with torch's CPU kernels pinned before
+    torch is imported: see :mod:`ettcli.torch_kernels`)."""
+    pin_torch_kernels()
+    with one_torch_thread():
+        return _train_cloning(case, spec, paths, force=force, resume=resume, progress=progress)
+
+
+def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
+    import torch
+
+    from .torchnet import TorchNetwork  # imports torch: only when cloning
+
+    c = case.model
+    net = c.networks[spec.network]
+    data = spec.data_model(case.at("training"))
+    X, Y, groups = cloning_pairs(case, spec, data, progress)
+    lo, hi = X.min(axis=0), X.max(axis=0)
     seed = case.settings.seed if spec.seed is None else spec.seed
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)

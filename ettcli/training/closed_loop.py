@@ -47,6 +47,7 @@ from ..figures import closed_loop_fit
 from ..model.expressions import parse
 from ..model.networks import file_sha256, heyoka_parameters, layers_from_heyoka, load_weights, siren_init
 from ..torch_kernels import pin_torch_kernels, torch_kernels
+from .monitor import Names, monitor_outcomes, success_mask
 from .torch_run import one_torch_thread, read_torch_checkpoint, restore_torch_state, torch_state
 from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from,
                    rhs_uses_parameters, run_epochs, write_outputs, write_summary)
@@ -59,14 +60,6 @@ log = logging.getLogger("ett")
 #: Starts and steps of the states the torch and heyoka right-hand sides are compared at, before
 #: training: 32 flights of the first kind the training flies, every 10th RK4 step of them.
 CHECK_FLIGHTS, CHECK_EVERY = 32, 10
-
-
-class _Names(dict):
-    """Values by name for an expression of the outputs (``known`` lists them in errors)."""
-
-    @property
-    def known(self):
-        return sorted(self)
 
 
 def rollout(tsys: TorchSystem, s0, pars: dict, *, t0: float, dt: float, t_end: float, fixed_time: bool,
@@ -185,7 +178,7 @@ def train_closed_loop(case, spec, paths, *, force: bool, resume: bool, progress)
 def _outputs_at(tsys, state, time_, pars, outputs: dict):
     """The case's outputs ``outputs`` (name -> parsed expression, None for ``t``) at the event
     states: name -> (n,) tensor."""
-    out = _Names()
+    out = Names()
     p = tsys.at(state, time_, pars)
     for name, expr in outputs.items():
         out[name] = time_ if expr is None else p.column(expr)
@@ -218,7 +211,6 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     import torch
 
     from ..io.case_system import build_system
-    from ..montecarlo.simulate import simulate
     from ..uncertainty.distributions import input_model
     from .torchnet import TorchNetwork
 
@@ -346,11 +338,9 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         mon_d = model_in.sample(np.random.default_rng(cl.monitor.seed), cl.monitor.flights)[1]
 
     def monitor(layers) -> dict:
-        sysw = build_system(case, weights={spec.network: layers})
-        vals, hit = simulate(sysw, sysw.problem, mon_d)  # its problem: the parameters with these weights
-        cols = _Names({n: vals[:, i] for i, n in enumerate(sysw.problem.outputs)})
+        cols, hit = monitor_outcomes(case, spec.network, layers, mon_d)
+        ok = success_mask(success, cols, hit)
         with np.errstate(all="ignore"):  # a miss's outputs are NaN; a NaN loss is refused below
-            ok = np.asarray(success.evaluate(cols.__getitem__, backend="numpy"), dtype=bool) & hit
             term = np.asarray(terminal.evaluate(cols.__getitem__, backend="numpy"), dtype=float)
         term = term[hit] if np.ndim(term) else np.full(int(hit.sum()), float(term))
         if not np.isfinite(term).all():

@@ -195,7 +195,7 @@ def outputs_together(paths, force: bool = True):
     for `resume`. ``force``: they were checked writable when the run started."""
     from ..atomic import declare, is_declared, transaction
 
-    for key in ("weights", "log", "figure", "summary"):
+    for key in ("weights", "log", "figure", "summary", "pairs"):
         if paths.get(key) is not None and not is_declared(paths[key]):
             declare(paths[key], force, f"the training {key}")
     with transaction():
@@ -209,6 +209,8 @@ def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: P
     from ..model.networks import file_sha256
 
     result.update({"ettcli_version": __version__, "case_name": case.name, "case_sha256": case.sha256})
+    if getattr(case, "training_file", None) is not None:  # the training block came from this file
+        result.update({"training_file": str(case.training_file), "training_sha256": case.training_sha256})
     if data_path is not None:
         result.update({"data_file": str(data_path), "data_sha256": file_sha256(data_path)})
     if net_spec is not None:
@@ -219,7 +221,8 @@ def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: P
             "case_sha256": case.sha256, "seed": result["seed"], "epochs": result["epochs"],
             "final_loss": float(result["final_loss"]), **data_attrs, **network_attrs(net_spec),
             # closed-loop mode: the network trained from, and the step kept
-            **{k: result[k] for k in ("init_weights_sha256", "kept_step") if k in result},
+            **{k: result[k] for k in ("init_weights_sha256", "kept_step", "training_file", "training_sha256")
+               if k in result},
             # the kernels torch trained with (ettcli.torch_kernels): what cross-machine reproducibility needs
             **({"torch_kernels": json.dumps(result["torch_kernels"], sort_keys=True)} if "torch_kernels" in result
                else {})})

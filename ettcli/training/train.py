@@ -6,10 +6,12 @@
   (:mod:`ettcli.training.cloning`).
 * ``closed_loop`` mode: training on the closed loop's outcome at the event, by differentiable
   simulation of the case's dynamics in torch (:mod:`ettcli.training.closed_loop`).
+* ``dagger`` mode: cloning on optimal-control labels of the states the closed loop visits,
+  round after round (:mod:`ettcli.training.dagger`).
 
 All are seeded, show a progress bar with the loss, checkpoint every
 ``checkpoint_every`` epochs (and on Ctrl-C) so a resumed run continues an interrupted one
-exactly, write the weights where the case's network points (never overwriting without
+exactly (dagger mode, whose rounds are flights and solves, keeps no checkpoint), write the weights where the case's network points (never overwriting without
 ``force``), a CSV training log and a PNG of the fit beside them.
 
 An epoch costs the same at epoch 20,000 as at epoch 1: the in-memory history is only
@@ -108,8 +110,10 @@ def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progre
     if epochs is not None:
         spec.epochs = epochs
     paths = output_paths(case, spec)
-    for key in ("weights", "log", "figure", "summary"):
-        if paths[key] is not None and not resume:
+    if spec.mode == "dagger":  # the aggregate pairs, beside the weights
+        paths["pairs"] = paths["weights"].with_name(paths["weights"].name + ".pairs.h5")
+    for key in ("weights", "log", "figure", "summary", "pairs"):
+        if paths.get(key) is not None and not resume:
             check_writable(paths[key], force)
     # a run overwrites, then deletes, the checkpoint of an interrupted one: not without force
     ckpt = paths["checkpoint"].with_suffix(".pt") if spec.mode in ("cloning", "closed_loop") else paths["checkpoint"]
@@ -122,6 +126,10 @@ def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progre
         from .closed_loop import train_closed_loop  # imports torch: only in this mode
 
         return train_closed_loop(case, spec, paths, force=force, resume=resume, progress=progress)
+    if spec.mode == "dagger":
+        from .dagger import train_dagger  # imports torch: only in this mode
+
+        return train_dagger(case, spec, paths, force=force, resume=resume, progress=progress)
     return _train_trajectory(case, spec, paths, resume=resume, progress=progress, cache=cache)
 
 

@@ -1,0 +1,38 @@
+"""Monitor flights: a network under training scored on flights of the full system.
+
+The network is put into the case's heyoka system and the flights are integrated to the event as
+``ett validate`` integrates them (:func:`ettcli.montecarlo.simulate.simulate`), so the network a
+mode keeps is chosen on the same dynamics the maps and the Monte Carlo later fly, not on the
+mode's own (torch, or fixed-step) flights.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Names(dict):
+    """Values by name for an expression of the outputs (``known`` lists them in errors)."""
+
+    @property
+    def known(self):
+        return sorted(self)
+
+
+def monitor_outcomes(case, network: str, layers, deviations: np.ndarray):
+    """``(outputs, reached)``: the case's outputs at the event (:class:`Names` of columns, NaN
+    where missed) and which of the flights from ``deviations`` (rows of the expansion variables'
+    deviations) reached it, with ``layers`` as ``network``'s weights."""
+    from ..io.case_system import build_system
+    from ..montecarlo.simulate import simulate
+
+    sysw = build_system(case, weights={network: layers})
+    vals, hit = simulate(sysw, sysw.problem, deviations)  # its problem: the parameters with these weights
+    return Names({n: vals[:, i] for i, n in enumerate(sysw.problem.outputs)}), hit
+
+
+def success_mask(success, cols: Names, hit: np.ndarray) -> np.ndarray:
+    """Where the condition ``success`` (a parsed expression of the outputs) holds on a flight that
+    reached the event."""
+    with np.errstate(all="ignore"):  # a miss's outputs are NaN: not a success
+        return np.asarray(success.evaluate(cols.__getitem__, backend="numpy"), dtype=bool) & hit
