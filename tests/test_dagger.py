@@ -248,6 +248,7 @@ def test_cloning_mode_trains_on_the_pairs_a_dagger_run_wrote(work):
     ({"label_if": "x - 1"}, ["training.dagger.label_if", "not a condition"]),
     ({"label_if": "w < 1"}, ["training.dagger.label_if", "'w'", "not a state or parameter"]),
     ({"stop_events": ["N[0] - 1"]}, ["training.dagger.stop_events[0]", "network"]),
+    ({"stop_events": ["w - 1"]}, ["training.dagger.stop_events[0]", "'w'", "not a state or parameter"]),
     ({"monitor": None}, ["training.dagger.stages[1].keep", "monitor"]),
     ({"init_weights": "start.h5"}, ["training.dagger.first_epochs", "init_weights"]),
     ({"labels_from": "nowhere.yaml"}, ["nowhere.yaml", "not found"]),
@@ -294,3 +295,24 @@ def test_bad_training_files_and_mode_keys_are_one_line_errors(work):
     (work / "c.yaml").write_text(yaml.safe_dump(block))
     assert_bad_input(["train", work / "cl.yaml", "--training", work / "c.yaml", "-q"], 2,
                      ["'dagger' is dagger mode's block"])
+
+
+def test_the_drone_s_dagger_file_trains_its_gate_case():
+    """cases/drone_racing/dagger.yaml is a valid training block of gate.yaml, labelled by
+    case.yaml (the same states; its controls the network's outputs), with the stages of the
+    script it replaced."""
+    from conftest import CASES
+    from ettcli import load_case
+    from ettcli.generators.collocation import collocation_spec
+    from ettcli.io.case import override_training, training_spec
+
+    case = load_case(CASES / "drone_racing" / "gate.yaml")
+    override_training(case, CASES / "drone_racing" / "dagger.yaml")
+    spec = training_spec(case)
+    dg = spec.dagger_model(case.at("training"))
+    assert spec.mode == "dagger" and [(s.rounds, s.seed, s.keep) for s in dg.stages] == \
+        [(4, 101, "last"), (3, 102, "last"), (3, 104, "best")]
+    ocp = load_case(case.resolve(dg.labels_from))
+    assert ocp.model.state == case.model.state
+    assert len(collocation_spec(ocp).controls) == case.model.networks["N"].outputs
+    assert case.at("training.dagger.flights").startswith(str(CASES / "drone_racing" / "dagger.yaml"))

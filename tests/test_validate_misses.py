@@ -69,3 +69,34 @@ def test_no_misses_pass_at_a_zero_threshold(missing):
     r = run("validate", p, missing / "m.h5", "-n", 100, "-q", "--json", "--uncertainty", u)
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["missed"] == 0
+
+
+def test_stop_events_stop_a_sample_short_of_its_event_and_nothing_else(tmp_path):
+    """``simulate(..., stops=...)``: a sample stops where a stop expression crosses zero and has
+    missed the event. On the harmonic oscillator to its maximum amplitude A = sqrt(x0^2 + v0^2/k)
+    (closed form), a stop at x = 0.74 is crossed first exactly by the samples with A > 0.74; a
+    stop never crossed changes nothing but the last bits of the event's root (a second event in
+    heyoka's search: measured 5e-16 at most)."""
+    import numpy as np
+
+    from ettcli import build_system, load_case
+    from ettcli.model.expressions import parse
+    from ettcli.montecarlo.simulate import simulate
+
+    p = tmp_path / "h.yaml"
+    p.write_text(yaml.safe_dump(harmonic(expansion={"variables": ["x", "v"], "order": 2})))
+    system = build_system(load_case(p))
+    d = np.random.default_rng(5).normal(0, 0.02, (200, 2))
+    stop = [system.resolver.expression(parse("x - 0.74", "test"))]
+    never = [system.resolver.expression(parse("x + 5", "test"))]
+    out0, hit0 = simulate(system, system.problem, d)
+    out1, hit1 = simulate(system, system.problem, d, stops=stop)
+    out2, hit2 = simulate(system, system.problem, d, stops=never)
+    x0, v0 = 0.3 + d[:, 0], 1.1 + d[:, 1]
+    amp = np.sqrt(x0**2 + v0**2 / 2.5)
+    assert hit0.all() and 0 < np.sum(amp > 0.74) < 200  # the sample has both kinds
+    np.testing.assert_array_equal(hit1, amp < 0.74)
+    np.testing.assert_allclose(out1[hit1], out0[hit1], rtol=0, atol=4e-15)  # O(1) values: a few ulps
+    assert np.isnan(out1[~hit1]).all()
+    np.testing.assert_allclose(out2, out0, rtol=0, atol=4e-15)
+    np.testing.assert_array_equal(hit2, hit0)

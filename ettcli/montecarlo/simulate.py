@@ -29,22 +29,28 @@ __all__ = ["simulate", "batch_integrator"]
 log = logging.getLogger("ett")
 
 
-def batch_integrator(system: System, event, batch: int, cache: IntegratorCache):
-    """A batch integrator of ``system`` with ``event`` (or None) as a terminal event."""
-    import heyoka as hy
+def _batch_key(system: System, event, batch: int, stops) -> str:
+    extra = ("stops", *map(str, stops)) if stops else ()  # without stops, the key of before they existed
+    return system.structure_key("mc-batch", batch, str(getattr(event, "expression", None)),
+                                getattr(event, "direction", None), _options_key(system), *extra)
 
-    key = system.structure_key("mc-batch", batch, str(getattr(event, "expression", None)),
-                               getattr(event, "direction", None), _options_key(system))
+
+def batch_integrator(system: System, event, batch: int, cache: IntegratorCache, stops=()):
+    """A batch integrator of ``system`` with ``event`` (or None) as a terminal event, then the
+    expressions ``stops`` (terminal events in either direction: a lane stops where one crosses
+    zero)."""
+    import heyoka as hy
 
     def build():
         events = []
         if event is not None:
             direction = getattr(hy.event_direction, DIRECTIONS[event.direction])
             events = [hy.t_event_batch(event.expression, direction=direction)]
+        events += [hy.t_event_batch(g) for g in stops]
         return hy.taylor_adaptive_batch(system.ode, np.zeros((system.n_states, batch)), t_events=events,
                                         **integrator_kwargs(system))
 
-    return cache.get(key, build)[0]
+    return cache.get(_batch_key(system, event, batch, stops), build)[0]
 
 
 class _Plan:
@@ -95,6 +101,8 @@ def _run_batch(ta, job: "_McJob", dev: np.ndarray):
             oc = res[b][0]
             if is_event and int(oc) == -1:  # the terminal event fired in this lane
                 done[b], hit[b] = True, True
+            elif -job.n_events <= int(oc) <= -1:  # a stop event: the lane stopped short of the event
+                done[b] = True
             elif oc == hy.taylor_outcome.time_limit and times[b] == t_end:
                 done[b] = True
                 hit[b] = not is_event
@@ -122,8 +130,10 @@ class _McJob:
     An item is an array of deviations whose first row is at a sample index that is a multiple
     of the batch size, so every batch holds the same samples on any executor."""
 
-    def __init__(self, ta, system: System, problem, plan: _Plan, t_end: float, is_event: bool, key: str):
+    def __init__(self, ta, system: System, problem, plan: _Plan, t_end: float, is_event: bool, key: str,
+                 n_stops: int = 0):
         self.ta = ta
+        self.n_events = int(is_event) + n_stops  # heyoka's outcome of terminal event i is -1 - i
         self.batch = ta.batch_size
         self.x0 = np.array(problem.x0, dtype=float)
         self.pars = np.array(problem.pars, dtype=float)
@@ -172,12 +182,15 @@ DEFAULT_CHUNK = 4096
 
 def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorCache | None = None,
              batch: int = 8, threads: int | None = None, progress=None, executor=None,
-             chunk_size: int | None = None, diverged: bool = False):
+             chunk_size: int | None = None, diverged: bool = False, stops=()):
     """Integrate the full system for each row of ``deviations`` (N, m) of ``problem.variables``.
 
     Returns ``(outputs (N, n_out), triggered (N,))`` for ``problem.outputs``; rows that missed
     the event are NaN. ``diverged``: return a third array, ``(N,)``, True where a row missed it
-    because its solution blew up (the state stopped being finite) rather than by ``t_max``. The rows are cut into chunks of ``chunk_size`` samples (a multiple of
+    because its solution blew up (the state stopped being finite) rather than by ``t_max``.
+    ``stops``: heyoka expressions of the state; a row stops where one crosses zero and has missed
+    the event (a tumbling vehicle: stopped before the integration crawls into a singularity of
+    its equations). The rows are cut into chunks of ``chunk_size`` samples (a multiple of
     ``batch``) run on ``executor`` (default: :class:`~ettcli.montecarlo.executor.LocalExecutor` with
     ``threads``); the result does not depend on the executor.
     """
@@ -195,10 +208,10 @@ def simulate(system: System, problem, deviations: np.ndarray, cache: IntegratorC
     if n == 0:
         empty = (np.full((0, len(outputs)), np.nan), np.zeros(0, dtype=bool))
         return (*empty, np.zeros(0, dtype=bool)) if diverged else empty
-    proto = batch_integrator(system, problem.event, batch, cache)
-    key = system.structure_key("mc-batch", batch, str(getattr(problem.event, "expression", None)),
-                               getattr(problem.event, "direction", None), _options_key(system))
-    job = _McJob(proto, system, problem, plan, t_end, is_event, key)
+    stops = list(stops)
+    proto = batch_integrator(system, problem.event, batch, cache, stops)
+    job = _McJob(proto, system, problem, plan, t_end, is_event, _batch_key(system, problem.event, batch, stops),
+                 len(stops))
     executor = executor or LocalExecutor(threads)
     items = [np.ascontiguousarray(deviations[s:e]) for s, e in chunk_bounds(n, chunk_size)]
     if progress is not None:

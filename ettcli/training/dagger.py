@@ -188,6 +188,10 @@ def _train(case, spec, paths, *, progress) -> dict:
         e = parse(text, f"{where}.stop_events[{i}]")
         if e.networks:
             raise InputError(f"{where}.stop_events[{i}]", "uses a network; write an expression of the states")
+        for name in sorted(e.names - {"pi"}):
+            if name not in known:
+                raise InputError(f"{where}.stop_events[{i}]", f"{name!r} is not a state or parameter; use "
+                                                              f"{', '.join(known)}")
         stops.append(e)
     success = None
     if dg.monitor is not None:
@@ -246,7 +250,7 @@ def _train(case, spec, paths, *, progress) -> dict:
     kept = []
 
     def monitor(m) -> dict:
-        cols, hit = monitor_outcomes(case, spec.network, m.get_layers(), mon_d)
+        cols, hit = monitor_outcomes(case, spec.network, m.get_layers(), mon_d, stops)
         ok = success_mask(success, cols, hit)
         return {"flights": int(len(hit)), "missed": int(np.sum(~hit)), "success": float(np.mean(ok))}
 

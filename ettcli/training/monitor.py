@@ -19,15 +19,17 @@ class Names(dict):
         return sorted(self)
 
 
-def monitor_outcomes(case, network: str, layers, deviations: np.ndarray):
+def monitor_outcomes(case, network: str, layers, deviations: np.ndarray, stops=()):
     """``(outputs, reached)``: the case's outputs at the event (:class:`Names` of columns, NaN
     where missed) and which of the flights from ``deviations`` (rows of the expansion variables'
-    deviations) reached it, with ``layers`` as ``network``'s weights."""
+    deviations) reached it, with ``layers`` as ``network``'s weights. ``stops``: parsed
+    expressions of the states; a flight that crosses a zero of one first is stopped (missed)."""
     from ..io.case_system import build_system
     from ..montecarlo.simulate import simulate
 
     sysw = build_system(case, weights={network: layers})
-    vals, hit = simulate(sysw, sysw.problem, deviations)  # its problem: the parameters with these weights
+    vals, hit = simulate(sysw, sysw.problem, deviations,  # its problem: the parameters with these weights
+                         stops=[sysw.resolver.expression(e) for e in stops])
     return Names({n: vals[:, i] for i, n in enumerate(sysw.problem.outputs)}), hit
 
 
