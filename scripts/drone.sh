@@ -3,11 +3,12 @@
 # held-out optimal trajectories -> validation error and closed-loop gate accuracy -> order-4
 # ETTs of the gate crossing -> P(within 10 cm of the centre) and distance quantiles -> Monte
 # Carlo of the full closed loop -> figures.
-# DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate), DAgger rounds on
-# the states the closed loop visits (cases/drone_racing/dagger.py; about 45 minutes on 2 cores),
-# then closed-loop training on the gate outcome (ett train gate.yaml: training.mode closed_loop;
-# about 40 minutes on one core). DRONE_REFINE=1 remakes only the closed-loop training, from the
-# committed DAgger network (cases/drone_racing/weights/gcnet_dagger.h5).
+# DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate case.yaml, into
+# cases/drone_racing/data/), DAgger rounds on the states the closed loop visits (ett train gate.yaml
+# --training dagger.yaml: training.mode dagger), then closed-loop training on the gate outcome
+# (ett train gate.yaml: training.mode closed_loop; about 40 minutes on one core). DRONE_REFINE=1
+# remakes only the closed-loop training, from the committed DAgger network
+# (cases/drone_racing/weights/gcnet_dagger.h5).
 # Over the full box the single order-4 map diverges (its trust column says so) and the Monte
 # Carlo's figures are the ones to read; step 5 is the box where the single map holds.
 set -euo pipefail
@@ -17,13 +18,9 @@ dr=cases/drone_racing
 w="$dr/weights/gcnet.h5"
 dist="sqrt(y**2 + z**2)"   # metres from the gate centre at the crossing (the gate plane is x = 0)
 if [ "${DRONE_TRAIN:-0}" = 1 ]; then
-  ett generate "$dr/case.yaml" -o "$out/optimal.h5" --force
-  python "$dr/dagger.py" --base "$out/optimal.h5" --rounds 4 --epochs 60 --seed 101 \
-    --out "$out/dagger1.h5" --weights-out "$out/gcnet1.h5" --force
-  python "$dr/dagger.py" --base "$out/dagger1.h5" --init-weights "$out/gcnet1.h5" --rounds 3 --epochs 100 \
-    --seed 102 --out "$out/dagger2.h5" --weights-out "$out/gcnet2.h5" --force
-  python "$dr/dagger.py" --base "$out/dagger2.h5" --init-weights "$out/gcnet2.h5" --rounds 3 --epochs 100 \
-    --seed 104 --keep-best --out "$out/dagger.h5" --weights-out "$out/gcnet_dagger.h5" --force
+  ett generate "$dr/case.yaml" --force   # its training.data.file, data/optimal.h5, which dagger.yaml reads
+  ett train "$dr/gate.yaml" --training "$dr/dagger.yaml" -o "$out/gcnet_dagger.h5" --force --json \
+    > "$out/train_dagger.json"
 fi
 if [ "${DRONE_TRAIN:-0}" = 1 ] || [ "${DRONE_REFINE:-0}" = 1 ]; then
   base="$dr/weights/gcnet_dagger.h5"

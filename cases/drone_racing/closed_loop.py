@@ -7,8 +7,8 @@ Printed: misses, the distance to the gate centre at the crossing (median, 90%, m
 fraction within 10 cm and inside the 1 m square gate, and the nominal flight's crossing.
 
 Usage: ``python cases/drone_racing/closed_loop.py [--samples 200] [--seed 8] [--weights W.h5]``
-(seed 7 is the monitor flights' on which dagger.py and gate.yaml's closed-loop training select the
-network: refused)
+(seed 7 is the monitor flights' on which the DAgger (dagger.yaml) and closed-loop trainings select
+the network: refused)
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ def main() -> None:
     ap.add_argument("--json-file", default=None)
     args = ap.parse_args()
     if args.seed == 7:
-        ap.error("--seed 7 draws the monitor flights dagger.py and the closed-loop training select the network "
+        ap.error("--seed 7 draws the monitor flights the DAgger and closed-loop trainings select the network "
                  "on: they are not held out; give another seed (make drone uses 8)")
 
     from ettcli import build_system, load_case
