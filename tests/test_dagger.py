@@ -138,13 +138,14 @@ def test_labels_are_optimal_controls_from_states_the_closed_loop_visited(work):
     optimal control from it (a cold solve of the problem gives the same cost and controls)."""
     from ettcli import load_case
     from ettcli.generators.collocation import HermiteSimpson, collocation_spec
-    from ettcli.model.networks import load_weights
+    from ettcli.model.networks import file_sha256, load_weights
 
     first = _train(work, dagger_block(stages=[{"rounds": 1}], monitor=None))  # a network to start from
     shutil.copy(work / "net.h5", work / "start.h5")
-    res = _train(work, dagger_block(first_epochs=0, first_learning_rate=None, init_weights="start.h5",
-                                    stages=[{"rounds": 1, "seed": 21}], monitor=None), "--force")
+    res = _train(work, dagger_block(first_epochs=0, first_learning_rate=None, stages=[{"rounds": 1, "seed": 21}],
+                                    monitor=None), "--force", "--init-weights", work / "start.h5")
     assert res["rounds"][0]["solved"] == 10 and first["kept_rounds"] == [1]
+    assert res["init_weights_sha256"] == file_sha256(work / "start.h5")
     layers = load_weights(load_case_spec(), work / "start.h5", "start")
     rng = np.random.default_rng(21)  # the round's first draw: its starts (no initialisation, no first epochs)
     starts = np.tile([-1.0, 0.0], (12, 1))

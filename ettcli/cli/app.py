@@ -588,9 +588,9 @@ def train(
     epochs: Optional[int] = typer.Option(None, "--epochs", min=1, help="Override training.epochs."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Write the weights (and log, figure) here "
                                                                        "instead of the case's weights file."),
-    init_weights: Optional[Path] = typer.Option(None, "--init-weights", help="closed_loop mode: start from this "
-                                                                             "network instead of "
-                                                                             "training.closed_loop.init_weights."),
+    init_weights: Optional[Path] = typer.Option(None, "--init-weights", help="closed_loop and dagger modes: start "
+                                                                             "from this network instead of the "
+                                                                             "block's init_weights."),
     training_file: Optional[Path] = typer.Option(None, "--training", help="Train with the training: block of this "
                                                                           "YAML file instead of the case's (paths in "
                                                                           "it relative to the case)."),

@@ -137,15 +137,16 @@ def duplicate_key_error(where: str, exc: DuplicateKey) -> InputError:
                           "would keep only the last one silently; remove or rename one of them")
 
 
-def _read_yaml(path: Path, where: str) -> tuple[str, Any]:
+def _read_yaml(path: Path, where: str, what: str = "the case YAML file (e.g. cases/kepler_sphere/case.yaml)"
+               ) -> tuple[str, Any]:
     if path.exists() and not path.is_dir() and not path.is_file():  # a FIFO waits forever, /dev/zero never ends
-        raise InputError(where, f"{str(path)!r} is not a regular file; give the case YAML file")
+        raise InputError(where, f"{str(path)!r} is not a regular file; give {what}")
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
         raise InputError(where, f"file not found; check the path {str(path)!r}") from None
     except IsADirectoryError:
-        raise InputError(where, "is a directory; give the case YAML file (e.g. cases/kepler_sphere/case.yaml)") from None
+        raise InputError(where, f"is a directory; give {what}") from None
     try:
         text = raw.decode("utf-8")
         data = safe_load_unique(text)
@@ -467,7 +468,7 @@ def override_training(case: LoadedCase, path, flag: str = "`training`") -> None:
     it were the case's own; its errors name the file, and the weights record it with its
     SHA-256. The block is checked now, before any work. The case file is not touched."""
     given = Path(path)
-    text, data = _read_yaml(given.expanduser(), flag)
+    text, data = _read_yaml(given.expanduser(), flag, "a YAML file holding a training: block")
     note_input(given, "the training file")
     if not isinstance(data, dict) or set(data) != {"training"} or not isinstance(data["training"], dict):
         keys = sorted(data) if isinstance(data, dict) else fmt_value(data)
@@ -490,14 +491,14 @@ def _check_mode_blocks(case: LoadedCase, spec) -> None:
 
 
 def override_init_weights(case: LoadedCase, path, flag: str = "`init_weights`") -> None:
-    """Start a closed_loop training from the network in ``path`` (relative to the working
-    directory) instead of ``training.closed_loop.init_weights``; its shapes are checked against
+    """Start a closed_loop or dagger training from the network in ``path`` (relative to the
+    working directory) instead of the block's ``init_weights``; its shapes are checked against
     the trained network's now, before any work. The case file is not touched."""
     from ..model.networks import load_weights
 
     spec = training_spec(case)
-    if spec.mode != "closed_loop":
-        raise InputError(flag, f"starts closed_loop training from a network; this case trains in "
+    if spec.mode not in ("closed_loop", "dagger"):
+        raise InputError(flag, f"starts closed_loop or dagger training from a network; this case trains in "
                                f"{spec.mode} mode (training.mode): remove the option")
     given = Path(path)
     resolved = given.expanduser().resolve()
@@ -505,7 +506,7 @@ def override_init_weights(case: LoadedCase, path, flag: str = "`init_weights`") 
         raise InputError(flag, f"{str(given)!r}: no such file; give the weights file (.h5) of the network to start "
                                "from")
     load_weights(case.model.networks[spec.network], resolved, flag)
-    case.model.training["closed_loop"]["init_weights"] = str(resolved)
+    case.model.training[spec.mode]["init_weights"] = str(resolved)
 
 
 def _mentioned(network: str, c) -> bool:

@@ -38,7 +38,7 @@ import time
 import numpy as np
 
 from ..atomic import atomic_path
-from ..errors import InputError
+from ..errors import InputError, TrainingDiverged
 from ..figures import cloning_fit
 from ..model.expressions import parse
 from ..model.networks import file_sha256, heyoka_parameters, load_weights, siren_init
@@ -317,8 +317,6 @@ def _train(case, spec, paths, *, progress) -> dict:
             epochs_done += epochs
             mse = _mse(model, X, Y)
             if not np.isfinite(mse):
-                from ..errors import TrainingDiverged
-
                 raise TrainingDiverged(f"training.learning_rate: the training diverged in round {n_round} (mse "
                                        f"{mse!r}); lower learning_rate")
             history.append([epochs_done, mse, new_before, time.perf_counter() - t_start])
