@@ -285,6 +285,13 @@ def test_bad_training_files_and_mode_keys_are_one_line_errors(work):
     (work / "ok.yaml").write_text(yaml.safe_dump(dagger_block()))
     assert_bad_input(["train", work / "cl.yaml", "--training", work / "ok.yaml", "--resume", "-q"], 2,
                      ["resume", "no checkpoint"], outputs=[work / "net.h5"])
+    assert_bad_input(["train", work / "cl.yaml", "--training", work / "ok.yaml", "--epochs", "3", "-q"], 2,
+                     ["--epochs", "per round"], outputs=[work / "net.h5"])
+    block = dagger_block()
+    block["training"]["checkpoint_every"] = 5
+    (work / "k.yaml").write_text(yaml.safe_dump(block))
+    assert_bad_input(["train", work / "cl.yaml", "--training", work / "k.yaml", "-q"], 2,
+                     ["training.checkpoint_every", "no checkpoint"])
     other = dict(OCP, state=["x", "v", "w"], dynamics={"x": "v", "v": "u", "w": "0"},
                  initial_state={"x": -1.0, "v": 0.0, "w": 0.0})
     (work / "ocp3.yaml").write_text(yaml.safe_dump(other, sort_keys=False))

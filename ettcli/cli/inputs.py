@@ -26,7 +26,7 @@ __all__ = ["FLAGS", "to_flags", "error_line", "FlagNames", "check_hdf5_output", 
 
 #: neutral locations of library errors -> the ``ett`` flags that set them
 FLAGS = {
-    "at": "--at", "cache_dir": "--cache-dir", "force": "--force", "json_file": "--json-file",
+    "at": "--at", "cache_dir": "--cache-dir", "epochs": "--epochs", "force": "--force", "json_file": "--json-file",
     "levels": "--levels", "max_moment": "--max-moment", "output": "--output", "prob": "--prob",
     "quantiles": "--quantiles", "resume": "--resume", "samples": "--samples", "save_samples": "--save-samples", "split": "--split", "no_split": "--no-split", "trajectories": "--trajectories", "workers": "--workers", "scheduler": "--scheduler",
     "uncertainty": "--uncertainty", "weights": "--weights", "plots": "--plots",

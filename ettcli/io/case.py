@@ -555,6 +555,9 @@ def training_spec(case: LoadedCase):
                     "dagger": "dagger fits pairs and flies at dagger.tolerance"}[spec.mode]
             raise InputError(case.at(f"training.{key}"), f"is a trajectory-mode option (the integration of the "
                                                          f"observed arcs); {what} and does not use it: remove it")
+    if spec.mode == "dagger" and "checkpoint_every" in c.training:
+        raise InputError(case.at("training.checkpoint_every"), "dagger mode keeps no checkpoint (a round is flights "
+                                                               "and optimal-control solves): remove it")
     if spec.mode == "dagger" and "validation_fraction" in c.training:
         raise InputError(case.at("training.validation_fraction"), "dagger mode holds out no data (each round's "
                                                                   "new labels are scored before it trains on them, "

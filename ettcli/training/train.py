@@ -107,6 +107,9 @@ def train(case: LoadedCase, *, force: bool = False, resume: bool = False, progre
           cache: IntegratorCache | None = None, epochs: int | None = None) -> dict:
     """Train ``case``'s network (and chosen parameters) in its training mode; the summary dict."""
     spec = training_spec(case)
+    if epochs is not None and spec.mode == "dagger":  # the stages' own epochs would override it unseen
+        raise InputError("epochs", "dagger mode trains epochs per round, set in the training block (training.epochs, "
+                                   "a stage's epochs): remove the option")
     if epochs is not None:
         spec.epochs = epochs
     paths = output_paths(case, spec)
