@@ -61,6 +61,7 @@ def dagger_block(**dagger) -> dict:
              "stages": [{"rounds": 2}, {"rounds": 1, "seed": 12, "keep": "best"}],
              "monitor": {"flights": 40, "seed": 3, "success": "abs(v - 1) < 0.05"}}
     block.update(dagger)
+    block = {k: v for k, v in block.items() if v is not None}  # None: the key left out
     return {"training": {"mode": "dagger", "data": {"file": "optimal.h5"}, "epochs": 30, "batch_size": 64,
                          "learning_rate": 3.0e-3, "lr_decay": 0.97, "seed": 11, "dagger": block}}
 
@@ -91,11 +92,11 @@ def _train(d, block: dict, *extra, name: str = "dagger.yaml"):
     return json.loads(r.stdout)
 
 
-def _fly_recorded(layers, starts, every, t_end, substeps: int = 300):
+def _fly_recorded(layers, starts, every, t_end, substeps: int = 300, stop_v=None):
     """The states recorded every ``every`` as dagger mode records them (until the interval in
-    which x crosses 0 upwards, or t_end), by classical RK4 of step every / substeps on the torch
-    twin of the network in float64 (heyoka is not used): its error, ~(every / substeps)^4 per
-    unit time, is ~1e-12 here."""
+    which x crosses 0 upwards, v crosses ``stop_v`` either way, or t_end), by classical RK4 of
+    step every / substeps on the torch twin of the network in float64 (heyoka is not used): its
+    error, ~(every / substeps)^4 per unit time, is ~1e-12 here."""
     from ettcli.training.torchnet import TorchNetwork
 
     net = TorchNetwork(load_case_spec(), layers, dtype=torch.float64)
@@ -114,13 +115,15 @@ def _fly_recorded(layers, starts, every, t_end, substeps: int = 300):
             seen[i].append(s[i].copy())
         crossed = np.zeros(len(s), dtype=bool)
         for _ in range(substeps):
-            x_before = s[:, 0].copy()
+            before = s.copy()
             k1 = f(s)
             k2 = f(s + 0.5 * h * k1)
             k3 = f(s + 0.5 * h * k2)
             k4 = f(s + h * k3)
             s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            crossed |= (x_before < 0) & (s[:, 0] >= 0)
+            crossed |= (before[:, 0] < 0) & (s[:, 0] >= 0)
+            if stop_v is not None:
+                crossed |= (before[:, 1] - stop_v) * (s[:, 1] - stop_v) <= 0
         t += every
         live &= ~crossed
     return np.concatenate([np.array(v) for v in seen])
@@ -142,8 +145,9 @@ def test_labels_are_optimal_controls_from_states_the_closed_loop_visited(work):
 
     first = _train(work, dagger_block(stages=[{"rounds": 1}], monitor=None))  # a network to start from
     shutil.copy(work / "net.h5", work / "start.h5")
-    res = _train(work, dagger_block(first_epochs=0, first_learning_rate=None, stages=[{"rounds": 1, "seed": 21}],
-                                    monitor=None), "--force", "--init-weights", work / "start.h5")
+    res = _train(work, dagger_block(first_epochs=0, first_learning_rate=None, first_lr_decay=None,
+                                    stages=[{"rounds": 1, "seed": 21}], monitor=None),
+                 "--force", "--init-weights", work / "start.h5")
     assert res["rounds"][0]["solved"] == 10 and first["kept_rounds"] == [1]
     assert res["init_weights_sha256"] == file_sha256(work / "start.h5")
     layers = load_weights(load_case_spec(), work / "start.h5", "start")
@@ -219,8 +223,8 @@ def test_training_on_a_round_lowers_its_error_and_keep_best_keeps_the_best_monit
     last = [r for r in res["rounds"] if "round" in r][-1]
     sel = rnd == 3
     with torch.no_grad():
-        after = float(torch.mean((net(torch.tensor(X[sel], dtype=torch.float32)) - torch.tensor(U[sel],
-                                                                                             dtype=torch.float32)) ** 2))
+        pred = net(torch.tensor(X[sel], dtype=torch.float32))
+        after = float(torch.mean((pred - torch.tensor(U[sel], dtype=torch.float32)) ** 2))
     assert after < last["mse_on_new_before"]
     stage2 = [r for r in res["rounds"] if r.get("stage") == 2]
     scores = [r["monitor_before"] for r in stage2 if "round" in r] + [stage2[-1]["monitor_after"]]
@@ -230,6 +234,57 @@ def test_training_on_a_round_lowers_its_error_and_keep_best_keeps_the_best_monit
     cols, hit = monitor_outcomes(case, "N", layers, d)
     ok = success_mask(parse("abs(v - 1) < 0.05", "s", logic=True), cols, hit)
     assert float(np.mean(ok)) - np.mean(~hit) == pytest.approx(best, abs=1e-12)
+
+
+def test_keep_best_ends_with_an_earlier_network_when_the_rounds_make_it_worse(work):
+    """A destructive learning rate (3.0) ruins the network in its one round (monitor success 0.875
+    -> 0.425): keep: best writes the starting network, bit for bit, with its own loss as
+    final_loss (not the discarded one's)."""
+    from ettcli.model.networks import load_weights
+    from ettcli.training.torchnet import TorchNetwork
+
+    _train(work, dagger_block())  # a good start: 0.875 of the monitor flights succeed
+    shutil.copy(work / "net.h5", work / "start.h5")
+    block = dagger_block(first_epochs=0, first_learning_rate=None, first_lr_decay=None,
+                         stages=[{"rounds": 1, "seed": 4, "keep": "best"}])
+    block["training"]["learning_rate"] = 3.0
+    res = _train(work, block, "--force", "--init-weights", work / "start.h5")
+    assert res["kept_rounds"] == [0]
+    start = load_weights(load_case_spec(), work / "start.h5", "start")
+    kept = load_weights(load_case_spec(), work / "net.h5", "net")
+    for (W0, b0), (W1, b1) in zip(start, kept):
+        np.testing.assert_array_equal(W1, W0)
+        np.testing.assert_array_equal(b1, b0)
+    with h5py.File(work / "net.h5.pairs.h5") as f:
+        X, U = f["inputs"][()], f["outputs"][()]
+    net = TorchNetwork(load_case_spec(), start, dtype=torch.float32)
+    with torch.no_grad():
+        mse = float(torch.mean((net(torch.tensor(X, dtype=torch.float32)) - torch.tensor(U, dtype=torch.float32)) ** 2))
+    assert res["final_loss"] == mse
+    before = res["rounds"][0]["monitor_before"]
+    after = res["rounds"][1]["monitor_after"]  # the round's network, discarded, scored worse
+    assert after["success"] - after["missed"] / 40 < before["success"] - before["missed"] / 40
+
+
+def test_stop_events_end_the_recorded_and_the_monitor_flights(work):
+    """stop_events: a flight's recording ends in the interval where v crosses 0.5 (the RK4 flights
+    of the test, stopped there too, record as many states), and every monitor flight, which must
+    speed up to v = 1 at the gate, is stopped and counted missed."""
+    from ettcli.model.networks import load_weights
+
+    _train(work, dagger_block(stages=[{"rounds": 1}], monitor=None))
+    shutil.copy(work / "net.h5", work / "start.h5")
+    block = dagger_block(first_epochs=0, first_learning_rate=None, first_lr_decay=None, stop_events=["v - 0.5"],
+                         stages=[{"rounds": 1, "seed": 21}])
+    res = _train(work, block, "--force", "--init-weights", work / "start.h5")
+    rng = np.random.default_rng(21)
+    starts = rng.uniform([-1.3, -0.3], [-0.7, 0.3], (12, 2))
+    layers = load_weights(load_case_spec(), work / "start.h5", "start")
+    free = _fly_recorded(layers, starts, 0.3, 5.0)
+    stopped = _fly_recorded(layers, starts, 0.3, 5.0, stop_v=0.5)
+    row = res["rounds"][0]
+    assert row["visited"] == len(stopped) < len(free)
+    assert row["monitor_before"]["missed"] == 40 and res["rounds"][1]["monitor_after"]["missed"] == 40
 
 
 def test_cloning_mode_trains_on_the_pairs_a_dagger_run_wrote(work):
@@ -252,10 +307,13 @@ def test_cloning_mode_trains_on_the_pairs_a_dagger_run_wrote(work):
     ({"stop_events": ["w - 1"]}, ["training.dagger.stop_events[0]", "'w'", "not a state or parameter"]),
     ({"monitor": None}, ["training.dagger.stages[1].keep", "monitor"]),
     ({"init_weights": "start.h5"}, ["training.dagger.first_epochs", "init_weights"]),
+    ({"monitor": None, "stages": [{"rounds": 1}], "first_epochs": 0, "first_lr_decay": None},
+     ["training.dagger.first_learning_rate", "no", "first_epochs"]),
     ({"labels_from": "nowhere.yaml"}, ["nowhere.yaml", "not found"]),
     ({"record_every": 6.0}, ["training.dagger.record_every", "6"]),
     ({"flights": 0}, ["dagger.yaml: training.dagger.flights", "0"]),
     ({"stages": []}, ["training.dagger.stages"]),
+    ({"stages": [{"rounds": 1, "epochs": 3}]}, ["training.epochs", "every stage sets its own"]),
     ({"monitor": {"flights": 4, "seed": 1, "success": "w < 1"}}, ["training.dagger.monitor.success", "'w'"]),
 ])
 def test_bad_dagger_blocks_are_one_line_errors_before_any_work(work, change, words):
@@ -298,6 +356,19 @@ def test_bad_training_files_and_mode_keys_are_one_line_errors(work):
     (work / "s.yaml").write_text(yaml.safe_dump(dagger_block(labels_from="ocp3.yaml")))
     assert_bad_input(["train", work / "cl.yaml", "--training", work / "s.yaml", "-q"], 2,
                      ["training.dagger.labels_from", "['w']"])
+    for key, value in (("logit_outputs", [0]), ("groups", "trajectory")):
+        block = dagger_block()
+        block["training"]["data"][key] = value
+        (work / "g.yaml").write_text(yaml.safe_dump(block))
+        assert_bad_input(["train", work / "cl.yaml", "--training", work / "g.yaml", "-q"], 2,
+                         [f"training.data.{key}", "cloning-mode key"])
+    shutil.copy(work / "optimal.h5", work / "o.h5.pairs.h5")
+    block = dagger_block()
+    block["training"]["data"]["file"] = "o.h5.pairs.h5"  # the base pairs are where this run writes its pairs
+    (work / "p.yaml").write_text(yaml.safe_dump(block))
+    assert_bad_input(["train", work / "cl.yaml", "--training", work / "p.yaml", "-o", work / "o.h5", "--force",
+                      "-q"], 2,
+                     ["training.data.file", "also where this run writes its pairs"], outputs=[work / "o.h5"])
     block = dagger_block()
     block["training"]["mode"] = "cloning"
     (work / "c.yaml").write_text(yaml.safe_dump(block))

@@ -30,7 +30,7 @@ training:
     # a tumble ends a flight: |roll| or |pitch| at 80 deg (the Euler rates are singular at 90 deg)
     stop_events: ["phi**2 - 1.3962634015954636**2", "theta**2 - 1.3962634015954636**2"]
     stages:
-      - {rounds: 4, epochs: 60, seed: 101}
+      - {rounds: 4, seed: 101}              # training.epochs (60) after each round
       - {rounds: 3, epochs: 100, seed: 102}
       - {rounds: 3, epochs: 100, seed: 104, keep: best}
     monitor: {flights: 100, seed: 7, success: "sqrt(y**2 + z**2) < 0.1"}

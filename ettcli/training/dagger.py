@@ -147,8 +147,13 @@ def _train(case, spec, paths, *, progress) -> dict:
         raise InputError(case.at("event"), "dagger mode flies the closed loop to an event {expression, direction, "
                                            "t_max}; this case has none")
     # --- the optimal-control case that labels states, against this one
-    ocp_case = load_case(case.resolve(dg.labels_from))
-    ocp = collocation_spec(ocp_case)
+    try:
+        ocp_case = load_case(case.resolve(dg.labels_from))
+        ocp = collocation_spec(ocp_case)
+    except InputError as exc:
+        raise InputError(f"{where}.labels_from", f"{dg.labels_from!r} does not label states ({exc}); name the "
+                                                 "optimal-control case with a training.data.generator of kind "
+                                                 "collocation") from None
     missing = [s for s in ocp_case.model.state if s not in c.state]
     if missing:
         raise InputError(f"{where}.labels_from", f"{dg.labels_from!r} has state(s) {missing} this case does not "
@@ -208,6 +213,23 @@ def _train(case, spec, paths, *, progress) -> dict:
             raise InputError(f"{where}.stages[{i}].keep", "best keeps the network that scored best on the monitor "
                                                           "flights, and there are none: add dagger.monitor, or keep "
                                                           "last")
+    raw = c.training.get("dagger") or {}
+    data_raw = c.training.get("data") or {}
+    for key in ("logit_outputs", "groups"):
+        if key in data_raw:
+            raise InputError(case.at(f"training.data.{key}"), "is a cloning-mode key ("
+                                                              + ("labels are the problem's controls as they are"
+                                                                 if key == "logit_outputs" else
+                                                                 "groups hold out validation data, and dagger holds "
+                                                                 "out none") + "): remove it")
+    if not dg.first_epochs:
+        for key in ("first_learning_rate", "first_lr_decay"):
+            if key in raw:
+                raise InputError(f"{where}.{key}", "applies to first_epochs, and there are none: remove it, or set "
+                                                   "first_epochs")
+    if all(st.epochs is not None for st in dg.stages) and "epochs" in c.training:
+        raise InputError(case.at("training.epochs"), "every stage sets its own epochs, so this one is not used: "
+                                                     "remove it, or remove a stage's")
     if dg.init_weights is not None and dg.first_epochs:
         raise InputError(f"{where}.first_epochs", "trains a random start on the base pairs, and this run starts from "
                                                   "dagger.init_weights: remove it")
@@ -228,8 +250,16 @@ def _train(case, spec, paths, *, progress) -> dict:
                                                   f"t0 = {t_end - float(c.t0):g}); record a few states per flight")
     # --- the base pairs and the starting network
     data = spec.data_model(case.at("training"))
-    X, Y, _ = cloning_pairs(case, spec, data, progress)
     base_path = case.resolve(data.file)
+    inputs = {base_path.resolve(): case.at("training.data.file")}
+    if dg.init_weights is not None:
+        inputs[case.resolve(dg.init_weights).resolve()] = f"{where}.init_weights"
+    for key in ("pairs", "weights"):
+        if paths[key].resolve() in inputs:
+            raise InputError(inputs[paths[key].resolve()], f"{paths[key]} is also where this run writes its {key}; "
+                                                           "write them elsewhere (the output option), or read "
+                                                           "another file")
+    X, Y, _ = cloning_pairs(case, spec, data, progress)
     n_base = len(X)
     seed0 = case.settings.seed if spec.seed is None else spec.seed
     init_sha = "siren-init"
@@ -274,6 +304,9 @@ def _train(case, spec, paths, *, progress) -> dict:
                      decay=dg.first_lr_decay, batch=spec.batch_size, rng=rng)
                 epochs_done += dg.first_epochs
                 history.append([epochs_done, _mse(model, X, Y), float("nan"), time.perf_counter() - t_start])
+                if not np.isfinite(history[-1][1]):
+                    raise TrainingDiverged(f"{where}.first_learning_rate: the training on the base pairs diverged "
+                                           f"(mse {history[-1][1]!r}); lower it")
                 log.info("dagger: %d base pairs, %d epochs: mse %.4g", n_base, dg.first_epochs, history[-1][1])
         best = (-np.inf, None, -1)
         for r in range(1, stage.rounds + 1):
@@ -305,6 +338,10 @@ def _train(case, spec, paths, *, progress) -> dict:
             Xn = (np.concatenate([s.x[:, net_from_ocp] for s in res.solutions]) if res.solutions
                   else np.zeros((0, len(net.inputs))))
             Yn = np.concatenate([s.u for s in res.solutions]) if res.solutions else np.zeros((0, net.outputs))
+            if not res.solutions:
+                log.warning("dagger stage %d round %d: every one of the %d optimal-control problems failed (%s): no "
+                            "pairs were added", k + 1, r, len(res.failures),
+                            "; ".join(sorted({f.reason for f in res.failures})))
             new_before = _mse(model, Xn, Yn)
             X, Y = np.concatenate([X, Xn]), np.concatenate([Y, Yn])
             round_of = np.concatenate([round_of, np.full(len(Xn), n_round, dtype=np.int64)])
@@ -317,8 +354,8 @@ def _train(case, spec, paths, *, progress) -> dict:
             epochs_done += epochs
             mse = _mse(model, X, Y)
             if not np.isfinite(mse):
-                raise TrainingDiverged(f"training.learning_rate: the training diverged in round {n_round} (mse "
-                                       f"{mse!r}); lower learning_rate")
+                raise TrainingDiverged(f"{case.at('training.learning_rate')}: the training diverged in round "
+                                       f"{n_round} (mse {mse!r}); lower it")
             history.append([epochs_done, mse, new_before, time.perf_counter() - t_start])
             row = {"stage": k + 1, "round": r, "seed": seed, "visited": n_visited, "labelled_from": int(len(V)),
                    "solved": len(res.solutions), "failed": len(res.failures),
@@ -344,7 +381,8 @@ def _train(case, spec, paths, *, progress) -> dict:
     layers = model.get_layers()
     result = {"mode": "dagger", "epochs": epochs_done, "seed": seed0, "stages": [s.model_dump() for s in dg.stages],
               "kept_rounds": kept, "rounds": rounds_log, "base_pairs": n_base, "pairs": int(len(X)),
-              "final_loss": history[-1][1], "final_validation_loss": history[-1][2],
+              # the written network's (a stage that kept an earlier one ends with it, not the last round's)
+              "final_loss": _mse(model, X, Y), "dagger": dg.model_dump(),
               "seconds": time.perf_counter() - t_start, "init_weights_sha256": init_sha,
               "labels_from": str(case.resolve(dg.labels_from)), "labels_case_sha256": ocp_case.sha256,
               "torch_kernels": torch_kernels()}
@@ -367,6 +405,8 @@ def _write_pairs(path, X, Y, round_of, traj_of, n_base, case, base_path, inputs,
     of, in order, -1 for the base pairs), named columns and provenance."""
     import h5py
 
+    from ..generators.collocation import load_casadi
+    from ..jsonout import dumps
     from ..version import software_versions
 
     with atomic_path(path, force=True) as tmp:
@@ -387,5 +427,11 @@ def _write_pairs(path, X, Y, round_of, traj_of, n_base, case, base_path, inputs,
             a["labels_from"] = result["labels_from"]
             a["labels_case_sha256"] = result["labels_case_sha256"]
             a["init_weights_sha256"] = result["init_weights_sha256"]
-            a["rounds"] = json.dumps(result["rounds"])
+            if getattr(case, "training_file", None) is not None:  # the block came from this file
+                a["training_file"] = str(case.training_file)
+                a["training_sha256"] = case.training_sha256
+            a["dagger"] = dumps(result["dagger"])
+            a["rounds"] = dumps(result["rounds"])  # strict JSON: a NaN error (no new pairs) is null
+            a["torch_kernels"] = dumps(result["torch_kernels"])
             a.update(software_versions())
+            a["casadi_version"] = load_casadi().__version__

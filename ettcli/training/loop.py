@@ -221,8 +221,8 @@ def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: P
             "case_sha256": case.sha256, "seed": result["seed"], "epochs": result["epochs"],
             "final_loss": float(result["final_loss"]), **data_attrs, **network_attrs(net_spec),
             # closed-loop mode: the network trained from, and the step kept
-            **{k: result[k] for k in ("init_weights_sha256", "kept_step", "training_file", "training_sha256")
-               if k in result},
+            **{k: result[k] for k in ("init_weights_sha256", "kept_step", "training_file", "training_sha256",
+                                      "labels_case_sha256", "pairs_file") if k in result},
             # the kernels torch trained with (ettcli.torch_kernels): what cross-machine reproducibility needs
             **({"torch_kernels": json.dumps(result["torch_kernels"], sort_keys=True)} if "torch_kernels" in result
                else {})})
