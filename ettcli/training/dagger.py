@@ -71,6 +71,20 @@ class _Columns(dict):
         return sorted(self)
 
 
+def _checked(text: str, key: str, allowed: list[str], what: str, condition: bool = False):
+    """``text`` parsed (a condition with ``condition``), with no network and only ``allowed``
+    names; an InputError naming ``key`` otherwise."""
+    e = parse(text, key, logic=condition)
+    if condition and not e.is_condition:
+        raise InputError(key, f"{text!r} is not a condition; write a comparison such as '{allowed[0]} < 1'")
+    if e.networks:
+        raise InputError(key, f"uses a network; write an expression of the names it may use ({', '.join(allowed)})")
+    for name in sorted(e.names - {"pi"}):
+        if name not in allowed:
+            raise InputError(key, f"{name!r} is not {what}; use {', '.join(allowed)}")
+    return e
+
+
 def _fit(model, X, Y, *, epochs: int, lr: float, decay: float, batch: int, rng) -> None:
     """``epochs`` epochs of Adam (a new optimiser) on the mean squared error, minibatches in a
     permutation drawn from ``rng`` each epoch, the learning rate times ``decay`` after each."""
@@ -176,38 +190,12 @@ def _train(case, spec, paths, *, progress) -> dict:
     hi = np.array([ocp.initial[s][1] for s in box], dtype=np.float64)
     # --- the expressions, checked before any work
     known = list(c.state) + list(c.parameters)
-    label_if = None
-    if dg.label_if is not None:
-        label_if = parse(dg.label_if, f"{where}.label_if", logic=True)
-        if not label_if.is_condition:
-            raise InputError(f"{where}.label_if", f"{dg.label_if!r} is not a condition; write a comparison such as "
-                                                  "'abs(phi) < 1'")
-        if label_if.networks:
-            raise InputError(f"{where}.label_if", "uses a network; write a condition on the states and parameters")
-        for name in sorted(label_if.names - {"pi"}):
-            if name not in known:
-                raise InputError(f"{where}.label_if", f"{name!r} is not a state or parameter; use "
-                                                      f"{', '.join(known)}")
-    stops = []
-    for i, text in enumerate(dg.stop_events):
-        e = parse(text, f"{where}.stop_events[{i}]")
-        if e.networks:
-            raise InputError(f"{where}.stop_events[{i}]", "uses a network; write an expression of the states")
-        for name in sorted(e.names - {"pi"}):
-            if name not in known:
-                raise InputError(f"{where}.stop_events[{i}]", f"{name!r} is not a state or parameter; use "
-                                                              f"{', '.join(known)}")
-        stops.append(e)
-    success = None
-    if dg.monitor is not None:
-        success = parse(dg.monitor.success, f"{where}.monitor.success", logic=True)
-        if not success.is_condition:
-            raise InputError(f"{where}.monitor.success", f"{dg.monitor.success!r} is not a condition; write a "
-                                                         "comparison such as 'abs(y) < 0.1'")
-        for name in sorted(success.names - {"pi"}):
-            if name not in case.outputs:
-                raise InputError(f"{where}.monitor.success", f"{name!r} is not an output of the case; use "
-                                                             f"{', '.join(case.outputs)}")
+    label_if = None if dg.label_if is None else _checked(dg.label_if, f"{where}.label_if", known,
+                                                         "a state or parameter", condition=True)
+    stops = [_checked(text, f"{where}.stop_events[{i}]", known, "a state or parameter")
+             for i, text in enumerate(dg.stop_events)]
+    success = None if dg.monitor is None else _checked(dg.monitor.success, f"{where}.monitor.success",
+                                                       list(case.outputs), "an output of the case", condition=True)
     for i, st in enumerate(dg.stages):
         if st.keep == "best" and dg.monitor is None:
             raise InputError(f"{where}.stages[{i}].keep", "best keeps the network that scored best on the monitor "
