@@ -469,3 +469,23 @@ def test_init_weights_from_the_command_line(write_case, tmp_path):
     cloning["training"] = {"mode": "cloning", "data": {"file": "d.h5"}}
     assert_bad_input(["train", write_case(cloning, "clone.yaml"), "-q", "--init-weights", start], 2,
                      ["--init-weights", "cloning mode"])
+
+
+def test_monitor_stop_events_stop_the_monitor_flights(write_case):
+    """closed_loop.monitor.stop_events: a monitor flight stops where one crosses zero and is lost
+    (every cart passes x = 0.5 before the event at x = 1: all 16 stopped); a name that is not a
+    state or parameter is refused before any work."""
+    import json
+
+    from cli_harness import run
+
+    p = write_case(_controlled_case(epochs=1, closed_loop={"monitor": {"flights": 16, "seed": 9, "every": 1,
+                                                                       "success": "abs(v - 0.5) < 0.1",
+                                                                       "stop_events": ["x - 0.5"]}}))
+    r = run("train", p, "-q", "--json")
+    assert r.exit_code == 0, r.output
+    assert [m["missed"] for m in json.loads(r.stdout)["monitor"]] == [16, 16]
+    data = _controlled_case(closed_loop={"monitor": {"flights": 4, "seed": 9, "every": 1,
+                                                     "success": "abs(v - 0.5) < 0.1", "stop_events": ["w"]}})
+    assert_bad_input(["train", write_case(data, "bad.yaml"), "-q", "--force"], 2,
+                     ["training.closed_loop.monitor.stop_events[0]", "'w'", "not a state or parameter"])

@@ -435,6 +435,9 @@ class MonitorSpec(Strict):
     seed: int = Field(ge=0, le=MAX_SEED)
     every: int = Field(ge=1)
     success: str
+    # expressions of the states: a monitor flight stops (lost) where one crosses zero (a tumble,
+    # before heyoka crawls into a singularity of the equations)
+    stop_events: list[str] = []
 
 
 class ClosedLoopSpec(Strict):

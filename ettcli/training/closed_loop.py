@@ -47,7 +47,7 @@ from ..figures import closed_loop_fit
 from ..model.expressions import parse
 from ..model.networks import file_sha256, heyoka_parameters, layers_from_heyoka, load_weights, siren_init
 from ..torch_kernels import pin_torch_kernels, torch_kernels
-from .monitor import Names, monitor_outcomes, success_mask
+from .monitor import Names, checked_expression, monitor_outcomes, success_mask
 from .torch_run import one_torch_thread, read_torch_checkpoint, restore_torch_state, torch_state
 from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from,
                    rhs_uses_parameters, run_epochs, write_outputs, write_summary)
@@ -237,6 +237,9 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         _require_condition(success, cl.monitor.success, f"{where}.monitor.success")
     if stop is not None:
         _require_condition(stop, cl.stop, f"{where}.stop")
+    mon_stops = [checked_expression(text, f"{where}.monitor.stop_events[{i}]", list(c.state) + list(c.parameters),
+                                    "a state or parameter")
+                 for i, text in enumerate(cl.monitor.stop_events if cl.monitor is not None else [])]
     if cl.anchor is not None and cl.init_weights is None:
         raise InputError(f"{where}.anchor", "anchors the network to the one it starts from, and there is none: set "
                                             "closed_loop.init_weights, or remove the anchor")
@@ -338,7 +341,7 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         mon_d = model_in.sample(np.random.default_rng(cl.monitor.seed), cl.monitor.flights)[1]
 
     def monitor(layers) -> dict:
-        cols, hit = monitor_outcomes(case, spec.network, layers, mon_d)
+        cols, hit = monitor_outcomes(case, spec.network, layers, mon_d, mon_stops)
         ok = success_mask(success, cols, hit)
         with np.errstate(all="ignore"):  # a miss's outputs are NaN; a NaN loss is refused below
             term = np.asarray(terminal.evaluate(cols.__getitem__, backend="numpy"), dtype=float)

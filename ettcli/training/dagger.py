@@ -45,7 +45,7 @@ from ..model.networks import file_sha256, heyoka_parameters, load_weights, siren
 from ..torch_kernels import pin_torch_kernels, torch_kernels
 from .cloning import cloning_pairs
 from .loop import outputs_together, write_outputs, write_summary
-from .monitor import monitor_outcomes, success_mask
+from .monitor import checked_expression, monitor_outcomes, success_mask
 from .torch_run import one_torch_thread
 
 __all__ = ["train_dagger"]
@@ -69,20 +69,6 @@ class _Columns(dict):
     @property
     def known(self):
         return sorted(self)
-
-
-def _checked(text: str, key: str, allowed: list[str], what: str, condition: bool = False):
-    """``text`` parsed (a condition with ``condition``), with no network and only ``allowed``
-    names; an InputError naming ``key`` otherwise."""
-    e = parse(text, key, logic=condition)
-    if condition and not e.is_condition:
-        raise InputError(key, f"{text!r} is not a condition; write a comparison such as '{allowed[0]} < 1'")
-    if e.networks:
-        raise InputError(key, f"uses a network; write an expression of the names it may use ({', '.join(allowed)})")
-    for name in sorted(e.names - {"pi"}):
-        if name not in allowed:
-            raise InputError(key, f"{name!r} is not {what}; use {', '.join(allowed)}")
-    return e
 
 
 def _fit(model, X, Y, *, epochs: int, lr: float, decay: float, batch: int, rng) -> None:
@@ -190,11 +176,11 @@ def _train(case, spec, paths, *, progress) -> dict:
     hi = np.array([ocp.initial[s][1] for s in box], dtype=np.float64)
     # --- the expressions, checked before any work
     known = list(c.state) + list(c.parameters)
-    label_if = None if dg.label_if is None else _checked(dg.label_if, f"{where}.label_if", known,
+    label_if = None if dg.label_if is None else checked_expression(dg.label_if, f"{where}.label_if", known,
                                                          "a state or parameter", condition=True)
-    stops = [_checked(text, f"{where}.stop_events[{i}]", known, "a state or parameter")
+    stops = [checked_expression(text, f"{where}.stop_events[{i}]", known, "a state or parameter")
              for i, text in enumerate(dg.stop_events)]
-    success = None if dg.monitor is None else _checked(dg.monitor.success, f"{where}.monitor.success",
+    success = None if dg.monitor is None else checked_expression(dg.monitor.success, f"{where}.monitor.success",
                                                        list(case.outputs), "an output of the case", condition=True)
     for i, st in enumerate(dg.stages):
         if st.keep == "best" and dg.monitor is None:

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InputError
+from ..model.expressions import parse
+
 
 class Names(dict):
     """Values by name for an expression of the outputs (``known`` lists them in errors)."""
@@ -38,3 +41,18 @@ def success_mask(success, cols: Names, hit: np.ndarray) -> np.ndarray:
     reached the event."""
     with np.errstate(all="ignore"):  # a miss's outputs are NaN: not a success
         return np.asarray(success.evaluate(cols.__getitem__, backend="numpy"), dtype=bool) & hit
+
+
+def checked_expression(text: str, key: str, allowed: list[str], what: str, condition: bool = False):
+    """``text`` (a training key's expression: a success condition, a stop event) parsed (a
+    condition with ``condition``), with no network and only ``allowed`` names; an InputError
+    naming ``key`` otherwise."""
+    e = parse(text, key, logic=condition)
+    if condition and not e.is_condition:
+        raise InputError(key, f"{text!r} is not a condition; write a comparison such as '{allowed[0]} < 1'")
+    if e.networks:
+        raise InputError(key, f"uses a network; write an expression of the names it may use ({', '.join(allowed)})")
+    for name in sorted(e.names - {"pi"}):
+        if name not in allowed:
+            raise InputError(key, f"{name!r} is not {what}; use {', '.join(allowed)}")
+    return e
