@@ -208,7 +208,7 @@ def test_a_run_is_reproduced_bit_for_bit_with_its_pairs_and_provenance(work, tmp
 def test_training_on_a_round_lowers_its_error_and_keep_best_keeps_the_best_monitored(work):
     """The error on a round's new pairs after training on them is below the logged error before
     (measured 1.7e-3 -> 0.87e-3); keep: best ends with the network of the stage's best monitor score."""
-    from ettcli import load_case
+    from ettcli import build_system, load_case
     from ettcli.model.expressions import parse
     from ettcli.model.networks import load_weights
     from ettcli.training.monitor import monitor_outcomes, success_mask
@@ -231,7 +231,7 @@ def test_training_on_a_round_lowers_its_error_and_keep_best_keeps_the_best_monit
     best = max(s["success"] - s["missed"] / s["flights"] for s in scores)
     case = load_case(work / "cl.yaml")
     d = input_model(case.model.uncertainty, ["x", "v"], "u").sample(np.random.default_rng(3), 40)[1]
-    cols, hit = monitor_outcomes(case, "N", layers, d)
+    cols, hit = monitor_outcomes(build_system(case, weights={"N": layers}), d)
     ok = success_mask(parse("abs(v - 1) < 0.05", "s", logic=True), cols, hit)
     assert float(np.mean(ok)) - np.mean(~hit) == pytest.approx(best, abs=1e-12)
 

@@ -84,6 +84,22 @@ def cloning_pairs(case, spec, data, progress=None):
     return X, Y, groups
 
 
+def adam_epoch(model, opt, sched, Xt, Yt, rows, batch: int, rng) -> None:
+    """One epoch of Adam on the mean squared error of ``model`` on (``Xt``, ``Yt``): ``rows`` (an
+    index array, or a count) in a permutation drawn from ``rng``, in minibatches of ``batch``,
+    then one step of the learning-rate schedule ``sched``."""
+    import torch
+
+    order = torch.as_tensor(rng.permutation(rows))
+    for s in range(0, len(order), batch):
+        sel = order[s : s + batch]
+        opt.zero_grad()
+        loss = torch.mean((model(Xt[sel]) - Yt[sel]) ** 2)
+        loss.backward()
+        opt.step()
+    sched.step()
+
+
 def train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     """Cloning mode: the torch twin of the case's network, Adam on the mean squared error
     (on one torch thread: see :func:`one_torch_thread`; with torch's CPU kernels pinned before
@@ -158,14 +174,7 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
     bs = min(spec.batch_size, len(tr))
 
     def epoch_step(epoch):
-        order = torch.as_tensor(rng.permutation(tr))
-        for s in range(0, len(order), bs):
-            sel = order[s : s + bs]
-            opt.zero_grad()
-            loss = torch.mean((model(Xt[sel]) - Yt[sel]) ** 2)
-            loss.backward()
-            opt.step()
-        sched.step()
+        adam_epoch(model, opt, sched, Xt, Yt, tr, bs, rng)
 
     t0 = time.perf_counter()
     run_epochs(label="cloning", epochs=spec.epochs, start=start, history=history, epoch_step=epoch_step,

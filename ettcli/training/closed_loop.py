@@ -47,7 +47,7 @@ from ..figures import closed_loop_fit
 from ..model.expressions import parse
 from ..model.networks import file_sha256, heyoka_parameters, layers_from_heyoka, load_weights, siren_init
 from ..torch_kernels import pin_torch_kernels, torch_kernels
-from .monitor import Names, checked_expression, monitor_outcomes, success_mask
+from .monitor import Names, checked_expression, monitor_outcomes, selection_score, success_mask
 from .torch_run import one_torch_thread, read_torch_checkpoint, restore_torch_state, torch_state
 from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from,
                    rhs_uses_parameters, run_epochs, write_outputs, write_summary)
@@ -232,9 +232,8 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     stop = parse(cl.stop, f"{where}.stop", logic=True) if cl.stop is not None else None
     success = None
     if cl.monitor is not None:
-        success = parse(cl.monitor.success, f"{where}.monitor.success", logic=True)
-        _check_names(success, outputs, f"{where}.monitor.success", "an output of the case")
-        _require_condition(success, cl.monitor.success, f"{where}.monitor.success")
+        success = checked_expression(cl.monitor.success, f"{where}.monitor.success", outputs, "an output of the case",
+                                     condition=True)
     if stop is not None:
         _require_condition(stop, cl.stop, f"{where}.stop")
     mon_stops = [checked_expression(text, f"{where}.monitor.stop_events[{i}]", list(c.state) + list(c.parameters),
@@ -341,7 +340,7 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         mon_d = model_in.sample(np.random.default_rng(cl.monitor.seed), cl.monitor.flights)[1]
 
     def monitor(layers) -> dict:
-        cols, hit = monitor_outcomes(case, spec.network, layers, mon_d, mon_stops)
+        cols, hit = monitor_outcomes(build_system(case, weights={spec.network: layers}), mon_d, mon_stops)
         ok = success_mask(success, cols, hit)
         with np.errstate(all="ignore"):  # a miss's outputs are NaN; a NaN loss is refused below
             term = np.asarray(terminal.evaluate(cols.__getitem__, backend="numpy"), dtype=float)
@@ -355,7 +354,7 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
                 "terminal_loss": float(np.mean(term)) if len(term) else float("inf")}
 
     def score(m):
-        return (m["success"] - m["missed"] / m["flights"], -m["terminal_loss"])
+        return (selection_score(m), -m["terminal_loss"])
 
     # --- the optimisation, in the epoch loop of ett train (an epoch is one step)
     opt = torch.optim.Adam(model.parameters(), lr=spec.learning_rate)

@@ -43,9 +43,9 @@ from ..figures import cloning_fit
 from ..model.expressions import parse
 from ..model.networks import file_sha256, heyoka_parameters, load_weights, siren_init
 from ..torch_kernels import pin_torch_kernels, torch_kernels
-from .cloning import cloning_pairs
+from .cloning import adam_epoch, cloning_pairs
 from .loop import outputs_together, write_outputs, write_summary
-from .monitor import checked_expression, monitor_outcomes, success_mask
+from .monitor import Names, checked_expression, monitor_outcomes, selection_score, success_mask
 from .torch_run import one_torch_thread
 
 __all__ = ["train_dagger"]
@@ -63,14 +63,6 @@ def train_dagger(case, spec, paths, *, force: bool, resume: bool, progress) -> d
         return _train(case, spec, paths, progress=progress)
 
 
-class _Columns(dict):
-    """States and parameters by name, for ``label_if`` (``known`` lists them in errors)."""
-
-    @property
-    def known(self):
-        return sorted(self)
-
-
 def _fit(model, X, Y, *, epochs: int, lr: float, decay: float, batch: int, rng) -> None:
     """``epochs`` epochs of Adam (a new optimiser) on the mean squared error, minibatches in a
     permutation drawn from ``rng`` each epoch, the learning rate times ``decay`` after each."""
@@ -81,13 +73,7 @@ def _fit(model, X, Y, *, epochs: int, lr: float, decay: float, batch: int, rng) 
     Xt = torch.tensor(X, dtype=torch.float32)
     Yt = torch.tensor(Y, dtype=torch.float32)
     for _ in range(epochs):
-        order = torch.as_tensor(rng.permutation(len(X)))
-        for s in range(0, len(X), batch):
-            sel = order[s:s + batch]
-            opt.zero_grad()
-            torch.mean((model(Xt[sel]) - Yt[sel]) ** 2).backward()
-            opt.step()
-        sched.step()
+        adam_epoch(model, opt, sched, Xt, Yt, len(X), batch, rng)
 
 
 def _mse(model, X, Y) -> float:
@@ -101,7 +87,10 @@ def _mse(model, X, Y) -> float:
 
 
 def _recorder(system, t_end: float, tol: float, stops: list):
-    """A function flying full initial states and returning the states visited every ``every``."""
+    """``fly(system, starts, every)``: the states visited every ``every`` by flights of ``system``
+    from the full initial states ``starts``, one list entry per flight. Compiled once, for the
+    structure of ``system``: each call flies with the parameters (the weights) of the ``system``
+    it is given."""
     import heyoka as hy
 
     from ..engine.integrators import DIRECTIONS, integrator_kwargs
@@ -113,7 +102,8 @@ def _recorder(system, t_end: float, tol: float, stops: list):
     ta = hy.taylor_adaptive(system.ode, system.x0, pars=system.par_values, tol=tol, t_events=events, **kw)
     n_events = len(events)
 
-    def fly(starts: np.ndarray, every: float) -> list[np.ndarray]:
+    def fly(current, starts: np.ndarray, every: float) -> list[np.ndarray]:
+        ta.pars[:] = current.par_values
         visited = []
         for x0 in starts:
             ta.state[:] = x0
@@ -242,8 +232,9 @@ def _train(case, spec, paths, *, progress) -> dict:
         init_path = case.resolve(dg.init_weights)
         layers = load_weights(net, init_path, f"{where}.init_weights")
         init_sha = file_sha256(init_path)
-    build_system(case, weights={spec.network: layers} if layers is not None else None,
-                 need_weights=layers is not None)  # the case's system builds, before any work
+    system = build_system(case, weights={spec.network: layers} if layers is not None else None,
+                          need_weights=layers is not None)  # the case's system builds, before any work
+    fly = _recorder(system, t_end, dg.tolerance, [system.resolver.expression(e) for e in stops])
     rounds_log: list = []
     history: list = []  # [epochs so far, mse on the aggregate, mse on the round's new pairs before, seconds]
     t_start = time.perf_counter()
@@ -253,13 +244,10 @@ def _train(case, spec, paths, *, progress) -> dict:
     model = None
     kept = []
 
-    def monitor(m) -> dict:
-        cols, hit = monitor_outcomes(case, spec.network, m.get_layers(), mon_d, stops)
+    def monitor(system) -> dict:
+        cols, hit = monitor_outcomes(system, mon_d, stops)
         ok = success_mask(success, cols, hit)
         return {"flights": int(len(hit)), "missed": int(np.sum(~hit)), "success": float(np.mean(ok))}
-
-    def score(mon) -> float:
-        return mon["success"] - mon["missed"] / mon["flights"]
 
     n_round = 0
     for k, stage in enumerate(dg.stages):
@@ -288,18 +276,17 @@ def _train(case, spec, paths, *, progress) -> dict:
             system = build_system(case, weights={spec.network: model.get_layers()})
             before = None
             if dg.monitor is not None:
-                before = monitor(model)
-                if score(before) > best[0]:
-                    best = (score(before), model.get_layers(), r - 1)
+                before = monitor(system)
+                if selection_score(before) > best[0]:
+                    best = (selection_score(before), model.get_layers(), r - 1)
             t1 = time.perf_counter()
             starts = np.tile(system.x0, (dg.flights, 1))
             starts[:, box_idx] = rng.uniform(lo, hi, (dg.flights, len(box_idx)))
-            fly = _recorder(system, t_end, dg.tolerance, [system.resolver.expression(e) for e in stops])
-            V = np.concatenate(fly(starts, dg.record_every))
+            V = np.concatenate(fly(system, starts, dg.record_every))
             V = V[np.all(np.isfinite(V), axis=1)]
             n_visited = len(V)
             if label_if is not None:
-                cols = _Columns({s: V[:, i] for i, s in enumerate(c.state)})
+                cols = Names({s: V[:, i] for i, s in enumerate(c.state)})
                 cols.update({p: float(v) for p, v in c.parameters.items()})
                 with np.errstate(all="ignore"):
                     V = V[np.broadcast_to(np.asarray(label_if.evaluate(cols.__getitem__, backend="numpy"),
@@ -342,11 +329,11 @@ def _train(case, spec, paths, *, progress) -> dict:
                      len(res.failures), new_before, len(X), mse,
                      "" if before is None else f"; monitor before {before}")
         if dg.monitor is not None:
-            after = monitor(model)
+            after = monitor(build_system(case, weights={spec.network: model.get_layers()}))
             rounds_log.append({"stage": k + 1, "monitor_after": after})
             log.info("dagger stage %d: monitor after its last round %s", k + 1, after)
-            if score(after) > best[0]:
-                best = (score(after), model.get_layers(), stage.rounds)
+            if selection_score(after) > best[0]:
+                best = (selection_score(after), model.get_layers(), stage.rounds)
             if stage.keep == "best":
                 model.set_layers(best[1])
                 log.info("dagger stage %d: kept the network after round %d (monitor score %.3f)", k + 1, best[2],

@@ -22,18 +22,23 @@ class Names(dict):
         return sorted(self)
 
 
-def monitor_outcomes(case, network: str, layers, deviations: np.ndarray, stops=()):
+def monitor_outcomes(system, deviations: np.ndarray, stops=()):
     """``(outputs, reached)``: the case's outputs at the event (:class:`Names` of columns, NaN
     where missed) and which of the flights from ``deviations`` (rows of the expansion variables'
-    deviations) reached it, with ``layers`` as ``network``'s weights. ``stops``: parsed
-    expressions of the states; a flight that crosses a zero of one first is stopped (missed)."""
-    from ..io.case_system import build_system
+    deviations) reached it, in ``system`` (the case built with the network's weights under
+    training). ``stops``: parsed expressions of the states; a flight that crosses a zero of one
+    first is stopped (missed)."""
     from ..montecarlo.simulate import simulate
 
-    sysw = build_system(case, weights={network: layers})
-    vals, hit = simulate(sysw, sysw.problem, deviations,  # its problem: the parameters with these weights
-                         stops=[sysw.resolver.expression(e) for e in stops])
-    return Names({n: vals[:, i] for i, n in enumerate(sysw.problem.outputs)}), hit
+    vals, hit = simulate(system, system.problem, deviations,  # its problem: the parameters with these weights
+                         stops=[system.resolver.expression(e) for e in stops])
+    return Names({n: vals[:, i] for i, n in enumerate(system.problem.outputs)}), hit
+
+
+def selection_score(monitor: dict) -> float:
+    """What a mode keeps a network by: the fraction of monitor flights that succeeded less the
+    fraction that missed (or stopped short of) the event."""
+    return monitor["success"] - monitor["missed"] / monitor["flights"]
 
 
 def success_mask(success, cols: Names, hit: np.ndarray) -> np.ndarray:
