@@ -315,6 +315,7 @@ def test_cloning_mode_trains_on_the_pairs_a_dagger_run_wrote(work):
     ({"stages": []}, ["training.dagger.stages"]),
     ({"stages": [{"rounds": 1, "epochs": 3}]}, ["training.epochs", "every stage sets its own"]),
     ({"monitor": {"flights": 4, "seed": 1, "success": "w < 1"}}, ["training.dagger.monitor.success", "'w'"]),
+    ({"first_learning_rate": 1e300}, ["training.dagger.first_learning_rate", "got 1e+300", "float32"]),
 ])
 def test_bad_dagger_blocks_are_one_line_errors_before_any_work(work, change, words):
     block = dagger_block(**change)

@@ -290,6 +290,10 @@ def _small_fit(tmp_path, **training):
     ({"loss_scale": {"x": 0}}, ["training.loss_scale.x", "greater than 0"]),  # was 'diverged', exit 3
     ({"parameters": ["a", "a"]}, ["training.parameters[1]", "listed twice"]),  # was an internal error
     ({"data": {"file": "d.csv", "states": {"x": "x", "z": "y"}}}, ["training.data.states.z", "not a state"]),
+    # past float32: torch's "value cannot be converted to type float without overflow", an
+    # internal error, in every mode that trains with Adam
+    ({"learning_rate": 1e300}, ["training.learning_rate", "got 1e+300", "largest float32"]),
+    ({"learning_rate": float("inf")}, ["training.learning_rate", "got inf", "finite"]),
 ])
 def test_training_block_mistakes_found_by_a_review(tmp_path, training, words):
     """Each was accepted silently or failed the wrong way (held_out: [5] of one arc held out

@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal, Optional, Union
 
 import pydantic
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
@@ -38,6 +39,20 @@ MAX_SEED = 2**63 - 1
 MAX_SAMPLES = 2**53
 
 EPS = 2.220446049250313e-16
+
+#: the largest float32: torch's Adam applies the learning rate to the (float32) weights, and a
+#: larger one cannot be converted to their type (it was an internal error, not a message)
+MAX_LEARNING_RATE = 3.4028234663852886e38
+
+
+def _learning_rate(v: float) -> float:
+    if not v <= MAX_LEARNING_RATE:
+        raise ValueError(f"at most {MAX_LEARNING_RATE:.4g} (the largest float32, the weights' type), got {v:g}; "
+                         "Adam's learning rates are typically 1e-4..1e-2")
+    return v
+
+
+LearningRate = Annotated[float, Field(gt=0), AfterValidator(_learning_rate)]
 
 
 def _expr_text(v):
@@ -493,7 +508,7 @@ class DaggerSpec(Strict):
     labels_from: str  # the case (relative to this case) whose training.data.generator (collocation) labels states
     init_weights: Optional[str] = None  # start from this network (default: the SIREN initialisation, then first_epochs)
     first_epochs: int = Field(0, ge=0)  # epochs on the base pairs before the first round (not with init_weights)
-    first_learning_rate: Optional[float] = Field(None, gt=0)  # default: training.learning_rate
+    first_learning_rate: Optional[LearningRate] = None  # default: training.learning_rate
     first_lr_decay: float = Field(1.0, gt=0, le=1)
     flights: int = Field(ge=1)  # closed-loop flights per round
     record_every: float = Field(gt=0)  # in the case's time unit
@@ -517,7 +532,7 @@ class TrainingSpec(Strict):
     dagger: Optional[dict[str, Any]] = None  # dagger mode: DaggerSpec
     epochs: int = Field(ge=1)
     batch_size: int = Field(ge=1)
-    learning_rate: float = Field(gt=0)
+    learning_rate: LearningRate
     lr_decay: float = Field(gt=0, le=1)  # multiplies the learning rate after every epoch
     validation_fraction: float = Field(ge=0, lt=1)
     seed: Optional[int] = Field(None, ge=0, le=MAX_SEED)  # default: settings.seed
