@@ -181,3 +181,45 @@ def test_directional_and_multivariate_agree_on_the_neural_case():
     b = expand(system, method="multivariate")
     assert a.attrs["jets"] == "directional" and b.attrs["jets"] == "multivariate"
     assert_coeffs_close(a.coefficients, b.coefficients, RTOL["directional"])
+
+
+@pytest.mark.parametrize("rate", [1.0, 1e9])
+def test_a_square_crossing_is_not_grazing_whatever_the_units_of_the_other_states(rate, caplog):
+    """The grazing cosine is taken over the event function's own states: a state that ``g``
+    does not depend on, however fast it moves in its units (the drone's rotor speeds, rpm/s),
+    does not make a square crossing look tangent. Before, ``w``'s rate of 1e9 put the cosine of
+    the plane x = 1 crossed at x' = 1 at 1e-9, and expand refused the problem as grazing. The
+    map is the closed form t = (1 - x0) / c, y = y0 + w0-free: the same whatever w's units."""
+    import logging
+
+    from ettcli import make_problem
+
+    pb = make_problem(state=["x", "y", "w"], dynamics={"x": "c", "y": "0.5*x", "w": f"{rate!r}*(1 + x)"},
+                      parameters={"c": 1.0}, initial_state={"x": 0.25, "y": 0.0, "w": 0.0},
+                      event={"expression": "x - 1", "direction": "increasing", "t_max": 5.0},
+                      variables=["x", "c"], order=3)
+    with caplog.at_level(logging.WARNING, logger="ett"):
+        ett = expand(pb)
+    assert not [r for r in caplog.records if "tangent" in r.getMessage()]
+    assert ett.attrs["grazing_cosine"] == 1.0  # one argument, x; its rate c > 0
+    # t = (1 - x0) / c and y = (1 - x0^2) / (4 c), against the map at a displaced point
+    d = np.array([[0.05, -0.1]])
+    x0, c = 0.25 + d[0, 0], 1.0 + d[0, 1]
+    got = ett.evaluate(d)[0]
+    names = list(ett.outputs)
+    # order 3 in (x0, c): the truncation error of 1/c at |dc| = 0.1 is ~1e-4 (dc^4)
+    assert abs(got[names.index("t")] - (1 - x0) / c) < 2e-4
+    assert abs(got[names.index("y")] - (1 - x0**2) / (4 * c)) < 2e-4
+
+
+def test_the_grazing_cosine_is_unchanged_for_events_of_several_states_in_one_unit():
+    """The unit circle crossed by x' = 1 along y = 1 - 4 eps is tangent (tests/test_cli_expand.py
+    refuses it); crossed at y = 0.6 its cosine is the geometric one, |x| = 0.8 (normal (x, y)
+    against the velocity (1, 0)), with a third, fast state that g does not use."""
+    from ettcli import make_problem
+
+    pb = make_problem(state=["x", "y", "w"], dynamics={"x": "1", "y": "0", "w": "1e6"},
+                      initial_state={"x": -2.0, "y": 0.6, "w": 0.0},
+                      event={"expression": "x**2 + y**2 - 1", "direction": "decreasing", "t_max": 5.0},
+                      variables=["x", "y"], order=2)
+    assert expand(pb).attrs["grazing_cosine"] == pytest.approx(0.8, rel=1e-12)
