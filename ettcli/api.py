@@ -14,14 +14,14 @@ import json
 import numpy as np
 
 from .engine.cache import IntegratorCache
-from .engine.ettmap import EttMap
+from .engine.ettmap import EttMap, as_deviations
 from .engine.expansion import expand as expand_single
 from .engine.segments import expand_segmented
 from .errors import InputError, InputErrors, fmt_value
 from .io.case import LoadedCase, load_case
 from .io.case_system import build_system
 from .io.config import validate_uncertainty
-from .model.expressions import parse
+from .model.expressions import name_problem, parse
 from .model.options import IntegratorOptions
 from .model.problem import Event, Problem
 from .model.system import System, depends_on_time
@@ -30,23 +30,32 @@ from .training.train import train as _train
 from .uncertainty.distributions import check_uncertainty_names, input_model
 from .uncertainty.moments import moments as _moments
 from .uncertainty.propagate import check_expressions, check_moments, sample_outputs, summarize_samples
+from .uncertainty.statistics import check_sample_memory
 
 __all__ = ["expand", "make_problem"]
 
 
-def _system_and_problem(target, problem: Problem | None = None) -> tuple[System, Problem]:
+def _system_and_problem(target, problem: Problem | None = None, fn: str = "expand",
+                        arg: str = "target") -> tuple[System, Problem]:
     """``(system, problem)`` from a System (its own problem unless ``problem`` is given) or a Problem."""
+    if problem is not None and not isinstance(problem, Problem):
+        raise InputError("problem", f"got {fmt_value(problem)} ({type(problem).__name__}); give a Problem "
+                                    "(ettcli.make_problem, ettcli.load_problem) or None")
     if isinstance(target, Problem):
         if target.system is None:
-            raise TypeError("this Problem has no system; make it with ettcli.make_problem(...) or pass the System")
+            raise InputError(arg, "this Problem has no system; make it with ettcli.make_problem(...) or pass the "
+                                  "System")
         return target.system, target
     if isinstance(target, System):
         pb = problem if problem is not None else target.problem
         if pb is None:
-            raise TypeError("this System carries no problem; build it with build_system(case) or make_problem(...)")
+            raise InputError(arg, "this System carries no problem; build it with build_system(case) or "
+                                  "make_problem(...)")
         return target, pb
-    raise TypeError(f"expand takes a Problem (ettcli.make_problem, ettcli.load_problem) or a System "
-                    f"(ettcli.build_system), got {type(target).__name__}")
+    hint = "; a case file is loaded by ettcli.load_problem(path)" if isinstance(target, (str, bytes)) or \
+        hasattr(target, "__fspath__") else ""
+    raise InputError(arg, f"got {fmt_value(target)} ({type(target).__name__}); {fn} takes a Problem "
+                          f"(ettcli.make_problem, ettcli.load_problem) or a System (ettcli.build_system){hint}")
 
 
 def expand(target, cache: IntegratorCache | None = None, progress=None, method: str | None = None, *,
@@ -75,7 +84,14 @@ def expand(target, cache: IntegratorCache | None = None, progress=None, method: 
         >>> round(float(ettcli.expand(pb).coefficients[0, 1]), 12)  # d x(1) / d x0 = exp(-1)
         0.367879441171
     """
+    if method is not None and method not in _METHODS:
+        raise InputError("method", f"got {fmt_value(method)}; use one of {', '.join(_METHODS)} (or None: the "
+                                   "problem's)")
     system, pb = _system_and_problem(target, problem)
+    _the_cache(cache)
+    if progress is not None and not callable(getattr(progress, "stage", None)):
+        raise InputError("progress", f"got {fmt_value(progress)} ({type(progress).__name__}); give a reporter with "
+                                     "a stage(text) context manager, or None")
     if pb.segmented is not None:
         return expand_segmented(system, cache, progress, method, problem=pb)
     return expand_single(system, cache, progress, method, problem=pb)
@@ -97,11 +113,14 @@ def _closest(name, choices) -> str:
 def _number(value, where: str) -> float:
     """A finite real number from ``value`` (InputError naming ``where`` otherwise)."""
 
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise InputError(where, f"got {fmt_value(value)}; give a finite number")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an int past float's range
+        v = float("inf")
     if not np.isfinite(v):
-        raise InputError(where, f"got {v!r}; give a finite number")
+        raise InputError(where, f"got {fmt_value(value)}; give a finite number")
     return v
 
 
@@ -112,8 +131,11 @@ def _names(value, where: str, *, allow_empty: bool = False) -> list[str]:
         raise InputError(where, f"got {fmt_value(value)}; give a list of names, e.g. ['x', 'v']")
     out = []
     for i, n in enumerate(value):
-        if not isinstance(n, str) or not n.isidentifier() or n == "t":
-            raise InputError(f"{where}[{i}]", f"got {fmt_value(n)}; a name is an identifier other than 't'")
+        if not isinstance(n, str):
+            raise InputError(f"{where}[{i}]", f"got {fmt_value(n)}; a name is a string, an identifier")
+        problem = name_problem(n)  # the case loader's rule: 'pi' would be read as the constant
+        if problem is not None:
+            raise InputError(f"{where}[{i}]", problem)
         if n in out:
             raise InputError(f"{where}[{i}]", f"{n!r} is given twice; give each name once")
         out.append(n)
@@ -168,6 +190,13 @@ class _PythonResolver:
 
 
         if isinstance(value, hy.expression):
+            given = {str(hy.par[i]) for i in range(len(self.par_index))}
+            for p in hy.get_params(value):
+                if str(p) not in given:  # heyoka would read it as 0: there is no such parameter
+                    names = ", ".join(f"{n} = heyoka.par[{i}]" for n, i in self.par_index.items()) or "none"
+                    raise InputError(where, f"the heyoka expression {str(value)!r} uses the runtime parameter "
+                                            f"{str(p)!r}, beyond the parameters given ({names}); give it in "
+                                            "'parameters', or use the parameter's name as a variable")
             subs = {}
             for v in hy.get_variables(value):
                 if v in self.svars:
@@ -288,6 +317,8 @@ def make_problem(*, state, dynamics, initial_state, event, variables, order, par
             if direction not in _DIRECTIONS:
                 raise InputError("event.direction", f"got {fmt_value(direction)}; use one of {', '.join(_DIRECTIONS)}")
             t_max = _number(event["t_max"], "event.t_max")
+            if not t_max > t0:  # as a case file's: events are searched forward in time
+                raise InputError("event.t_max", f"must be later than t0 = {t0!r}, got {t_max!r}")
             is_event = True
         vars_ = _names(variables, "variables")
         for i, v in enumerate(vars_):
@@ -376,7 +407,21 @@ def load_problem(path) -> Problem:
         (['x', 'y', 'vx', 'vy'], 4)
     """
 
+    if isinstance(path, LoadedCase):  # as train takes it
+        return build_system(path).problem
+    if not isinstance(path, (str, bytes)) and not hasattr(path, "__fspath__"):
+        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give the case file's path")
     return build_system(load_case(path)).problem
+
+
+def _the_map(ett, where: str = "ett"):
+    """``ett`` if it is a map (single or piecewise), else an InputError saying how to get one."""
+    from .splitting.piecewise import PiecewiseMap
+
+    if not isinstance(ett, (EttMap, PiecewiseMap)):
+        raise InputError(where, f"got {fmt_value(ett)} ({type(ett).__name__}); give a map: ettcli.expand(problem) "
+                                "or ettcli.read_ett(path)")
+    return ett
 
 
 def _uncertainty(ett: EttMap, uncertainty, where: str = "uncertainty") -> dict:
@@ -418,8 +463,9 @@ def moments(ett: EttMap, uncertainty=None, max_moment: int = 4) -> dict:
         0.036787944117
     """
 
+    _the_map(ett)
     if isinstance(max_moment, bool) or not isinstance(max_moment, (int, np.integer)) or not 2 <= max_moment <= 8:
-        raise InputError("max_moment", f"got {max_moment!r}; give an integer from 2 to 8")
+        raise InputError("max_moment", f"got {fmt_value(max_moment)}; give an integer from 2 to 8")
     if getattr(ett, "piecewise", False):  # a split map: sums over its boxes, under the uncertainty it was split for
         from .splitting.piecewise import piecewise_moments, same_uncertainty
 
@@ -440,11 +486,18 @@ def moments(ett: EttMap, uncertainty=None, max_moment: int = 4) -> dict:
 def _sampled(ett: EttMap, uncertainty, samples: int, seed: int):
     """The map's outputs at ``samples`` seeded draws of the inputs (arguments checked first)."""
 
+    _the_map(ett)
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
-        raise InputError("samples", f"got {samples!r}; give a positive number of samples, e.g. 100000")
+        raise InputError("samples", f"got {fmt_value(samples)}; give a positive number of samples, e.g. 100000")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise InputError("seed", f"got {seed!r}; give a non-negative integer")
-    model = input_model(_uncertainty(ett, uncertainty), list(ett.variables), "uncertainty")
+        raise InputError("seed", f"got {fmt_value(seed)}; give a non-negative integer")
+    unc = _uncertainty(ett, uncertainty)
+    if getattr(ett, "piecewise", False) and uncertainty is not None:
+        # its boxes cover the domain it was split for, and no further (as moments and the CLI)
+        from .splitting.piecewise import same_uncertainty
+
+        same_uncertainty(ett, unc, "uncertainty")
+    model = input_model(unc, list(ett.variables), "uncertainty")
     return sample_outputs(ett, model, int(samples), int(seed), "samples")[2]
 
 
@@ -472,8 +525,9 @@ def probabilities(ett: EttMap, conditions, uncertainty=None, *, samples: int = 1
         True
     """
 
+    _the_map(ett)
     conditions = _texts(conditions, "conditions")
-    check_expressions(ett, conditions, ())
+    check_expressions(ett, conditions, (), where=("conditions", "expressions"), indexed=True)
     values = _sampled(ett, uncertainty, samples, seed)
     return summarize_samples(ett, values, conditions, (), ())[0]
 
@@ -503,11 +557,16 @@ def quantiles(ett: EttMap, expressions, uncertainty=None, *, levels=(0.1, 0.5, 0
         True
     """
 
+    _the_map(ett)
     expressions = _texts(expressions, "expressions")
+    if isinstance(levels, np.ndarray) and levels.ndim == 1:
+        levels = levels.tolist()
     if isinstance(levels, str) or not isinstance(levels, (list, tuple)) or not levels or \
-            any(isinstance(q, bool) or not isinstance(q, (int, float)) or not 0.0 < q < 1.0 for q in levels):
-        raise InputError("levels", f"got {levels!r}; give probabilities strictly between 0 and 1, e.g. [0.1, 0.5]")
-    check_expressions(ett, (), expressions)
+            any(isinstance(q, (bool, np.bool_)) or not isinstance(q, (int, float, np.integer, np.floating))
+                or not 0.0 < q < 1.0 for q in levels):
+        raise InputError("levels", f"got {fmt_value(levels)}; give probabilities strictly between 0 and 1, e.g. "
+                                   "[0.1, 0.5]")
+    check_expressions(ett, (), expressions, where=("conditions", "expressions"), indexed=True)
     values = _sampled(ett, uncertainty, samples, seed)
     return summarize_samples(ett, values, (), expressions, [float(q) for q in levels])[1]
 
@@ -545,17 +604,31 @@ def simulate(problem: Problem, deviations, *, cache: IntegratorCache | None = No
         0.404667385289
     """
 
-    system, pb = _system_and_problem(problem)
+    system, pb = _system_and_problem(problem, fn="simulate", arg="problem")
+    if isinstance(deviations, np.ndarray) and deviations.ndim == 2:  # before any copy of it is made
+        check_sample_memory(deviations.shape[0], len(pb.outputs) + 2 * len(pb.variables) + 1, "deviations")
     if pb.segmented is not None:
         raise InputError("problem", "a switched or boundary-value problem is simulated by 'ett validate' (it "
                                     "re-solves the boundary-value problem per sample); give a single-event problem")
-    d = np.asarray(deviations, dtype=np.float64) if not isinstance(deviations, str) else None
-    if d is None or d.ndim != 2 or d.shape[1] != len(pb.variables) or not np.all(np.isfinite(d)):
+    d = as_deviations(deviations, list(pb.variables))
+    if np.ndim(deviations) != 2:  # a 1-D row is one point for EttMap.evaluate; here the rows are samples
         raise InputError("deviations", f"got {fmt_value(deviations)}; give a finite (N, {len(pb.variables)}) array "
                                        f"of deviations of {', '.join(pb.variables)}")
-    if isinstance(batch, bool) or not isinstance(batch, int) or not 1 <= batch <= 64:
-        raise InputError("batch", f"got {batch!r}; give an integer from 1 to 64")
-    return _simulate(system, pb, d, cache=cache, batch=batch, threads=threads)
+    if isinstance(batch, (bool, np.bool_)) or not isinstance(batch, (int, np.integer)) or not 1 <= batch <= 64:
+        raise InputError("batch", f"got {fmt_value(batch)}; give an integer from 1 to 64")
+    if threads is not None and (isinstance(threads, (bool, np.bool_)) or not isinstance(threads, (int, np.integer))
+                                or threads < 1):
+        raise InputError("threads", f"got {fmt_value(threads)}; give a positive integer (or None: every core)")
+    _the_cache(cache)
+    # the outputs and the reached flags, and the integrator's batch copies of the inputs
+    check_sample_memory(len(d), len(pb.outputs) + 2 * len(pb.variables) + 1, "deviations")
+    return _simulate(system, pb, d, cache=cache, batch=int(batch), threads=None if threads is None else int(threads))
+
+
+def _the_cache(cache) -> None:
+    if cache is not None and not isinstance(cache, IntegratorCache):
+        raise InputError("cache", f"got {fmt_value(cache)} ({type(cache).__name__}); give an "
+                                  "ettcli.IntegratorCache(directory) or None")
 
 
 def train(case, *, force: bool = False, resume: bool = False, epochs: int | None = None,
@@ -577,5 +650,16 @@ def train(case, *, force: bool = False, resume: bool = False, epochs: int | None
         >>> summary = ettcli.train("cases/lv_classical/case.yaml", epochs=1, force=True)  # doctest: +SKIP
     """
 
+    if epochs is not None and (isinstance(epochs, (bool, np.bool_)) or not isinstance(epochs, (int, np.integer))
+                               or epochs < 1):
+        raise InputError("epochs", f"got {fmt_value(epochs)}; give a positive integer (or None: training.epochs)")
+    for name, flag in (("force", force), ("resume", resume)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise InputError(name, f"got {fmt_value(flag)}; give True or False")
+    _the_cache(cache)
+    if not isinstance(case, LoadedCase) and not isinstance(case, (str, bytes)) and not hasattr(case, "__fspath__"):
+        raise InputError("case", f"got {fmt_value(case)} ({type(case).__name__}); give the case file's path or "
+                                 "ettcli.load_case(path)")
     loaded = case if isinstance(case, LoadedCase) else load_case(case)
-    return _train(loaded, force=force, resume=resume, cache=cache, epochs=epochs)
+    return _train(loaded, force=bool(force), resume=bool(resume), cache=cache,
+                  epochs=None if epochs is None else int(epochs))

@@ -80,7 +80,7 @@ BASE = dict(state=["x", "v"], parameters={"k": 2.5}, dynamics={"x": "v", "v": "-
 PROBLEMS = [
     ({"state": "x"}, 2, ["make_problem: state", "list of names"]),
     ({"state": ["x", "x"]}, 2, ["state[1]", "given twice"]),
-    ({"state": ["x", "t"]}, 2, ["state[1]", "other than 't'"]),
+    ({"state": ["x", "t"]}, 2, ["state[1]", "'t' is reserved"]),
     ({"dynamics": {"x": "v"}}, 2, ["dynamics.v", "missing"]),
     ({"dynamics": {"x": "v", "v": "-k*x", "w": "1"}}, 2, ["dynamics.w", "not one of x, v"]),
     ({"dynamics": {"x": "v", "vv": "-k*x"}}, 2, ["dynamics.vv", "did you mean 'v'?"]),
@@ -108,6 +108,14 @@ PROBLEMS = [
     ({"uncertainty": {"k": {"distribution": "normal", "std": 0.1}}}, 2, ["uncertainty.k", "not an expansion variable"]),
     ({"definitions": {"r": "r + 1"}, "dynamics": {"x": "v", "v": "-r"}}, 2, ["definitions", "circular"]),
     ({"event": {"expression": "v", "direction": "decreasing", "t_max": 0.1}}, 3, ["event.expression", "does not cross"]),
+    # found by a review of the Python API: each gave numbers (pi read as the constant; a NFKC
+    # twin bound to another name; par[3] read as 0; an event searched backwards in time)
+    ({"parameters": {"pi": 1.0}, "dynamics": {"x": "v", "v": "-pi*x"}}, 2, ["parameters", "'pi' is reserved"]),
+    ({"definitions": {"pi": "2.0"}}, 2, ["definitions", "'pi' is reserved"]),
+    ({"parameters": {"\uff4b": 2.5}, "dynamics": {"x": "v", "v": "-\uff4b*x"}}, 2, ["parameters", "NFKC", "'k'"]),
+    ({"state": ["x", "lambda"], "dynamics": {"x": "v", "lambda": "0"}}, 2, ["state[1]", "keyword"]),
+    ({"t0": 20.0}, 2, ["make_problem: event.t_max", "later than t0 = 20.0"]),
+    ({"initial_state": {"x": 10**400, "v": 1.1}}, 2, ["initial_state.x", "finite number"]),  # was OverflowError
 ]
 
 
@@ -136,16 +144,46 @@ API = [
     (lambda m: ettcli.moments(m, UNC, max_moment=1), 2, ["max_moment", "2 to 8"]),
     (lambda m: ettcli.moments(m), 2, ["uncertainty", "carries no uncertainty"]),
     (lambda m: ettcli.moments(m, {"y": {"distribution": "normal", "std": 1}}), 2, ["uncertainty.y", "not an expansion"]),
-    (lambda m: ettcli.probabilities(m, ["x <"], UNC, samples=10), 2, ["prob"]),
-    (lambda m: ettcli.probabilities(m, ["x"], UNC, samples=10), 2, ["prob", "not a condition"]),
+    (lambda m: ettcli.probabilities(m, ["x <"], UNC, samples=10), 2, ["conditions[0]"]),
+    (lambda m: ettcli.probabilities(m, ["x < 1", "x"], UNC, samples=10), 2, ["conditions[1]", "not a condition"]),
     (lambda m: ettcli.probabilities(m, ["x < 1"], UNC, samples=0), 2, ["samples", "positive"]),
     (lambda m: ettcli.probabilities(m, ["x < 1"], UNC, samples=10, seed=-1), 2, ["seed", "non-negative"]),
     (lambda m: ettcli.probabilities(m, [], UNC), 2, ["conditions", "list of expression texts"]),
     (lambda m: ettcli.quantiles(m, ["x"], UNC, levels=[1.0], samples=10), 2, ["levels", "strictly between"]),
-    (lambda m: ettcli.quantiles(m, ["x < 1"], UNC, samples=10), 2, ["quantiles", "a comparison"]),
+    (lambda m: ettcli.quantiles(m, ["x < 1"], UNC, samples=10), 2, ["expressions[0]", "a comparison"]),
     (lambda m: ettcli.quantiles(m, ["log(x - 5)"], UNC, samples=10), 3, ["quantiles", "NaN or inf"]),
     (lambda m: ettcli.simulate(ettcli.make_problem(**BASE), np.zeros((2, 3))), 2, ["deviations", "(N, 2)"]),
     (lambda m: ettcli.simulate(ettcli.make_problem(**BASE), [[np.inf, 0]]), 2, ["deviations", "finite"]),
+    # found by a review of the Python API: each was a bare Python error, or silently accepted
+    (lambda m: m.evaluate([[np.nan, 0.0]]), 2, ["deviations", "row 0", "not finite"]),  # was NaN outputs
+    (lambda m: m.evaluate(np.zeros((3, 3))), 2, ["deviations", "shape (3, 3)", "(N, 2)"]),  # was ValueError
+    (lambda m: m.evaluate([[0.1], [0.1, 0.2]]), 2, ["deviations", "rows of different lengths"]),
+    (lambda m: m.evaluate([["a", "b"]]), 2, ["deviations", "(N, 2)"]),
+    (lambda m: m.evaluate([[True, False]]), 2, ["deviations", "bool"]),
+    (lambda m: m.truncated(5), 2, ["order", "from 2 to 5"]),
+    (lambda m: m.truncated("1"), 2, ["order", "'1'"]),
+    (lambda m: m.output_index("zz"), 2, ["'zz'", "x, v"]),
+    (lambda m: ettcli.moments("file.h5", UNC), 2, ["ett", "'file.h5'", "read_ett"]),  # was AttributeError
+    (lambda m: ettcli.probabilities(ettcli.make_problem(**BASE), ["x < 1"], UNC), 2, ["ett", "Problem", "expand"]),
+    (lambda m: ettcli.quantiles(m, ["x"], UNC, levels=[10**400], samples=10), 2, ["levels", "..."]),  # not 401 digits
+    (lambda m: ettcli.expand(ettcli.make_problem(**BASE), method="Multivariate"), 2,
+     ["method", "'Multivariate'", "directional, multivariate"]),  # was computed directionally, recorded as given
+    (lambda m: ettcli.expand("cases/kepler_sphere/case.yaml"), 2, ["target", "load_problem"]),
+    (lambda m: ettcli.expand(ettcli.make_problem(**BASE).system, problem="x"), 2, ["problem", "'x'"]),
+    (lambda m: ettcli.expand(ettcli.make_problem(**BASE), progress=1), 2, ["progress", "stage"]),
+    (lambda m: ettcli.expand(ettcli.make_problem(**BASE), cache="/tmp/x"), 2, ["cache", "IntegratorCache"]),
+    (lambda m: ettcli.simulate(m, [[0.0, 0.0]]), 2, ["problem", "simulate takes a Problem"]),  # said 'expand'
+    (lambda m: ettcli.simulate(ettcli.make_problem(**BASE), [0.0, 0.0]), 2, ["deviations", "(N, 2)"]),
+    (lambda m: ettcli.simulate(ettcli.make_problem(**BASE), [[0.0, 0.0]], threads=0), 2, ["threads", "positive"]),
+    (lambda m: ettcli.IntegratorOptions(tolerance=10**400), 2, ["tolerance", "(0, 1)"]),  # was OverflowError
+    (lambda m: ettcli.IntegratorCache(enabled="no"), 2, ["enabled", "'no'", "True or False"]),  # was truthy
+    (lambda m: ettcli.write_ett(m, "/nonexistent-dir-ett/x.h5", force="no"), 2, ["force", "True or False"]),
+    (lambda m: ettcli.write_ett(m, "x.h5", extra={"coefficients": "x"}), 2, ["extra['coefficients']", "the format"]),
+    (lambda m: ettcli.write_ett(ettcli.make_problem(**BASE), "x.h5"), 2, ["m", "Problem", "expand"]),
+    (lambda m: ettcli.read_ett(3), 2, ["path", "3"]),
+    (lambda m: ettcli.load_problem({}), 2, ["path", "dict"]),
+    (lambda m: ettcli.train("cases/lv_classical/case.yaml", epochs=-1), 2, ["epochs", "-1", "positive integer"]),
+    (lambda m: ettcli.train("cases/lv_classical/case.yaml", epochs=True), 2, ["epochs", "True"]),
 ]
 
 
@@ -161,3 +199,33 @@ def test_python_api_bad_arguments(call, code, words):
     assert "--" not in text  # neutral names: the CLI adds the flags
     for w in words:
         assert w in text, (w, text)
+
+
+def test_a_heyoka_runtime_parameter_beyond_the_given_ones_is_refused():
+    """heyoka reads par[i] past the parameter array as 0: dx/dt = -par[3] x was integrated as
+    dx/dt = 0 (a review), and the map came out x(1) = x0."""
+    import heyoka as hy
+
+    x = hy.make_vars("x")
+    common = dict(state=["x"], parameters={"k": 1.0}, initial_state={"x": 1.0}, event={"time": 1.0},
+                  variables=["x", "k"], order=1)
+    with pytest.raises(ettcli.InputError, match=r"dynamics\.x.*'p3'.*k = heyoka\.par\[0\]"):
+        ettcli.make_problem(dynamics={"x": -hy.par[3] * x}, **common)
+    m = ettcli.expand(ettcli.make_problem(dynamics={"x": -hy.par[0] * x}, **common))
+    np.testing.assert_allclose(m.coefficients[0], [np.exp(-1), np.exp(-1), -np.exp(-1)], rtol=1e-13)
+
+
+def test_sampled_statistics_of_a_piecewise_map_take_only_the_uncertainty_it_was_split_for():
+    """moments and the CLI refused another uncertainty; probabilities and quantiles sampled it,
+    far outside the boxes (theta up to 3 where they end at 1: polynomial extrapolation)."""
+    from pathlib import Path
+
+    pm = ettcli.read_ett(Path(__file__).parent / "data" / "piecewise_v2_uncentred.h5", piecewise=True)
+    other = {"theta": {"distribution": "uniform", "low": 0.001, "high": 3.0},
+             "omega": {"distribution": "normal", "std": 0.1}}
+    for call in (lambda: ettcli.quantiles(pm, ["omega"], other, samples=1000),
+                 lambda: ettcli.probabilities(pm, ["omega < 0"], other, samples=1000),
+                 lambda: ettcli.moments(pm, other)):
+        with pytest.raises(ettcli.InputError, match="uncertainty"):
+            call()
+    assert len(ettcli.quantiles(pm, ["omega"], samples=1000)[0]["values"]) == 3  # its own: sampled

@@ -194,7 +194,7 @@ def test_an_order_0_map_is_refused_with_what_to_do():
                       variables=["x"], order=2)
     m = expand(pb)
     assert m.truncated(1).jacobian().shape == (1, 1)
-    with pytest.raises(ValueError, match="order 0.*order 1 or more"):
+    with pytest.raises(ettcli.InputError, match="order 0.*order 1 or more"):
         m.truncated(0)
     with pytest.raises(ValueError, match="integer >= 1, got 0"):
         ettcli.EttMap("time", 0, ["x"], ["x"], np.zeros(1), np.zeros(1), np.zeros((1, 1)))

@@ -233,6 +233,14 @@ class IntegratorCache:
 
     def __init__(self, directory: str | Path | None = None, enabled: bool = True, memory: bool = True,
                  key_file: str | Path | None = None):
+        from ..errors import InputError, fmt_value
+
+        for name, value in (("directory", directory), ("key_file", key_file)):
+            if value is not None and not isinstance(value, (str, bytes)) and not hasattr(value, "__fspath__"):
+                raise InputError(name, f"got {fmt_value(value)} ({type(value).__name__}); give a path or None")
+        for name, value in (("enabled", enabled), ("memory", memory)):
+            if not isinstance(value, bool):  # "no" would be true
+                raise InputError(name, f"got {fmt_value(value)}; give True or False")
         self.directory = Path(directory).expanduser() if directory else default_directory()
         self.enabled = enabled
         self.memory = memory

@@ -23,7 +23,33 @@ import numpy as np
 
 from ..algebra.polynomial import Basis, basis
 
-__all__ = ["EttMap"]
+__all__ = ["EttMap", "as_deviations"]
+
+
+def as_deviations(value, variables: list[str], where: str = "deviations") -> np.ndarray:
+    """``value`` as a finite float64 ``(N, len(variables))`` array (one row from a 1-D sequence of
+    that length), or an InputError naming ``where``, echoing the value and saying the shape."""
+    from ..errors import InputError, fmt_value
+
+    n = len(variables)
+    fix = f"give a finite (N, {n}) array of deviations of {', '.join(variables)}"
+    if isinstance(value, (str, bytes, dict)) or value is None:
+        raise InputError(where, f"got {fmt_value(value)}; {fix}")
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError):  # ragged rows
+        raise InputError(where, f"got {fmt_value(value)}, not an array (rows of different lengths?); {fix}") from None
+    if arr.dtype.kind not in "biuf" or arr.dtype.kind == "b":
+        raise InputError(where, f"got an array of {arr.dtype} ({fmt_value(value)}); {fix}")
+    d = np.asarray(arr, dtype=np.float64)
+    if d.ndim == 1 and len(d) == n and n > 0:
+        d = d[None, :]
+    if d.ndim != 2 or d.shape[1] != n:
+        raise InputError(where, f"got an array of shape {arr.shape}; {fix}")
+    if not np.all(np.isfinite(d)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(d), axis=1))[0])
+        raise InputError(where, f"row {bad} is {fmt_value(d[bad].tolist())}, not finite; {fix}")
+    return d
 
 
 @dataclass
@@ -78,8 +104,11 @@ class EttMap:
         return self.basis.exponents
 
     def evaluate(self, deviations: np.ndarray) -> np.ndarray:
-        """Outputs at ``nominal_inputs + deviations``; ``deviations`` is ``(N, n_vars)``."""
-        d = np.atleast_2d(np.asarray(deviations, dtype=np.float64))
+        """Outputs at ``nominal_inputs + deviations``; ``deviations`` is ``(N, n_vars)`` (or one
+        row, ``(n_vars,)``), finite (an InputError otherwise). The outputs are the polynomial's
+        values in float64: where it overflows (deviations far beyond the map's region) they
+        are inf or NaN, as in numpy."""
+        d = as_deviations(deviations, list(self.variables))
         if len(d) < COMPILE_FROM:
             return self.basis.evaluate(self.coefficients, d)
         cf = self.__dict__.get("_cfunc")
@@ -118,15 +147,25 @@ class EttMap:
         return c
 
     def output_index(self, name: str) -> int:
+        if name not in self.outputs:
+            from ..errors import InputError, fmt_value
+
+            raise InputError("name", f"got {fmt_value(name)}; the map's outputs are {', '.join(self.outputs)}")
         return self.outputs.index(name)
 
     def truncated(self, order: int) -> "EttMap":
         """The same map truncated at a lower ``order``."""
+        from ..errors import InputError, fmt_value
+
+        if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
+            raise InputError("order", f"got {fmt_value(order)}; give an integer from 1 to {self.order}")
         if order > self.order:
-            raise ValueError(f"cannot raise the order of a map from {self.order} to {order}")
+            raise InputError("order", f"cannot raise the order of a map from {self.order} to {order}; give an "
+                                      f"integer from 1 to {self.order}")
         if order < 1:
-            raise ValueError(f"cannot truncate a map to order {order}: an order-0 map is the nominal outputs "
-                             "alone and has no ETTs; truncate to order 1 or more")
+            raise InputError("order", f"cannot truncate a map to order {order}: an order-0 map is the nominal "
+                                      "outputs alone and has no ETTs; truncate to order 1 or more")
+        order = int(order)
         coeffs = self.basis.truncate_to(self.coefficients, basis(len(self.variables), order))
         return EttMap(self.kind, order, list(self.variables), list(self.outputs), self.nominal_inputs.copy(),
                       self.nominal_outputs.copy(), coeffs, self.uncertainty, dict(self.attrs))

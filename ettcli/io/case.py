@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import difflib
 import hashlib
-import keyword
-import unicodedata
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -19,14 +17,11 @@ import yaml
 
 from ..atomic import note_input
 from ..errors import InputError, fmt_value, raise_all
-from ..model.expressions import CONSTANTS, FUNCTIONS, parse
+from ..model.expressions import name_problem, parse
 from ..uncertainty.distributions import check_uncertainty_names  # noqa: F401 (re-exported: it lived here)
 from .config import Case, EventSpec, FixedTimeSpec, Settings, SwitchEventSpec, validate_model
 
 __all__ = ["LoadedCase", "load_case", "load_defaults", "merge_settings", "safe_load_unique"]
-
-RESERVED = {"t", *CONSTANTS, *FUNCTIONS}
-
 
 class DuplicateKey(Exception):
     """A YAML mapping that gives a key twice (``path`` is the mapping's dotted YAML path)."""
@@ -282,16 +277,9 @@ def load_case(path: str | Path) -> LoadedCase:
 
 
 def _check_name(case: LoadedCase, key: str, name: str, taken: dict[str, str], kind: str):
-    if not name.isidentifier() or keyword.iskeyword(name):
-        raise InputError(case.at(key), f"{name!r} is not a valid name; use letters, digits and '_', "
-                                       "not starting with a digit")
-    folded = unicodedata.normalize("NFKC", name)
-    if folded != name:  # Python reads identifiers in expressions in this form: the name would be another's
-        raise InputError(case.at(key), f"{name!r} is not in the form expressions read names in (Unicode NFKC: "
-                                       f"fullwidth, mathematical, the micro sign or a decomposed letter), they "
-                                       f"read it as {folded!r}; name it {folded!r}")
-    if name in RESERVED:
-        raise InputError(case.at(key), f"{name!r} is reserved (time 't', constants and function names); rename it")
+    problem = name_problem(name)
+    if problem is not None:
+        raise InputError(case.at(key), problem)
     if name in taken:
         raise InputError(case.at(key), f"{name!r} is already used as a {taken[name]}; names must be unique")
     taken[name] = kind

@@ -148,6 +148,40 @@ def ett_bytes(m: EttMap, extra: dict | None = None) -> bytes:
     return bio.getvalue()
 
 
+def _check_writable_map(m, path, force, extra) -> None:
+    """Refuse, before anything is written, what would make a file that no reader accepts."""
+    from ..errors import InputError, NonFiniteValues, fmt_value
+
+    if not isinstance(m, EttMap) and not getattr(m, "piecewise", False):
+        raise InputError("m", f"got {fmt_value(m)} ({type(m).__name__}); give a map from ettcli.expand or "
+                              "ettcli.read_ett")
+    if not isinstance(path, (str, bytes)) and not hasattr(path, "__fspath__"):
+        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give a file path, or '-' for stdout")
+    if not isinstance(force, (bool, np.bool_)):
+        raise InputError("force", f"got {fmt_value(force)}; give True or False")
+    if extra is not None:
+        if not isinstance(extra, dict):
+            raise InputError("extra", f"got {fmt_value(extra)}; give a mapping from dataset names to strings")
+        for k, v in extra.items():
+            if not isinstance(k, str) or not k or k.startswith("/") or not isinstance(v, str):
+                raise InputError(f"extra[{k!r}]", f"got {fmt_value(v)}; give string datasets under relative names, "
+                                                  "e.g. {'case/yaml': text}")
+            if k.split("/")[0] in RESERVED_DATASETS:
+                raise InputError(f"extra[{k!r}]", f"{k.split('/')[0]!r} is a dataset of the format itself "
+                                                  f"({', '.join(sorted(RESERVED_DATASETS))}); name it otherwise")
+    coeffs = [m.coefficients] if isinstance(m, EttMap) else [b.coefficients for b in m.boxes]
+    for c in coeffs:
+        bad = int(np.size(c) - np.count_nonzero(np.isfinite(c)))
+        if bad:
+            raise NonFiniteValues(f"{path}: the map holds {bad} non-finite coefficient(s); an ETT file holds "
+                                  "finite ones (read_ett refuses others): nothing written")
+
+
+#: the top-level names of formats 1 and 2 (docs/ett-format.md), which ``extra`` may not take
+RESERVED_DATASETS = frozenset({"coefficients", "exponents", "variables", "outputs", "nominal", "uncertainty",
+                               "metadata", "boundary", "latent", "boxes"})
+
+
 def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | None = None, flag: str = "`force`") -> None:
     """Write ``m`` to ``path`` atomically, or to stdout for ``"-"``.
 
@@ -170,6 +204,7 @@ def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | No
         >>> ettcli.read_ett(path).order
         2
     """
+    _check_writable_map(m, path, force, extra)
     data = ett_bytes(m, extra)
     if str(path) == "-":
         from ..atomic import write_stdout
@@ -295,6 +330,15 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
     """
     import h5py
 
+    if not isinstance(path, (str, bytes)) and not hasattr(path, "__fspath__"):
+        from ..errors import InputError, fmt_value
+
+        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give an ETT file's path, or '-' "
+                                 "for stdin")
+    if not isinstance(piecewise, (bool, np.bool_)):
+        from ..errors import InputError, fmt_value
+
+        raise InputError("piecewise", f"got {fmt_value(piecewise)}; give True or False")
     where = where or str(path)
     if str(path) == "-":
         data = sys.stdin.buffer.read()
@@ -316,7 +360,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
     with f:
         check_self_contained(f, lambda text: f"{where}: {text}", FileFormatError)
         fmt = f.attrs.get("format")
-        if fmt != FORMAT:
+        if not isinstance(fmt, str) or fmt != FORMAT:  # (an array attribute compares elementwise)
             raise FileFormatError(f"{where}: not an ETT file (root attribute format = {fmt!r}, expected 'ett'); "
                                   "give a file written by 'ett expand'")
         version = _int_attr(f.attrs, "format_version", where)

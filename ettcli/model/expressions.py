@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["Expression", "parse", "FUNCTIONS", "MAX_LENGTH", "MAX_DEPTH"]
+__all__ = ["Expression", "parse", "FUNCTIONS", "MAX_LENGTH", "MAX_DEPTH", "RESERVED", "name_problem"]
 
 MAX_LENGTH = 10_000
 """The longest expression accepted, in characters."""
@@ -216,6 +216,28 @@ def _np_erf(a):
 _FOLD = {"erf": lambda a: math.erf(a), "sigmoid": _fold_sigmoid}
 
 CONSTANTS = {"pi": math.pi}
+#: names a state, parameter or definition may not take: time, the constants, the functions
+RESERVED = frozenset({"t", *CONSTANTS, *FUNCTIONS})
+
+
+def name_problem(name) -> str | None:
+    """What is wrong with ``name`` as the name of a state, parameter, definition or network
+    (None if nothing): expressions read names as Python identifiers in Unicode NFKC form, so a
+    name that is not one, is a keyword, folds to another, or is reserved would be read as
+    something else (``pi`` as the constant, ``ｋ`` as ``k``)."""
+    import keyword
+    import unicodedata
+
+    if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name):
+        return (f"{name!r} is not a valid name; use letters, digits and '_', not starting with a digit, "
+                "and not a Python keyword")
+    folded = unicodedata.normalize("NFKC", name)
+    if folded != name:
+        return (f"{name!r} is not in the form expressions read names in (Unicode NFKC: fullwidth, mathematical, "
+                f"the micro sign or a decomposed letter), they read it as {folded!r}; name it {folded!r}")
+    if name in RESERVED:
+        return f"{name!r} is reserved (time 't', constants and function names); rename it"
+    return None
 
 _ARITH = {
     ast.Add: lambda a, b: a + b,

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, fmt_value
 
 __all__ = ["IntegratorOptions"]
 
@@ -42,8 +42,13 @@ class IntegratorOptions:
     def __post_init__(self):
         """Refuse a tolerance outside (0, 1) and non-boolean switches, naming the option."""
         tol = self.tolerance
-        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (0.0 < float(tol) < 1.0):
-            raise InputError("integrator.tolerance", f"got {tol!r}; give a number in (0, 1), e.g. 1e-15")
+        try:
+            ok = not isinstance(tol, (bool, np.bool_)) and isinstance(tol, (int, float, np.integer, np.floating)) \
+                and 0.0 < float(tol) < 1.0
+        except OverflowError:  # an int past float's range
+            ok = False
+        if not ok:
+            raise InputError("integrator.tolerance", f"got {fmt_value(tol)}; give a number in (0, 1), e.g. 1e-15")
         for name in ("compact_mode", "high_accuracy"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"integrator.{name}", f"got {getattr(self, name)!r}; give true or false")

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..algebra.polynomial import Basis, basis
-from ..engine.ettmap import EttMap
+from ..engine.ettmap import EttMap, as_deviations
 from ..errors import InputError
 from ..uncertainty.distributions import InputModel, input_model
 from ..uncertainty.moments import _moment_of, higher_central_moments, raw_and_shape, to_latent
@@ -182,8 +182,8 @@ class PiecewiseMap:
     def evaluate(self, deviations: np.ndarray) -> np.ndarray:
         """Outputs at ``nominal_inputs + deviations``, each point by the map of its box; a point
         outside a uniform input's range goes to the nearest box (extrapolated, as a single map
-        is outside its box)."""
-        d = np.atleast_2d(np.asarray(deviations, dtype=np.float64))
+        is outside its box). ``deviations``: finite, ``(N, n_vars)`` (an InputError otherwise)."""
+        d = as_deviations(deviations, list(self.variables))
         z = self.latent_of(d)
         lo, hi = _domain_bounds(self)
         uni = np.asarray(self.latent_kinds) == "uniform"

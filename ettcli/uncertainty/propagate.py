@@ -45,16 +45,23 @@ class OutputExpressions:
         return np.broadcast_to(np.asarray(val, dtype=bool) if boolean else val, (n,))
 
 
-def check_expressions(ett: EttMap, probs, quants) -> None:
-    """Parse and resolve every expression on a dummy sample before any expensive work."""
+def check_expressions(ett: EttMap, probs, quants, where: tuple[str, str] = ("prob", "quantiles"),
+                      indexed: bool = False) -> None:
+    """Parse and resolve every expression on a dummy sample before any expensive work. Errors
+    name ``where`` (the conditions', the quantile expressions'), with the item's index if
+    ``indexed`` (the Python API's ``conditions[1]``; the CLI's flags are named alone)."""
     resolver = OutputExpressions(ett, np.zeros((1, len(ett.outputs))))
+
+    def at(k, i):
+        return f"{where[k]}[{i}]" if indexed else where[k]
+
     with np.errstate(all="ignore"):
-        for p in probs:
+        for i, p in enumerate(probs):
             if not str(p).strip():  # the parser's own hint is an expression, not a condition
-                raise InputError("prob", "empty condition; write one, e.g. 'sqrt(x**2 + y**2) < 0.1'")
-            resolver.evaluate(p, "prob", True)
-        for q in quants:
-            resolver.evaluate(q, "quantiles", False)
+                raise InputError(at(0, i), "empty condition; write one, e.g. 'sqrt(x**2 + y**2) < 0.1'")
+            resolver.evaluate(p, at(0, i), True)
+        for i, q in enumerate(quants):
+            resolver.evaluate(q, at(1, i), False)
 
 
 def point_results(ett: EttMap, points: list[np.ndarray]) -> list[dict]:
