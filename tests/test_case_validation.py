@@ -77,6 +77,22 @@ def test_yaml_syntax_error_names_the_line(write_case):
     assert "not valid YAML" in msg and "line" in msg
 
 
+def test_a_binary_file_as_the_case_says_so_not_fix_the_syntax(tmp_path):
+    """An HDF5 file given as the case (the weights or the ETT file, a slip in a pipeline) was
+    'not valid YAML: utf-8 codec ...; fix the syntax', the wrong fix (a review)."""
+    import shutil
+    from pathlib import Path
+
+    from ettcli import InputError, load_case
+
+    p = tmp_path / "case.yaml"
+    shutil.copy(Path(__file__).parent / "data" / "ett_format_v1.h5", p)
+    with pytest.raises(InputError) as info:
+        load_case(p)
+    msg = str(info.value)
+    assert "not a text file (an HDF5 file)" in msg and "give the case YAML file" in msg and "syntax" not in msg
+
+
 def test_missing_file_is_input_error(tmp_path):
     with pytest.raises(InputError, match="file not found"):
         load_case(tmp_path / "nope.yaml")

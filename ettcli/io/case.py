@@ -144,12 +144,16 @@ def _read_yaml(path: Path, where: str, what: str = "the case YAML file (e.g. cas
         raise InputError(where, f"is a directory; give {what}") from None
     try:
         text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:  # a binary file (an HDF5 weights or ETT file?), not a syntax slip
+        kind = " (an HDF5 file)" if raw.startswith(b"\x89HDF\r\n\x1a\n") else ""
+        raise InputError(where, f"not a text file{kind}: byte {exc.start} is not UTF-8; give {what}") from None
+    try:
         data = safe_load_unique(text)
     except DuplicateKey as exc:
         raise duplicate_key_error(f"{where}:", exc) from None
     except YamlLimit as exc:
         raise InputError(where, f"not accepted: {exc}") from None
-    except (UnicodeDecodeError, yaml.YAMLError) as exc:
+    except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         at = f" at line {line + 1}" if line is not None else ""
         raise InputError(where, f"not valid YAML{at}: {getattr(exc, 'problem', exc)}; fix the syntax (quote "
