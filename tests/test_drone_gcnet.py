@@ -97,6 +97,27 @@ def test_the_gate_map_error_shrinks_like_s_cubed_at_order_2():
     assert 3 - 0.35 <= p <= 3 + 0.6, (p, errors)
 
 
+def test_a_sub_box_map_expanded_off_centre_converges_with_slope_3_at_order_2():
+    """cases/drone_racing/sub_box_errors.py (the README's sub-box measurements) expands at a
+    sub-box's centre, away from the case's nominal start, and compares with direct integration
+    from the case's own nominal: its errors must be the map's truncation (order 2: corner
+    error ~ h^3), not an offset between the two frames (which would not shrink)."""
+    import importlib.util
+
+    import ettcli
+
+    spec = importlib.util.spec_from_file_location("sub_box_errors", DRONE / "sub_box_errors.py")
+    sbe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sbe)
+    problem = ettcli.load_problem(DRONE / "gate.yaml")
+    cache = ettcli.IntegratorCache(enabled=False)
+    big, small = (sbe.sub_box_errors(problem, 0.3, h, 2, cache) for h in (0.02, 0.01))
+    ratio = big["corner_max_m"] / small["corner_max_m"]
+    # 2^3 = 8 for the leading neglected term; the next order moves it by ~10% at these sizes
+    assert 6.0 < ratio < 10.5, (big, small)
+    assert small["corner_max_m"] < 1e-5, small  # 1% of the box: microns (an offset would be cm)
+
+
 @pytest.mark.slow
 def test_the_gate_map_error_shrinks_like_s_to_the_5_at_order_4():
     p, errors = _slope(4, np.array([2e-2, 1e-2, 5e-3, 2.5e-3]))

@@ -1,0 +1,88 @@
+"""How far a single gate map holds: the order-k map of a sub-box of the ETT box, expanded at
+the sub-box's centre, against direct integration of the full closed loop at the sub-box's 64
+corners and its 12 face centres (the corners are where a truncated series is worst).
+
+A sub-box is given in fractions of the ETT box (+-0.5 m, +-1 m/s): ``--centre -0.75`` and
+``--half 0.25`` is the sub-box [-1, -0.5] in every direction (the starts behind the nominal one
+and moving away from the gate). Printed per sub-box: the map's error in the crossing point
+(hypot of y and z) at the corners (largest, median) and at the face centres (largest), and the
+expansion's time. This is the measurement behind the README's statement of how many sub-domains
+piecewise maps would need over the issue's box.
+
+Usage: ``python cases/drone_racing/sub_box_errors.py [--order 4] [--centre C] [--half H] ...``
+(several ``--centre``/``--half`` pairs measure several sub-boxes; the default set is the
+README's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+BOX = np.array([0.5, 0.5, 0.5, 1.0, 1.0, 1.0])  # the ETT box's half-widths: x, y, z (m), vx, vy, vz (m/s)
+#: (centre, half-width) in fractions of the ETT box, the same in every direction
+DEFAULT = [(0.0, 0.25), (0.0, 0.5), (0.0, 1.0), (-0.75, 0.25), (0.75, 0.25), (-0.875, 0.125)]
+
+
+def sub_box_errors(problem, centre: float, half: float, order: int, cache=None) -> dict:
+    """The errors of the order-``order`` map of one sub-box (see the module docstring)."""
+    import ettcli
+
+    c, h = centre * BOX, half * BOX
+    x0 = np.array(problem.x0, dtype=float, copy=True)
+    for name, v in zip(problem.variables, c):
+        x0[problem.system.state_names.index(name)] += v
+    local = dataclasses.replace(problem, x0=x0, order=order)
+    t = time.perf_counter()
+    ett = ettcli.expand(local, cache)
+    seconds = time.perf_counter() - t
+    corners = np.array([c + np.array(s) * h for s in itertools.product((-1.0, 1.0), repeat=6)])
+    faces = np.array([c + s * h[i] * np.eye(6)[i] for i in range(6) for s in (-1.0, 1.0)])
+    points = np.vstack([corners, faces])
+    truth, hit = ettcli.simulate(problem, points, cache=cache)  # deviations from the case's own nominal start
+    if not hit.all():
+        raise SystemExit(f"sub-box centre {centre}, half {half}: {int((~hit).sum())} of its points miss the gate")
+    got = ett.evaluate(points - c[None, :])
+    iy, iz = problem.outputs.index("y"), problem.outputs.index("z")
+    err = np.hypot(got[:, iy] - truth[:, iy], got[:, iz] - truth[:, iz])
+    return {"centre": centre, "half": half, "order": order, "expand_s": round(seconds, 2),
+            "corner_max_m": float(err[:64].max()), "corner_median_m": float(np.median(err[:64])),
+            "face_max_m": float(err[64:].max())}
+
+
+def main() -> None:
+    import ettcli
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", default=str(HERE / "gate.yaml"))
+    ap.add_argument("--order", type=int, default=4)
+    ap.add_argument("--centre", type=float, action="append", help="sub-box centre, fraction of the box")
+    ap.add_argument("--half", type=float, action="append", help="sub-box half-width, fraction of the box")
+    ap.add_argument("--json-file", default=None)
+    a = ap.parse_args()
+    if (a.centre is None) != (a.half is None) or (a.centre and len(a.centre) != len(a.half)):
+        raise SystemExit("give --centre and --half in pairs")
+    boxes = list(zip(a.centre, a.half)) if a.centre else DEFAULT
+    problem = ettcli.load_problem(a.case)
+    cache = ettcli.IntegratorCache(enabled=False)  # in memory: one build per order for every sub-box
+    rows = []
+    print(f"order-{a.order} maps of sub-boxes of the ETT box, error of the crossing point (m):")
+    print(f"  {'centre':>7} {'half':>6} {'corner max':>11} {'corner median':>14} {'face max':>10} {'expand':>7}")
+    for centre, half in boxes:
+        r = sub_box_errors(problem, centre, half, a.order, cache)
+        rows.append(r)
+        print(f"  {centre:7.3f} {half:6.3f} {r['corner_max_m']:11.3g} {r['corner_median_m']:14.3g} "
+              f"{r['face_max_m']:10.3g} {r['expand_s']:6.1f}s", flush=True)
+    if a.json_file:
+        Path(a.json_file).write_text(json.dumps({"case": a.case, "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
