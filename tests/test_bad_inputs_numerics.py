@@ -180,10 +180,6 @@ ROWS = [
                                [t / "o.h5"]), 3, ["event.expression", "already zero at t0", "initial_state"]),
     ("trajectory tangent to the event", lambda t: (["expand", _case(t, "c.yaml", event={
         "expression": f"x - {AMPLITUDE!r}", "direction": "any", "t_max": 10.0}), "-o", t / "o.h5"], [t / "o.h5"]),
-     3, ["event.expression", "touches the manifold without crossing it", "turning point"]),
-    ("trajectory tangent to the event, order 1", lambda t: (["expand", _case(t, "c.yaml", event={
-        "expression": f"x - {AMPLITUDE!r}", "direction": "any", "t_max": 10.0}, expansion={
-        "variables": ["x", "v"], "order": 1}), "-o", t / "o.h5"], [t / "o.h5"]),
      3, ["event.expression", "grazes"]),
 ]
 

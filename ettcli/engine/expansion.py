@@ -157,38 +157,22 @@ def event_time_polynomial(where: str, G: np.ndarray, m: int, order: int, t_event
 
 
 def check_grazing(system: System, where: str, gpoly: np.ndarray, args: list[str], velocity: np.ndarray,
-                  t_event: float, order: int) -> float:
+                  t_event: float) -> float:
     """Raise :class:`GrazingEvent` if the trajectory is tangent to the manifold; return the cosine.
 
     ``gpoly[1:1+len(args)]`` is the gradient of ``g`` w.r.t. ``args``; ``velocity`` is
     ``(f, 1)``: the time derivatives of all states, then 1 for time.
-
-    The cosine is taken over ``g``'s own arguments (its states, and time if it depends on
-    time): the other states' rates do not move the trajectory towards the manifold, and counted
-    in the cosine they made it depend on their units (a drone's rotor speeds in rpm/s put a
-    square crossing of the gate plane ``x = 0`` at 1e-4). For ``g`` of one state it is 1 unless
-    that state's rate is exactly 0; a trajectory that touches the manifold there is found,
-    scale-free, by :func:`check_double_root` from order 2. At order 1, where that test has no
-    second-order term to work with, the cosine over every state (in the case's units) is
-    taken when it is the smaller.
     """
-    def cosine_of(grad, vel):
-        den = np.linalg.norm(grad) * np.linalg.norm(vel)
-        return abs(float(grad @ vel)) / den if den > 0 else 0.0
-
-    idx, grad = [], []
+    grad = np.zeros(len(velocity))
     for i, a in enumerate(args):
         j = len(velocity) - 1 if a == "t" else (system.state_names.index(a) if a in system.state_names else None)
         if j is not None:
-            idx.append(j)
-            grad.append(gpoly[1 + i])
-    grad = np.asarray(grad, dtype=np.float64)
-    cosine = cosine_of(grad, velocity[idx])
-    if order < 2:
-        full = np.zeros(len(velocity))
-        full[idx] = grad
-        keep = slice(None) if "t" in args else slice(0, -1)
-        cosine = min(cosine, cosine_of(full[keep], velocity[keep]))
+            grad[j] = gpoly[1 + i]
+    if "t" not in args:
+        velocity = velocity[:-1]
+        grad = grad[:-1]
+    den = np.linalg.norm(grad) * np.linalg.norm(velocity)
+    cosine = abs(float(grad @ velocity)) / den if den > 0 else 0.0
     if cosine < GRAZING_COSINE:
         raise GrazingEvent(f"{where} the nominal trajectory grazes the event manifold "
                            f"at t = {t_event:.17g} (cosine between trajectory and normal {cosine:.2e} < "
@@ -243,11 +227,9 @@ def check_double_root(where: str, text: str, G: np.ndarray, X: np.ndarray, m: in
         raise DoubleRootEvent(
             f"{where} {text!r} has a double root (or higher) at the event (t = {t_event:.17g}): g and dg/dt "
             f"vanish together (another root of its local model {other:.2e} away in time, {sep:.2e} of the "
-            f"dynamics' time scale, below {limit:g}): the nominal trajectory touches the manifold without "
-            "crossing it (tangent to it, as x at a turning point for x - a), or the event function is a multiple "
-            "zero such as (x - a)**2; the event time is not a smooth function of the inputs: move the nominal "
-            "point so that the trajectory crosses the manifold, or write the event as a simple zero that changes "
-            "sign (e.g. x - a for (x - a)**2)")
+            f"dynamics' time scale, below {limit:g}), as for (x - a)**2, which touches 0 without changing sign; "
+            "the event time is not a smooth function of the inputs: write the event as a simple zero that "
+            "changes sign (e.g. x - a)")
     return sep
 
 
@@ -406,7 +388,7 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
             flow.propagate_to(flow.time - g0 / dg_dt)
         t_event = float(flow.time)
         velocity = np.r_[X[:, 1 + m], 1.0]  # d x / d dt at d = 0: the right-hand side
-        attrs["grazing_cosine"] = check_grazing(system, ev.where, gpoly, et.args, velocity, t_event, k)
+        attrs["grazing_cosine"] = check_grazing(system, ev.where, gpoly, et.args, velocity, t_event)
         attrs["root_separation"] = check_double_root(ev.where, ev.text, G, X, m, k, t_event, problem.t0)
         if dg_dt != 0 and abs(g0 / dg_dt) > 1e-9 * max(1.0, abs(t_event)):
             # Newton converging slowly near a multiple root (a triple root is located only to
