@@ -181,3 +181,25 @@ def test_directional_and_multivariate_agree_on_the_neural_case():
     b = expand(system, method="multivariate")
     assert a.attrs["jets"] == "directional" and b.attrs["jets"] == "multivariate"
     assert_coeffs_close(a.coefficients, b.coefficients, RTOL["directional"])
+
+
+@pytest.mark.parametrize("order", [1, 3])
+def test_a_nearly_tangent_crossing_of_a_one_state_event_is_refused_at_every_order(order):
+    """x = sin(theta) crosses x = a at speed 5e-8 (its amplitude exceeds a by 1.25e-15), started
+    1e-3 before the crossing. The all-state cosine (5e-8, below GRAZING_COSINE) refuses it; a
+    cosine over the event's own state alone is 1 there, and the double-root test, whose time
+    scale is the step's (1e-3 here), let it through at order 3 with a map wrong by 1.6 s at a
+    deviation of 1e-9 (a review of a change that restricted the cosine to the event's states:
+    reverted; this test keeps the refusal)."""
+    import math
+
+    from ettcli import GrazingEvent, make_problem
+
+    th1 = math.pi / 2 - 5e-8
+    th0 = th1 - 1e-3
+    pb = make_problem(state=["x", "v"], dynamics={"x": "v", "v": "-x"},
+                      initial_state={"x": math.sin(th0), "v": math.cos(th0)},
+                      event={"expression": f"x - {math.sin(th1)!r}", "direction": "any", "t_max": 3.0},
+                      variables=["x", "v"], order=order)
+    with pytest.raises(GrazingEvent, match="grazes"):
+        expand(pb)
