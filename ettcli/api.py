@@ -52,7 +52,7 @@ def _system_and_problem(target, problem: Problem | None = None, fn: str = "expan
             raise InputError(arg, "this System carries no problem; build it with build_system(case) or "
                                   "make_problem(...)")
         return target, pb
-    hint = "; a case file is loaded by ettcli.load_problem(path)" if isinstance(target, (str, bytes)) or \
+    hint = "; a case file is loaded by ettcli.load_problem(path)" if isinstance(target, str) or \
         hasattr(target, "__fspath__") else ""
     raise InputError(arg, f"got {fmt_value(target)} ({type(target).__name__}); {fn} takes a Problem "
                           f"(ettcli.make_problem, ettcli.load_problem) or a System (ettcli.build_system){hint}")
@@ -409,8 +409,9 @@ def load_problem(path) -> Problem:
 
     if isinstance(path, LoadedCase):  # as train takes it
         return build_system(path).problem
-    if not isinstance(path, (str, bytes)) and not hasattr(path, "__fspath__"):
-        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give the case file's path")
+    if not isinstance(path, str) and not hasattr(path, "__fspath__"):
+        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give the case file's path (a str "
+                                 "or a pathlib.Path)")
     return build_system(load_case(path)).problem
 
 
@@ -529,7 +530,7 @@ def probabilities(ett: EttMap, conditions, uncertainty=None, *, samples: int = 1
     conditions = _texts(conditions, "conditions")
     check_expressions(ett, conditions, (), where=("conditions", "expressions"), indexed=True)
     values = _sampled(ett, uncertainty, samples, seed)
-    return summarize_samples(ett, values, conditions, (), ())[0]
+    return summarize_samples(ett, values, conditions, (), (), where=("conditions", "expressions"), indexed=True)[0]
 
 
 def quantiles(ett: EttMap, expressions, uncertainty=None, *, levels=(0.1, 0.5, 0.9), samples: int = 1_000_000,
@@ -568,7 +569,8 @@ def quantiles(ett: EttMap, expressions, uncertainty=None, *, levels=(0.1, 0.5, 0
                                    "[0.1, 0.5]")
     check_expressions(ett, (), expressions, where=("conditions", "expressions"), indexed=True)
     values = _sampled(ett, uncertainty, samples, seed)
-    return summarize_samples(ett, values, (), expressions, [float(q) for q in levels])[1]
+    return summarize_samples(ett, values, (), expressions, [float(q) for q in levels],
+                             where=("conditions", "expressions"), indexed=True)[1]
 
 
 def _texts(value, where: str) -> list[str]:
@@ -657,7 +659,7 @@ def train(case, *, force: bool = False, resume: bool = False, epochs: int | None
         if not isinstance(flag, (bool, np.bool_)):
             raise InputError(name, f"got {fmt_value(flag)}; give True or False")
     _the_cache(cache)
-    if not isinstance(case, LoadedCase) and not isinstance(case, (str, bytes)) and not hasattr(case, "__fspath__"):
+    if not isinstance(case, (LoadedCase, str)) and not hasattr(case, "__fspath__"):
         raise InputError("case", f"got {fmt_value(case)} ({type(case).__name__}); give the case file's path or "
                                  "ettcli.load_case(path)")
     loaded = case if isinstance(case, LoadedCase) else load_case(case)

@@ -151,7 +151,9 @@ API = [
     (lambda m: ettcli.probabilities(m, [], UNC), 2, ["conditions", "list of expression texts"]),
     (lambda m: ettcli.quantiles(m, ["x"], UNC, levels=[1.0], samples=10), 2, ["levels", "strictly between"]),
     (lambda m: ettcli.quantiles(m, ["x < 1"], UNC, samples=10), 2, ["expressions[0]", "a comparison"]),
-    (lambda m: ettcli.quantiles(m, ["log(x - 5)"], UNC, samples=10), 3, ["quantiles", "NaN or inf"]),
+    (lambda m: ettcli.quantiles(m, ["x", "log(x - 5)"], UNC, samples=10), 3, ["expressions[1]", "NaN or inf"]),
+    (lambda m: ettcli.probabilities(m, ["x > 0", "log(x - 5) > 0"], UNC, samples=10), 3,
+     ["conditions[1]", "NaN or inf"]),  # were the CLI's `quantiles` and `prob`
     (lambda m: ettcli.simulate(ettcli.make_problem(**BASE), np.zeros((2, 3))), 2, ["deviations", "(N, 2)"]),
     (lambda m: ettcli.simulate(ettcli.make_problem(**BASE), [[np.inf, 0]]), 2, ["deviations", "finite"]),
     # found by a review of the Python API: each was a bare Python error, or silently accepted
@@ -180,6 +182,13 @@ API = [
     (lambda m: ettcli.write_ett(m, "/nonexistent-dir-ett/x.h5", force="no"), 2, ["force", "True or False"]),
     (lambda m: ettcli.write_ett(m, "x.h5", extra={"coefficients": "x"}), 2, ["extra['coefficients']", "the format"]),
     (lambda m: ettcli.write_ett(ettcli.make_problem(**BASE), "x.h5"), 2, ["m", "Problem", "expand"]),
+    # files read_ett refuses are not written (a second review): the bytes are read back first
+    (lambda m: ettcli.write_ett(_with(m, outputs=["x", "\uff56"]), "x.h5"), 2, ["m", "read_ett refuses", "NFKC"]),
+    (lambda m: ettcli.write_ett(_with(m, nominal_inputs=np.array([np.nan, 0.0])), "x.h5"), 2,
+     ["m", "read_ett refuses", "non-finite"]),
+    (lambda m: ettcli.write_ett(m, "x.h5", extra={"case/": "x"}), 2, ["extra", "distinct relative names"]),
+    (lambda m: ettcli.write_ett(m, "x.h5", extra={"a": "x", "a/b": "y"}), 2, ["extra", "distinct relative names"]),
+    (lambda m: ettcli.read_ett(b"x.h5"), 2, ["path", "pathlib.Path"]),  # bytes paths failed in pathlib
     (lambda m: ettcli.read_ett(3), 2, ["path", "3"]),
     (lambda m: ettcli.load_problem({}), 2, ["path", "dict"]),
     (lambda m: ettcli.train("cases/lv_classical/case.yaml", epochs=-1), 2, ["epochs", "-1", "positive integer"]),
@@ -187,16 +196,24 @@ API = [
 ]
 
 
+def _with(m, **changes):
+    import dataclasses
+
+    return dataclasses.replace(m, **changes)
+
+
 @pytest.mark.parametrize("call, code, words", API, ids=[str(i) for i in range(len(API))])
-def test_python_api_bad_arguments(call, code, words):
+def test_python_api_bad_arguments(call, code, words, tmp_path, monkeypatch):
     """The statistics and simulate functions name the argument, never a flag, and never return
-    a NaN as a number."""
+    a NaN as a number; nothing is written."""
+    monkeypatch.chdir(tmp_path)  # the relative paths above (x.h5) land here, and must not
     m = _ett()
     with pytest.raises(ettcli.EttError) as info:
         call(m)
     text = str(info.value)
     assert info.value.exit_code == code, text
     assert "--" not in text  # neutral names: the CLI adds the flags
+    assert not list(tmp_path.iterdir())
     for w in words:
         assert w in text, (w, text)
 
@@ -229,3 +246,25 @@ def test_sampled_statistics_of_a_piecewise_map_take_only_the_uncertainty_it_was_
         with pytest.raises(ettcli.InputError, match="uncertainty"):
             call()
     assert len(ettcli.quantiles(pm, ["omega"], samples=1000)[0]["values"]) == 3  # its own: sampled
+
+
+def test_reserved_names_in_a_map_are_refused_and_a_one_variable_map_takes_a_scalar(tmp_path):
+    """An output named 'pi' was read as the constant by expressions of the outputs: quantiles of
+    'pi' were 3.14159 for an output distributed N(0, 1) (a review); EttMap and read_ett refuse
+    it. A one-variable map evaluates a scalar deviation as one point (as before the checks)."""
+    import h5py
+
+    with pytest.raises(ValueError, match="'pi' is reserved"):
+        ettcli.EttMap("time", 1, ["x"], ["pi"], np.zeros(1), np.zeros(1), np.array([[0.0, 1.0]]))
+    m = ettcli.EttMap("time", 1, ["x"], ["y"], np.zeros(1), np.zeros(1), np.array([[0.0, 2.0]]))
+    assert m.evaluate(0.25).tolist() == [[0.5]] and m.evaluate(np.float64(0.25)).tolist() == [[0.5]]
+    from fractions import Fraction
+
+    assert m.evaluate([[Fraction(1, 4)]]).tolist() == [[0.5]]
+    p = tmp_path / "m.h5"
+    ettcli.write_ett(m, p)
+    with h5py.File(p, "r+") as f:  # a file from another writer, with an output named 'pi'
+        del f["outputs"]
+        f.create_dataset("outputs", data=np.array([b"pi"]))
+    with pytest.raises(ettcli.FileFormatError, match="'pi'.*constant or function"):
+        ettcli.read_ett(p)

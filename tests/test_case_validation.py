@@ -91,6 +91,14 @@ def test_a_binary_file_as_the_case_says_so_not_fix_the_syntax(tmp_path):
         load_case(p)
     msg = str(info.value)
     assert "not a text file (an HDF5 file)" in msg and "give the case YAML file" in msg and "syntax" not in msg
+    # text in another encoding is text: the fix is to save it as UTF-8 (a review)
+    text = (Path(__file__).parent.parent / "cases" / "kepler_sphere" / "case.yaml").read_text()
+    for data, words in ((("# r\xe9sum\xe9\n" + text).encode("latin-1"), ["not UTF-8 text", "0xe9", "save the file as UTF-8"]),
+                        (text.encode("utf-16"), ["UTF-16", "save the file as UTF-8"])):
+        p.write_bytes(data)
+        with pytest.raises(InputError) as info:
+            load_case(p)
+        assert all(w in str(info.value) for w in words), str(info.value)
 
 
 def test_missing_file_is_input_error(tmp_path):

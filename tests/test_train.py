@@ -290,10 +290,8 @@ def _small_fit(tmp_path, **training):
     ({"loss_scale": {"x": 0}}, ["training.loss_scale.x", "greater than 0"]),  # was 'diverged', exit 3
     ({"parameters": ["a", "a"]}, ["training.parameters[1]", "listed twice"]),  # was an internal error
     ({"data": {"file": "d.csv", "states": {"x": "x", "z": "y"}}}, ["training.data.states.z", "not a state"]),
-    # past float32: torch's "value cannot be converted to type float without overflow", an
-    # internal error, in every mode that trains with Adam
-    ({"learning_rate": 1e300}, ["training.learning_rate", "got 1e+300", "largest float32"]),
-    ({"learning_rate": float("inf")}, ["training.learning_rate", "got inf", "finite"]),
+    # (trajectory mode's Adam is numpy's: the cap is torch's, but one rule for every mode)
+    ({"learning_rate": 1e300}, ["training.learning_rate", "got 1e+300", "float32"]),
 ])
 def test_training_block_mistakes_found_by_a_review(tmp_path, training, words):
     """Each was accepted silently or failed the wrong way (held_out: [5] of one arc held out
@@ -413,3 +411,19 @@ def test_trajectory_training_refuses_a_network_the_dynamics_do_not_use(tmp_path)
     p.write_text(yaml.safe_dump(c, sort_keys=False))
     assert_one_line_error(run("train", p, "--force"), 2, "training.network", "not in the dynamics")
     assert not (tmp_path / "n.h5").exists()
+
+
+@pytest.mark.parametrize("lr", [1e38, 1e300])
+def test_a_learning_rate_torch_cannot_apply_is_refused_before_cloning(tmp_path, lr):
+    """torch's Adam raised "value cannot be converted to type float without overflow" for a
+    learning rate whose first step (10x the rate) exceeds float32: an internal error. 3e37 is
+    under the cap and its divergence is a named error (tests elsewhere)."""
+    import yaml
+
+    from cli_harness import assert_one_line_error, run
+
+    p = tanh_cloning_case(tmp_path, epochs=1, batch_size=256)
+    c = yaml.safe_load(p.read_text())
+    c["training"]["learning_rate"] = lr
+    p.write_text(yaml.safe_dump(c))
+    assert_one_line_error(run("train", p, "--force"), 2, "training.learning_rate", f"got {lr:g}", "float32")

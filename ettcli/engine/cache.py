@@ -75,6 +75,7 @@ import pickle
 import stat
 import tempfile
 from pathlib import Path
+import numpy as np
 from typing import Callable
 
 from ..atomic import atomic_path
@@ -236,11 +237,13 @@ class IntegratorCache:
         from ..errors import InputError, fmt_value
 
         for name, value in (("directory", directory), ("key_file", key_file)):
-            if value is not None and not isinstance(value, (str, bytes)) and not hasattr(value, "__fspath__"):
-                raise InputError(name, f"got {fmt_value(value)} ({type(value).__name__}); give a path or None")
+            if value is not None and not isinstance(value, str) and not hasattr(value, "__fspath__"):
+                raise InputError(name, f"got {fmt_value(value)} ({type(value).__name__}); give a path (a str or a "
+                                       "pathlib.Path) or None")
         for name, value in (("enabled", enabled), ("memory", memory)):
-            if not isinstance(value, bool):  # "no" would be true
+            if not isinstance(value, (bool, np.bool_)):  # "no" would be true
                 raise InputError(name, f"got {fmt_value(value)}; give True or False")
+        enabled, memory = bool(enabled), bool(memory)
         self.directory = Path(directory).expanduser() if directory else default_directory()
         self.enabled = enabled
         self.memory = memory

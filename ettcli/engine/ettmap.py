@@ -39,9 +39,16 @@ def as_deviations(value, variables: list[str], where: str = "deviations") -> np.
         arr = np.asarray(value)
     except (ValueError, TypeError):  # ragged rows
         raise InputError(where, f"got {fmt_value(value)}, not an array (rows of different lengths?); {fix}") from None
-    if arr.dtype.kind not in "biuf" or arr.dtype.kind == "b":
+    if arr.dtype.kind == "O":  # numbers of other kinds (Fraction, Decimal): as floats if they convert
+        try:
+            arr = np.asarray(arr, dtype=np.float64)
+        except (ValueError, TypeError):
+            raise InputError(where, f"got {fmt_value(value)}, not numbers; {fix}") from None
+    if arr.dtype.kind not in "iuf":
         raise InputError(where, f"got an array of {arr.dtype} ({fmt_value(value)}); {fix}")
     d = np.asarray(arr, dtype=np.float64)
+    if d.ndim == 0 and n == 1:  # one point of a one-variable map
+        d = d.reshape(1, 1)
     if d.ndim == 1 and len(d) == n and n > 0:
         d = d[None, :]
     if d.ndim != 2 or d.shape[1] != n:
@@ -88,6 +95,12 @@ class EttMap:
         if isinstance(self.order, bool) or not isinstance(self.order, (int, np.integer)) or self.order < 1:
             raise ValueError(f"EttMap order must be an integer >= 1, got {self.order!r}: an order-0 map is the "
                              "nominal outputs alone and has no ETTs; use order 1 or more")
+        from ..model.expressions import RESERVED
+
+        for name in list(self.variables) + list(self.outputs):
+            if name in RESERVED and name != "t":  # expressions of the outputs would read the constant
+                raise ValueError(f"EttMap name {name!r} is reserved (a constant or function of the expressions); "
+                                 "rename it")
         n = basis(len(self.variables), int(self.order)).n_terms
         shape = np.shape(self.coefficients)
         if len(shape) != 2 or shape != (len(self.outputs), n):

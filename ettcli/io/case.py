@@ -144,9 +144,14 @@ def _read_yaml(path: Path, where: str, what: str = "the case YAML file (e.g. cas
         raise InputError(where, f"is a directory; give {what}") from None
     try:
         text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:  # a binary file (an HDF5 weights or ETT file?), not a syntax slip
-        kind = " (an HDF5 file)" if raw.startswith(b"\x89HDF\r\n\x1a\n") else ""
-        raise InputError(where, f"not a text file{kind}: byte {exc.start} is not UTF-8; give {what}") from None
+    except UnicodeDecodeError as exc:  # not a syntax slip: a binary file, or text in another encoding
+        if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+            raise InputError(where, "UTF-16 or UTF-32 text (its byte-order mark); save the file as UTF-8") from None
+        if raw.startswith(b"\x89HDF\r\n\x1a\n") or b"\x00" in raw[:4096]:
+            kind = " (an HDF5 file)" if raw.startswith(b"\x89HDF") else ""
+            raise InputError(where, f"not a text file{kind}; give {what}") from None
+        raise InputError(where, f"not UTF-8 text: byte {exc.start} ({raw[exc.start]:#04x}) is not UTF-8 (an accent "
+                                "in another encoding?); save the file as UTF-8") from None
     try:
         data = safe_load_unique(text)
     except DuplicateKey as exc:

@@ -40,15 +40,16 @@ MAX_SAMPLES = 2**53
 
 EPS = 2.220446049250313e-16
 
-#: the largest float32: torch's Adam applies the learning rate to the (float32) weights, and a
-#: larger one cannot be converted to their type (it was an internal error, not a message)
-MAX_LEARNING_RATE = 3.4028234663852886e38
+#: torch's Adam applies the learning rate to the (float32) weights, and its first step divides
+#: it by 1 - beta1 = 0.1: past the largest float32 (3.4e38) / 10 torch raised an overflow error,
+#: an internal error rather than a message (1e38 did, 3e37 trains and diverges, which is named)
+MAX_LEARNING_RATE = 3.4e37
 
 
 def _learning_rate(v: float) -> float:
     if not v <= MAX_LEARNING_RATE:
-        raise ValueError(f"at most {MAX_LEARNING_RATE:.4g} (the largest float32, the weights' type), got {v:g}; "
-                         "Adam's learning rates are typically 1e-4..1e-2")
+        raise ValueError(f"at most {MAX_LEARNING_RATE:.3g} (Adam's first step, 10x the rate, must be a float32, "
+                         f"the weights' type), got {v:g}; Adam's learning rates are typically 1e-4..1e-2")
     return v
 
 

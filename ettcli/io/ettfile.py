@@ -155,8 +155,9 @@ def _check_writable_map(m, path, force, extra) -> None:
     if not isinstance(m, EttMap) and not getattr(m, "piecewise", False):
         raise InputError("m", f"got {fmt_value(m)} ({type(m).__name__}); give a map from ettcli.expand or "
                               "ettcli.read_ett")
-    if not isinstance(path, (str, bytes)) and not hasattr(path, "__fspath__"):
-        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give a file path, or '-' for stdout")
+    if not isinstance(path, str) and not hasattr(path, "__fspath__"):
+        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give a file path (a str or a "
+                                 "pathlib.Path), or '-' for stdout")
     if not isinstance(force, (bool, np.bool_)):
         raise InputError("force", f"got {fmt_value(force)}; give True or False")
     if extra is not None:
@@ -205,7 +206,19 @@ def write_ett(m: EttMap, path: str | Path, force: bool = False, extra: dict | No
         2
     """
     _check_writable_map(m, path, force, extra)
-    data = ett_bytes(m, extra)
+    try:
+        data = ett_bytes(m, extra)
+    except (ValueError, TypeError) as exc:  # h5py: an extra name that is not a valid or free HDF5 path
+        from ..errors import InputError
+
+        raise InputError("extra", f"cannot be written with the map ({exc}); give string datasets under distinct "
+                                  "relative names, e.g. {'case/yaml': text}") from None
+    try:  # the bytes read back as read_ett reads a file: nothing is written that it would refuse
+        _read_source(io.BytesIO(data), str(path), getattr(m, "piecewise", False))
+    except FileFormatError as exc:
+        from ..errors import InputError
+
+        raise InputError("m", f"this map would make a file that read_ett refuses ({exc}): nothing written") from None
     if str(path) == "-":
         from ..atomic import write_stdout
 
@@ -246,11 +259,16 @@ def _names(ds, dataset: str, where: str, rewrite: str) -> list[str]:
         raise FileFormatError(f"{where}: {dataset} holds an empty name; {rewrite}")
     import unicodedata
 
+    from ..model.expressions import RESERVED
+
     for n in names:  # expressions (nominal.<name>, `prob`) read names in this form: 'ｙ' would read y's
         folded = unicodedata.normalize("NFKC", n)
         if folded != n:
             raise FileFormatError(f"{where}: {dataset} holds {n!r}, which expressions read as {folded!r} (Unicode "
                                   f"NFKC); {rewrite}")
+        if n in RESERVED and n != "t":  # 't' is the event time's output
+            raise FileFormatError(f"{where}: {dataset} holds {n!r}, which expressions read as the constant or "
+                                  f"function of that name, not this column; {rewrite}")
     return names
 
 
@@ -330,11 +348,11 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
     """
     import h5py
 
-    if not isinstance(path, (str, bytes)) and not hasattr(path, "__fspath__"):
+    if not isinstance(path, str) and not hasattr(path, "__fspath__"):
         from ..errors import InputError, fmt_value
 
-        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give an ETT file's path, or '-' "
-                                 "for stdin")
+        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give an ETT file's path (a str "
+                                 "or a pathlib.Path), or '-' for stdin")
     if not isinstance(piecewise, (bool, np.bool_)):
         from ..errors import InputError, fmt_value
 
@@ -353,6 +371,13 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
             raise FileFormatError(f"{where}: file not found; give an ETT file written by 'ett expand'")
         note_input(p, "the ETT file")
         src = p
+    return _read_source(src, where, bool(piecewise))
+
+
+def _read_source(src, where: str, piecewise: bool):
+    """The map in ``src`` (a path or a file object), every check of :func:`read_ett` applied."""
+    import h5py
+
     try:
         f = h5py.File(src, "r")
     except OSError:
@@ -453,7 +478,6 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
                               f"coefficient of that output is {float(c0[i])!r}; the format requires them equal (the map's "
                               "value at zero deviation): rewrite the file with 'ett expand' or fix its writer")
     return EttMap(kind, order, variables, outputs, nin, nout, coeffs, unc, attrs)
-
 
 def _check_exponents(exps: np.ndarray, order: int, where: str) -> None:
     """Exponent rows (of a file whose terms are not in ett's order) must be distinct monomials

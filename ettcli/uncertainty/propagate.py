@@ -157,7 +157,8 @@ def _refuse_invalid(bad: np.ndarray, text: str, flag: str, what: str) -> None:
 
 
 def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
-                      warn_unbounded: bool = True) -> tuple[list, list]:
+                      warn_unbounded: bool = True, where: tuple[str, str] = ("prob", "quantiles"),
+                      indexed: bool = False) -> tuple[list, list]:
     """Probabilities (Wilson 95% intervals) and quantiles (exact order-statistic 95% intervals) of
     the expressions over the sampled outputs ``values``; a quantile interval that the sample cannot
     bound on one side (an extreme level, too few samples) is warned about unless ``warn_unbounded``
@@ -165,19 +166,26 @@ def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
 
     An expression that is NaN or inf at any sample is an error (:class:`NonFiniteValues`,
     exit 3) naming the count: no number is reported from samples where it is undefined.
+    ``where`` and ``indexed`` name the expressions in errors as in :func:`check_expressions`.
     """
+    def at(k, i):
+        return f"{where[k]}[{i}]" if indexed else where[k]
+
+    def label(k, i):
+        return at(k, i) if indexed else f"`{where[k]}`"
+
     res = OutputExpressions(ett, values)
     n = len(values)
     out_p, out_q = [], []
     with np.errstate(all="ignore"):
-        for text in probs:
-            mask = res.evaluate(text, "prob", True)
-            _refuse_invalid(invalid_samples(res, text, "prob", True), text, "`prob`", "a probability")
+        for i, text in enumerate(probs):
+            mask = res.evaluate(text, at(0, i), True)
+            _refuse_invalid(invalid_samples(res, text, at(0, i), True), text, label(0, i), "a probability")
             k = int(np.count_nonzero(mask))
             out_p.append({"expr": text, "p": k / n, "ci95": list(wilson_interval(k, n)), "samples": n})
-        for text in quants:
-            vals = res.evaluate(text, "quantiles", False)
-            _refuse_invalid(~np.isfinite(vals), text, "`quantiles`", "a quantile")
+        for i, text in enumerate(quants):
+            vals = res.evaluate(text, at(1, i), False)
+            _refuse_invalid(~np.isfinite(vals), text, label(1, i), "a quantile")
             qs, cis = quantiles_with_ci(vals, levels)
             for lev, ci in zip(levels, cis):
                 if warn_unbounded and not all(np.isfinite(ci)):
