@@ -394,7 +394,7 @@ def load_problem(path) -> Problem:
     """Load a case file and build its problem (the loader: YAML -> validated case -> problem).
 
     Args:
-        path: the case YAML file.
+        path: the case YAML file (or a :class:`~ettcli.io.case.LoadedCase` from :func:`ettcli.load_case`).
 
     Returns:
         The case's :class:`~ettcli.model.problem.Problem`, with its ``system`` built (network

@@ -396,3 +396,18 @@ def test_the_drone_s_dagger_file_trains_its_gate_case():
     assert ocp.model.state == case.model.state
     assert len(collocation_spec(ocp).controls) == case.model.networks["N"].outputs
     assert case.at("training.dagger.flights").startswith(str(CASES / "drone_racing" / "dagger.yaml"))
+
+
+def test_an_output_path_is_recorded_relative_to_the_working_directory(work, monkeypatch):
+    """With -o under the working directory, the weights' pairs_file and the summary's paths are
+    relative to it: they were the machine's absolute paths (-o resolves them), so a committed
+    weights file named the machine it was trained on (tests/test_repository_files.py refused the
+    drone's)."""
+    monkeypatch.chdir(work)
+    (work / "out").mkdir()
+    res = _train(work, dagger_block(), "-o", "out/n.h5")
+    with h5py.File(work / "out" / "n.h5") as f:
+        assert f.attrs["pairs_file"] == "out/n.h5.pairs.h5", f.attrs["pairs_file"]
+    assert res["weights"] == "out/n.h5" and res["pairs_file"] == "out/n.h5.pairs.h5", res
+    summary = json.loads((work / "out" / "n.h5.train.json").read_text())
+    assert str(work) not in json.dumps(summary), {k: summary[k] for k in ("weights", "log", "pairs_file")}

@@ -202,6 +202,28 @@ def outputs_together(paths, force: bool = True):
         yield
 
 
+#: the summary's (and the weights' provenance's) fields that hold paths
+PATH_FIELDS = ("weights", "log", "figure", "summary", "pairs_file", "init_weights", "data_file", "training_file",
+               "labels_from")
+
+
+def shown_path(p) -> str:
+    """``p`` as a training's summary and its weights' provenance record it: relative to the working
+    directory when it lies under it (``-o results/net.h5`` was recorded as the machine's absolute
+    path: no provenance, and a committed file then names the machine), else as it is."""
+    path = Path(p)
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except (ValueError, OSError):
+        return str(p)
+
+
+def _shown_paths(result: dict) -> None:
+    for k in PATH_FIELDS:
+        if result.get(k) is not None:
+            result[k] = shown_path(result[k])
+
+
 def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: Path | None = None) -> None:
     """The trained weights (when a network is trained) and the CSV training log, atomically;
     ``result`` (the summary) gets the provenance the weights carry: ett's version, the case's
@@ -213,6 +235,7 @@ def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: P
         result.update({"training_file": str(case.training_file), "training_sha256": case.training_sha256})
     if data_path is not None:
         result.update({"data_file": str(data_path), "data_sha256": file_sha256(data_path)})
+    _shown_paths(result)
     if net_spec is not None:
         layers = layers_from_heyoka(net_spec, block_hy)
         data_attrs = {k: result[k] for k in ("data_file", "data_sha256") if k in result}
@@ -226,17 +249,18 @@ def write_outputs(case, paths, net_spec, block_hy, history, result, data_path: P
             # the kernels torch trained with (ettcli.torch_kernels): what cross-machine reproducibility needs
             **({"torch_kernels": json.dumps(result["torch_kernels"], sort_keys=True)} if "torch_kernels" in result
                else {})})
-        result["weights"] = str(paths["weights"])
+        result["weights"] = shown_path(paths["weights"])
     with atomic_path(paths["log"], force=True) as tmp:
         with tmp.open("w") as fh:
             fh.write("epoch,loss,validation_loss,seconds\n")
             for row in history:  # no validation set: validation_loss nan (numeric readers take it)
                 fh.write(",".join(f"{v:.10g}" for v in row) + "\n")
-    result["log"] = str(paths["log"])
+    result["log"] = shown_path(paths["log"])
 
 
 def write_summary(paths, result) -> None:
-    """The JSON summary of a training run, atomically."""
+    """The JSON summary of a training run, atomically (paths as :func:`shown_path` shows them)."""
+    _shown_paths(result)
     with atomic_path(paths["summary"], force=True) as tmp:
         tmp.write_text(dumps(result))
-    result["summary"] = str(paths["summary"])
+    result["summary"] = shown_path(paths["summary"])
