@@ -7,8 +7,9 @@
 # cases/drone_racing/data/), DAgger rounds on the states the closed loop visits (ett train gate.yaml
 # --training dagger.yaml: training.mode dagger), then closed-loop training on the gate outcome
 # (ett train gate.yaml: training.mode closed_loop; about 40 minutes on one core; about 1.5 hours
-# in all). It does not remake the committed network: run once end to end (2026-12-17) it gave one
-# with 95% of the held-out flights within 10 cm, not 100% (cases/drone_racing/README.md). DRONE_REFINE=1
+# in all). It does not remake the committed network (whose DAgger stage a removed script made):
+# on the chain's labels (case.yaml's multistart: false) it gives one with 100% of the held-out
+# flights within 10 cm, median 12.3 mm, the same weights on every run (cases/drone_racing/README.md). DRONE_REFINE=1
 # remakes only the closed-loop training, from the committed DAgger network
 # (cases/drone_racing/weights/gcnet_dagger.h5).
 # Over the full box the single order-4 map diverges (its trust column says so) and the Monte
@@ -41,8 +42,8 @@ ett expand "$dr/gate.yaml" --weights "N=$w" -o "$out/ett.h5" --force
 ett propagate "$out/ett.h5" --prob "$dist < 0.1" --prob "$dist < 0.005" --quantiles "$dist" --levels 0.5,0.9,0.99 \
   --json-file "$out/propagate.json" --force | tee "$out/propagate.txt"
 # 4. the Monte Carlo of the full closed loop over that box (its own draws): the figures to read
-#    there, since the single map diverges; piecewise maps (ett expand --split) were measured, on
-#    the previous network, to need ~4^6 sub-domains (README.md) and are not run here
+#    there, since the single map diverges; piecewise maps (ett expand --split) are not feasible
+#    on this closed loop (README.md, measured by sub_box_errors.py) and are not run here
 ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1" --prob "$dist < 0.005" \
   --quantiles "$dist" --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 \
   --save-samples "$out/samples.h5" --force --json-file "$out/validate.json" | tee "$out/validate.txt"

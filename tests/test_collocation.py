@@ -125,13 +125,13 @@ def test_generate_writes_checked_trajectories_with_provenance(case, tmp_path):
 def test_multistart_keeps_the_cheaper_of_the_warm_and_the_cold_solution(case, tmp_path):
     """The NLP is not convex: a warm start from the chain's neighbour can end in a costlier
     local optimum than the straight-line guess (a review found 5 of 20 drone problems 1.2-7.4%
-    costlier). With ``multistart`` (the default) every kept solution costs at most what a
-    cold solve from its own start costs, while the warm-started chain alone keeps costlier
-    ones on these 12 starts; the file is the same bytes when generated twice (no solve times
-    in it)."""
+    costlier). With ``multistart`` (the generator's default; the drone case sets it off, for
+    cloning: cases/drone_racing/README.md) every kept solution costs at most what a cold solve
+    from its own start costs, while the warm-started chain alone keeps costlier ones on these 12
+    starts; the file is the same bytes when generated twice (no solve times in it)."""
     import hashlib
 
-    spec = C.collocation_spec(case)
+    spec = _spec(case, multistart=True)
     x0s = C.sample_initial_states(case, spec, 12, 5)
     both = C.solve_many(case, spec, x0s)
     warm_only = C.solve_many(case, _spec(case, multistart=False), x0s)

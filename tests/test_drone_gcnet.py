@@ -56,8 +56,8 @@ def test_the_gcnet_commands_match_held_out_optimal_trajectories(gate, tmp_path):
     generate(ocp, tmp_path / "heldout.h5", trajectories=4, seed=99)  # a seed no training data used
     e = validation_error(case, system, tmp_path / "heldout.h5")
     assert e["validation_trajectories"] == 4
-    # the README's held-out rms is 0.0095 (100 trajectories, seed 99) against a command std of
-    # 0.043; 4 trajectories scatter about it
+    # the README's held-out rms is 0.0092 (100 trajectories, seed 99, the chain's labels) against
+    # a command std of 0.042; 4 trajectories scatter about it
     assert e["validation_rms"] < 0.012, e
 
 

@@ -147,3 +147,4 @@ training:
       time_weight: 0.01         # J = int sum(u^2) dt + 0.01 tf: without it tf runs to its bound (see ettcli/generators/collocation.py)
       intervals: 30
       trajectories: 1000
+      multistart: false
