@@ -75,8 +75,9 @@ import pickle
 import stat
 import tempfile
 from pathlib import Path
-import numpy as np
 from typing import Callable
+
+import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import OutputExists

@@ -23,6 +23,7 @@ from .config import Case, EventSpec, FixedTimeSpec, Settings, SwitchEventSpec, v
 
 __all__ = ["LoadedCase", "load_case", "load_defaults", "merge_settings", "safe_load_unique"]
 
+
 class DuplicateKey(Exception):
     """A YAML mapping that gives a key twice (``path`` is the mapping's dotted YAML path)."""
 

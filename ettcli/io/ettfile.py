@@ -479,6 +479,7 @@ def _read_source(src, where: str, piecewise: bool):
                               "value at zero deviation): rewrite the file with 'ett expand' or fix its writer")
     return EttMap(kind, order, variables, outputs, nin, nout, coeffs, unc, attrs)
 
+
 def _check_exponents(exps: np.ndarray, order: int, where: str) -> None:
     """Exponent rows (of a file whose terms are not in ett's order) must be distinct monomials
     of degree <= ``order``: a repeated row would leave another term out of the map silently."""
