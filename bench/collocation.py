@@ -7,9 +7,11 @@ from ``--trajectories`` initial states drawn in the case's box. One process, one
 (OMP_NUM_THREADS=1, set before CasADi loads): "per core" is the solved count over the
 process's CPU time, which does not depend on what else the machine runs; the wall-clock rate is
 printed too. The NLP build (once per process) is timed apart. The headline is ``solve_many``
-with the case's specification, as ``ett generate`` solves (the chain in pieces of 50, each
-problem warm- and cold-started, the cheaper kept). Also printed: the warm-started chain alone
-(``multistart: false``), how often the cold start found the cheaper optimum, and the cold-start
+with the case's specification, as ``ett generate`` solves (the chain in pieces of 50; the drone
+case's is the warm-started chain alone, ``multistart: false``). Also printed: ``multistart``
+(each problem warm- and cold-started, the cheaper kept: the generator's default; run apart when
+the case turns it off), the warm-started chain alone in one piece, how often the cold start
+found the cheaper optimum, and the cold-start
 rate (every problem from the straight-line guess, no continuation) on the first ``--cold``
 problems, the failure count and the IPOPT iterations.
 
@@ -24,6 +26,7 @@ Goal (issue 14): >= 2 solved trajectories per second per core.
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import statistics
 import time
@@ -57,6 +60,14 @@ def main() -> None:
     c0, w0 = time.process_time(), time.perf_counter()
     generated = C.solve_many(case, spec, x0s)
     gen_cpu, gen_wall = time.process_time() - c0, time.perf_counter() - w0
+    if spec.multistart:
+        both, both_cpu, both_wall = generated, gen_cpu, gen_wall
+    else:  # the generator's default, for the comparison of the optima
+        spec_ms = copy.copy(spec)
+        spec_ms.multistart = True
+        c0, w0 = time.process_time(), time.perf_counter()
+        both = C.solve_many(case, spec_ms, x0s)
+        both_cpu, both_wall = time.process_time() - c0, time.perf_counter() - w0
 
     order = C.continuation_order(x0s, hs.sx)
     kept, failed, its = [], 0, []
@@ -87,12 +98,17 @@ def main() -> None:
           f"{args.trajectories}; {gen_cpu:.2f} s CPU, {gen_wall:.2f} s wall (its NLP build included)")
     print(f"  {n_gen / gen_cpu:.2f} solved trajectories per second per core (CPU time; goal >= 2); "
           f"{n_gen / gen_wall:.2f} per second wall clock")
+    if both is not generated:
+        n_both = len(both.solutions)
+        print(f"multistart (warm and cold, the cheaper kept; the generator's default): {n_both} solved, "
+              f"{len(both.failures)} failed; {n_both / both_cpu:.2f} solved per second per core, "
+              f"{n_both / both_wall:.2f} wall clock")
     warm_cost = {tuple(s.x0): s.cost for s in kept}
-    pairs = [(g.cost, warm_cost[tuple(g.x0)]) for g in generated.solutions if tuple(g.x0) in warm_cost]
+    pairs = [(g.cost, warm_cost[tuple(g.x0)]) for g in both.solutions if tuple(g.x0) in warm_cost]
     cheaper = sum(a < b * (1 - 1e-6) for a, b in pairs)
     dearer = sum(a > b * (1 + 1e-6) for a, b in pairs)
     worst = max((b / a - 1 for a, b in pairs), default=0.0)
-    print(f"  against the warm-started chain alone: cheaper at {cheaper}, costlier at {dearer} of {len(pairs)} "
+    print(f"  multistart against the warm-started chain alone: cheaper at {cheaper}, costlier at {dearer} of {len(pairs)} "
           f"starts (the chain alone up to {worst:.1%} costlier)")
     print(f"warm-started chain alone (multistart false): {len(kept)} solved, {failed} failed of {args.trajectories}; "
           f"{cpu:.2f} s CPU, {wall:.2f} s wall; IPOPT iterations median {statistics.median(its) if its else 0:g}, "

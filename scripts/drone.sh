@@ -6,10 +6,11 @@
 # DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate case.yaml, into
 # cases/drone_racing/data/), DAgger rounds on the states the closed loop visits (ett train gate.yaml
 # --training dagger.yaml: training.mode dagger), then closed-loop training on the gate outcome
-# (ett train gate.yaml: training.mode closed_loop; about 40 minutes on one core; about 1.5 hours
-# in all). It does not remake the committed network (whose DAgger stage a removed script made):
+# (ett train gate.yaml: training.mode closed_loop; about 35 minutes on one core; about an hour in
+# all). It does not remake the committed network (whose DAgger stage a removed script made):
 # on the chain's labels (case.yaml's multistart: false) it gives one with 100% of the held-out
-# flights within 10 cm, median 12.3 mm, the same weights on every run (cases/drone_racing/README.md). DRONE_REFINE=1
+# flights within 10 cm, median 12.3 mm, the same weights on both runs so far, on one machine
+# (cases/drone_racing/README.md). DRONE_REFINE=1
 # remakes only the closed-loop training, from the committed DAgger network
 # (cases/drone_racing/weights/gcnet_dagger.h5).
 # Over the full box the single order-4 map diverges (its trust column says so) and the Monte
