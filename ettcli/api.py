@@ -17,7 +17,7 @@ from .engine.cache import IntegratorCache
 from .engine.ettmap import EttMap, as_deviations
 from .engine.expansion import expand as expand_single
 from .engine.segments import expand_segmented
-from .errors import InputError, InputErrors, fmt_value
+from .errors import InputError, InputErrors, fmt_value, is_path, require_flag, require_path
 from .io.case import LoadedCase, load_case
 from .io.case_system import build_system
 from .io.config import validate_uncertainty
@@ -52,8 +52,7 @@ def _system_and_problem(target, problem: Problem | None = None, fn: str = "expan
             raise InputError(arg, "this System carries no problem; build it with build_system(case) or "
                                   "make_problem(...)")
         return target, pb
-    hint = "; a case file is loaded by ettcli.load_problem(path)" if isinstance(target, str) or \
-        hasattr(target, "__fspath__") else ""
+    hint = "; a case file is loaded by ettcli.load_problem(path)" if is_path(target) else ""
     raise InputError(arg, f"got {fmt_value(target)} ({type(target).__name__}); {fn} takes a Problem "
                           f"(ettcli.make_problem, ettcli.load_problem) or a System (ettcli.build_system){hint}")
 
@@ -409,9 +408,7 @@ def load_problem(path) -> Problem:
 
     if isinstance(path, LoadedCase):  # as train takes it
         return build_system(path).problem
-    if not isinstance(path, str) and not hasattr(path, "__fspath__"):
-        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give the case file's path (a str "
-                                 "or a pathlib.Path)")
+    require_path(path, "path", "the case file's path (a str or a pathlib.Path)")
     return build_system(load_case(path)).problem
 
 
@@ -655,13 +652,10 @@ def train(case, *, force: bool = False, resume: bool = False, epochs: int | None
     if epochs is not None and (isinstance(epochs, (bool, np.bool_)) or not isinstance(epochs, (int, np.integer))
                                or epochs < 1):
         raise InputError("epochs", f"got {fmt_value(epochs)}; give a positive integer (or None: training.epochs)")
-    for name, flag in (("force", force), ("resume", resume)):
-        if not isinstance(flag, (bool, np.bool_)):
-            raise InputError(name, f"got {fmt_value(flag)}; give True or False")
+    force, resume = require_flag(force, "force"), require_flag(resume, "resume")
     _the_cache(cache)
-    if not isinstance(case, (LoadedCase, str)) and not hasattr(case, "__fspath__"):
-        raise InputError("case", f"got {fmt_value(case)} ({type(case).__name__}); give the case file's path or "
-                                 "ettcli.load_case(path)")
+    if not isinstance(case, LoadedCase):
+        require_path(case, "case", "the case file's path or ettcli.load_case(path)")
     loaded = case if isinstance(case, LoadedCase) else load_case(case)
-    return _train(loaded, force=bool(force), resume=bool(resume), cache=cache,
+    return _train(loaded, force=force, resume=resume, cache=cache,
                   epochs=None if epochs is None else int(epochs))

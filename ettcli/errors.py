@@ -219,3 +219,26 @@ def _small(value, budget: int = 200) -> bool:
         elif isinstance(v, (list, tuple, set, frozenset)):
             stack.extend(v)
     return True
+
+
+def is_path(value) -> bool:
+    """Whether ``value`` names a file as :class:`pathlib.Path` takes one (a str or a path-like;
+    not bytes, which ``Path`` refuses)."""
+    return isinstance(value, str) or hasattr(value, "__fspath__")
+
+
+def require_path(value, where: str, what: str) -> None:
+    """An InputError naming ``where`` unless ``value`` is a path (:func:`is_path`); ``what`` is
+    the fix's object, e.g. ``"the case file's path (a str or a pathlib.Path)"``."""
+    if not is_path(value):
+        raise InputError(where, f"got {fmt_value(value)} ({type(value).__name__}); give {what}")
+
+
+def require_flag(value, where: str) -> bool:
+    """``value`` as a bool if it is one (numpy's too), else an InputError naming ``where``: a
+    truthy ``"no"`` must not switch an option on."""
+    import numpy as np
+
+    if not isinstance(value, (bool, np.bool_)):
+        raise InputError(where, f"got {fmt_value(value)}; give True or False")
+    return bool(value)

@@ -77,8 +77,6 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
 from ..atomic import atomic_path
 from ..errors import OutputExists
 
@@ -235,16 +233,12 @@ class IntegratorCache:
 
     def __init__(self, directory: str | Path | None = None, enabled: bool = True, memory: bool = True,
                  key_file: str | Path | None = None):
-        from ..errors import InputError, fmt_value
+        from ..errors import require_flag, require_path
 
         for name, value in (("directory", directory), ("key_file", key_file)):
-            if value is not None and not isinstance(value, str) and not hasattr(value, "__fspath__"):
-                raise InputError(name, f"got {fmt_value(value)} ({type(value).__name__}); give a path (a str or a "
-                                       "pathlib.Path) or None")
-        for name, value in (("enabled", enabled), ("memory", memory)):
-            if not isinstance(value, (bool, np.bool_)):  # "no" would be true
-                raise InputError(name, f"got {fmt_value(value)}; give True or False")
-        enabled, memory = bool(enabled), bool(memory)
+            if value is not None:
+                require_path(value, name, "a path (a str or a pathlib.Path) or None")
+        enabled, memory = require_flag(enabled, "enabled"), require_flag(memory, "memory")
         self.directory = Path(directory).expanduser() if directory else default_directory()
         self.enabled = enabled
         self.memory = memory

@@ -95,10 +95,10 @@ class EttMap:
         if isinstance(self.order, bool) or not isinstance(self.order, (int, np.integer)) or self.order < 1:
             raise ValueError(f"EttMap order must be an integer >= 1, got {self.order!r}: an order-0 map is the "
                              "nominal outputs alone and has no ETTs; use order 1 or more")
-        from ..model.expressions import RESERVED
+        from ..model.expressions import RESERVED_FOR_MAPS
 
         for name in list(self.variables) + list(self.outputs):
-            if name in RESERVED and name != "t":  # expressions of the outputs would read the constant
+            if name in RESERVED_FOR_MAPS:  # expressions of the outputs would read the constant
                 raise ValueError(f"EttMap name {name!r} is reserved (a constant or function of the expressions); "
                                  "rename it")
         n = basis(len(self.variables), int(self.order)).n_terms

@@ -150,16 +150,13 @@ def ett_bytes(m: EttMap, extra: dict | None = None) -> bytes:
 
 def _check_writable_map(m, path, force, extra) -> None:
     """Refuse, before anything is written, what would make a file that no reader accepts."""
-    from ..errors import InputError, NonFiniteValues, fmt_value
+    from ..errors import InputError, NonFiniteValues, fmt_value, require_flag, require_path
 
     if not isinstance(m, EttMap) and not getattr(m, "piecewise", False):
         raise InputError("m", f"got {fmt_value(m)} ({type(m).__name__}); give a map from ettcli.expand or "
                               "ettcli.read_ett")
-    if not isinstance(path, str) and not hasattr(path, "__fspath__"):
-        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give a file path (a str or a "
-                                 "pathlib.Path), or '-' for stdout")
-    if not isinstance(force, (bool, np.bool_)):
-        raise InputError("force", f"got {fmt_value(force)}; give True or False")
+    require_path(path, "path", "a file path (a str or a pathlib.Path), or '-' for stdout")
+    require_flag(force, "force")
     if extra is not None:
         if not isinstance(extra, dict):
             raise InputError("extra", f"got {fmt_value(extra)}; give a mapping from dataset names to strings")
@@ -259,14 +256,14 @@ def _names(ds, dataset: str, where: str, rewrite: str) -> list[str]:
         raise FileFormatError(f"{where}: {dataset} holds an empty name; {rewrite}")
     import unicodedata
 
-    from ..model.expressions import RESERVED
+    from ..model.expressions import RESERVED_FOR_MAPS
 
     for n in names:  # expressions (nominal.<name>, `prob`) read names in this form: 'ｙ' would read y's
         folded = unicodedata.normalize("NFKC", n)
         if folded != n:
             raise FileFormatError(f"{where}: {dataset} holds {n!r}, which expressions read as {folded!r} (Unicode "
                                   f"NFKC); {rewrite}")
-        if n in RESERVED and n != "t":  # 't' is the event time's output
+        if n in RESERVED_FOR_MAPS:
             raise FileFormatError(f"{where}: {dataset} holds {n!r}, which expressions read as the constant or "
                                   f"function of that name, not this column; {rewrite}")
     return names
@@ -348,15 +345,10 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
     """
     import h5py
 
-    if not isinstance(path, str) and not hasattr(path, "__fspath__"):
-        from ..errors import InputError, fmt_value
+    from ..errors import require_flag, require_path
 
-        raise InputError("path", f"got {fmt_value(path)} ({type(path).__name__}); give an ETT file's path (a str "
-                                 "or a pathlib.Path), or '-' for stdin")
-    if not isinstance(piecewise, (bool, np.bool_)):
-        from ..errors import InputError, fmt_value
-
-        raise InputError("piecewise", f"got {fmt_value(piecewise)}; give True or False")
+    require_path(path, "path", "an ETT file's path (a str or a pathlib.Path), or '-' for stdin")
+    piecewise = require_flag(piecewise, "piecewise")
     where = where or str(path)
     if str(path) == "-":
         data = sys.stdin.buffer.read()
@@ -371,7 +363,7 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
             raise FileFormatError(f"{where}: file not found; give an ETT file written by 'ett expand'")
         note_input(p, "the ETT file")
         src = p
-    return _read_source(src, where, bool(piecewise))
+    return _read_source(src, where, piecewise)
 
 
 def _read_source(src, where: str, piecewise: bool):

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["Expression", "parse", "FUNCTIONS", "MAX_LENGTH", "MAX_DEPTH", "RESERVED", "name_problem"]
+__all__ = ["Expression", "parse", "FUNCTIONS", "MAX_LENGTH", "MAX_DEPTH", "RESERVED", "RESERVED_FOR_MAPS", "name_problem"]
 
 MAX_LENGTH = 10_000
 """The longest expression accepted, in characters."""
@@ -218,6 +218,8 @@ _FOLD = {"erf": lambda a: math.erf(a), "sigmoid": _fold_sigmoid}
 CONSTANTS = {"pi": math.pi}
 #: names a state, parameter or definition may not take: time, the constants, the functions
 RESERVED = frozenset({"t", *CONSTANTS, *FUNCTIONS})
+#: the names a map's inputs and outputs may not take ('t' is the event time's output)
+RESERVED_FOR_MAPS = RESERVED - {"t"}
 
 
 def name_problem(name) -> str | None:

@@ -45,6 +45,12 @@ class OutputExpressions:
         return np.broadcast_to(np.asarray(val, dtype=bool) if boolean else val, (n,))
 
 
+def _expression_at(where: tuple[str, str], k: int, i: int, indexed: bool) -> str:
+    """Where item ``i`` of the conditions (``k = 0``) or quantile expressions (``k = 1``) is named in
+    errors: ``conditions[1]`` for the Python API (``indexed``), the CLI's neutral flag name alone."""
+    return f"{where[k]}[{i}]" if indexed else where[k]
+
+
 def check_expressions(ett: EttMap, probs, quants, where: tuple[str, str] = ("prob", "quantiles"),
                       indexed: bool = False) -> None:
     """Parse and resolve every expression on a dummy sample before any expensive work. Errors
@@ -53,7 +59,7 @@ def check_expressions(ett: EttMap, probs, quants, where: tuple[str, str] = ("pro
     resolver = OutputExpressions(ett, np.zeros((1, len(ett.outputs))))
 
     def at(k, i):
-        return f"{where[k]}[{i}]" if indexed else where[k]
+        return _expression_at(where, k, i, indexed)
 
     with np.errstate(all="ignore"):
         for i, p in enumerate(probs):
@@ -169,7 +175,7 @@ def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
     ``where`` and ``indexed`` name the expressions in errors as in :func:`check_expressions`.
     """
     def at(k, i):
-        return f"{where[k]}[{i}]" if indexed else where[k]
+        return _expression_at(where, k, i, indexed)
 
     def label(k, i):
         return at(k, i) if indexed else f"`{where[k]}`"
