@@ -85,9 +85,12 @@ def test_an_interrupted_trajectory_run_resumes_to_the_same_log_and_summary(tmp_p
         assert int(f["history_rows"][()]) == 12 and "history" not in f.attrs
     res = train(load_case(p), force=True, resume=True)
     assert _log_without_seconds(tmp_path / "fit.parameters.log.csv") == ref_log
+    seconds = np.loadtxt(tmp_path / "fit.parameters.log.csv", delimiter=",", skiprows=1)[:, 3]
+    assert np.all(np.diff(seconds) > 0), seconds  # the clock continues across the resume (epoch 12 -> 13)
     assert res["parameters"] == ref["parameters"] and res["final_loss"] == ref["final_loss"]
     summary = json.loads((tmp_path / "fit.parameters.train.json").read_text())
     assert summary["final_loss"] == ref["final_loss"] and summary["epochs"] == 20
+    assert summary["seconds"] == pytest.approx(seconds[-1], rel=1e-8)  # the whole training, not the resumed part (the log prints 10 digits)
 
 
 def test_an_interrupted_cloning_run_resumes_to_the_same_weights_and_log(tmp_path, monkeypatch):

@@ -159,10 +159,13 @@ def run_epochs(*, label: str, epochs: int, start: int, history: list, epoch_step
     pass of the data), then ``losses()`` (training, validation) appended to ``history`` as
     ``[epoch, loss, validation_loss, seconds]``; a non-finite training loss is
     :class:`TrainingDiverged`; every ``checkpoint_every`` epochs ``save(snapshot(epoch))``.
-    On Ctrl-C the snapshot of the last completed epoch is saved (so a resumed run continues
+    ``seconds`` is the training time since epoch 0: a resumed run continues the clock from
+    its last recorded epoch (the time the run stood interrupted is not counted). On Ctrl-C the snapshot of the last completed epoch is saved (so a resumed run continues
     exactly) and the interrupt re-raised.
     """
-    t_start = time.perf_counter()
+    # a resumed run's clock continues from its last recorded row (it restarted at 0 before,
+    # so the log of a resumed 250-step run read 1,226 s at step 200 and 5.8 s at step 201)
+    t_start = time.perf_counter() - (float(history[-1][3]) if start > 0 and history else 0.0)
     last = snapshot(start)
     try:
         with bar(progress, label, epochs) as advance:
