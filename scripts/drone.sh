@@ -7,11 +7,9 @@
 # cases/drone_racing/data/), DAgger rounds on the states the closed loop visits (ett train gate.yaml
 # --training dagger.yaml: training.mode dagger), then closed-loop training on the gate outcome
 # (ett train gate.yaml: training.mode closed_loop; about 35 minutes on one core; about an hour in
-# all). It does not remake the committed network (whose DAgger stage a removed script made):
-# on the chain's labels (case.yaml's multistart: false) it gives one with 100% of the held-out
-# flights within 10 cm, median 12.3 mm, the same weights on both runs so far, on one machine
-# (cases/drone_racing/README.md). DRONE_REFINE=1
-# remakes only the closed-loop training, from the committed DAgger network
+# all): the committed networks are that chain's (weights/gcnet_dagger.h5, then weights/gcnet.h5),
+# the same weights on each of the runs so far, on one machine (cases/drone_racing/README.md).
+# DRONE_REFINE=1 remakes only the closed-loop training, from the committed DAgger network
 # (cases/drone_racing/weights/gcnet_dagger.h5).
 # Over the full box the single order-4 map diverges (its trust column says so) and the Monte
 # Carlo's figures are the ones to read; step 5 is the box where the single map holds.
@@ -49,11 +47,11 @@ ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1"
   --quantiles "$dist" --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 \
   --save-samples "$out/samples.h5" --force --json-file "$out/validate.json" | tee "$out/validate.txt"
 # 5. where the single order-4 map holds (10% of the box, cases/drone_racing/box_10pct.yaml):
-#    the distance's quantiles and P(distance < 2.94 mm, about its median) by the map, confirmed
+#    the distance's quantiles and P(distance < 14.4 mm, about its median) by the map, confirmed
 #    by the Monte Carlo of the full closed loop on independent samples
-ett propagate "$out/ett.h5" -u "$dr/box_10pct.yaml" --prob "$dist < 0.00294" --quantiles "$dist" \
+ett propagate "$out/ett.h5" -u "$dr/box_10pct.yaml" --prob "$dist < 0.0144" --quantiles "$dist" \
   --levels 0.1,0.5,0.9 --json-file "$out/propagate_10pct.json" --force | tee "$out/propagate_10pct.txt"
-ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_10pct.yaml" --weights "N=$w" --prob "$dist < 0.00294" \
+ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_10pct.yaml" --weights "N=$w" --prob "$dist < 0.0144" \
   --quantiles "$dist" --levels 0.1,0.5,0.9 --samples 10000 --seed 4343 --force \
   --json-file "$out/validate_10pct.json" | tee "$out/validate_10pct.txt"
 python "$dr/figures.py" "$out/samples.h5" "$out/plots" --weights "$w"

@@ -34,18 +34,19 @@ def test_the_gcnet_passes_the_gate_from_held_out_starts(gate):
     res = fly(system, held_out_starts(system.x0, 40, 8), float(case.model.event.t_max), tol=1e-10)
     s = summary(res)
     # the README's figures (500 flights, seed 8, by `make drone`): all 500 cross the plane, all
-    # within 10 cm, median 4.2 mm, 90% within 10.7 mm, max 3.5 cm; these 40 (the first 40 of
-    # those 500) measured median 4.3 mm, 90% 13.0 mm, max 2.7 cm: the bounds leave a 40-flight
-    # sample of that distribution room (~1.5x) and fail for the DAgger network before the
-    # closed-loop training (weights/gcnet_dagger.h5: median 9.6 cm on these 40)
+    # within 10 cm, median 12.3 mm, 90% within 24.1 mm, max 7.4 cm; these 40 (the first 40 of
+    # those 500) measured median 11.3 mm, 90% 26.0 mm, max 7.4 cm: the bounds leave a 40-flight
+    # sample of that distribution room (~1.5x on the median and 90%; the max is the 500's own)
+    # and fail for the DAgger network before the closed-loop training (weights/gcnet_dagger.h5:
+    # 70% of these 40 within 10 cm)
     assert s["missed_plane"] == 0, s
     assert s["within_10cm"] == 1.0, s
-    assert s["median_distance_m"] < 0.0065, s
-    assert s["q90_distance_m"] < 0.020, s
-    assert s["max_distance_m"] < 0.04, s
+    assert s["median_distance_m"] < 0.017, s
+    assert s["q90_distance_m"] < 0.040, s
+    assert s["max_distance_m"] < 0.1, s
     # the crossing velocity the optimal trajectories were solved for, (2, 0, 0) m/s: median
-    # error 0.062 m/s over the 500 and 0.054 m/s over these 40 (0.45 m/s before the training)
-    assert s["median_velocity_error"] < 0.08, s
+    # error 0.108 m/s over the 500 and 0.128 m/s over these 40 (0.44 m/s for the DAgger network)
+    assert s["median_velocity_error"] < 0.19, s
 
 
 def test_the_gcnet_commands_match_held_out_optimal_trajectories(gate, tmp_path):
@@ -128,7 +129,7 @@ def test_the_gate_map_error_shrinks_like_s_to_the_5_at_order_4():
 def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carlo():
     """On the box where the single order-4 map holds (box_10pct.yaml: 10% of the issue's box;
     over the full box the single map diverges and the Monte Carlo gives the probabilities):
-    P(distance to the gate centre < 2.94 mm, about the median) from the polynomial against
+    P(distance to the gate centre < 14.4 mm, about the median) from the polynomial against
     3,000 closed-loop flights of the full system, independent samples (their own seed and draw)."""
     import yaml
 
@@ -138,7 +139,7 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     system = build_system(case)
     m = expand(system)
     box = yaml.safe_load((DRONE / "box_10pct.yaml").read_text())
-    cond = "sqrt(y**2 + z**2) < 0.00294"
+    cond = "sqrt(y**2 + z**2) < 0.0144"
     p_map = probabilities(m, [cond], box, samples=400_000, seed=1)[0]
     hw = np.array([box[v]["half_width"] for v in ("x", "y", "z", "vx", "vy", "vz")])
     rng = np.random.default_rng(2024)
@@ -147,11 +148,13 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     X0[:, :6] += rng.uniform(-1.0, 1.0, (n, 6)) * hw
     res = fly(system, X0, float(case.model.event.t_max), tol=1e-12)
     assert np.all(np.isfinite(res[:, 0]))  # every flight of the small box crosses the plane
-    hits = np.hypot(res[:, 1], res[:, 2]) < 0.00294
+    hits = np.hypot(res[:, 1], res[:, 2]) < 0.0144
     p_mc = hits.mean()
     se = np.sqrt(p_mc * (1 - p_mc) / n + p_map["p"] * (1 - p_map["p"]) / p_map["samples"])
-    # both are estimates of one number (the map's truncation error on y, z is ~1e-6 m by its
-    # trust figure, against a 0.9 mm spread of the distance: far below the MC's se ~ 0.009)
+    # both are estimates of one number: the map's error on y, z over this box is a few um (rms
+    # 3.7e-6 and 2.2e-6 m against `make drone`'s 10,000 flights; the trust estimate 9.6e-6 and
+    # 1.1e-6 m) against a 2.4 mm spread (10-90%) of the distance, which moves P by ~1e-3 at most,
+    # far below the MC's se ~ 0.009
     assert abs(p_map["p"] - p_mc) < 3 * se, (p_map, p_mc, se)
     assert 0.2 < p_mc < 0.8  # a probability that tests something
 

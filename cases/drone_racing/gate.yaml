@@ -4,13 +4,13 @@
 # trajectories of `ett generate case.yaml` (data/optimal.h5). The network's
 # outputs are the commands in [-1, 1] (not clipped: the data span |u| <= 0.26).
 #
-# STATUS: weights/gcnet.h5 is trained: cloning, then DAgger rounds (OCP labels on the states the
-# closed loop visits: `ett train gate.yaml --training dagger.yaml`; that network is
-# weights/gcnet_dagger.h5, made by the script this mode replaced), then closed-loop
-# training on the gate outcome (the training block below: `ett train gate.yaml`), since cloning
-# the optimal trajectories alone misses the gate (README.md: a 300-epoch plain cloning run
-# missed 9 of 50 held-out starts). Held out: 500 of 500 starts in the ETT box within 10 cm of
-# the centre, median 4.2 mm.
+# STATUS: weights/gcnet.h5 is trained by ett alone: cloning, then DAgger rounds (OCP labels on the
+# states the closed loop visits: `ett train gate.yaml --training dagger.yaml`, whose network is
+# weights/gcnet_dagger.h5), then closed-loop training on the gate outcome (the training block
+# below: `ett train gate.yaml`), since cloning the optimal trajectories alone misses the gate
+# (README.md: a 300-epoch plain cloning run missed 9 of 50 held-out starts). `DRONE_TRAIN=1 make
+# drone` remakes both networks. Held out: 500 of 500 starts in the ETT box within 10 cm of the
+# centre, median 12.3 mm.
 # The event: crossing the gate plane x = gx (centre (0, 0, 0), normal +x) in +x.
 name: drone_racing_gate
 description: Bebop quadcopter closed by a cloned SIREN G&CNET, crossing a racing gate.
