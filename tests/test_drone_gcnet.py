@@ -117,6 +117,31 @@ def test_a_sub_box_map_expanded_off_centre_converges_with_slope_3_at_order_2():
     # 2^3 = 8 for the leading neglected term; the next order moves it by ~10% at these sizes
     assert 6.0 < ratio < 10.5, (big, small)
     assert small["corner_max_m"] < 1e-5, small  # 1% of the box: microns (an offset would be cm)
+    # its attitude column against heyoka's own dense grid (every 1 ms, not closed_loop.py's
+    # loop of propagate_until calls) over the same 64 corner flights: the largest |roll| and
+    # |pitch| agree to the 0.01 s sampling's resolution (the angles move < 1 deg per 0.01 s)
+    import itertools
+
+    system = problem.system
+    names = system.state_names
+    gate_plane = hy.t_event(system.state_vars[names.index("x")] - hy.par[system.par_names.index("gx")],
+                            direction=hy.event_direction.positive)
+    ta = hy.taylor_adaptive(system.ode, problem.x0, pars=system.par_values, tol=1e-10, t_events=[gate_plane])
+    c, h = 0.3 * sbe.BOX, 0.01 * sbe.BOX
+    roll = pitch = 0.0
+    for sgn in itertools.product((-1.0, 1.0), repeat=6):
+        ta.state[:] = problem.x0
+        for j, name in enumerate(problem.variables):
+            ta.state[names.index(name)] += c[j] + sgn[j] * h[j]
+        ta.time = 0.0
+        ta.reset_cooldowns()
+        res = ta.propagate_until(float(problem.event.t_max), c_output=True)
+        assert int(res[0]) == -1  # crossed the gate plane
+        states = res[4](np.arange(0.0, ta.time, 1e-3))
+        roll = max(roll, float(np.degrees(np.abs(states[:, names.index("phi")]).max())))
+        pitch = max(pitch, float(np.degrees(np.abs(states[:, names.index("theta")]).max())))
+    assert abs(small["max_roll_deg"] - roll) < 1.0 and abs(small["max_pitch_deg"] - pitch) < 1.0, (small, roll, pitch)
+    assert 1.0 < pitch < 80.0, pitch  # the flights pitch to accelerate, and none tumbles
 
 
 @pytest.mark.slow

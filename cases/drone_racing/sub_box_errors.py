@@ -5,8 +5,10 @@ corners and its 12 face centres (the corners are where a truncated series is wor
 A sub-box is given in fractions of the ETT box (+-0.5 m, +-1 m/s): ``--centre -0.75`` and
 ``--half 0.25`` is the sub-box [-1, -0.5] in every direction (the starts behind the nominal one
 and moving away from the gate). Printed per sub-box: the map's error in the crossing point
-(hypot of y and z) at the corners (largest, median) and at the face centres (largest), and the
-expansion's time. This is the measurement behind the README's statement of how many sub-domains
+(hypot of y and z) at the corners (largest, median) and at the face centres (largest), the
+expansion's time, and the largest |roll| and |pitch| along the closed-loop flights from the
+corners (sampled every 0.01 s: how far those flights are from the Euler angles' singularity
+at 90 deg pitch). This is the measurement behind the README's statement of how many sub-domains
 piecewise maps would need over the issue's box.
 
 Usage: ``python cases/drone_racing/sub_box_errors.py [--order 4] [--centre C] [--half H] ...``
@@ -52,9 +54,28 @@ def sub_box_errors(problem, centre: float, half: float, order: int, cache=None) 
     got = ett.evaluate(points - c[None, :])
     iy, iz = problem.outputs.index("y"), problem.outputs.index("z")
     err = np.hypot(got[:, iy] - truth[:, iy], got[:, iz] - truth[:, iz])
+    roll, pitch = _largest_attitude(problem, corners)
     return {"centre": centre, "half": half, "order": order, "expand_s": round(seconds, 2),
             "corner_max_m": float(err[:64].max()), "corner_median_m": float(np.median(err[:64])),
-            "face_max_m": float(err[64:].max())}
+            "face_max_m": float(err[64:].max()), "max_roll_deg": roll, "max_pitch_deg": pitch}
+
+
+def _largest_attitude(problem, deviations) -> tuple[float, float]:
+    """The largest |roll| and |pitch| (deg) along the closed-loop flights from ``deviations``
+    of the case's nominal start (closed_loop.py's heyoka flights, states every 0.01 s)."""
+    import sys
+
+    sys.path.insert(0, str(HERE))
+    from closed_loop import fly
+
+    system = problem.system
+    X0 = np.tile(np.asarray(problem.x0, dtype=float), (len(deviations), 1))
+    for j, name in enumerate(problem.variables):
+        X0[:, system.state_names.index(name)] += deviations[:, j]
+    _, visited = fly(system, X0, float(problem.event.t_max), tol=1e-10, record_dt=0.01)
+    states = np.vstack(visited)
+    iphi, ith = system.state_names.index("phi"), system.state_names.index("theta")
+    return float(np.degrees(np.abs(states[:, iphi]).max())), float(np.degrees(np.abs(states[:, ith]).max()))
 
 
 def main() -> None:
@@ -74,12 +95,14 @@ def main() -> None:
     cache = ettcli.IntegratorCache(enabled=False)  # in memory: one build per order for every sub-box
     rows = []
     print(f"order-{a.order} maps of sub-boxes of the ETT box, error of the crossing point (m):")
-    print(f"  {'centre':>7} {'half':>6} {'corner max':>11} {'corner median':>14} {'face max':>10} {'expand':>7}")
+    print(f"  {'centre':>7} {'half':>6} {'corner max':>11} {'corner median':>14} {'face max':>10} {'expand':>7}"
+          f" {'max|roll|':>10} {'max|pitch|':>11}")
     for centre, half in boxes:
         r = sub_box_errors(problem, centre, half, a.order, cache)
         rows.append(r)
         print(f"  {centre:7.3f} {half:6.3f} {r['corner_max_m']:11.3g} {r['corner_median_m']:14.3g} "
-              f"{r['face_max_m']:10.3g} {r['expand_s']:6.1f}s", flush=True)
+              f"{r['face_max_m']:10.3g} {r['expand_s']:6.1f}s {r['max_roll_deg']:8.1f}deg {r['max_pitch_deg']:8.1f}deg",
+              flush=True)
     if a.json_file:
         Path(a.json_file).write_text(json.dumps({"case": a.case, "rows": rows}, indent=1))
 
