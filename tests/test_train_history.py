@@ -124,3 +124,8 @@ def test_an_interrupted_cloning_run_resumes_to_the_same_weights_and_log(tmp_path
     assert _log_without_seconds(tmp_path / "u.h5.log.csv") == ref_log
     assert res["final_loss"] == ref["final_loss"]
     assert not (tmp_path / "u.h5.ckpt.pt").exists() and not (tmp_path / "u.h5.ckpt.pt.history").exists()
+    # the summary keeps every field across the resume (a mis-edited line once dropped the data's range)
+    summary = json.loads((tmp_path / "u.h5.train.json").read_text())
+    np.testing.assert_allclose(summary["data_input_range"], [X.min(axis=0), X.max(axis=0)], rtol=0, atol=0)
+    seconds = np.loadtxt(tmp_path / "u.h5.log.csv", delimiter=",", skiprows=1)[:, 3]
+    assert np.all(np.diff(seconds) > 0) and summary["seconds"] == pytest.approx(seconds[-1], rel=1e-8)

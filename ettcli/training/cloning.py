@@ -183,7 +183,8 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
     layers = model.get_layers()
     result = {"mode": "cloning", "epochs": spec.epochs, "seed": seed, "samples": int(len(tr)),
               "validation_samples": int(len(val)), "final_loss": history[-1][1], "final_validation_loss": history[-1][2],
-              "seconds": history[-1][3] if history else time.perf_counter() - t0,  # a resumed run's total "data_input_range": [lo.tolist(), hi.tolist()],
+              "seconds": history[-1][3] if history else time.perf_counter() - t0,  # a resumed run's: the whole
+              "data_input_range": [lo.tolist(), hi.tolist()],
               "torch_kernels": torch_kernels()}
     if groups is not None:  # which groups (arcs) were held out, for closed-loop checks on unseen arcs
         result["validation_groups"] = sorted(int(g) for g in np.unique(groups[val]))

@@ -457,7 +457,8 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     kept_step = best["step"] if best["layers"] is not None else spec.epochs
     result = {"mode": "closed_loop", "epochs": spec.epochs, "seed": seed, "flights_per_step": spec.batch_size,
               "step": cl.step, "final_loss": history[-1][1], "kept_step": kept_step,
-              "monitor": monitors, "rhs_agreement": rel, "seconds": history[-1][3] if history else time.perf_counter() - t_start,  # a resumed run's total
+              "monitor": monitors, "rhs_agreement": rel,
+              "seconds": history[-1][3] if history else time.perf_counter() - t_start,  # a resumed run's: the whole
               "init_weights": None if init_path is None else str(init_path), "init_weights_sha256": init_sha,
               "torch_kernels": torch_kernels()}
     if monitors:

@@ -160,7 +160,8 @@ def run_epochs(*, label: str, epochs: int, start: int, history: list, epoch_step
     ``[epoch, loss, validation_loss, seconds]``; a non-finite training loss is
     :class:`TrainingDiverged`; every ``checkpoint_every`` epochs ``save(snapshot(epoch))``.
     ``seconds`` is the training time since epoch 0: a resumed run continues the clock from
-    its last recorded epoch (the time the run stood interrupted is not counted). On Ctrl-C the snapshot of the last completed epoch is saved (so a resumed run continues
+    its last recorded epoch (the time the run stood interrupted is not counted). On Ctrl-C
+    the snapshot of the last completed epoch is saved (so a resumed run continues
     exactly) and the interrupt re-raised.
     """
     # a resumed run's clock continues from its last recorded row (it restarted at 0 before,

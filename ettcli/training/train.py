@@ -261,7 +261,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
                        for i, p in enumerate(spec.parameters)},
         "held_out_arcs": sorted(held),
         "held_out_arc_names": [arcs[i].name for i in sorted(held)],
-        "seconds": history[-1][3] if history else time.perf_counter() - t_start,  # a resumed run's total
+        "seconds": history[-1][3] if history else time.perf_counter() - t_start,  # a resumed run's: the whole
     }
     with outputs_together(paths):
         _write_outputs(case, paths, net_spec, theta[: len(theta_net)] * scale_vec[: len(theta_net)]
