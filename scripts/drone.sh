@@ -6,7 +6,7 @@
 # DRONE_TRAIN=1 first remakes the network: energy-optimal data (ett generate case.yaml, into
 # cases/drone_racing/data/), DAgger rounds on the states the closed loop visits (ett train gate.yaml
 # --training dagger.yaml: training.mode dagger), then closed-loop training on the gate outcome
-# (ett train gate.yaml: training.mode closed_loop; about 35 minutes on one core; about an hour in
+# (ett train gate.yaml: training.mode closed_loop; about 30 minutes on one core; about an hour in
 # all): the committed networks are that chain's (weights/gcnet_dagger.h5, then weights/gcnet.h5),
 # the same weights on each of the runs so far, on one machine (cases/drone_racing/README.md).
 # DRONE_REFINE=1 remakes only the closed-loop training, from the committed DAgger network

@@ -45,7 +45,7 @@ def test_the_gcnet_passes_the_gate_from_held_out_starts(gate):
     assert s["q90_distance_m"] < 0.040, s
     assert s["max_distance_m"] < 0.1, s
     # the crossing velocity the optimal trajectories were solved for, (2, 0, 0) m/s: median
-    # error 0.108 m/s over the 500 and 0.128 m/s over these 40 (0.44 m/s for the DAgger network)
+    # error 0.108 m/s over the 500 and 0.128 m/s over these 40 (the DAgger network: 0.44 m/s over these 40, 0.42 over the 500)
     assert s["median_velocity_error"] < 0.19, s
 
 
@@ -57,7 +57,7 @@ def test_the_gcnet_commands_match_held_out_optimal_trajectories(gate, tmp_path):
     generate(ocp, tmp_path / "heldout.h5", trajectories=4, seed=99)  # a seed no training data used
     e = validation_error(case, system, tmp_path / "heldout.h5")
     assert e["validation_trajectories"] == 4
-    # the README's held-out rms is 0.0092 (100 trajectories, seed 99, the chain's labels) against
+    # the README's held-out rms is 0.0091 (100 trajectories, seed 99, the chain's labels) against
     # a command std of 0.042; 4 trajectories scatter about it
     assert e["validation_rms"] < 0.012, e
 
@@ -208,7 +208,7 @@ def test_ett_train_refines_the_dagger_network_in_closed_loop(tmp_path):
     r = run("train", p, "--epochs", "1", "-q", "--json")
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout)
-    assert res["rhs_agreement"] < 1e-13  # torch against heyoka at the states flown (measured 1.6e-14)
+    assert res["rhs_agreement"] < 1e-13  # torch against heyoka at the states flown (measured 9.2e-15 in the committed network's training)
     assert res["init_weights_sha256"] == file_sha256(DRONE / "weights" / "gcnet_dagger.h5")
     case = load_case(p)
     assert len(load_weights(case.model.networks["N"], tmp_path / "w.h5", "weights")) == 4
