@@ -142,6 +142,15 @@ def test_a_sub_box_map_expanded_off_centre_converges_with_slope_3_at_order_2():
         pitch = max(pitch, float(np.degrees(np.abs(states[:, names.index("theta")]).max())))
     assert abs(small["max_roll_deg"] - roll) < 1.0 and abs(small["max_pitch_deg"] - pitch) < 1.0, (small, roll, pitch)
     assert 1.0 < pitch < 80.0, pitch  # the flights pitch to accelerate, and none tumbles
+    # its --scan line (centre + s h signs) against ettcli.simulate's flights of the same starts
+    signs = np.array([1, -1, 1, 1, -1, -1])
+    line = sbe.scan(problem, 0.3, 0.01, signs, n=3)
+    truth, hit = ettcli.simulate(problem, np.array([c + q["s"] * h * signs for q in line]), cache=cache)
+    assert hit.all()
+    iy, iz, it = (problem.outputs.index(o) for o in ("y", "z", "t"))
+    got = np.array([[q["y"], q["z"], q["t"]] for q in line])
+    np.testing.assert_allclose(got, truth[:, [iy, iz, it]], rtol=0, atol=1e-8)  # heyoka at 1e-14 both
+    assert max(q["tolerance_difference"] for q in line) < 1e-8
 
 
 @pytest.mark.slow

@@ -8,7 +8,9 @@ and moving away from the gate). Printed per sub-box: the map's error in the cros
 (hypot of y and z) at the corners (largest, median) and at the face centres (largest), the
 expansion's time, and the largest |roll| and |pitch| along the closed-loop flights from the
 corners (sampled every 0.01 s: how far those flights are from the Euler angles' singularity
-at 90 deg pitch). This is the measurement behind the README's statement of how many sub-domains
+at 90 deg pitch). ``--scan`` also prints the crossing point along the line from the centre
+through the worst corner out to twice its distance, flown at two tolerances: how smooth the
+closed loop's outcome is where the map fails. This is the measurement behind the README's statement of how many sub-domains
 piecewise maps would need over the issue's box.
 
 Usage: ``python cases/drone_racing/sub_box_errors.py [--order 4] [--centre C] [--half H] ...``
@@ -55,7 +57,8 @@ def sub_box_errors(problem, centre: float, half: float, order: int, cache=None) 
     iy, iz = problem.outputs.index("y"), problem.outputs.index("z")
     err = np.hypot(got[:, iy] - truth[:, iy], got[:, iz] - truth[:, iz])
     roll, pitch = _largest_attitude(problem, corners)
-    return {"centre": centre, "half": half, "order": order, "expand_s": round(seconds, 2),
+    worst = corners[int(np.argmax(err[:64]))]
+    return {"worst_corner": ((worst - c) / h).round().astype(int).tolist(), "centre": centre, "half": half, "order": order, "expand_s": round(seconds, 2),
             "corner_max_m": float(err[:64].max()), "corner_median_m": float(np.median(err[:64])),
             "face_max_m": float(err[64:].max()), "max_roll_deg": roll, "max_pitch_deg": pitch}
 
@@ -78,6 +81,30 @@ def _largest_attitude(problem, deviations) -> tuple[float, float]:
     return float(np.degrees(np.abs(states[:, iphi]).max())), float(np.degrees(np.abs(states[:, ith]).max()))
 
 
+def scan(problem, centre: float, half: float, signs, n: int = 25) -> list[dict]:
+    """The crossing point along the line from a sub-box's centre through its corner ``signs``
+    (±1 per variable) out to twice that corner: starts ``c + s h signs`` for ``s`` in [0, 2],
+    flown by closed_loop.py's heyoka loop at tolerances 1e-10 and 1e-14 (their largest
+    difference is reported: a roughness both agree on is the closed loop's, not the
+    integrator's)."""
+    import sys
+
+    sys.path.insert(0, str(HERE))
+    from closed_loop import fly
+
+    system = problem.system
+    c, h = centre * BOX, half * BOX
+    ss = np.linspace(0.0, 2.0, n)
+    X0 = np.tile(np.asarray(problem.x0, dtype=float), (n, 1))
+    for j, name in enumerate(problem.variables):
+        X0[:, system.state_names.index(name)] += c[j] + ss * h[j] * signs[j]
+    coarse, fine = (fly(system, X0, float(problem.event.t_max), tol=tol) for tol in (1e-10, 1e-14))
+    iy, iz = system.state_names.index("y"), system.state_names.index("z")
+    return [{"s": float(s), "y": float(b[iy]), "z": float(b[iz]), "t": float(b[16]),
+             "tolerance_difference": float(np.nanmax(np.abs(a[[iy, iz, 16]] - b[[iy, iz, 16]])))}
+            for s, a, b in zip(ss, coarse, fine)]
+
+
 def main() -> None:
     import ettcli
 
@@ -86,6 +113,8 @@ def main() -> None:
     ap.add_argument("--order", type=int, default=4)
     ap.add_argument("--centre", type=float, action="append", help="sub-box centre, fraction of the box")
     ap.add_argument("--half", type=float, action="append", help="sub-box half-width, fraction of the box")
+    ap.add_argument("--scan", action="store_true",
+                    help="also print the crossing along the line through each sub-box's worst corner")
     ap.add_argument("--json-file", default=None)
     a = ap.parse_args()
     if (a.centre is None) != (a.half is None) or (a.centre and len(a.centre) != len(a.half)):
@@ -103,6 +132,12 @@ def main() -> None:
         print(f"  {centre:7.3f} {half:6.3f} {r['corner_max_m']:11.3g} {r['corner_median_m']:14.3g} "
               f"{r['face_max_m']:10.3g} {r['expand_s']:6.1f}s {r['max_roll_deg']:8.1f}deg {r['max_pitch_deg']:8.1f}deg",
               flush=True)
+        if a.scan:
+            r["scan"] = scan(problem, centre, half, r["worst_corner"])
+            print(f"    along the line through its worst corner {r['worst_corner']} (s = 1 at the corner):")
+            for q in r["scan"]:
+                print(f"      s {q['s']:4.2f}  y {q['y']:+.5f} m  z {q['z']:+.5f} m  t {q['t']:.4f} s"
+                      f"  (tolerance 1e-10 vs 1e-14: {q['tolerance_difference']:.1e})", flush=True)
     if a.json_file:
         Path(a.json_file).write_text(json.dumps({"case": a.case, "rows": rows}, indent=1))
 
