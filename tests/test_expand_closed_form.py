@@ -203,3 +203,54 @@ def test_a_nearly_tangent_crossing_of_a_one_state_event_is_refused_at_every_orde
                       variables=["x", "v"], order=order)
     with pytest.raises(GrazingEvent, match="grazes"):
         expand(pb)
+
+
+def _oscillator_crossing(speed: float, order: int, fast_state: bool = False):
+    """x = sin(theta) (x' = v, v' = -x) crossing x = sin(pi/2 - speed) at speed ~``speed``,
+    started 1e-3 before: a crossing whose speed against the oscillator's own (1) is ``speed``.
+    ``fast_state`` adds w' = 1e4 (a rotor speed in rpm, say), which makes the all-state cosine
+    ``speed``-independent tiny without changing the crossing."""
+    import math
+
+    from ettcli import make_problem
+
+    th1 = math.pi / 2 - speed
+    th0 = th1 - 1e-3
+    state, dynamics, x0 = ["x", "v"], {"x": "v", "v": "-x"}, {"x": math.sin(th0), "v": math.cos(th0)}
+    if fast_state:
+        state, dynamics, x0 = state + ["w"], {**dynamics, "w": "1e4"}, {**x0, "w": 0.0}
+    return make_problem(state=state, dynamics=dynamics, initial_state=x0,
+                        event={"expression": f"x - {math.sin(th1)!r}", "direction": "any", "t_max": 3.0},
+                        variables=["x", "v"], order=order)
+
+
+@pytest.mark.parametrize("order", [1, 3])
+def test_a_nearly_tangent_crossing_is_warned_at_every_order(order, caplog):
+    """Crossing speed 5e-4 of the oscillator's: the cosine (5e-4) and, at order 3, the
+    scale-free ratio (the event's other root 7e-4 of the dynamics' time scale away; the root
+    separation recorded by the double-root check, capped by the 1e-3 s flight, reads 1.0 and
+    would not show it) both say nearly tangent."""
+    with caplog.at_level("WARNING", logger="ett"):
+        m = expand(_oscillator_crossing(5e-4, order))
+    assert m.attrs["grazing_cosine"] == pytest.approx(5e-4, rel=1e-6)
+    assert any("nearly tangent" in msg for msg in caplog.messages), caplog.messages
+
+
+def test_a_clean_crossing_in_mixed_units_is_not_called_nearly_tangent(caplog):
+    """The same oscillator crossing at speed 0.05 (cosine 0.05: clean) with a state changing at
+    1e4 per unit time beside it: the all-state cosine drops to 5e-6, which alone would warn; the
+    scale-free ratio (the event's other root ~70 of the dynamics' time scale away) does not. At
+    order 1, where that ratio is not computed, the cosine's warning stays (the conservative
+    side)."""
+    with caplog.at_level("WARNING", logger="ett"):
+        m = expand(_oscillator_crossing(5e-2, 3, fast_state=True))
+    assert m.attrs["grazing_cosine"] < 1e-5
+    assert not any("nearly tangent" in msg for msg in caplog.messages), caplog.messages
+    ref = expand(_oscillator_crossing(5e-2, 3))
+    rows = [list(m.outputs).index(o) for o in ref.outputs]
+    scale = np.abs(ref.coefficients).max(axis=1, keepdims=True)  # w changes nothing but rounding
+    assert np.all(np.abs(m.coefficients[rows] - ref.coefficients) <= 1e-12 * scale)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="ett"):
+        expand(_oscillator_crossing(5e-2, 1, fast_state=True))
+    assert any("nearly tangent" in msg for msg in caplog.messages), caplog.messages
