@@ -49,17 +49,47 @@ def test_the_gcnet_passes_the_gate_from_held_out_starts(gate):
     assert s["median_velocity_error"] < 0.19, s
 
 
-def test_the_gcnet_commands_match_held_out_optimal_trajectories(gate, tmp_path):
+@pytest.fixture(scope="module")
+def heldout(tmp_path_factory):
+    """4 energy-optimal trajectories of case.yaml from a seed no training data used."""
     from ettcli.generators.collocation import generate
 
+    path = tmp_path_factory.mktemp("heldout") / "heldout.h5"
+    generate(load_case(DRONE / "case.yaml"), path, trajectories=4, seed=99)
+    return path
+
+
+def test_the_gcnet_commands_match_held_out_optimal_trajectories(gate, heldout):
     case, system = gate
-    ocp = load_case(DRONE / "case.yaml")
-    generate(ocp, tmp_path / "heldout.h5", trajectories=4, seed=99)  # a seed no training data used
-    e = validation_error(case, system, tmp_path / "heldout.h5")
+    e = validation_error(case, system, heldout)
     assert e["validation_trajectories"] == 4
     # the README's held-out rms is 0.0091 (100 trajectories, seed 99, the chain's labels) against
     # a command std of 0.042; 4 trajectories scatter about it
     assert e["validation_rms"] < 0.012, e
+
+
+def test_yaw_branches_counts_the_final_yaw_of_every_trajectory(heldout):
+    """cases/drone_racing/yaw_branches.py (the README's yaw branches) against the file's flat
+    arrays (the last node of each trajectory index), not its per-trajectory groups."""
+    import importlib.util
+
+    import h5py
+
+    spec = importlib.util.spec_from_file_location("yaw_branches", DRONE / "yaw_branches.py")
+    yb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(yb)
+    with h5py.File(heldout) as f:
+        X, traj = f["inputs"][()], f["trajectory"][()]
+    last = np.r_[np.nonzero(np.diff(traj))[0], len(traj) - 1]
+    first = np.r_[0, last[:-1] + 1]
+    psi = np.degrees(X[last, 8])
+    for side in (0.0, 60.0):
+        b = yb.final_yaw_branches(heldout, side_deg=side)
+        assert b["trajectories"] == 4 == len(last)
+        assert (b["below"], b["between"], b["above"]) == (int(np.sum(psi < -side)), int(np.sum(np.abs(psi) <= side)),
+                                                          int(np.sum(psi > side))), (b, psi)
+        if b["below"]:
+            np.testing.assert_allclose(b["mean_start_below"], X[first][psi < -side, :6].mean(axis=0), rtol=1e-14)
 
 
 def direct(system, case, deviations):
