@@ -10,8 +10,8 @@ expansion's time, and the largest |roll| and |pitch| along the closed-loop fligh
 corners (sampled every 0.01 s: how far those flights are from the Euler angles' singularity
 at 90 deg pitch). ``--scan`` also prints the crossing point along the line from the centre
 through the worst corner out to twice its distance, flown at two tolerances: how smooth the
-closed loop's outcome is where the map fails. This is the measurement behind the README's statement of how many sub-domains
-piecewise maps would need over the issue's box.
+closed loop's outcome is where the map fails. This is the measurement behind the README's
+statement of how many sub-domains piecewise maps would need over the issue's box.
 
 Usage: ``python cases/drone_racing/sub_box_errors.py [--order 4] [--centre C] [--half H] ...``
 (several ``--centre``/``--half`` pairs measure several sub-boxes; the default set is the
@@ -58,7 +58,8 @@ def sub_box_errors(problem, centre: float, half: float, order: int, cache=None) 
     err = np.hypot(got[:, iy] - truth[:, iy], got[:, iz] - truth[:, iz])
     roll, pitch = _largest_attitude(problem, corners)
     worst = corners[int(np.argmax(err[:64]))]
-    return {"worst_corner": ((worst - c) / h).round().astype(int).tolist(), "centre": centre, "half": half, "order": order, "expand_s": round(seconds, 2),
+    return {"centre": centre, "half": half, "order": order, "expand_s": round(seconds, 2),
+            "worst_corner": ((worst - c) / h).round().astype(int).tolist(),
             "corner_max_m": float(err[:64].max()), "corner_median_m": float(np.median(err[:64])),
             "face_max_m": float(err[64:].max()), "max_roll_deg": roll, "max_pitch_deg": pitch}
 
