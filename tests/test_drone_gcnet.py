@@ -72,6 +72,7 @@ def test_yaw_branches_counts_the_final_yaw_of_every_trajectory(heldout):
     """cases/drone_racing/yaw_branches.py (the README's yaw branches) against the file's flat
     arrays (the last node of each trajectory index), not its per-trajectory groups."""
     import importlib.util
+    import json
 
     import h5py
 
@@ -79,17 +80,21 @@ def test_yaw_branches_counts_the_final_yaw_of_every_trajectory(heldout):
     yb = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(yb)
     with h5py.File(heldout) as f:
-        X, traj = f["inputs"][()], f["trajectory"][()]
+        X, traj, names = f["inputs"][()], f["trajectory"][()], json.loads(f.attrs["states"])
     last = np.r_[np.nonzero(np.diff(traj))[0], len(traj) - 1]
     first = np.r_[0, last[:-1] + 1]
-    psi = np.degrees(X[last, 8])
+    psi = np.degrees(X[last, names.index("psi")])
     for side in (0.0, 60.0):
         b = yb.final_yaw_branches(heldout, side_deg=side)
         assert b["trajectories"] == 4 == len(last)
         assert (b["below"], b["between"], b["above"]) == (int(np.sum(psi < -side)), int(np.sum(np.abs(psi) <= side)),
                                                           int(np.sum(psi > side))), (b, psi)
-        if b["below"]:
-            np.testing.assert_allclose(b["mean_start_below"], X[first][psi < -side, :6].mean(axis=0), rtol=1e-14)
+        for key, sel in (("below", psi < -side), ("above", psi > side)):
+            if sel.any():
+                np.testing.assert_allclose(b[f"mean_start_{key}"], X[first][sel, :6].mean(axis=0), rtol=1e-14)
+            else:
+                assert b[f"mean_start_{key}"] is None
+    assert b["above"] + b["below"] > 0  # these 4 (seed 99) all end yawed +83..+88 deg: the means are checked
 
 
 def direct(system, case, deviations):

@@ -226,31 +226,29 @@ def _oscillator_crossing(speed: float, order: int, fast_state: bool = False):
 
 @pytest.mark.parametrize("order", [1, 3])
 def test_a_nearly_tangent_crossing_is_warned_at_every_order(order, caplog):
-    """Crossing speed 5e-4 of the oscillator's: the cosine (5e-4) and, at order 3, the
-    scale-free ratio (the event's other root 7e-4 of the dynamics' time scale away; the root
-    separation recorded by the double-root check, capped by the 1e-3 s flight, reads 1.0 and
-    would not show it) both say nearly tangent."""
+    """Crossing speed 5e-4 of the oscillator's (cosine 5e-4): warned at every order."""
     with caplog.at_level("WARNING", logger="ett"):
         m = expand(_oscillator_crossing(5e-4, order))
     assert m.attrs["grazing_cosine"] == pytest.approx(5e-4, rel=1e-6)
     assert any("nearly tangent" in msg for msg in caplog.messages), caplog.messages
 
 
-def test_a_clean_crossing_in_mixed_units_is_not_called_nearly_tangent(caplog):
-    """The same oscillator crossing at speed 0.05 (cosine 0.05: clean) with a state changing at
-    1e4 per unit time beside it: the all-state cosine drops to 5e-6, which alone would warn; the
-    scale-free ratio (the event's other root ~70 of the dynamics' time scale away) does not. At
-    order 1, where that ratio is not computed, the cosine's warning stays (the conservative
-    side)."""
+def test_the_near_tangency_warning_names_its_units_and_points_to_the_trust_estimate(caplog):
+    """The same oscillator crossing at speed 0.05 (cosine 0.05: no warning) with a state
+    changing at 1e4 per unit time beside it: the all-state cosine drops to 5e-6 and warns, as
+    the engine cannot tell units from tangency (it knows no deviation scales); the warning says
+    the cosine is in the states' units and points to the trust estimate, and the map is the
+    clean crossing's (w changes nothing). A measure that tried to tell them apart from the
+    trajectory alone (the event's other root in time) missed real tangencies in review: a
+    grazing straight-line crossing is linear in time."""
+    with caplog.at_level("WARNING", logger="ett"):
+        ref = expand(_oscillator_crossing(5e-2, 3))
+    assert not any("nearly tangent" in msg for msg in caplog.messages), caplog.messages
     with caplog.at_level("WARNING", logger="ett"):
         m = expand(_oscillator_crossing(5e-2, 3, fast_state=True))
     assert m.attrs["grazing_cosine"] < 1e-5
-    assert not any("nearly tangent" in msg for msg in caplog.messages), caplog.messages
-    ref = expand(_oscillator_crossing(5e-2, 3))
+    warned = [msg for msg in caplog.messages if "nearly tangent" in msg]
+    assert len(warned) == 1 and "states' units" in warned[0] and "trust" in warned[0], caplog.messages
     rows = [list(m.outputs).index(o) for o in ref.outputs]
     scale = np.abs(ref.coefficients).max(axis=1, keepdims=True)  # w changes nothing but rounding
     assert np.all(np.abs(m.coefficients[rows] - ref.coefficients) <= 1e-12 * scale)
-    caplog.clear()
-    with caplog.at_level("WARNING", logger="ett"):
-        expand(_oscillator_crossing(5e-2, 1, fast_state=True))
-    assert any("nearly tangent" in msg for msg in caplog.messages), caplog.messages

@@ -101,8 +101,12 @@ def scan(problem, centre: float, half: float, signs, n: int = 25) -> list[dict]:
         X0[:, system.state_names.index(name)] += c[j] + ss * h[j] * signs[j]
     coarse, fine = (fly(system, X0, float(problem.event.t_max), tol=tol) for tol in (1e-10, 1e-14))
     iy, iz = system.state_names.index("y"), system.state_names.index("z")
-    return [{"s": float(s), "y": float(b[iy]), "z": float(b[iz]), "t": float(b[16]),
-             "tolerance_difference": float(np.nanmax(np.abs(a[[iy, iz, 16]] - b[[iy, iz, 16]])))}
+    def apart(a, b):  # a flight that crosses at one tolerance and not at the other: infinitely apart
+        if np.isnan(a[0]) != np.isnan(b[0]):
+            return float("inf")
+        return float(np.max(np.abs(a[[iy, iz, 16]] - b[[iy, iz, 16]]))) if np.isfinite(a[0]) else 0.0
+
+    return [{"s": float(s), "y": float(b[iy]), "z": float(b[iz]), "t": float(b[16]), "tolerance_difference": apart(a, b)}
             for s, a, b in zip(ss, coarse, fine)]
 
 

@@ -48,17 +48,13 @@ log = logging.getLogger("ett")
 #: expansion of dt(d) converges only for |d| below ~cos^2 (in the units of the state), so
 #: below 1e-7 its region is under ~1e-14: smaller than rounding. That is an error.
 GRAZING_COSINE = 1e-7
-#: Between GRAZING_COSINE and this, expand warns that the map's validity region is small -
-#: unless the scale-free measure below says the crossing is clean: the cosine mixes the
-#: states' units (a drone's rotor speeds in rpm change by thousands per second, so its cosine
-#: with a plane crossed at 2 m/s is 1e-3 for a clean crossing).
+#: Between GRAZING_COSINE and this, expand warns that the map's validity region may be small.
+#: The cosine is taken in the states' own units, so it mixes them: beside a rotor speed in rpm
+#: that changes by thousands per second, a clean crossing of a plane at 2 m/s has a cosine of
+#: 1e-3. Whether the map holds over a given uncertainty is the trust estimate's to say (the
+#: engine knows no uncertainty; a scale-free test needs the deviations' scales), so the warning
+#: says what it measured and points there rather than asserting a tangency.
 NEAR_GRAZING_COSINE = 1e-3
-#: The scale-free one: the event function's other root along the nominal trajectory, in units
-#: of the dynamics' own time scale (heyoka's step-size rule on the state's Taylor coefficients
-#: in time; not capped by the flight's length, which a trajectory started just before the
-#: event would make tiny). A crossing at speed v against the dynamics' speed scale V gives
-#: about v / V, the cosine's meaning without its units; above this, no near-tangency warning.
-NEAR_TANGENCY_RATIO = 1e-2
 #: Double root: the event function's second root along the trajectory lies closer than this
 #: fraction of the dynamics' time scale (see :func:`check_double_root`); same reasoning and
 #: threshold as GRAZING_COSINE (a simple crossing gives O(1), a double root the relative
@@ -187,24 +183,12 @@ def check_grazing(system: System, where: str, gpoly: np.ndarray, args: list[str]
                            f"at t = {t_event:.17g} (cosine between trajectory and normal {cosine:.2e} < "
                            f"{GRAZING_COSINE:g}): the event time is not a usable smooth function of the inputs; move "
                            "the nominal point or choose another event")
+    if cosine < NEAR_GRAZING_COSINE:
+        log.warning("the nominal trajectory is nearly tangent to the event manifold in the states' units "
+                    "(cosine %.2e between its velocity and the manifold's normal): the ETT's region of validity "
+                    "may be small, or the states' units differ widely; check the map's trust column over the "
+                    "uncertainty (ett propagate) or ett validate", cosine)
     return cosine
-
-
-def warn_if_nearly_tangent(cosine: float, ratio: float | None) -> None:
-    """Warn that the map's validity region will be small when the crossing is nearly tangent:
-    the cosine of :func:`check_grazing` below ``NEAR_GRAZING_COSINE``, unless the scale-free
-    ``ratio`` (:func:`_local_root_model`'s other root over the dynamics' time scale; None at
-    order 1, where it is not computed) is at least ``NEAR_TANGENCY_RATIO``: a small cosine with
-    a clean crossing in time is the states' units, not tangency."""
-    if cosine >= NEAR_GRAZING_COSINE:
-        return
-    if ratio is not None and ratio >= NEAR_TANGENCY_RATIO:
-        log.debug("cosine %.2e between trajectory and event normal, but the event's other root is %.2e of "
-                  "the dynamics' time scale away: a clean crossing in mixed units", cosine, ratio)
-        return
-    extra = "" if ratio is None else f", the event's other root {ratio:.2e} of the dynamics' time scale away"
-    log.warning("the nominal trajectory is nearly tangent to the event manifold (cosine %.2e%s): the ETT's "
-                "region of validity will be small", cosine, extra)
 
 
 def check_double_root(where: str, text: str, G: np.ndarray, X: np.ndarray, m: int, order: int, t_event: float,
@@ -223,32 +207,6 @@ def check_double_root(where: str, text: str, G: np.ndarray, X: np.ndarray, m: in
     units of ``g``, time and state. Needs ``order >= 2`` (for ``h2``); returns
     ``|h1 / h2| / tau`` (None when not computed), recorded as ``root_separation``.
     """
-    model = _local_root_model(G, X, m, order)
-    if model is None or not np.isfinite(model[0]):  # h linear in time: nothing to separate
-        return None
-    other, rhos = model
-    candidates = [r for r in rhos + [abs(t_event - t0)] if np.isfinite(r) and r > 0]
-    if not candidates:
-        return None
-    tau = min(candidates)
-    sep = other / tau
-    if sep < limit:
-        raise DoubleRootEvent(
-            f"{where} {text!r} has a double root (or higher) at the event (t = {t_event:.17g}): g and dg/dt "
-            f"vanish together (another root of its local model {other:.2e} away in time, {sep:.2e} of the "
-            f"dynamics' time scale, below {limit:g}), as for (x - a)**2, which touches 0 without changing sign; "
-            "the event time is not a smooth function of the inputs: write the event as a simple zero that "
-            "changes sign (e.g. x - a)")
-    return sep
-
-
-def _local_root_model(G: np.ndarray, X: np.ndarray, m: int, order: int) -> tuple[float, list[float]] | None:
-    """``(other, rhos)``: the distance in time to the nearest other root of the event function's
-    local polynomial along the nominal trajectory, ``h(dt) = h1 dt + h2 dt^2 + ...`` (``G`` at
-    ``d = 0``), and heyoka's step-size estimates of the dynamics' time scale from the state's
-    Taylor coefficients in time, ``(|x_0| / |x_p|)^(1/p)`` for ``p`` in ``(order - 1, order)``.
-    ``other`` is inf when ``h`` is linear in time to this order; None below order 2 or when
-    ``h`` has no terms."""
     if order < 2:
         return None
     big = basis(m + 1, order)
@@ -258,32 +216,28 @@ def _local_root_model(G: np.ndarray, X: np.ndarray, m: int, order: int) -> tuple
         unit[m] = j
         h.append(float(G[big.index(unit)]))
     poly = np.trim_zeros(np.array(h[1:]), "b")  # h(dt) / dt = h1 + h2 dt + ... + hk dt^(k-1)
-    if not np.any(poly):
+    if len(poly) < 2 or poly[0] == 0.0 and not np.any(poly):
         return None
+    # heyoka's step-size rule: rho = min over p in (order - 1, order) of (|x_0| / |x_p|)^(1/p)
     norms = []
     for j in range(order + 1):
         unit[m] = j
         norms.append(float(np.max(np.abs(X[:, big.index(unit)]))))
     rhos = [(norms[0] / norms[p]) ** (1.0 / p) for p in (order - 1, order) if norms[p] > 0 and norms[0] > 0]
-    if len(poly) == 1:  # h linear in time to this order: no other root
-        return float("inf"), rhos
-    other = float(np.min(np.abs(np.roots(poly[::-1])))) if poly[0] != 0.0 else 0.0
-    return other, rhos
-
-
-def tangency_ratio(G: np.ndarray, X: np.ndarray, m: int, order: int) -> float | None:
-    """The event's other root along the nominal trajectory over the dynamics' time scale (the
-    smaller step-size estimate of :func:`_local_root_model`, not capped by the flight's length):
-    ~ crossing speed / the dynamics' speed scale, free of the states' units. None when not
-    computable (order 1, no time scale)."""
-    model = _local_root_model(G, X, m, order)
-    if model is None:
+    candidates = [r for r in rhos + [abs(t_event - t0)] if np.isfinite(r) and r > 0]
+    if not candidates:
         return None
-    other, rhos = model
-    if not np.isfinite(other):
-        return float("inf")  # the event function is linear in time along the trajectory
-    rhos = [r for r in rhos if np.isfinite(r) and r > 0]
-    return other / min(rhos) if rhos else None
+    tau = min(candidates)
+    other = float(np.min(np.abs(np.roots(poly[::-1])))) if poly[0] != 0.0 else 0.0
+    sep = other / tau
+    if sep < limit:
+        raise DoubleRootEvent(
+            f"{where} {text!r} has a double root (or higher) at the event (t = {t_event:.17g}): g and dg/dt "
+            f"vanish together (another root of its local model {other:.2e} away in time, {sep:.2e} of the "
+            f"dynamics' time scale, below {limit:g}), as for (x - a)**2, which touches 0 without changing sign; "
+            "the event time is not a smooth function of the inputs: write the event as a simple zero that "
+            "changes sign (e.g. x - a)")
+    return sep
 
 
 def pinned_by_event(system: System, args: list[str], gpoly: np.ndarray, state: np.ndarray) -> dict[str, float]:
@@ -443,7 +397,6 @@ def expand_problem(system: System, problem, cache: IntegratorCache | None = None
         velocity = np.r_[X[:, 1 + m], 1.0]  # d x / d dt at d = 0: the right-hand side
         attrs["grazing_cosine"] = check_grazing(system, ev.where, gpoly, et.args, velocity, t_event)
         attrs["root_separation"] = check_double_root(ev.where, ev.text, G, X, m, k, t_event, problem.t0)
-        warn_if_nearly_tangent(attrs["grazing_cosine"], tangency_ratio(G, X, m, k))
         if dg_dt != 0 and abs(g0 / dg_dt) > 1e-9 * max(1.0, abs(t_event)):
             # Newton converging slowly near a multiple root (a triple root is located only to
             # ~eps^(1/3)): name the cause when the local polynomial shows another root close by
