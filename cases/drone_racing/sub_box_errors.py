@@ -124,6 +124,8 @@ def main() -> None:
     a = ap.parse_args()
     if (a.centre is None) != (a.half is None) or (a.centre and len(a.centre) != len(a.half)):
         raise SystemExit("give --centre and --half in pairs")
+    if a.half and min(a.half) <= 0:
+        raise SystemExit(f"--half {min(a.half)!r}: a sub-box's half-width must be positive (a fraction of the box)")
     boxes = list(zip(a.centre, a.half)) if a.centre else DEFAULT
     problem = ettcli.load_problem(a.case)
     cache = ettcli.IntegratorCache(enabled=False)  # in memory: one build per order for every sub-box
