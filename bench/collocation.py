@@ -26,7 +26,6 @@ Goal (issue 14): >= 2 solved trajectories per second per core.
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 import statistics
 import time
@@ -63,8 +62,7 @@ def main() -> None:
     if spec.multistart:
         both, both_cpu, both_wall = generated, gen_cpu, gen_wall
     else:  # the generator's default, for the comparison of the optima
-        spec_ms = copy.copy(spec)
-        spec_ms.multistart = True
+        spec_ms = spec.model_copy(update={"multistart": True})
         c0, w0 = time.process_time(), time.perf_counter()
         both = C.solve_many(case, spec_ms, x0s)
         both_cpu, both_wall = time.process_time() - c0, time.perf_counter() - w0

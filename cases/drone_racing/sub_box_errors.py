@@ -64,19 +64,30 @@ def sub_box_errors(problem, centre: float, half: float, order: int, cache=None) 
             "face_max_m": float(err[64:].max()), "max_roll_deg": roll, "max_pitch_deg": pitch}
 
 
-def _largest_attitude(problem, deviations) -> tuple[float, float]:
-    """The largest |roll| and |pitch| (deg) along the closed-loop flights from ``deviations``
-    of the case's nominal start (closed_loop.py's heyoka flights, states every 0.01 s)."""
+def _fly():
+    """closed_loop.py's heyoka flights of the full closed loop (the case folder's module)."""
     import sys
 
     sys.path.insert(0, str(HERE))
     from closed_loop import fly
 
-    system = problem.system
+    return fly
+
+
+def _starts(problem, deviations: np.ndarray) -> np.ndarray:
+    """Full initial states: the case's nominal start moved by ``deviations`` (one row per start,
+    a column per expansion variable)."""
     X0 = np.tile(np.asarray(problem.x0, dtype=float), (len(deviations), 1))
     for j, name in enumerate(problem.variables):
-        X0[:, system.state_names.index(name)] += deviations[:, j]
-    _, visited = fly(system, X0, float(problem.event.t_max), tol=1e-10, record_dt=0.01)
+        X0[:, problem.system.state_names.index(name)] += deviations[:, j]
+    return X0
+
+
+def _largest_attitude(problem, deviations) -> tuple[float, float]:
+    """The largest |roll| and |pitch| (deg) along the closed-loop flights from ``deviations``
+    of the case's nominal start (closed_loop.py's heyoka flights, states every 0.01 s)."""
+    system = problem.system
+    _, visited = _fly()(system, _starts(problem, deviations), float(problem.event.t_max), tol=1e-10, record_dt=0.01)
     states = np.vstack(visited)
     iphi, ith = system.state_names.index("phi"), system.state_names.index("theta")
     return float(np.degrees(np.abs(states[:, iphi]).max())), float(np.degrees(np.abs(states[:, ith]).max()))
@@ -88,17 +99,10 @@ def scan(problem, centre: float, half: float, signs, n: int = 25) -> list[dict]:
     flown by closed_loop.py's heyoka loop at tolerances 1e-10 and 1e-14 (their largest
     difference is reported: a roughness both agree on is the closed loop's, not the
     integrator's)."""
-    import sys
-
-    sys.path.insert(0, str(HERE))
-    from closed_loop import fly
-
-    system = problem.system
+    system, fly = problem.system, _fly()
     c, h = centre * BOX, half * BOX
     ss = np.linspace(0.0, 2.0, n)
-    X0 = np.tile(np.asarray(problem.x0, dtype=float), (n, 1))
-    for j, name in enumerate(problem.variables):
-        X0[:, system.state_names.index(name)] += c[j] + ss * h[j] * signs[j]
+    X0 = _starts(problem, c + ss[:, None] * h * np.asarray(signs, dtype=float))
     coarse, fine = (fly(system, X0, float(problem.event.t_max), tol=tol) for tol in (1e-10, 1e-14))
     iy, iz = system.state_names.index("y"), system.state_names.index("z")
     def apart(a, b):  # a flight that crosses at one tolerance and not at the other: infinitely apart

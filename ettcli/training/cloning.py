@@ -22,8 +22,8 @@ from ..model.networks import file_sha256, heyoka_parameters, siren_init
 from .data import load_cloning
 from ..torch_kernels import pin_torch_kernels, torch_kernels
 from .torch_run import one_torch_thread, read_torch_checkpoint, restore_torch_state, torch_state
-from .loop import (HistoryJournal, checkpoint_tie, outputs_together, resume_from, run_epochs, write_outputs,
-                   write_summary)
+from .loop import (HistoryJournal, checkpoint_tie, outputs_together, resume_from, run_epochs, training_seconds,
+                   write_outputs, write_summary)
 
 log = logging.getLogger("ett")
 
@@ -183,7 +183,7 @@ def _train_cloning(case, spec, paths, *, force: bool, resume: bool, progress) ->
     layers = model.get_layers()
     result = {"mode": "cloning", "epochs": spec.epochs, "seed": seed, "samples": int(len(tr)),
               "validation_samples": int(len(val)), "final_loss": history[-1][1], "final_validation_loss": history[-1][2],
-              "seconds": history[-1][3] if history else time.perf_counter() - t0,  # a resumed run's: the whole
+              "seconds": training_seconds(history, t0),
               "data_input_range": [lo.tolist(), hi.tolist()],
               "torch_kernels": torch_kernels()}
     if groups is not None:  # which groups (arcs) were held out, for closed-loop checks on unseen arcs

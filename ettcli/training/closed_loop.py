@@ -50,7 +50,7 @@ from ..torch_kernels import pin_torch_kernels, torch_kernels
 from .monitor import Names, checked_expression, monitor_outcomes, selection_score, success_mask
 from .torch_run import one_torch_thread, read_torch_checkpoint, restore_torch_state, torch_state
 from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from,
-                   rhs_uses_parameters, run_epochs, write_outputs, write_summary)
+                   rhs_uses_parameters, run_epochs, training_seconds, write_outputs, write_summary)
 from .torch_system import RHS_AGREEMENT, TorchSystem, check_against_heyoka
 
 __all__ = ["train_closed_loop", "rollout"]
@@ -458,7 +458,7 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     result = {"mode": "closed_loop", "epochs": spec.epochs, "seed": seed, "flights_per_step": spec.batch_size,
               "step": cl.step, "final_loss": history[-1][1], "kept_step": kept_step,
               "monitor": monitors, "rhs_agreement": rel,
-              "seconds": history[-1][3] if history else time.perf_counter() - t_start,  # a resumed run's: the whole
+              "seconds": training_seconds(history, t_start),
               "init_weights": None if init_path is None else str(init_path), "init_weights_sha256": init_sha,
               "torch_kernels": torch_kernels()}
     if monitors:

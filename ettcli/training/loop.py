@@ -190,6 +190,13 @@ def run_epochs(*, label: str, epochs: int, start: int, history: list, epoch_step
         raise
 
 
+def training_seconds(history: list, t_start: float) -> float:
+    """The summary's training time: the log's last row (whose clock :func:`run_epochs`
+    continues across a resume, so it is the whole run's), or the time since ``t_start`` when
+    the log is empty."""
+    return float(history[-1][3]) if history else time.perf_counter() - t_start
+
+
 @contextlib.contextmanager
 def outputs_together(paths, force: bool = True):
     """The weights, log, figure and summary written inside are committed together at the end

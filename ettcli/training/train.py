@@ -39,7 +39,7 @@ from ..model.networks import file_sha256, heyoka_parameters, parameter_scales, s
 from .cloning import train_cloning, validation_split
 from .data import load_arcs, pairs
 from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outputs_together, resume_from,
-                   rhs_uses_parameters, run_epochs)
+                   rhs_uses_parameters, run_epochs, training_seconds)
 from .loop import write_outputs as _write_outputs
 from .loop import write_summary as _write_summary
 from .optim import Adam
@@ -261,7 +261,7 @@ def _train_trajectory(case, spec, paths, *, resume, progress, cache) -> dict:
                        for i, p in enumerate(spec.parameters)},
         "held_out_arcs": sorted(held),
         "held_out_arc_names": [arcs[i].name for i in sorted(held)],
-        "seconds": history[-1][3] if history else time.perf_counter() - t_start,  # a resumed run's: the whole
+        "seconds": training_seconds(history, t_start),
     }
     with outputs_together(paths):
         _write_outputs(case, paths, net_spec, theta[: len(theta_net)] * scale_vec[: len(theta_net)]
