@@ -500,3 +500,70 @@ def test_above_six_latents_every_corner_of_every_box_meets_the_tolerance(tmp_pat
         assert np.all(err <= np.asarray(box.estimate) + 1e-12 * np.abs(ref).max(axis=0)), (box.label, err, box.estimate)
         worst = max(worst, float((err / tol).max()))
     assert worst > 0.5  # the check is not vacuous: some corner comes near the tolerance
+
+
+def test_error_ratio_ignores_unchecked_outputs_whatever_their_estimate():
+    """An output outside ``settings.splitting.outputs`` has tolerance inf; its estimate over it
+    was inf / inf = NaN when its series diverged on a box, which failed every such box (NaN <= 1
+    is false) and split it for that output (argmax picks the NaN): on the drone's gate map the
+    crossing time t diverges over the full box while y, z (the only outputs named) converge."""
+    from ettcli.splitting.split import error_ratio
+
+    tol = np.array([1e-3, np.inf, 2e-3])
+    r = error_ratio(np.array([5e-4, np.inf, 4e-3]), tol)
+    assert r.tolist() == [0.5, 0.0, 2.0]
+    assert error_ratio(np.array([5e-4, np.nan, 1e-3]), tol).tolist() == [0.5, 0.0, 0.5]
+    r = error_ratio(np.array([np.nan, 1.0, 0.0]), tol)  # a checked NaN is never accepted
+    assert np.isnan(r[0]) and not np.all(r <= 1.0) and int(np.argmax(r)) == 0
+
+
+def test_a_diverging_unchecked_output_does_not_drive_the_split(tmp_path, monkeypatch):
+    """End to end: with ``outputs: [omega]``, every box's estimate for t set to inf (as a
+    diverging series gives) leaves the split as it was (omega alone: 4 boxes, measured);
+    before the fix it split every box to max_depth and failed."""
+    import yaml
+
+    import ettcli.splitting.split as split_module
+
+    c = yaml.safe_load(CASE.read_text())
+    c["settings"]["splitting"] = {"tolerance": 5e-3, "mode": "absolute", "k_sigma": 5.0, "max_depth": 10,
+                                  "outputs": [c["outputs"][0]]}
+    p = tmp_path / "one.yaml"
+    p.write_text(yaml.safe_dump(c))
+    system = build_system(load_case(p))
+    plain = split_expand(system, IntegratorCache(enabled=False))
+    real = split_module.box_error
+
+    def diverging_t(coeffs, b, A, half):
+        est, rho, contrib = real(coeffs, b, A, half)
+        est = np.array(est, dtype=float)
+        est[1] = np.inf
+        return est, rho, contrib
+
+    monkeypatch.setattr(split_module, "box_error", diverging_t)
+    pm = split_expand(system, IntegratorCache(enabled=False))
+    assert [b.label for b in pm.boxes] == [b.label for b in plain.boxes] and len(pm.boxes) == 4
+    assert all(math.isinf(b.estimate[1]) for b in pm.boxes)
+
+
+def test_near_tangency_is_warned_once_for_all_the_boxes(tmp_path, caplog):
+    """A state changing at 1e4 per unit time beside the pendulum puts every box's all-state
+    cosine near 1e-4 (the near-tangency warning, tests/test_expand_closed_form.py): the whole
+    box's expansion warns as a single one does, the other sub-domains' warnings are held and
+    stated once, with their count; the split map is the plain pendulum's (w changes nothing)."""
+    import yaml
+
+    c = yaml.safe_load(CASE.read_text())
+    c["state"] = c["state"] + ["w"]
+    c["dynamics"]["w"] = "1e4"
+    c["initial_state"]["w"] = 0.0
+    p = tmp_path / "fast.yaml"
+    p.write_text(yaml.safe_dump(c))
+    plain = split_expand(build_system(load_case(CASE)), IntegratorCache(enabled=False))
+    with caplog.at_level("WARNING", logger="ett"):
+        pm = split_expand(build_system(load_case(p)), IntegratorCache(enabled=False))
+    warned = [m for m in caplog.messages if "nearly tangent" in m]
+    children = 2 * (len(pm.boxes) - 1)  # each split expands two boxes
+    assert len(pm.boxes) == len(plain.boxes) > 2
+    assert len(warned) == 2, warned  # the whole box's, then the summary
+    assert f"of the {children} sub-domain expansions" in warned[1] and "once, not per box" in warned[1]

@@ -53,6 +53,35 @@ log = logging.getLogger("ett")
 
 
 # --------------------------------------------------------------------------- splitting
+def error_ratio(estimate: np.ndarray, tol_abs: np.ndarray) -> np.ndarray:
+    """Each output's estimated error over its tolerance: 0 for an output carried unchecked
+    (tolerance inf) whatever its estimate, where ``estimate / tol_abs`` gave inf / inf = NaN
+    for a diverging one, which failed the box and made it the output the box was split for;
+    NaN for a checked output with a NaN estimate (never accepted; ``argmax`` picks it)."""
+    estimate = np.asarray(estimate, dtype=float)
+    checked = np.isfinite(tol_abs)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(checked, estimate / np.where(checked, tol_abs, 1.0), 0.0)
+
+
+class _NearTangencyOnce(logging.Filter):
+    """Holds back the per-box "nearly tangent" warnings of the sub-domain expansions (every box of
+    a case whose nominal one warns repeats it: 21 lines for 21 boxes of the drone) and counts them;
+    :func:`split_expand` states them once, with the smallest cosine, at the end."""
+
+    PREFIX = "the nominal trajectory is nearly tangent"
+
+    def __init__(self):
+        super().__init__()
+        self.cosines: list[float] = []
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.msg, str) and record.msg.startswith(self.PREFIX) and record.args:
+            self.cosines.append(float(record.args[0]))
+            return False
+        return True
+
+
 def _latents(model: InputModel, where: str, k_sigma: float):
     kinds, lo, hi = [], [], []
     for l in model.latents:
@@ -147,58 +176,70 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
                              "from 'outputs:'")
     t0 = time.perf_counter()
     root = Box(lo0.copy(), hi0.copy(), 0, "r", open_lo=normal.copy(), open_hi=normal.copy())
-    expand_box(root)
-    coeffs_root, root_attrs = expand_problem(system, problem0, cache, None, method)  # cached: attrs of the nominal
-    mom = moments(coeffs_root, b, model, max_moment=2)
-    std = np.asarray(mom["std"])
-    if s.mode == "relative":
-        tol_abs = np.where(std > 0, tol * std, np.inf)  # a constant output (std 0) has nothing to resolve
-    else:
-        tol_abs = np.full(len(std), float(tol))
-    pinned = set(root_attrs.get("pinned_outputs") or [])
-    tol_abs = np.where([o in pinned for o in problem0.outputs], np.inf, tol_abs)
-    if s.outputs is not None:  # checked before the root box's expansion, above
-        tol_abs = np.where([o in s.outputs for o in problem0.outputs], tol_abs, np.inf)
-    done, todo = [], [root]
-    # the number of boxes is not known in advance: the bar counts the sub-domain expansions
-    # against the most there can be (each split adds two; max_boxes bounds the boxes), its text
-    # the boxes accepted and waiting and the depth reached
-    with bar(progress, "splitting: sub-domain expansions", 2 * s.max_boxes - 1) as advance:
-        advance(1)
-        while todo:
-            box = todo.pop(0)
-            ratio = box.estimate / tol_abs
-            if np.all(ratio <= 1.0):
-                done.append(box)
-                advance(0, f"{len(done)} accepted, {len(todo)} waiting")
-                continue
-            worst = int(np.argmax(ratio))
-            if box.depth >= s.max_depth:
-                raise NumericalError(
-                    f"{where}: {describe_box(box, labels, kinds, offsets)} reached max_depth {s.max_depth} with an estimated error "
-                    f"of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, above the tolerance "
-                    f"{tol_abs[worst]:.3g} ({_tol_text(s.mode, tol)}); raise settings.splitting.max_depth, loosen the "
-                    "tolerance, raise expansion.order or shrink the uncertainty")
-            if len(done) + len(todo) + 2 > s.max_boxes:
-                raise NumericalError(
-                    f"{where}: more than max_boxes {s.max_boxes} sub-domains are needed ({describe_box(box, labels, kinds, offsets)} "
-                    f"still has an estimated error of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, "
-                    f"above {tol_abs[worst]:.3g}); raise settings.splitting.max_boxes or loosen the tolerance")
-            _, _, contrib = box_error(box.coefficients, b, model.A, box.half)
-            v = int(np.argmax(contrib[worst]))
-            mid = box.centre[v]
-            for side in (0, 1):
-                lo, hi = box.lo.copy(), box.hi.copy()
-                olo, ohi = box.open_lo.copy(), box.open_hi.copy()
-                if side == 0:
-                    hi[v], ohi[v] = mid, False
-                else:
-                    lo[v], olo[v] = mid, False
-                child = Box(lo, hi, box.depth + 1, (box.label if box.depth else "") + str(side), open_lo=olo, open_hi=ohi)
-                expand_box(child)
-                todo.append(child)
-                advance(1, f"{len(done)} accepted, {len(todo)} waiting, depth {child.depth}")
-            log.debug("split %s along %s", box.label, labels[v])
+    expand_box(root)  # warns as a single expansion would; the other boxes' warnings are held (once, below)
+    held, expansions = _NearTangencyOnce(), 0
+    log.addFilter(held)
+    try:
+        coeffs_root, root_attrs = expand_problem(system, problem0, cache, None, method)  # cached: attrs of the nominal
+        held.cosines.clear()  # the root's own, stated by its expansion above
+        mom = moments(coeffs_root, b, model, max_moment=2)
+        std = np.asarray(mom["std"])
+        if s.mode == "relative":
+            tol_abs = np.where(std > 0, tol * std, np.inf)  # a constant output (std 0) has nothing to resolve
+        else:
+            tol_abs = np.full(len(std), float(tol))
+        pinned = set(root_attrs.get("pinned_outputs") or [])
+        tol_abs = np.where([o in pinned for o in problem0.outputs], np.inf, tol_abs)
+        if s.outputs is not None:  # checked before the root box's expansion, above
+            tol_abs = np.where([o in s.outputs for o in problem0.outputs], tol_abs, np.inf)
+        done, todo = [], [root]
+        # the number of boxes is not known in advance: the bar counts the sub-domain expansions
+        # against the most there can be (each split adds two; max_boxes bounds the boxes), its text
+        # the boxes accepted and waiting and the depth reached
+        with bar(progress, "splitting: sub-domain expansions", 2 * s.max_boxes - 1) as advance:
+            advance(1)
+            while todo:
+                box = todo.pop(0)
+                ratio = error_ratio(box.estimate, tol_abs)
+                if np.all(ratio <= 1.0):
+                    done.append(box)
+                    advance(0, f"{len(done)} accepted, {len(todo)} waiting")
+                    continue
+                worst = int(np.argmax(ratio))
+                if box.depth >= s.max_depth:
+                    raise NumericalError(
+                        f"{where}: {describe_box(box, labels, kinds, offsets)} reached max_depth {s.max_depth} with an estimated error "
+                        f"of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, above the tolerance "
+                        f"{tol_abs[worst]:.3g} ({_tol_text(s.mode, tol)}); raise settings.splitting.max_depth, loosen the "
+                        "tolerance, raise expansion.order or shrink the uncertainty")
+                if len(done) + len(todo) + 2 > s.max_boxes:
+                    raise NumericalError(
+                        f"{where}: more than max_boxes {s.max_boxes} sub-domains are needed ({describe_box(box, labels, kinds, offsets)} "
+                        f"still has an estimated error of {box.estimate[worst]:.3g} in output {problem0.outputs[worst]!r}, "
+                        f"above {tol_abs[worst]:.3g}); raise settings.splitting.max_boxes or loosen the tolerance")
+                _, _, contrib = box_error(box.coefficients, b, model.A, box.half)
+                v = int(np.argmax(contrib[worst]))
+                mid = box.centre[v]
+                for side in (0, 1):
+                    lo, hi = box.lo.copy(), box.hi.copy()
+                    olo, ohi = box.open_lo.copy(), box.open_hi.copy()
+                    if side == 0:
+                        hi[v], ohi[v] = mid, False
+                    else:
+                        lo[v], olo[v] = mid, False
+                    child = Box(lo, hi, box.depth + 1, (box.label if box.depth else "") + str(side), open_lo=olo, open_hi=ohi)
+                    expand_box(child)
+                    expansions += 1
+                    todo.append(child)
+                    advance(1, f"{len(done)} accepted, {len(todo)} waiting, depth {child.depth}")
+                log.debug("split %s along %s", box.label, labels[v])
+    finally:
+        log.removeFilter(held)
+        if held.cosines:
+            log.warning("the nominal trajectories of %d of the %d sub-domain expansions after the whole box's are "
+                        "nearly tangent to the event manifold in the states' units (cosines %.2e to %.2e; the "
+                        "warning once, not per box): check the map's trust over each box (ett propagate) or ett "
+                        "validate", len(held.cosines), expansions, min(held.cosines), max(held.cosines))
     seconds = [bx.attrs["seconds"] for bx in done]
     attrs = {**_provenance(system, "taylor-coefficients"), "t0": problem0.t0, **root_attrs}
     if c.is_event:
