@@ -511,7 +511,7 @@ def probabilities(ett: EttMap, conditions, uncertainty=None, *, samples: int = 1
         seed: the seed of the draw.
 
     Returns:
-        One dict per condition: ``expr``, ``p``, ``ci95`` (Wilson 95% interval), ``samples``.
+        One dict per condition: ``expr``, ``p``, ``ci95`` (Clopper-Pearson 95% interval), ``samples``.
 
     Example:
         >>> import ettcli

@@ -89,7 +89,7 @@ def test_network_maps_outputs_to_a_unit_direction_and_a_throttle():
 @pytest.mark.slow
 def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(tmp_path):
     """The requirement |v_rel| <= 0.5 m/s at the neural 250 m manifold: ``propagate``'s
-    probability (the order-4 map, 200,000 samples, seed 1) lies within the 99.9% Wilson interval
+    probability (the order-4 map, 200,000 samples, seed 1) lies within the 99.9% Clopper-Pearson interval
     of a Monte Carlo of the full closed loop on other draws (``validate``, 1,000 samples, seed 2),
     and so does the map's 99% quantile of |v_rel| within the Monte Carlo's 99.9% order-statistic
     interval. Every draw meets the requirement (both P are 1), so that comparison alone could not
@@ -99,7 +99,7 @@ def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(
 
     from typer.testing import CliRunner
 
-    from ettcli.uncertainty.statistics import order_statistic_ranks, wilson_interval
+    from ettcli.uncertainty.statistics import binomial_interval, order_statistic_ranks
     from ettcli.cli.app import app
 
     runner = CliRunner()
@@ -126,10 +126,10 @@ def test_certificate_probability_agrees_with_monte_carlo_on_independent_samples(
     assert hit.all()
     v = np.linalg.norm(mc[:, [outs.index(c) for c in ("vx", "vy", "vz")]], axis=1)
     n, k = len(v), int(np.sum(v <= 0.5))
-    lo, hi = wilson_interval(k, n, z=3.29)  # 99.9%: two checks at 95% would fail one in ten by chance
+    lo, hi = binomial_interval(k, n, alpha=1e-3)  # 99.9%: two checks at 95% would fail one in ten by chance
     assert lo <= p_ett <= hi, (p_ett, k, n, lo, hi)
     k_mid = int(np.sum(v <= 0.43))
-    lo, hi = wilson_interval(k_mid, n, z=3.29)
+    lo, hi = binomial_interval(k_mid, n, alpha=1e-3)
     assert 0.2 < k_mid / n < 0.8 and lo <= p_mid <= hi, (p_mid, k_mid, n, lo, hi)
     vs = np.sort(v)
     a, b = order_statistic_ranks(n, 0.99, alpha=1e-3)

@@ -7,8 +7,8 @@ Bands. Over ``R`` independent replicates the number of intervals that contain th
 ``Binomial(R, c)`` with ``c`` the interval's true coverage, so the observed fraction has a
 standard deviation ``sqrt(c (1 - c) / R)``: 0.0069 at ``R = 1000``, ``c = 0.95``. The band
 [0.93, 0.97] is +-2.9 of those around 0.95; the exact coverages of the rules at the sizes used
-here lie in 0.949-0.956 (Wilson: 0.9506 at n = 2000, p = 0.3204 and 0.9494 at p = 0.0228,
-summed over the binomial; order statistics: 0.950-0.956 at the central levels). An interval 3x
+here lie in 0.950-0.958 (Clopper-Pearson: 0.9533 at n = 2000, p = 0.3204 and 0.9574 at
+p = 0.0228, summed over the binomial; order statistics: 0.950-0.956 at the central levels). An interval 3x
 too wide covers ~1.0000, one 3x too narrow ~0.49: both far outside.
 """
 
@@ -51,7 +51,7 @@ def replicates():
     return out
 
 
-def test_wilson_intervals_cover_the_true_probability_95_percent(replicates):
+def test_binomial_intervals_cover_the_true_probability_95_percent(replicates):
     truth = {"y < -0.5": STD_NORMAL.cdf((-0.5 - 0.2) / 1.5),  # 0.3204
              "y > 3.2": 1.0 - STD_NORMAL.cdf((3.2 - 0.2) / 1.5)}  # 0.0228: a small p, np = 46
     for i, (expr, p) in enumerate(truth.items()):
@@ -65,17 +65,53 @@ def test_wilson_intervals_cover_the_true_probability_95_percent(replicates):
 
 
 @pytest.mark.parametrize("n", [1, 7, 1000, 200_000])
-@pytest.mark.parametrize("z", [1.959963984540054, 3.29])
-def test_wilson_interval_holds_an_observed_proportion_of_0_or_1_exactly(n, z):
-    """All successes: the upper end is 1.0 exactly, not the formula's rounded 1 - 1e-16 (which
-    put an observed P = 1 outside its own interval); none: the lower end is 0.0. The other
-    end is the closed form n / (n + z^2) (and z^2 / (n + z^2)), Wilson's at p = 1 (p = 0)."""
-    from ettcli.uncertainty.statistics import wilson_interval
+@pytest.mark.parametrize("alpha", [0.05, 1e-3])
+def test_binomial_interval_at_no_or_all_successes_is_the_closed_form(n, alpha):
+    """All successes: the upper end is 1.0 exactly and the lower the proportion at which n of n
+    has probability alpha / 2, (alpha / 2)^(1/n); none: 0.0 and 1 - (alpha / 2)^(1/n)."""
+    from ettcli.uncertainty.statistics import binomial_interval
 
-    lo, hi = wilson_interval(n, n, z=z)
-    assert hi == 1.0 and lo == pytest.approx(n / (n + z * z), rel=1e-14)
-    lo, hi = wilson_interval(0, n, z=z)
-    assert lo == 0.0 and hi == pytest.approx(z * z / (n + z * z), rel=1e-14)
+    lo, hi = binomial_interval(n, n, alpha=alpha)
+    assert hi == 1.0 and lo == pytest.approx((alpha / 2) ** (1 / n), rel=1e-12)
+    lo, hi = binomial_interval(0, n, alpha=alpha)
+    assert lo == 0.0 and hi == pytest.approx(-math.expm1(math.log(alpha / 2) / n), rel=1e-12)
+
+
+def _binomial_pmf(n: int, p: Fraction) -> list[Fraction]:
+    """Exact binomial probabilities (integer arithmetic): independent of ett's lgamma windows."""
+    return [math.comb(n, k) * p**k * (1 - p) ** (n - k) for k in range(n + 1)]
+
+
+@pytest.mark.parametrize("n", [10, 100, 1000])
+def test_binomial_interval_covers_at_least_95_percent_at_every_proportion(n):
+    """Exact coverage, summed over the binomial (no simulation): at least 0.95 at every true p
+    of a grid from n p = 0.01 to p = 0.5 that includes n p ~ 0.18, where the Wilson interval
+    the engine used before covered 0.84 (a review); symmetric in p, so p <= 0.5 suffices.
+    Coverage above 0.95 comes from the binomial's steps; the grid's largest is below 0.999
+    except where n p < 0.05 (no success almost surely, and [0, hi] then holds p)."""
+    from ettcli.uncertainty.statistics import binomial_interval
+
+    cis = [binomial_interval(k, n) for k in range(n + 1)]
+    ps = sorted(set(np.geomspace(0.01 / n, 0.5, 60).tolist() + [0.18 / n, 0.2 / n, 1.0 / n]))
+    for p in ps:
+        pm = _binomial_pmf(n, Fraction(p))
+        cover = float(sum(pk for pk, (lo, hi) in zip(pm, cis) if lo <= p <= hi))
+        assert cover >= 0.95 - 1e-12, (n, p, cover)
+        if n * p > 0.05:
+            assert cover < 0.9995, (n, p, cover)  # not trivially wide
+
+
+@pytest.mark.parametrize("n,k", [(10, 0), (10, 3), (25, 12), (60, 59), (200, 7)])
+def test_betainc_matches_exact_binomial_sums(n, k):
+    """P(K <= k) for K ~ Binomial(n, p) is I_(1-p)(n - k, k + 1): the regularised incomplete beta
+    of the interval's ends against exact rational sums, to 1e-13 relative."""
+    from ettcli.uncertainty.statistics import betainc
+
+    for p in (Fraction(1, 1000), Fraction(1, 7), Fraction(1, 2), Fraction(9, 10)):
+        exact = float(sum(_binomial_pmf(n, p)[: k + 1]))
+        if k < n:
+            got = betainc(n - k, k + 1, float(1 - p))
+            assert got == pytest.approx(exact, rel=1e-13, abs=1e-300), (n, k, p, got, exact)
 
 
 def test_quantile_intervals_cover_the_true_quantile_95_percent(replicates):

@@ -17,7 +17,7 @@ from ..errors import InputError, NonFiniteValues, NumericalError
 from ..model.expressions import parse
 from .distributions import InputModel, input_model
 from .moments import moments
-from .statistics import check_sample_memory, quantiles_with_ci, samples_to_bound, wilson_interval
+from .statistics import binomial_interval, check_sample_memory, quantiles_with_ci, samples_to_bound
 from .trust import trust_estimate
 
 __all__ = ["propagate", "OutputExpressions", "sample_outputs", "summarize_samples", "point_results"]
@@ -165,7 +165,7 @@ def _refuse_invalid(bad: np.ndarray, text: str, flag: str, what: str) -> None:
 def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
                       warn_unbounded: bool = True, where: tuple[str, str] = ("prob", "quantiles"),
                       indexed: bool = False) -> tuple[list, list]:
-    """Probabilities (Wilson 95% intervals) and quantiles (exact order-statistic 95% intervals) of
+    """Probabilities (Clopper-Pearson 95% intervals) and quantiles (exact order-statistic 95% intervals) of
     the expressions over the sampled outputs ``values``; a quantile interval that the sample cannot
     bound on one side (an extreme level, too few samples) is warned about unless ``warn_unbounded``
     is false.
@@ -188,7 +188,7 @@ def summarize_samples(ett: EttMap, values: np.ndarray, probs, quants, levels,
             mask = res.evaluate(text, at(0, i), True)
             _refuse_invalid(invalid_samples(res, text, at(0, i), True), text, label(0, i), "a probability")
             k = int(np.count_nonzero(mask))
-            out_p.append({"expr": text, "p": k / n, "ci95": list(wilson_interval(k, n)), "samples": n})
+            out_p.append({"expr": text, "p": k / n, "ci95": list(binomial_interval(k, n)), "samples": n})
         for i, text in enumerate(quants):
             vals = res.evaluate(text, at(1, i), False)
             _refuse_invalid(~np.isfinite(vals), text, label(1, i), "a quantile")

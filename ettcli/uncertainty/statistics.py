@@ -1,4 +1,4 @@
-"""Statistics of samples: binomial intervals, quantiles with order-statistic intervals,
+"""Statistics of samples: binomial (Clopper-Pearson) intervals, quantiles with order-statistic intervals,
 standard errors of Monte Carlo means and standard deviations."""
 
 from __future__ import annotations
@@ -10,20 +10,80 @@ import numpy as np
 Z95 = 1.959963984540054
 
 
-def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95% for the default ``z``).
+def betainc(a: float, b: float, x: float) -> float:
+    """The regularised incomplete beta function ``I_x(a, b)`` (``a, b > 0``, ``0 <= x <= 1``).
 
-    At ``successes = n`` its upper end is 1 and at ``successes = 0`` its lower end is 0 exactly
-    (algebraically; the formula's rounding gives 1 - 1e-16, which would exclude an observed
-    proportion of 1 from its own interval)."""
+    The continued fraction of ``I_x`` (evaluated by the modified Lentz method) converges quickly
+    for ``x < (a + 1) / (a + b + 2)``; above it ``I_x(a, b) = 1 - I_(1-x)(b, a)``. Its number of
+    terms grows like ``sqrt(max(a, b))`` (~1,000 at a million samples). ``tests/test_statistics_
+    coverage.py`` checks it against binomial sums: ``P(K <= k) = I_(1-p)(n - k, k + 1)``.
+    """
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    if x > (a + 1.0) / (a + b + 2.0):
+        return 1.0 - betainc(b, a, 1.0 - x)
+    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    tiny = 1e-300
+    c, d = 1.0, 1.0 - (a + b) * x / (a + 1.0)
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    h = d
+    for m in range(1, 100_000):
+        m2 = 2 * m
+        num = m * (b - m) * x / ((a + m2 - 1.0) * (a + m2))
+        d = 1.0 + num * d
+        d = 1.0 / (d if abs(d) > tiny else tiny)
+        c = 1.0 + num / c
+        c = c if abs(c) > tiny else tiny
+        h *= d * c
+        num = -(a + m) * (a + b + m) * x / ((a + m2) * (a + m2 + 1.0))
+        d = 1.0 + num * d
+        d = 1.0 / (d if abs(d) > tiny else tiny)
+        c = 1.0 + num / c
+        c = c if abs(c) > tiny else tiny
+        step = d * c
+        h *= step
+        if abs(step - 1.0) < 1e-15:
+            break
+    return math.exp(log_front) * h / a
+
+
+def _beta_quantile(a: float, b: float, prob: float) -> float:
+    """The ``x`` with ``I_x(a, b) = prob``, by bisection (``I_x`` increases with ``x``): 200 halvings
+    of [0, 1] reach the spacing of doubles at any size of ``x`` (the lower end of the interval
+    for no successes out of 10^9 is 3.7e-9)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        if betainc(a, b, mid) < prob:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def binomial_interval(successes: int, n: int, alpha: float = 0.05) -> tuple[float, float]:
+    """The Clopper-Pearson ("exact") ``1 - alpha`` interval of a binomial proportion.
+
+    Its ends are the proportions at which ``successes`` or more (or fewer) would be seen with
+    probability ``alpha / 2``: beta quantiles, ``I_lo(k, n - k + 1) = alpha / 2`` and
+    ``I_hi(k + 1, n - k) = 1 - alpha / 2``; ``lo = 0`` at ``k = 0`` and ``hi = 1`` at ``k = n``
+    exactly. Its coverage is at least ``1 - alpha`` for every ``n`` and every true proportion.
+    It replaced the Wilson score interval, whose coverage falls to 0.84 where ``n p`` is about
+    0.2 (no or one success observed: the rare-event probabilities users ask about; a review
+    measured 84.7% on P(y > 3.6), y normal, 1,000 samples: with one success in 1,000 Wilson's
+    lower end is 1.8e-4, above the true 1.6e-4; Clopper-Pearson's is 2.5e-5). Where ``n p`` is
+    large the two differ in the third digit of the half-width (9,989 of 10,000: [0.99803,
+    0.99945] against Wilson's [0.99803, 0.99939]).
+    """
     if n == 0:
         return (math.nan, math.nan)
-    p = successes / n
-    den = 1.0 + z * z / n
-    center = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    lo = 0.0 if successes <= 0 else max(0.0, center - half)
-    hi = 1.0 if successes >= n else min(1.0, center + half)
+    k = int(successes)
+    lo = 0.0 if k <= 0 else _beta_quantile(k, n - k + 1, alpha / 2)
+    hi = 1.0 if k >= n else _beta_quantile(k + 1, n - k, 1.0 - alpha / 2)
     return (lo, hi)
 
 
