@@ -185,12 +185,13 @@ def test_disagreements_name_each_figure_beyond_its_limit():
     # NaN z (an output constant on the event) and pinned outputs are not compared
     assert disagreements(_result(mean_z=[float("nan")], std_z=[float("nan")])) == []
     assert disagreements(_result(mean_z=[9.0], pinned={"a": 2.0})) == []
-    # probabilities: the two-sample standard error
+    # probabilities: Fisher's exact test at the level of |z| > 5 (tests/test_validate_calibration.py)
     p = {"expr": "a < 2", "mc": {"p": 0.50}, "ett": {"p": 0.52}, "samples": 10_000, "ett_samples": 200_000}
-    assert disagreements(_result(probabilities=[p])) == []  # 3.9 se
-    p["ett"]["p"] = 0.53  # 5.9 se
-    assert disagreements(_result(probabilities=[p])) == ["P[a < 2]: the map's 0.53 and the Monte Carlo's 0.5 differ "
-                                                        "by 5.86 standard errors"]
+    assert disagreements(_result(probabilities=[p])) == []  # p = 9e-5 (3.9 pooled standard errors)
+    p["ett"]["p"] = 0.53  # 5.9 pooled standard errors
+    assert disagreements(_result(probabilities=[p])) == [
+        "P[a < 2]: the map's 0.53 (106000 of 200000 samples) and the Monte Carlo's 0.5 (5000 of 10000) differ "
+        "beyond sampling: Fisher's exact test p = 4.9e-09, below 5.7e-07 (|z| > 5)"]
     q = {"expr": "a < 9", "mc": {"p": 1.0}, "ett": {"p": 1.0}, "samples": 100, "ett_samples": 1000}
     assert disagreements(_result(probabilities=[q])) == []  # both certain: no standard error, no difference
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -162,23 +163,81 @@ ERROR_FLOOR = 1e-6
 ROUNDING_FLOOR = 1e-13
 
 
-def z_scores(mom: dict, mc_stats: list[dict]) -> tuple[list[float], list[float]]:
-    """``(mean_z, std_z)``: the map's exact mean and std minus the Monte Carlo's, in the Monte
-    Carlo's standard errors, per output. NaN for an output constant on the event (the event
-    coordinate itself): its Monte Carlo spread is rounding, and a z-score there would compare
-    rounding with rounding."""
+def fourth_central(compute) -> np.ndarray | None:
+    """The map's exact 4th central moments per output (``compute()`` gives moments to order 4),
+    or None where they overflow or round to less than the 2nd's square (then :func:`z_scores`
+    takes the Monte Carlo's own standard errors)."""
+    try:
+        with np.errstate(all="ignore"):
+            m = compute()
+    except (ArithmeticError, ValueError, NumericalError):
+        return None
+    mu4, var = np.asarray(m["central"])[:, 4], np.asarray(m["central"])[:, 2]
+    return np.where(np.isfinite(mu4) & (mu4 >= var * var * (1 - 1e-9)), mu4, np.nan)
+
+
+def z_scores(mom: dict, mc_stats: list[dict], mu4=None) -> tuple[list[float], list[float]]:
+    """``(mean_z, std_z)``: the map's exact mean and std minus the Monte Carlo's, in standard
+    errors of the Monte Carlo's figures *under the hypothesis that the map is right*, per output:
+    the mean's ``sigma / sqrt(n)`` and the std's delta-method ``sqrt((mu4 - sigma^4 (n - 3) /
+    (n - 1)) / n) / (2 sigma)`` from the map's exact std and 4th central moment ``mu4`` (per
+    output; None or NaN: the sample's alone), or the Monte Carlo's own (from its sample),
+    whichever is larger.
+
+    The sample's own standard errors alone (as before) are too small for skewed or heavy-tailed
+    outputs, with the sample's std and 4th moment low together: a review drew the Monte Carlo
+    from exactly the map's distribution (lognormal) and saw |z| > 5 in 35% of runs at n = 10 and
+    1% at n = 1000, where a normal statistic gives 6e-7. NaN for an output constant on the
+    event (the event coordinate itself): its Monte Carlo spread is rounding, and a z-score there
+    would compare rounding with rounding."""
     mean_z, std_z = [], []
     for i, s in enumerate(mc_stats):
         spread = s["std"] > 1e-14 * (1.0 + abs(s["mean"]))
-        mean_z.append((float(mom["mean"][i]) - s["mean"]) / s["mean_se"] if spread else float("nan"))
-        std_z.append((float(mom["std"][i]) - s["std"]) / s["std_se"] if spread and s["std_se"] > 0 else float("nan"))
+        n, sigma = s.get("n", 0), float(mom["std"][i])
+        mean_se, std_se = s["mean_se"], s["std_se"]
+        if n >= 2 and np.isfinite(sigma) and sigma > 0:
+            mean_se = max(mean_se, sigma / np.sqrt(n))
+            m4 = float(mu4[i]) if mu4 is not None else np.nan
+            if np.isfinite(m4):
+                var_s2 = max(m4 - (n - 3) / (n - 1) * sigma**4, 0.0) / n
+                std_se = max(std_se, np.sqrt(var_s2) / (2.0 * sigma))
+        mean_z.append((float(mom["mean"][i]) - s["mean"]) / mean_se if spread else float("nan"))
+        std_z.append((float(mom["std"][i]) - s["std"]) / std_se if spread and std_se > 0 else float("nan"))
     return mean_z, std_z
+
+
+#: Fisher's exact test's p-value below which a probability of the map and the Monte Carlo's
+#: "disagree": the two-sided normal tail of :data:`Z_LIMIT` (5.7e-7), the same level as the moments'.
+P_LIMIT = math.erfc(Z_LIMIT / math.sqrt(2.0))
+
+
+def probability_p_value(k: int, n: int, j: int, m: int, missed: int = 0) -> float:
+    """The p-value of the map's ``j`` hits of ``m`` (its independent draw) against the Monte
+    Carlo's ``k`` of the ``n`` samples that reached the event, ``missed`` others not: those could
+    count either way, so the Monte Carlo's count over all its ``n + missed`` samples lies in
+    ``[k, k + missed]`` and the test is made at the end of that range nearest the map's
+    proportion (1 where the map's proportion is inside it). Without misses, Fisher's exact test
+    of ``k`` of ``n`` against ``j`` of ``m`` (:func:`~ettcli.uncertainty.statistics.two_sample_p_value`)."""
+    from ..uncertainty.statistics import two_sample_p_value
+
+    if missed <= 0:
+        return two_sample_p_value(k, n, j, m)
+    total = n + missed
+    if j / m < k / total:
+        return two_sample_p_value(k, total, j, m)
+    if j / m > (k + missed) / total:
+        return two_sample_p_value(k + missed, total, j, m)
+    return 1.0
 
 
 def disagreements(r: dict) -> list[str]:
     """One line per figure where the map and the Monte Carlo of ``validate``'s result ``r``
-    disagree (see :data:`Z_LIMIT`, :data:`TRUST_LIMIT`): the numbers and what they mean."""
+    disagree (see :data:`Z_LIMIT`, :data:`P_LIMIT`, :data:`TRUST_LIMIT`): the numbers and what they
+    mean. When samples missed the event, the Monte Carlo's moments are over those that reached
+    it and the map's over the whole uncertainty: a moment's line says so (the misses alone can
+    make it), and a probability is tested with the misses counted both ways."""
     out = []
+    missed = int(r.get("missed") or 0)
     for i, o in enumerate(r["outputs"]):
         if o in r.get("pinned", {}):
             continue
@@ -191,6 +250,9 @@ def disagreements(r: dict) -> list[str]:
         zs = r["std_z"][i]
         if np.isfinite(zs) and abs(zs) > Z_LIMIT:
             found.append(f"its std {std:.6g} is {abs(zs):.3g} standard errors from the Monte Carlo's {mc_std:.6g}")
+        if found and missed:
+            found[-1] += (f" (the Monte Carlo's moments leave out the {missed} samples that missed the event, the "
+                          "map's do not: the misses alone can make this difference)")
         rms, est = r["rms_error"][i], r["trust"]["estimated_truncation_rms"][i]
         floor = max(ERROR_FLOOR * mc_std, ROUNDING_FLOOR * (1.0 + abs(r["mc"]["mean"][i])))
         if np.isfinite(rms) and rms > floor and np.isfinite(est) and rms > TRUST_LIMIT * est:
@@ -200,11 +262,13 @@ def disagreements(r: dict) -> list[str]:
             out.append(f"output {o}: the map disagrees with the Monte Carlo: " + "; ".join(found))
     for p in r.get("probabilities", []):
         a, b, n, m = p["mc"]["p"], p["ett"]["p"], p["samples"], p["ett_samples"]
-        pooled = (a * n + b * m) / (n + m)
-        se = np.sqrt(pooled * (1.0 - pooled) * (1.0 / n + 1.0 / m))
-        if (se > 0 and abs(a - b) > Z_LIMIT * se) or (se == 0 and a != b):
-            out.append(f"P[{p['expr']}]: the map's {b:.6g} and the Monte Carlo's {a:.6g} differ by "
-                       f"{abs(a - b) / se if se > 0 else np.inf:.3g} standard errors")
+        k, j = int(round(a * n)), int(round(b * m))
+        pv = probability_p_value(k, n, j, m, missed)
+        if pv < P_LIMIT:
+            counted = (f"; the {missed} samples that missed the event counted either way" if missed else "")
+            out.append(f"P[{p['expr']}]: the map's {b:.6g} ({j} of {m} samples) and the Monte Carlo's {a:.6g} "
+                       f"({k} of {n}{counted}) differ beyond sampling: Fisher's exact test p = {pv:.2g}, "
+                       f"below {P_LIMIT:.2g} (|z| > {Z_LIMIT:g})")
     return out
 
 
@@ -286,7 +350,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(ett.outputs))]
     # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
     # spread of rounding only: a z-score there would compare rounding with rounding
-    mean_z, std_z = z_scores(mom, mc_stats)
+    mean_z, std_z = z_scores(mom, mc_stats, fourth_central(lambda: moments(coeffs, ett.basis, model, max_moment=4)))
     result = {
         "samples": samples,
         "triggered": n_hit,

@@ -88,7 +88,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     from ..model.problem import problem_from_case
     from ..montecarlo.simulate import simulate
     from ..montecarlo.validate import (check_chunking, compare_samples, draw_samples, map_on_independent_draw,
-                                       report_disagreements, save_samples, z_scores)
+                                       fourth_central, report_disagreements, save_samples, z_scores)
     from ..uncertainty.propagate import check_expressions
     from ..uncertainty.statistics import check_sample_memory, mean_std_se
 
@@ -126,7 +126,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     trust = piecewise_trust(pmx, mom["std"])
     mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(pm.outputs))]
     ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(pm.outputs))]
-    mean_z, std_z = z_scores(mom, mc_stats)
+    mean_z, std_z = z_scores(mom, mc_stats, fourth_central(lambda: piecewise_moments(pmx, max_moment=4)))
     tol = pm.attrs.get("splitting", {}).get("tolerance_absolute")
     per_box, hit_idx, abserr = [], idx[hit], np.abs(err)
     for i, b in enumerate(pm.boxes):

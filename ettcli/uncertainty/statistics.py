@@ -87,6 +87,39 @@ def binomial_interval(successes: int, n: int, alpha: float = 0.05) -> tuple[floa
     return (lo, hi)
 
 
+def two_sample_p_value(k: int, n: int, j: int, m: int) -> float:
+    """Two-sided p-value of Fisher's exact test that ``k`` successes of ``n`` and ``j`` of ``m``
+    (independent samples) share one proportion: given the ``s = k + j`` successes of both, ``k``
+    is hypergeometric (``s`` drawn from ``n + m``, ``n`` of them the first sample's) whatever the
+    common proportion; the p-value is twice the smaller tail at ``k``, at most 1.
+
+    It replaced a pooled normal z-test, which at small counts gave 2 of 10,000 against 0 of
+    200,000 "6.3 standard errors" (exactly: 0.0023) and alarmed at 1e-2 where it promised 6e-7
+    (a review)."""
+    N, s = n + m, k + j
+    if n <= 0 or m <= 0:
+        return math.nan
+    lo_x, hi_x = max(0, n - (N - s)), min(n, s)
+    if lo_x == hi_x:
+        return 1.0
+    log_den = math.lgamma(N + 1) - math.lgamma(n + 1) - math.lgamma(N - n + 1)
+
+    def logpmf(x: int) -> float:
+        return (math.lgamma(s + 1) - math.lgamma(x + 1) - math.lgamma(s - x + 1)
+                + math.lgamma(N - s + 1) - math.lgamma(n - x + 1) - math.lgamma(N - s - n + x + 1) - log_den)
+
+    mean = n * s / N
+    step = -1 if k <= mean else 1  # sum the tail at k, away from the mode: its terms decrease
+    total, x = 0.0, k
+    while lo_x <= x <= hi_x:
+        term = math.exp(logpmf(x))
+        total += term
+        if term <= 1e-18 * total or total == 0.0:  # 0 at k itself: the tail is below 1e-308
+            break
+        x += step
+    return min(1.0, 2.0 * total)
+
+
 def _binomial_cdf_window(n: int, q: float) -> tuple[int, np.ndarray, np.ndarray]:
     """``(k0, cdf, sf)`` of ``K ~ Binomial(n, q)`` on the window ``k0 .. k0 + len - 1`` that holds
     all but ~1e-30 of its mass: ``cdf[i] = P(K <= k0 + i)``, ``sf[i] = P(K >= k0 + i)``.
