@@ -247,3 +247,33 @@ def test_a_moments_distribution_far_from_zero_is_refused_where_its_digits_are_lo
         assert r["mean"][0] == pytest.approx(mean, rel=1e-12)
         assert r["covariance"][0, 0] == pytest.approx(prob @ cen**2, rel=1e-10)
         assert r["kurtosis"][0] == pytest.approx((prob @ cen**4) / (prob @ cen**2) ** 2, rel=1e-8)
+
+
+@pytest.mark.parametrize("raw,says", [
+    ([0.0, 1.0, 2.0, 1.5], "kurtosis 1.5 is below 1 + skewness^2 = 5"),  # passed before, then exit 3 'rounding'
+    ([0.0, 1.0, 0.0, 3.0, 0.0, 5.0], "Hankel matrix of order 4"),  # E[z^6] = 5 < E[z^4]^2 = 9
+    ([0.0, 0.0], "the variance E[d^2] - E[d]^2 is 0"),  # blamed on rounding before
+    ([0.5, 0.25, 0.125, 0.0625], "the variance E[d^2] - E[d]^2 is 0"),  # a point mass at 0.5
+])
+def test_raw_moments_no_distribution_has_are_refused_by_their_path(raw, says):
+    """A review: moments with a kurtosis below 1 + skewness^2 were accepted (the pairwise
+    Cauchy-Schwarz test sees 2 x 2 minors only) and failed later as a rounding problem (exit
+    3); a variance of 0 got the rounding message too. Both are input errors naming the path."""
+    from ettcli.errors import InputError
+    from ettcli.io.config import validate_uncertainty
+
+    with pytest.raises(InputError) as e:
+        validate_uncertainty({"x": {"distribution": "moments", "raw": raw}}, "uncertainty")
+    assert "uncertainty.x" in str(e.value) and says in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("raw", [
+    [0.0, 1.0, 0.0, 3.0, 0.0, 15.0, 0.0, 105.0],  # the standard normal's
+    [0.0, 1.0 / 3.0, 0.0, 1.0 / 5.0, 0.0, 1.0 / 7.0],  # uniform on [-1, 1]
+    [10.0, 100.01, 1000.3, 10006.0006],  # N(10, 0.1^2) about 0: its central moments lose ~8 digits
+    [1.0, 2.0, 5.0, 15.0, 52.0, 203.0],  # Poisson(1): the Bell numbers
+])
+def test_raw_moments_of_real_distributions_pass_the_hankel_test(raw):
+    from ettcli.io.config import validate_uncertainty
+
+    validate_uncertainty({"x": {"distribution": "moments", "raw": raw}}, "uncertainty")

@@ -316,7 +316,8 @@ class MomentsDist(Strict):
         m = [1.0, *self.raw]
         for k in range(1, (len(m) - 1) // 2 + 1):
             # 4 eps: the rounding of E[d^k]^2 and of the given decimal E[d^(2k)], so that an
-            # exactly degenerate distribution ([a, a**2]) passes
+            # exactly degenerate distribution ([a, a**2]) reaches the variance test below, which
+            # names it
             if m[2 * k] - m[k] ** 2 < -4 * EPS * m[k] ** 2:
                 if k == 1:
                     raise ValueError(f"raw = {self.raw}: E[d^2] = {m[2]!r} is less than E[d]^2 = {m[1] ** 2!r}, a "
@@ -324,7 +325,46 @@ class MomentsDist(Strict):
                                      "mean m and standard deviation s: [m, m**2 + s**2, ...])")
                 raise ValueError(f"raw = {self.raw}: E[d^{2 * k}] = {m[2 * k]!r} is less than E[d^{k}]^2 = "
                                  f"{m[k] ** 2!r}, which no distribution has; raw[i] is E[d^(i+1)], check the list")
+        if len(m) > 2:
+            var = m[2] - m[1] ** 2
+            if var <= 4 * EPS * max(m[1] ** 2, m[2]):
+                raise ValueError(f"raw = {self.raw}: the variance E[d^2] - E[d]^2 is 0 (a fixed value, not an "
+                                 "uncertainty); drop the variable from `uncertainty` (it then stays at its nominal "
+                                 "value) or give it a spread")
+            _check_hankel(self.raw, m, var)
         return self
+
+
+def _check_hankel(raw: list, m: list, var: float) -> None:
+    """Moments of a real distribution have positive semidefinite Hankel matrices ``[E[z^(i+j)]]``
+    (``z`` standardised: ``E[q(z)^2] >= 0`` for every polynomial ``q``); the pairwise test above
+    is their 2 x 2 minors only, and let ``raw: [0, 1, 2, 1.5]`` (skewness 2, kurtosis 1.5 < 1 +
+    skewness^2) through to a rounding error at exit 3 (a review). Central moments from raw ones
+    about a far centre lose digits; the tolerance is their rounding bound (each ``E[d^n]`` to
+    ``4 eps``, times the binomial sum's largest term over ``sigma^n``)."""
+    import math
+
+    import numpy as np
+
+    K = len(m) - 1
+    r = K // 2
+    if r < 2:  # a 3 x 3 matrix at least: the 2 x 2 one is the variance, checked above
+        return
+    mean, sd = m[1], math.sqrt(var)
+    z, bound = [1.0], [0.0]
+    for n in range(1, 2 * r + 1):
+        terms = [math.comb(n, j) * m[j] * (-mean) ** (n - j) for j in range(n + 1)]
+        z.append(sum(terms) / sd**n)
+        bound.append(4 * EPS * (n + 1) * max(abs(t) for t in terms) / sd**n)
+    H = np.array([[z[i + j] for j in range(r + 1)] for i in range(r + 1)])
+    tol = max(bound) * (r + 1) + 1e-12 * float(np.abs(H).max())
+    low = float(np.linalg.eigvalsh(H).min())
+    if low < -tol:
+        sk, ku = z[3], z[4]
+        raise ValueError(f"raw = {raw}: no distribution has these moments (their Hankel matrix of order {r + 1} has "
+                         f"the negative eigenvalue {low:.3g}" + (f"; e.g. the kurtosis {ku:.4g} is below 1 + skewness^2 "
+                                                                 f"= {1 + sk * sk:.4g}" if ku < 1 + sk * sk else "")
+                         + "); raw[i] is E[d^(i+1)], check the list")
 
 
 class MvNormalDist(Strict):
