@@ -145,11 +145,52 @@ def test_end_to_end_an_exact_map_with_misses_is_not_blamed_for_its_probability(t
     case["settings"] = {"validate": {"max_miss_fraction": 0.05}}
     (tmp_path / "cut.yaml").write_text(yaml.safe_dump(case))
     r = run("validate", str(tmp_path / "cut.yaml"), str(tmp_path / "m.h5"), "-n", "4000", "--prob", "t > 1.8",
+            "--quantiles", "t", "--levels", "0.5,0.9",
             "--json", "-q", "--no-cache")
     assert r.exit_code == 0, r.output
     import json
 
     res = json.loads(r.stdout)
     assert 40 < res["missed"] < 400, res["missed"]
-    assert not [d for d in res["disagreements"] if d.startswith("P[")], res["disagreements"]
+    assert not [d for d in res["disagreements"] if d.startswith(("P[", "quantile"))], res["disagreements"]
     assert all("misses alone" in d for d in res["disagreements"] if "standard errors" in d), res["disagreements"]
+
+
+def _identity():
+    from ettcli.engine.ettmap import EttMap
+
+    return EttMap("time", 1, ["x"], ["y"], np.zeros(1), np.zeros(1), np.array([[0.0, 1.0]]))
+
+
+def _quantile_lines(mc, ett, missed=0):
+    from ettcli.montecarlo.validate import compare_samples
+
+    r = compare_samples(_identity(), mc[:, None], ett[:, None], [], ["y"], [0.1, 0.5, 0.9])
+    r.update(outputs=[], missed=missed)
+    return [d for d in disagreements(r) if d.startswith("quantile")]
+
+
+def test_quantiles_are_tested_and_calibrated():
+    """A quantile of the map is tested as the probability of lying at or below it (a review:
+    quantiles were never tested). The same normal for both, 30 seeds: no line at the 10/50/90%
+    levels; the map 0.15 std off (10,000 Monte Carlo samples: z ~ 12 at the median, ~9 at the
+    10% and 90% levels): flagged at every level; 0.02 off (z ~ 2): not."""
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        assert _quantile_lines(rng.normal(0, 1, 10_000), rng.normal(0, 1, 200_000)) == []
+    lines = _quantile_lines(rng.normal(0, 1, 10_000), rng.normal(0.15, 1, 200_000))
+    assert len(lines) == 3 and all("Fisher's exact test" in ln for ln in lines), lines
+    assert lines[1].startswith("quantile 0.5 of y: the map's 0.1")
+    assert _quantile_lines(rng.normal(0, 1, 10_000), rng.normal(0.02, 1, 200_000)) == []
+
+
+def test_a_quantile_is_tested_with_the_misses_counted_either_way():
+    """The slowest 3% of the Monte Carlo's samples missed (cut off), the map has them: its 90%
+    quantile lies above the Monte Carlo's, which the misses counted at or below... or above it
+    explain; without the misses counted it would be flagged."""
+    rng = np.random.default_rng(6)
+    mc = rng.normal(0, 1, 10_000)
+    cut = mc < np.quantile(mc, 0.97)
+    ett = rng.normal(0, 1, 200_000)
+    assert _quantile_lines(mc[cut], ett, missed=int((~cut).sum())) == []
+    assert len(_quantile_lines(mc[cut], ett, missed=0)) >= 1

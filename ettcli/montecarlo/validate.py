@@ -233,9 +233,11 @@ def probability_p_value(k: int, n: int, j: int, m: int, missed: int = 0) -> floa
 def disagreements(r: dict) -> list[str]:
     """One line per figure where the map and the Monte Carlo of ``validate``'s result ``r``
     disagree (see :data:`Z_LIMIT`, :data:`P_LIMIT`, :data:`TRUST_LIMIT`): the numbers and what they
-    mean. When samples missed the event, the Monte Carlo's moments are over those that reached
-    it and the map's over the whole uncertainty: a moment's line says so (the misses alone can
-    make it), and a probability is tested with the misses counted both ways."""
+    mean. A quantile of the map is tested as the probability of lying at or below it: the
+    Monte Carlo's count there against the map's (its own level, by construction). When samples
+    missed the event, the Monte Carlo's moments are over those that reached it and the map's over
+    the whole uncertainty: a moment's line says so (the misses alone can make it), and a
+    probability or quantile is tested with the misses counted both ways."""
     out = []
     missed = int(r.get("missed") or 0)
     for i, o in enumerate(r["outputs"]):
@@ -269,6 +271,17 @@ def disagreements(r: dict) -> list[str]:
             out.append(f"P[{p['expr']}]: the map's {b:.6g} ({j} of {m} samples) and the Monte Carlo's {a:.6g} "
                        f"({k} of {n}{counted}) differ beyond sampling: Fisher's exact test p = {pv:.2g}, "
                        f"below {P_LIMIT:.2g} (|z| > {Z_LIMIT:g})")
+    for q in r.get("quantiles", []):
+        if "mc_at_or_below_ett" not in q:  # a result written before the test existed
+            continue
+        n, m = q["samples"], q["ett_samples"]
+        for lev, v, k, j in zip(q["levels"], q["ett"], q["mc_at_or_below_ett"], q["ett_at_or_below_ett"]):
+            pv = probability_p_value(k, n, j, m, missed)
+            if pv < P_LIMIT:
+                counted = (f"; the {missed} samples that missed the event counted either way" if missed else "")
+                out.append(f"quantile {lev:g} of {q['expr']}: the map's {v:.6g} has {k} of the Monte Carlo's {n} "
+                           f"samples at or below it ({k / n:.4g}{counted}), against {j} of the map's {m} "
+                           f"({j / m:.4g}): Fisher's exact test p = {pv:.2g}, below {P_LIMIT:.2g}")
     return out
 
 
@@ -284,15 +297,26 @@ def compare_samples(m, mc_vals: np.ndarray, ett_vals: np.ndarray, probs, quants,
     """``probabilities`` and ``quantiles`` of the expressions over the Monte Carlo's outputs (the
     samples that reached the event) and the map's outputs ``ett_vals`` on its *own, independent*
     draw (:func:`independent_draw`), side by side; ``samples`` and ``ett_samples`` count each."""
+    from ..uncertainty.propagate import OutputExpressions
+
     n, n_ett = len(mc_vals), len(ett_vals)
     p_mc, q_mc = summarize_samples(m, mc_vals, probs, quants, levels)
     p_ett, q_ett = summarize_samples(m, ett_vals, probs, quants, levels, warn_unbounded=False)
+    mc_expr, ett_expr = OutputExpressions(m, mc_vals), OutputExpressions(m, ett_vals)
+    below = []  # per quantile expression and level: how many of each sample lie at or below the map's quantile
+    for q in q_ett:
+        with np.errstate(all="ignore"):  # finite on both samples: summarize_samples refused anything else
+            a = np.sort(np.asarray(mc_expr.evaluate(q["expr"], "quantiles", False), dtype=float))
+            b = np.sort(np.asarray(ett_expr.evaluate(q["expr"], "quantiles", False), dtype=float))
+        below.append(([int(np.searchsorted(a, v, side="right")) for v in q["values"]],
+                      [int(np.searchsorted(b, v, side="right")) for v in q["values"]]))
     return {"probabilities": [{"expr": a["expr"], "mc": {"p": a["p"], "ci95": a["ci95"]},
                                "ett": {"p": b["p"], "ci95": b["ci95"]}, "samples": n, "ett_samples": n_ett}
                               for a, b in zip(p_mc, p_ett)],
             "quantiles": [{"expr": a["expr"], "levels": a["levels"], "mc": a["values"], "ett": b["values"],
-                           "mc_ci95": a["ci95"], "ett_ci95": b["ci95"], "samples": n, "ett_samples": n_ett}
-                          for a, b in zip(q_mc, q_ett)]}
+                           "mc_ci95": a["ci95"], "ett_ci95": b["ci95"], "samples": n, "ett_samples": n_ett,
+                           "mc_at_or_below_ett": kb[0], "ett_at_or_below_ett": kb[1]}
+                          for a, b, kb in zip(q_mc, q_ett, below)]}
 
 
 def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samples: int, seed: int,
