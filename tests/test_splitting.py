@@ -567,3 +567,131 @@ def test_near_tangency_is_warned_once_for_all_the_boxes(tmp_path, caplog):
     assert len(pm.boxes) == len(plain.boxes) > 2
     assert len(warned) == 2, warned  # the whole box's, then the summary
     assert f"of the {children} sub-domain expansions" in warned[1] and "once, not per box" in warned[1]
+
+
+# ---------------------------------------------------------------- a review of the splitting layer
+def _split_case(tmp_path, name, **settings):
+    import yaml
+
+    c = yaml.safe_load(CASE.read_text())
+    for key, value in settings.items():
+        if key == "uniform_only":
+            c["uncertainty"] = {"theta": c["uncertainty"]["theta"]}
+        elif key == "case_outputs":
+            c["outputs"] = value
+        else:
+            c["settings"]["splitting"][key] = value
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(c))
+    return p
+
+
+def test_a_diverging_box_is_warned_and_named_the_worst(pendulum, caplog):
+    """A box whose orders do not decrease made the overall trust of that output inf, which the
+    warning (finite values only) skipped, and the table's 'largest trust of a box' named a
+    harmless box (a review). Box 0's degree-4 part of t times 1e4: warned, named, 'diverging'."""
+    import copy
+
+    from ettcli.cli.report import propagate_table
+    from ettcli.splitting.commands import propagate_piecewise
+
+    pm = copy.deepcopy(pendulum[3])
+    b = pm.basis
+    pm.boxes[0].coefficients[1, b.degree_slices[4]] *= 1e4
+    with caplog.at_level("WARNING", logger="ett"):
+        r = propagate_piecewise(pm, pm.uncertainty, "u")
+    warned = [m for m in caplog.messages if "do not decrease" in m]
+    assert len(warned) == 1 and warned[0].startswith("output t:") and f"box {pm.boxes[0].label}" in warned[0], warned
+    assert r["trust"]["converging"] == [True, False]
+    assert f"largest trust of a box diverging (box {pm.boxes[0].label})" in propagate_table(r, "f.h5")
+
+
+def test_the_same_uncertainty_in_another_order_is_accepted(pendulum):
+    """Latents were compared position by position: the map's uncertainty with its keys swapped
+    was refused (a review). Same moments either way; another distribution is still refused."""
+    from ettcli.errors import InputError
+    from ettcli.splitting.commands import propagate_piecewise
+    from ettcli.splitting.piecewise import same_uncertainty
+
+    pm = pendulum[3]
+    swapped = dict(reversed(list(pm.uncertainty.items())))
+    assert list(swapped) != list(pm.uncertainty)
+    same_uncertainty(pm, swapped, "u")
+    a, b = propagate_piecewise(pm, pm.uncertainty, "u"), propagate_piecewise(pm, swapped, "u")
+    assert a["mean"] == b["mean"] and a["std"] == b["std"]
+    other = {k: v.model_copy(update={"std": 0.2}) if k == "omega" else v for k, v in swapped.items()}
+    with pytest.raises(InputError):
+        same_uncertainty(pm, other, "u")
+
+
+def test_split_metadata_is_valid_json_and_reads_back_inf(tmp_path):
+    """An output the split does not check has tolerance inf, which json.dumps wrote as
+    Infinity (not JSON; jq turned it into 1.8e308). Written as null now, read back as inf."""
+    import h5py
+    import json as _json
+
+    p = _split_case(tmp_path, "one", tolerance=5e-3, mode="absolute", k_sigma=5.0, max_depth=10, outputs=["omega"])
+    pm = split_expand(build_system(load_case(p)), IntegratorCache(enabled=False))
+    write_ett(pm, tmp_path / "m.h5")
+    with h5py.File(tmp_path / "m.h5") as f:
+        raw = f["metadata"].attrs["splitting"]
+
+    def refuse(name):
+        raise ValueError(name)
+
+    sp = _json.loads(raw, parse_constant=refuse)
+    assert sp["tolerance_absolute"] == [5e-3, None]
+    back = read_ett(tmp_path / "m.h5", piecewise=True)
+    assert back.attrs["splitting"]["tolerance_absolute"] == [5e-3, math.inf]
+    assert back.attrs["splitting"]["seconds_per_box"] == [b.attrs["seconds"] for b in pm.boxes]  # the boxes' order
+
+
+@pytest.mark.parametrize("value", ["[1, 2]", '{"tolerance_absolute": [1, 2, 3]}', '{"tolerance_absolute": ["a", 1]}',
+                                   '{"tolerance_absolute": [0.1]}', '{"tolerance_absolute": [-1, 1]}'])
+def test_malformed_split_metadata_is_a_file_format_error(pendulum, tmp_path, value):
+    """A list for the object, or tolerances of the wrong count or kind, were internal errors in
+    propagate and validate (or broadcast silently): a FileFormatError naming the attribute."""
+    import h5py
+
+    write_ett(pendulum[3], tmp_path / "m.h5")
+    with h5py.File(tmp_path / "m.h5", "r+") as f:
+        f["metadata"].attrs["splitting"] = value
+    with pytest.raises(FileFormatError) as e:
+        read_ett(tmp_path / "m.h5", piecewise=True)
+    assert "splitting" in str(e.value), str(e.value)
+
+
+def test_a_split_with_no_output_left_to_check_is_refused(tmp_path):
+    """settings.splitting.outputs naming only the event's pinned coordinate accepted the root
+    box, 'meeting' a tolerance it checked nowhere (a review): an InputError naming the setting."""
+    from ettcli.errors import InputError
+
+    p = _split_case(tmp_path, "pinned", case_outputs=["theta", "omega", "t"])
+    import yaml
+
+    c = yaml.safe_load(p.read_text())
+    c["settings"]["splitting"]["outputs"] = ["theta"]
+    p.write_text(yaml.safe_dump(c))
+    with pytest.raises(InputError) as e:
+        split_expand(build_system(load_case(p)), IntegratorCache(enabled=False))
+    assert "settings.splitting.outputs" in str(e.value) and "theta (pinned by the event)" in str(e.value), str(e.value)
+
+
+def test_uniform_only_split_reports_no_sigma_and_validate_marks_points_outside(tmp_path):
+    """With no normal input the reports spoke of '+-1 sigma' and a tail mass (a review); and
+    validate's `at` did not mark a point beyond the uniform range as propagate does."""
+    from cli_harness import run
+
+    p = _split_case(tmp_path, "uni", uniform_only=True)
+    r = run("expand", str(p), "-o", str(tmp_path / "u.h5"), "-q", "--no-cache")
+    assert r.exit_code == 0, r.output
+    r = run("propagate", str(tmp_path / "u.h5"))
+    assert r.exit_code == 0 and "piecewise:" in r.stdout and "sigma" not in r.stdout, r.stdout
+    r = run("validate", str(p), str(tmp_path / "u.h5"), "-n", "64", "--at", "theta=0.9", "--json", "--no-cache")
+    assert r.exit_code == 0, r.output
+    import json as _json
+
+    res = _json.loads(r.stdout)
+    assert res["at"][0]["outside_domain"] is True and "outside the range of" in r.stderr
+    r = run("validate", str(p), str(tmp_path / "u.h5"), "-n", "64", "--no-cache")
+    assert "piecewise map" in r.stdout and "sigma" not in r.stdout, r.stdout

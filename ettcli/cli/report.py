@@ -47,12 +47,19 @@ def propagate_table(r: dict, source: str) -> str:
     lines.append("  trust: estimated RMS truncation error of the map / std (what it means and when it fails: docs/trust.md)")
     pw = r.get("piecewise")
     if pw:  # a split map: the moments above are exact sums over its boxes
-        rels = [(max((x for x in b["relative_to_std"] if x is not None and math.isfinite(x)), default=0.0), b["box"])
-                for b in r["trust"]["boxes"]]
-        worst, label = max(rels)
-        lines.append(f"  piecewise: {pw['boxes']} boxes (depth {pw['depth']}); normal inputs split over "
-                     f"+-{pw['k_sigma']:g} sigma, tail mass {pw['tail_mass']:.1e} beyond it (map extrapolated there); "
-                     f"largest trust of a box {worst:.1e} (box {label})")
+        keep = [j for j, o in enumerate(r["outputs"]) if o not in pinned]
+
+        def box_trust(b):  # a box whose orders do not decrease (estimate inf) is the worst there is
+            if any(not math.isfinite(b["estimated_truncation_rms"][j]) for j in keep):
+                return math.inf
+            return max((b["relative_to_std"][j] for j in keep if b["relative_to_std"][j] is not None
+                        and math.isfinite(b["relative_to_std"][j])), default=0.0)
+
+        worst, label = max(((box_trust(b), b["box"]) for b in r["trust"]["boxes"]), key=lambda x: x[0])
+        normal = (f"normal inputs split over +-{pw['k_sigma']:g} sigma, tail mass {pw['tail_mass']:.1e} beyond it "
+                  "(map extrapolated there); " if pw.get("normal_inputs", True) else "")
+        lines.append(f"  piecewise: {pw['boxes']} boxes (depth {pw['depth']}); {normal}largest trust of a box "
+                     + ("diverging" if math.isinf(worst) else f"{worst:.1e}") + f" (box {label})")
     if r.get("probabilities"):
         lines.append(f"probabilities ({r['samples']} samples of the map, seed {r['seed']}):")
         for p in r["probabilities"]:
@@ -87,9 +94,11 @@ def validate_table(r: dict) -> str:
         lines.append(f"  DISAGREES: {line}")
     pw = r.get("piecewise")
     if pw and pw.get("tolerance_absolute") is not None:  # a split map: its tolerance checked inside +-K sigma
-        worst = ", ".join(f"{o} {e:.3g} (tol {t:.3g})" for o, e, t in
+        worst = ", ".join(f"{o} {e:.3g} " + (f"(tol {t:.3g})" if t is not None and math.isfinite(t) else "(not checked)")
+                          for o, e, t in
                           zip(r["outputs"], pw["max_abs_error_within_k_sigma"], pw["tolerance_absolute"]))
-        lines.append(f"  piecewise map, {pw['boxes']} boxes: max |err| within +-{pw['k_sigma']:g} sigma: {worst}: "
+        within = f" within +-{pw['k_sigma']:g} sigma" if pw.get("normal_inputs", True) else ""
+        lines.append(f"  piecewise map, {pw['boxes']} boxes: max |err|{within}: {worst}: "
                      + ("meets the tolerance" if pw["meets_tolerance"] else "ABOVE the tolerance"))
     for o, v in r.get("pinned", {}).items():
         lines.append(f"  {o} is pinned by the event: {o} = {float(v)!r} (its errors are the Monte Carlo's "

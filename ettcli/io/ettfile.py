@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from ..jsonout import jsonable
 from ..algebra.polynomial import basis
 from ..atomic import atomic_path, note_input
 from ..engine.ettmap import EttMap
@@ -62,7 +64,30 @@ def _write_metadata(f, attrs: dict) -> None:
     for k, v in attrs.items():
         if k in _ROOT_ATTRS or k in ("boundary_solution", "_extra") or v is None:
             continue
-        meta.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+        # valid JSON (docs/ett-format.md): inf and NaN as null, not json's Infinity (a split map's
+        # tolerance for an output it does not check is inf; strict parsers refused the file)
+        meta.attrs[k] = json.dumps(jsonable(v), allow_nan=False) if isinstance(v, (dict, list)) else v
+
+
+def _splitting_attr(raw, n_out: int, where: str, rewrite: str) -> dict:
+    """``/metadata`` ``splitting`` of a piecewise file: a JSON object whose ``tolerance_absolute``
+    (what validate checks each output's error against) holds one number or null (an output not
+    checked: inf) per output. Anything else was an internal error in propagate or validate (a
+    review: a list there was an AttributeError, three tolerances for two outputs a broadcast
+    error, one tolerance broadcast silently)."""
+    sp = json.loads(raw) if isinstance(raw, str) else raw
+    if not isinstance(sp, dict):
+        raise FileFormatError(f"{where}: /metadata attribute splitting must be a JSON object, got "
+                              f"{type(sp).__name__}; {rewrite}")
+    tol = sp.get("tolerance_absolute")
+    if tol is not None:
+        ok = isinstance(tol, list) and len(tol) == n_out and all(
+            t is None or (isinstance(t, (int, float)) and not isinstance(t, bool) and t > 0) for t in tol)
+        if not ok:
+            raise FileFormatError(f"{where}: /metadata splitting: tolerance_absolute must list one positive number "
+                                  f"(or null: not checked) per output ({n_out}), got {str(tol)[:80]}; {rewrite}")
+        sp["tolerance_absolute"] = [math.inf if t is None else float(t) for t in tol]
+    return sp
 
 
 def _read_uncertainty_and_attrs(f, where: str) -> tuple[dict | None, dict]:
@@ -652,8 +677,8 @@ def _read_piecewise(f, where: str):
         nin = _real(f["nominal/inputs"][()], "/nominal/inputs", where)
         nout = _real(f["nominal/outputs"][()], "/nominal/outputs", where)
         unc, attrs = _read_uncertainty_and_attrs(f, where)
-        if isinstance(attrs.get("splitting"), str):
-            attrs["splitting"] = json.loads(attrs["splitting"])
+        if "splitting" in attrs:
+            attrs["splitting"] = _splitting_attr(attrs["splitting"], len(outputs), where, rewrite)
         if "pinned_outputs" in attrs:
             attrs["pinned_outputs"] = _pinned_attr(attrs["pinned_outputs"], outputs, where)
         attrs["_extra"] = _case_group(f)

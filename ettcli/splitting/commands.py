@@ -30,8 +30,16 @@ def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_
         mom = piecewise_moments(pm, max_moment=max_moment)
         check_moments(pm, mom)
         trust = piecewise_trust(pm, mom["std"])
-    for o, rel in zip(pm.outputs, trust["relative_to_std"]):
-        if o not in pinned and rel is not None and np.isfinite(rel) and rel > trust_warn:
+    for i, (o, rel) in enumerate(zip(pm.outputs, trust["relative_to_std"])):
+        if o in pinned:
+            continue
+        if not trust["converging"][i]:  # a box whose orders do not decrease: its estimate (and the overall one) is inf
+            bad = [row["box"] for row in trust["boxes"] if not np.isfinite(row["estimated_truncation_rms"][i])]
+            log.warning("output %s: the orders of %d of the %d boxes' maps do not decrease over their boxes (rate >= 1; "
+                        "box %s%s): the piecewise map is not trustworthy there; validate it or split with a tighter "
+                        "tolerance (docs/trust.md)", o, len(bad), len(pm.boxes), bad[0] if bad else "?",
+                        " and others" if len(bad) > 1 else "")
+        elif rel is not None and np.isfinite(rel) and rel > trust_warn:
             log.warning("output %s: estimated truncation error of the piecewise map is %.2g of its std (above %.2g); "
                         "validate it or split with a tighter tolerance (docs/trust.md)", o, rel, trust_warn)
     sp = pm.attrs.get("splitting", {})
@@ -47,7 +55,8 @@ def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_
         "trust": trust, "probabilities": [], "quantiles": [],
         "at": _at_results(pm, list(at)),
         "piecewise": {"boxes": len(pm.boxes), "depth": max(b.depth for b in pm.boxes), "k_sigma": pm.k_sigma,
-                      "tail_mass": pm.tail_mass, "tolerance": sp.get("tolerance"), "mode": sp.get("mode")},
+                      "tail_mass": pm.tail_mass, "tolerance": sp.get("tolerance"), "mode": sp.get("mode"),
+                      "normal_inputs": "normal" in pm.latent_kinds},
     }
     if probs or quants:
         from ..uncertainty.statistics import check_sample_memory
@@ -146,7 +155,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         "mean_z": mean_z, "std_z": std_z, "pinned": pm.pinned,
         "trust": {**trust, "measured_rms_error": np.sqrt(np.mean(err ** 2, axis=0)).tolist()},
         "piecewise": {"boxes": len(pm.boxes), "k_sigma": pm.k_sigma, "tail_mass": pm.tail_mass,
-                      "tolerance_absolute": tol, "per_box": per_box},
+                      "normal_inputs": "normal" in pm.latent_kinds, "tolerance_absolute": tol, "per_box": per_box},
     }
     if tol is not None:
         inside = np.all(np.abs(np.where(np.asarray(pm.latent_kinds) == "normal", z, 0.0)) <= pm.k_sigma, axis=1)[hit]
@@ -162,8 +171,10 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     if at:
         pts = np.array(at)
         ref, ok, _ = reference(pts, None)
+        marked = _at_results(pm, list(pts))  # outside a uniform input's range: marked and warned, as in propagate
         result["at"] = [{"deviation": dict(zip(pm.variables, p.tolist())), "ett": pm.evaluate(p[None])[0].tolist(),
-                         "reference": r.tolist(), "reached": bool(k)} for p, r, k in zip(pts, ref, ok)]
+                         "reference": r.tolist(), "reached": bool(k), "outside_domain": mk["outside_domain"]}
+                        for p, r, k, mk in zip(pts, ref, ok, marked)]
     if plots_dir is not None:
         from .. import figures as _plots
 

@@ -413,7 +413,12 @@ def piecewise_trust(pm: PiecewiseMap, std: np.ndarray) -> dict:
 # --------------------------------------------------------------------------- propagate
 def same_uncertainty(pm: PiecewiseMap, uncertainty: dict, where: str) -> None:
     """A piecewise map's boxes are in the latent coordinates of the uncertainty it was split for:
-    another uncertainty (the CLI's uncertainty file) would route samples to the wrong boxes."""
+    another uncertainty (the CLI's uncertainty file) would route samples to the wrong boxes. The
+    same distributions listed in another order are the same uncertainty: they are compared in
+    the order of the map's (a review: a reordered but identical file was refused). The samples
+    are drawn from the map's own latents (``pm.model()``) either way."""
+    if pm.uncertainty is not None and list(uncertainty) != list(pm.uncertainty) and set(uncertainty) == set(pm.uncertainty):
+        uncertainty = {k: uncertainty[k] for k in pm.uncertainty}
     model = input_model(uncertainty, list(pm.variables), where)
     ok = (len(model.latents) == len(pm.latent_kinds) and [l.kind for l in model.latents] == pm.latent_kinds
           and np.allclose(model.A, pm.A, rtol=1e-15, atol=0))

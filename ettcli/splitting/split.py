@@ -192,6 +192,13 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
         tol_abs = np.where([o in pinned for o in problem0.outputs], np.inf, tol_abs)
         if s.outputs is not None:  # checked before the root box's expansion, above
             tol_abs = np.where([o in s.outputs for o in problem0.outputs], tol_abs, np.inf)
+        if not np.isfinite(tol_abs).any():  # accepted the root box with nothing checked, silently (a review)
+            named = s.outputs if s.outputs is not None else list(problem0.outputs)
+            why = ", ".join(f"{o} ({'pinned by the event' if o in pinned else 'constant: std 0'})" for o in named)
+            raise InputError(case.at("settings.splitting.outputs") if s.outputs is not None else where,
+                             f"no output left to split for: {why}; name an output that varies over the uncertainty"
+                             + (" in settings.splitting.outputs" if s.outputs is not None else "")
+                             + ", or expand without splitting")
         done, todo = [], [root]
         # the number of boxes is not known in advance: the bar counts the sub-domain expansions
         # against the most there can be (each split adds two; max_boxes bounds the boxes), its text
@@ -240,6 +247,7 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
                         "nearly tangent to the event manifold in the states' units (cosines %.2e to %.2e; the "
                         "warning once, not per box): check the map's trust over each box (ett propagate) or ett "
                         "validate", len(held.cosines), expansions, min(held.cosines), max(held.cosines))
+    done.sort(key=lambda bx: bx.label)  # the order of the file's /boxes, and of seconds_per_box
     seconds = [bx.attrs["seconds"] for bx in done]
     attrs = {**_provenance(system, "taylor-coefficients"), "t0": problem0.t0, **root_attrs}
     if c.is_event:
@@ -255,7 +263,6 @@ def split_expand(system, cache=None, progress=None, method: str | None = None, t
     attrs.pop("timings", None)
     log.info("split into %d boxes (depth %d) meeting %s: %.2f s", len(done), attrs["splitting"]["depth"],
              _tol_text(s.mode, tol), attrs["splitting"]["seconds"])
-    done.sort(key=lambda bx: bx.label)
     return PiecewiseMap("event" if c.is_event else "time", problem0.order, variables, list(problem0.outputs),
                         nominal, coeffs_root[:, 0].copy(), labels, kinds, model.A, model.c, k_sigma, done,
                         c.uncertainty, attrs)
