@@ -194,3 +194,18 @@ def test_a_quantile_is_tested_with_the_misses_counted_either_way():
     ett = rng.normal(0, 1, 200_000)
     assert _quantile_lines(mc[cut], ett, missed=int((~cut).sum())) == []
     assert len(_quantile_lines(mc[cut], ett, missed=0)) >= 1
+
+
+def test_a_diverging_outputs_own_moments_do_not_set_its_standard_errors():
+    """The comet's vx: the map's std 22% wide, its kurtosis 6.7 (a diverging series' heavy
+    polynomial tails), 1,000 flights of kurtosis ~3. With the map's sigma and mu4 the std's z
+    falls under 5 (the wide tails hide the disagreement they are part of); an output whose trust
+    figure says 'diverging' is tested with the sample's standard errors: flagged, as before."""
+    rng = np.random.default_rng(9)
+    mc = rng.normal(0.0685, 0.00468, 1000)
+    mom = {"mean": np.array([0.0690]), "std": np.array([0.0057])}
+    mu4 = np.array([6.7 * 0.0057**4])
+    s = [mean_std_se(mc)]
+    assert abs(z_scores(mom, s, mu4, [True])[1][0]) < Z_LIMIT
+    assert abs(z_scores(mom, s, mu4, [False])[1][0]) > 1.5 * Z_LIMIT  # (0.0057 - 0.00468) / (0.00468 / sqrt(2000)) ~ 9.7
+    assert z_scores(mom, s, mu4, [None]) == z_scores(mom, s, mu4)  # no estimate (order 1): the map's are used

@@ -176,13 +176,16 @@ def fourth_central(compute) -> np.ndarray | None:
     return np.where(np.isfinite(mu4) & (mu4 >= var * var * (1 - 1e-9)), mu4, np.nan)
 
 
-def z_scores(mom: dict, mc_stats: list[dict], mu4=None) -> tuple[list[float], list[float]]:
+def z_scores(mom: dict, mc_stats: list[dict], mu4=None, converging=None) -> tuple[list[float], list[float]]:
     """``(mean_z, std_z)``: the map's exact mean and std minus the Monte Carlo's, in standard
     errors of the Monte Carlo's figures *under the hypothesis that the map is right*, per output:
     the mean's ``sigma / sqrt(n)`` and the std's delta-method ``sqrt((mu4 - sigma^4 (n - 3) /
     (n - 1)) / n) / (2 sigma)`` from the map's exact std and 4th central moment ``mu4`` (per
     output; None or NaN: the sample's alone), or the Monte Carlo's own (from its sample),
-    whichever is larger.
+    whichever is larger. An output whose trust figure says the map diverges (``converging``
+    false) gets the sample's alone: a diverging series has heavy polynomial tails, and its
+    inflated std and 4th moment would hide the disagreement they are part of (the comet's vx,
+    its map's std 22% wide and its kurtosis 6.7: z 4.7 with them, 13.8 without).
 
     The sample's own standard errors alone (as before) are too small for skewed or heavy-tailed
     outputs, with the sample's std and 4th moment low together: a review drew the Monte Carlo
@@ -195,7 +198,8 @@ def z_scores(mom: dict, mc_stats: list[dict], mu4=None) -> tuple[list[float], li
         spread = s["std"] > 1e-14 * (1.0 + abs(s["mean"]))
         n, sigma = s.get("n", 0), float(mom["std"][i])
         mean_se, std_se = s["mean_se"], s["std_se"]
-        if n >= 2 and np.isfinite(sigma) and sigma > 0:
+        trusted = converging is None or converging[i] is not False  # None: no estimate (order 1), no sign of divergence
+        if trusted and n >= 2 and np.isfinite(sigma) and sigma > 0:
             mean_se = max(mean_se, sigma / np.sqrt(n))
             m4 = float(mu4[i]) if mu4 is not None else np.nan
             if np.isfinite(m4):
@@ -374,7 +378,8 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(ett.outputs))]
     # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
     # spread of rounding only: a z-score there would compare rounding with rounding
-    mean_z, std_z = z_scores(mom, mc_stats, fourth_central(lambda: moments(coeffs, ett.basis, model, max_moment=4)))
+    mean_z, std_z = z_scores(mom, mc_stats, fourth_central(lambda: moments(coeffs, ett.basis, model, max_moment=4)),
+                             trust["converging"])
     result = {
         "samples": samples,
         "triggered": n_hit,

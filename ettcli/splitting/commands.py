@@ -135,7 +135,8 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     trust = piecewise_trust(pmx, mom["std"])
     mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(pm.outputs))]
     ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(pm.outputs))]
-    mean_z, std_z = z_scores(mom, mc_stats, fourth_central(lambda: piecewise_moments(pmx, max_moment=4)))
+    mean_z, std_z = z_scores(mom, mc_stats, fourth_central(lambda: piecewise_moments(pmx, max_moment=4)),
+                             trust["converging"])
     tol = pm.attrs.get("splitting", {}).get("tolerance_absolute")
     per_box, hit_idx, abserr = [], idx[hit], np.abs(err)
     for i, b in enumerate(pm.boxes):
