@@ -21,6 +21,8 @@ from rich.progress import (
 log = logging.getLogger("ett")
 
 _console = Console(stderr=True)
+#: Seconds between progress lines when stderr is not a terminal (logs, pipes): see Reporter.bar.
+LOG_EVERY = 30.0
 
 
 def stderr_console() -> Console:
@@ -61,9 +63,33 @@ class Reporter:
 
     @contextlib.contextmanager
     def bar(self, text: str, total: int):
-        """Yields ``advance(n=1, info=None)``; ``info`` (e.g. the current loss) follows the text."""
-        if not self.enabled or not _console.is_terminal:
+        """Yields ``advance(n=1, info=None)``; ``info`` (e.g. the current loss) follows the text.
+
+        On a terminal, a rich bar. In logs and pipes (stderr not a terminal) a bar cannot draw,
+        and long work was silent for its whole length (an hour-long split printed nothing): there,
+        one log line every :data:`LOG_EVERY` seconds with the count, the info and the time, and
+        one at the end if it lasted that long."""
+        if not self.enabled:
             yield _no_advance
+            return
+        if not _console.is_terminal:
+            state = {"done": 0, "info": None, "t0": time.perf_counter()}
+            state["last"] = state["t0"]
+
+            def advance(n=1, info=None):
+                state["done"] += n
+                state["info"] = info if info else state["info"]
+                now = time.perf_counter()
+                if now - state["last"] >= LOG_EVERY:
+                    state["last"] = now
+                    log.info("%s: %d of %d%s (%.0f s)", text, state["done"], total,
+                             f", {state['info']}" if state["info"] else "", now - state["t0"])
+
+            yield advance
+            end = time.perf_counter()
+            if end - state["t0"] >= LOG_EVERY:
+                log.info("%s: %d of %d%s, done (%.0f s)", text, state["done"], total,
+                         f", {state['info']}" if state["info"] else "", end - state["t0"])
             return
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       TimeRemainingColumn(), console=_console, transient=True) as p:
