@@ -88,8 +88,9 @@ def validate_table(r: dict) -> str:
             f"{_g(r['trust']['estimated_truncation_rms'][i])} {_g(r['mc']['mean'][i])} {_g(r['mc']['mean_se'][i], 10)} "
             f"{_g(r['ett']['mean'][i])} {_g(r['mean_z'][i], 6)} {_g(r['mc']['std'][i])} {_g(r['mc']['std_se'][i], 10)} "
             f"{_g(r['ett']['std'][i])} {_g(r['std_z'][i], 6)}")
-    lines.append("  z = (ETT - MC) / MC standard error, of the mean and of the std; est. trunc = trust estimate of the "
-                 "RMS error (docs/trust.md)")
+    lines.append("  z = (ETT - MC) / MC standard error (+-se), of the mean and of the std: the standard errors if the map "
+                 "were right (from its exact moments, or the sample's if larger or where the map diverges); est. trunc "
+                 "= trust estimate of the RMS error (docs/trust.md)")
     for line in r.get("disagreements", []):
         lines.append(f"  DISAGREES: {line}")
     pw = r.get("piecewise")

@@ -25,7 +25,8 @@ from .executor import LocalExecutor, chunk_bounds, chunk_seed
 from .simulate import simulate
 
 __all__ = ["check_compatible", "check_misses", "check_same_system", "compare_samples", "disagreements",
-           "independent_draw", "map_on_independent_draw", "provenance", "report_disagreements", "validate", "z_scores"]
+           "independent_draw", "map_on_independent_draw", "provenance", "report_disagreements", "standard_errors",
+           "validate", "z_scores"]
 
 log = logging.getLogger("ett")
 
@@ -165,8 +166,8 @@ ROUNDING_FLOOR = 1e-13
 
 def fourth_central(compute) -> np.ndarray | None:
     """The map's exact 4th central moments per output (``compute()`` gives moments to order 4),
-    or None where they overflow or round to less than the 2nd's square (then :func:`z_scores`
-    takes the Monte Carlo's own standard errors)."""
+    or None where they overflow or round to less than the 2nd's square (then
+    :func:`standard_errors` takes the Monte Carlo's own)."""
     try:
         with np.errstate(all="ignore"):
             m = compute()
@@ -176,9 +177,9 @@ def fourth_central(compute) -> np.ndarray | None:
     return np.where(np.isfinite(mu4) & (mu4 >= var * var * (1 - 1e-9)), mu4, np.nan)
 
 
-def z_scores(mom: dict, mc_stats: list[dict], mu4=None, converging=None) -> tuple[list[float], list[float]]:
-    """``(mean_z, std_z)``: the map's exact mean and std minus the Monte Carlo's, in standard
-    errors of the Monte Carlo's figures *under the hypothesis that the map is right*, per output:
+def standard_errors(mom: dict, mc_stats: list[dict], mu4=None, converging=None) -> tuple[list[float], list[float]]:
+    """``(mean_se, std_se)``: the standard errors of the Monte Carlo's mean and std, per output,
+    *under the hypothesis that the map is right* (what :func:`z_scores` divides by):
     the mean's ``sigma / sqrt(n)`` and the std's delta-method ``sqrt((mu4 - sigma^4 (n - 3) /
     (n - 1)) / n) / (2 sigma)`` from the map's exact std and 4th central moment ``mu4`` (per
     output; None or NaN: the sample's alone), or the Monte Carlo's own (from its sample),
@@ -190,12 +191,9 @@ def z_scores(mom: dict, mc_stats: list[dict], mu4=None, converging=None) -> tupl
     The sample's own standard errors alone (as before) are too small for skewed or heavy-tailed
     outputs, with the sample's std and 4th moment low together: a review drew the Monte Carlo
     from exactly the map's distribution (lognormal) and saw |z| > 5 in 35% of runs at n = 10 and
-    1% at n = 1000, where a normal statistic gives 6e-7. NaN for an output constant on the
-    event (the event coordinate itself): its Monte Carlo spread is rounding, and a z-score there
-    would compare rounding with rounding."""
-    mean_z, std_z = [], []
+    1% at n = 1000, where a normal statistic gives 6e-7."""
+    mean_out, std_out = [], []
     for i, s in enumerate(mc_stats):
-        spread = s["std"] > 1e-14 * (1.0 + abs(s["mean"]))
         n, sigma = s.get("n", 0), float(mom["std"][i])
         mean_se, std_se = s["mean_se"], s["std_se"]
         trusted = converging is None or converging[i] is not False  # None: no estimate (order 1), no sign of divergence
@@ -205,8 +203,22 @@ def z_scores(mom: dict, mc_stats: list[dict], mu4=None, converging=None) -> tupl
             if np.isfinite(m4):
                 var_s2 = max(m4 - (n - 3) / (n - 1) * sigma**4, 0.0) / n
                 std_se = max(std_se, np.sqrt(var_s2) / (2.0 * sigma))
-        mean_z.append((float(mom["mean"][i]) - s["mean"]) / mean_se if spread else float("nan"))
-        std_z.append((float(mom["std"][i]) - s["std"]) / std_se if spread and std_se > 0 else float("nan"))
+        mean_out.append(float(mean_se))
+        std_out.append(float(std_se))
+    return mean_out, std_out
+
+
+def z_scores(mom: dict, mc_stats: list[dict], mu4=None, converging=None) -> tuple[list[float], list[float]]:
+    """``(mean_z, std_z)``: the map's exact mean and std minus the Monte Carlo's, in the standard
+    errors of :func:`standard_errors`, per output. NaN for an output constant on the event (the
+    event coordinate itself): its Monte Carlo spread is rounding, and a z-score there would
+    compare rounding with rounding."""
+    mean_se, std_se = standard_errors(mom, mc_stats, mu4, converging)
+    mean_z, std_z = [], []
+    for i, s in enumerate(mc_stats):
+        spread = s["std"] > 1e-14 * (1.0 + abs(s["mean"]))
+        mean_z.append((float(mom["mean"][i]) - s["mean"]) / mean_se[i] if spread else float("nan"))
+        std_z.append((float(mom["std"][i]) - s["std"]) / std_se[i] if spread and std_se[i] > 0 else float("nan"))
     return mean_z, std_z
 
 
@@ -378,8 +390,9 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(ett.outputs))]
     # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
     # spread of rounding only: a z-score there would compare rounding with rounding
-    mean_z, std_z = z_scores(mom, mc_stats, fourth_central(lambda: moments(coeffs, ett.basis, model, max_moment=4)),
-                             trust["converging"])
+    mu4 = fourth_central(lambda: moments(coeffs, ett.basis, model, max_moment=4))
+    mean_z, std_z = z_scores(mom, mc_stats, mu4, trust["converging"])
+    mc_se = standard_errors(mom, mc_stats, mu4, trust["converging"])
     result = {
         "samples": samples,
         "triggered": n_hit,
@@ -390,7 +403,9 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         "variables": list(ett.variables),
         "max_abs_error": np.abs(err).max(axis=0).tolist(),
         "rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist(),
-        "mc": {k: [s[k] for s in mc_stats] for k in ("mean", "std", "mean_se", "std_se")},
+        "mc": {"mean": [s["mean"] for s in mc_stats], "std": [s["std"] for s in mc_stats],
+               "mean_se": mc_se[0], "std_se": mc_se[1],  # what the z-scores divide by (standard_errors)
+               "mean_se_sample": [s["mean_se"] for s in mc_stats], "std_se_sample": [s["std_se"] for s in mc_stats]},
         "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
                 "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled],
                 "samples": len(ett_ind)},

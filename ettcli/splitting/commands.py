@@ -97,7 +97,8 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     from ..model.problem import problem_from_case
     from ..montecarlo.simulate import simulate
     from ..montecarlo.validate import (check_chunking, compare_samples, draw_samples, map_on_independent_draw,
-                                       fourth_central, report_disagreements, save_samples, z_scores)
+                                       fourth_central, report_disagreements, save_samples, standard_errors,
+                                       z_scores)
     from ..uncertainty.propagate import check_expressions
     from ..uncertainty.statistics import check_sample_memory, mean_std_se
 
@@ -135,8 +136,9 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     trust = piecewise_trust(pmx, mom["std"])
     mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(pm.outputs))]
     ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(pm.outputs))]
-    mean_z, std_z = z_scores(mom, mc_stats, fourth_central(lambda: piecewise_moments(pmx, max_moment=4)),
-                             trust["converging"])
+    mu4 = fourth_central(lambda: piecewise_moments(pmx, max_moment=4))
+    mean_z, std_z = z_scores(mom, mc_stats, mu4, trust["converging"])
+    mc_se = standard_errors(mom, mc_stats, mu4, trust["converging"])
     tol = pm.attrs.get("splitting", {}).get("tolerance_absolute")
     per_box, hit_idx, abserr = [], idx[hit], np.abs(err)
     for i, b in enumerate(pm.boxes):
@@ -149,7 +151,9 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         "diverged": int(np.count_nonzero(diverged)), "seed": seed,
         "outputs": list(pm.outputs), "variables": list(pm.variables),
         "max_abs_error": abserr.max(axis=0).tolist(), "rms_error": np.sqrt(np.mean(err ** 2, axis=0)).tolist(),
-        "mc": {k: [s[k] for s in mc_stats] for k in ("mean", "std", "mean_se", "std_se")},
+        "mc": {"mean": [s["mean"] for s in mc_stats], "std": [s["std"] for s in mc_stats],
+               "mean_se": mc_se[0], "std_se": mc_se[1],  # what the z-scores divide by (standard_errors)
+               "mean_se_sample": [s["mean_se"] for s in mc_stats], "std_se_sample": [s["std_se"] for s in mc_stats]},
         "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
                 "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled],
                 "samples": len(ett_ind)},
