@@ -27,6 +27,7 @@ from .errors import (
     InputError,
     NonFiniteValues,
     NumericalError,
+    OutputExists,
 )
 from .io.case import LoadedCase, load_case
 from .io.case_system import build_system
@@ -70,4 +71,5 @@ __all__ = [
     "EventNotReached",
     "GrazingEvent",
     "NonFiniteValues",
+    "OutputExists",
 ]

@@ -184,6 +184,15 @@ class NonFiniteValues(NumericalError):
 
 
 class OutputExists(EttError):
+    """An output file exists and ``force`` was not given (``write_ett``, the CLI's outputs
+    without ``--force``): nothing is overwritten (exit 2).
+
+    Example:
+        >>> from ettcli import EttError, OutputExists
+        >>> issubclass(OutputExists, EttError), OutputExists.exit_code
+        (True, 2)
+    """
+
     exit_code = 2
 
 

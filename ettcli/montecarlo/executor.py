@@ -378,8 +378,7 @@ def make_executor(scheduler: str | None = None, workers: int | None = None, thre
     if workers is not None:
         cores = os.cpu_count() or 1
         if workers > cores:  # each is a Python process with its own copy of the job: a case could start 100,000
-            named = f"`{where}`" if where.isidentifier() else where
-            raise InputError(where, f"got {named} {workers}, more processes than this machine's {cores} core(s); a "
+            raise InputError(where, f"got {workers}, more processes than this machine's {cores} core(s); a "
                                     f"local cluster gains nothing past one per core: give at most {cores}, or use "
                                     "`scheduler` for a bigger cluster")
         return DaskExecutor(workers=workers, threads=threads, where=where)
