@@ -13,7 +13,13 @@ Soft links (within the file) are allowed.
 
 from __future__ import annotations
 
-__all__ = ["check_self_contained", "check_shape", "check_read_size"]
+__all__ = ["check_self_contained", "check_shape", "check_read_size", "MAX_OBJECTS"]
+
+#: Objects (groups and datasets) an input may hold: ett's own files hold a few dozen; a walk
+#: past this many is refused rather than left to run (a crafted 58 KB file of 40 groups, each
+#: hard-linking the one before twice, was walked about 2^40 times before visited objects were
+#: skipped; a file of millions of real objects is not one of ett's).
+MAX_OBJECTS = 100_000
 
 
 def check_self_contained(f, describe, error=ValueError) -> None:
@@ -21,9 +27,14 @@ def check_self_contained(f, describe, error=ValueError) -> None:
     virtual dataset or a dataset stored outside the file."""
     import h5py
 
+    seen: set = set()  # objects by identity: hard links can make cycles and fan-outs (each object once)
+
     def walk(group, prefix: str) -> None:
         for name in group:
             path = f"{prefix}/{name}"
+            if len(seen) > MAX_OBJECTS:
+                raise error(describe(f"holds more than {MAX_OBJECTS} objects (at {path}); ett's files hold a few "
+                                     "dozen: check the file"))
             link = group.get(name, getlink=True)
             if isinstance(link, h5py.ExternalLink):
                 raise error(describe(f"{path} is an external link to {link.filename}:{link.path}; ett reads only "
@@ -31,6 +42,12 @@ def check_self_contained(f, describe, error=ValueError) -> None:
             if isinstance(link, h5py.SoftLink):
                 continue  # within this file (and already visited, or visited where it points)
             obj = group.get(name)
+            if obj is None:  # a hard link to nothing (damaged) reads as nothing: the readers say what is missing
+                continue
+            key = hash(obj.id)  # h5py: the file and object numbers, the same for every link to one object
+            if key in seen:
+                continue
+            seen.add(key)
             if isinstance(obj, h5py.Group):
                 walk(obj, path)
             elif isinstance(obj, h5py.Dataset):
@@ -41,7 +58,11 @@ def check_self_contained(f, describe, error=ValueError) -> None:
                     raise error(describe(f"{path} keeps its data in an external file ({obj.external[0][0]}); ett "
                                          "reads only what is inside the file: write the data into it"))
 
-    walk(f, "")
+    try:
+        walk(f, "")
+    except (OSError, KeyError, RuntimeError) as exc:  # a damaged header: unreadable links or objects
+        raise error(describe(f"cannot be walked ({type(exc).__name__}: {' '.join(str(exc).split())[:120]}); the file "
+                             "is damaged")) from None
 
 
 def check_shape(ds, expected: tuple, describe, error=ValueError, label: str | None = None) -> None:

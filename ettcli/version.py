@@ -17,13 +17,16 @@ def software_versions() -> dict:
 def derived_provenance(map_attrs: dict) -> dict:
     """HDF5 attributes that tie a file derived from a map (the Monte Carlo's samples, ``ett
     eval``'s values) to that map and to the software: the map's case name and hash, its creation
-    time and weights' hashes, and the versions and time of the derived file."""
+    time, its weights' and data files' hashes, and the versions and time of the derived file."""
     import json
     from datetime import datetime, timezone
 
-    w = map_attrs.get("weights_sha256", {})
+    def hashes(key):
+        v = map_attrs.get(key, {})
+        return v if isinstance(v, str) else json.dumps(v, sort_keys=True)
+
     return {"case_name": str(map_attrs.get("case_name", "")), "case_sha256": str(map_attrs.get("case_sha256", "")),
             "map_created": str(map_attrs.get("created", "")),
-            "weights_sha256": w if isinstance(w, str) else json.dumps(w, sort_keys=True),
+            "weights_sha256": hashes("weights_sha256"), "data_sha256": hashes("data_sha256"),
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
             **software_versions()}

@@ -15,17 +15,32 @@ _ROOT = ("format", "format_version", "kind", "order") + _PROVENANCE
 
 
 def _plain(v):
-    """numpy scalars to Python; JSON strings of the metadata (lists, objects) decoded."""
+    """numpy scalars to Python; JSON strings of the metadata (lists, objects) decoded; what JSON
+    cannot hold (bytes, byte-string arrays, complex numbers, object references, empty values:
+    attributes other writers leave, which readers ignore) as text, so that ``info`` prints any
+    file it reads (a review: a fixed-length string array crashed both outputs)."""
+    if isinstance(v, (bytes, np.bytes_)):
+        return bytes(v).decode("utf-8", "backslashreplace")
     if isinstance(v, np.generic):
         v = v.item()
     if isinstance(v, np.ndarray):
+        if v.dtype.kind in "SO" or v.dtype.kind not in "biufU":
+            return [_plain(x) for x in v.ravel().tolist()] if v.dtype.kind in "SO" else repr(v)
         return v.tolist()
     if isinstance(v, str) and v[:1] in "[{":
         try:
             return json.loads(v)
         except ValueError:
             return v
-    return v
+    if v is None or isinstance(v, (bool, int, float, str, list, dict)):
+        return v
+    return repr(v)
+
+
+def _printable(text: str) -> str:
+    """A string from the file as one line of plain text: control characters (terminal escapes,
+    newlines that would forge lines of the table) escaped (a review)."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(text))
 
 
 def file_info(ett: EttMap, source: str) -> dict:
@@ -67,13 +82,14 @@ def info_table(info: dict) -> str:
         lines.append("  uncertainty: " + json.dumps(info["uncertainty"]))
     else:
         lines.append("  uncertainty: none stored (propagate needs an uncertainty file)")
-    lines.append(f"  case {p['case_name']!r}, sha256 {p['case_sha256'] or '-'}"
+    lines.append(f"  case {p['case_name']!r}, sha256 {_printable(p['case_sha256'] or '-')}"
                  + (" (case YAML embedded)" if info["case_yaml_embedded"] else ""))
-    lines.append(f"  written {p['created'] or '-'} by ettcli {p['ettcli_version'] or '-'} "
-                 f"with heyoka {p['heyoka_version'] or '-'}")
+    lines.append(f"  written {_printable(p['created'] or '-')} by ettcli {_printable(p['ettcli_version'] or '-')} "
+                 f"with heyoka {_printable(p['heyoka_version'] or '-')}")
     if info["boundary_unknowns"]:
         lines.append("  boundary-value unknowns: " + ", ".join(info["boundary_unknowns"]))
     if info["metadata"]:
         lines.append("  metadata:")
-        lines += [f"    {k}: {json.dumps(v) if isinstance(v, (dict, list)) else v}" for k, v in info["metadata"].items()]
+        lines += [f"    {_printable(k)}: {_printable(json.dumps(v) if isinstance(v, (dict, list)) else v)}"
+                  for k, v in info["metadata"].items()]
     return "\n".join(lines)

@@ -93,9 +93,15 @@ def _splitting_attr(raw, n_out: int, where: str, rewrite: str) -> dict:
 def _read_uncertainty_and_attrs(f, where: str) -> tuple[dict | None, dict]:
     """What both kinds share on reading: ``/uncertainty`` (validated, or None) and the root and
     ``/metadata`` attributes as one dict (strings decoded)."""
+    import h5py
+
     unc = None
     if "uncertainty" in f:
-        raw = f["uncertainty"][()]
+        ds = f["uncertainty"]
+        if (not isinstance(ds, h5py.Dataset) or ds.shape != () or h5py.check_string_dtype(ds.dtype) is None
+                or ds.dtype.itemsize > MAX_CASE_BYTES):  # before it is read: a 13 KB file declared 1.5 GB here
+            raise FileFormatError(f"{where}: /uncertainty must be one JSON string (at most {MAX_CASE_BYTES} bytes)")
+        raw = ds[()]
         unc = validate_uncertainty(json.loads(raw.decode() if isinstance(raw, bytes) else raw), f"{where}: /uncertainty")
     attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
     for k, v in f["metadata"].attrs.items() if "metadata" in f else ():
@@ -388,7 +394,11 @@ def read_ett(path: str | Path, where: str | None = None, piecewise: bool = False
             raise FileFormatError(f"{where}: file not found; give an ETT file written by 'ett expand'")
         note_input(p, "the ETT file")
         src = p
-    return _read_source(src, where, piecewise)
+    try:
+        return _read_source(src, where, piecewise)
+    except OSError as exc:  # the file opened: a damaged chunk (a failing filter) or header, read as data
+        raise FileFormatError(f"{where}: cannot be read ({' '.join(str(exc).split())[:150]}); the file is damaged: "
+                              "expand the case again") from None
 
 
 def _read_source(src, where: str, piecewise: bool):

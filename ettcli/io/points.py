@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +62,33 @@ def _check_array(a, variables: list[str], where: str) -> np.ndarray:
     return np.asarray(a, dtype=np.float64)
 
 
+#: A number as ett writes and reads it: decimal digits, an optional sign, point and exponent, or
+#: nan / inf (refused later as not finite). ``float`` alone also took '1_0' as 10 and
+#: full-width digits (a review).
+_PLAIN_NUMBER = re.compile(r"^[+-]?(([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?|nan|inf|infinity)$", re.IGNORECASE)
+
+
+def _check_npy_size(p: Path, where: str) -> None:
+    """A .npy header declares the array's shape: refuse one that declares more bytes than the
+    file holds before numpy allocates them (a 192-byte file declaring (1e11, 2) was reported as
+    out of memory, exit 3)."""
+    try:
+        with p.open("rb") as fh:
+            fmt = np.lib.format
+            version = fmt.read_magic(fh)
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read(fh)
+            offset = fh.tell()
+    except (ValueError, OSError, EOFError, SyntaxError) as exc:
+        raise InputError(where, f"is not a valid .npy file ({' '.join(str(exc).split())[:120]}); write it with "
+                                "numpy.save") from None
+    need = int(np.prod(shape, dtype=object)) * int(dtype.itemsize)
+    have = p.stat().st_size - offset
+    if need > have:
+        raise InputError(where, f"is not a valid .npy file: its header declares shape {tuple(shape)} ({need} bytes), "
+                                f"the file holds {have}; write it with numpy.save")
+
+
 def _reorder(a: np.ndarray, names: list[str], variables: list[str], where: str) -> np.ndarray:
     """Columns named ``names`` -> the map's variable order; every variable exactly once."""
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -78,14 +106,20 @@ def _reorder(a: np.ndarray, names: list[str], variables: list[str], where: str) 
 
 
 def _read_csv(text: str, variables: list[str], where: str) -> np.ndarray:
-    rows = [r for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
+    try:
+        # a blank line (no cells) is skipped; a row of empty cells (",") is a point with no values, refused
+        # below: it was dropped silently, and the outputs no longer lined up with the input's rows (a review)
+        rows = [r for r in csv.reader(io.StringIO(text)) if r]
+    except csv.Error as exc:  # e.g. one stray quote makes the rest of the file one field
+        raise InputError(where, f"is not valid CSV ({' '.join(str(exc).split())}); check for an unbalanced "
+                                "double quote") from None
     if not rows:
         raise InputError(where, f"is empty; write a header naming the variables ({','.join(variables)}), then one "
                                 "point per row")
     names = [c.strip() for c in rows[0]]
     try:
         [float(n) for n in names]
-        numeric = True
+        numeric = not set(names) <= set(variables)  # variables named nan or inf are a header, not numbers
     except ValueError:
         numeric = False
     if numeric:
@@ -97,6 +131,8 @@ def _read_csv(text: str, variables: list[str], where: str) -> np.ndarray:
             raise InputError(where, f"row {i + 1} has {len(r)} values but the header names {len(names)} columns")
         for j, c in enumerate(r):
             try:
+                if not _PLAIN_NUMBER.match(c.strip()):  # float() also takes '1_0' (10) and full-width digits
+                    raise ValueError
                 data[i, j] = float(c)
             except ValueError:
                 raise InputError(where, f"row {i + 1}, column {names[j]}: {c.strip()!r} is not a number") from None
@@ -115,7 +151,7 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
     note_input(p, "the POINTS file")
     if fmt == "csv":
         try:
-            text = p.read_text()
+            text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (Excel's UTF-8 CSV) is not part of the header
         except UnicodeDecodeError:
             raise InputError(where, "is not a text file; a .csv file must be UTF-8 text") from None
         a = _read_csv(text, variables, where)
@@ -124,6 +160,7 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
             magic = fh.read(6)
         if magic != b"\x93NUMPY":  # numpy would take anything else for a pickle
             raise InputError(where, "is not a valid .npy file (no NumPy header); write it with numpy.save")
+        _check_npy_size(p, where)
         try:
             raw = np.load(p, allow_pickle=False)
         except ValueError as exc:
@@ -146,6 +183,9 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
             from ..hdf5_safety import check_read_size, check_self_contained
 
             check_self_contained(f, lambda text: text, lambda m: InputError(where, m))
+            if "points" in f and f.get("points") is None:  # a soft link to nothing
+                raise InputError(where, "/points is a link to nothing; store the points as a 2-D dataset /points, "
+                                        f"shape (N, {len(variables)})")
             if "points" in f and not isinstance(f["points"], h5py.Dataset):
                 raise InputError(where, "/points is a group, not a dataset; store the points as a 2-D dataset "
                                         f"/points, shape (N, {len(variables)})")
@@ -157,14 +197,23 @@ def read_points(path: str, variables: list[str]) -> np.ndarray:
                 raise InputError(f"{where}: /points", f"has {ds_points.shape[1]} columns, the map has "
                                                       f"{len(variables)} variables ({', '.join(variables)})")
             check_read_size(ds_points, lambda text: text, lambda m: InputError(f"{where}: /points", m), "it")
-            raw = ds_points[()]
+            try:
+                raw = ds_points[()]
+            except OSError as exc:  # a damaged chunk (a filter that fails) or an unreadable dataspace
+                raise InputError(f"{where}: /points", f"cannot be read ({' '.join(str(exc).split())[:120]}); the "
+                                                      "file is damaged: write it again") from None
             names = None
             if "variables" in f:
-                ds = f["variables"]
-                if not isinstance(ds, h5py.Dataset) or h5py.check_string_dtype(ds.dtype) is None or ds.ndim != 1:
+                ds = f.get("variables")
+                if (not isinstance(ds, h5py.Dataset) or h5py.check_string_dtype(ds.dtype) is None or ds.ndim != 1
+                        or (ds_points.ndim == 2 and ds.shape[0] != ds_points.shape[1])):  # checked before it is read
                     raise InputError(f"{where}: /variables", "must be a 1-D dataset of strings naming the columns of "
-                                                             "/points")
-                names = [str(v) for v in ds.asstr()[()]]
+                                                             "/points, one per column")
+                try:
+                    names = [str(v) for v in ds.asstr()[()]]
+                except (UnicodeDecodeError, OSError) as exc:
+                    raise InputError(f"{where}: /variables", f"cannot be read as text ({type(exc).__name__}); write "
+                                                             "the names as UTF-8 strings") from None
         a = np.asarray(raw)
         if a.dtype.kind in "fiu" and a.ndim == 2 and names is not None:
             if len(names) != a.shape[1]:
@@ -195,7 +244,7 @@ def evaluate_points(ett: EttMap, points: np.ndarray, where: str) -> np.ndarray:
 
 def _csv_text(names: list[str], values: np.ndarray) -> str:
     out = io.StringIO()
-    out.write(",".join(names) + "\n")
+    csv.writer(out, lineterminator="\n").writerow(names)  # quoted where a name holds a comma, a quote or a newline
     for row in values:
         out.write(",".join(f"{v:.17g}" for v in row) + "\n")
     return out.getvalue()
