@@ -74,7 +74,7 @@ def write_stdout(data: bytes) -> None:
         raise
     except OSError as exc:
         raise OutputWriteError(f"stdout: could not be written ({exc.strerror or exc}); free space where stdout "
-                               "goes, or write to a file with -o") from None
+                               "goes, or redirect it to a file") from None
 
 
 class _Session:

@@ -182,3 +182,8 @@ def test_eval_quotes_output_names_in_csv(map_copy, tmp_path):
     assert r.exit_code == 0, r.output
     header = next(csv.reader(io.StringIO((tmp_path / "o.csv").read_text())))
     assert header == ["om,ega"] + names[1:]
+
+
+def test_points_from_stdin_are_refused_by_what_they_are(map_copy, tmp_path):
+    """'-' as POINTS was refused as a file with suffix '(none)'."""
+    assert_one_line_error(run("eval", map_copy, "-", "-o", tmp_path / "o.csv"), 2, "not read from stdin")

@@ -34,6 +34,8 @@ FORMATS = {".csv": "csv", ".npy": "npy", ".h5": "hdf5", ".hdf5": "hdf5"}
 
 
 def _format(path: str, where: str) -> str:
+    if path == "-" and where != "output":
+        raise InputError(where, "'-': points are not read from stdin (the map may be); give a .csv, .npy or .h5 file")
     fmt = FORMATS.get(Path(path).suffix.lower())
     if fmt is None:
         raise InputError(where, f"{path!r} has suffix {Path(path).suffix or '(none)'!r}; use .csv, .npy, .h5 or "
