@@ -278,12 +278,12 @@ def disagreements(r: dict) -> list[str]:
                          f"estimate {est:.3g}" + (f" ({rms / mc_std:.2%} of the output's std)" if mc_std > 0 else ""))
         if found:
             out.append(f"output {o}: the map disagrees with the Monte Carlo: " + "; ".join(found))
+    counted = f"; the {missed} samples that missed the event counted either way" if missed else ""
     for p in r.get("probabilities", []):
         a, b, n, m = p["mc"]["p"], p["ett"]["p"], p["samples"], p["ett_samples"]
         k, j = int(round(a * n)), int(round(b * m))
         pv = probability_p_value(k, n, j, m, missed)
         if pv < P_LIMIT:
-            counted = (f"; the {missed} samples that missed the event counted either way" if missed else "")
             out.append(f"P[{p['expr']}]: the map's {b:.6g} ({j} of {m} samples) and the Monte Carlo's {a:.6g} "
                        f"({k} of {n}{counted}) differ beyond sampling: Fisher's exact test p = {pv:.2g}, "
                        f"below {P_LIMIT:.2g} (|z| > {Z_LIMIT:g})")
@@ -294,7 +294,6 @@ def disagreements(r: dict) -> list[str]:
         for lev, v, k, j in zip(q["levels"], q["ett"], q["mc_at_or_below_ett"], q["ett_at_or_below_ett"]):
             pv = probability_p_value(k, n, j, m, missed)
             if pv < P_LIMIT:
-                counted = (f"; the {missed} samples that missed the event counted either way" if missed else "")
                 out.append(f"quantile {lev:g} of {q['expr']}: the map's {v:.6g} has {k} of the Monte Carlo's {n} "
                            f"samples at or below it ({k / n:.4g}{counted}), against {j} of the map's {m} "
                            f"({j / m:.4g}): Fisher's exact test p = {pv:.2g}, below {P_LIMIT:.2g}")
