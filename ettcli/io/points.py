@@ -109,9 +109,10 @@ def _reorder(a: np.ndarray, names: list[str], variables: list[str], where: str) 
 
 def _read_csv(text: str, variables: list[str], where: str) -> np.ndarray:
     try:
-        # a blank line (no cells) is skipped; a row of empty cells (",") is a point with no values, refused
-        # below: it was dropped silently, and the outputs no longer lined up with the input's rows (a review)
-        rows = [r for r in csv.reader(io.StringIO(text)) if r]
+        # a blank line (no cells, or spaces only) is skipped; a row of empty cells (",") is a point with no
+        # values, refused below: it was dropped silently, and the outputs no longer lined up with the
+        # input's rows (a review)
+        rows = [r for r in csv.reader(io.StringIO(text)) if r and not (len(r) == 1 and not r[0].strip())]
     except csv.Error as exc:  # e.g. one stray quote makes the rest of the file one field
         raise InputError(where, f"is not valid CSV ({' '.join(str(exc).split())}); check for an unbalanced "
                                 "double quote") from None
