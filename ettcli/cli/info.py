@@ -24,9 +24,9 @@ def _plain(v):
     if isinstance(v, np.generic):
         v = v.item()
     if isinstance(v, np.ndarray):
-        if v.dtype.kind in "SO" or v.dtype.kind not in "biufU":
-            return [_plain(x) for x in v.ravel().tolist()] if v.dtype.kind in "SO" else repr(v)
-        return v.tolist()
+        if v.dtype.kind in "SO":  # byte strings, variable-length values: item by item
+            return [_plain(x) for x in v.ravel().tolist()]
+        return v.tolist() if v.dtype.kind in "biufU" else repr(v)
     if isinstance(v, str) and v[:1] in "[{":
         try:
             return json.loads(v)
