@@ -184,8 +184,8 @@ class NonFiniteValues(NumericalError):
 
 
 class OutputExists(EttError):
-    """An output file exists and ``force`` was not given (``write_ett``, the CLI's outputs
-    without ``--force``): nothing is overwritten (exit 2).
+    """An output file exists and ``force`` was not given (``write_ett``; the CLI's outputs
+    likewise): nothing is overwritten (exit 2).
 
     Example:
         >>> from ettcli import EttError, OutputExists
