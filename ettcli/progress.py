@@ -73,23 +73,24 @@ class Reporter:
             yield _no_advance
             return
         if not _console.is_terminal:
-            state = {"done": 0, "info": None, "t0": time.perf_counter()}
-            state["last"] = state["t0"]
+            t0 = time.perf_counter()
+            state = {"done": 0, "info": "", "last": t0}
+
+            def line(now, done=""):
+                log.info("%s: %d of %d%s%s (%.0f s)", text, state["done"], total, state["info"], done, now - t0)
 
             def advance(n=1, info=None):
                 state["done"] += n
-                state["info"] = info if info else state["info"]
+                state["info"] = f", {info}" if info else state["info"]
                 now = time.perf_counter()
                 if now - state["last"] >= LOG_EVERY:
                     state["last"] = now
-                    log.info("%s: %d of %d%s (%.0f s)", text, state["done"], total,
-                             f", {state['info']}" if state["info"] else "", now - state["t0"])
+                    line(now)
 
             yield advance
             end = time.perf_counter()
-            if end - state["t0"] >= LOG_EVERY:
-                log.info("%s: %d of %d%s, done (%.0f s)", text, state["done"], total,
-                         f", {state['info']}" if state["info"] else "", end - state["t0"])
+            if end - t0 >= LOG_EVERY:
+                line(end, ", done")
             return
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       TimeRemainingColumn(), console=_console, transient=True) as p:

@@ -55,6 +55,12 @@ GRAZING_COSINE = 1e-7
 #: engine knows no uncertainty; a scale-free test needs the deviations' scales), so the warning
 #: says what it measured and points there rather than asserting a tangency.
 NEAR_GRAZING_COSINE = 1e-3
+#: The warning below it (its one argument the cosine); splitting holds the sub-domains' copies
+#: back by this text and states them once (:mod:`ettcli.splitting.split`).
+NEAR_GRAZING_WARNING = ("the nominal trajectory is nearly tangent to the event manifold in the states' units "
+                        "(cosine %.2e between its velocity and the manifold's normal): the ETT's region of validity "
+                        "may be small, or the states' units differ widely; check the map's trust column over the "
+                        "uncertainty (ett propagate) or ett validate")
 #: Double root: the event function's second root along the trajectory lies closer than this
 #: fraction of the dynamics' time scale (see :func:`check_double_root`); same reasoning and
 #: threshold as GRAZING_COSINE (a simple crossing gives O(1), a double root the relative
@@ -184,10 +190,7 @@ def check_grazing(system: System, where: str, gpoly: np.ndarray, args: list[str]
                            f"{GRAZING_COSINE:g}): the event time is not a usable smooth function of the inputs; move "
                            "the nominal point or choose another event")
     if cosine < NEAR_GRAZING_COSINE:
-        log.warning("the nominal trajectory is nearly tangent to the event manifold in the states' units "
-                    "(cosine %.2e between its velocity and the manifold's normal): the ETT's region of validity "
-                    "may be small, or the states' units differ widely; check the map's trust column over the "
-                    "uncertainty (ett propagate) or ett validate", cosine)
+        log.warning(NEAR_GRAZING_WARNING, cosine)
     return cosine
 
 

@@ -25,8 +25,8 @@ from .executor import LocalExecutor, chunk_bounds, chunk_seed
 from .simulate import simulate
 
 __all__ = ["check_compatible", "check_misses", "check_same_system", "compare_samples", "disagreements",
-           "independent_draw", "map_on_independent_draw", "provenance", "report_disagreements", "standard_errors",
-           "validate", "z_scores"]
+           "independent_draw", "map_on_independent_draw", "moment_figures", "provenance", "report_disagreements",
+           "standard_errors", "validate", "z_scores"]
 
 log = logging.getLogger("ett")
 
@@ -213,13 +213,27 @@ def z_scores(mom: dict, mc_stats: list[dict], mu4=None, converging=None) -> tupl
     errors of :func:`standard_errors`, per output. NaN for an output constant on the event (the
     event coordinate itself): its Monte Carlo spread is rounding, and a z-score there would
     compare rounding with rounding."""
-    mean_se, std_se = standard_errors(mom, mc_stats, mu4, converging)
+    return _z(mom, mc_stats, *standard_errors(mom, mc_stats, mu4, converging))
+
+
+def _z(mom: dict, mc_stats: list[dict], mean_se: list, std_se: list) -> tuple[list[float], list[float]]:
     mean_z, std_z = [], []
     for i, s in enumerate(mc_stats):
         spread = s["std"] > 1e-14 * (1.0 + abs(s["mean"]))
         mean_z.append((float(mom["mean"][i]) - s["mean"]) / mean_se[i] if spread else float("nan"))
         std_z.append((float(mom["std"][i]) - s["std"]) / std_se[i] if spread and std_se[i] > 0 else float("nan"))
     return mean_z, std_z
+
+
+def moment_figures(mom: dict, mc_stats: list[dict], mu4, converging) -> tuple[dict, list[float], list[float]]:
+    """What validate reports of the moments (single or piecewise map): the Monte Carlo's block
+    (means, stds, the standard errors the z-scores divide by and the sample's own) and the
+    z-scores, from one :func:`standard_errors`."""
+    mean_se, std_se = standard_errors(mom, mc_stats, mu4, converging)
+    mc = {"mean": [s["mean"] for s in mc_stats], "std": [s["std"] for s in mc_stats],
+          "mean_se": mean_se, "std_se": std_se,
+          "mean_se_sample": [s["mean_se"] for s in mc_stats], "std_se_sample": [s["std_se"] for s in mc_stats]}
+    return (mc, *_z(mom, mc_stats, mean_se, std_se))
 
 
 #: Fisher's exact test's p-value below which a probability of the map and the Monte Carlo's
@@ -390,8 +404,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
     # an output that is constant on the event (the event coordinate itself) has a Monte Carlo
     # spread of rounding only: a z-score there would compare rounding with rounding
     mu4 = fourth_central(lambda: moments(coeffs, ett.basis, model, max_moment=4))
-    mean_z, std_z = z_scores(mom, mc_stats, mu4, trust["converging"])
-    mc_se = standard_errors(mom, mc_stats, mu4, trust["converging"])
+    mc, mean_z, std_z = moment_figures(mom, mc_stats, mu4, trust["converging"])
     result = {
         "samples": samples,
         "triggered": n_hit,
@@ -402,9 +415,7 @@ def validate(system: System, ett: EttMap, uncertainty: dict, where: str, *, samp
         "variables": list(ett.variables),
         "max_abs_error": np.abs(err).max(axis=0).tolist(),
         "rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist(),
-        "mc": {"mean": [s["mean"] for s in mc_stats], "std": [s["std"] for s in mc_stats],
-               "mean_se": mc_se[0], "std_se": mc_se[1],  # what the z-scores divide by (standard_errors)
-               "mean_se_sample": [s["mean_se"] for s in mc_stats], "std_se_sample": [s["std_se"] for s in mc_stats]},
+        "mc": mc,
         "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
                 "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled],
                 "samples": len(ett_ind)},

@@ -37,7 +37,7 @@ def propagate_piecewise(pm: PiecewiseMap, uncertainty: dict, where: str, *, max_
             bad = [row["box"] for row in trust["boxes"] if not np.isfinite(row["estimated_truncation_rms"][i])]
             log.warning("output %s: the orders of %d of the %d boxes' maps do not decrease over their boxes (rate >= 1; "
                         "box %s%s): the piecewise map is not trustworthy there; validate it or split with a tighter "
-                        "tolerance (docs/trust.md)", o, len(bad), len(pm.boxes), bad[0] if bad else "?",
+                        "tolerance (docs/trust.md)", o, len(bad), len(pm.boxes), bad[0],
                         " and others" if len(bad) > 1 else "")
         elif rel is not None and np.isfinite(rel) and rel > trust_warn:
             log.warning("output %s: estimated truncation error of the piecewise map is %.2g of its std (above %.2g); "
@@ -97,8 +97,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     from ..model.problem import problem_from_case
     from ..montecarlo.simulate import simulate
     from ..montecarlo.validate import (check_chunking, compare_samples, draw_samples, map_on_independent_draw,
-                                       fourth_central, report_disagreements, save_samples, standard_errors,
-                                       z_scores)
+                                       fourth_central, moment_figures, report_disagreements, save_samples)
     from ..uncertainty.propagate import check_expressions
     from ..uncertainty.statistics import check_sample_memory, mean_std_se
 
@@ -137,8 +136,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
     mc_stats = [mean_std_se(mc_vals[hit, i]) for i in range(len(pm.outputs))]
     ett_sampled = [mean_std_se(ett_ind[:, i]) for i in range(len(pm.outputs))]
     mu4 = fourth_central(lambda: piecewise_moments(pmx, max_moment=4))
-    mean_z, std_z = z_scores(mom, mc_stats, mu4, trust["converging"])
-    mc_se = standard_errors(mom, mc_stats, mu4, trust["converging"])
+    mc, mean_z, std_z = moment_figures(mom, mc_stats, mu4, trust["converging"])
     tol = pm.attrs.get("splitting", {}).get("tolerance_absolute")
     per_box, hit_idx, abserr = [], idx[hit], np.abs(err)
     for i, b in enumerate(pm.boxes):
@@ -151,9 +149,7 @@ def validate_piecewise(system, pm: PiecewiseMap, uncertainty: dict, where: str, 
         "diverged": int(np.count_nonzero(diverged)), "seed": seed,
         "outputs": list(pm.outputs), "variables": list(pm.variables),
         "max_abs_error": abserr.max(axis=0).tolist(), "rms_error": np.sqrt(np.mean(err ** 2, axis=0)).tolist(),
-        "mc": {"mean": [s["mean"] for s in mc_stats], "std": [s["std"] for s in mc_stats],
-               "mean_se": mc_se[0], "std_se": mc_se[1],  # what the z-scores divide by (standard_errors)
-               "mean_se_sample": [s["mean_se"] for s in mc_stats], "std_se_sample": [s["std_se"] for s in mc_stats]},
+        "mc": mc,
         "ett": {"mean": mom["mean"].tolist(), "std": mom["std"].tolist(),
                 "sampled_mean": [s["mean"] for s in ett_sampled], "sampled_std": [s["std"] for s in ett_sampled],
                 "samples": len(ett_ind)},

@@ -69,14 +69,15 @@ class _NearTangencyOnce(logging.Filter):
     a case whose nominal one warns repeats it: 21 lines for 21 boxes of the drone) and counts them;
     :func:`split_expand` states them once, with the smallest cosine, at the end."""
 
-    PREFIX = "the nominal trajectory is nearly tangent"
-
     def __init__(self):
+        from ..engine.expansion import NEAR_GRAZING_WARNING
+
         super().__init__()
+        self.message = NEAR_GRAZING_WARNING
         self.cosines: list[float] = []
 
     def filter(self, record: logging.LogRecord) -> bool:
-        if isinstance(record.msg, str) and record.msg.startswith(self.PREFIX) and record.args:
+        if record.msg is self.message and record.args:
             self.cosines.append(float(record.args[0]))
             return False
         return True

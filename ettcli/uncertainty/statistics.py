@@ -94,7 +94,7 @@ def two_sample_p_value(k: int, n: int, j: int, m: int) -> float:
     common proportion; the p-value is twice the smaller tail at ``k``, at most 1.
 
     It replaced a pooled normal z-test, which at small counts gave 2 of 10,000 against 0 of
-    200,000 "6.3 standard errors" (exactly: 0.0023) and alarmed at 1e-2 where it promised 6e-7
+    200,000 "6.3 standard errors" (exactly: p = 0.0045) and alarmed at 1e-2 where it promised 6e-7
     (a review)."""
     N, s = n + m, k + j
     if n <= 0 or m <= 0:
