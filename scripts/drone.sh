@@ -46,6 +46,9 @@ ett propagate "$out/ett.h5" --prob "$dist < 0.1" --prob "$dist < 0.005" --quanti
 ett validate "$dr/gate.yaml" "$out/ett.h5" --weights "N=$w" --prob "$dist < 0.1" --prob "$dist < 0.005" \
   --quantiles "$dist" --levels 0.5,0.9,0.99 --samples "${DRONE_MC:-10000}" --seed 4242 \
   --save-samples "$out/samples.h5" --force --json-file "$out/validate.json" | tee "$out/validate.txt"
+# 4b. whether any polynomial of order 2, 4 or 6 represents the crossing over that box, however
+#     computed: the best least-squares fits on 7,000 of those flights, scored on the other 3,000
+python "$dr/polynomial_fit.py" "$out/samples.h5" --json-file "$out/polynomial_fit.json" | tee "$out/polynomial_fit.txt"
 # 5. where the single order-4 map holds (10% of the box, cases/drone_racing/box_10pct.yaml):
 #    the distance's quantiles and P(distance < 14.4 mm, about its median) by the map, confirmed
 #    by the Monte Carlo of the full closed loop on independent samples
@@ -56,5 +59,5 @@ ett validate "$dr/gate.yaml" "$out/ett.h5" -u "$dr/box_10pct.yaml" --weights "N=
   --json-file "$out/validate_10pct.json" | tee "$out/validate_10pct.txt"
 python "$dr/figures.py" "$out/samples.h5" "$out/plots" --weights "$w"
 echo "results in $out: closed_loop.{txt,json}, ett.h5, propagate{,_10pct}.{txt,json}," >&2
-echo "  validate{,_10pct}.{txt,json}, samples.h5" >&2
+echo "  validate{,_10pct}.{txt,json}, polynomial_fit.{txt,json}, samples.h5" >&2
 echo "  plots/: gate_crossings.png, trajectories.png" >&2
