@@ -414,6 +414,15 @@ def _bad(write_case, tmp_path, case, words):
     ({"closed_loop": {"running": "u[1]**2"}}, ["networks.u", "u[1]", "out of range"]),
     ({"closed_loop": {"step": 20.0}}, ["training.closed_loop.step", "20", "not shorter"]),
     ({"closed_loop": {"terminal": "sqrt(v - 1.5)"}}, ["training.closed_loop.terminal", "NaN or inf"]),
+    ({"closed_loop": {"curvature": {"weight": 1.0, "offset": 0.5, "outputs": {"w": 0.1}}}},
+     ["training.closed_loop.curvature.outputs.w", "'w'", "not an output"]),
+    ({"closed_loop": {"curvature": {"weight": 0.0, "offset": 0.5, "outputs": {"v": 0.1}}}},
+     ["training.closed_loop.curvature.weight", "0"]),
+    ({"closed_loop": {"curvature": {"weight": 1.0, "offset": 0.5, "outputs": {"v": -0.1}}}},
+     ["training.closed_loop.curvature.outputs.v", "-0.1"]),
+    ({"closed_loop": {"curvature": {"weight": 1.0, "offset": 0.5, "outputs": {}}}},
+     ["training.closed_loop.curvature.outputs"]),
+    ({"closed_loop": {"curvature": {"weight": 1.0, "offset": 0.5}}}, ["training.closed_loop.curvature", "outputs"]),
 ])
 def test_bad_closed_loop_blocks_are_one_line_errors(write_case, tmp_path, change, words):
     _bad(write_case, tmp_path, _controlled_case(**change), words)
@@ -489,3 +498,79 @@ def test_monitor_stop_events_stop_the_monitor_flights(write_case):
                                                      "success": "abs(v - 0.5) < 0.1", "stop_events": ["w"]}})
     assert_bad_input(["train", write_case(data, "bad.yaml"), "-q", "--force"], 2,
                      ["training.closed_loop.monitor.stop_events[0]", "'w'", "not a state or parameter"])
+
+
+# --------------------------------------------------------------------------- the curvature penalty
+def test_displaced_triplets_are_symmetric_offset_steps_that_leave_fixed_variables_alone():
+    from ettcli.training.closed_loop import displaced_triplets
+
+    rng = np.random.default_rng(0)
+    d = rng.uniform(-1, 1, (500, 3))
+    sigma = np.array([0.2, 0.0, 3.0])
+    t = displaced_triplets(np.random.default_rng(1), d, sigma, 0.7)
+    c, p, m = t[:500], t[500:1000], t[1000:]
+    np.testing.assert_array_equal(c, d)
+    np.testing.assert_allclose(p + m, 2 * d, rtol=0, atol=1e-15)
+    step = (p - d)[:, [0, 2]] / sigma[[0, 2]]
+    np.testing.assert_allclose(np.linalg.norm(step, axis=1), 0.7, rtol=1e-14)  # offset standard deviations
+    np.testing.assert_array_equal(p[:, 1], d[:, 1])  # sigma 0: not displaced
+    # directions uniform on the circle of the free variables: the mean of u is 0 and of u u^T is I/2
+    # (500 draws: standard errors 0.03 and 0.016)
+    u = step / 0.7
+    assert np.all(np.abs(u.mean(0)) < 0.15) and abs(np.mean(u[:, 0] ** 2) - 0.5) < 0.08
+
+
+def test_the_curvature_penalty_is_the_second_difference_of_a_quadratic_in_closed_form():
+    """f(d) = a d0^2 + b d0 d2 + linear: its second difference along a step s is exactly
+    2 (a s0^2 + b s0 s2), whatever d; linear terms and constants drop out."""
+    from ettcli.training.closed_loop import curvature_penalty, displaced_triplets
+
+    a, b, scale = 0.3, -1.2, 0.05
+    d = np.random.default_rng(2).normal(size=(64, 3))
+    t = displaced_triplets(np.random.default_rng(3), d, np.array([1.0, 0.5, 2.0]), 0.4)
+    f = a * t[:, 0] ** 2 + b * t[:, 0] * t[:, 2] + 3 * t[:, 1] - 7.0
+    s = t[64:128] - d
+    expected = (2 * (a * s[:, 0] ** 2 + b * s[:, 0] * s[:, 2]) / scale) ** 2
+    reached = torch.ones(192, dtype=torch.bool)
+    pen, k = curvature_penalty({"f": torch.tensor(f)}, {"f": scale}, reached, 64)
+    assert k == 64
+    np.testing.assert_allclose(float(pen), expected.mean(), rtol=1e-9)  # rounding of differences of O(1) values
+    # a triplet with a flight short of the event counts 0 (its flights are lost flights), and NaN there stays out
+    reached[64 + 5] = False
+    f2 = f.copy()
+    f2[64 + 5] = np.nan
+    pen, k = curvature_penalty({"f": torch.tensor(f2)}, {"f": scale}, reached, 64)
+    assert k == 63
+    np.testing.assert_allclose(float(pen), np.delete(expected, 5).sum() / 64, rtol=1e-9)
+
+
+def test_the_curvature_penalty_makes_the_closed_loops_outcome_straighter(write_case, tmp_path):
+    """The cart trained 40 steps with and without a strong curvature penalty on its arrival
+    speed, same seed: the second differences of that speed along random steps of one standard
+    deviation, flown by heyoka from 200 independent starts, are several times smaller with it
+    (measured 4.9x: 0.0070 against 0.0014), and it costs accuracy (rms speed error 0.07 -> 0.19)."""
+    from ettcli.montecarlo.simulate import simulate
+    from ettcli.training.closed_loop import displaced_triplets
+    from ettcli.training.train import train
+    from ettcli.uncertainty.distributions import input_model
+
+    def trained(name, **cl):
+        case = _controlled_case(epochs=40, closed_loop=cl)
+        del case["training"]["closed_loop"]["monitor"]
+        case["networks"]["u"]["weights"] = f"{name}.h5"
+        p = write_case(case, f"{name}.yaml")
+        res = train(load_case(p), force=True)
+        c = load_case(p)
+        system = build_system(c)
+        m = input_model(c.model.uncertainty, ["x", "v"], "u")
+        t = displaced_triplets(np.random.default_rng(4), m.sample(np.random.default_rng(3), 200)[1], m.scales(), 1.0)
+        vals, hit = simulate(system, system.problem, t)
+        assert hit.all()
+        v = vals[:, system.problem.outputs.index("v")]
+        return res, np.sqrt(np.mean((v[200:400] + v[400:] - 2 * v[:200]) ** 2))
+
+    plain_res, plain = trained("plain")
+    res, curved = trained("curved", curvature={"weight": 100.0, "offset": 1.0, "outputs": {"v": 0.01}})
+    assert "final_curvature_penalty" not in plain_res and res["flights_per_step"] == 3 * 16
+    assert curved < plain / 3, (curved, plain)
+    assert np.isfinite(res["final_curvature_penalty"]) and res["final_curvature_penalty"] > 0

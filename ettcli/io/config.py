@@ -473,6 +473,20 @@ class AnchorSpec(Strict):
     scale: float = Field(gt=0)  # a difference of the network's outputs that matters
 
 
+class CurvatureSpec(Strict):
+    """Closed-loop training's penalty on the outcome's curvature in the start: each start ``d``
+    of a step is flown with two displaced copies ``d +- offset * u * sigma`` (``u`` a random unit
+    direction, ``sigma`` the uncertainty's standard deviation per variable), and the penalty is
+    ``weight`` times the mean over those triplets of the sum over ``outputs`` of
+    ((f(d + .) + f(d - .) - 2 f(d)) / scale)^2: the second difference of each output along ``u``,
+    in units of a curvature that matters. A smooth (low-order) outcome is what a single map can
+    represent; this trades some of the outcome's accuracy for that."""
+
+    weight: float = Field(gt=0)
+    offset: float = Field(gt=0)  # in standard deviations of the uncertainty, per variable
+    outputs: dict[str, Annotated[float, Field(gt=0)]] = Field(min_length=1)  # output -> its scale (its unit)
+
+
 class LostSpec(Strict):
     """The loss of a flight that does not reach the event (stopped, or at ``event.t_max``):
     ``penalty`` + (g / ``scale``)^2, g the event function at its last state (a pull towards it)."""
@@ -503,13 +517,15 @@ class ClosedLoopSpec(Strict):
     ``step`` through the case's dynamics written in torch, finds each flight's event (linear
     interpolation inside the crossing step, so that it is differentiable) and descends the mean of
     ``terminal`` (an expression of the outputs at the event) + the integral of ``running`` (an
-    expression of the states, definitions and networks) to the event + the anchor."""
+    expression of the states, definitions and networks) to the event + the anchor (+ the
+    curvature penalty, over triplets of flights)."""
 
     init_weights: Optional[str] = None  # the network trained from (default: the paper's SIREN initialisation)
     step: float = Field(gt=0)  # RK4 step, in the case's time unit
     terminal: str
     running: Optional[str] = None
     anchor: Optional[AnchorSpec] = None
+    curvature: Optional[CurvatureSpec] = None  # each start flown with two displaced copies (3x the flights)
     lost: LostSpec = LostSpec()
     stop: Optional[str] = None  # a condition on the states: a flight for which it holds is stopped, and lost
     gradient_clip: Optional[float] = Field(None, gt=0)  # the gradient's largest norm

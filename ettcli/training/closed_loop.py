@@ -21,7 +21,11 @@ simulation (back-propagation through time):
    network (each flight's mean over its steps), with a lost flight's loss instead of
    ``terminal`` for flights that were stopped (``stop`` held, or the state stopped being
    finite) or did not reach the event by ``event.t_max``. A non-finite loss term is an error
-   naming it, a non-finite gradient or parameter stops the run.
+   naming it, a non-finite gradient or parameter stops the run;
+5. with ``curvature``, each start is flown with two copies displaced along a random direction
+   (:func:`displaced_triplets`), and the mean over the triplets whose three flights reached the
+   event of their outputs' squared second differences (:func:`curvature_penalty`) is added:
+   a penalty on the outcome's nonlinearity in the start, which a single map cannot follow.
 
 Before the first step, every ``monitor.every`` steps and after the last, the network flies ``monitor.flights`` starts of its own seed
 through the full system, integrated by heyoka as ``ett validate`` integrates it; the network
@@ -53,7 +57,7 @@ from .loop import (HistoryJournal, check_finite_parameters, checkpoint_tie, outp
                    rhs_uses_parameters, run_epochs, training_seconds, write_outputs, write_summary)
 from .torch_system import RHS_AGREEMENT, TorchSystem, check_against_heyoka
 
-__all__ = ["train_closed_loop", "rollout"]
+__all__ = ["train_closed_loop", "rollout", "displaced_triplets", "curvature_penalty"]
 
 log = logging.getLogger("ett")
 
@@ -167,6 +171,36 @@ def rollout(tsys: TorchSystem, s0, pars: dict, *, t0: float, dt: float, t_end: f
     return out
 
 
+def displaced_triplets(rng: np.random.Generator, d: np.ndarray, sigma: np.ndarray, offset: float) -> np.ndarray:
+    """``(3 n, m)``: the starts ``d`` (``(n, m)`` deviations), then ``d + offset * u * sigma``, then
+    ``d - offset * u * sigma``, with ``u`` a unit direction drawn uniformly per start over the
+    variables whose ``sigma`` is not 0 (a fixed variable is not displaced)."""
+    n, m = d.shape
+    free = np.asarray(sigma, dtype=float) > 0
+    u = np.zeros((n, m))
+    u[:, free] = rng.standard_normal((n, int(free.sum())))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    step = offset * u * np.asarray(sigma, dtype=float)[None, :]
+    return np.vstack([d, d + step, d - step])
+
+
+def curvature_penalty(values: dict, scales: dict, reached, n: int):
+    """The mean over the ``n`` triplets of :func:`displaced_triplets` of
+    sum_o ((f_o(+) + f_o(-) - 2 f_o(0)) / scale_o)^2, ``values[o]`` a (3 n,) tensor of output ``o``
+    at the event of every flight (anything where it did not reach it), ``reached`` (3 n,) bool; a
+    triplet with a flight that did not reach the event counts 0 (its loss is the lost flight's).
+    Returns ``(penalty, triplets counted)``."""
+    import torch
+
+    ok = reached[:n] & reached[n:2 * n] & reached[2 * n:]
+    total = torch.zeros(n, dtype=torch.float64)
+    for name, scale in scales.items():
+        v = values[name]
+        second = (v[n:2 * n] + v[2 * n:] - 2.0 * v[:n]) / scale
+        total = total + torch.where(ok, second, torch.zeros_like(second)) ** 2
+    return total.mean(), int(ok.sum())
+
+
 def train_closed_loop(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     """Closed-loop mode (module docstring), on one torch thread in double precision, with torch's
     CPU kernels pinned before torch is imported (:mod:`ettcli.torch_kernels`)."""
@@ -228,6 +262,14 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         raise InputError(f"{where}.terminal", "uses a network; the terminal loss is a function of the outputs")
     terminal_outputs = {n: None if n == "t" else parse(n, case.at("outputs"))  # parsed once, read every step
                         for n in sorted(terminal.names - {"pi"})}
+    cv = cl.curvature
+    curvature_outputs = {}
+    if cv is not None:
+        for name in cv.outputs:
+            if name not in outputs:
+                raise InputError(f"{where}.curvature.outputs.{name}", f"{name!r} is not an output of the case; use "
+                                                                      f"{', '.join(outputs)}")
+        curvature_outputs = {n: None if n == "t" else parse(n, case.at("outputs")) for n in cv.outputs}
     running = parse(cl.running, f"{where}.running") if cl.running is not None else None
     stop = parse(cl.stop, f"{where}.stop", logic=True) if cl.stop is not None else None
     success = None
@@ -264,6 +306,10 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
     variables = list(c.expansion.variables)
     model_in = input_model(c.uncertainty, variables, case.at("uncertainty"))
     model_in.require_sampling("closed-loop training's starts")
+    sigma = model_in.scales()
+    if cv is not None and not np.any(sigma > 0):
+        raise InputError(f"{where}.curvature", "displaces the starts by the uncertainty's standard deviations, and "
+                                               "every one is 0; give the expansion variables a spread, or remove it")
     seed = case.settings.seed if spec.seed is None else spec.seed
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
@@ -393,13 +439,15 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         with atomic_path(ckpt, force=True) as tmp:
             torch.save(state, tmp)
 
-    last = {"loss": float("nan"), "monitor": float("nan")}
+    last = {"loss": float("nan"), "monitor": float("nan"), "curvature": float("nan")}
     lost = cl.lost
 
     def epoch_step(epoch):
         _, d = model_in.sample(rng, spec.batch_size)
+        if cv is not None:  # each start with its two displaced copies (3 x batch_size flights)
+            d = displaced_triplets(rng, d, sigma, cv.offset)
         r, pars = fly(d)
-        n = spec.batch_size
+        n = len(d)
         loss_i = torch.zeros(n, dtype=torch.float64)
         idx = torch.nonzero(r["reached"])[:, 0]
         if len(idx):
@@ -424,6 +472,17 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         if cl.anchor is not None:
             loss_i = loss_i + cl.anchor.weight * r["anchor"] / cl.anchor.scale**2
         loss = loss_i.mean()
+        if cv is not None:
+            vals = {name: torch.zeros(n, dtype=torch.float64) for name in curvature_outputs}
+            if len(idx):
+                sub = {k: v[idx] for k, v in pars.items()}
+                outs = _outputs_at(tsys, r["state"][idx], r["time"][idx], sub, curvature_outputs)
+                for name in vals:
+                    _require_finite(outs[name], f"{where}.curvature.outputs.{name}", name, epoch, "at the event")
+                vals = {name: v.index_put((idx,), outs[name]) for name, v in vals.items()}
+            pen, _ = curvature_penalty(vals, cv.outputs, r["reached"], spec.batch_size)
+            last["curvature"] = float(pen.detach())
+            loss = loss + cv.weight * pen
         opt.zero_grad()
         loss.backward()
         grads = [p_.grad for p_ in model.parameters() if p_.grad is not None]
@@ -439,6 +498,9 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
         sched.step()
         check_finite_parameters(np.concatenate([p_.detach().numpy().ravel() for p_ in model.parameters()]), epoch)
         last["loss"] = float(loss.detach())
+        if cv is not None:
+            log.debug("step %d: loss %.6g, curvature penalty %.6g (before its weight)", epoch, last["loss"],
+                      last["curvature"])
         last["monitor"] = float("nan")
         if cl.monitor is not None and (epoch % cl.monitor.every == 0 or epoch == spec.epochs):
             m = monitor(model.get_layers())
@@ -446,7 +508,8 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
             last["monitor"] = m["terminal_loss"]
             if score(m) > best["score"]:
                 best.update(score=score(m), layers=model.get_layers(), step=epoch)
-            log.info("step %d: monitor %s", epoch, m)
+            log.info("step %d: monitor %s%s", epoch, m, "" if cv is None else
+                     f"; this step's curvature penalty {last['curvature']:.4g} (before its weight)")
 
     t_start = time.perf_counter()
     run_epochs(label="closed-loop training", epochs=spec.epochs, start=start, history=history,
@@ -455,12 +518,15 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
                checkpoint_path=ckpt)
     kept = best["layers"] if best["layers"] is not None else model.get_layers()
     kept_step = best["step"] if best["layers"] is not None else spec.epochs
-    result = {"mode": "closed_loop", "epochs": spec.epochs, "seed": seed, "flights_per_step": spec.batch_size,
+    result = {"mode": "closed_loop", "epochs": spec.epochs, "seed": seed,
+              "flights_per_step": spec.batch_size * (1 if cv is None else 3),
               "step": cl.step, "final_loss": history[-1][1], "kept_step": kept_step,
               "monitor": monitors, "rhs_agreement": rel,
               "seconds": training_seconds(history, t_start),
               "init_weights": None if init_path is None else str(init_path), "init_weights_sha256": init_sha,
               "torch_kernels": torch_kernels()}
+    if cv is not None:
+        result["final_curvature_penalty"] = last["curvature"]  # the last step's, before its weight
     if monitors:
         result["kept_monitor"] = next(m for m in monitors if m["step"] == kept_step)
     with outputs_together(paths):
