@@ -197,10 +197,16 @@ def test_order_statistic_ranks_at_large_n_match_the_normal_limit():
         assert abs(l - (n * q - h)) <= 2 and abs(u - (n * q + h)) <= 2, (q, l, u, n * q - h, n * q + h)
 
 
-def test_no_samples_give_nan_not_numbers():
-    vals, cis = quantiles_with_ci(np.array([np.nan, np.inf]), [0.5])
+def test_no_samples_give_nan_not_numbers_and_non_finite_samples_are_refused_not_dropped():
+    vals, cis = quantiles_with_ci(np.array([]), [0.5])
     assert math.isnan(vals[0]) and all(math.isnan(c) for c in cis[0])
     assert math.isnan(mean_std_se(np.array([1.0]))["mean_se"])
+    # dropping them would report the other samples' figures as the whole sample's
+    for bad in (np.array([np.nan, np.inf]), np.array([1.0, 2.0, np.nan, 3.0])):
+        with pytest.raises(ValueError, match="NaN or inf"):
+            quantiles_with_ci(bad, [0.5])
+        with pytest.raises(ValueError, match="NaN or inf"):
+            mean_std_se(bad)
 
 
 def test_validate_standard_errors_match_the_spread_of_independent_runs(write_case, tmp_path):

@@ -172,6 +172,18 @@ def samples_to_bound(q: float, alpha: float = 0.05) -> int:
     return int(math.ceil(math.log(alpha / 2) / math.log1p(-min(q, 1.0 - q))))
 
 
+def _finite(values, name: str) -> np.ndarray:
+    """``values`` as float64, which must all be finite: a NaN dropped here would shrink the sample
+    unseen and bias every figure (the callers refuse non-finite outputs with an error naming them,
+    before they get here)."""
+    v = np.asarray(values, dtype=np.float64)
+    bad = int(np.count_nonzero(~np.isfinite(v)))
+    if bad:
+        raise ValueError(f"{name}: {bad} of {v.size} values are NaN or inf; refuse them where they arise, "
+                         "with an error that names their source")
+    return v
+
+
 def quantiles_with_ci(values: np.ndarray, levels) -> tuple[list[float], list[list[float]]]:
     """Sample quantiles and distribution-free 95% intervals from order statistics.
 
@@ -183,8 +195,7 @@ def quantiles_with_ci(values: np.ndarray, levels) -> tuple[list[float], list[lis
     few samples for an extreme level, see :func:`samples_to_bound`) is reported as ``-inf`` /
     ``inf`` (``null`` in JSON), never as the sample's extreme value.
     """
-    v = np.sort(np.asarray(values, dtype=np.float64))
-    v = v[np.isfinite(v)]
+    v = np.sort(_finite(values, "quantiles_with_ci"))
     n = len(v)
     qs, cis = [], []
     for q in levels:
@@ -201,8 +212,7 @@ def quantiles_with_ci(values: np.ndarray, levels) -> tuple[list[float], list[lis
 
 def mean_std_se(values: np.ndarray) -> dict:
     """Mean and std of samples with their standard errors (the latter from the 4th moment)."""
-    x = np.asarray(values, dtype=np.float64)
-    x = x[np.isfinite(x)]
+    x = _finite(values, "mean_std_se")
     n = len(x)
     if n < 2:
         return {"mean": math.nan, "std": math.nan, "mean_se": math.nan, "std_se": math.nan, "n": n}
