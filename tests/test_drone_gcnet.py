@@ -34,19 +34,20 @@ def test_the_gcnet_passes_the_gate_from_held_out_starts(gate):
     res = fly(system, held_out_starts(system.x0, 40, 8), float(case.model.event.t_max), tol=1e-10)
     s = summary(res)
     # the README's figures (500 flights, seed 8, by `make drone`): all 500 cross the plane, all
-    # within 10 cm, median 12.3 mm, 90% within 24.1 mm, max 7.4 cm; these 40 (the first 40 of
-    # those 500) measured median 11.3 mm, 90% 26.0 mm, max 7.4 cm: the bounds leave a 40-flight
-    # sample of that distribution room (~1.5x on the median and 90%; the max is the 500's own)
-    # and fail for the DAgger network before the closed-loop training (weights/gcnet_dagger.h5:
-    # 70% of these 40 within 10 cm)
+    # within 10 cm, median 14.1 mm, 90% within 17.0 mm, max 23.8 mm; these 40 (the first 40 of
+    # those 500) measured median 14.4 mm, 90% 16.7 mm, max 17.3 mm: the bounds leave a 40-flight
+    # sample of that distribution room (~1.2x on the median, 1.3x on the 90%, 2x the 500's max)
+    # and fail for the DAgger network (weights/gcnet_dagger.h5: 70% of these 40 within 10 cm)
+    # and for the closed-loop stage's before its smoothing (weights/gcnet_gate.h5: 90% 26.0 mm,
+    # max 7.4 cm, crossing-velocity error 0.128 m/s on these 40)
     assert s["missed_plane"] == 0, s
     assert s["within_10cm"] == 1.0, s
     assert s["median_distance_m"] < 0.017, s
-    assert s["q90_distance_m"] < 0.040, s
-    assert s["max_distance_m"] < 0.1, s
+    assert s["q90_distance_m"] < 0.022, s
+    assert s["max_distance_m"] < 0.05, s
     # the crossing velocity the optimal trajectories were solved for, (2, 0, 0) m/s: median
-    # error 0.108 m/s over the 500 and 0.128 m/s over these 40 (the DAgger network: 0.44 m/s over these 40, 0.42 over the 500)
-    assert s["median_velocity_error"] < 0.19, s
+    # error 0.0257 m/s over the 500 and 0.0269 m/s over these 40
+    assert s["median_velocity_error"] < 0.05, s
 
 
 @pytest.fixture(scope="module")
@@ -63,9 +64,11 @@ def test_the_gcnet_commands_match_held_out_optimal_trajectories(gate, heldout):
     case, system = gate
     e = validation_error(case, system, heldout)
     assert e["validation_trajectories"] == 4
-    # the README's held-out rms is 0.0091 (100 trajectories, seed 99, the chain's labels) against
-    # a command std of 0.042; 4 trajectories scatter about it
-    assert e["validation_rms"] < 0.012, e
+    # the README's held-out rms is 0.0194 (100 trajectories, seed 99, the chain's labels) against
+    # a command std of 0.042; on these 4 (the same every run: seeded) 0.0220 against their std
+    # 0.037. The smoothing stage moved the network away from the optimal commands: the
+    # closed-loop stage's network measured 0.0091 on the 100
+    assert e["validation_rms"] < 0.026, e
 
 
 def test_yaw_branches_counts_the_final_yaw_of_every_trajectory(heldout):
@@ -194,12 +197,10 @@ def test_the_gate_map_error_shrinks_like_s_to_the_5_at_order_4():
     assert 5 - 0.35 <= p <= 5 + 0.6, (p, errors)
 
 
-@pytest.mark.slow
-def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carlo():
-    """On the box where the single order-4 map holds (box_10pct.yaml: 10% of the issue's box;
-    over the full box the single map diverges and the Monte Carlo gives the probabilities):
-    P(distance to the gate centre < 14.4 mm, about the median) from the polynomial against
-    3,000 closed-loop flights of the full system, independent samples (their own seed and draw)."""
+def _map_and_flights(box_file, level, n=3000, seed=2024):
+    """P(distance to the gate centre < level) from the order-4 map (400,000 samples) over the
+    uniform box of ``box_file`` (None: the case's, the issue's full box), and the distances of
+    ``n`` closed-loop flights of the full system from independent starts (their own seed)."""
     import yaml
 
     from ettcli import probabilities
@@ -207,25 +208,43 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     case = load_case(DRONE / "gate.yaml")
     system = build_system(case)
     m = expand(system)
-    box = yaml.safe_load((DRONE / "box_10pct.yaml").read_text())
-    cond = "sqrt(y**2 + z**2) < 0.0144"
-    p_map = probabilities(m, [cond], box, samples=400_000, seed=1)[0]
+    box = yaml.safe_load((DRONE / (box_file or "gate.yaml")).read_text())
+    box = box["uncertainty"] if box_file is None else box
+    p_map = probabilities(m, [f"sqrt(y**2 + z**2) < {level}"], box, samples=400_000, seed=1)[0]
     hw = np.array([box[v]["half_width"] for v in ("x", "y", "z", "vx", "vy", "vz")])
-    rng = np.random.default_rng(2024)
-    n = 3000
     X0 = np.tile(system.x0, (n, 1))
-    X0[:, :6] += rng.uniform(-1.0, 1.0, (n, 6)) * hw
+    X0[:, :6] += np.random.default_rng(seed).uniform(-1.0, 1.0, (n, 6)) * hw
     res = fly(system, X0, float(case.model.event.t_max), tol=1e-12)
-    assert np.all(np.isfinite(res[:, 0]))  # every flight of the small box crosses the plane
-    hits = np.hypot(res[:, 1], res[:, 2]) < 0.0144
-    p_mc = hits.mean()
+    assert np.all(np.isfinite(res[:, 0]))  # every flight crosses the plane
+    return p_map, np.hypot(res[:, 1], res[:, 2])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("box_file, level", [("box_10pct.yaml", 0.01324), (None, 0.014)])
+def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carlo(box_file, level):
+    """P(distance to the gate centre < level, about the median) from the polynomial against
+    3,000 closed-loop flights of the full system on independent samples: on 10% of the issue's
+    box (box_10pct.yaml), where the map's trust is 1e-5..1.4e-4 of a std, and over the full box,
+    where it is 0.12-0.27 for y, z and t (and `make drone`'s 10,000 flights put the map's 0.513
+    at 1.9 standard errors from their 0.522: this test's 3 combined standard errors, ~0.027,
+    allow that offset; a map as wrong as the closed-loop stage's, 0.04 against 0.11 at 5 mm,
+    fails it)."""
+    p_map, dist = _map_and_flights(box_file, level)
+    n = len(dist)
+    p_mc = float(np.mean(dist < level))
     se = np.sqrt(p_mc * (1 - p_mc) / n + p_map["p"] * (1 - p_map["p"]) / p_map["samples"])
-    # both are estimates of one number: the map's error on y, z over this box is a few um (rms
-    # 3.7e-6 and 2.2e-6 m against `make drone`'s 10,000 flights; the trust estimate 9.6e-6 and
-    # 1.1e-6 m) against a 2.4 mm spread (10-90%) of the distance, which moves P by ~1e-3 at most,
-    # far below the MC's se ~ 0.009
     assert abs(p_map["p"] - p_mc) < 3 * se, (p_map, p_mc, se)
     assert 0.2 < p_mc < 0.8  # a probability that tests something
+
+
+@pytest.mark.slow
+def test_the_full_box_gate_probability_at_10_cm_is_confirmed():
+    """The issue's probability, P(distance < 10 cm) over the full box: the map's and 3,000
+    independent closed-loop flights' (make drone: 10,000 of 10,000 within 10 cm, the farthest at
+    2.8 cm)."""
+    p_map, dist = _map_and_flights(None, 0.1, seed=2025)
+    assert np.all(dist < 0.1) and dist.max() < 0.05, dist.max()
+    assert p_map["p"] > 1 - 1e-4, p_map  # the map's own 400,000 samples: none beyond 10 cm expected
 
 
 def test_ett_train_refines_the_dagger_network_in_closed_loop(tmp_path):
@@ -270,3 +289,35 @@ def test_ett_train_refines_the_dagger_network_in_closed_loop(tmp_path):
     m0 = res["monitor"][0]
     assert m0["step"] == 0 and m0["missed"] == s["missed_plane"]
     assert abs(m0["success"] - s["within_10cm"]) < 1e-12, (m0, s)
+
+
+def test_ett_train_smooths_the_closed_loop_network_with_the_curvature_penalty(tmp_path):
+    """smooth.yaml's training block (closed_loop with curvature, from weights/gcnet_gate.h5) end
+    to end through `ett train gate.yaml --training smooth.yaml`, one of its 300 steps (43 starts
+    and their two displaced copies each, 129 flights):
+    it writes a weights file ett reads, its summary has the step's curvature penalty, and a
+    second run gives the same weights bit for bit (the stage is seeded)."""
+    import json
+
+    import h5py
+
+    from cli_harness import run
+    from ettcli.model.networks import file_sha256, load_weights
+
+    outs = []
+    for i in range(2):
+        w = tmp_path / f"w{i}.h5"
+        r = run("train", DRONE / "gate.yaml", "--training", DRONE / "smooth.yaml", "--epochs", "1", "-o", w, "-q",
+                "--json")
+        assert r.exit_code == 0, r.output
+        outs.append((json.loads(r.stdout), w))
+    res = outs[0][0]
+    assert res["flights_per_step"] == 3 * 43 and res["kept_step"] == 1 and res["monitor"] == []
+    assert res["init_weights_sha256"] == file_sha256(DRONE / "weights" / "gcnet_gate.h5")
+    assert np.isfinite(res["final_curvature_penalty"]) and res["final_curvature_penalty"] > 0
+    case = load_case(DRONE / "gate.yaml")
+    assert len(load_weights(case.model.networks["N"], outs[0][1], "weights")) == 4
+    with h5py.File(outs[0][1]) as a, h5py.File(outs[1][1]) as b:
+        assert a.attrs["trained_by"] == "ett train (closed_loop)"
+        for k in a:
+            np.testing.assert_array_equal(a[k][()], b[k][()])

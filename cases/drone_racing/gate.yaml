@@ -7,10 +7,12 @@
 # STATUS: weights/gcnet.h5 is trained by ett alone: cloning, then DAgger rounds (OCP labels on the
 # states the closed loop visits: `ett train gate.yaml --training dagger.yaml`, whose network is
 # weights/gcnet_dagger.h5), then closed-loop training on the gate outcome (the training block
-# below: `ett train gate.yaml`), since cloning the optimal trajectories alone misses the gate
-# (README.md: a 300-epoch plain cloning run missed 9 of 50 held-out starts). `DRONE_TRAIN=1 make
-# drone` remakes both networks. Held out: 500 of 500 starts in the ETT box within 10 cm of the
-# centre, median 12.3 mm.
+# below: `ett train gate.yaml`, whose network is weights/gcnet_gate.h5), since cloning the optimal
+# trajectories alone misses the gate (README.md: a 300-epoch plain cloning run missed 9 of 50
+# held-out starts), then the same closed-loop training with a penalty on the outcome's curvature
+# in the start (`ett train gate.yaml --training smooth.yaml`), without which no single order-4
+# map of the crossing holds over the ETT box. `DRONE_TRAIN=1 make drone` remakes all three
+# networks; their held-out figures are in README.md.
 # The event: crossing the gate plane x = gx (centre (0, 0, 0), normal +x) in +x.
 name: drone_racing_gate
 description: Bebop quadcopter closed by a cloned SIREN G&CNET, crossing a racing gate.
@@ -116,9 +118,10 @@ uncertainty:
   vx: {distribution: uniform, half_width: 1.0}
   vy: {distribution: uniform, half_width: 1.0}
   vz: {distribution: uniform, half_width: 1.0}
-# The last stage of weights/gcnet.h5 (README.md): closed-loop training from the DAgger network
+# The third stage (weights/gcnet_gate.h5, README.md): closed-loop training from the DAgger network
 # (weights/gcnet_dagger.h5) on the gate outcome itself, by differentiable simulation of this
-# closed loop (`ett train gate.yaml`: about 40 minutes on one core).
+# closed loop (`ett train gate.yaml`: about 30 minutes on one core); smooth.yaml's fourth stage
+# continues from it.
 training:
   mode: closed_loop
   network: N

@@ -14,6 +14,7 @@ closed loop's outcome is where the map fails. This is the measurement behind the
 statement of how many sub-domains piecewise maps would need over the issue's box.
 
 Usage: ``python cases/drone_racing/sub_box_errors.py [--order 4] [--centre C] [--half H] ...``
+(``--weights cases/drone_racing/weights/gcnet_gate.h5`` for the network the README's tables measured)
 (several ``--centre``/``--half`` pairs measure several sub-boxes; the default set is the
 README's).
 """
@@ -119,6 +120,8 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", default=str(HERE / "gate.yaml"))
+    ap.add_argument("--weights", default=None,
+                    help="network N's weights (default: the case's; the README's tables: weights/gcnet_gate.h5)")
     ap.add_argument("--order", type=int, default=4)
     ap.add_argument("--centre", type=float, action="append", help="sub-box centre, fraction of the box")
     ap.add_argument("--half", type=float, action="append", help="sub-box half-width, fraction of the box")
@@ -131,7 +134,10 @@ def main() -> None:
     if a.half and min(a.half) <= 0:
         raise SystemExit(f"--half {min(a.half)!r}: a sub-box's half-width must be positive (a fraction of the box)")
     boxes = list(zip(a.centre, a.half)) if a.centre else DEFAULT
-    problem = ettcli.load_problem(a.case)
+    case = ettcli.load_case(a.case)
+    if a.weights is not None:
+        case.model.networks["N"].weights = str(Path(a.weights).resolve())
+    problem = ettcli.load_problem(case)
     cache = ettcli.IntegratorCache(enabled=False)  # in memory: one build per order for every sub-box
     rows = []
     print(f"order-{a.order} maps of sub-boxes of the ETT box, error of the crossing point (m):")

@@ -46,9 +46,10 @@ def final_yaw_branches(path: Path | str, side_deg: float = 60.0) -> dict:
             "mean_start_above": x0[pos].mean(axis=0).tolist() if pos.any() else None}
 
 
-def along_line(centre: float, half: float, signs, points: int = 9) -> list[dict]:
+def along_line(centre: float, half: float, signs, points: int = 9, weights=None) -> list[dict]:
     """The optimal final yaw and the closed loop's crossing yaw (deg) from the starts
-    ``nominal + (centre + s half signs) * BOX`` for ``s`` in [0, 2]."""
+    ``nominal + (centre + s half signs) * BOX`` for ``s`` in [0, 2]; ``weights``: network N's
+    file (default gate.yaml's)."""
     import sys
 
     from ettcli import build_system, load_case
@@ -58,6 +59,8 @@ def along_line(centre: float, half: float, signs, points: int = 9) -> list[dict]
     from closed_loop import fly
 
     gate = load_case(HERE / "gate.yaml")
+    if weights is not None:
+        gate.model.networks["N"].weights = str(Path(weights).resolve())
     system = build_system(gate)
     ocp = load_case(HERE / "case.yaml")
     hs = HermiteSimpson(ocp, collocation_spec(ocp))
@@ -82,6 +85,8 @@ def main() -> None:
     ap.add_argument("--half", type=float, default=0.02)
     ap.add_argument("--signs", default="1,-1,-1,1,-1,-1")
     ap.add_argument("--points", type=int, default=9)
+    ap.add_argument("--weights", default=None,
+                    help="network N's weights (default: gate.yaml's; the README's line: weights/gcnet_gate.h5)")
     a = ap.parse_args()
     b = final_yaw_branches(a.data)
     print(f"{a.data}: final yaw of {b['trajectories']} optimal trajectories: {b['below']} below -60 deg, "
@@ -92,7 +97,7 @@ def main() -> None:
                   f"({', '.join(f'{v:+.2f}' for v in b[f'mean_start_{side}'])})")
     signs = [float(v) for v in a.signs.split(",")]
     print(f"along the line from the sub-box centre {a.centre} through its corner {a.signs} (half {a.half}):")
-    for r in along_line(a.centre, a.half, signs, a.points):
+    for r in along_line(a.centre, a.half, signs, a.points, a.weights):
         print(f"  s {r['s']:4.2f}  optimal final yaw {r['optimal_final_yaw_deg']:+7.1f} deg"
               f"{'' if r['optimal_ok'] else ' (not solved)'}   closed loop at the gate: yaw "
               f"{r['closed_loop_yaw_deg']:+7.1f} deg, y {r['closed_loop_y']:+.4f} m, z {r['closed_loop_z']:+.4f} m",
