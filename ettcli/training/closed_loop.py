@@ -209,6 +209,12 @@ def train_closed_loop(case, spec, paths, *, force: bool, resume: bool, progress)
         return _train(case, spec, paths, force=force, resume=resume, progress=progress)
 
 
+def _output_expressions(names: list[str], where: str) -> dict:
+    """Output name -> its parsed expression (None for the event time ``t``), parsed once and
+    read at every step by :func:`_outputs_at`."""
+    return {n: None if n == "t" else parse(n, where) for n in names}
+
+
 def _outputs_at(tsys, state, time_, pars, outputs: dict):
     """The case's outputs ``outputs`` (name -> parsed expression, None for ``t``) at the event
     states: name -> (n,) tensor."""
@@ -260,8 +266,7 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
                                                          "the outputs at the event)")
     if terminal.networks:
         raise InputError(f"{where}.terminal", "uses a network; the terminal loss is a function of the outputs")
-    terminal_outputs = {n: None if n == "t" else parse(n, case.at("outputs"))  # parsed once, read every step
-                        for n in sorted(terminal.names - {"pi"})}
+    terminal_outputs = _output_expressions(sorted(terminal.names - {"pi"}), case.at("outputs"))
     cv = cl.curvature
     curvature_outputs = {}
     if cv is not None:
@@ -269,7 +274,7 @@ def _train(case, spec, paths, *, force: bool, resume: bool, progress) -> dict:
             if name not in outputs:
                 raise InputError(f"{where}.curvature.outputs.{name}", f"{name!r} is not an output of the case; use "
                                                                       f"{', '.join(outputs)}")
-        curvature_outputs = {n: None if n == "t" else parse(n, case.at("outputs")) for n in cv.outputs}
+        curvature_outputs = _output_expressions(list(cv.outputs), case.at("outputs"))
     running = parse(cl.running, f"{where}.running") if cl.running is not None else None
     stop = parse(cl.stop, f"{where}.stop", logic=True) if cl.stop is not None else None
     success = None
