@@ -59,13 +59,19 @@ def test_x_squared_against_its_closed_form(k):
 
 def test_line_matrices_are_well_conditioned():
     for k in range(1, 11):
-        theta, inverses = line_matrices(k)
-        assert len(theta) == k and len(inverses) == k
-        for r, Pinv in enumerate(inverses):
-            i = np.arange(r + 1)
-            A = np.cos(theta)[:, None] ** (r - i) * np.sin(theta)[:, None] ** i
-            assert np.allclose(Pinv @ A, np.eye(r + 1), atol=1e-12)
-            assert np.linalg.cond(A) < 200  # 181 at k = 10, r = 9; 51 at k = 8
+        rounds = line_matrices(k)
+        assert len(rounds) == k - 1
+        for i, (theta, inverses) in enumerate(rounds, start=1):
+            assert len(theta) == k - i and len(inverses) == k - i  # degrees r = i..k-1
+            assert np.all(np.sin(theta) > 0)  # every line moves in time
+            for r, Pinv in enumerate(inverses, start=i):
+                q = np.arange(r - i + 1)
+                A = np.cos(theta)[:, None] ** (r - i - q) * np.sin(theta)[:, None] ** (i + q)
+                assert np.allclose(Pinv @ A, np.eye(r - i + 1), atol=1e-12)
+                # measured, largest over i and r: 8.0 at k = 6, 27 at k = 8, 118 at k = 10 (the
+                # k lines of every unknown power, before: 51 at k = 8, 181 at k = 10); a repeated
+                # angle or a wrong power makes A singular, cond >= 1e15
+                assert np.linalg.cond(A) < 150, (k, i, r, np.linalg.cond(A))
 
 
 # mixed units (x ~ 1e3, v ~ 1e-2, a small dimensionless p), a nonlinear coupling, and an
@@ -148,3 +154,37 @@ def test_a_time_dependent_right_hand_side_keeps_the_taylor_integrator(write_case
     di, _ = directional_integrator(system, ["x", "v", "p"], 3, IntegratorCache(enabled=False),
                                    system.options.key(), system.options.kwargs(), integrator="extrapolation")
     assert di.formulation == "series" and di.rhs.is_time_dependent and di.ta is not None
+
+
+def test_the_lattices_lines_are_checked_by_the_recovery_against_the_pilots(write_case, monkeypatch):
+    # the lattice's time coefficients are computed once, not at two time
+    # scales: an error in them must be caught by the recovery's self-check against the pilot's
+    # two-scale-checked ones, and the Taylor integrator must replace them
+    from ettcli.engine import jets
+
+    data = {**CASE, "event": {"expression": "q - 0.5", "direction": "increasing", "t_max": 20.0},
+            "expansion": {"variables": ["x", "v", "p"], "order": 4}}
+    path = write_case(data)
+    ref = expand(build_system(load_case(path)), IntegratorCache(enabled=False), method="multivariate")
+    plain = jets.time_coefficients
+
+    calls = []
+
+    def wrong_on_the_lattice(*args, **kw):
+        out = plain(*args, **kw)
+        calls.append(out.shape[2])
+        if len(calls) == 3:  # the pilot's two scales come first, then the lattice's one call
+            out[:, 2] *= 1.0 + 1e-7  # its dt^2 part off by 1e-7 of itself
+        return out
+
+    monkeypatch.setattr(jets, "time_coefficients", wrong_on_the_lattice)
+    fell = expand(build_system(load_case(path)), IntegratorCache(enabled=False))
+    assert fell.attrs["time_coefficients"] == "lines, then taylor"
+    assert calls[2] > calls[0]  # the third call was the lattice's (more columns than the pilot's)
+    rel = np.abs(fell.coefficients - ref.coefficients).max(axis=1) / np.abs(ref.coefficients).max(axis=1)
+    assert rel.max() < 1e-10, rel  # the engine's promise for every coefficient
+    monkeypatch.setattr(jets, "time_coefficients", plain)
+    normal = expand(build_system(load_case(path)), IntegratorCache(enabled=False))
+    assert normal.attrs["time_coefficients"] == "lines"  # unperturbed, the lattice's pass
+    rel = np.abs(normal.coefficients - ref.coefficients).max(axis=1) / np.abs(ref.coefficients).max(axis=1)
+    assert rel.max() < 1e-10, rel

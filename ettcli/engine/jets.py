@@ -25,11 +25,12 @@ by Gragg-Bulirsch-Stoer extrapolation (:mod:`ettcli.engine.extrapolation`, row-w
 error control at ``max(settings.integrator.tolerance, 1e-13)``) with the jets' right-hand side
 compiled by heyoka as a ``cfunc`` and evaluated on all columns in one call. The final time
 Taylor coefficients come from that right-hand side too, along lines in ``(s, t)``
-(:mod:`ettcli.engine.time_jets`; computed twice, at two time scales, and used only where the two
-agree to :data:`LINES_TOLERANCE`), for autonomous right-hand sides in the series formulation up
-to order :data:`LINES_MAX_ORDER`; otherwise, or when that check or the recovery's self-check
-fails, a Taylor batch integrator of order ``>= k`` (:func:`tc_tolerance`) gives them, exactly,
-in one zero-length step per batch. Without it the cache holds one compiled build, not two.
+(:mod:`ettcli.engine.time_jets`): on the pilot's columns twice, at two time scales, used only
+where the two agree to :data:`LINES_TOLERANCE`; on the lattice's once, checked by the
+recovery's self-check against the pilot's. For autonomous right-hand sides in the series
+formulation up to order :data:`LINES_MAX_ORDER`; otherwise, or when either check fails, a
+Taylor batch integrator of order ``>= k`` (:func:`tc_tolerance`) gives them, exactly, in one
+zero-length step per batch. Without it the cache holds one compiled build, not two.
 ``taylor``: heyoka's adaptive Taylor method at the case's tolerance, direction batches of SIMD
 width, each integrated alone.
 The two agree to ~1e-12 of each output's largest coefficient (``tests/test_extrapolation.py``);
@@ -312,7 +313,8 @@ class DirectionalIntegrator:
 
 
 #: The time coefficients from lines (:mod:`ettcli.engine.time_jets`) are used when two time scales
-#: give each time power of each state to this fraction of its largest balanced term; else the
+#: give each time power of each state, on the pilot's columns, to this fraction of its largest
+#: balanced term (the lattice's are then checked by the recovery's self-check); else the
 #: Taylor integrator gives them. It is the recovery's bound (RECOVERY_TOLERANCE) over 10: the
 #: lines' error must not be what the recovery's self-check sees.
 LINES_TOLERANCE = 1e-11
@@ -617,13 +619,15 @@ class DirectionalFlow:
         self.stats.add(st)
         cols["Y"], cols["h"], cols["scale"] = Y, h, seen
 
-    def _time_coefficients(self, cols: dict) -> np.ndarray | None:
+    def _time_coefficients(self, cols: dict, two_scales: bool = True) -> np.ndarray | None:
         """The columns' time Taylor coefficients at their instant from the compiled right-hand side
         (:func:`~ettcli.engine.time_jets.time_coefficients`), ``(n_eq, order + 1, n_dirs)``, or None
         when they are not accurate enough: computed twice, with the lines' time scale ``T`` and
         ``2.5 T`` (different lines, different rounding), each time power of each state must agree to
         :data:`LINES_TOLERANCE` of its own largest balanced term, floored at 1e-3 of the state's
-        largest balanced term of any power (a part that small moves the state by that little)."""
+        largest balanced term of any power (a part that small moves the state by that little).
+        ``two_scales=False``: computed once, unchecked (the lattice's, which the recovery's
+        self-check compares with the pilot's checked ones: :meth:`state_time_polys`)."""
         rhs, di = self.di.rhs, self.di
         P = np.ascontiguousarray(cols["P"][: rhs.nparams])
         n, k = di.n_orig, di.order
@@ -646,7 +650,7 @@ class DirectionalFlow:
         rows = sorted(w for w in di.w_index.values() if w < rhs.nparams)
         with self._heyoka_threads():
             a = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=time_scale(1.0))
-            if k < 2:  # no lines: exact recurrences
+            if k < 2 or not two_scales:  # k < 2: no lines, exact recurrences
                 return a
             b = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=time_scale(2.5))
         T = used["T"]
@@ -720,7 +724,12 @@ class DirectionalFlow:
         two-scale check or the recovery's self-check, the Taylor integrator (``taylor``, built or
         loaded then) gives them instead."""
         if self._ta is None and self.integrator == "extrapolation":
-            tc, tc_pilot = self._time_coefficients(self._lattice), self._time_coefficients(self._pilot)
+            # the two-scale check on the pilot's few columns; the lattice's (most of the cost: at
+            # m = 8, k = 6 1,716 columns against 10) computed once, and checked through the
+            # recovery's self-check below, which compares the polynomial recovered from them with
+            # the pilot's checked coefficients (other directions, other rounding) at every time power
+            tc_pilot = self._time_coefficients(self._pilot)
+            tc = self._time_coefficients(self._lattice, two_scales=False) if tc_pilot is not None else None
             check = self.recovery_check
             if tc is not None and tc_pilot is not None:
                 self._tc, self._tc_pilot = tc, tc_pilot

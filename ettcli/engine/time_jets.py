@@ -19,19 +19,23 @@ s-series of a state to the s-series of ``f`` of it (truncated Taylor arithmetic 
 powers ``<= i`` only). The bivariate ``g^{(i)}`` is read from univariate evaluations along lines
 ``s = sigma cos(theta)``, ``tau = sigma T sin(theta)``: ``F`` on the sigma-series of ``z^{(i)}``
 along a line returns, at sigma-power ``r``, the homogeneous part
-``sum_{i'} g_{i', r-i'} cos^{r-i'} (T sin)^{i'}``, and ``k`` lines ``theta_l = pi l / k``
-separate the ``r + 1 <= k`` unknowns of every degree ``r <= k - 1`` that is needed (the lattice
-trick of :mod:`ettcli.engine.jets` in the two variables ``(s, tau)``; these matrices have
-condition numbers 1 to 51 for ``k <= 8``). The expanded parameters' direction components scale
-with ``cos(theta)`` on a line (the dynamics see ``p + s w``). ``T``, per column, balances the two
-variables: the time shift that moves the state, row-normalised, as far as a unit step in ``s``.
+``sum_{i'} g_{i', r-i'} cos^{r-i'} (T sin)^{i'}``. Its powers ``i' < i`` are known from the rounds
+before (``g_{i', .}`` of ``z^{(i)}`` is that of ``z^{(i')}``) and are subtracted; the
+``r - i + 1 <= k - i`` unknown ones (the wanted ``g_{i, r-i}`` and the powers above ``i``, which
+the truncation of ``z`` makes differ from ``f(z)``'s) are separated by ``k - i`` lines
+``theta_l = pi l / (k - i + 1)`` (the lattice trick of :mod:`ettcli.engine.jets` in the two
+variables ``(s, tau)``; these matrices have condition numbers 1 to 8 for ``k <= 6``, 27 at
+``k = 8``). The expanded parameters' direction components scale with ``cos(theta)`` on a line
+(the dynamics see ``p + s w``). ``T``, per column, balances the two variables: the time shift
+that moves the state, row-normalised, as far as a unit step in ``s``.
 
-Cost: ``1 + (k - 1)^2`` evaluations of ``F`` per column (at k = 6, 26 against the ~3,000 of the
-integration). Exact in exact arithmetic; in floating point each coefficient carries the
-rounding of ``F`` times the lines' conditioning, like the directions' recovery. Needs an
-autonomous right-hand side (time enters ``f`` as a scalar, not as a series): for a
-time-dependent one the engine builds the Taylor integrator instead. ``tests/test_time_jets.py``
-checks this against a closed form (``x' = x^2``) and against heyoka's Taylor coefficients.
+Cost: ``1 + k (k - 1) / 2`` evaluations of ``F`` per column (at k = 6, 16 against the ~3,000 of
+the integration; 26 when every round solved for all ``r + 1`` powers on ``k`` lines). Exact in exact arithmetic; in floating point
+each coefficient carries the rounding of ``F`` times the lines' conditioning, like the
+directions' recovery. Needs an autonomous right-hand side (time enters ``f`` as a scalar, not as
+a series): for a time-dependent one the engine builds the Taylor integrator instead.
+``tests/test_time_jets.py`` checks this against a closed form (``x' = x^2``) and against
+heyoka's Taylor coefficients.
 """
 
 from __future__ import annotations
@@ -43,18 +47,23 @@ import numpy as np
 __all__ = ["time_coefficients", "line_matrices", "balancing_time_scale"]
 
 
-def line_matrices(k: int) -> tuple[np.ndarray, list[np.ndarray]]:
-    """The lines' angles ``theta_l = pi l / k`` (``l = 0..k-1``) and, for each degree ``r <= k - 1``,
-    the left inverse of ``A_r[l, i] = cos^(r-i)(theta_l) sin^i(theta_l)`` (``k x (r + 1)``)."""
-    L = max(k, 1)
-    theta = np.pi * np.arange(L) / L
-    c, s = np.cos(theta), np.sin(theta)
-    inverses = []
-    for r in range(k):
-        i = np.arange(r + 1)
-        A = c[:, None] ** (r - i)[None, :] * s[:, None] ** i[None, :]
-        inverses.append(np.linalg.pinv(A))
-    return theta, inverses
+def line_matrices(k: int) -> list[tuple[np.ndarray, list[np.ndarray]]]:
+    """Per round ``i = 1..k-1``: the round's ``k - i`` line angles ``theta_l = pi l / (k - i + 1)``
+    (``l = 1..k-i``, all off ``tau = 0``) and, for each degree ``r = i..k-1``, the left inverse of
+    ``A[l, q] = cos^(r-i-q)(theta_l) sin^(i+q)(theta_l)`` (``(k - i) x (r - i + 1)``: the columns of
+    the unknown powers ``i' = i + q``). Entry ``i - 1`` of the list is round ``i``."""
+    rounds = []
+    for i in range(1, k):
+        L = k - i
+        theta = np.pi * np.arange(1, L + 1) / (L + 1)
+        c, s = np.cos(theta), np.sin(theta)
+        inverses = []
+        for r in range(i, k):
+            q = np.arange(r - i + 1)
+            A = c[:, None] ** (r - i - q)[None, :] * s[:, None] ** (i + q)[None, :]
+            inverses.append(np.linalg.pinv(A))
+        rounds.append((theta, inverses))
+    return rounds
 
 
 def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.ndarray, P: np.ndarray,
@@ -84,7 +93,7 @@ def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.n
     out[:, 0, :] = Y
     if k == 0:
         return out
-    F0 = np.asarray(F(Y, P)).reshape(k + 1, n, N)  # g_{0, j}: the theta = 0 line, for every i
+    F0 = np.asarray(F(Y, P)).reshape(k + 1, n, N)  # g_{0, j} for every j: the tau^0 part of f
     C[1, :k] = F0[:k]
     if k >= 2:
         if time_scale is None:
@@ -95,31 +104,34 @@ def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.n
             T = np.asarray(time_scale, dtype=float)
         if T.shape != (N,) or not np.all(np.isfinite(T) & (T > 0)):
             raise ValueError(f"time_scale must be {N} positive finite numbers")
-        theta, inverses = line_matrices(k)
-        cs, sn = np.cos(theta[1:]), np.sin(theta[1:])  # the lines other than theta = 0
-        Ln = len(cs)
         P = np.asarray(P, dtype=float)
         # one line at a time, on one copy of the parameters (a network's weights are parameters:
         # thousands of rows per column), its direction rows scaled by cos(theta) for each line
-        P_line = np.array(P, order="C")
         rows = list(direction_rows)
-        for i in range(1, k):
-            # the sigma-series along each line of z^(i), tau-powers <= i:
-            # W_r = sum_i' c_{i', r-i'} cos^(r-i') (T sin)^i'
-            W = np.zeros((Ln, k + 1, n, N))
+        P_line = np.array(P, order="C") if rows else np.ascontiguousarray(P)
+        for i, (theta, inverses) in enumerate(line_matrices(k), start=1):
+            cs, sn = np.cos(theta), np.sin(theta)
+            Ts = T[None, None, :] * sn[:, None, None]  # (lines, 1, columns)
+            # the sigma-series along each line of z^(i), tau-powers <= i, sigma-degrees <= k - 1
+            # (the degrees used): W_r = sum_i' c_{i', r-i'} cos^(r-i') (T sin)^i'
+            W = np.zeros((len(theta), k + 1, n, N))
             for ip in range(i + 1):
-                for j in range(k + 1 - ip):
-                    W[:, ip + j] += (C[ip, j][None, :, :] * (cs[:, None, None] ** j)
-                                     * (T[None, None, :] * sn[:, None, None]) ** ip)
-            vals = np.empty((Ln + 1, k + 1, n, N))  # (k lines, r, q, c): line 0 is theta = 0
-            vals[0] = F0
-            for line in range(Ln):
+                for j in range(k - ip):
+                    W[:, ip + j] += C[ip, j][None, :, :] * (cs[:, None, None] ** j) * Ts ** ip
+            vals = np.empty((len(theta), k + 1, n, N))
+            for line in range(len(theta)):
                 if rows:
                     P_line[rows] = P[rows] * cs[line]
-                vals[line + 1] = np.asarray(F(W[line].reshape((k + 1) * n, N), P_line)).reshape(k + 1, n, N)
+                vals[line] = np.asarray(F(W[line].reshape((k + 1) * n, N), P_line)).reshape(k + 1, n, N)
             for j in range(k - i):  # c_{i+1, j} for j <= k - i - 1: degree r = i + j <= k - 1
                 r = i + j
-                u_i = np.tensordot(inverses[r][i], vals[:, r], axes=(0, 0))  # g_{i, j} T^i, (q, c)
+                # the known powers i' < i of this degree (g_{i', r-i'} = (i' + 1) c_{i'+1, r-i'}, found
+                # in earlier rounds) leave the unknown ones i' = i..r: the wanted g_{i, j} T^i and the
+                # powers > i of f(z^(i)), which z's truncation makes different from f(z)'s
+                R = vals[:, r].copy()
+                for ip in range(i):
+                    R -= (ip + 1) * C[ip + 1, r - ip][None, :, :] * (cs[:, None, None] ** (r - ip)) * Ts ** ip
+                u_i = np.tensordot(inverses[j][0], R, axes=(0, 0))  # g_{i, j} T^i, (q, c)
                 C[i + 1, j] = u_i / T[None, :] ** i / (i + 1)
     for i in range(1, k + 1):
         for j in range(k + 1 - i):
