@@ -30,9 +30,9 @@ variables ``(s, tau)``; these matrices have condition numbers 1 to 8 for ``k <= 
 that moves the state, row-normalised, as far as a unit step in ``s``.
 
 Cost: ``1 + k (k - 1) / 2`` evaluations of ``F`` per column (at k = 6, 16 against the ~3,000 of
-the integration; 26 when every round solved for all ``r + 1`` powers on ``k`` lines). Exact in exact arithmetic; in floating point
-each coefficient carries the rounding of ``F`` times the lines' conditioning, like the
-directions' recovery. Needs an autonomous right-hand side (time enters ``f`` as a scalar, not as
+the integration; 26 when every round solved for all ``r + 1`` powers on ``k`` lines). Exact in
+exact arithmetic; in floating point each coefficient carries the rounding of ``F`` times the
+lines' conditioning, like the directions' recovery. Needs an autonomous right-hand side (time enters ``f`` as a scalar, not as
 a series): for a time-dependent one the engine builds the Taylor integrator instead.
 ``tests/test_time_jets.py`` checks this against a closed form (``x' = x^2``) and against
 heyoka's Taylor coefficients.
