@@ -157,9 +157,9 @@ def test_a_time_dependent_right_hand_side_keeps_the_taylor_integrator(write_case
 
 
 def test_the_lattices_lines_are_checked_by_the_recovery_against_the_pilots(write_case, monkeypatch):
-    # the lattice's time coefficients are computed once, not at two time
-    # scales: an error in them must be caught by the recovery's self-check against the pilot's
-    # two-scale-checked ones, and the Taylor integrator must replace them
+    # the lattice's time coefficients are computed once, not at two time scales: an error in
+    # them must be caught by the recovery's self-check against the pilot's two-scale-checked
+    # ones, and the Taylor integrator must replace them
     from ettcli.engine import jets
 
     data = {**CASE, "event": {"expression": "q - 0.5", "direction": "increasing", "t_max": 20.0},

@@ -320,8 +320,9 @@ class DirectionalIntegrator:
 LINES_TOLERANCE = 1e-11
 #: The highest order whose time coefficients come from lines by default. At order 8 the lines'
 #: two-scale check failed on siren_lander3d (1.4e-10 at m = 4, 6.1e-11 at m = 2, against the
-#: bound 1e-11): the time powers span more of the double range than the lines resolve, so above
-#: order 6 the Taylor integrator is built with the right-hand side, as before.
+#: bound 1e-11; with the lines of commit 159b81d, on the pilot's columns, 1.4e-11 and 2.5e-11):
+#: the time powers span more of the double range than the lines resolve, so above order 6 the
+#: Taylor integrator is built with the right-hand side, as before.
 LINES_MAX_ORDER = 6
 
 #: Evaluations per SIMD call of the jets' compiled right-hand side: 8 lanes evaluated the
