@@ -30,9 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
 from _children import child_env, precompile  # noqa: E402
+from expand_scaling import CASE, VARIABLES  # noqa: E402  (the scaling table's case and variables)
 
-CASE = ROOT / "cases" / "siren_lander3d" / "case.yaml"
-VARIABLES = ["x", "y", "vx", "vy", "z", "vz", "kp", "kd"]
 RESULTS = ROOT / "bench" / "results" / "warm_in_process.md"
 BUDGET = 0.2
 

@@ -197,17 +197,21 @@ def test_the_gate_map_error_shrinks_like_s_to_the_5_at_order_4():
     assert 5 - 0.35 <= p <= 5 + 0.6, (p, errors)
 
 
-def _map_and_flights(box_file, level, n=3000, seed=2024):
-    """P(distance to the gate centre < level) from the order-4 map (400,000 samples) over the
-    uniform box of ``box_file`` (None: the case's, the issue's full box), and the distances of
-    ``n`` closed-loop flights of the full system from independent starts (their own seed)."""
+@pytest.fixture(scope="module")
+def gate_map(gate):
+    """gate.yaml's order-4 map, expanded once for the probability tests below."""
+    return expand(gate[1])
+
+
+def _map_and_flights(gate, m, box_file, level, n=3000, seed=2024):
+    """P(distance to the gate centre < level) from the order-4 map ``m`` (400,000 samples) over
+    the uniform box of ``box_file`` (None: the case's, the issue's full box), and the distances
+    of ``n`` closed-loop flights of the full system from independent starts (their own seed)."""
     import yaml
 
     from ettcli import probabilities
 
-    case = load_case(DRONE / "gate.yaml")
-    system = build_system(case)
-    m = expand(system)
+    case, system = gate
     box = yaml.safe_load((DRONE / (box_file or "gate.yaml")).read_text())
     box = box["uncertainty"] if box_file is None else box
     p_map = probabilities(m, [f"sqrt(y**2 + z**2) < {level}"], box, samples=400_000, seed=1)[0]
@@ -221,7 +225,7 @@ def _map_and_flights(box_file, level, n=3000, seed=2024):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("box_file, level", [("box_10pct.yaml", 0.01324), (None, 0.014)])
-def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carlo(box_file, level):
+def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carlo(gate, gate_map, box_file, level):
     """P(distance to the gate centre < level, about the median) from the polynomial against
     3,000 closed-loop flights of the full system on independent samples: on 10% of the issue's
     box (box_10pct.yaml), where the map's trust is 1e-5..1.4e-4 of a std, and over the full box,
@@ -229,7 +233,7 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
     at 1.9 standard errors from their 0.522: this test's 3 combined standard errors, ~0.027,
     allow that offset; a map as wrong as the closed-loop stage's, 0.04 against 0.11 at 5 mm,
     fails it)."""
-    p_map, dist = _map_and_flights(box_file, level)
+    p_map, dist = _map_and_flights(gate, gate_map, box_file, level)
     n = len(dist)
     p_mc = float(np.mean(dist < level))
     se = np.sqrt(p_mc * (1 - p_mc) / n + p_map["p"] * (1 - p_map["p"]) / p_map["samples"])
@@ -238,11 +242,11 @@ def test_the_gate_probability_from_the_map_agrees_with_an_independent_monte_carl
 
 
 @pytest.mark.slow
-def test_the_full_box_gate_probability_at_10_cm_is_confirmed():
+def test_the_full_box_gate_probability_at_10_cm_is_confirmed(gate, gate_map):
     """The issue's probability, P(distance < 10 cm) over the full box: the map's and 3,000
     independent closed-loop flights' (make drone: 10,000 of 10,000 within 10 cm, the farthest at
     2.8 cm)."""
-    p_map, dist = _map_and_flights(None, 0.1, seed=2025)
+    p_map, dist = _map_and_flights(gate, gate_map, None, 0.1, seed=2025)
     assert np.all(dist < 0.1) and dist.max() < 0.05, dist.max()
     assert p_map["p"] > 1 - 1e-4, p_map  # the map's own 400,000 samples: none beyond 10 cm expected
 

@@ -134,9 +134,10 @@ def main() -> None:
     if a.half and min(a.half) <= 0:
         raise SystemExit(f"--half {min(a.half)!r}: a sub-box's half-width must be positive (a fraction of the box)")
     boxes = list(zip(a.centre, a.half)) if a.centre else DEFAULT
+    from ettcli.io.case import override_weights
+
     case = ettcli.load_case(a.case)
-    if a.weights is not None:
-        case.model.networks["N"].weights = str(Path(a.weights).resolve())
+    override_weights(case, [f"N={a.weights}"] if a.weights is not None else None, "--weights")
     problem = ettcli.load_problem(case)
     cache = ettcli.IntegratorCache(enabled=False)  # in memory: one build per order for every sub-box
     rows = []

@@ -53,14 +53,14 @@ def along_line(centre: float, half: float, signs, points: int = 9, weights=None)
     import sys
 
     from ettcli import build_system, load_case
+    from ettcli.io.case import override_weights
     from ettcli.generators.collocation import HermiteSimpson, collocation_spec
 
     sys.path.insert(0, str(HERE))
     from closed_loop import fly
 
     gate = load_case(HERE / "gate.yaml")
-    if weights is not None:
-        gate.model.networks["N"].weights = str(Path(weights).resolve())
+    override_weights(gate, [f"N={weights}"] if weights is not None else None, "weights")
     system = build_system(gate)
     ocp = load_case(HERE / "case.yaml")
     hs = HermiteSimpson(ocp, collocation_spec(ocp))

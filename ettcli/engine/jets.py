@@ -732,7 +732,7 @@ class DirectionalFlow:
             tc_pilot = self._time_coefficients(self._pilot)
             tc = self._time_coefficients(self._lattice, two_scales=False) if tc_pilot is not None else None
             check = self.recovery_check
-            if tc is not None and tc_pilot is not None:
+            if tc is not None:
                 self._tc, self._tc_pilot = tc, tc_pilot
                 try:
                     return self._state_time_polys()
