@@ -298,7 +298,7 @@ def make_flow(system: System, problem, cache: IntegratorCache, method: str):
         vi, source = variational_integrator(system, names, k, cache)
         return MultivariateFlow(system, vi, problem), vi, source
     di, source = directional_integrator(system, names, k, cache, system.options.key(), system.options.kwargs(),
-                                        integrator=problem.jet_integrator)
+                                        integrator=problem.jet_integrator, threads=problem.threads)
 
     def taylor():  # the fallback source of the time coefficients (DirectionalFlow.state_time_polys)
         return directional_integrator(system, names, k, cache, system.options.key(), system.options.kwargs(),
@@ -434,6 +434,7 @@ def _recovery_attrs(flow, attrs: dict) -> None:
         attrs["recovery_check"] = float(flow.recovery_check)
         attrs["recover_seconds"] = float(flow.recover_seconds)
         attrs["jet_formulation"] = flow.di.formulation
+        attrs["jet_stages"] = int(flow.di.stages)
         attrs["jet_integrator"] = flow.integrator
         attrs["time_coefficients"] = flow.time_coefficients_source
         attrs["lines_check"] = float(flow.lines_check)

@@ -31,6 +31,9 @@ recovery's self-check against the pilot's. For autonomous right-hand sides in th
 formulation up to order :data:`LINES_MAX_ORDER`; otherwise, or when either check fails, a
 Taylor batch integrator of order ``>= k`` (:func:`tc_tolerance`) gives them, exactly, in one
 zero-length step per batch. Without it the cache holds one compiled build, not two.
+On a lattice of :data:`STAGE_MIN_DIRECTIONS` directions or more, the right-hand side is compiled
+as two functions at once, cut where its decomposition is narrowest (:mod:`ettcli.engine.staged_rhs`):
+LLVM optimises one function on one core, and the compilation is most of a cold expansion.
 ``taylor``: heyoka's adaptive Taylor method at the case's tolerance, direction batches of SIMD
 width, each integrated alone.
 The two agree to ~1e-12 of each output's largest coefficient (``tests/test_extrapolation.py``);
@@ -128,6 +131,7 @@ from ..errors import NumericalError
 from ..model.system import System
 from .cache import IntegratorCache
 from .extrapolation import ExtrapolationStats, extrapolate
+from .staged_rhs import compile_staged, concurrently
 from .time_jets import balancing_time_scale, time_coefficients
 
 log = logging.getLogger("ett")
@@ -296,6 +300,8 @@ class DirectionalIntegrator:
     #: the jets' right-hand side as a heyoka compiled function of (state, pars, time), evaluated on
     #: every direction at once by the extrapolation integrator (:mod:`ettcli.engine.extrapolation`)
     rhs: object = None
+    #: 2: ``rhs`` is a :class:`~ettcli.engine.staged_rhs.StagedRhs` (two compiled stages), else 1
+    stages: int = 1
 
     @property
     def n_rows(self) -> int:
@@ -345,6 +351,17 @@ RHS_BATCH = 8
 #: it outlasted at level 3); the coefficients moved by 1e-18 of the largest (rounding). As a
 #: ``taylor`` jet integrator it integrates, and keeps heyoka's default level.
 TIME_COEFFICIENTS_OPT_LEVEL = 0
+#: The jets' right-hand side is compiled in two stages at once (:mod:`ettcli.engine.staged_rhs`) for
+#: lattices of at least this many directions. Each evaluation then makes two calls instead of
+#: one, ~5-10 us each, and on few columns heyoka splits the second stage's evaluation over its
+#: threads later than the whole function's: on siren_lander3d (2 threads, evaluations of the order-6
+#: right-hand side) the stages cost 1.2-1.7x the single function on 7-84 columns, 1.0-1.2x on 210,
+#: 0.75-0.88x on 462; order 4: 1.1-1.6x on 35-126, 1.0x on 330. Measured on whole expansions
+#: (cold, then the median of 3 warm integrations): m = 6, k = 6 (462 directions) 7.6 -> 6.2 s cold,
+#: 3.6 -> 2.9 s warm; m = 8, k = 4 (330) 4.5 -> 3.4 s, 1.18 -> 1.09 s; m = 2, k = 4 (5) 3.5 -> 3.0 s
+#: cold but 0.13 -> 0.20 s warm, a loss after a dozen warm runs: below this size the single
+#: function is compiled.
+STAGE_MIN_DIRECTIONS = 300
 #: How the directions' jets are integrated (``settings.engine.jet_integrator``).
 JET_INTEGRATORS = ("extrapolation", "taylor")
 
@@ -363,7 +380,8 @@ def tc_tolerance(order: int) -> float:
 def directional_integrator(system: System, names: list[str], order: int, cache: IntegratorCache,
                            options_key: tuple, kwargs: dict,
                            formulation: str = "auto",
-                           integrator: str = "extrapolation") -> tuple[DirectionalIntegrator, str]:
+                           integrator: str = "extrapolation",
+                           threads: int | None = None) -> tuple[DirectionalIntegrator, str]:
     """The integrator of the jets along a direction, cached by structure.
 
     ``formulation``: ``series`` (truncated Taylor arithmetic in ``s``, :mod:`ettcli.engine.series_jets`),
@@ -375,6 +393,10 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     right-hand side, order ``<= LINES_MAX_ORDER``) or, otherwise, from a Taylor batch integrator of
     order ``>= order``
     (:func:`tc_tolerance`); ``taylor`` builds the Taylor batch integrator at the case's tolerance.
+    A lattice of :data:`STAGE_MIN_DIRECTIONS` or more gets a series right-hand side in two stages
+    (:mod:`ettcli.engine.staged_rhs`) where its decomposition allows a cut. ``threads``: the cores
+    the build may use (default: every core, :func:`default_threads`); with two or more, the
+    builds (the stages, the Taylor integrator) compile at once, else one after the other.
     """
     import heyoka as hy
 
@@ -385,60 +407,72 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     s_index = npar
     w_index = {p: npar + 1 + i for i, p in enumerate(par_names)}
     batch = int(hy.recommended_simd_size())
+    # staging is a function of the structure alone (never of the thread count: the coefficients
+    # must not depend on it); the threads decide only whether the stages compile at once
+    may_stage = integrator == "extrapolation" and math.comb(len(names) + order - 1, order) >= STAGE_MIN_DIRECTIONS
+    parallel = (threads or default_threads()) >= 2
     key = system.structure_key("directional-v4", formulation, integrator, names, order, batch, RHS_BATCH,
-                               options_key, f"tc-opt{TIME_COEFFICIENTS_OPT_LEVEL}")
+                               options_key, f"tc-opt{TIME_COEFFICIENTS_OPT_LEVEL}",
+                               *((f"staged-{STAGE_MIN_DIRECTIONS}",) if may_stage else ()))
 
     def build():
         t = time.perf_counter()
-        ode, used = None, "variational"
+        ode, used, staged = None, "variational", None
         if formulation in ("auto", "series"):
-            from .series_jets import Unsupported, decomposition, taylor_jet_ode
+            from .series_jets import Unsupported, decomposition, staged_jet_ode, taylor_jet_ode
 
             try:
-                ode = taylor_jet_ode(system, decomposition(system, kwargs), order,
-                                     {system.par_names.index(p): w_index[p] for p in par_names})
+                dec = decomposition(system, kwargs)
+                par_series = {system.par_names.index(p): w_index[p] for p in par_names}
+                staged = staged_jet_ode(system, dec, order, par_series) if may_stage else None
+                ode = taylor_jet_ode(system, dec, order, par_series) if staged is None else None
                 used = "series"
             except Unsupported:
                 if formulation == "series":
                     raise
-        if ode is None:
+        if used == "variational":
             s = hy.par[s_index]
             subs = {hy.par[system.par_names.index(p)]: hy.par[system.par_names.index(p)] + s * hy.par[w_index[p]]
                     for p in par_names}
             ode = hy.var_ode_sys([(x, hy.subs(f, subs) if subs else f) for x, f in system.ode], [s], order=order)
+
+        def single_stage():  # the jets' ODE in one piece (heyoka's Taylor integrator needs it)
+            if ode is not None:
+                return ode
+            return list(zip(staged.variables, hy.subs(staged.second, dict(zip(staged.interface, staged.first)))))
+
+        def compile_rhs(fns, variables):
+            return hy.cfunc(fns, variables, compact_mode=True, batch_size=RHS_BATCH)
+
         t1 = time.perf_counter()
         kw = dict(kwargs)
         state0 = np.zeros((system.n_states * (1 if used == "variational" else order + 1), batch))
         rhs = None
         ta = None
         if integrator == "extrapolation" and used == "series" and order <= LINES_MAX_ORDER:
-            eqs = list(ode)
-            rhs = hy.cfunc([f for _, f in eqs], [x for x, _ in eqs], compact_mode=True, batch_size=RHS_BATCH)
+            if staged is not None:
+                rhs, _ = compile_staged(staged, compile_rhs, parallel=parallel)
+            else:
+                eqs = list(ode)
+                rhs = compile_rhs([f for _, f in eqs], [x for x, _ in eqs])
             if rhs.is_time_dependent:  # time is a scalar input of the cfunc: time_jets cannot shift it
                 kw["tol"] = tc_tolerance(order)
-                ta = hy.taylor_adaptive_batch(ode, state0, opt_level=TIME_COEFFICIENTS_OPT_LEVEL, **kw)
+                ta = hy.taylor_adaptive_batch(single_stage(), state0, opt_level=TIME_COEFFICIENTS_OPT_LEVEL, **kw)
         elif integrator == "extrapolation":
             # two builds of one system, each mostly heyoka's decomposition and LLVM (partly
-            # without the GIL): the Taylor integrator on a second thread while this one compiles the cfunc
+            # without the GIL): the Taylor integrator on another thread while this one compiles the cfunc
             kw["tol"] = tc_tolerance(order)
-            built: dict = {}
+            whole = single_stage()
 
-            def build_ta() -> None:
-                try:
-                    built["ta"] = hy.taylor_adaptive_batch(ode, state0, opt_level=TIME_COEFFICIENTS_OPT_LEVEL, **kw)
-                except BaseException as exc:  # re-raised below, in the calling thread
-                    built["error"] = exc
+            def build_ta():
+                return hy.taylor_adaptive_batch(whole, state0, opt_level=TIME_COEFFICIENTS_OPT_LEVEL, **kw)
 
-            worker = threading.Thread(target=build_ta, daemon=True)
-            worker.start()
-            try:
+            if staged is not None:
+                rhs, (ta,) = compile_staged(staged, compile_rhs, extra=[build_ta], parallel=parallel)
+            else:
                 eqs = list(ode.sys) if used == "variational" else list(ode)
-                rhs = hy.cfunc([f for _, f in eqs], [x for x, _ in eqs], compact_mode=True, batch_size=RHS_BATCH)
-            finally:
-                worker.join()
-            if "error" in built:
-                raise built["error"]
-            ta = built["ta"]
+                rhs, ta = concurrently(lambda: compile_rhs([f for _, f in eqs], [x for x, _ in eqs]), build_ta,
+                                       parallel=parallel)
         else:
             ta = hy.taylor_adaptive_batch(ode, state0, **kw)
         if ta is not None and ta.order < order:  # the final time Taylor coefficients need powers 0..order
@@ -449,7 +483,7 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
         return DirectionalIntegrator(ta=ta, n_orig=n, order=order, names=list(names),
                                      s_index=s_index, w_index=w_index, slices=slices, batch=batch,
                                      formulate_seconds=t1 - t, compile_seconds=time.perf_counter() - t1,
-                                     formulation=used, rhs=rhs)
+                                     formulation=used, rhs=rhs, stages=1 if staged is None else 2)
 
     return cache.get(key, build)
 

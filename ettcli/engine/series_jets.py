@@ -27,10 +27,12 @@ exponent (small positive integers as products, others by the power recurrence), 
 from __future__ import annotations
 
 import ast
+import re
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Unsupported", "taylor_jet_ode"]
+__all__ = ["Unsupported", "taylor_jet_ode", "staged_jet_ode", "StagedJetOde", "choose_cut"]
 
 
 class Unsupported(Exception):
@@ -207,10 +209,131 @@ def taylor_jet_ode(system, decomposition, order: int, par_series: dict[int, int]
     ``j >= 1`` of state ``i`` is a new variable. Raises :class:`Unsupported` for an operation
     outside the supported set.
     """
+    return _lift(system, decomposition, order, par_series)[0]
+
+
+@dataclass
+class StagedJetOde:
+    """The jets' right-hand side in two stages, cut at entry ``cut`` of the plain decomposition.
+
+    ``first``: the interface, expressions of the jets' variables (the series coefficients of
+    the decomposition's entries before the cut that entries after it use); ``second``: the
+    right-hand sides (in :func:`taylor_jet_ode`'s order), expressions of the jets' variables
+    and of ``interface`` (one variable per expression of ``first``). Substituting ``first`` for
+    ``interface`` in ``second`` gives :func:`taylor_jet_ode`'s right-hand sides: the stages
+    perform the same operations on the same operands, split in two.
+    """
+
+    variables: list
+    first: list
+    interface: list
+    second: list
+    cut: int
+    entries: int  # of the plain decomposition
+
+
+def staged_jet_ode(system, decomposition, order: int, par_series: dict[int, int],
+                   cut: int | None = None) -> StagedJetOde | None:
+    """:func:`taylor_jet_ode` in two stages (:class:`StagedJetOde`), cut where the plain
+    decomposition is narrowest (:func:`choose_cut`) or at ``cut``; None where no cut is worth
+    it (a small right-hand side, or none narrow enough)."""
+    dec = [str(e) for e, _ in decomposition]
+    if cut is None:
+        cut = choose_cut(dec, system.n_states)
+        if cut is None:
+            return None
+    ode, first, interface = _lift(system, decomposition, order, par_series, cut=cut, dec=dec)
+    if not interface:  # nothing before the cut that the rest needs: no first stage
+        return None
+    return StagedJetOde(variables=[x for x, _ in ode], first=first, interface=interface,
+                        second=[f for _, f in ode], cut=cut, entries=len(dec))
+
+
+#: A right-hand side is compiled in two stages (:func:`staged_jet_ode`) when its plain
+#: decomposition has at least this many entries: below it the compilation is short and a second
+#: compiled function costs more than it saves (siren_lander3d has 3,014 entries; the cases'
+#: analytic dynamics a few dozen).
+STAGE_MIN_ENTRIES = 400
+#: The cut is sought where this fraction of the decomposition's used entries precede it, so
+#: that each stage has a comparable share of the compilation.
+STAGE_WINDOW = (0.35, 0.65)
+#: The widest interface accepted, as a fraction of the used entries: each interface value is a
+#: store and a load per evaluation, and a wide cut (in the middle of a layer's sums) makes the
+#: second stage repeat what the first computed. On siren_lander3d the cut falls between two
+#: hidden layers: 36 values of 2,900 (1.2%).
+STAGE_MAX_WIDTH = 0.05
+
+
+def _refs(dec: list[str], n: int) -> tuple[list[set], list[bool]]:
+    """Each entry's references (``u_i``) and whether the outputs (the last ``n``) need it."""
+    refs: list[set] = [set() for _ in dec]
+    for idx in range(n, len(dec)):
+        refs[idx] = {int(m) for m in _U.findall(dec[idx])}
+    need = [False] * len(dec)
+    for idx in range(len(dec) - n, len(dec)):
+        need[idx] = True
+    for idx in range(len(dec) - 1, n - 1, -1):
+        if need[idx]:
+            for r in refs[idx]:
+                if r >= idx:
+                    raise Unsupported("decomposition not in topological order")
+                need[r] = True
+    return refs, need
+
+
+def _live(refs: list[set], need: list[bool], n: int, cut: int) -> list[int]:
+    """The entries in ``[n, cut)`` that a needed entry at or after ``cut`` references."""
+    used = set()
+    for idx in range(cut, len(refs)):
+        if need[idx]:
+            used.update(r for r in refs[idx] if n <= r < cut)
+    return sorted(used)
+
+
+def choose_cut(dec: list[str], n: int) -> int | None:
+    """The entry of the plain decomposition ``dec`` (``n`` states) before which the jets'
+    right-hand side is cut in two (:func:`staged_jet_ode`): within :data:`STAGE_WINDOW` of the
+    used entries, where the fewest earlier entries are still needed after it; None below
+    :data:`STAGE_MIN_ENTRIES` entries or above :data:`STAGE_MAX_WIDTH`."""
+    N = len(dec)
+    if N < max(STAGE_MIN_ENTRIES, 2 * n + 2):
+        return None
+    refs, need = _refs(dec, n)
+    order = [i for i in range(n, N - n) if need[i]]
+    if len(order) < STAGE_MIN_ENTRIES:
+        return None
+    # the live count at every cut, by a sweep: entry a is live on (a, last use of a]
+    last = {}
+    for idx in range(n, N):
+        if need[idx]:
+            for r in refs[idx]:
+                if r >= n:
+                    last[r] = max(last.get(r, -1), idx)
+    delta = np.zeros(N + 1, dtype=np.int64)
+    for a, b in last.items():
+        delta[a + 1] += 1
+        delta[b + 1] -= 1
+    live = np.cumsum(delta)  # live[c]: entries a < c with a use at or after c
+    lo, hi = (order[int(f * (len(order) - 1))] for f in STAGE_WINDOW)
+    cands = [c for c in order if lo <= c <= hi]
+    mid = order[len(order) // 2]
+    best = min(cands, key=lambda c: (int(live[c]), abs(c - mid)))
+    if live[best] > STAGE_MAX_WIDTH * len(order):
+        return None
+    return best
+
+
+_U = re.compile(r"\bu_(\d+)\b")
+
+
+def _lift(system, decomposition, order: int, par_series: dict[int, int], cut: int | None = None,
+          dec: list[str] | None = None) -> tuple[list[tuple], list, list]:
+    """The lifting of the plain decomposition to truncated series: ``(ode, first, interface)``;
+    with ``cut``, the entries live across it become the interface (:class:`StagedJetOde`)."""
     import heyoka as hy
 
     n, k = system.n_states, order
-    dec = [str(e) for e, _ in decomposition]
+    dec = [str(e) for e, _ in decomposition] if dec is None else dec
     names = [str(v) for v in system.state_vars]
     if len(dec) < 2 * n or dec[:n] != names:
         raise Unsupported("unexpected decomposition layout")
@@ -223,20 +346,7 @@ def taylor_jet_ode(system, decomposition, order: int, par_series: dict[int, int]
     L = _Lifter(k)
     trees = [None] * n + [ast.parse(s, mode="eval").body for s in dec[n:]]
     # entries reachable from the outputs (the last n): heyoka's hidden dependencies are not
-    refs: list[set] = [set() for _ in dec]
-    for idx in range(n, len(dec)):
-        for node in ast.walk(trees[idx]):
-            if isinstance(node, ast.Name) and node.id.startswith("u_"):
-                refs[idx].add(int(node.id[2:]))
-    need = [False] * len(dec)
-    for idx in range(len(dec) - n, len(dec)):
-        need[idx] = True
-    for idx in range(len(dec) - 1, n - 1, -1):
-        if need[idx]:
-            for r in refs[idx]:
-                if r >= idx:
-                    raise Unsupported("decomposition not in topological order")
-                need[r] = True
+    refs, need = _refs(dec, n)
     values: list = [None] * len(dec)
     for i in range(n):
         values[i] = _Series([system.state_vars[i]] + [jet_vars[(j - 1) * n + i] for j in range(1, k + 1)])
@@ -311,7 +421,20 @@ def taylor_jet_ode(system, decomposition, order: int, par_series: dict[int, int]
             raise Unsupported(f"function {f!r}")
         raise Unsupported(f"operation {ast.dump(node)[:60]}")
 
+    first, interface = [], []
     for idx in range(n, len(dec)):
+        if idx == cut:
+            # the second stage starts here: each live series coefficient becomes a variable
+            for i in _live(refs, need, n, cut):
+                c = list(values[i].c)
+                for j, e in enumerate(c):
+                    if e is not None:
+                        v = hy.expression(f"ett_stage_u{i}_{j}")
+                        first.append(e)
+                        interface.append(v)
+                        c[j] = v
+                values[i] = _Series(c)
+            L._sincos.clear()  # a sine or cosine after the cut is of the interface's series
         if need[idx]:
             values[idx] = go(trees[idx], idx)
     outs = values[len(dec) - n:]
@@ -322,7 +445,7 @@ def taylor_jet_ode(system, decomposition, order: int, par_series: dict[int, int]
             var = system.state_vars[i] if j == 0 else jet_vars[(j - 1) * n + i]
             rhs = outs[i].c[j]
             ode.append((var, zero if rhs is None else rhs))
-    return ode
+    return ode, first, interface
 
 
 def decomposition(system, kwargs: dict):

@@ -1,0 +1,124 @@
+"""The jets' right-hand side as two compiled functions, built on two threads at once.
+
+LLVM's optimisation of the jets' compiled right-hand side is most of a cold expansion on a
+large network (siren_lander3d at order 4: 2.3 s of a 2.7 s compilation), it runs on one core,
+and heyoka's ``parjit`` does not spread one compiled function's optimisation over cores (the
+same 2.7 s with it on or off, measured). Two compiled functions do compile at once on two
+threads (heyoka releases the GIL while LLVM runs). So the right-hand side is cut in two where
+its plain decomposition is narrowest (:func:`ettcli.engine.series_jets.staged_jet_ode`: on the
+SIREN, between two hidden layers): the first stage computes the series the second needs (the
+*interface*), the second the right-hand sides from the jets and the interface. Same
+operations, same operands: the stages' outputs agree with the single function's to rounding
+(the two compilations may order a sum's terms differently).
+
+:class:`StagedRhs` is called like a heyoka ``cfunc`` (``rhs(inputs, pars=, outputs=, time=)``,
+attributes ``nvars``, ``nparams``, ``is_time_dependent``) and pickles with its two functions
+(the integrator cache stores it).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+__all__ = ["StagedRhs", "compile_staged", "concurrently"]
+
+
+class StagedRhs:
+    """``rhs(y) = second(y, first(y))``: a heyoka ``cfunc`` in two stages.
+
+    ``first`` maps the ``nvars`` inputs to the interface; ``second`` maps the inputs followed by
+    the interface to the outputs. Parameters are the leading rows of ``pars`` for each stage
+    (both stages use the jets' parameter indices).
+    """
+
+    def __init__(self, first, second, nvars: int):
+        self.first, self.second = first, second
+        self.nvars = int(nvars)
+        self.n_interface = int(second.nvars) - self.nvars
+        if int(first.nvars) != self.nvars or int(first.nouts) != self.n_interface:
+            raise ValueError(f"the second stage's inputs must be the first stage's {self.nvars} inputs, then its "
+                             f"{int(first.nouts)} outputs (got {int(second.nvars)} inputs)")
+        self.nparams = max(int(first.nparams), int(second.nparams))
+        self.is_time_dependent = bool(first.is_time_dependent or second.is_time_dependent)
+        self._local = threading.local()
+
+    def __getstate__(self):
+        return {"first": self.first, "second": self.second, "nvars": self.nvars}
+
+    def __setstate__(self, state):
+        self.__init__(state["first"], state["second"], state["nvars"])
+
+    def _buffer(self, columns: int) -> np.ndarray:
+        """This thread's input array of the second stage (inputs, then the interface)."""
+        buf = getattr(self._local, "buf", None)
+        if buf is None or buf.shape[1] != columns:
+            buf = self._local.buf = np.empty((self.nvars + self.n_interface, columns))
+        return buf
+
+    @staticmethod
+    def _call(cf, inputs, pars, outputs, time):
+        kw = {"outputs": outputs, "pars": pars[: cf.nparams]}
+        if cf.is_time_dependent:
+            kw["time"] = time
+        return cf(inputs, **kw)
+
+    def __call__(self, inputs, pars=None, outputs=None, time=None):
+        inputs = np.asarray(inputs)
+        if inputs.ndim != 2 or inputs.shape[0] != self.nvars:
+            raise ValueError(f"inputs must have shape ({self.nvars}, columns) (got {inputs.shape})")
+        columns = inputs.shape[1]
+        pars = np.zeros((0, columns)) if pars is None else np.asarray(pars)
+        if pars.shape != (self.nparams, columns):
+            raise ValueError(f"pars must have shape ({self.nparams}, {columns}) (got {pars.shape})")
+        if self.is_time_dependent and time is None:
+            raise ValueError("time values are needed: the right-hand side depends on time")
+        buf = self._buffer(columns)
+        buf[: self.nvars] = inputs
+        self._call(self.first, buf[: self.nvars], pars, buf[self.nvars:], time)
+        if outputs is None:
+            outputs = np.empty((int(self.second.nouts), columns))
+        self._call(self.second, buf, pars, outputs, time)
+        return outputs
+
+
+def concurrently(*jobs, parallel: bool = True) -> list:
+    """Run the zero-argument callables ``jobs`` at once, the first on this thread and each other on
+    its own; their results, in order. An exception in any is re-raised here, after every thread
+    has finished (heyoka's builds release the GIL for most of their work, LLVM's).
+    ``parallel=False``: one after the other, on this thread."""
+    if not parallel:
+        return [job() for job in jobs]
+    results: list = [None] * len(jobs)
+    errors: list = []
+
+    def run(i: int) -> None:
+        try:
+            results[i] = jobs[i]()
+        except BaseException as exc:  # re-raised below, in the calling thread
+            errors.append(exc)
+
+    workers = [threading.Thread(target=run, args=(i,), daemon=True) for i in range(1, len(jobs))]
+    for w in workers:
+        w.start()
+    try:
+        run(0)
+    finally:
+        for w in workers:
+            w.join()
+    if errors:
+        raise errors[0]
+    return results
+
+
+def compile_staged(staged, compile_one, extra=(), parallel: bool = True) -> tuple[StagedRhs, list]:
+    """Compile the two stages of ``staged`` (a :class:`~ettcli.engine.series_jets.StagedJetOde`)
+    at once, each on its own thread, with ``compile_one(outputs, variables)`` (a heyoka ``cfunc``
+    constructor); ``extra``: more builds (zero-argument callables) run alongside
+    (:func:`concurrently`; ``parallel=False``: in turn). Returns the :class:`StagedRhs` and the
+    extra builds' results. The stages, so the coefficients, do not depend on ``parallel``."""
+    first, second, *rest = concurrently(lambda: compile_one(staged.first, staged.variables),
+                                        lambda: compile_one(staged.second, staged.variables + staged.interface),
+                                        *extra, parallel=parallel)
+    return StagedRhs(first, second, len(staged.variables)), rest
