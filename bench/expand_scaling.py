@@ -24,12 +24,19 @@ symbolic system), ``formulate`` / ``compile`` (a cold build), ``load`` (the cach
 self-check), ``invert`` (event inversion). Every ett map is compared with the multivariate
 one (``max |c - c_mv| / max |c_mv|``; the engine promises 1e-10) and with DA's.
 
+On a shared machine one child's wall time can move by a third from one run to the next (DA at
+m = 2, k = 4: 4.3 to 6.7 s in five runs, measured), most where the runs are short; so a point
+whose DA run takes under ``--repeat-below`` seconds runs ``--repeats`` rounds (each variant once
+a round, in turn; cold and warm on a fresh cache each round) and reports each variant's run of
+median wall time (of two, the shorter), with that run's split and peak.
+
 A child that runs past ``--budget`` seconds is stopped and its point reported as skipped
 (and the larger points of that variant, in m or k, are not started: their cost only grows).
 Ratios are measured in the same run; the machine may be shared (``--note`` says so in the
 table). Output: a markdown table on stdout and in ``bench/results/expand_scaling.md``.
 
-Usage: ``python bench/expand_scaling.py [--m 2 4 6 8] [--k 2 4 6 8] [--budget 120] [--no-mv]``
+Usage: ``python bench/expand_scaling.py [--m 2 4 6 8] [--k 2 4 6 8] [--budget 120] [--no-mv] [--repeats 3]
+[--repeat-below 20]``
 """
 
 from __future__ import annotations
@@ -119,6 +126,11 @@ def main() -> None:
     ap.add_argument("--k", type=int, nargs="+", default=[2, 4, 6, 8])
     ap.add_argument("--budget", type=float, default=120.0, help="seconds per child process (default 120)")
     ap.add_argument("--no-mv", action="store_true", help="skip the multivariate engine (the accuracy reference)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="rounds at a point whose DA run is shorter than --repeat-below (default 3; the median run "
+                         "of each variant is reported)")
+    ap.add_argument("--repeat-below", type=float, default=20.0,
+                    help="seconds of DA's first run below which a point is repeated (default 20)")
     ap.add_argument("--note", default="", help="a line about the machine, printed under the table")
     ap.add_argument("--output", default=str(RESULTS))
     ap.add_argument("--child", help=argparse.SUPPRESS)
@@ -133,6 +145,8 @@ def main() -> None:
         raise SystemExit(f"--m: got {args.m}; each m must be 1..{len(VARIABLES)} (variables {', '.join(VARIABLES)})")
     if not all(k >= 1 for k in args.k):
         raise SystemExit(f"--k: got {args.k}; each order must be 1 or more")
+    if args.repeats < 1:
+        raise SystemExit(f"--repeats: got {args.repeats}; give 1 or more rounds")
     if not args.budget > 0:
         raise SystemExit(f"--budget: got {args.budget}; give a positive number of seconds")
 
@@ -146,24 +160,40 @@ def main() -> None:
         for m in sorted(args.m):
             for k in sorted(args.k):
                 res, maps = {}, {}
-                cache = os.path.join(tmp, f"cache-{m}-{k}")
-                for v in variants:
-                    if v == "warm" and not isinstance(res.get("cold"), dict):
-                        res[v] = None  # nothing cached to be warm with
-                        continue
-                    if any(m >= m0 and k >= k0 for m0, k0 in over[v]):
-                        res[v] = "skipped"
-                        continue
-                    print(f"m={m} k={k} {v} ...", file=sys.stderr, flush=True)
-                    out = os.path.join(tmp, f"{v}-{m}-{k}.h5")
-                    r = spawn(v, m, k, cache if v in ("cold", "warm") else os.path.join(tmp, f"c-{v}-{m}-{k}"),
-                              out, args.budget)
-                    if r is None:
-                        over[v].append((m, k))
-                        res[v] = "budget"
-                    else:
-                        res[v] = r
-                        maps[v] = read_ett(out).coefficients
+                runs: dict[str, list] = {v: [] for v in variants}
+                rounds = 1
+                r_i = 0
+                while r_i < rounds:
+                    # a round: every variant once, in turn; cold and warm on a fresh cache of their own
+                    cache = os.path.join(tmp, f"cache-{m}-{k}-{r_i}")
+                    for v in variants:
+                        if r_i > 0 and v == "mv":
+                            continue  # the accuracy reference: its map, not its time, is used
+                        if v == "warm" and not (runs["cold"] and isinstance(runs["cold"][-1], dict)):
+                            res[v] = None  # nothing cached to be warm with
+                            continue
+                        if any(m >= m0 and k >= k0 for m0, k0 in over[v]):
+                            res[v] = "skipped"
+                            continue
+                        print(f"m={m} k={k} {v} (round {r_i + 1}) ...", file=sys.stderr, flush=True)
+                        out = os.path.join(tmp, f"{v}-{m}-{k}-{r_i}.h5")
+                        r = spawn(v, m, k, cache if v in ("cold", "warm") else os.path.join(tmp, f"c-{v}-{m}-{k}-{r_i}"),
+                                  out, args.budget)
+                        if r is None:
+                            over[v].append((m, k))
+                            res[v] = "budget"
+                            continue
+                        runs[v].append(r)
+                        if r_i == 0:
+                            maps[v] = read_ett(out).coefficients
+                    if r_i == 0 and isinstance(runs["dace"][-1] if runs["dace"] else None, dict) \
+                            and runs["dace"][-1]["process_wall"] < args.repeat_below:
+                        rounds = args.repeats  # a cheap point: where one run's noise moves the ratio most
+                    r_i += 1
+                for v, rs in runs.items():
+                    if rs:  # the run of median wall time (its split with it)
+                        res[v] = sorted(rs, key=lambda r: r["process_wall"])[(len(rs) - 1) // 2]
+                        res[v]["rounds"] = len(rs)
                 rows.append((m, k, res, maps))
                 print(_row(m, k, res, maps), file=sys.stderr, flush=True)
                 _write(args.output, _table(rows, args, time.perf_counter() - t_start, partial=True))
@@ -228,6 +258,7 @@ def _table(rows, args, total, partial: bool = False) -> str:
     lines.append("")
     lines.append(f"siren_lander3d, variables the first m of {', '.join(VARIABLES)}; each run a fresh process, in turn; "
                  f"times are process wall times (CPU: user + system time of the child, all threads), ratios against DA (daceypy RK78, tol 1e-13) in this same run; "
+                 f"points whose DA run took under {args.repeat_below:.0f} s run {args.repeats} rounds (every variant once a round, in turn; the multivariate reference once) and report each variant's run of median wall time, its split and peak with it; "
                  f"peak = ru_maxrss of the child; budget {args.budget:.0f} s per run ('> budget': stopped, 'skipped': "
                  f"a smaller point was over it); 'vs multivariate' / 'vs DA' = max |c - c_ref| / max |c_ref| of "
                  f"ett cold's map. heyoka's own disk cache off in every child (cold = compiled; bench/expand.py "
