@@ -11,7 +11,8 @@ operations on the same operands, so:
 * an expansion through the stages agrees with the multivariate engine (no directions, no
   stages) to the engine's 1e-10, is bit-identical whether the stages compiled at once or in
   turn (one thread), and a warm run that loads the staged build from the disk cache writes
-  the cold run's coefficients bit for bit.
+  the cold run's coefficients bit for bit;
+* columns padded to a whole SIMD batch (``jets._Columns``) give the unpadded values.
 """
 
 from __future__ import annotations
@@ -171,7 +172,7 @@ def test_small_decompositions_are_not_cut():
 
 def _forced(monkeypatch):
     """Stage every lattice, however small the decomposition (the test system has ~60 entries)."""
-    monkeypatch.setattr(jets, "STAGE_MIN_DIRECTIONS", 1)
+    monkeypatch.setattr(jets, "STAGE_LARGE", 1)
     monkeypatch.setattr(series_jets, "STAGE_MIN_ENTRIES", 0)
     monkeypatch.setattr(series_jets, "STAGE_MAX_WIDTH", 1.0)
 
@@ -210,3 +211,23 @@ def test_a_warm_run_loads_the_staged_build_and_writes_the_cold_coefficients(monk
     warm = ettcli.expand(_problem(), cache=IntegratorCache(tmp_path / "cache"))
     assert warm.attrs["jet_stages"] == 2
     assert np.array_equal(warm.coefficients, cold.coefficients)
+
+
+@pytest.mark.parametrize("columns", [1, 2, 3, 5, 8, 11, 19])
+def test_padded_columns_give_the_unpadded_values(columns):
+    """jets._Columns pads a remainder of PAD_FROM or more columns to a whole SIMD batch: the real
+    columns' values are the plain evaluation's (to rounding: SIMD and scalar code may differ in
+    the last bits), the padding is dropped."""
+    system = _system()
+    _, whole, _ = _jet_ode(system)
+    rhs = _compile([f for _, f in whole], [x for x, _ in whole])
+    Y, P, t = _inputs(rhs.nvars, rhs.nparams, columns, seed=columns)
+    f = jets._Columns(rhs, P)
+    rest = columns % jets.RHS_BATCH
+    assert f.pad == (jets.RHS_BATCH - rest if rest >= jets.PAD_FROM else 0)
+    got = f(0.7, Y)
+    ref = rhs(Y, pars=P, time=np.full(columns, 0.7))
+    assert got.shape == ref.shape
+    scale = np.abs(ref).max(axis=1, keepdims=True)
+    assert np.all(np.abs(got - ref) <= 1e-14 * scale)
+    assert np.array_equal(f(0.7, Y), got)  # the same columns, the same bits

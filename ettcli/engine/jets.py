@@ -31,8 +31,8 @@ recovery's self-check against the pilot's. For autonomous right-hand sides in th
 formulation up to order :data:`LINES_MAX_ORDER`; otherwise, or when either check fails, a
 Taylor batch integrator of order ``>= k`` (:func:`tc_tolerance`) gives them, exactly, in one
 zero-length step per batch. Without it the cache holds one compiled build, not two.
-On a lattice of :data:`STAGE_MIN_DIRECTIONS` directions or more, the right-hand side is compiled
-as two functions at once, cut where its decomposition is narrowest (:mod:`ettcli.engine.staged_rhs`):
+On a lattice of at most :data:`STAGE_SMALL` or at least :data:`STAGE_LARGE` directions the
+right-hand side is compiled as two functions at once, cut where its decomposition is narrowest (:mod:`ettcli.engine.staged_rhs`):
 LLVM optimises one function on one core, and the compilation is most of a cold expansion.
 ``taylor``: heyoka's adaptive Taylor method at the case's tolerance, direction batches of SIMD
 width, each integrated alone.
@@ -351,17 +351,21 @@ RHS_BATCH = 8
 #: it outlasted at level 3); the coefficients moved by 1e-18 of the largest (rounding). As a
 #: ``taylor`` jet integrator it integrates, and keeps heyoka's default level.
 TIME_COEFFICIENTS_OPT_LEVEL = 0
-#: The jets' right-hand side is compiled in two stages at once (:mod:`ettcli.engine.staged_rhs`) for
-#: lattices of at least this many directions. Each evaluation then makes two calls instead of
-#: one, ~5-10 us each, and on few columns heyoka splits the second stage's evaluation over its
-#: threads later than the whole function's: on siren_lander3d (2 threads, evaluations of the order-6
-#: right-hand side) the stages cost 1.2-1.7x the single function on 7-84 columns, 1.0-1.2x on 210,
-#: 0.75-0.88x on 462; order 4: 1.1-1.6x on 35-126, 1.0x on 330. Measured on whole expansions
-#: (cold, then the median of 3 warm integrations): m = 6, k = 6 (462 directions) 7.6 -> 6.2 s cold,
-#: 3.6 -> 2.9 s warm; m = 8, k = 4 (330) 4.5 -> 3.4 s, 1.18 -> 1.09 s; m = 2, k = 4 (5) 3.5 -> 3.0 s
-#: cold but 0.13 -> 0.20 s warm, a loss after a dozen warm runs: below this size the single
-#: function is compiled.
-STAGE_MIN_DIRECTIONS = 300
+#: The jets' right-hand side is compiled in two stages at once (:mod:`ettcli.engine.staged_rhs`,
+#: about 1 s less of a cold expansion on siren_lander3d) for a lattice of at most
+#: :data:`STAGE_SMALL` or at least :data:`STAGE_LARGE` directions. Each evaluation then makes two
+#: calls instead of one, and between those sizes heyoka spreads the one function's evaluation
+#: over its threads to better effect than the two stages'. On siren_lander3d, 2 threads, one
+#: evaluation of the order-6 right-hand side (columns padded, :data:`PAD_FROM`), single -> staged:
+#: 16 columns 72 -> 86 us, 35 127 -> 205 us, 84 263 -> 315 us, 210 650-750 -> 760-790 us,
+#: 462 1850-2330 -> 1620-1720 us. Whole expansions in one process (cold; median warm
+#: integration of 5): m = 2, k = 4 (5 directions) 3.2-4.0 -> 2.5-3.3 s, 0.11-0.13 -> 0.13-0.15 s;
+#: m = 2, k = 6 (7) 4.1 -> 3.0 s, 0.145 -> 0.165 s; m = 4, k = 6 (84) 4.6-4.8 -> 3.5-4.1 s, 0.57-0.68
+#: -> 0.70-0.74 s (a loss after a few warm runs: not staged); m = 6, k = 6 (462) 7.6 -> 6.2 s,
+#: 3.6 -> 2.9 s; m = 8, k = 4 (330) 4.5 -> 3.4 s, 1.18 -> 1.09 s. Below ``STAGE_SMALL`` the price
+#: is ~0.02 s a warm run for ~1 s cold; above ``STAGE_LARGE`` there is none.
+STAGE_SMALL = 2 * RHS_BATCH
+STAGE_LARGE = 300
 #: How the directions' jets are integrated (``settings.engine.jet_integrator``).
 JET_INTEGRATORS = ("extrapolation", "taylor")
 
@@ -393,8 +397,8 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     right-hand side, order ``<= LINES_MAX_ORDER``) or, otherwise, from a Taylor batch integrator of
     order ``>= order``
     (:func:`tc_tolerance`); ``taylor`` builds the Taylor batch integrator at the case's tolerance.
-    A lattice of :data:`STAGE_MIN_DIRECTIONS` or more gets a series right-hand side in two stages
-    (:mod:`ettcli.engine.staged_rhs`) where its decomposition allows a cut. ``threads``: the cores
+    A lattice of at most :data:`STAGE_SMALL` or at least :data:`STAGE_LARGE` directions gets a series
+    right-hand side in two stages (:mod:`ettcli.engine.staged_rhs`) where its decomposition allows a cut. ``threads``: the cores
     the build may use (default: every core, :func:`default_threads`); with two or more, the
     builds (the stages, the Taylor integrator) compile at once, else one after the other.
     """
@@ -409,11 +413,12 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     batch = int(hy.recommended_simd_size())
     # staging is a function of the structure alone (never of the thread count: the coefficients
     # must not depend on it); the threads decide only whether the stages compile at once
-    may_stage = integrator == "extrapolation" and math.comb(len(names) + order - 1, order) >= STAGE_MIN_DIRECTIONS
+    n_dirs = math.comb(len(names) + order - 1, order)
+    may_stage = integrator == "extrapolation" and (n_dirs <= STAGE_SMALL or n_dirs >= STAGE_LARGE)
     parallel = (threads or default_threads()) >= 2
     key = system.structure_key("directional-v4", formulation, integrator, names, order, batch, RHS_BATCH,
                                options_key, f"tc-opt{TIME_COEFFICIENTS_OPT_LEVEL}",
-                               *((f"staged-{STAGE_MIN_DIRECTIONS}",) if may_stage else ()))
+                               *(("staged",) if may_stage else ()))
 
     def build():
         t = time.perf_counter()
@@ -486,6 +491,47 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
                                      formulation=used, rhs=rhs, stages=1 if staged is None else 2)
 
     return cache.get(key, build)
+
+
+#: heyoka evaluates a compiled function's columns in SIMD batches of its batch size
+#: (:data:`RHS_BATCH`) and the rest one column at a time, in scalar code: on siren_lander3d's
+#: order-6 jets (this AVX2 host, 2 threads) 1 column cost 18 us, 3 45 us, 4 59 us, 5 77 us, and 8
+#: (one batch) 46 us; 84 columns 318 us, 88 284 us. So columns are padded, with copies of the
+#: last one, to a whole batch when at least this many would be left over (at order 4: 4 columns
+#: 42 us, 5 53 us, 8 30 us). The padding's results are dropped; a column's value does not depend
+#: on its neighbours (the evaluation is pointwise).
+PAD_FROM = 3
+
+
+class _Columns:
+    """The jets' compiled right-hand side ``rhs`` on the columns of a state array, with the
+    parameter columns ``P`` (``(nparams, N)``) fixed: ``f(t, Y)`` returns ``rhs(Y)`` (time ``t``
+    where ``rhs`` depends on it), the columns padded as :data:`PAD_FROM` says."""
+
+    def __init__(self, rhs, P):
+        self.rhs = rhs
+        self.N = int(P.shape[1])
+        rest = self.N % RHS_BATCH
+        self.pad = RHS_BATCH - rest if rest >= PAD_FROM else 0
+        self.P = self._padded(P)
+        self.timed = bool(rhs.is_time_dependent)
+
+    def _padded(self, A: np.ndarray) -> np.ndarray:
+        if not self.pad:
+            return np.ascontiguousarray(A)
+        out = np.empty((A.shape[0], self.N + self.pad))
+        out[:, : self.N] = A
+        out[:, self.N:] = A[:, -1:]
+        return out
+
+    def __call__(self, t, Y: np.ndarray) -> np.ndarray:
+        Yp = self._padded(Y)
+        out = np.empty_like(Yp)
+        if self.timed:
+            self.rhs(Yp, pars=self.P, outputs=out, time=np.full(Yp.shape[1], t))
+        else:
+            self.rhs(Yp, pars=self.P, outputs=out)
+        return out[:, : self.N] if self.pad else out
 
 
 class DirectionalFlow:
@@ -635,18 +681,8 @@ class DirectionalFlow:
         """Every column of ``cols`` from ``cols['t']`` to ``t`` at once by extrapolation, the jets'
         compiled right-hand side evaluated on all of them (heyoka's threads: ``self.threads``)."""
         rhs = self.di.rhs
-        P = np.ascontiguousarray(cols["P"][: rhs.nparams])
-        N = P.shape[1]
-        timed = bool(rhs.is_time_dependent)
-
-        def f(tt, Y):
-            out = np.empty_like(Y)
-            if timed:
-                rhs(Y, pars=P, outputs=out, time=np.full(N, tt))
-            else:
-                rhs(Y, pars=P, outputs=out)
-            return out
-
+        P = cols["P"][: rhs.nparams]
+        f = _Columns(rhs, P)
         with self._heyoka_threads():
             Y, h, seen, st = extrapolate(f, cols["t"], t, np.ascontiguousarray(cols["Y"]),
                                          self.system.options.tolerance, h=cols["h"], scale=cols.get("scale"),
@@ -677,10 +713,7 @@ class DirectionalFlow:
             return fn
 
         def F(Y, Pc):
-            Y = np.ascontiguousarray(Y)
-            out = np.empty_like(Y)
-            rhs(Y, pars=np.ascontiguousarray(Pc), outputs=out)
-            return out
+            return _Columns(rhs, Pc)(None, Y)
 
         rows = sorted(w for w in di.w_index.values() if w < rhs.nparams)
         with self._heyoka_threads():

@@ -40,8 +40,12 @@ class StagedRhs:
         if int(first.nvars) != self.nvars or int(first.nouts) != self.n_interface:
             raise ValueError(f"the second stage's inputs must be the first stage's {self.nvars} inputs, then its "
                              f"{int(first.nouts)} outputs (got {int(second.nvars)} inputs)")
+        self.nouts = int(second.nouts)
         self.nparams = max(int(first.nparams), int(second.nparams))
         self.is_time_dependent = bool(first.is_time_dependent or second.is_time_dependent)
+        # read once: each evaluation is tens of microseconds, and these are attribute calls into heyoka
+        self._np = (int(first.nparams), int(second.nparams))
+        self._timed = (bool(first.is_time_dependent), bool(second.is_time_dependent))
         self._local = threading.local()
 
     def __getstate__(self):
@@ -50,36 +54,34 @@ class StagedRhs:
     def __setstate__(self, state):
         self.__init__(state["first"], state["second"], state["nvars"])
 
-    def _buffer(self, columns: int) -> np.ndarray:
-        """This thread's input array of the second stage (inputs, then the interface)."""
-        buf = getattr(self._local, "buf", None)
-        if buf is None or buf.shape[1] != columns:
-            buf = self._local.buf = np.empty((self.nvars + self.n_interface, columns))
-        return buf
-
-    @staticmethod
-    def _call(cf, inputs, pars, outputs, time):
-        kw = {"outputs": outputs, "pars": pars[: cf.nparams]}
-        if cf.is_time_dependent:
-            kw["time"] = time
-        return cf(inputs, **kw)
-
     def __call__(self, inputs, pars=None, outputs=None, time=None):
-        inputs = np.asarray(inputs)
-        if inputs.ndim != 2 or inputs.shape[0] != self.nvars:
-            raise ValueError(f"inputs must have shape ({self.nvars}, columns) (got {inputs.shape})")
-        columns = inputs.shape[1]
-        pars = np.zeros((0, columns)) if pars is None else np.asarray(pars)
+        n = self.nvars
+        shape = getattr(inputs, "shape", None)
+        if shape is None or len(shape) != 2 or shape[0] != n:
+            raise ValueError(f"inputs must have shape ({n}, columns) (got {np.shape(inputs)})")
+        columns = shape[1]
+        if pars is None:
+            pars = np.zeros((0, columns))
         if pars.shape != (self.nparams, columns):
             raise ValueError(f"pars must have shape ({self.nparams}, {columns}) (got {pars.shape})")
-        if self.is_time_dependent and time is None:
+        if time is None and self.is_time_dependent:
             raise ValueError("time values are needed: the right-hand side depends on time")
-        buf = self._buffer(columns)
-        buf[: self.nvars] = inputs
-        self._call(self.first, buf[: self.nvars], pars, buf[self.nvars:], time)
+        # this thread's input array of the second stage: the inputs, then the interface
+        buf = getattr(self._local, "buf", None)
+        if buf is None or buf.shape[1] != columns:
+            buf = self._local.buf = np.empty((n + self.n_interface, columns))
+        buf[:n] = inputs
+        (na, nb), (ta, tb) = self._np, self._timed
+        if ta:
+            self.first(buf[:n], pars=pars[:na], outputs=buf[n:], time=time)
+        else:
+            self.first(buf[:n], pars=pars[:na], outputs=buf[n:])
         if outputs is None:
-            outputs = np.empty((int(self.second.nouts), columns))
-        self._call(self.second, buf, pars, outputs, time)
+            outputs = np.empty((self.nouts, columns))
+        if tb:
+            self.second(buf, pars=pars[:nb], outputs=outputs, time=time)
+        else:
+            self.second(buf, pars=pars[:nb], outputs=outputs)
         return outputs
 
 
