@@ -222,12 +222,14 @@ def test_padded_columns_give_the_unpadded_values(columns):
     _, whole, _ = _jet_ode(system)
     rhs = _compile([f for _, f in whole], [x for x, _ in whole])
     Y, P, t = _inputs(rhs.nvars, rhs.nparams, columns, seed=columns)
-    f = jets._Columns(rhs, P)
+    f = jets._Columns(rhs, columns)
     rest = columns % jets.RHS_BATCH
     assert f.pad == (jets.RHS_BATCH - rest if rest >= jets.PAD_FROM else 0)
-    got = f(0.7, Y)
+    Pp = f.padded(P)
+    assert Pp.shape == (P.shape[0], columns + f.pad) and np.array_equal(Pp[:, :columns], P)
+    got = f(Y, Pp, 0.7)
     ref = rhs(Y, pars=P, time=np.full(columns, 0.7))
     assert got.shape == ref.shape
     scale = np.abs(ref).max(axis=1, keepdims=True)
     assert np.all(np.abs(got - ref) <= 1e-14 * scale)
-    assert np.array_equal(f(0.7, Y), got)  # the same columns, the same bits
+    assert np.array_equal(f(Y, Pp, 0.7), got)  # the same columns, the same bits

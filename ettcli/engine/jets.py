@@ -504,19 +504,20 @@ PAD_FROM = 3
 
 
 class _Columns:
-    """The jets' compiled right-hand side ``rhs`` on the columns of a state array, with the
-    parameter columns ``P`` (``(nparams, N)``) fixed: ``f(t, Y)`` returns ``rhs(Y)`` (time ``t``
-    where ``rhs`` depends on it), the columns padded as :data:`PAD_FROM` says."""
+    """Evaluations of the jets' compiled right-hand side ``rhs`` on ``N`` columns, padded as
+    :data:`PAD_FROM` says: ``padded(A)`` gives an array of the padded width (the parameters,
+    padded once per column set: a network's weights are thousands of rows per column), and
+    ``ev(Y, P_padded, t)`` returns ``rhs`` on the ``N`` columns of ``Y`` (time ``t`` where ``rhs``
+    depends on it)."""
 
-    def __init__(self, rhs, P):
+    def __init__(self, rhs, N: int):
         self.rhs = rhs
-        self.N = int(P.shape[1])
+        self.N = int(N)
         rest = self.N % RHS_BATCH
         self.pad = RHS_BATCH - rest if rest >= PAD_FROM else 0
-        self.P = self._padded(P)
         self.timed = bool(rhs.is_time_dependent)
 
-    def _padded(self, A: np.ndarray) -> np.ndarray:
+    def padded(self, A: np.ndarray) -> np.ndarray:
         if not self.pad:
             return np.ascontiguousarray(A)
         out = np.empty((A.shape[0], self.N + self.pad))
@@ -524,14 +525,22 @@ class _Columns:
         out[:, self.N:] = A[:, -1:]
         return out
 
-    def __call__(self, t, Y: np.ndarray) -> np.ndarray:
-        Yp = self._padded(Y)
+    def __call__(self, Y: np.ndarray, P: np.ndarray, t: float | None = None) -> np.ndarray:
+        Yp = self.padded(Y)
         out = np.empty_like(Yp)
         if self.timed:
-            self.rhs(Yp, pars=self.P, outputs=out, time=np.full(Yp.shape[1], t))
+            self.rhs(Yp, pars=P, outputs=out, time=np.full(Yp.shape[1], t))
         else:
-            self.rhs(Yp, pars=self.P, outputs=out)
+            self.rhs(Yp, pars=P, outputs=out)
         return out[:, : self.N] if self.pad else out
+
+
+def _evaluator(rhs, cols: dict) -> tuple[_Columns, np.ndarray]:
+    """The column set's evaluator and its padded parameters (made once per column set)."""
+    ev = _Columns(rhs, cols["P"].shape[1])
+    if cols.get("P_padded") is None:
+        cols["P_padded"] = ev.padded(cols["P"][: rhs.nparams])
+    return ev, cols["P_padded"]
 
 
 class DirectionalFlow:
@@ -680,9 +689,11 @@ class DirectionalFlow:
     def _extrapolate(self, cols: dict, t: float) -> None:
         """Every column of ``cols`` from ``cols['t']`` to ``t`` at once by extrapolation, the jets'
         compiled right-hand side evaluated on all of them (heyoka's threads: ``self.threads``)."""
-        rhs = self.di.rhs
-        P = cols["P"][: rhs.nparams]
-        f = _Columns(rhs, P)
+        ev, P = _evaluator(self.di.rhs, cols)
+
+        def f(tt, Y):
+            return ev(Y, P, tt)
+
         with self._heyoka_threads():
             Y, h, seen, st = extrapolate(f, cols["t"], t, np.ascontiguousarray(cols["Y"]),
                                          self.system.options.tolerance, h=cols["h"], scale=cols.get("scale"),
@@ -700,7 +711,7 @@ class DirectionalFlow:
         ``two_scales=False``: computed once, unchecked (the lattice's, which the recovery's
         self-check compares with the pilot's checked ones: :meth:`state_time_polys`)."""
         rhs, di = self.di.rhs, self.di
-        P = np.ascontiguousarray(cols["P"][: rhs.nparams])
+        ev, P = _evaluator(rhs, cols)  # P: padded (the lines' copies of it too); F pads Y
         n, k = di.n_orig, di.order
         scale = cols.get("scale")
         row_scale = np.asarray(scale)[:n] if scale is not None else np.abs(cols["Y"][:n]).max(axis=1)
@@ -713,7 +724,7 @@ class DirectionalFlow:
             return fn
 
         def F(Y, Pc):
-            return _Columns(rhs, Pc)(None, Y)
+            return ev(np.ascontiguousarray(Y), Pc)
 
         rows = sorted(w for w in di.w_index.values() if w < rhs.nparams)
         with self._heyoka_threads():
