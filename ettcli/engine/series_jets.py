@@ -238,6 +238,8 @@ def staged_jet_ode(system, decomposition, order: int, par_series: dict[int, int]
     decomposition is narrowest (:func:`choose_cut`) or at ``cut``; None where no cut is worth
     it (a small right-hand side, or none narrow enough)."""
     dec = [str(e) for e, _ in decomposition]
+    if any(str(v).startswith("ett_stage_u") for v in system.state_vars):
+        return None  # the interface's variable names are taken: one stage
     if cut is None:
         cut = choose_cut(dec, system.n_states)
         if cut is None:
