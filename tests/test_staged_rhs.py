@@ -233,3 +233,23 @@ def test_padded_columns_give_the_unpadded_values(columns):
     scale = np.abs(ref).max(axis=1, keepdims=True)
     assert np.all(np.abs(got - ref) <= 1e-14 * scale)
     assert np.array_equal(f(Y, Pp, 0.7), got)  # the same columns, the same bits
+
+
+def test_concurrently_reraises_a_ctrl_c_after_the_other_jobs_returned():
+    done = []
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    def slow():
+        import time
+
+        time.sleep(0.05)
+        done.append("slow")
+
+    def failing():
+        raise RuntimeError("later")
+
+    with pytest.raises(KeyboardInterrupt):
+        concurrently(interrupted, slow, failing)
+    assert done == ["slow"]

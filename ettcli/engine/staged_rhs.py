@@ -22,6 +22,8 @@ import threading
 
 import numpy as np
 
+from ..workers import Workers
+
 __all__ = ["StagedRhs", "compile_staged", "concurrently"]
 
 
@@ -87,9 +89,10 @@ class StagedRhs:
 
 def concurrently(*jobs, parallel: bool = True) -> list:
     """Run the zero-argument callables ``jobs`` at once, the first on this thread and each other on
-    its own; their results, in order. An exception in any is re-raised here, after every thread
-    has finished (heyoka's builds release the GIL for most of their work, LLVM's).
-    ``parallel=False``: one after the other, on this thread."""
+    its own (heyoka's builds release the GIL for most of their work, LLVM's); their results, in
+    order. An exception in any is re-raised here after every thread has returned, a Ctrl-C first:
+    the threads are :class:`~ettcli.workers.Workers`, waited for through Ctrl-C (a process that
+    exits while a thread is inside heyoka aborts). ``parallel=False``: one after the other, here."""
     if not parallel:
         return [job() for job in jobs]
     results: list = [None] * len(jobs)
@@ -101,16 +104,12 @@ def concurrently(*jobs, parallel: bool = True) -> list:
         except BaseException as exc:  # re-raised below, in the calling thread
             errors.append(exc)
 
-    workers = [threading.Thread(target=run, args=(i,), daemon=True) for i in range(1, len(jobs))]
-    for w in workers:
-        w.start()
-    try:
-        run(0)
-    finally:
-        for w in workers:
-            w.join()
+    pool = Workers(run, range(1, len(jobs)), threading.Event())
+    pool.start()
+    run(0)  # a Ctrl-C here is kept in errors, and the others are waited for
+    pool.wait()
     if errors:
-        raise errors[0]
+        raise next((e for e in errors if isinstance(e, KeyboardInterrupt)), errors[0])
     return results
 
 
