@@ -235,6 +235,35 @@ def test_the_interrupt_flag_restores_the_handler_and_leaves_an_ignored_sigint_ig
         signal.signal(signal.SIGINT, before)
 
 
+def test_an_error_that_escapes_after_a_ctrl_c_is_the_interrupt():
+    """CasADi sometimes passes a Ctrl-C inside IPOPT on as a RuntimeError of its own ("Error in
+    Function::call for 'hs_warm' [IpoptInterface] ... KeyboardInterrupt"): a CI run got exit 70,
+    "internal error", for a key press. After a Ctrl-C such an error is the interrupt; without one
+    it is itself."""
+    import signal
+
+    from ettcli.generators.collocation import _noticing_interrupts
+
+    before = signal.getsignal(signal.SIGINT)
+
+    def swallowing(signum, frame):  # what CasADi's wrapper sees: the handler ran, no exception here
+        pass
+
+    try:
+        signal.signal(signal.SIGINT, swallowing)
+        with pytest.raises(KeyboardInterrupt) as info:
+            with _noticing_interrupts() as flag:
+                signal.raise_signal(signal.SIGINT)
+                raise RuntimeError("Error in Function::call for 'hs_warm' [IpoptInterface]: KeyboardInterrupt")
+        assert flag.is_set() and isinstance(info.value.__cause__, RuntimeError)
+        with pytest.raises(RuntimeError, match="not an interrupt"):
+            with _noticing_interrupts() as flag:
+                raise RuntimeError("not an interrupt")
+        assert not flag.is_set() and signal.getsignal(signal.SIGINT) is swallowing
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
 def test_ctrl_c_inside_ipopt_stops_the_generation_and_writes_nothing(tmp_path):
     """CasADi catches Ctrl-C inside IPOPT (a warning, status NonIpopt_Exception_Thrown): the run
     counted the solve as failed, retried it cold, went on, exited 0 and wrote a file that

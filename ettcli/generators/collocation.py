@@ -411,7 +411,9 @@ def _noticing_interrupts():
     before. CasADi catches that exception inside IPOPT and returns "NonIpopt_Exception_Thrown"
     with a warning: the solve looked failed, the run went on (retrying the problem cold) and
     wrote a file that depended on when the key was pressed. The caller raises KeyboardInterrupt
-    when the flag is set. Signal handlers belong to the main thread: elsewhere the flag stays clear.
+    when the flag is set; an error that escapes the block after a Ctrl-C becomes KeyboardInterrupt
+    here (CasADi sometimes re-raises the interrupt as a RuntimeError of its own). Signal handlers
+    belong to the main thread: elsewhere the flag stays clear.
     An ignored SIGINT (a background job of a shell inherits it so) stays ignored: the block does
     not make such a process stoppable by a signal its shell meant it to ignore."""
     flag = threading.Event()
@@ -430,6 +432,13 @@ def _noticing_interrupts():
     signal.signal(signal.SIGINT, handler)
     try:
         yield flag
+    except Exception as exc:
+        # CasADi may also pass the interrupt on as its own error ("Error in Function::call for
+        # 'hs_warm' [IpoptInterface] ... KeyboardInterrupt", a RuntimeError): that was the
+        # key, not a failure of ett's (a CI run saw exit 70, "internal error", instead of 130)
+        if flag.is_set():
+            raise KeyboardInterrupt from exc
+        raise
     finally:
         signal.signal(signal.SIGINT, previous)
 
