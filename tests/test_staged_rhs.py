@@ -87,12 +87,12 @@ def test_stages_equal_the_single_function_to_rounding_at_every_cut():
         assert rhs.nparams == single.nparams
         got = rhs(Y, pars=P, time=t)
         # the same operations on the same operands; two compilations may order a sum's terms
-        # differently: a few ulps of each output's largest term (measured <= 4e-16 here)
+        # differently: a few ulps of each output's largest term (measured <= 3e-16 over the 41 cuts)
         scale = np.abs(ref).max(axis=1, keepdims=True)
         assert np.abs(got - ref).max() <= 1e-14 * scale.max(), cut
         assert np.all(np.abs(got - ref) <= 1e-14 * np.maximum(scale, 1e-300)), cut
         widths.append(len(staged.interface))
-    assert max(widths) > 0
+    assert min(widths) >= 1 and max(widths) > 10  # cuts of every width, 1 to 63 values here
 
 
 def test_staged_rhs_pickles_and_checks_its_arguments():
