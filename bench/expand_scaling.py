@@ -161,16 +161,15 @@ def main() -> None:
             for k in sorted(args.k):
                 res, maps = {}, {}
                 runs: dict[str, list] = {v: [] for v in variants}
-                rounds = 1
-                r_i = 0
-                while r_i < rounds:
+                for r_i in range(args.repeats):
                     # a round: every variant once, in turn; cold and warm on a fresh cache of their own
                     cache = os.path.join(tmp, f"cache-{m}-{k}-{r_i}")
+                    cold_done = False  # this round's cold run filled this round's cache
                     for v in variants:
                         if r_i > 0 and v == "mv":
                             continue  # the accuracy reference: its map, not its time, is used
-                        if v == "warm" and not (runs["cold"] and isinstance(runs["cold"][-1], dict)):
-                            res[v] = None  # nothing cached to be warm with
+                        if v == "warm" and not cold_done:
+                            res.setdefault(v, None)  # nothing cached to be warm with
                             continue
                         if any(m >= m0 and k >= k0 for m0, k0 in over[v]):
                             res[v] = "skipped"
@@ -184,16 +183,14 @@ def main() -> None:
                             res[v] = "budget"
                             continue
                         runs[v].append(r)
+                        cold_done = cold_done or v == "cold"
                         if r_i == 0:
                             maps[v] = read_ett(out).coefficients
-                    if r_i == 0 and isinstance(runs["dace"][-1] if runs["dace"] else None, dict) \
-                            and runs["dace"][-1]["process_wall"] < args.repeat_below:
-                        rounds = args.repeats  # a cheap point: where one run's noise moves the ratio most
-                    r_i += 1
+                    if not (runs["dace"] and runs["dace"][0]["process_wall"] < args.repeat_below):
+                        break  # one round: only a cheap point, where one run's noise moves the ratio most, repeats
                 for v, rs in runs.items():
                     if rs:  # the run of median wall time (its split with it)
                         res[v] = sorted(rs, key=lambda r: r["process_wall"])[(len(rs) - 1) // 2]
-                        res[v]["rounds"] = len(rs)
                 rows.append((m, k, res, maps))
                 print(_row(m, k, res, maps), file=sys.stderr, flush=True)
                 _write(args.output, _table(rows, args, time.perf_counter() - t_start, partial=True))

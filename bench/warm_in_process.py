@@ -52,12 +52,9 @@ def child(m: int, k: int, repeats: int) -> None:
         for name in case.model.initial_state:
             case.model.initial_state[name] += 1e-3
         t = time.perf_counter()
-        system = build_system(case)
-        t_system = time.perf_counter() - t
-        emap = expand(system, cache)
+        emap = expand(build_system(case), cache)
         total = time.perf_counter() - t
-        tm = emap.attrs["timings"]
-        runs.append({"total": total, "system": t_system, "integrate": tm["integrate"]})
+        runs.append({"total": total, "integrate": emap.attrs["timings"]["integrate"]})
     print("BENCH " + json.dumps(runs), flush=True)
 
 

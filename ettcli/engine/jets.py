@@ -724,7 +724,7 @@ class DirectionalFlow:
             return fn
 
         def F(Y, Pc):
-            return ev(np.ascontiguousarray(Y), Pc)
+            return ev(Y, Pc)  # ev.padded makes the contiguous (padded) copy
 
         rows = sorted(w for w in di.w_index.values() if w < rhs.nparams)
         with self._heyoka_threads():

@@ -229,7 +229,6 @@ class StagedJetOde:
     interface: list
     second: list
     cut: int
-    entries: int  # of the plain decomposition
 
 
 def staged_jet_ode(system, decomposition, order: int, par_series: dict[int, int],
@@ -248,7 +247,7 @@ def staged_jet_ode(system, decomposition, order: int, par_series: dict[int, int]
     if not interface:  # nothing before the cut that the rest needs: no first stage
         return None
     return StagedJetOde(variables=[x for x, _ in ode], first=first, interface=interface,
-                        second=[f for _, f in ode], cut=cut, entries=len(dec))
+                        second=[f for _, f in ode], cut=cut)
 
 
 #: A right-hand side is compiled in two stages (:func:`staged_jet_ode`) when its plain
