@@ -145,7 +145,7 @@ def test_time_dependent_event_map_matches_closed_form(write_case, method, order)
     taken at the event time: the default engine once took them at the integration's start (its
     time coefficients there came from a zero-length Taylor step that started from the columns'
     old time), and its t and y were off by O(1) relative from order 2 on (order 1 was right:
-    nothing of degree 2 in (d, dt) enters). Orders 2, 4 and 7 (above LINES_MAX_ORDER) both ways."""
+    nothing of degree 2 in (d, dt) enters). Orders 2, 4 and 7 both ways."""
     m = expand(build_system(load_case(write_case(growth(order)))), method=method)
     assert_coeffs_close(m.coefficients, growth_reference(order), RTOL[method], order=order)
 

@@ -186,8 +186,10 @@ def _rel(a, ref) -> float:
     return float(np.abs(a - ref).max() / np.abs(ref).max())
 
 
-@pytest.mark.parametrize("order", [ORDER, 7])  # 7: above LINES_MAX_ORDER, a Taylor integrator alongside
-def test_a_staged_expansion_agrees_with_the_multivariate_engine_whatever_the_threads(monkeypatch, order):
+@pytest.mark.parametrize("order, taylor", [(ORDER, False), (7, True)])
+def test_a_staged_expansion_agrees_with_the_multivariate_engine_whatever_the_threads(monkeypatch, order, taylor):
+    if taylor:  # order 7 above LINES_MAX_ORDER: the Taylor integrator compiled alongside the stages, not
+        monkeypatch.setattr(jets, "LINES_MAX_ORDER", 6)  # after them (order 9, above the real one, takes 2 min)
     mv = _expand(_problem(order=order), method="multivariate")
     single = _expand(_problem(order=order))
     assert single.attrs["jet_stages"] == 1

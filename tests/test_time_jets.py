@@ -23,8 +23,9 @@ def _series_mul(a: np.ndarray, b: np.ndarray, k: int) -> np.ndarray:
     return np.array([sum(a[j] * b[i - j] for j in range(i + 1)) for i in range(k + 1)])
 
 
+@pytest.mark.parametrize("offset", [0, 1])
 @pytest.mark.parametrize("k", [1, 2, 3, 5, 8])
-def test_x_squared_against_its_closed_form(k):
+def test_x_squared_against_its_closed_form(k, offset):
     # x' = x^2: x(t + tau; a) = a / (1 - a (t + tau)), whose tau^i coefficient is x(t; a)^(i + 1);
     # a = x0 + s d, so c_{i,j} = [w(s)^(i+1)]_j with w(s) = x(t; x0 + s d). Three columns.
     t = 0.4
@@ -44,11 +45,11 @@ def test_x_squared_against_its_closed_form(k):
     def F(Yc, P):  # the jets' right-hand side of x' = x^2: the series square
         return np.stack([_series_mul(Yc[:, c], Yc[:, c], k) for c in range(Yc.shape[1])], axis=1)
 
-    tc = time_coefficients(F, Y, np.zeros((0, len(cols))), [], 1, k)
+    tc = time_coefficients(F, Y, np.zeros((0, len(cols))), [], 1, k, offset=offset)
     for i in range(k + 1):
         for j in range(k + 1):
             if i + j <= k:
-                # rounding of k-term series products, times the lines' conditioning (<= 51 for
+                # rounding of k-term series products, times the lines' conditioning (<= 44 for
                 # k <= 8): measured <= 4e-15 relative; 1e-13 leaves room, and a wrong recurrence
                 # or solve is off by O(1)
                 rel = np.abs(tc[j, i] - expect[j, i]) / np.abs(expect[j, i])
@@ -57,21 +58,29 @@ def test_x_squared_against_its_closed_form(k):
                 assert np.all(tc[j, i] == 0.0)  # outside the triangle: never used, zero
 
 
-def test_line_matrices_are_well_conditioned():
+@pytest.mark.parametrize("offset", [0, 1])
+def test_line_matrices_are_well_conditioned(offset):
     for k in range(1, 11):
-        rounds = line_matrices(k)
+        rounds = line_matrices(k, offset)
         assert len(rounds) == k - 1
         for i, (theta, inverses) in enumerate(rounds, start=1):
             assert len(theta) == k - i and len(inverses) == k - i  # degrees r = i..k-1
             assert np.all(np.sin(theta) > 0)  # every line moves in time
+            assert np.allclose(theta + theta[::-1], np.pi)  # symmetric about pi / 2
             for r, Pinv in enumerate(inverses, start=i):
                 q = np.arange(r - i + 1)
                 A = np.cos(theta)[:, None] ** (r - i - q) * np.sin(theta)[:, None] ** (i + q)
                 assert np.allclose(Pinv @ A, np.eye(r - i + 1), atol=1e-12)
-                # measured, largest over i and r: 8.0 at k = 6, 27 at k = 8, 118 at k = 10 (the
-                # k lines of every unknown power, before: 51 at k = 8, 181 at k = 10); a repeated
-                # angle or a wrong power makes A singular, cond >= 1e15
-                assert np.linalg.cond(A) < 150, (k, i, r, np.linalg.cond(A))
+                # measured, largest over i and r: offset 0 8.0 at k = 6, 27 at k = 8, 118 at k = 10
+                # (the k lines of every unknown power, before: 51 at k = 8, 181 at k = 10); offset 1
+                # 12.6, 44 and 158; a repeated angle or a wrong power makes A singular, cond >= 1e15
+                assert np.linalg.cond(A) < (150, 200)[offset], (k, i, r, np.linalg.cond(A))
+    a, b = line_matrices(6, 0), line_matrices(6, 1)
+    for (ta, _), (tb, _) in zip(a, b):  # other lines, other rounding: only pi / 2 (odd counts) is shared
+        shared = np.abs(ta[:, None] - tb[None, :]).min(axis=1) < 1e-12
+        assert shared.sum() == len(ta) % 2 and np.all(np.abs(ta[shared] - np.pi / 2) < 1e-12)
+    with pytest.raises(ValueError, match="offset must be 0 or 1"):
+        line_matrices(4, 2)
 
 
 # mixed units (x ~ 1e3, v ~ 1e-2, a small dimensionless p), a nonlinear coupling, and an
@@ -101,15 +110,15 @@ def _flows(write_case, order, data=CASE):
     return system, ex, lines, taylor
 
 
-@pytest.mark.parametrize("order", [2, 4, 6])
+@pytest.mark.parametrize("order", [2, 4, 6, 8])
 def test_against_heyokas_taylor_coefficients_with_an_expanded_parameter(write_case, order):
     system, ex, lines, taylor = _flows(write_case, order)
-    assert ex.ta is None and ex.rhs is not None  # autonomous, order <= 6: one compiled build
+    assert ex.ta is None and ex.rhs is not None  # autonomous, order <= 8: one compiled build
     lines.propagate_to(3.0)
     n, k = system.n_states, order
     for cols in (lines._pilot, lines._lattice):  # the jets at t = 3, on the pilot's and the lattice's columns
         tc = lines._time_coefficients(cols)
-        assert tc is not None  # the two-scale check passed
+        assert tc is not None  # the two sets of lines agreed
         ref = taylor._batched(cols, None)  # heyoka's Taylor coefficients of the same jets
         for i in range(1, k + 1):
             for j in range(k + 1 - i):
@@ -117,12 +126,49 @@ def test_against_heyokas_taylor_coefficients_with_an_expanded_parameter(write_ca
                 size = np.abs(ref[blk, i]).max(axis=1, keepdims=True)  # per state, over the columns
                 err = np.abs(tc[blk, i] - ref[blk, i])
                 # each (time power, jet order) block of each state to 1e-11 of its largest value:
-                # what the two-scale check (bound 1e-11) lets through; measured 4e-16, 1.2e-14 and
-                # 1.8e-13 at orders 2, 4, 6; a dropped parameter scaling or a wrong line solve is O(1)
+                # what the two-set check (bound 1e-11) lets through; measured 4e-16, 1.2e-14,
+                # 1.8e-13 and 5.4e-12 at orders 2, 4, 6, 8; a dropped parameter scaling or a wrong
+                # line solve is O(1)
                 assert np.all(err <= 1e-11 * size), (order, i, j, (err / np.where(size > 0, size, 1)).max())
 
 
-def test_a_failed_two_scale_check_falls_back_to_the_taylor_integrator(write_case, monkeypatch):
+@pytest.mark.parametrize("order", [4, 6, 8])
+def test_the_second_set_of_lines_measures_the_first_sets_error(write_case, order):
+    """The engine's check takes the difference of the two sets of lines (offset 0 and 1, the same
+    time scale) as the error of the first: it must be of that error's size, neither blind to it
+    nor inflated (a second computation at time scale 2.5 T once overstated it 45-60x at order 8 on
+    siren_lander3d, refusing lines that were right to 1e-15). The error itself: against heyoka's
+    Taylor coefficients of the same jets, per (time power, jet order) block of each state
+    relative to its largest value, the largest over the blocks."""
+    from ettcli.engine.jets import _evaluator
+    from ettcli.engine.time_jets import balancing_time_scale
+
+    system, ex, lines, taylor = _flows(write_case, order)
+    lines.propagate_to(3.0)
+    n, k = system.n_states, order
+    rows = sorted(w for w in ex.w_index.values() if w < ex.rhs.nparams)
+    for cols in (lines._pilot, lines._lattice):
+        ref = taylor._batched(cols, None)
+        ev, P = _evaluator(ex.rhs, cols)
+        # the engine's time scale: order-1 jets, the velocity (rows 0..n-1 of the jets' right-hand side)
+        T = balancing_time_scale(cols["Y"][n:2 * n], np.asarray(ev(cols["Y"], P))[:n],
+                                 np.abs(cols["Y"][:n]).max(axis=1))
+        first = time_coefficients(ev, cols["Y"], P, rows, n, k, time_scale=T)
+        second = time_coefficients(ev, cols["Y"], P, rows, n, k, time_scale=T, offset=1)
+        error = estimate = 0.0
+        for i in range(1, k + 1):
+            for j in range(k + 1 - i):
+                blk = slice(j * n, (j + 1) * n)
+                size = np.abs(ref[blk, i]).max(axis=1)
+                live = size > 0
+                error = max(error, (np.abs(first[blk, i] - ref[blk, i]).max(axis=1)[live] / size[live]).max())
+                estimate = max(estimate, (np.abs(second[blk, i] - first[blk, i]).max(axis=1)[live] / size[live]).max())
+        # measured estimate / error: 0.7-1.2 at orders 4, 6, 8 on both column sets (errors 5e-15 to
+        # 5e-12); a factor 4 either way leaves rounding room, an identical second set gives 0
+        assert error / 4 <= estimate <= 4 * error, (order, error, estimate)
+
+
+def test_a_failed_check_of_the_lines_falls_back_to_the_taylor_integrator(write_case, monkeypatch):
     from ettcli.engine import jets
 
     data = {**CASE, "event": {"expression": "q - 0.5", "direction": "increasing", "t_max": 20.0},
@@ -157,9 +203,9 @@ def test_a_time_dependent_right_hand_side_keeps_the_taylor_integrator(write_case
 
 
 def test_the_lattices_lines_are_checked_by_the_recovery_against_the_pilots(write_case, monkeypatch):
-    # the lattice's time coefficients are computed once, not at two time scales: an error in
-    # them must be caught by the recovery's self-check against the pilot's two-scale-checked
-    # ones, and the Taylor integrator must replace them
+    # the lattice's time coefficients are computed once, through one set of lines: an error in
+    # them must be caught by the recovery's self-check against the pilot's checked ones (two
+    # sets of lines), and the Taylor integrator must replace them
     from ettcli.engine import jets
 
     data = {**CASE, "event": {"expression": "q - 0.5", "direction": "increasing", "t_max": 20.0},
@@ -173,7 +219,7 @@ def test_the_lattices_lines_are_checked_by_the_recovery_against_the_pilots(write
     def wrong_on_the_lattice(*args, **kw):
         out = plain(*args, **kw)
         calls.append(out.shape[2])
-        if len(calls) == 3:  # the pilot's two scales come first, then the lattice's one call
+        if len(calls) == 3:  # the pilot's two sets come first, then the lattice's one call
             out[:, 2] *= 1.0 + 1e-7  # its dt^2 part off by 1e-7 of itself
         return out
 

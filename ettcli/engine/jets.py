@@ -25,8 +25,8 @@ by Gragg-Bulirsch-Stoer extrapolation (:mod:`ettcli.engine.extrapolation`, row-w
 error control at ``max(settings.integrator.tolerance, 1e-13)``) with the jets' right-hand side
 compiled by heyoka as a ``cfunc`` and evaluated on all columns in one call. The final time
 Taylor coefficients come from that right-hand side too, along lines in ``(s, t)``
-(:mod:`ettcli.engine.time_jets`): on the pilot's columns twice, at two time scales, used only
-where the two agree to :data:`LINES_TOLERANCE`; on the lattice's once, checked by the
+(:mod:`ettcli.engine.time_jets`): on the pilot's columns twice, through two sets of lines, used
+only where the two agree to :data:`LINES_TOLERANCE`; on the lattice's once, checked by the
 recovery's self-check against the pilot's. For autonomous right-hand sides in the series
 formulation up to order :data:`LINES_MAX_ORDER`; otherwise, or when either check fails, a
 Taylor batch integrator of order ``>= k`` (:func:`tc_tolerance`) gives them, exactly, in one
@@ -128,7 +128,7 @@ import numpy as np
 from ..workers import Workers
 from ..algebra.polynomial import basis
 from ..errors import NumericalError
-from ..model.system import System
+from ..model.system import System, depends_on_time
 from .cache import IntegratorCache
 from .extrapolation import ExtrapolationStats, extrapolate
 from .staged_rhs import compile_staged, concurrently
@@ -318,18 +318,26 @@ class DirectionalIntegrator:
         return 1.0 if self.formulation == "series" else 1.0 / math.factorial(j)
 
 
-#: The time coefficients from lines (:mod:`ettcli.engine.time_jets`) are used when two time scales
-#: give each time power of each state, on the pilot's columns, to this fraction of its largest
-#: balanced term (the lattice's are then checked by the recovery's self-check); else the
+#: The time coefficients from lines (:mod:`ettcli.engine.time_jets`) are used when two sets of
+#: lines give each time power of each state, on the pilot's columns, to this fraction of its
+#: largest balanced term (the lattice's are then checked by the recovery's self-check); else the
 #: Taylor integrator gives them. It is the recovery's bound (RECOVERY_TOLERANCE) over 10: the
 #: lines' error must not be what the recovery's self-check sees.
+#: The second set (``offset=1``) has the first's time scale and other angles, 1.6x its
+#: conditioning at k = 8: its rounding dominates the difference, which overstates the first
+#: set's error against heyoka's exact Taylor coefficients by 1.4-2.5x on siren_lander3d (m = 2,
+#: 4 at k = 8, m = 6 at k = 6; the error itself 3-4e-13 of the part's largest term at k = 8).
+#: The second computation was once at time scale 2.5 T: that unbalances the time powers by up to
+#: 2.5^k, and at k = 8 its difference overstated the error 45-60x (1.4-1.8e-11, failing the bound
+#: on maps whose coefficients the lines gave to 1e-15 of the Taylor integrator's).
 LINES_TOLERANCE = 1e-11
-#: The highest order whose time coefficients come from lines by default. At order 8 the lines'
-#: two-scale check failed on siren_lander3d (1.4e-10 at m = 4, 6.1e-11 at m = 2, against the
-#: bound 1e-11; with the lines of commit 159b81d, on the pilot's columns, 1.4e-11 and 2.5e-11):
-#: the time powers span more of the double range than the lines resolve, so above order 6 the
-#: Taylor integrator is built with the right-hand side, as before.
-LINES_MAX_ORDER = 6
+#: The highest order whose time coefficients come from lines by default (measured up to 8, the
+#: scaling benchmark's grid); above it the Taylor integrator is built with the right-hand side.
+#: At order 8 on siren_lander3d the lines' check gave 1.0e-12 (m = 2) and 7.9e-13 (m = 4) against
+#: the bound 1e-11, and their maps agree with the Taylor integrator's to 1e-15 of each output's
+#: largest coefficient; the cold expansion then compiles one build instead of two (m = 2: 3.4 s
+#: against 4.5 s in one process).
+LINES_MAX_ORDER = 8
 
 #: Evaluations per SIMD call of the jets' compiled right-hand side: 8 lanes evaluated the
 #: 462-direction SIREN jets 1.2-1.3x faster than heyoka's recommended width (4) on the
@@ -417,7 +425,7 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     may_stage = integrator == "extrapolation" and (n_dirs <= STAGE_SMALL or n_dirs >= STAGE_LARGE)
     parallel = (threads or default_threads()) >= 2
     key = system.structure_key("directional-v4", formulation, integrator, names, order, batch, RHS_BATCH,
-                               options_key, f"tc-opt{TIME_COEFFICIENTS_OPT_LEVEL}",
+                               options_key, f"tc-opt{TIME_COEFFICIENTS_OPT_LEVEL}", f"lines-to{LINES_MAX_ORDER}",
                                *(("staged",) if may_stage else ()))
 
     def build():
@@ -454,15 +462,14 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
         state0 = np.zeros((system.n_states * (1 if used == "variational" else order + 1), batch))
         rhs = None
         ta = None
-        if integrator == "extrapolation" and used == "series" and order <= LINES_MAX_ORDER:
+        # time is a scalar input of the cfunc: time_jets cannot shift it, a Taylor integrator must
+        timed = any(depends_on_time(f) for f in system.rhs)
+        if integrator == "extrapolation" and used == "series" and order <= LINES_MAX_ORDER and not timed:
             if staged is not None:
                 rhs, _ = compile_staged(staged, compile_rhs, parallel=parallel)
             else:
                 eqs = list(ode)
                 rhs = compile_rhs([f for _, f in eqs], [x for x, _ in eqs])
-            if rhs.is_time_dependent:  # time is a scalar input of the cfunc: time_jets cannot shift it
-                kw["tol"] = tc_tolerance(order)
-                ta = hy.taylor_adaptive_batch(single_stage(), state0, opt_level=TIME_COEFFICIENTS_OPT_LEVEL, **kw)
         elif integrator == "extrapolation":
             # two builds of one system, each mostly heyoka's decomposition and LLVM (partly
             # without the GIL): the Taylor integrator on another thread while this one compiles the cfunc
@@ -480,6 +487,8 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
                                        parallel=parallel)
         else:
             ta = hy.taylor_adaptive_batch(ode, state0, **kw)
+        if rhs is not None and rhs.is_time_dependent and ta is None:
+            raise RuntimeError("the jets' right-hand side depends on time, which the system's did not show")
         if ta is not None and ta.order < order:  # the final time Taylor coefficients need powers 0..order
             raise RuntimeError(f"heyoka's Taylor order {ta.order} at tolerance {kw['tol']:g} is below {order}")
         n = system.n_states
@@ -568,7 +577,7 @@ class DirectionalFlow:
         self._taylor = taylor
         #: where the final time Taylor coefficients came from: "taylor", "lines", "lines, then taylor"
         self.time_coefficients_source = "taylor" if di.ta is not None else "lines"
-        self.lines_check = 0.0  # the lines' two-scale disagreement (relative), the largest seen
+        self.lines_check = 0.0  # the two sets of lines' disagreement (relative), the largest seen
         self.problem = problem
         self.di = di
         if (integrator == "extrapolation") != (di.rhs is not None):
@@ -701,14 +710,15 @@ class DirectionalFlow:
         self.stats.add(st)
         cols["Y"], cols["h"], cols["scale"] = Y, h, seen
 
-    def _time_coefficients(self, cols: dict, two_scales: bool = True) -> np.ndarray | None:
+    def _time_coefficients(self, cols: dict, checked: bool = True) -> np.ndarray | None:
         """The columns' time Taylor coefficients at their instant from the compiled right-hand side
         (:func:`~ettcli.engine.time_jets.time_coefficients`), ``(n_eq, order + 1, n_dirs)``, or None
-        when they are not accurate enough: computed twice, with the lines' time scale ``T`` and
-        ``2.5 T`` (different lines, different rounding), each time power of each state must agree to
+        when they are not accurate enough: computed twice, through two sets of lines at the same
+        time scale ``T`` (``offset`` 0 and 1: other angles, other rounding; the second's is the
+        larger), each time power of each state must agree to
         :data:`LINES_TOLERANCE` of its own largest balanced term, floored at 1e-3 of the state's
         largest balanced term of any power (a part that small moves the state by that little).
-        ``two_scales=False``: computed once, unchecked (the lattice's, which the recovery's
+        ``checked=False``: computed once, unchecked (the lattice's, which the recovery's
         self-check compares with the pilot's checked ones: :meth:`state_time_polys`)."""
         rhs, di = self.di.rhs, self.di
         ev, P = _evaluator(rhs, cols)  # P: padded (the lines' copies of it too); F pads Y
@@ -717,21 +727,19 @@ class DirectionalFlow:
         row_scale = np.asarray(scale)[:n] if scale is not None else np.abs(cols["Y"][:n]).max(axis=1)
         used: dict = {}
 
-        def time_scale(factor):
-            def fn(first_jets, velocity):
-                used["T"] = balancing_time_scale(first_jets, velocity, row_scale)
-                return factor * used["T"]
-            return fn
+        def time_scale(first_jets, velocity):
+            used["T"] = balancing_time_scale(first_jets, velocity, row_scale)
+            return used["T"]
 
         def F(Y, Pc):
             return ev(Y, Pc)  # ev.padded makes the contiguous (padded) copy
 
         rows = sorted(w for w in di.w_index.values() if w < rhs.nparams)
         with self._heyoka_threads():
-            a = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=time_scale(1.0))
-            if k < 2 or not two_scales:  # k < 2: no lines, exact recurrences
+            a = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=time_scale)
+            if k < 2 or not checked:  # k < 2: no lines, exact recurrences
                 return a
-            b = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=time_scale(2.5))
+            b = time_coefficients(F, cols["Y"], P, rows, n, k, time_scale=used["T"], offset=1)
         T = used["T"]
         N = a.shape[2]
         A = a.reshape(k + 1, n, k + 1, N) * T[None, None, None, :] ** np.arange(k + 1)[None, None, :, None]
@@ -800,15 +808,15 @@ class DirectionalFlow:
 
         Without a Taylor integrator the time coefficients come from lines
         (:meth:`_time_coefficients`, computed here, when first needed); if they fail their own
-        two-scale check or the recovery's self-check, the Taylor integrator (``taylor``, built or
+        two-set check or the recovery's self-check, the Taylor integrator (``taylor``, built or
         loaded then) gives them instead."""
         if self._ta is None and self.integrator == "extrapolation":
-            # the two-scale check on the pilot's few columns; the lattice's (most of the cost: at
+            # the two-set check on the pilot's few columns; the lattice's (most of the cost: at
             # m = 8, k = 6 1,716 columns against 10) computed once, and checked through the
             # recovery's self-check below, which compares the polynomial recovered from them with
             # the pilot's checked coefficients (other directions, other rounding) at every time power
             tc_pilot = self._time_coefficients(self._pilot)
-            tc = self._time_coefficients(self._lattice, two_scales=False) if tc_pilot is not None else None
+            tc = self._time_coefficients(self._lattice, checked=False) if tc_pilot is not None else None
             check = self.recovery_check
             if tc is not None:
                 self._tc, self._tc_pilot = tc, tc_pilot
@@ -819,7 +827,7 @@ class DirectionalFlow:
                         raise
             elif self._taylor is None:
                 raise NumericalError(f"{self.problem.where_dynamics} the jets' time coefficients from the compiled "
-                                     f"right-hand side disagree between two time scales by {self.lines_check:.2e} "
+                                     f"right-hand side disagree between two sets of lines by {self.lines_check:.2e} "
                                      f"(bound {LINES_TOLERANCE:g}); expand with settings.engine.jet_integrator: taylor")
             log.info("the jets' time coefficients from lines are not accurate enough here (%.1e); using their "
                      "Taylor integrator", self.lines_check)

@@ -25,7 +25,10 @@ before (``g_{i', .}`` of ``z^{(i)}`` is that of ``z^{(i')}``) and are subtracted
 the truncation of ``z`` makes differ from ``f(z)``'s) are separated by ``k - i`` lines
 ``theta_l = pi l / (k - i + 1)`` (the lattice trick of :mod:`ettcli.engine.jets` in the two
 variables ``(s, tau)``; these matrices have condition numbers 1 to 8 for ``k <= 6``, 27 at
-``k = 8``). The expanded parameters' direction components scale with ``cos(theta)`` on a line
+``k = 8``). A second set, ``theta_l = pi (l + 1/2) / (k - i + 2)`` (``offset=1``: as symmetric
+about ``pi / 2``, more closely spaced, conditioning 13 at ``k = 6`` and 44 at ``k = 8``), gives
+the same coefficients through other lines (both sets hold ``pi / 2`` when ``k - i`` is odd) and
+other rounding: the engine's accuracy check compares the two. The expanded parameters' direction components scale with ``cos(theta)`` on a line
 (the dynamics see ``p + s w``). ``T``, per column, balances the two variables: the time shift
 that moves the state, row-normalised, as far as a unit step in ``s``.
 
@@ -47,15 +50,18 @@ import numpy as np
 __all__ = ["time_coefficients", "line_matrices", "balancing_time_scale"]
 
 
-def line_matrices(k: int) -> list[tuple[np.ndarray, list[np.ndarray]]]:
-    """Per round ``i = 1..k-1``: the round's ``k - i`` line angles ``theta_l = pi l / (k - i + 1)``
-    (``l = 1..k-i``, all off ``tau = 0``) and, for each degree ``r = i..k-1``, the left inverse of
+def line_matrices(k: int, offset: int = 0) -> list[tuple[np.ndarray, list[np.ndarray]]]:
+    """Per round ``i = 1..k-1``: the round's ``k - i`` line angles
+    ``theta_l = pi (l + offset / 2) / (k - i + 1 + offset)`` (``l = 1..k-i``, all off ``tau = 0``,
+    symmetric about ``pi / 2``; ``offset`` 0 or 1, see the module's docstring) and, for each degree ``r = i..k-1``, the left inverse of
     ``A[l, q] = cos^(r-i-q)(theta_l) sin^(i+q)(theta_l)`` (``(k - i) x (r - i + 1)``: the columns of
     the unknown powers ``i' = i + q``). Entry ``i - 1`` of the list is round ``i``."""
+    if offset not in (0, 1):
+        raise ValueError(f"offset must be 0 or 1 (got {offset!r})")
     rounds = []
     for i in range(1, k):
         L = k - i
-        theta = np.pi * np.arange(1, L + 1) / (L + 1)
+        theta = np.pi * (np.arange(1, L + 1) + offset / 2) / (L + 1 + offset)
         c, s = np.cos(theta), np.sin(theta)
         inverses = []
         for r in range(i, k):
@@ -68,8 +74,8 @@ def line_matrices(k: int) -> list[tuple[np.ndarray, list[np.ndarray]]]:
 
 def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.ndarray, P: np.ndarray,
                       direction_rows: list[int], n: int, k: int,
-                      time_scale: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
-                      ) -> np.ndarray:
+                      time_scale: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+                      offset: int = 0) -> np.ndarray:
     """The time Taylor coefficients of the jets ``Y`` at their instant: ``(n (k+1), k+1, N)``.
 
     ``F(Y, P)``: the jets' right-hand side on columns (``Y`` ``(n (k+1), N)``, rows ``j n + q``: the
@@ -83,7 +89,8 @@ def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.n
     largest ``|x_q|`` as the rows' scales. The lines' rounding
     is relative to the largest term ``|c_{i',j'}| T^i'`` of each degree: a time power much smaller
     than the others in that measure is computed less accurately relative to itself, which the
-    caller checks (:meth:`~ettcli.engine.jets.DirectionalFlow._time_coefficients`: two time scales).
+    caller checks (:meth:`~ettcli.engine.jets.DirectionalFlow._time_coefficients`: the two sets of
+    lines). ``offset``: which set of lines (:func:`line_matrices`).
     """
     Y = np.asarray(Y, dtype=float)
     N = Y.shape[1]
@@ -109,7 +116,7 @@ def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.n
         # thousands of rows per column), its direction rows scaled by cos(theta) for each line
         rows = list(direction_rows)
         P_line = np.array(P, order="C") if rows else np.ascontiguousarray(P)
-        for i, (theta, inverses) in enumerate(line_matrices(k), start=1):
+        for i, (theta, inverses) in enumerate(line_matrices(k, offset), start=1):
             cs, sn = np.cos(theta), np.sin(theta)
             Ts = T[None, None, :] * sn[:, None, None]  # (lines, 1, columns)
             # the sigma-series along each line of z^(i), tau-powers <= i, sigma-degrees <= k - 1
