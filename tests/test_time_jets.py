@@ -58,6 +58,39 @@ def test_x_squared_against_its_closed_form(k, offset):
                 assert np.all(tc[j, i] == 0.0)  # outside the triangle: never used, zero
 
 
+def test_the_parameters_are_scaled_in_place_and_restored_bit_for_bit():
+    # the lines scale the direction rows of P in place (a network's weights are thousands of rows
+    # per column: no copy); P must come back as it was, after a normal return and after an error
+    k, N = 5, 4
+    rng = np.random.default_rng(3)
+    P = rng.standard_normal((3, N))
+    before = P.copy()
+    seen = []
+
+    def F(Yc, Pc):
+        seen.append(Pc[1].copy())
+        return Yc * Pc[1][None, :]  # uses the direction row, so a wrong scaling would show
+
+    Y = rng.standard_normal((k + 1, N))
+    time_coefficients(F, Y, P, [1], 1, k, time_scale=np.ones(N))
+    assert np.array_equal(P, before)
+    assert any(not np.array_equal(r, before[1]) for r in seen)  # the row was scaled for the lines
+
+    def failing(Yc, Pc):
+        if len(seen) > 3:
+            raise RuntimeError("stop")
+        return F(Yc, Pc)
+
+    seen.clear()
+    with pytest.raises(RuntimeError, match="stop"):
+        time_coefficients(failing, Y, P, [1], 1, k, time_scale=np.ones(N))
+    assert np.array_equal(P, before)
+    read_only = before.copy()
+    read_only.flags.writeable = False  # not writeable: a copy is scaled instead
+    time_coefficients(F, Y, read_only, [1], 1, k, time_scale=np.ones(N))
+    assert np.array_equal(read_only, before)
+
+
 @pytest.mark.parametrize("offset", [0, 1])
 def test_line_matrices_are_well_conditioned(offset):
     for k in range(1, 11):

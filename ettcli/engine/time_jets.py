@@ -80,7 +80,9 @@ def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.n
 
     ``F(Y, P)``: the jets' right-hand side on columns (``Y`` ``(n (k+1), N)``, rows ``j n + q``: the
     ``s^j`` coefficient of state ``q``; ``P`` the columns' parameters), autonomous. ``direction_rows``:
-    the rows of ``P`` that hold expanded parameters' direction components. Entry ``[j n + q, i, c]`` is ``c_{i,j}`` of state
+    the rows of ``P`` that hold expanded parameters' direction components (scaled in place for each
+    line when ``P`` is a writeable C-contiguous float array, and restored before this returns or
+    raises: no other thread may read ``P`` meanwhile). Entry ``[j n + q, i, c]`` is ``c_{i,j}`` of state
     ``q`` in column ``c`` for ``i + j <= k``, and 0 outside that triangle (never needed: a map of
     order ``k`` uses ``tau^i s^j`` with ``i + j <= k`` only).
 
@@ -111,39 +113,50 @@ def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.n
             T = np.asarray(time_scale, dtype=float)
         if T.shape != (N,) or not np.all(np.isfinite(T) & (T > 0)):
             raise ValueError(f"time_scale must be {N} positive finite numbers")
-        P = np.asarray(P, dtype=float)
-        # one line at a time, on one copy of the parameters (a network's weights are parameters:
-        # thousands of rows per column), its direction rows scaled by cos(theta) for each line
         rows = list(direction_rows)
-        P_line = np.array(P, order="C") if rows else np.ascontiguousarray(P)
-        for i, (theta, inverses) in enumerate(line_matrices(k, offset), start=1):
-            cs, sn = np.cos(theta), np.sin(theta)
-            Ts = T[None, None, :] * sn[:, None, None]  # (lines, 1, columns)
-            # the sigma-series along each line of z^(i), tau-powers <= i, sigma-degrees <= k - 1
-            # (the degrees used): W_r = sum_i' c_{i', r-i'} cos^(r-i') (T sin)^i'
-            W = np.zeros((len(theta), k + 1, n, N))
-            for ip in range(i + 1):
-                for j in range(k - ip):
-                    W[:, ip + j] += C[ip, j][None, :, :] * (cs[:, None, None] ** j) * Ts ** ip
-            vals = np.empty((len(theta), k + 1, n, N))
-            for line in range(len(theta)):
-                if rows:
-                    P_line[rows] = P[rows] * cs[line]
-                vals[line] = np.asarray(F(W[line].reshape((k + 1) * n, N), P_line)).reshape(k + 1, n, N)
-            for j in range(k - i):  # c_{i+1, j} for j <= k - i - 1: degree r = i + j <= k - 1
-                r = i + j
-                # the known powers i' < i of this degree (g_{i', r-i'} = (i' + 1) c_{i'+1, r-i'}, found
-                # in earlier rounds) leave the unknown ones i' = i..r: the wanted g_{i, j} T^i and the
-                # powers > i of f(z^(i)), which z's truncation makes different from f(z)'s
-                R = vals[:, r].copy()
-                for ip in range(i):
-                    R -= (ip + 1) * C[ip + 1, r - ip][None, :, :] * (cs[:, None, None] ** (r - ip)) * Ts ** ip
-                u_i = np.tensordot(inverses[j][0], R, axes=(0, 0))  # g_{i, j} T^i, (q, c)
-                C[i + 1, j] = u_i / T[None, :] ** i / (i + 1)
+        # one line at a time, on the parameters themselves (a network's weights are parameters:
+        # thousands of rows per column; a copy of them cost 0.03 s a call at m = 8, k = 6), their
+        # direction rows scaled by cos(theta) for each line and restored, bit for bit, at the end
+        P_line = np.ascontiguousarray(P, dtype=float)
+        if rows and (P_line is not P or not P_line.flags.writeable):
+            P_line = P_line.copy()  # not the caller's array (or read-only): scale a copy
+        saved = P_line[rows].copy()
+        try:
+            _rounds(F, C, P_line, saved, rows, T, n, N, k, offset)
+        finally:
+            P_line[rows] = saved
     for i in range(1, k + 1):
         for j in range(k + 1 - i):
             out[j * n:(j + 1) * n, i, :] = C[i, j]
     return out
+
+
+def _rounds(F, C, P_line, P_rows, rows, T, n, N, k, offset) -> None:
+    """The rounds ``i = 1..k-1`` of :func:`time_coefficients`, filling ``C[i + 1]``."""
+    for i, (theta, inverses) in enumerate(line_matrices(k, offset), start=1):
+        cs, sn = np.cos(theta), np.sin(theta)
+        Ts = T[None, None, :] * sn[:, None, None]  # (lines, 1, columns)
+        # the sigma-series along each line of z^(i), tau-powers <= i, sigma-degrees <= k - 1
+        # (the degrees used): W_r = sum_i' c_{i', r-i'} cos^(r-i') (T sin)^i'
+        W = np.zeros((len(theta), k + 1, n, N))
+        for ip in range(i + 1):
+            for j in range(k - ip):
+                W[:, ip + j] += C[ip, j][None, :, :] * (cs[:, None, None] ** j) * Ts ** ip
+        vals = np.empty((len(theta), k + 1, n, N))
+        for line in range(len(theta)):
+            if rows:
+                P_line[rows] = P_rows * cs[line]
+            vals[line] = np.asarray(F(W[line].reshape((k + 1) * n, N), P_line)).reshape(k + 1, n, N)
+        for j in range(k - i):  # c_{i+1, j} for j <= k - i - 1: degree r = i + j <= k - 1
+            r = i + j
+            # the known powers i' < i of this degree (g_{i', r-i'} = (i' + 1) c_{i'+1, r-i'}, found
+            # in earlier rounds) leave the unknown ones i' = i..r: the wanted g_{i, j} T^i and the
+            # powers > i of f(z^(i)), which z's truncation makes different from f(z)'s
+            R = vals[:, r].copy()
+            for ip in range(i):
+                R -= (ip + 1) * C[ip + 1, r - ip][None, :, :] * (cs[:, None, None] ** (r - ip)) * Ts ** ip
+            u_i = np.tensordot(inverses[j][0], R, axes=(0, 0))  # g_{i, j} T^i, (q, c)
+            C[i + 1, j] = u_i / T[None, :] ** i / (i + 1)
 
 
 def balancing_time_scale(first_jets: np.ndarray, velocity: np.ndarray, row_scale: np.ndarray) -> np.ndarray:
