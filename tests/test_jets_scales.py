@@ -240,3 +240,31 @@ def test_siren_lander3d_six_variables_two_without_uncertainty(write_case):
     b = _expand(write_case, data, "multivariate")
     rel = np.abs(a.coefficients - b.coefficients).max(axis=1) / np.abs(b.coefficients).max(axis=1)
     assert rel.max() < 1e-10, rel
+
+
+@pytest.mark.parametrize("m, k", [(2, 3), (3, 4), (4, 5), (8, 3)])
+def test_recovery_matrices_invert_every_degree_of_the_lattice(m, k):
+    # each degree's matrix is a left inverse of that degree's monomial matrix on the lattice
+    # (Householder QR, then one Newton-Schulz step; the top degree is square). The references:
+    # the definition, P V = I, and numpy's SVD pseudo-inverse (another algorithm). 1e-10: the
+    # engine's bound (these lattices' residuals are 1e-15..1e-13); a wrong-degree or
+    # wrong-lattice P is off by O(1)
+    from ettcli.algebra.polynomial import basis
+
+    b = basis(m, k)
+    dirs = _jets.lattice(m, k)
+    mats = _jets.recovery_matrices(m, k)
+    for j in range(1, k + 1):
+        V = _jets.monomial_matrix(dirs, b.exponents[b.degree_slices[j]])
+        assert mats[j].shape == (V.shape[1], V.shape[0])
+        assert np.abs(mats[j] @ V - np.eye(V.shape[1])).max() < 1e-10, (m, k, j)
+        assert np.allclose(mats[j], np.linalg.pinv(V), rtol=0, atol=1e-9 * np.abs(mats[j]).max())
+    assert mats[k].shape[0] == mats[k].shape[1]  # the top degree is the square case
+
+
+def test_a_rank_deficient_monomial_matrix_is_refused():
+    square = np.array([[1.0, 2.0], [2.0, 4.0 + 1e-15]])
+    tall = np.array([[1.0, 2.0], [2.0, 4.0], [3.0, 6.0]])
+    for V in (square, tall):
+        with pytest.raises(np.linalg.LinAlgError, match="rank deficient"):
+            _jets._left_inverse(V)

@@ -325,8 +325,9 @@ class DirectionalIntegrator:
 #: lines' error must not be what the recovery's self-check sees.
 #: The second set (``offset=1``) has the first's time scale and other angles, 1.6x its
 #: conditioning at k = 8: its rounding dominates the difference, which overstates the first
-#: set's error against heyoka's exact Taylor coefficients by 1.4-2.5x on siren_lander3d (m = 2,
-#: 4 at k = 8, m = 6 at k = 6; the error itself 3-4e-13 of the part's largest term at k = 8).
+#: set's error against heyoka's exact Taylor coefficients by 2.2-2.5x on siren_lander3d (m = 2,
+#: 4 at k = 8, m = 6 at k = 6; the error itself 3-4e-13 of the part's largest term at k = 8) and
+#: 0.7-1.2x on tests/test_time_jets.py's mixed-units case at orders 4, 6 and 8.
 #: The second computation was once at time scale 2.5 T: that unbalances the time powers by up to
 #: 2.5^k, and at k = 8 its difference overstated the error 45-60x (1.4-1.8e-11, failing the bound
 #: on maps whose coefficients the lines gave to 1e-15 of the Taylor integrator's).
