@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import CASES
 from ettcli import build_system, load_case
 from ettcli.engine.cache import IntegratorCache
 from ettcli.engine.expansion import expand
@@ -199,6 +200,41 @@ def test_the_second_set_of_lines_measures_the_first_sets_error(write_case, order
         # measured estimate / error: 0.7-1.2 at orders 4, 6, 8 on both column sets (errors 5e-15 to
         # 5e-12); a factor 4 either way leaves rounding room, an identical second set gives 0
         assert error / 4 <= estimate <= 4 * error, (order, error, estimate)
+
+
+@pytest.mark.parametrize("order", [7, 8])
+def test_above_order_6_the_flow_from_lines_is_the_taylor_integrators(monkeypatch, order):
+    """Orders 7 and 8 take their time coefficients from lines since LINES_MAX_ORDER is 8. A shipped
+    case's whole flow at the event, the polynomial in (d, dt) that the event map inverts, against
+    the same expansion with heyoka's Taylor integrator giving those coefficients (its own
+    recurrences). The event maps themselves differ more, 3.4e-9 (k = 7) and 2.9e-8 (k = 8) of
+    each output's largest coefficient: kepler_sphere's inversion amplifies, and at k = 7 the
+    Taylor integrator's map is as far (3.3e-9) from the multivariate engine's."""
+    from ettcli.engine import jets
+    from ettcli.engine.cache import clear_memory
+
+    flows = []
+    plain = jets.DirectionalFlow.state_time_polys
+
+    def recorded(self):
+        X = plain(self)
+        flows.append((self.time_coefficients_source, X.copy()))
+        return X
+
+    monkeypatch.setattr(jets.DirectionalFlow, "state_time_polys", recorded)
+    case = load_case(str(CASES / "kepler_sphere" / "case.yaml"))
+    case.model.expansion.order = order
+    expand(build_system(case), IntegratorCache(enabled=False))
+    source, X_lines = flows[-1]
+    assert source == "lines"
+    monkeypatch.setattr(jets, "LINES_MAX_ORDER", 6)  # the Taylor integrator gives them, as before
+    clear_memory()
+    expand(build_system(case), IntegratorCache(enabled=False))
+    source, X_taylor = flows[-1]
+    assert source == "taylor"
+    rel = np.abs(X_lines - X_taylor).max(axis=1) / np.abs(X_taylor).max(axis=1)
+    # the engine's promise for the flow, 1e-10; measured 2.6e-14 (k = 7) and 2.1e-13 (k = 8)
+    assert rel.max() < 1e-10, rel
 
 
 def test_a_failed_check_of_the_lines_falls_back_to_the_taylor_integrator(write_case, monkeypatch):
