@@ -28,8 +28,8 @@ variables ``(s, tau)``; these matrices have condition numbers 1 to 8 for ``k <= 
 ``k = 8``). A second set, ``theta_l = pi (l + 1/2) / (k - i + 2)`` (``offset=1``: as symmetric
 about ``pi / 2``, more closely spaced, conditioning 13 at ``k = 6`` and 44 at ``k = 8``), gives
 the same coefficients through other lines (both sets hold ``pi / 2`` when ``k - i`` is odd) and
-other rounding: the engine's accuracy check compares the two. The expanded parameters' direction components scale with ``cos(theta)`` on a line
-(the dynamics see ``p + s w``). ``T``, per column, balances the two variables: the time shift
+other rounding: the engine's accuracy check compares the two. The expanded parameters'
+direction components scale with ``cos(theta)`` on a line (the dynamics see ``p + s w``). ``T``, per column, balances the two variables: the time shift
 that moves the state, row-normalised, as far as a unit step in ``s``.
 
 Cost: ``1 + k (k - 1) / 2`` evaluations of ``F`` per column (at k = 6, 16 against the ~3,000 of
@@ -43,6 +43,7 @@ heyoka's Taylor coefficients.
 
 from __future__ import annotations
 
+import functools
 from typing import Callable
 
 import numpy as np
@@ -50,14 +51,21 @@ import numpy as np
 __all__ = ["time_coefficients", "line_matrices", "balancing_time_scale"]
 
 
-def line_matrices(k: int, offset: int = 0) -> list[tuple[np.ndarray, list[np.ndarray]]]:
+def line_matrices(k: int, offset: int = 0) -> tuple[tuple[np.ndarray, tuple[np.ndarray, ...]], ...]:
     """Per round ``i = 1..k-1``: the round's ``k - i`` line angles
     ``theta_l = pi (l + offset / 2) / (k - i + 1 + offset)`` (``l = 1..k-i``, all off ``tau = 0``,
-    symmetric about ``pi / 2``; ``offset`` 0 or 1, see the module's docstring) and, for each degree ``r = i..k-1``, the left inverse of
-    ``A[l, q] = cos^(r-i-q)(theta_l) sin^(i+q)(theta_l)`` (``(k - i) x (r - i + 1)``: the columns of
-    the unknown powers ``i' = i + q``). Entry ``i - 1`` of the list is round ``i``."""
+    symmetric about ``pi / 2``; ``offset`` 0 or 1, see the module's docstring) and, for each
+    degree ``r = i..k-1``, the left inverse of ``A[l, q] = cos^(r-i-q)(theta_l) sin^(i+q)(theta_l)``
+    (``(k - i) x (r - i + 1)``: the columns of the unknown powers ``i' = i + q``). Entry ``i - 1``
+    is round ``i``. Computed once per ``(k, offset)`` (every expansion calls it three times); the
+    arrays are read-only."""
     if offset not in (0, 1):
         raise ValueError(f"offset must be 0 or 1 (got {offset!r})")
+    return _line_matrices(int(k), int(offset))
+
+
+@functools.lru_cache(maxsize=32)
+def _line_matrices(k: int, offset: int) -> tuple:
     rounds = []
     for i in range(1, k):
         L = k - i
@@ -68,8 +76,10 @@ def line_matrices(k: int, offset: int = 0) -> list[tuple[np.ndarray, list[np.nda
             q = np.arange(r - i + 1)
             A = c[:, None] ** (r - i - q)[None, :] * s[:, None] ** (i + q)[None, :]
             inverses.append(np.linalg.pinv(A))
-        rounds.append((theta, inverses))
-    return rounds
+        for arr in (theta, *inverses):
+            arr.flags.writeable = False  # shared by every caller
+        rounds.append((theta, tuple(inverses)))
+    return tuple(rounds)
 
 
 def time_coefficients(F: Callable[[np.ndarray, np.ndarray], np.ndarray], Y: np.ndarray, P: np.ndarray,
