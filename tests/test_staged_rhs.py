@@ -12,7 +12,8 @@ operations on the same operands, so:
   stages) to the engine's 1e-10, is bit-identical whether the stages compiled at once or in
   turn (one thread), and a warm run that loads the staged build from the disk cache writes
   the cold run's coefficients bit for bit;
-* columns padded to a whole SIMD batch (``jets._Columns``) give the unpadded values.
+* columns padded to a whole SIMD batch (``jets._Columns``) give the unpadded values, and columns
+  threaded over heyoka's threads the one-thread bits.
 """
 
 from __future__ import annotations
@@ -172,7 +173,6 @@ def test_small_decompositions_are_not_cut():
 
 def _forced(monkeypatch):
     """Stage every lattice, however small the decomposition (the test system has ~60 entries)."""
-    monkeypatch.setattr(jets, "STAGE_LARGE", 1)
     monkeypatch.setattr(series_jets, "STAGE_MIN_ENTRIES", 0)
     monkeypatch.setattr(series_jets, "STAGE_MAX_WIDTH", 1.0)
 
@@ -235,6 +235,46 @@ def test_padded_columns_give_the_unpadded_values(columns):
     scale = np.abs(ref).max(axis=1, keepdims=True)
     assert np.all(np.abs(got - ref) <= 1e-14 * scale)
     assert np.array_equal(f(Y, Pp, 0.7), got)  # the same columns, the same bits
+
+
+@pytest.mark.parametrize("staged", [False, True])
+def test_columns_threaded_from_parallel_from_give_the_one_thread_bits(staged):
+    """From jets.PARALLEL_FROM columns an evaluation is spread over heyoka's threads
+    (batch_parallel=True, for the single function and for both stages); below, heyoka decides.
+    A column's value does not depend on the thread that computes it: the same bits as one
+    thread's evaluation."""
+    import heyoka as hy
+
+    system = _system()
+    dec, whole, _ = _jet_ode(system)
+    if staged:
+        rhs, _ = compile_staged(_jet_ode(system, cut=len(dec) // 2)[2], _compile)
+    else:
+        rhs = _compile([f for _, f in whole], [x for x, _ in whole])
+    calls = []
+
+    class Spy:  # rhs, recording each call's batch_parallel
+        nvars, nparams, is_time_dependent = rhs.nvars, rhs.nparams, rhs.is_time_dependent
+
+        def __call__(self, *a, **kw):
+            calls.append(kw.get("batch_parallel"))
+            return rhs(*a, **kw)
+
+    before = hy.get_nthreads()
+    hy.set_nthreads(2)
+    try:
+        for columns in (jets.RHS_BATCH + 1, jets.PARALLEL_FROM, 5 * jets.PARALLEL_FROM + 3):  # unthreaded, threaded
+            Y, P, _ = _inputs(rhs.nvars, rhs.nparams, columns, seed=columns)
+            f = jets._Columns(Spy(), columns)
+            Pp = f.padded(P)
+            calls.clear()
+            got = f(Y, Pp, 0.3)
+            assert calls == [True if columns + f.pad >= jets.PARALLEL_FROM else None]
+            assert calls[0] is (None if columns == jets.RHS_BATCH + 1 else True)
+            one = rhs(f.padded(Y), pars=Pp, time=np.full(columns + f.pad, 0.3), batch_parallel=False)
+            assert np.array_equal(got, one[:, :columns])
+    finally:
+        hy.set_nthreads(before)
 
 
 def test_concurrently_reraises_a_ctrl_c_after_the_other_jobs_returned():

@@ -31,9 +31,10 @@ recovery's self-check against the pilot's. For autonomous right-hand sides in th
 formulation up to order :data:`LINES_MAX_ORDER`; otherwise, or when either check fails, a
 Taylor batch integrator of order ``>= k`` (:func:`tc_tolerance`) gives them, exactly, in one
 zero-length step per batch. Without it the cache holds one compiled build, not two.
-On a lattice of at most :data:`STAGE_SMALL` or at least :data:`STAGE_LARGE` directions the
-right-hand side is compiled as two functions at once, cut where its decomposition is narrowest (:mod:`ettcli.engine.staged_rhs`):
-LLVM optimises one function on one core, and the compilation is most of a cold expansion.
+The right-hand side of a large network is compiled as two functions at once, cut where its
+decomposition is narrowest (:mod:`ettcli.engine.staged_rhs`): LLVM optimises one function on
+one core, and the compilation is most of a cold expansion. Each evaluation is threaded over its
+columns from :data:`PARALLEL_FROM` of them.
 ``taylor``: heyoka's adaptive Taylor method at the case's tolerance, direction batches of SIMD
 width, each integrated alone.
 The two agree to ~1e-12 of each output's largest coefficient (``tests/test_extrapolation.py``);
@@ -360,21 +361,23 @@ RHS_BATCH = 8
 #: it outlasted at level 3); the coefficients moved by 1e-18 of the largest (rounding). As a
 #: ``taylor`` jet integrator it integrates, and keeps heyoka's default level.
 TIME_COEFFICIENTS_OPT_LEVEL = 0
-#: The jets' right-hand side is compiled in two stages at once (:mod:`ettcli.engine.staged_rhs`,
-#: about 1 s less of a cold expansion on siren_lander3d) for a lattice of at most
-#: :data:`STAGE_SMALL` or at least :data:`STAGE_LARGE` directions. Each evaluation then makes two
-#: calls instead of one, and between those sizes heyoka spreads the one function's evaluation
-#: over its threads to better effect than the two stages'. On siren_lander3d, 2 threads, one
-#: evaluation of the order-6 right-hand side (columns padded, :data:`PAD_FROM`), single -> staged:
-#: 16 columns 72 -> 86 us, 35 127 -> 205 us, 84 263 -> 315 us, 210 650-750 -> 760-790 us,
-#: 462 1850-2330 -> 1620-1720 us. Whole expansions in one process (cold; median warm
-#: integration of 5): m = 2, k = 4 (5 directions) 3.2-4.0 -> 2.5-3.3 s, 0.11-0.13 -> 0.13-0.15 s;
-#: m = 2, k = 6 (7) 4.1 -> 3.0 s, 0.145 -> 0.165 s; m = 4, k = 6 (84) 4.6-4.8 -> 3.5-4.1 s, 0.57-0.68
-#: -> 0.70-0.74 s (a loss after a few warm runs: not staged); m = 6, k = 6 (462) 7.6 -> 6.2 s,
-#: 3.6 -> 2.9 s; m = 8, k = 4 (330) 4.5 -> 3.4 s, 1.18 -> 1.09 s. Below ``STAGE_SMALL`` the price
-#: is ~0.02 s a warm run for ~1 s cold; above ``STAGE_LARGE`` there is none.
-STAGE_SMALL = 2 * RHS_BATCH
-STAGE_LARGE = 300
+#: The jets' right-hand side is compiled in two stages at once (:mod:`ettcli.engine.staged_rhs`)
+#: wherever its decomposition allows a cut (:func:`ettcli.engine.series_jets.choose_cut`): LLVM
+#: optimises one function on one core, and two compile on two. Each evaluation then makes two
+#: calls instead of one, each threaded over its columns (:data:`PARALLEL_FROM`). On siren_lander3d,
+#: in one process, heyoka's disk cache off, single -> staged (build; one evaluation of the lattice's
+#: columns, 2 threads, 3 repeats): m = 4, k = 4 (36 columns) 2.44 -> 1.63 s, 84-90 -> 96-100 us;
+#: m = 6, k = 4 (126) 2.85 -> 1.59 s, 292-305 -> 325-345 us; m = 4, k = 6 (84) 3.03 -> 2.07 s,
+#: 309-347 -> 319-370 us; m = 6, k = 2 (21) 1.57 -> 1.06 s, 52-64 -> 65-75 us; m = 8, k = 2 (36)
+#: 1.48 -> 1.10 s, 74-86 -> 92-105 us; m = 4, k = 8 (165) 4.08 -> 2.61 s, 762-793 -> 764-785 us.
+#: So 0.4-1.5 s off every cold expansion for 0-15% on each evaluation. Whole runs (fresh
+#: processes as bench/expand_scaling.py runs them, 3 each, interleaved; single -> staged, both
+#: threaded): m = 4, k = 6 cold 5.3-5.6 -> 3.9-4.4 s, warm integration 0.45-0.50 -> 0.40-0.50 s;
+#: m = 6, k = 4 cold 5.0-5.7 -> 3.9-4.9 s, warm integration 0.60-0.73 -> 0.76-0.96 s (the one
+#: point where a warm run lost, ~0.2 s); m = 4, k = 4 cold 4.5-4.8 -> 3.8-4.2 s (one run 5.5 s),
+#: warm the same. Before the columns were threaded explicitly,
+#: heyoka's own cost model left each stage's call single-threaded between 17 and 299 directions,
+#: and the single function was kept there (up to 55% faster to evaluate).
 #: How the directions' jets are integrated (``settings.engine.jet_integrator``).
 JET_INTEGRATORS = ("extrapolation", "taylor")
 
@@ -406,8 +409,7 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     right-hand side, order ``<= LINES_MAX_ORDER``) or, otherwise, from a Taylor batch integrator of
     order ``>= order``
     (:func:`tc_tolerance`); ``taylor`` builds the Taylor batch integrator at the case's tolerance.
-    A lattice of at most :data:`STAGE_SMALL` or at least :data:`STAGE_LARGE` directions gets a series
-    right-hand side in two stages (:mod:`ettcli.engine.staged_rhs`) where its decomposition allows a cut. ``threads``: the cores
+    A series right-hand side is compiled in two stages (:mod:`ettcli.engine.staged_rhs`) where its decomposition allows a cut. ``threads``: the cores
     the build may use (default: every core, :func:`default_threads`); with two or more, the
     builds (the stages, the Taylor integrator) compile at once, else one after the other.
     """
@@ -422,8 +424,7 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     batch = int(hy.recommended_simd_size())
     # staging is a function of the structure alone (never of the thread count: the coefficients
     # must not depend on it); the threads decide only whether the stages compile at once
-    n_dirs = math.comb(len(names) + order - 1, order)
-    may_stage = integrator == "extrapolation" and (n_dirs <= STAGE_SMALL or n_dirs >= STAGE_LARGE)
+    may_stage = integrator == "extrapolation"
     parallel = (threads or default_threads()) >= 2
     key = system.structure_key("directional-v4", formulation, integrator, names, order, batch, RHS_BATCH,
                                options_key, f"tc-opt{TIME_COEFFICIENTS_OPT_LEVEL}", f"lines-to{LINES_MAX_ORDER}",
@@ -511,6 +512,16 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
 #: 42 us, 5 53 us, 8 30 us). The padding's results are dropped; a column's value does not depend
 #: on its neighbours (the evaluation is pointwise).
 PAD_FROM = 3
+#: From this many (padded) columns an evaluation of the jets' compiled right-hand side is spread
+#: over heyoka's threads (``batch_parallel=True``), whatever heyoka's own cost model says. That
+#: model counts the entries of the compiled decomposition, and heyoka's compact mode fuses up to
+#: ~200 operations into one entry (its "composite" functions), so it undercounts the work and
+#: keeps calls of tens of columns on one thread. Measured on siren_lander3d (2 threads, one
+#: evaluation, heyoka's choice -> threaded): m = 6, k = 2, 21 columns, 81-82 -> 52-64 us; m = 8,
+#: k = 2, 36 columns, 97-99 -> 74-86 us; each stage of m = 4, k = 4, 36 columns: 144-153 -> 96-100
+#: us for the two. From two batches (one per thread); a column's value does not depend on the
+#: thread that computes it, so neither do the coefficients.
+PARALLEL_FROM = 2 * RHS_BATCH
 
 
 class _Columns:
@@ -538,10 +549,11 @@ class _Columns:
     def __call__(self, Y: np.ndarray, P: np.ndarray, t: float | None = None) -> np.ndarray:
         Yp = self.padded(Y)
         out = np.empty_like(Yp)
+        kw = {"batch_parallel": True} if Yp.shape[1] >= PARALLEL_FROM else {}
         if self.timed:
-            self.rhs(Yp, pars=P, outputs=out, time=np.full(Yp.shape[1], t))
+            self.rhs(Yp, pars=P, outputs=out, time=np.full(Yp.shape[1], t), **kw)
         else:
-            self.rhs(Yp, pars=P, outputs=out)
+            self.rhs(Yp, pars=P, outputs=out, **kw)
         return out[:, : self.N] if self.pad else out
 
 

@@ -56,7 +56,9 @@ class StagedRhs:
     def __setstate__(self, state):
         self.__init__(state["first"], state["second"], state["nvars"])
 
-    def __call__(self, inputs, pars=None, outputs=None, time=None):
+    def __call__(self, inputs, pars=None, outputs=None, time=None, batch_parallel=None):
+        """Both stages on ``inputs``' columns; ``batch_parallel`` is passed to each stage's call
+        (heyoka's: threaded over the columns or not, None for heyoka's choice)."""
         n = self.nvars
         shape = getattr(inputs, "shape", None)
         if shape is None or len(shape) != 2 or shape[0] != n:
@@ -74,16 +76,17 @@ class StagedRhs:
             buf = self._local.buf = np.empty((n + self.n_interface, columns))
         buf[:n] = inputs
         (na, nb), (ta, tb) = self._np, self._timed
+        kw = {} if batch_parallel is None else {"batch_parallel": bool(batch_parallel)}
         if ta:
-            self.first(buf[:n], pars=pars[:na], outputs=buf[n:], time=time)
+            self.first(buf[:n], pars=pars[:na], outputs=buf[n:], time=time, **kw)
         else:
-            self.first(buf[:n], pars=pars[:na], outputs=buf[n:])
+            self.first(buf[:n], pars=pars[:na], outputs=buf[n:], **kw)
         if outputs is None:
             outputs = np.empty((self.nouts, columns))
         if tb:
-            self.second(buf, pars=pars[:nb], outputs=outputs, time=time)
+            self.second(buf, pars=pars[:nb], outputs=outputs, time=time, **kw)
         else:
-            self.second(buf, pars=pars[:nb], outputs=outputs)
+            self.second(buf, pars=pars[:nb], outputs=outputs, **kw)
         return outputs
 
 
