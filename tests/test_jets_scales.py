@@ -245,7 +245,7 @@ def test_siren_lander3d_six_variables_two_without_uncertainty(write_case):
 @pytest.mark.parametrize("m, k", [(2, 3), (3, 4), (4, 5), (8, 3)])
 def test_recovery_matrices_invert_every_degree_of_the_lattice(m, k):
     # each degree's matrix is a left inverse of that degree's monomial matrix on the lattice
-    # (Householder QR, then one Newton-Schulz step; the top degree is square). The references:
+    # (Householder QR, or LU for the square top degree, then one Newton-Schulz step). The references:
     # the definition, P V = I, and numpy's SVD pseudo-inverse (another algorithm). 1e-10: the
     # engine's bound (these lattices' residuals are 1e-15..1e-13); a wrong-degree or
     # wrong-lattice P is off by O(1)
@@ -263,8 +263,9 @@ def test_recovery_matrices_invert_every_degree_of_the_lattice(m, k):
 
 
 def test_a_rank_deficient_monomial_matrix_is_refused():
-    square = np.array([[1.0, 2.0], [2.0, 4.0 + 1e-15]])
+    square = np.array([[1.0, 2.0], [2.0, 4.0 + 1e-15]])  # LU succeeds: the condition estimate refuses it
+    singular = np.array([[1.0, 2.0], [2.0, 4.0]])  # LU fails
     tall = np.array([[1.0, 2.0], [2.0, 4.0], [3.0, 6.0]])
-    for V in (square, tall):
+    for V in (square, singular, tall):
         with pytest.raises(np.linalg.LinAlgError, match="rank deficient"):
             _jets._left_inverse(V)
