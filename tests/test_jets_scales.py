@@ -19,6 +19,7 @@ N and the Earth's GM in km^3/s^2 (~4e5): the map's coefficients span ~30 orders 
 from __future__ import annotations
 
 import copy
+import math
 
 import heyoka as hy
 import numpy as np
@@ -260,6 +261,36 @@ def test_recovery_matrices_invert_every_degree_of_the_lattice(m, k):
         assert np.abs(mats[j] @ V - np.eye(V.shape[1])).max() < 1e-10, (m, k, j)
         assert np.allclose(mats[j], np.linalg.pinv(V), rtol=0, atol=1e-9 * np.abs(mats[j]).max())
     assert mats[k].shape[0] == mats[k].shape[1]  # the top degree is the square case
+
+
+def test_large_lattices_keep_their_recovery_matrices_in_the_integrator_cache(tmp_path):
+    # from RECOVERY_CACHE_FROM directions the matrices (a function of m, k alone) are stored in
+    # the authenticated integrator cache and a later process loads them: the same bits. Below it
+    # nothing is stored. An authentic entry of the wrong shapes (an older layout) is recomputed.
+    from ettcli.engine.cache import IntegratorCache, clear_memory
+
+    cache = IntegratorCache(tmp_path / "cache")
+    small = _jets.lattice_recovery(4, 3, cache)  # 20 directions
+    assert not list((tmp_path / "cache").glob("*.pickle"))
+    assert all(np.array_equal(a, b) for a, b in zip(small[1:], _jets.recovery_matrices(4, 3)[1:]))
+    m, k = 8, 4  # 330 directions
+    assert math.comb(m + k - 1, k) >= _jets.RECOVERY_CACHE_FROM
+    built = _jets.lattice_recovery(m, k, cache)
+    files = list((tmp_path / "cache").glob("*.pickle"))
+    assert len(files) == 1 and f"m{m}-k{k}" in files[0].name
+    clear_memory()
+    _jets.recovery_matrices.cache_clear()  # as in a new process
+    loaded, source = cache.get(files[0].stem, lambda: pytest.fail("not loaded from disk"))
+    assert source == "disk"
+    clear_memory()
+    again = _jets.lattice_recovery(m, k, cache)
+    assert len(again) == k + 1 and again[0] is None
+    assert all(np.array_equal(a, b) for a, b in zip(again[1:], built[1:]))
+    clear_memory()
+    cache._store(files[0].stem, cache._secret(), (None, np.zeros((2, 2))))  # authentic, wrong shapes
+    fixed = _jets.lattice_recovery(m, k, cache)
+    assert all(np.array_equal(a, b) for a, b in zip(fixed[1:], built[1:]))
+    clear_memory()
 
 
 def test_a_rank_deficient_monomial_matrix_is_refused():

@@ -8,6 +8,10 @@ symbolic right-hand sides, the variational arguments and order, integrator optio
 heyoka version) and nothing that doesn't (parameter values, network weights, initial
 states, which are all runtime values).
 
+The same authenticated store keeps the directional engine's recovery matrices for large
+lattices (:func:`ettcli.engine.jets.lattice_recovery`: a function of the lattice's size alone,
+tens of MB to ~630 MB at m = 8, k = 8, where they take most of a minute to compute).
+
 Within one process built objects are also kept in memory.
 
 Security

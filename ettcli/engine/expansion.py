@@ -305,7 +305,7 @@ def make_flow(system: System, problem, cache: IntegratorCache, method: str):
                                       integrator="taylor")[0].ta
 
     flow = DirectionalFlow(system, di, problem, threads=problem.threads, integrator=problem.jet_integrator,
-                           taylor=taylor)
+                           taylor=taylor, cache=cache)
     return flow, di, source
 
 

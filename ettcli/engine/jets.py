@@ -137,7 +137,8 @@ from .time_jets import balancing_time_scale, time_coefficients
 
 log = logging.getLogger("ett")
 
-__all__ = ["DirectionalIntegrator", "directional_integrator", "lattice", "recovery_matrices", "DirectionalFlow",
+__all__ = ["DirectionalIntegrator", "directional_integrator", "lattice", "recovery_matrices", "lattice_recovery",
+           "DirectionalFlow",
            "balanced_scales", "ruiz", "pilot_directions", "RECOVERY_TOLERANCE"]
 
 #: The self-check's bound: the recovered polynomial's homogeneous parts must reproduce the
@@ -211,6 +212,34 @@ def recovery_matrices(m: int, k: int) -> tuple:
     for j in range(1, k + 1):
         out.append(_left_inverse(monomial_matrix(dirs, b.exponents[b.degree_slices[j]])))
     return tuple(out)
+
+
+#: The lattice's recovery matrices are a function of ``(m, k)`` alone. From this many directions
+#: they take longer to compute than to load, so :func:`lattice_recovery` keeps them in the
+#: integrator cache: measured in one process, m = 8, k = 4 (330 directions) 31 ms, m = 6, k = 6
+#: (462) 76 ms, m = 6, k = 8 (1,287) ~1 s, m = 8, k = 6 (1,716) ~1.2 s, m = 8, k = 8 (6,435) most of
+#: a minute, in every process that expanded at that size (a warm run's "load" in
+#: bench/results/expand_scaling.md); below it, 84-165 directions, 7-19 ms.
+RECOVERY_CACHE_FROM = 300
+
+
+def lattice_recovery(m: int, k: int, cache=None) -> tuple:
+    """:func:`recovery_matrices`, through ``cache`` (an
+    :class:`~ettcli.engine.cache.IntegratorCache`, authenticated like every entry) from
+    :data:`RECOVERY_CACHE_FROM` directions; an entry of the wrong shapes is recomputed."""
+    n_dirs = math.comb(m + k - 1, k)
+    if cache is None or n_dirs < RECOVERY_CACHE_FROM:
+        return recovery_matrices(m, k)
+    b = basis(m, k)
+    shapes = [None] + [(b.degree_slices[j].stop - b.degree_slices[j].start, n_dirs) for j in range(1, k + 1)]
+
+    def fits(mats) -> bool:
+        return (isinstance(mats, tuple) and len(mats) == k + 1 and mats[0] is None
+                and all(isinstance(P, np.ndarray) and P.shape == s and P.dtype == np.float64
+                        for P, s in zip(mats[1:], shapes[1:])))
+
+    mats, _ = cache.get(f"recovery-v2-m{m}-k{k}", lambda: recovery_matrices(m, k))
+    return mats if fits(mats) else recovery_matrices(m, k)
 
 
 def pilot_directions(m: int, batch: int) -> np.ndarray:
@@ -588,7 +617,7 @@ class DirectionalFlow:
     """
 
     def __init__(self, system: System, di: DirectionalIntegrator, problem, threads: int | None = None,
-                 integrator: str = "extrapolation", taylor=None):
+                 integrator: str = "extrapolation", taylor=None, cache=None):
         if integrator not in JET_INTEGRATORS:
             raise ValueError(f"integrator must be one of {', '.join(JET_INTEGRATORS)} (got {integrator!r})")
         self.system = system
@@ -612,7 +641,7 @@ class DirectionalFlow:
         m, k = len(di.names), di.order
         self.m, self.k = m, k
         self.dirs = lattice(m, k)  # in scaled variables d / scales
-        self.pinv = recovery_matrices(m, k)
+        self.pinv = lattice_recovery(m, k, cache)  # the cache: from RECOVERY_CACHE_FROM directions
         self.pilot_dirs = pilot_directions(m, di.batch)  # physical
         self.scales: np.ndarray | None = None
         self.recovery_check = 0.0
