@@ -95,7 +95,8 @@ def test_warm_expand_writes_the_cold_file(write_case, tmp_path):
     assert cold.attrs["integrator_source"] == "built" and warm.attrs["integrator_source"] == "disk"
     assert np.array_equal(cold.coefficients, warm.coefficients)
     assert np.array_equal(cold.nominal_outputs, warm.nominal_outputs)
-    vary = {"created", "timings", "integrator_source", "formulate_seconds", "compile_seconds", "recover_seconds"}
+    vary = {"created", "timings", "integrator_source", "formulate_seconds", "compile_seconds", "recover_seconds",
+            "time_coefficients_seconds"}
     a = {k: v for k, v in cold.attrs.items() if k not in vary}
     b = {k: v for k, v in warm.attrs.items() if k not in vary}
     assert a.keys() == b.keys()

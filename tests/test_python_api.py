@@ -82,7 +82,7 @@ KEPLER = dict(
 #: the creation time, the hash of the case text (there is no text in Python), and the engine's
 #: timings and cache provenance (whether an integrator was built or found in the cache)
 RUN_SPECIFIC = {"created", "case_sha256", "timings", "integrator_source", "formulate_seconds", "compile_seconds",
-                "recover_seconds"}
+                "recover_seconds", "time_coefficients_seconds"}
 
 
 def _file_contents(path: Path) -> dict:

@@ -252,6 +252,9 @@ def test_a_failed_check_of_the_lines_falls_back_to_the_taylor_integrator(write_c
     for m in (normal, fell):
         rel = np.abs(m.coefficients - ref.coefficients).max(axis=1) / np.abs(ref.coefficients).max(axis=1)
         assert rel.max() < 1e-10, rel  # the engine's promise for every coefficient
+        # the time spent on them (the lines; then the Taylor integrator's steps, not its build)
+        # is recorded, and is part of the event's expansion, after the propagation
+        assert 0.0 < m.attrs["time_coefficients_seconds"] <= m.attrs["timings"]["expand_event"]
 
 
 def test_above_the_lines_order_the_taylor_integrator_is_built(write_case):

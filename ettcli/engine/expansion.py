@@ -433,6 +433,7 @@ def _recovery_attrs(flow, attrs: dict) -> None:
         attrs["direction_scales"] = [float(v) for v in flow.scales]
         attrs["recovery_check"] = float(flow.recovery_check)
         attrs["recover_seconds"] = float(flow.recover_seconds)
+        attrs["time_coefficients_seconds"] = float(flow.time_coefficients_seconds)
         attrs["jet_formulation"] = flow.di.formulation
         attrs["jet_stages"] = int(flow.di.stages)
         attrs["jet_integrator"] = flow.integrator

@@ -646,6 +646,11 @@ class DirectionalFlow:
         self.scales: np.ndarray | None = None
         self.recovery_check = 0.0
         self.recover_seconds = 0.0  # time spent in the recoveries and their self-checks
+        #: time spent on the final time Taylor coefficients outside :meth:`propagate_to`: along
+        #: lines (:meth:`state_time_polys`: evaluations of the jets' right-hand side), or the
+        #: fallback Taylor integrator's zero-length steps. The integration's own work: a Taylor
+        #: integrator built with the right-hand side takes those steps inside :meth:`propagate_to`
+        self.time_coefficients_seconds = 0.0
         self.stats = ExtrapolationStats()  # the extrapolation integrator's steps and evaluations
         self.time = problem.t0
         self._pilot = self._columns(self.pilot_dirs)
@@ -774,6 +779,13 @@ class DirectionalFlow:
         largest balanced term of any power (a part that small moves the state by that little).
         ``checked=False``: computed once, unchecked (the lattice's, which the recovery's
         self-check compares with the pilot's checked ones: :meth:`state_time_polys`)."""
+        t0 = time.perf_counter()
+        try:
+            return self._lines_coefficients(cols, checked)
+        finally:
+            self.time_coefficients_seconds += time.perf_counter() - t0
+
+    def _lines_coefficients(self, cols: dict, checked: bool) -> np.ndarray | None:
         rhs, di = self.di.rhs, self.di
         ev, P = _evaluator(rhs, cols)  # P: padded (the lines' copies of it too); F pads Y
         n, k = di.n_orig, di.order
@@ -889,8 +901,10 @@ class DirectionalFlow:
             self._ta = self._taylor()
             self._tas = [self._ta]
             self.time_coefficients_source = "lines, then taylor"
+            t = time.perf_counter()
             self._tc = self._batched(self._lattice, None)
             self._tc_pilot = self._batched(self._pilot, None)
+            self.time_coefficients_seconds += time.perf_counter() - t
         return self._state_time_polys()
 
     def _state_time_polys(self) -> np.ndarray:
