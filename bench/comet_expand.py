@@ -51,7 +51,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
 from _children import child_env, precompile  # noqa: E402
-from expand import _cold_means_compiled, _peak_mb, run_ett  # noqa: E402
+from expand import _cold_means_compiled, _peak_mb, _start_as_the_cli, run_ett  # noqa: E402
 
 CASE = ROOT / "cases" / "comet_67p" / "landing.yaml"
 FULL_MASCONS = "shape/mascons.csv"
@@ -278,6 +278,7 @@ def estimate(case_path: str, order: int) -> dict:
 # --------------------------------------------------------------------------- driver
 def child(args) -> None:
     if args.child in ("dace", "dace-tight"):
+        _start_as_the_cli()  # as run_ett does for ett's variants
         _cold_means_compiled()  # run_ett does it for ett's variants, after its timed imports
         res = run_dace(args.case, args.out, args.tol if args.child == "dace" else args.tol / 10)
         res["variant"] = args.child

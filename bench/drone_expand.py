@@ -286,9 +286,10 @@ def dace_rate(case_path: str, order: int, evals: int = 13) -> dict:
 # --------------------------------------------------------------------------- children
 def child(args) -> None:
     if args.child.startswith("dace"):
-        from expand import _cold_means_compiled
+        from expand import _cold_means_compiled, _start_as_the_cli
 
-        _cold_means_compiled()  # as bench/expand.py's run_ett does for ett's variants
+        _start_as_the_cli()  # as bench/expand.py's run_ett does for ett's variants
+        _cold_means_compiled()
     if args.child in ("dace", "dace-matmul"):
         res = run_dace(args.case, args.out, args.order, matvec="weighted" if args.child == "dace" else "matmul")
     elif args.child == "dace-rate":

@@ -93,8 +93,19 @@ def _cold_means_compiled() -> None:
     disable_heyoka_disk_cache()
 
 
+def _start_as_the_cli() -> None:
+    """The child starts as the ``ett`` console script does (:mod:`ettcli.cli.startup`): heyoka
+    imported without its optional sympy import (0.3-0.5 s here), its disk cache off. The DA
+    peer's child too: it imports heyoka only for the bench's nominal event and its ETT file, a
+    cost that is the bench's, not differential algebra's."""
+    from ettcli.cli.startup import install
+
+    install()
+
+
 def run_ett(case_path: str, cache_dir: str, variant: str, out: str, variables=None, order=None) -> dict:
     t_all = time.perf_counter()
+    _start_as_the_cli()
     import heyoka  # noqa: F401  (timed as the imports)
 
     _cold_means_compiled()
@@ -167,6 +178,7 @@ def run_dace(case_path: str, out: str, tol: float = 1e-13, variables=None, order
     Expansion variables may be states and the parameters of the right-hand sides (each a DA
     variable added to its nominal value)."""
     t_all = time.perf_counter()
+    _start_as_the_cli()
     import daceypy
     from daceypy import DA, array
 

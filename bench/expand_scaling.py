@@ -14,7 +14,10 @@ fresh child process run in turn (never two at once):
 
 Every child runs with heyoka's persistent compiled-code cache off (``bench/expand.py``'s
 ``_cold_means_compiled``): "cold" means every build compiled in that process, not object code
-fetched from ``~/.cache/heyoka`` where an earlier run of the same structure left it.
+fetched from ``~/.cache/heyoka`` where an earlier run of the same structure left it. And every
+child, DA's too, starts as the ``ett`` console script does (``bench/expand.py``'s
+``_start_as_the_cli``: heyoka imported without its optional sympy import, 0.3-0.5 s here; the
+DA child imports heyoka only for the bench's nominal event and file).
 
 Per run: wall time of the child process, its CPU time (user + system, all its threads:
 on a loaded machine the steadier measure), its peak memory (``ru_maxrss`` of that child from
