@@ -56,6 +56,27 @@ def test_basis_counts_and_order(n, k):
         assert b.index(b.exponents[t]) == t
 
 
+@pytest.mark.parametrize("n,k", [(1, 5), (3, 3), (5, 4), (4, 8), (3, 22)])
+def test_basis_tables_match_their_definitions(n, k):
+    # the vectorised tables against a term-by-term reading of their definitions: within a degree
+    # the order of itertools' multisets of variables; each term's parent is the term with one
+    # power less of its first variable; factorials are prod_v a_v! (k = 22: the Python-int path)
+    import itertools
+
+    b = basis(n, k)
+    ref = [np.zeros(n, dtype=int)]
+    for deg in range(1, k + 1):
+        for combo in itertools.combinations_with_replacement(range(n), deg):
+            ref.append(np.bincount(np.array(combo), minlength=n))
+    assert np.array_equal(b.exponents, np.array(ref))
+    for t in range(1, b.n_terms):
+        v = int(np.flatnonzero(b.exponents[t])[0])
+        assert b.parent_var[t] == v
+        assert np.array_equal(b.exponents[b.parent[t]] + np.eye(n, dtype=int)[v], b.exponents[t])
+        assert b.factorials[t] == float(math.prod(math.factorial(int(a)) for a in b.exponents[t]))
+    assert b.parent[0] == -1 and b.factorials[0] == 1.0
+
+
 @pytest.mark.parametrize("n,k", [(2, 4), (3, 4), (4, 3)])
 def test_mul_matches_brute_force(n, k):
     rng = np.random.default_rng(0)

@@ -37,14 +37,15 @@ class Basis:
             raise ValueError(f"Basis needs nvars >= 0 and order >= 0, got {nvars}, {order}")
         self.nvars = nvars
         self.order = order
-        rows = [np.zeros(nvars, dtype=np.int64)]
+        rows = [np.zeros((1, nvars), dtype=np.int64)]
         for deg in range(1, order + 1):
-            for combo in itertools.combinations_with_replacement(range(nvars), deg):
-                row = np.zeros(nvars, dtype=np.int64)
-                for i in combo:
-                    row[i] += 1
-                rows.append(row)
-        self.exponents = np.array(rows, dtype=np.int64).reshape(-1, nvars)
+            # a degree's monomials as variable multisets, counted per variable (one bincount per
+            # row, vectorised: a Python loop per term cost 25 ms a basis at n = 5, k = 8)
+            combos = np.array(list(itertools.combinations_with_replacement(range(nvars), deg)), dtype=np.int64)
+            counts = np.zeros((len(combos), nvars), dtype=np.int64)
+            np.add.at(counts, (np.repeat(np.arange(len(combos)), deg), combos.ravel()), 1)
+            rows.append(counts)
+        self.exponents = np.concatenate(rows).reshape(-1, nvars)
         self.n_terms = len(self.exponents)
         self.degrees = self.exponents.sum(axis=1)
         # index lookup by a mixed-radix key
@@ -56,19 +57,24 @@ class Basis:
         # for every term of degree >= 1: a parent term and a variable, exps[t] = exps[p] + e_v
         self.parent = np.full(self.n_terms, -1, dtype=np.int64)
         self.parent_var = np.full(self.n_terms, -1, dtype=np.int64)
-        for t in range(1, self.n_terms):
-            v = int(np.flatnonzero(self.exponents[t])[0])
-            e = self.exponents[t].copy()
-            e[v] -= 1
-            self.parent[t] = self.index(e)
-            self.parent_var[t] = v
+        if self.n_terms > 1 and nvars:
+            rest = self.exponents[1:]
+            v = np.argmax(rest > 0, axis=1)  # each term's first variable with a nonzero power
+            e = rest.copy()
+            e[np.arange(len(e)), v] -= 1
+            self.parent[1:] = self.index(e)
+            self.parent_var[1:] = v
         self.degree_slices = [
             slice(int(np.searchsorted(self.degrees, d, "left")), int(np.searchsorted(self.degrees, d, "right")))
             for d in range(order + 1)
         ]
-        self.factorials = np.array(
-            [math.prod(math.factorial(int(a)) for a in row) for row in self.exponents], dtype=np.float64
-        )
+        if order <= 20:  # prod_v a_v! <= k! <= 20! < 2^63: exact in int64, as the Python product was
+            table = np.array([math.factorial(i) for i in range(order + 1)], dtype=np.int64)
+            self.factorials = np.prod(table[self.exponents], axis=1).astype(np.float64)
+        else:
+            self.factorials = np.array(
+                [math.prod(math.factorial(int(a)) for a in row) for row in self.exponents], dtype=np.float64
+            )
         self._mul_tables = None
         self._last_split: dict = {}
 
