@@ -416,9 +416,9 @@ TIME_COEFFICIENTS_OPT_LEVEL = 0
 #: threaded): m = 4, k = 6 cold 5.3-5.6 -> 3.9-4.4 s, warm integration 0.45-0.50 -> 0.40-0.50 s;
 #: m = 6, k = 4 cold 5.0-5.7 -> 3.9-4.9 s, warm integration 0.60-0.73 -> 0.76-0.96 s (the one
 #: point where a warm run lost, ~0.2 s); m = 4, k = 4 cold 4.5-4.8 -> 3.8-4.2 s (one run 5.5 s),
-#: warm the same. Before the columns were threaded explicitly,
-#: heyoka's own cost model left each stage's call single-threaded between 17 and 299 directions,
-#: and the single function was kept there (up to 55% faster to evaluate).
+#: warm the same. Before the columns were threaded explicitly, heyoka's own cost model left each
+#: stage's call single-threaded between 17 and 299 directions, and the single function was kept
+#: there (up to 55% faster to evaluate).
 #: How the directions' jets are integrated (``settings.engine.jet_integrator``).
 JET_INTEGRATORS = ("extrapolation", "taylor")
 
@@ -450,9 +450,10 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     right-hand side, order ``<= LINES_MAX_ORDER``) or, otherwise, from a Taylor batch integrator of
     order ``>= order``
     (:func:`tc_tolerance`); ``taylor`` builds the Taylor batch integrator at the case's tolerance.
-    A series right-hand side is compiled in two stages (:mod:`ettcli.engine.staged_rhs`) where its decomposition allows a cut. ``threads``: the cores
-    the build may use (default: every core, :func:`default_threads`); with two or more, the
-    builds (the stages, the Taylor integrator) compile at once, else one after the other.
+    A series right-hand side is compiled in two stages (:mod:`ettcli.engine.staged_rhs`) where
+    its decomposition allows a cut. ``threads``: the cores the build may use (default: every
+    core, :func:`default_threads`); with two or more, the builds (the stages, the Taylor
+    integrator) compile at once, else one after the other.
     """
     import heyoka as hy
 
