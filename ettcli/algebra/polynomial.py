@@ -39,12 +39,10 @@ class Basis:
         self.order = order
         rows = [np.zeros((1, nvars), dtype=np.int64)]
         for deg in range(1, order + 1):
-            # a degree's monomials as variable multisets, counted per variable (one bincount per
-            # row, vectorised: a Python loop per term cost 25 ms a basis at n = 5, k = 8)
+            # a degree's monomials as multisets of variables, each variable's count its power
+            # (vectorised: a Python loop per term cost 25 ms a basis at n = 5, k = 8)
             combos = np.array(list(itertools.combinations_with_replacement(range(nvars), deg)), dtype=np.int64)
-            counts = np.zeros((len(combos), nvars), dtype=np.int64)
-            np.add.at(counts, (np.repeat(np.arange(len(combos)), deg), combos.ravel()), 1)
-            rows.append(counts)
+            rows.append((combos.reshape(-1, deg, 1) == np.arange(nvars)).sum(axis=1, dtype=np.int64))
         self.exponents = np.concatenate(rows).reshape(-1, nvars)
         self.n_terms = len(self.exponents)
         self.degrees = self.exponents.sum(axis=1)

@@ -579,6 +579,8 @@ class _Columns:
         rest = self.N % RHS_BATCH
         self.pad = RHS_BATCH - rest if rest >= PAD_FROM else 0
         self.timed = bool(rhs.is_time_dependent)
+        #: every call evaluates the same N + pad columns: threaded or heyoka's choice, decided once
+        self.kw = {"batch_parallel": True} if self.N + self.pad >= PARALLEL_FROM else {}
 
     def padded(self, A: np.ndarray) -> np.ndarray:
         if not self.pad:
@@ -591,11 +593,10 @@ class _Columns:
     def __call__(self, Y: np.ndarray, P: np.ndarray, t: float | None = None) -> np.ndarray:
         Yp = self.padded(Y)
         out = np.empty_like(Yp)
-        kw = {"batch_parallel": True} if Yp.shape[1] >= PARALLEL_FROM else {}
         if self.timed:
-            self.rhs(Yp, pars=P, outputs=out, time=np.full(Yp.shape[1], t), **kw)
+            self.rhs(Yp, pars=P, outputs=out, time=np.full(Yp.shape[1], t), **self.kw)
         else:
-            self.rhs(Yp, pars=P, outputs=out, **kw)
+            self.rhs(Yp, pars=P, outputs=out, **self.kw)
         return out[:, : self.N] if self.pad else out
 
 

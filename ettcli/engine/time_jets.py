@@ -29,8 +29,9 @@ variables ``(s, tau)``; these matrices have condition numbers 1 to 8 for ``k <= 
 about ``pi / 2``, more closely spaced, conditioning 13 at ``k = 6`` and 44 at ``k = 8``), gives
 the same coefficients through other lines (both sets hold ``pi / 2`` when ``k - i`` is odd) and
 other rounding: the engine's accuracy check compares the two. The expanded parameters'
-direction components scale with ``cos(theta)`` on a line (the dynamics see ``p + s w``). ``T``, per column, balances the two variables: the time shift
-that moves the state, row-normalised, as far as a unit step in ``s``.
+direction components scale with ``cos(theta)`` on a line (the dynamics see ``p + s w``). ``T``,
+per column, balances the two variables: the time shift that moves the state, row-normalised, as
+far as a unit step in ``s``.
 
 Cost: ``1 + k (k - 1) / 2`` evaluations of ``F`` per column (at k = 6, 16 against the ~3,000 of
 the integration; 26 when every round solved for all ``r + 1`` powers on ``k`` lines). Exact in
