@@ -46,3 +46,31 @@ def test_a_corrupt_cache_entry_is_rebuilt(write_case, tmp_path):
     clear_memory()
     m = expand(build_system(case), cache)
     assert m.attrs["integrator_source"] == "built"
+
+
+def _long_problem(last: str, extra: str = ""):
+    """A right-hand side whose text heyoka abbreviates ('...' after ~1,000 characters), differing
+    only in its last term."""
+    import ettcli
+
+    terms = " + ".join(f"{0.001 * (i + 1)!r}*sin({i + 1}*x)" for i in range(120))
+    return ettcli.make_problem(state=["x", "v"], dynamics={"x": "v", "v": f"-x + {terms} + {last}*v{extra}"},
+                               initial_state={"x": 0.1, "v": 0.0}, event={"time": 0.5}, variables=["x"], order=2)
+
+
+def test_right_hand_sides_that_differ_past_their_abbreviated_text_have_other_keys():
+    """The structure key hashed str(rhs), which heyoka abbreviates: two systems differing past the
+    cut shared a key, so the second loaded the first's compiled integrator and wrote its map."""
+    from ettcli.model.system import depends_on_time
+
+    a, b = _long_problem("0.25").system, _long_problem("0.5").system
+    assert str(a.rhs[1]) == str(b.rhs[1])  # the abbreviation this guards against
+    assert a.structure_key("k") != b.structure_key("k")
+    assert a.structure_key("k") == _long_problem("0.25").system.structure_key("k")  # same structure, same key
+    timed = _long_problem("(0.25 + 0.01*t)").system  # the time past the cut too
+    assert str(timed.rhs[1]) == str(a.rhs[1]) and depends_on_time(timed.rhs[1]) and not depends_on_time(a.rhs[1])
+    clear_memory()
+    ma = expand(a, IntegratorCache(enabled=True))
+    mb = expand(b, IntegratorCache(enabled=True))
+    assert mb.attrs["integrator_source"] == "built"
+    assert not np.allclose(ma.coefficients, mb.coefficients)

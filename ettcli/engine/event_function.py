@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..algebra.polynomial import basis
-from ..model.system import System, depends_on_time
+from ..model.system import System, depends_on_time, expression_digest
 from .cache import IntegratorCache
 
 __all__ = ["EventTaylor", "event_taylor"]
@@ -53,7 +53,7 @@ def event_taylor(system: System, expression, expanded: list[str], order: int, ca
     import heyoka as hy
 
     args = event_args(system, expression, expanded)
-    key = system.structure_key("event-taylor", str(expression), args, order)
+    key = system.structure_key("event-taylor", expression_digest([expression]), args, order)
 
     def build():
         tv = hy.make_vars(_TIME_VAR)

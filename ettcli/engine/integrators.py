@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import EventAtStart, EventNotReached, NonFiniteValues
-from ..model.system import System
+from ..model.system import System, expression_digest
 from .cache import IntegratorCache
 
 __all__ = ["VarIntegrator", "variational_integrator", "event_integrator", "find_event", "reset", "integrator_kwargs",
@@ -71,7 +71,8 @@ def variational_integrator(system: System, vargs: list[str], order: int, cache: 
     ode = system.ode if ode is None else ode
     n_orig = system.n_states if n_orig is None else n_orig
     symbols = dict(extra_symbols or {})
-    key = system.structure_key(tag, [str(l) + "=" + str(r) for l, r in ode], vargs, order, _options_key(system))
+    key = system.structure_key(tag, expression_digest([e for eq in ode for e in eq]), vargs, order,
+                               _options_key(system))
 
     def build():
         t = time.perf_counter()
@@ -117,7 +118,7 @@ def event_integrator(system: System, event, cache: IntegratorCache):
     import heyoka as hy
 
     direction = getattr(hy.event_direction, DIRECTIONS[event.direction])
-    key = system.structure_key("event", str(event.expression), event.direction, _options_key(system),
+    key = system.structure_key("event", expression_digest([event.expression]), event.direction, _options_key(system),
                                f"opt{EVENT_OPT_LEVEL}")
 
     def build():
@@ -184,7 +185,7 @@ def network_input_excursions(system: System, problem, record: list, cache: Integ
     states = np.array([x for _, x in record]).T  # (n_states, n_points)
     out = []
     for net in system.network_inputs:
-        key = system.structure_key("network-inputs", net.name, [str(e) for e in net.expressions])
+        key = system.structure_key("network-inputs", net.name, expression_digest(net.expressions))
         cf, _ = cache.get(key, lambda: hy.cfunc(net.expressions, system.state_vars, compact_mode=True))
         kw = {"pars": np.repeat(np.asarray(problem.pars)[: cf.nparams, None], len(times), 1)} if cf.nparams else {}
         vals = cf(np.ascontiguousarray(states), time=times, **kw) if cf.is_time_dependent else \

@@ -20,7 +20,7 @@ from .problem import Problem
 if TYPE_CHECKING:
     from ..io.case import LoadedCase
 
-__all__ = ["NetworkInputs", "System"]
+__all__ = ["NetworkInputs", "System", "depends_on_time", "expression_digest"]
 
 
 @dataclass
@@ -116,15 +116,42 @@ class System:
         import heyoka as hy
 
         h = hashlib.sha256()
-        for part in (hy.__version__, self.state_names, [str(r) for r in self.rhs], len(self.par_values), *extra):
+        for part in (hy.__version__, self.state_names, self.rhs_digest(), len(self.par_values), *extra):
             h.update(repr(part).encode())
             h.update(b"\0")
         return h.hexdigest()[:32]
 
+    def rhs_digest(self) -> str:
+        """:func:`expression_digest` of the right-hand sides, computed once while they are the same
+        objects (22 ms for the 2,500-parameter siren_lander3d)."""
+        memo = self.__dict__.get("_rhs_digest")
+        if memo is not None and len(memo[0]) == len(self.rhs) and all(a is b for a, b in zip(memo[0], self.rhs)):
+            return memo[1]
+        digest = expression_digest(self.rhs)
+        self.__dict__["_rhs_digest"] = (list(self.rhs), digest)  # the references keep the ids from reuse
+        return digest
+
+
+def expression_digest(exprs) -> str:
+    """SHA-256 of heyoka expressions' complete serialisation, for cache keys. Not ``str()``: heyoka
+    abbreviates a long expression's text (``...`` after ~1,000 characters), so two right-hand
+    sides that differ past that point printed the same, and shared a compiled integrator. Equal
+    bytes mean equal expression trees; the same tree built another way (other shared
+    subexpressions) may serialise otherwise, which can only cost a cache miss."""
+    import pickle
+
+    h = hashlib.sha256()
+    for e in exprs:
+        h.update(pickle.dumps(e, protocol=4))
+        h.update(b"\0")
+    return h.hexdigest()
+
 
 def depends_on_time(expr) -> bool:
+    """Whether ``expr`` contains heyoka's time (by structural comparison: an abbreviated ``str()``
+    would miss it in a long expression)."""
     import heyoka as hy
 
-    return str(hy.subs(expr, {hy.time: hy.make_vars("ett_time_")})) != str(expr)
+    return not bool(hy.subs(expr, {hy.time: hy.make_vars("ett_time_")}) == expr)
 
 

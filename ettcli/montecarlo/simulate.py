@@ -21,7 +21,7 @@ import numpy as np
 from ..engine.cache import IntegratorCache
 from ..engine.integrators import DIRECTIONS, _options_key, integrator_kwargs
 from ..errors import NumericalError
-from ..model.system import System
+from ..model.system import System, expression_digest
 from .executor import chunk_bounds
 
 __all__ = ["simulate", "batch_integrator"]
@@ -29,9 +29,14 @@ __all__ = ["simulate", "batch_integrator"]
 log = logging.getLogger("ett")
 
 
+def _event_digest(event) -> str | None:
+    expression = getattr(event, "expression", None)
+    return None if expression is None else expression_digest([expression])
+
+
 def _batch_key(system: System, event, batch: int, stops) -> str:
-    extra = ("stops", *map(str, stops)) if stops else ()  # without stops, the key of before they existed
-    return system.structure_key("mc-batch", batch, str(getattr(event, "expression", None)),
+    extra = ("stops", expression_digest(list(stops))) if stops else ()
+    return system.structure_key("mc-batch", batch, _event_digest(event),
                                 getattr(event, "direction", None), _options_key(system), *extra)
 
 
