@@ -436,6 +436,7 @@ def _recovery_attrs(flow, attrs: dict) -> None:
         attrs["time_coefficients_seconds"] = float(flow.time_coefficients_seconds)
         attrs["jet_formulation"] = flow.di.formulation
         attrs["jet_stages"] = int(flow.di.stages)
+        attrs["jet_network_blocks"] = int(getattr(flow.di, "network_blocks", 0))
         attrs["jet_integrator"] = flow.integrator
         attrs["time_coefficients"] = flow.time_coefficients_source
         attrs["lines_check"] = float(flow.lines_check)

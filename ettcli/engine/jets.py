@@ -31,7 +31,12 @@ recovery's self-check against the pilot's. For autonomous right-hand sides in th
 formulation up to order :data:`LINES_MAX_ORDER`; otherwise, or when either check fails, a
 Taylor batch integrator of order ``>= k`` (:func:`tc_tolerance`) gives them, exactly, in one
 zero-length step per batch. Without it the cache holds one compiled build, not two.
-The right-hand side of a large network is compiled as two functions at once, cut where its
+Where the right-hand side's networks allow it (their inputs states, their weights entering
+through their outputs alone: :mod:`ettcli.engine.network_blocks`) and the time coefficients
+come from lines, the networks are evaluated as matrix products and only the rest of the
+right-hand side is compiled: the compilation no longer grows with the network (siren_lander3d:
+0.1-0.5 s instead of 0.9-2.5 s), and large lattices evaluate faster too (BLAS). Otherwise the
+right-hand side of a large network is compiled as two functions at once, cut where its
 decomposition is narrowest (:mod:`ettcli.engine.staged_rhs`): LLVM optimises one function on
 one core, and the compilation is most of a cold expansion. Each evaluation is threaded over its
 columns from :data:`PARALLEL_FROM` of them.
@@ -133,6 +138,7 @@ from ..model.system import System, depends_on_time
 from .cache import IntegratorCache
 from .extrapolation import ExtrapolationStats, extrapolate
 from .staged_rhs import compile_staged, concurrently
+from .network_blocks import may_block as _may_block
 from .time_jets import balancing_time_scale, time_coefficients
 
 log = logging.getLogger("ett")
@@ -344,6 +350,9 @@ class DirectionalIntegrator:
     rhs: object = None
     #: 2: ``rhs`` is a :class:`~ettcli.engine.staged_rhs.StagedRhs` (two compiled stages), else 1
     stages: int = 1
+    #: the networks ``rhs`` evaluates as matrix products (a
+    #: :class:`~ettcli.engine.network_blocks.BlockedJetRhs`), else 0
+    network_blocks: int = 0
 
     @property
     def n_rows(self) -> int:
@@ -438,7 +447,8 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
                            options_key: tuple, kwargs: dict,
                            formulation: str = "auto",
                            integrator: str = "extrapolation",
-                           threads: int | None = None) -> tuple[DirectionalIntegrator, str]:
+                           threads: int | None = None,
+                           network_blocks: bool = True) -> tuple[DirectionalIntegrator, str]:
     """The integrator of the jets along a direction, cached by structure.
 
     ``formulation``: ``series`` (truncated Taylor arithmetic in ``s``, :mod:`ettcli.engine.series_jets`),
@@ -453,7 +463,10 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     A series right-hand side is compiled in two stages (:mod:`ettcli.engine.staged_rhs`) where
     its decomposition allows a cut. ``threads``: the cores the build may use (default: every
     core, :func:`default_threads`); with two or more, the builds (the stages, the Taylor
-    integrator) compile at once, else one after the other.
+    integrator) compile at once, else one after the other. ``network_blocks``: where the
+    right-hand side's networks allow it (:mod:`ettcli.engine.network_blocks`) and the time
+    coefficients come from lines, the networks are evaluated as matrix products and only the rest
+    is compiled (False: the whole right-hand side is compiled; the tests compare the two).
     """
     import heyoka as hy
 
@@ -468,11 +481,44 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
     # must not depend on it); the threads decide only whether the stages compile at once
     may_stage = integrator == "extrapolation"
     parallel = (threads or default_threads()) >= 2
+    # a function of the structure (the build decides from the same structure whether it can)
+    may_block = (network_blocks and integrator == "extrapolation" and formulation in ("auto", "series")
+                 and order <= LINES_MAX_ORDER and _may_block(system))
     key = system.structure_key("directional-v4", formulation, integrator, names, order, batch, RHS_BATCH,
                                options_key, f"tc-opt{TIME_COEFFICIENTS_OPT_LEVEL}", f"lines-to{LINES_MAX_ORDER}",
-                               *(("staged",) if may_stage else ()))
+                               *(("staged",) if may_stage else ()), *(("blocks-v1",) if may_block else ()))
+
+    def build_blocked():
+        """The integrator with the networks as blocks, or None where they cannot be."""
+        from .network_blocks import blocked_jet_ode, blocked_system, compile_blocked
+        from .series_jets import Unsupported
+
+        t = time.perf_counter()
+        if any(depends_on_time(f) for f in system.rhs):
+            return None
+        blocked = blocked_system(system)
+        if blocked is None:
+            return None
+        par_series = {system.par_names.index(p): w_index[p] for p in par_names}
+        try:
+            ode = blocked_jet_ode(system, blocked, order, par_series, kwargs)
+        except Unsupported:
+            if formulation == "series":
+                raise
+            return None
+        t1 = time.perf_counter()
+        rhs = compile_blocked(system, blocked, ode, order, RHS_BATCH, npar + 1 + len(par_names))
+        n = system.n_states
+        return DirectionalIntegrator(ta=None, n_orig=n, order=order, names=list(names), s_index=s_index,
+                                     w_index=w_index, slices=[slice(j * n, (j + 1) * n) for j in range(order + 1)],
+                                     batch=batch, formulate_seconds=t1 - t, compile_seconds=time.perf_counter() - t1,
+                                     formulation="series", rhs=rhs, stages=1, network_blocks=len(blocked.blocks))
 
     def build():
+        if may_block:
+            di = build_blocked()
+            if di is not None:
+                return di
         t = time.perf_counter()
         ode, used, staged = None, "variational", None
         if formulation in ("auto", "series"):

@@ -8,7 +8,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..model.expressions import parse
-from ..model.networks import _check_layers, file_sha256, heyoka_parameters, load_weights, network_expression
+from ..model.networks import (_check_layers, file_sha256, heyoka_parameters, load_weights, network_block,
+                              network_expression)
 from ..model.options import IntegratorOptions
 from ..model.problem import Boundary, Event, Problem, Segmented, SwitchEvent
 from ..model.system import Control, NetworkInputs, System, depends_on_time
@@ -226,7 +227,9 @@ def build_system(case: LoadedCase, *, weights: dict | None = None, need_weights:
                     data_sha256=dict(res.data_sha256), controls=controls, conditions=conditions, hamiltonian=hamiltonian, resolver=res,
                     x0=np.array([c.initial_state[s] for s in c.state], dtype=np.float64), t0=float(c.t0),
                     options=IntegratorOptions.from_settings(case.settings.integrator), case=case,
-                    network_inputs=net_inputs)
+                    network_inputs=net_inputs,
+                    networks=[network_block(n, c.networks[n], res.net_inputs[n], res.net_outputs[n], offsets[n])
+                              for n in c.networks if n in res.net_outputs])
     system.problem = case_problem(case, system)
     return system
 

@@ -30,7 +30,7 @@ from ..atomic import note_input
 from ..errors import InputError
 
 __all__ = ["layer_shapes", "load_weights", "save_weights", "network_attrs", "heyoka_parameters", "network_expression",
-           "numpy_forward", "siren_init", "parameter_scales", "layers_from_heyoka"]
+           "network_block", "numpy_forward", "siren_init", "parameter_scales", "layers_from_heyoka"]
 
 if TYPE_CHECKING:  # the spec is a case-file model; the weights code only reads its attributes
     from ..io.config import NetworkSpec
@@ -254,6 +254,17 @@ def _activation(name: str):
         "softplus": lambda z: hy.select(hy.gt(z, 20.0), z, hy.log(1.0 + hy.exp(z))),
         "linear": lambda z: z,
     }[name]
+
+
+def network_block(name: str, spec: NetworkSpec, inputs, outputs, par_offset: int):
+    """The :class:`~ettcli.model.system.NetworkBlock` of a network built by
+    :func:`network_expression` (``inputs`` as passed to it, ``outputs`` what it returned)."""
+    from .system import NetworkBlock
+
+    norm = _normaliser(spec)
+    return NetworkBlock(name=name, inputs=list(inputs), scale=None if norm is None else norm[0],
+                        shift=None if norm is None else norm[1], shapes=layer_shapes(spec),
+                        activation=spec.activation, par_offset=int(par_offset), outputs=list(outputs))
 
 
 def network_expression(spec: NetworkSpec, inputs, par_offset: int):

@@ -20,7 +20,7 @@ from .problem import Problem
 if TYPE_CHECKING:
     from ..io.case import LoadedCase
 
-__all__ = ["NetworkInputs", "System", "depends_on_time", "expression_digest"]
+__all__ = ["NetworkBlock", "NetworkInputs", "System", "depends_on_time", "expression_digest"]
 
 
 @dataclass
@@ -43,6 +43,34 @@ class NetworkInputs:
     labels: list[str]  # the inputs as written (e.g. the case's expressions)
     expressions: list
     bounds: list[tuple[float, float]]
+
+
+@dataclass
+class NetworkBlock:
+    """A feed-forward network in the right-hand side, as the engine may evaluate it by matrix
+    products (:mod:`ettcli.engine.network_blocks`) instead of through its expressions.
+
+    ``outputs[i] = L(act(... act(W_1 z + b_1) ...))[i]`` with ``z = scale * inputs + shift``
+    (``scale``/``shift`` None: ``z = inputs``), ``act`` the hidden layers' activation, the last
+    layer linear, and the weights and biases the runtime parameters ``par[par_offset:par_offset +
+    n_parameters]``: every layer's weights (row-major, ``shapes[l] = (outputs, inputs)``, as
+    heyoka's ``ffnn`` reads them), then every layer's biases. ``outputs`` are the heyoka
+    expressions of the network's outputs as they appear in the right-hand side.
+    """
+
+    name: str
+    inputs: list  # heyoka expressions, before the scaling
+    scale: np.ndarray | None
+    shift: np.ndarray | None
+    shapes: list[tuple[int, int]]
+    activation: str
+    par_offset: int
+    outputs: list
+
+    @property
+    def n_parameters(self) -> int:
+        """The weights and biases, ``sum(out * in + out)``."""
+        return sum(o * i + o for o, i in self.shapes)
 
 
 @dataclass
@@ -92,6 +120,8 @@ class System:
     #: the networks (with input_bounds) the right-hand side or the event uses: their inputs are
     #: checked against the bounds along the nominal trajectory (a warning, not an error)
     network_inputs: list[NetworkInputs] = field(default_factory=list)
+    #: the networks the right-hand side or the event uses, as layers (:class:`NetworkBlock`)
+    networks: list[NetworkBlock] = field(default_factory=list)
 
     @property
     def n_states(self) -> int:
