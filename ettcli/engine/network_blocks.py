@@ -48,6 +48,12 @@ __all__ = ["ACTIVATIONS", "BlockedSystem", "BlockedJetOde", "BlockedJetRhs", "bl
 
 #: Hidden-layer activations with a series recurrence here (``linear`` needs none).
 ACTIVATIONS = ("sin", "tanh", "sigmoid", "linear")
+#: The post stage is compiled in heyoka's compact mode from this many entries of the plain
+#: decomposition (the dynamics without the networks), else as straight-line code: a few dozen
+#: entries (siren_lander3d's dynamics: 57 with the outputs' variables) compile 3x faster that
+#: way (order 8: 0.13 s against 0.39 s) and evaluate as fast (16 columns: 6.5 against 7.0 us),
+#: while straight-line code grows with the expressions (a mascon field's thousands of terms).
+POST_COMPACT_FROM = 300
 #: The placeholder variables of the networks' outputs in the post stage: ``ett_net{b}_{i}``.
 PLACEHOLDER = "ett_net"
 
@@ -277,6 +283,8 @@ class BlockedJetOde:
 
     equations: list
     variables: list
+    #: entries of heyoka's decomposition of the plain right-hand side without the networks
+    plain_entries: int = 0
 
 
 def blocked_jet_ode(system, blocked: BlockedSystem, order: int, par_series: dict[int, int],
@@ -300,7 +308,8 @@ def blocked_jet_ode(system, blocked: BlockedSystem, order: int, par_series: dict
     # ode is order-major over all n_all variables: the jets' rows are i < n of each order
     jets = [ode[j * n_all + i] for j in range(k + 1) for i in range(n)]
     u_vars = [ode[j * n_all + n + u][0] for j in range(k + 1) for u in range(len(blocked.placeholders))]
-    return BlockedJetOde(equations=jets, variables=[x for x, _ in jets] + u_vars)
+    return BlockedJetOde(equations=jets, variables=[x for x, _ in jets] + u_vars,
+                         plain_entries=len(ta.decomposition))
 
 
 def compile_blocked(system, blocked: BlockedSystem, ode: BlockedJetOde, order: int, batch_size: int,
@@ -310,7 +319,8 @@ def compile_blocked(system, blocked: BlockedSystem, ode: BlockedJetOde, order: i
     import heyoka as hy
 
     n, k = system.n_states, order
-    post = hy.cfunc([f for _, f in ode.equations], ode.variables, compact_mode=True, batch_size=batch_size)
+    compact = ode.plain_entries > POST_COMPACT_FROM
+    post = hy.cfunc([f for _, f in ode.equations], ode.variables, compact_mode=compact, batch_size=batch_size)
     kernels = {}
     for b in blocked.blocks:
         if b.activation != "linear" and b.activation not in kernels:
