@@ -206,6 +206,21 @@ class BlockedJetRhs:
         self.__init__(state["post"], state["kernels"], state["nets"], state["n"], state["k"], state["n_u"],
                       state["nparams"])
 
+    def _buffers(self, columns: int) -> tuple:
+        """This thread's arrays for ``columns`` columns: the post stage's inputs (the jets, then the
+        networks' output series) and two work arrays of the widest hidden layer. Reused by every
+        call: fresh arrays of megabytes per layer and call cost page faults that doubled an
+        evaluation at 1,716 columns (m = 8, k = 6 on siren_lander3d: 11 ms, ~5 ms of it
+        first touches of new memory)."""
+        local = self._local
+        if getattr(local, "columns", None) != columns:
+            k = self.k
+            width = max([o for net in self.nets for o, _ in net.shapes[:-1]] or [1])
+            local.buf = np.empty((self.nvars + self.n_u * (k + 1), columns))
+            local.work = (np.empty((k + 1) * width * columns), np.empty((k + 1) * width * columns))
+            local.columns = columns
+        return local.buf, local.work
+
     def _layers(self, pars: np.ndarray) -> list:
         """Each network's ``[(W, b), ...]`` from the parameters' first column (the weights are the
         same in every column: no expansion variable is a weight), kept while they are unchanged.
@@ -247,9 +262,7 @@ class BlockedJetRhs:
         if pars is None or pars.shape != (self.nparams, columns):
             raise ValueError(f"pars must have shape ({self.nparams}, {columns}) (got "
                              f"{None if pars is None else pars.shape})")
-        buf = getattr(self._local, "buf", None)
-        if buf is None or buf.shape[1] != columns:
-            buf = self._local.buf = np.empty((N + self.n_u * (k + 1), columns))
+        buf, work = self._buffers(columns)
         buf[:N] = inputs
         X = buf[:N].reshape(k + 1, n, columns)
         U = buf[N:].reshape(k + 1, self.n_u, columns)
@@ -258,17 +271,21 @@ class BlockedJetRhs:
             Z = X
             last = len(layers) - 1
             for li, (W, b) in enumerate(layers):
+                o = W.shape[0]
                 if li == last:
-                    H = U[:, net.out_start: net.out_start + W.shape[0], :]
+                    H = U[:, net.out_start: net.out_start + o, :]
                     np.matmul(W, Z, out=H)
                     H[0] += b
                     break
-                H = np.matmul(W, Z)
+                # the hidden layers ping-pong between two work arrays (no allocation per call)
+                H = work[0][: (k + 1) * o * columns].reshape(k + 1, o, columns)
+                np.matmul(W, Z, out=H)
                 H[0] += b
                 if net.activation == "linear":
-                    Z = H
+                    Z = work[1][: H.size].reshape(H.shape)
+                    Z[...] = H
                 else:
-                    Z = np.empty_like(H)
+                    Z = work[1][: H.size].reshape(H.shape)
                     self.kernels[net.activation](H.reshape(k + 1, -1), outputs=Z.reshape(k + 1, -1), **kw)
         if outputs is None:
             outputs = np.empty((self.nouts, columns))
