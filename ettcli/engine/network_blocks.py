@@ -48,7 +48,7 @@ __all__ = ["ACTIVATIONS", "BlockedSystem", "BlockedJetOde", "BlockedJetRhs", "bl
 
 #: Hidden-layer activations with a series recurrence here (``linear`` needs none).
 ACTIVATIONS = ("sin", "tanh", "sigmoid", "linear")
-#: The post stage is compiled in heyoka's compact mode from this many entries of the plain
+#: The post stage is compiled in heyoka's compact mode above this many entries of the plain
 #: decomposition (the dynamics without the networks), else as straight-line code: a few dozen
 #: entries (siren_lander3d's dynamics: 53 with the outputs' variables) compile 3x faster that
 #: way (order 8: 0.13 s against 0.39 s) and evaluate as fast (16 columns: 6.5 against 7.0 us),
