@@ -10,7 +10,10 @@ references here are independent of that code:
   states, with and without ``input_bounds``, and an expanded parameter;
 * the multivariate engine (the variational equations in all variables at once: no jets, no
   blocks) and direct integration of displaced initial conditions (slope k + 1);
-* the right-hand side compiled whole (``network_blocks=False``), through a whole expansion.
+* the right-hand side compiled whole (``network_blocks=False``), through a whole expansion;
+* on a mixed-units case (tests/test_jets_scales.py's rocket, km to km^3/s^2, its thrust set by a
+  network; coefficients spanning ~5e21): the multivariate engine to 1e-10 under unbalanced
+  uncertainty scales (measured 4.5e-15), and direct integration, slope k + 1 (measured 4.07).
 
 And the rest of its contract: new weights in the parameters are read (the same build serves
 another network of the same shapes), pickling keeps the bits, the threads do not change them,
@@ -258,3 +261,69 @@ def test_the_siren_cases_are_blocked():
         system = ettcli.build_system(ettcli.load_case(CASES / case / "case.yaml"))
         bs = blocked_system(system)
         assert bs is not None and len(bs.blocks) == 1, case
+
+
+def _neural_rocket(tmp_path, variables, order, uncertainty=None):
+    """tests/test_jets_scales.py's mixed-units rocket (km, km/s, kg, N, km^3/s^2) with its thrust
+    modulated by a tanh network of the states, whose inputs are normalised over km-sized bounds:
+    the blocks' inputs, weights and outputs live at scales ~1e4 apart."""
+    import copy
+
+    from ettcli.model.networks import save_weights
+    from test_jets_scales import ROCKET
+
+    data = copy.deepcopy(ROCKET)
+    save_weights(tmp_path / "u.h5", _weights([(5, 5), (1, 5)], 21, scale=1.5))
+    data["networks"] = {"u": {"inputs": ["x", "y", "vx", "vy", "m"], "hidden": [5], "outputs": 1,
+                              "activation": "tanh", "weights": str(tmp_path / "u.h5"),
+                              "input_bounds": [[6900, 7100], [-1000, 1000], [-1, 1], [7, 8], [900, 1100]]}}
+    for s in ("vx", "vy"):
+        data["dynamics"][s] = f"-mu*{s[1]}/r**3 + 0.001*T*(1 + 0.2*tanh(u[0]))/m*{s}/v"
+    data["expansion"] = {"variables": variables, "order": order}
+    if uncertainty:
+        data["uncertainty"] = uncertainty
+    path = tmp_path / f"rocket_{len(list(tmp_path.glob('rocket_*.yaml')))}.yaml"
+    import yaml
+
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return ettcli.build_system(ettcli.load_case(path))
+
+
+def test_blocked_mixed_units_map_equals_the_multivariate_one_whatever_the_uncertainty(tmp_path):
+    """The scales issue's check on the blocked path: unbalanced uncertainty scales (none, one
+    variable at 1e-5, all log-uniform over 1e-8..1e2) give the same bits, and the multivariate
+    engine's coefficients to 1e-10 of each output's largest."""
+    variables = ["x", "vx", "m", "T"]
+    variants = [None, {"x": {"distribution": "normal", "std": 1e-5}},
+                {v: {"distribution": "normal", "std": s} for v, s in zip(variables, [1e-8, 3e-2, 1e2, 4e-5])}]
+    maps = [_expand(_neural_rocket(tmp_path, variables, 4, u)) for u in variants]
+    assert all(m.attrs["jet_network_blocks"] == 1 for m in maps)
+    for m in maps[1:]:
+        assert np.array_equal(np.asarray(m.coefficients), np.asarray(maps[0].coefficients))
+    mv = _expand(_neural_rocket(tmp_path, variables, 4), method="multivariate")
+    # what ett promises of every coefficient (tests/test_jets_scales.py)
+    assert _rel(maps[0], mv) < 1e-10, _rel(maps[0], mv)
+
+
+def test_blocked_mixed_units_map_error_shrinks_like_h_to_the_k_plus_1(tmp_path):
+    from test_jets_scales import ROCKET_SIZES
+
+    variables, order = ["x", "vx", "m"], 3
+    system = _neural_rocket(tmp_path, variables, order, {"x": {"distribution": "normal", "std": 1e-8}})
+    m = _expand(system)
+    assert m.attrs["jet_network_blocks"] == 1
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(6, len(variables)))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    sizes = np.array([ROCKET_SIZES[v] for v in variables])
+    hs = [4.0, 2.0, 1.0, 0.5]  # h = 8 is past the asymptotic range here (the network bends the flow)
+    errors, spread = [], None
+    for h in hs:
+        d = h * u * sizes[None, :]
+        ref = direct(system, d)
+        if spread is None:  # each output in units of its spread over the largest displacements (mixed units)
+            spread = np.abs(ref - m.nominal_outputs).max(axis=0)
+        errors.append((np.abs(m.evaluate(d) - ref) / spread).max())
+    slope = np.polyfit(np.log(hs), np.log(errors), 1)[0]
+    # the leading neglected term is O(h^(k+1)); the next one bends a 4-point fit by a few tenths
+    assert order + 1 - 0.35 <= slope <= order + 1 + 0.6, (slope, errors)
