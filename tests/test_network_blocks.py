@@ -24,12 +24,14 @@ time-dependent right-hand side) gets the compiled right-hand side, with the same
 
 from __future__ import annotations
 
+import copy
 import functools
 import pickle
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 import ettcli
 import ettcli.engine.expansion as expansion
@@ -38,9 +40,11 @@ import ettcli.engine.series_jets as series_jets
 from ettcli.engine.cache import IntegratorCache, clear_memory
 from ettcli.engine.integrators import integrator_kwargs
 from ettcli.engine.network_blocks import BlockedJetRhs, blocked_jet_ode, blocked_system, compile_blocked
+from ettcli.model.networks import save_weights
 
 from conftest import CASES
 from test_expand_convergence import direct, fitted_order
+from test_jets_scales import ROCKET, ROCKET_SIZES
 
 CASE = """\
 name: blocks
@@ -267,11 +271,6 @@ def _neural_rocket(tmp_path, variables, order, uncertainty=None):
     """tests/test_jets_scales.py's mixed-units rocket (km, km/s, kg, N, km^3/s^2) with its thrust
     modulated by a tanh network of the states, whose inputs are normalised over km-sized bounds:
     the blocks' inputs, weights and outputs live at scales ~1e4 apart."""
-    import copy
-
-    from ettcli.model.networks import save_weights
-    from test_jets_scales import ROCKET
-
     data = copy.deepcopy(ROCKET)
     save_weights(tmp_path / "u.h5", _weights([(5, 5), (1, 5)], 21, scale=1.5))
     data["networks"] = {"u": {"inputs": ["x", "y", "vx", "vy", "m"], "hidden": [5], "outputs": 1,
@@ -283,8 +282,6 @@ def _neural_rocket(tmp_path, variables, order, uncertainty=None):
     if uncertainty:
         data["uncertainty"] = uncertainty
     path = tmp_path / f"rocket_{len(list(tmp_path.glob('rocket_*.yaml')))}.yaml"
-    import yaml
-
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return ettcli.build_system(ettcli.load_case(path))
 
@@ -306,8 +303,6 @@ def test_blocked_mixed_units_map_equals_the_multivariate_one_whatever_the_uncert
 
 
 def test_blocked_mixed_units_map_error_shrinks_like_h_to_the_k_plus_1(tmp_path):
-    from test_jets_scales import ROCKET_SIZES
-
     variables, order = ["x", "vx", "m"], 3
     system = _neural_rocket(tmp_path, variables, order, {"x": {"distribution": "normal", "std": 1e-8}})
     m = _expand(system)

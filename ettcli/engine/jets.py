@@ -489,13 +489,12 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
                                *(("staged",) if may_stage else ()), *(("blocks-v1",) if may_block else ()))
 
     def build_blocked():
-        """The integrator with the networks as blocks, or None where they cannot be."""
+        """The integrator with the networks as blocks, or None where they cannot be (a
+        time-dependent right-hand side among them: its time coefficients need a Taylor integrator)."""
         from .network_blocks import blocked_jet_ode, blocked_system, compile_blocked
         from .series_jets import Unsupported
 
         t = time.perf_counter()
-        if any(depends_on_time(f) for f in system.rhs):
-            return None
         blocked = blocked_system(system)
         if blocked is None:
             return None
@@ -515,7 +514,9 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
                                      formulation="series", rhs=rhs, stages=1, network_blocks=len(blocked.blocks))
 
     def build():
-        if may_block:
+        # time is a scalar input of the cfunc: time_jets cannot shift it, a Taylor integrator must
+        timed = any(depends_on_time(f) for f in system.rhs)
+        if may_block and not timed:
             di = build_blocked()
             if di is not None:
                 return di
@@ -552,8 +553,6 @@ def directional_integrator(system: System, names: list[str], order: int, cache: 
         state0 = np.zeros((system.n_states * (1 if used == "variational" else order + 1), batch))
         rhs = None
         ta = None
-        # time is a scalar input of the cfunc: time_jets cannot shift it, a Taylor integrator must
-        timed = any(depends_on_time(f) for f in system.rhs)
         if integrator == "extrapolation" and used == "series" and order <= LINES_MAX_ORDER and not timed:
             if staged is not None:
                 rhs, _ = compile_staged(staged, compile_rhs, parallel=parallel)

@@ -98,15 +98,8 @@ def blocked_system(system) -> BlockedSystem | None:
     if not blocks:
         return None
     names = [str(v) for v in system.state_vars]
-    rows = []
-    for b in blocks:
-        if b.activation not in ACTIVATIONS or len(b.shapes) < 1:
-            return None
-        r = [names.index(str(e)) if str(e) in names else -1 for e in b.inputs]
-        if -1 in r or len(r) != b.shapes[0][1] or len(b.outputs) != b.shapes[-1][0]:
-            return None
-        rows.append(r)
-    if any(n.startswith(PLACEHOLDER) for n in names):
+    rows = [_input_rows(b, names) for b in blocks]
+    if None in rows or any(n.startswith(PLACEHOLDER) for n in names):
         return None
     subs, placeholders = {}, []
     for bi, b in enumerate(blocks):
@@ -123,13 +116,23 @@ def blocked_system(system) -> BlockedSystem | None:
     return BlockedSystem(rhs=rhs, placeholders=placeholders, blocks=blocks, input_rows=rows)
 
 
+def _input_rows(block, names: list[str]) -> list[int] | None:
+    """The state index of each of ``block``'s inputs, or None where it cannot be a block (an
+    input that is not a state, an activation without a recurrence here, inconsistent shapes)."""
+    if block.activation not in ACTIVATIONS or len(block.shapes) < 1:
+        return None
+    rows = [names.index(str(e)) if str(e) in names else -1 for e in block.inputs]
+    if -1 in rows or len(rows) != block.shapes[0][1] or len(block.outputs) != block.shapes[-1][0]:
+        return None
+    return rows
+
+
 def may_block(system) -> bool:
     """Whether :func:`blocked_system` may find blocks in ``system``, from its networks' shapes,
     activations and inputs alone (cheap: for the integrator cache's key; the build decides)."""
-    names = {str(v) for v in system.state_vars}
+    names = [str(v) for v in system.state_vars]
     blocks = getattr(system, "networks", None) or []
-    return bool(blocks) and all(b.activation in ACTIVATIONS and all(str(e) in names for e in b.inputs)
-                                for b in blocks)
+    return bool(blocks) and all(_input_rows(b, names) is not None for b in blocks)
 
 
 class _Pseudo:
@@ -169,6 +172,10 @@ class _Net:
     par_offset: int
     out_start: int  # its first output's index among the placeholders
 
+    @property
+    def n_parameters(self) -> int:
+        return sum(o * i + o for o, i in self.shapes)
+
 
 class BlockedJetRhs:
     """The jets' right-hand side with its networks as matrix products: called like a heyoka
@@ -196,7 +203,7 @@ class BlockedJetRhs:
         self._local = threading.local()
         self._weights: tuple | None = None  # (the weights' bytes, layers) of the last call
         self._lo = min(net.par_offset for net in self.nets)
-        self._hi = max(net.par_offset + sum(o * i + o for o, i in net.shapes) for net in self.nets)
+        self._hi = max(net.par_offset + net.n_parameters for net in self.nets)
 
     def __getstate__(self):
         return {"post": self.post, "kernels": self.kernels, "nets": self.nets, "n": self.n, "k": self.k,
@@ -232,7 +239,7 @@ class BlockedJetRhs:
             return cached[1]
         out = []
         for net in self.nets:
-            p = np.array(pars[net.par_offset: net.par_offset + sum(o * i + o for o, i in net.shapes), 0])
+            p = np.array(pars[net.par_offset: net.par_offset + net.n_parameters, 0])
             pos, ws = 0, []
             for o, i in net.shapes:
                 ws.append(p[pos: pos + o * i].reshape(o, i))
@@ -312,21 +319,18 @@ def blocked_jet_ode(system, blocked: BlockedSystem, order: int, par_series: dict
     series formulation does not implement."""
     import heyoka as hy
 
-    from .series_jets import _lift
+    from .series_jets import _lift, decomposition
 
     n, k = system.n_states, order
     states = list(system.state_vars) + list(blocked.placeholders)
     zero = hy.expression(0.0)
-    kw = {key: v for key, v in kwargs.items() if key in ("compact_mode", "tol")}
-    ta = hy.taylor_adaptive(list(zip(states, list(blocked.rhs) + [zero] * len(blocked.placeholders))),
-                            np.zeros(len(states)), opt_level=0, **kw)
-    ode, _, _ = _lift(_Pseudo(states), ta.decomposition, k, par_series)
+    dec = decomposition(system, kwargs, ode=list(zip(states, list(blocked.rhs) + [zero] * len(blocked.placeholders))))
+    ode, _, _ = _lift(_Pseudo(states), dec, k, par_series)
     n_all = len(states)
     # ode is order-major over all n_all variables: the jets' rows are i < n of each order
     jets = [ode[j * n_all + i] for j in range(k + 1) for i in range(n)]
     u_vars = [ode[j * n_all + n + u][0] for j in range(k + 1) for u in range(len(blocked.placeholders))]
-    return BlockedJetOde(equations=jets, variables=[x for x, _ in jets] + u_vars,
-                         plain_entries=len(ta.decomposition))
+    return BlockedJetOde(equations=jets, variables=[x for x, _ in jets] + u_vars, plain_entries=len(dec))
 
 
 def compile_blocked(system, blocked: BlockedSystem, ode: BlockedJetOde, order: int, batch_size: int,

@@ -449,11 +449,13 @@ def _lift(system, decomposition, order: int, par_series: dict[int, int], cut: in
     return ode, first, interface
 
 
-def decomposition(system, kwargs: dict):
-    """heyoka's Taylor decomposition of the plain system (built at ``opt_level=0``: only the
-    decomposition is used, so the JIT need not optimise)."""
+def decomposition(system, kwargs: dict, ode: list | None = None):
+    """heyoka's Taylor decomposition of the plain system, or of ``ode`` (``[(variable, rhs)]``)
+    under the system's options (built at ``opt_level=0``: only the decomposition is used, so the
+    JIT need not optimise)."""
     import heyoka as hy
 
+    ode = system.ode if ode is None else ode
     kw = {key: v for key, v in kwargs.items() if key in ("compact_mode", "tol")}
-    ta = hy.taylor_adaptive(system.ode, np.zeros(system.n_states), opt_level=0, **kw)
+    ta = hy.taylor_adaptive(ode, np.zeros(len(ode)), opt_level=0, **kw)
     return ta.decomposition
