@@ -17,7 +17,8 @@ references here are independent of that code:
 
 And the rest of its contract: new weights in the parameters are read (the same build serves
 another network of the same shapes), pickling keeps the bits, the threads do not change them,
-a warm run from the disk cache writes the cold run's coefficients, and a system it cannot take
+a warm run from the disk cache writes the cold run's coefficients (and ``ett expand`` the cold
+run's file), and a system it cannot take
 (a neural Hamiltonian, an input that is not a state, an activation without a recurrence, a
 time-dependent right-hand side) gets the compiled right-hand side, with the same map.
 """
@@ -39,9 +40,11 @@ import ettcli.engine.jets as jets
 import ettcli.engine.series_jets as series_jets
 from ettcli.engine.cache import IntegratorCache, clear_memory
 from ettcli.engine.integrators import integrator_kwargs
+from ettcli.io.ettfile import read_ett
 from ettcli.engine.network_blocks import BlockedJetRhs, blocked_jet_ode, blocked_system, compile_blocked
 from ettcli.model.networks import save_weights
 
+from cli_harness import run
 from conftest import CASES
 from test_expand_convergence import direct, fitted_order
 from test_jets_scales import ROCKET, ROCKET_SIZES
@@ -239,6 +242,31 @@ def test_blocked_coefficients_do_not_depend_on_the_threads_or_the_cache(tmp_path
     assert warm.attrs["integrator_source"] == "disk"
     assert np.array_equal(np.asarray(cold.coefficients), np.asarray(warm.coefficients))
     assert np.array_equal(np.asarray(cold.coefficients), np.asarray(two.coefficients))
+
+
+def test_warm_cli_expand_of_a_blocked_case_writes_the_cold_file(tmp_path):
+    """``ett expand`` of a network case (through the blocks) from an empty cache, then from the
+    disk cache it filled: the same coefficients bit for bit, the same attributes but the run's."""
+    case = CASES / "siren_lander" / "case.yaml"
+    files = {}
+    for run_name in ("cold", "warm"):
+        clear_memory()  # a new process: nothing in memory
+        out = tmp_path / f"{run_name}.h5"
+        r = run("expand", case, "-o", out, "--cache-dir", tmp_path / "cache")
+        assert r.exit_code == 0, r.output
+        files[run_name] = read_ett(out)
+    cold, warm = files["cold"], files["warm"]
+    assert cold.attrs["jet_network_blocks"] == 1
+    assert cold.attrs["integrator_source"] == "built" and warm.attrs["integrator_source"] == "disk"
+    assert np.array_equal(cold.coefficients, warm.coefficients)
+    assert np.array_equal(cold.nominal_outputs, warm.nominal_outputs)
+    vary = {"created", "timings", "integrator_source", "formulate_seconds", "compile_seconds", "recover_seconds",
+            "time_coefficients_seconds"}
+    a = {k: v for k, v in cold.attrs.items() if k not in vary}
+    b = {k: v for k, v in warm.attrs.items() if k not in vary}
+    assert a.keys() == b.keys()
+    for k in a:
+        assert str(a[k]) == str(b[k]), k
 
 
 @pytest.mark.parametrize("why", ["input expression", "time", "softplus"])
