@@ -93,6 +93,12 @@ def test_warm_expand_writes_the_cold_file(write_case, tmp_path):
         files[run_name] = read_ett(out)
     cold, warm = files["cold"], files["warm"]
     assert cold.attrs["integrator_source"] == "built" and warm.attrs["integrator_source"] == "disk"
+    assert_same_file_but_the_run(cold, warm)
+
+
+def assert_same_file_but_the_run(cold, warm) -> None:
+    """Two ETT files of one expansion, read back: the same coefficients and nominal outputs bit
+    for bit, and every attribute but those of the run (its date, timings, the cache's source)."""
     assert np.array_equal(cold.coefficients, warm.coefficients)
     assert np.array_equal(cold.nominal_outputs, warm.nominal_outputs)
     vary = {"created", "timings", "integrator_source", "formulate_seconds", "compile_seconds", "recover_seconds",

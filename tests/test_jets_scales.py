@@ -150,6 +150,24 @@ def _rocket_direct(variables: list[str], deltas: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def mixed_units_slope(m, reference, variables: list[str], hs) -> tuple[float, list[float]]:
+    """The fitted slope of the map ``m``'s error against ``reference(deviations)`` (direct
+    integration) over displacements ``h * u * ROCKET_SIZES`` (6 seeded unit directions ``u``),
+    each output in units of its spread over the largest displacements (mixed units); and the errors."""
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(6, len(variables)))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    sizes = np.array([ROCKET_SIZES[v] for v in variables])
+    errors, spread = [], None
+    for h in hs:
+        d = h * u * sizes[None, :]
+        ref = reference(d)
+        if spread is None:
+            spread = np.abs(ref - m.nominal_outputs).max(axis=0)
+        errors.append((np.abs(m.evaluate(d) - ref) / spread).max())
+    return float(np.polyfit(np.log(hs), np.log(errors), 1)[0]), errors
+
+
 @pytest.mark.parametrize("variables,order,hs", [
     (["x", "vy", "m", "T", "mu", "Isp"], 2, [8.0, 4.0, 2.0, 1.0]),
     (["x", "vx", "m", "T"], 4, [8.0, 4.0, 2.0, 1.0]),
@@ -160,18 +178,7 @@ def test_mixed_units_map_error_shrinks_like_h_to_the_k_plus_1(write_case, variab
     data = {**ROCKET, "expansion": {"variables": variables, "order": order},
             "uncertainty": {variables[0]: {"distribution": "normal", "std": 1e-8}}}
     m = _expand(write_case, data, "directional")
-    rng = np.random.default_rng(3)
-    u = rng.normal(size=(6, len(variables)))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    sizes = np.array([ROCKET_SIZES[v] for v in variables])
-    errors, spread = [], None
-    for h in hs:
-        d = h * u * sizes[None, :]
-        ref = _rocket_direct(variables, d)
-        if spread is None:  # each output in units of its spread over the largest displacements (mixed units)
-            spread = np.abs(ref - m.nominal_outputs).max(axis=0)
-        errors.append((np.abs(m.evaluate(d) - ref) / spread).max())
-    slope = np.polyfit(np.log(hs), np.log(errors), 1)[0]
+    slope, errors = mixed_units_slope(m, lambda d: _rocket_direct(variables, d), variables, hs)
     # the leading neglected term is O(h^(k+1)); the next one bends a 4-point fit by a few tenths
     assert order + 1 - 0.35 <= slope <= order + 1 + 0.6, (slope, errors)
     # and the map is accurate at the smallest displacement: truncation, not rounding, dominates

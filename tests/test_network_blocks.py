@@ -47,7 +47,8 @@ from ettcli.model.networks import save_weights
 from cli_harness import run
 from conftest import CASES
 from test_expand_convergence import direct, fitted_order
-from test_jets_scales import ROCKET, ROCKET_SIZES
+from test_expand_speed import assert_same_file_but_the_run
+from test_jets_scales import ROCKET, mixed_units_slope
 
 CASE = """\
 name: blocks
@@ -258,15 +259,7 @@ def test_warm_cli_expand_of_a_blocked_case_writes_the_cold_file(tmp_path):
     cold, warm = files["cold"], files["warm"]
     assert cold.attrs["jet_network_blocks"] == 1
     assert cold.attrs["integrator_source"] == "built" and warm.attrs["integrator_source"] == "disk"
-    assert np.array_equal(cold.coefficients, warm.coefficients)
-    assert np.array_equal(cold.nominal_outputs, warm.nominal_outputs)
-    vary = {"created", "timings", "integrator_source", "formulate_seconds", "compile_seconds", "recover_seconds",
-            "time_coefficients_seconds"}
-    a = {k: v for k, v in cold.attrs.items() if k not in vary}
-    b = {k: v for k, v in warm.attrs.items() if k not in vary}
-    assert a.keys() == b.keys()
-    for k in a:
-        assert str(a[k]) == str(b[k]), k
+    assert_same_file_but_the_run(cold, warm)
 
 
 @pytest.mark.parametrize("why", ["input expression", "time", "softplus"])
@@ -335,18 +328,7 @@ def test_blocked_mixed_units_map_error_shrinks_like_h_to_the_k_plus_1(tmp_path):
     system = _neural_rocket(tmp_path, variables, order, {"x": {"distribution": "normal", "std": 1e-8}})
     m = _expand(system)
     assert m.attrs["jet_network_blocks"] == 1
-    rng = np.random.default_rng(3)
-    u = rng.normal(size=(6, len(variables)))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    sizes = np.array([ROCKET_SIZES[v] for v in variables])
     hs = [4.0, 2.0, 1.0, 0.5]  # h = 8 is past the asymptotic range here (the network bends the flow)
-    errors, spread = [], None
-    for h in hs:
-        d = h * u * sizes[None, :]
-        ref = direct(system, d)
-        if spread is None:  # each output in units of its spread over the largest displacements (mixed units)
-            spread = np.abs(ref - m.nominal_outputs).max(axis=0)
-        errors.append((np.abs(m.evaluate(d) - ref) / spread).max())
-    slope = np.polyfit(np.log(hs), np.log(errors), 1)[0]
+    slope, errors = mixed_units_slope(m, lambda d: direct(system, d), variables, hs)
     # the leading neglected term is O(h^(k+1)); the next one bends a 4-point fit by a few tenths
     assert order + 1 - 0.35 <= slope <= order + 1 + 0.6, (slope, errors)
